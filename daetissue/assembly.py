@@ -1,0 +1,366 @@
+"""The scene's DAE F(t, y, ydot) = 0, assembled over all bars (model.md section 3).
+
+Unknowns ``y = [x_free, (u), z]``:
+
+* ``x_free`` -- coordinates of the free nodes, node-major (node 0 x, node 0 y, ...);
+* ``u``      -- only under force control: the displacement of the rigidly driven
+  boundary along the stretch direction;
+* ``z``      -- the states of every bar that carries any, bar-major.
+
+Rows follow the same order: equilibrium of each free coordinate (4.12), the force
+balance of the driven boundary (force control), then each bar's rate residuals.
+
+Only what the scene needs is modelled: prescribed nodes are not unknowns, and a bar
+whose two ends are prescribed and move rigidly together (both fixed, or both driven)
+keeps its rest state for ever -- it carries no states and no equations.
+
+Everything is evaluated for all bars at once: the positions of every bar's ends are
+gathered from ``y`` and the protocol, the per-bar kernel of the law is mapped over the
+bars, and the results are scattered into the residual and into the CSC data of the
+iteration matrix through constant sparse matrices computed once here.
+"""
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .errors import SolverError
+from .kernels import Bound, bar_functions, mapped
+
+FREE, FIXED, DRIVEN = 0, 1, 2
+
+
+def _dm(a):
+    return ca.DM(sp.csc_matrix(a)) if sp.issparse(a) else ca.DM(np.asarray(a, float))
+
+
+class System:
+    """Index maps, CasADi functions and bound evaluators of one scene's DAE."""
+
+    def __init__(self, scene, force_control=False):
+        g, b, law = scene.geometry, scene.boundary, scene.law
+        self.scene, self.law = scene, law
+        self.dim = dim = g.dim
+        self.n_nodes = nn = g.n_nodes
+        self.force_control = force_control
+        self.axis, self.sign, self.H = b.axis, b.sign, b.H
+
+        kind = np.full(nn, FREE)
+        kind[b.fixed] = FIXED
+        kind[b.driven] = DRIVEN
+        self.node_kind = kind
+        ki, kj = kind[g.bars[:, 0]], kind[g.bars[:, 1]]
+        rigid = (ki == kj) & (ki != FREE)
+        self.bar_ids = np.flatnonzero(~rigid)          # bars that are in the system
+        self.n_bars_total = g.n_bars
+        self.L0_all = g.rest_lengths
+        self.z_rest = law.initial_state(self.L0_all)    # (all bars, nz)
+        bars = g.bars[self.bar_ids]
+        self.nb = nb = len(self.bar_ids)
+        self.nz = nz = len(law.states)
+        self.nsw = law.n_switch
+        self.L0 = self.L0_all[self.bar_ids]
+
+        # -- unknown layout ---------------------------------------------------------
+        free = np.flatnonzero(kind == FREE)
+        dof = -np.ones((nn, dim), dtype=np.int64)
+        dof[free] = np.arange(free.size * dim).reshape(free.size, dim)
+        self.n_free = free.size * dim
+        self.u_index = None
+        if force_control:
+            self.u_index = self.n_free
+            dof[b.driven, self.axis] = self.u_index
+        self.dof = dof
+        self.n_x = self.n_free + (1 if force_control else 0)
+        self.n = self.n_x + nb * nz
+        self.z_offset = self.n_x
+
+        # prescribed displacement per unit of u_applied (strain control only)
+        D = np.zeros((nn, dim))
+        if not force_control:
+            D[b.driven, self.axis] = 1.0
+        self.X_flat = g.X.ravel().copy()
+        self.D_flat = D.ravel()
+        rows, cols = np.nonzero(dof >= 0)
+        # base of every coordinate: reference position where prescribed, 0 where it is an
+        # unknown position; the force-control unknown u is a displacement, added to X
+        self.X_base = self.X_flat.copy()
+        self.X_base[((dof >= 0) & (dof < self.n_free)).ravel()] = 0.0
+        self.S = sp.csc_matrix((np.ones(rows.size), (rows * dim + cols, dof[rows, cols])),
+                               shape=(nn * dim, self.n))
+        self.ends = bars
+        self.gi, self.gj = dof[bars[:, 0]], dof[bars[:, 1]]      # (nb, dim) unknown ids
+        ar = np.arange(dim)
+        self.i_coord = (bars[:, 0, None] * dim + ar).ravel()     # gather indices
+        self.j_coord = (bars[:, 1, None] * dim + ar).ravel()
+
+        self.bar = bar_functions(law, dim)
+        self.params = law.param_values
+        self.modes = np.zeros(nb * self.nsw)
+        self._build()
+
+    # -- scatter maps ----------------------------------------------------------------
+    def _force_scatter(self, target_rows, n_rows):
+        """Sparse matrix summing each bar's end force g (+ at j, - at i) into rows."""
+        nb, dim = self.nb, self.dim
+        src = np.arange(nb * dim).reshape(nb, dim)
+        r_i, r_j = target_rows(self.ends[:, 0]), target_rows(self.ends[:, 1])
+        rows = np.concatenate([r_j.ravel(), r_i.ravel()])
+        cols = np.concatenate([src.ravel(), src.ravel()])
+        vals = np.concatenate([np.ones(nb * dim), -np.ones(nb * dim)])
+        keep = rows >= 0
+        return sp.csc_matrix((vals[keep], (rows[keep], cols[keep])), shape=(n_rows, nb * dim))
+
+    def _jacobian_triplets(self):
+        """(row, col, source, sign) of every entry of the local blocks in the global matrix."""
+        nb, dim, nz = self.nb, self.dim, self.nz
+        m = self.bar.block_size
+        base = np.arange(nb)[:, None, None] * m
+        zid = self.n_x + np.arange(nb)[:, None] * nz + np.arange(nz)[None, :]   # (nb, nz)
+        gi, gj = self.gi, self.gj
+        out = []
+
+        def add(rows, cols, offset, sign):
+            src = base + offset
+            rows, cols, src = np.broadcast_arrays(rows, cols, src)
+            out.append((rows.ravel(), cols.ravel(), src.ravel(), np.full(src.size, sign)))
+
+        a = np.arange(dim)
+        c = np.arange(nz)
+        # K[a, b] at a + dim*b
+        offK = a[:, None] + dim * a[None, :]
+        for R, sr in ((gj, 1), (gi, -1)):
+            for C, sc in ((gj, 1), (gi, -1)):
+                add(R[:, :, None], C[:, None, :], offK[None], sr * sc)
+        # Gz[a, c] at dim^2 + a + dim*c
+        offG = dim * dim + a[:, None] + dim * c[None, :]
+        for R, sr in ((gj, 1), (gi, -1)):
+            add(R[:, :, None], zid[:, None, :], offG[None], sr)
+        # Rx[c, a] at dim^2 + dim nz + c + nz*a
+        offR = dim * dim + dim * nz + c[:, None] + nz * a[None, :]
+        for C, sc in ((gj, 1), (gi, -1)):
+            add(zid[:, :, None], C[:, None, :], offR[None], sc)
+        # Rz[c, d] at dim^2 + 2 dim nz + c + nz*d
+        offZ = dim * dim + 2 * dim * nz + c[:, None] + nz * c[None, :]
+        add(zid[:, :, None], zid[:, None, :], offZ[None], 1)
+        rows, cols, src, sign = (np.concatenate(v) for v in zip(*out)) if out else ([],) * 4
+        keep = (rows >= 0) & (cols >= 0) & self.bar.block_mask[src % m]
+        return rows[keep], cols[keep], src[keep], sign[keep]
+
+    def _pattern(self):
+        """CSC pattern of the iteration matrix and the map from local blocks to it."""
+        n = self.n
+        rows, cols, src, sign = self._jacobian_triplets()
+        diag = np.arange(n)                      # keep the diagonal structurally present
+        keys = np.concatenate([cols * n + rows, diag * n + diag])
+        unique, inverse = np.unique(keys, return_inverse=True)
+        inverse = inverse[:rows.size]
+        self.pattern_rows = (unique % n).astype(np.int32)
+        self.pattern_cols = (unique // n).astype(np.int32)
+        self.indptr = np.searchsorted(self.pattern_cols, np.arange(n + 1)).astype(np.int32)
+        self.nnz = unique.size
+        assemble = sp.csc_matrix((sign.astype(float), (inverse, src)),
+                                 shape=(self.nnz, self.nb * self.bar.block_size))
+        return assemble
+
+    def sparsity(self):
+        """The iteration matrix pattern as a scipy CSC matrix of ones (int32 indices)."""
+        return sp.csc_matrix((np.ones(self.nnz), self.pattern_rows, self.indptr),
+                             shape=(self.n, self.n))
+
+    def matrix(self, data):
+        """A scipy CSC matrix with this system's pattern and the given data."""
+        return sp.csc_matrix((data, self.pattern_rows, self.indptr), shape=(self.n, self.n))
+
+    # -- CasADi graph ------------------------------------------------------------------
+    def _build(self):
+        n, nb, nz, dim, nsw = self.n, self.nb, self.nz, self.dim, self.nsw
+        y, yd = ca.MX.sym("y", n), ca.MX.sym("yd", n)
+        drive = ca.MX.sym("drive", 3)          # u_applied, force target, force-control weight
+        mode = ca.MX.sym("mode", nb * nsw)
+        p = ca.MX.sym("p", self.bar.n_params)
+        cj = ca.MX.sym("cj")
+        u_app, F_target, c_force = drive[0], drive[1], drive[2]
+
+        x_all = _dm(self.X_base) + _dm(self.D_flat) * u_app + ca.mtimes(_dm(self.S), y)
+        Xi = ca.reshape(x_all[self.i_coord.tolist()], dim, nb)
+        Xj = ca.reshape(x_all[self.j_coord.tolist()], dim, nb)
+        Z = ca.reshape(y[self.n_x:], nz, nb)
+        Zd = ca.reshape(yd[self.n_x:], nz, nb)
+        M = ca.reshape(mode, nsw, nb)
+        L0 = _dm(self.L0[None, :])
+        bar_args = [Xi, Xj, L0, Z, Zd, M, p]
+        args = [y, yd, drive, mode, p]
+
+        G, R = mapped(self.bar.residual, nb, [6])(*bar_args)
+        A_g = self._force_scatter(lambda nodes: self.dof[nodes], self.n_x)
+        res_x = ca.mtimes(_dm(A_g), ca.vec(G))
+        if self.force_control:
+            u = self.u_index
+            row_u = (c_force * (self.sign * res_x[u] - F_target)
+                     + (1 - c_force) * (y[u] - u_app))
+            res_x = ca.vertcat(res_x[:u], row_u)
+        res = ca.vertcat(res_x, ca.vec(R))
+        self.f_residual = ca.Function("residual", args, [res])
+        self.f_residual_drive = ca.Function("residual_drive", args,
+                                            [ca.densify(ca.jacobian(res, drive))])
+
+        assemble = self._pattern()
+        B = mapped(self.bar.blocks, nb, [6])(*bar_args, cj)
+        JJ = ca.mtimes(_dm(assemble), ca.vec(B))
+        if self.force_control:
+            u = self.u_index
+            in_row = np.zeros(self.nnz)
+            in_row[self.pattern_rows == u] = 1.0
+            uu = np.zeros(self.nnz)
+            uu[np.flatnonzero((self.pattern_rows == u) & (self.pattern_cols == u))] = 1.0
+            JJ = JJ * (1 + (c_force * self.sign - 1) * _dm(in_row)) + (1 - c_force) * _dm(uu)
+        self.f_jacobian = ca.Function("jacobian", args + [cj], [JJ])
+
+        obs = mapped(self.bar.observe, nb, [6])(*bar_args)
+        in_set = lambda which: (lambda nodes: np.where(
+            (self.node_kind[nodes] == which)[:, None] & (np.arange(dim) == self.axis)[None, :],
+            0, -1))
+        force = self.sign * ca.mtimes(_dm(self._force_scatter(in_set(DRIVEN), 1)), ca.vec(G))
+        force_fixed = self.sign * ca.mtimes(_dm(self._force_scatter(in_set(FIXED), 1)),
+                                            ca.vec(G))
+        self.f_observe = ca.Function("observe", args,
+                                     [ca.vertcat(force, force_fixed, x_all, ca.vec(obs))])
+        mon = mapped(self.bar.monitor, nb, [6])(*bar_args)
+        n_margins = len(self.bar.bound_names)
+        self.f_monitor = ca.Function("monitor", args, [ca.vec(mon)])
+        # the event functions: the smallest admissibility margin over all bars, then
+        # every bar's switch function
+        smallest = ca.mmin(mon[:n_margins, :]) if nb else ca.MX(1.0)
+        self.f_events = ca.Function("events", args,
+                                    [ca.vertcat(smallest, ca.vec(mon[n_margins:, :]))])
+
+        self.residual_eval = self._bind(self.f_residual)
+        self.jacobian_eval = self._bind(self.f_jacobian)
+        self.observe_eval = self._bind(self.f_observe)
+        self.monitor_eval = self._bind(self.f_monitor)
+        self.events_eval = self._bind(self.f_events)
+        self.drive_eval = self._bind(self.f_residual_drive)
+
+    def _bind(self, fn):
+        bound = Bound(fn)
+        bound.inputs[3][:] = self.modes
+        bound.inputs[4][:] = self.params
+        return bound
+
+    def set_modes(self, modes):
+        """Fix the porosity-switch mode of every bar (+1, -1, or 0 = by sign of s)."""
+        self.modes[:] = modes
+        for b in (self.residual_eval, self.jacobian_eval, self.observe_eval,
+                  self.monitor_eval, self.events_eval, self.drive_eval):
+            b.inputs[3][:] = self.modes
+
+    # -- evaluation helpers (not on the hot path) ------------------------------------
+    def _eval(self, bound, y, yd, drive, *extra):
+        bound.inputs[0][:] = y
+        bound.inputs[1][:] = yd
+        bound.inputs[2][:] = drive
+        for k, v in enumerate(extra):
+            bound.inputs[5 + k][:] = v
+        return bound()[0].copy()
+
+    def residual(self, y, yd, drive):
+        return self._eval(self.residual_eval, y, yd, drive)
+
+    def jacobian(self, y, yd, drive, cj):
+        """The iteration matrix dF/dy + cj dF/dydot as a scipy CSC matrix."""
+        return self.matrix(self._eval(self.jacobian_eval, y, yd, drive, cj))
+
+    def observe(self, y, yd, drive):
+        """force, force on the fixed side, node positions, per-bar observables."""
+        out = self._eval(self.observe_eval, y, yd, drive)
+        nn, dim, nb = self.n_nodes, self.dim, self.nb
+        x = out[2:2 + nn * dim].reshape(nn, dim)
+        per_bar = out[2 + nn * dim:].reshape(nb, len(self.bar.observe_names))
+        return out[0], out[1], x, per_bar
+
+    def monitor(self, y, yd, drive):
+        """Per-bar [l/L0, bounds..., switch functions...], shape (nb, k)."""
+        out = self._eval(self.monitor_eval, y, yd, drive)
+        return out.reshape(self.nb, -1)
+
+    # -- states ---------------------------------------------------------------------
+    def initial_y(self):
+        """y at rest: nodes at their reference positions, every bar at its rest state."""
+        y = np.zeros(self.n)
+        coord = np.flatnonzero((self.dof >= 0).ravel())
+        unknown = self.dof.ravel()[coord]
+        free = unknown < self.n_free
+        y[unknown[free]] = self.X_flat[coord[free]]
+        y[self.n_x:] = self.z_rest[self.bar_ids].ravel()
+        return y
+
+    def states_of(self, y):
+        """All bars' states (all bars, nz) from y, rigid bars at rest."""
+        z = self.z_rest.copy()
+        z[self.bar_ids] = y[self.n_x:].reshape(self.nb, self.nz)
+        return z
+
+    def drive(self, segment, t):
+        """The drive vector [u_applied, F_target, c_force] of a protocol segment at t."""
+        v = segment.value(t)
+        if segment.control == "force":
+            return np.array([0.0, v, 1.0])
+        return np.array([self.sign * self.H * v, 0.0, 0.0])
+
+    def drive_rate(self, segment, t):
+        dv = segment.value_rate(t)
+        if segment.control == "force":
+            return np.array([0.0, dv, 0.0])
+        return np.array([self.sign * self.H * dv, 0.0, 0.0])
+
+    # -- consistent states (equilibrium, rates) --------------------------------------
+    def equilibrate(self, y, drive, t=0.0, tol=1e-12, maxiter=30):
+        """Positions (and u) in equilibrium at fixed states: Newton on the algebraic rows.
+
+        Returns a new y.  Raises SolverError naming the time if Newton fails.
+        """
+        y = y.copy()
+        nx = self.n_x
+        if nx == 0:
+            return y
+        yd = np.zeros(self.n)
+        scale = max(1.0, np.abs(self.params).max())
+        history = []
+        for it in range(maxiter):
+            r = self.residual(y, yd, drive)[:nx]
+            history.append(float(np.abs(r).max()))
+            if history[-1] <= tol * scale:
+                return y
+            K = self.jacobian(y, yd, drive, 0.0)[:nx, :nx].tocsc()
+            try:
+                dx = spla.splu(K).solve(-r)
+            except RuntimeError:
+                raise SolverError(f"equilibrium at t = {t:g}: the tangent stiffness is "
+                                  f"singular (the DAE is not index 1 here)", t) from None
+            step = 1.0
+            y[:nx] += step * dx
+            if not np.all(np.isfinite(y)):
+                break
+        raise SolverError(f"equilibrium at t = {t:g} not found: Newton residuals "
+                          f"{', '.join(f'{h:.2e}' for h in history[-5:])}", t)
+
+    def rates(self, y, drive, drive_rate):
+        """ydot consistent with y: states' rates from r(l, z, zdot) = 0, positions' rates
+        from the time derivative of equilibrium, K xdot = -(dF/dz zdot + dF/du udot)."""
+        nx, n = self.n_x, self.n
+        yd = np.zeros(n)
+        if n > nx:
+            for _ in range(3):
+                r = self.residual(y, yd, drive)[nx:]
+                if np.abs(r).max() <= 1e-14 * (1 + np.abs(yd[nx:]).max()):
+                    break
+                Jd = (self.jacobian(y, yd, drive, 1.0) - self.jacobian(y, yd, drive, 0.0))
+                yd[nx:] -= spla.spsolve(Jd[nx:, nx:].tocsc(), r)
+        if nx:
+            J0 = self.jacobian(y, yd, drive, 0.0).tocsc()
+            rhs = J0[:nx, nx:] @ yd[nx:] + self._eval(self.drive_eval, y, yd, drive
+                                                      ).reshape(3, n).T[:nx] @ drive_rate
+            yd[:nx] = spla.splu(J0[:nx, :nx].tocsc()).solve(-rhs)
+        return yd

@@ -1,0 +1,277 @@
+"""The bar laws of the thesis (model.md section 2), each written once in CasADi.
+
+A law declares, for one bar, its internal states ``z``, its tension ``N(l, z)`` (force
+units, positive in traction) and an implicit rate residual ``r(l, z, zdot) = 0``.
+Everything else -- the DAE residual and its Jacobian for IDA, the Newton matrices and
+static-condensation blocks of the theta-scheme, the linearisation used for frequency-
+domain moduli -- is derived from these expressions by :mod:`daetissue.kernels`; there is
+no second, hand-written copy of any law.
+
+Symbols passed to :meth:`Law.expressions`:
+
+``l``     current bar length
+``L0``    initial (stress-free) bar length
+``z``     the law's states (column, ``len(law.states)``)
+``zd``    their time derivatives
+``mode``  porosity-switch modes (column, ``law.n_switch``): +1 forces ``c2_plus``,
+          -1 forces ``c2_minus``, 0 lets the sign of ``s`` decide (continuous treatment)
+``p``     the law's parameters, a dict name -> SX scalar
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import casadi as ca
+import numpy as np
+
+from .errors import SceneError
+
+# A length (bar or resting) that falls to this fraction of its initial value stops the
+# run: the strain measures divide by it, and no cell is compressed a thousandfold.
+LENGTH_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One numeric parameter of a law and the rule it must obey."""
+
+    name: str
+    rule: str                 # "positive" | "nonnegative" | "finite"
+    default: float | None = None
+    optional: bool = False    # absent means "feature off" (alpha, beta of maxwell)
+    doc: str = ""
+
+
+@dataclass
+class LawExpressions:
+    """What a law says about one bar, as CasADi SX expressions."""
+
+    tension: ca.SX
+    rate_residual: ca.SX
+    switch: ca.SX
+    bounds: ca.SX                     # admissible domain: every margin must stay >= 0
+    bound_names: tuple
+    fields: dict = field(default_factory=dict)
+
+
+def _check_number(value, rule, source, key):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(source, key, f"must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise SceneError(source, key, f"= {value}: must be a finite number")
+    if rule == "positive" and not value > 0:
+        raise SceneError(source, key, f"= {value:g}: must be > 0")
+    if rule == "nonnegative" and value < 0:
+        raise SceneError(source, key, f"= {value:g}: must be >= 0 (negative rates and "
+                                      f"parameters are not physical)")
+    return value
+
+
+def _effective_stiffness(tension, l, resting_length):
+    """dN/d(elastic strain) = resting length * dN/dl, by differentiation of N."""
+    return resting_length * ca.jacobian(tension, l)
+
+
+class Law:
+    """Base class.  Subclasses set ``kind``, ``SPEC``, ``OPTIONS`` and the expressions."""
+
+    kind = ""
+    SPEC: tuple = ()
+    OPTIONS: dict = {}        # structural (non-numeric) options: name -> allowed values
+    states: tuple = ()
+    n_switch = 0
+
+    def __init__(self, params, options=None):
+        self.params = dict(params)          # name -> float (present parameters only)
+        self.options = dict(options or {})
+
+    # -- construction from a scene table ------------------------------------------
+    @classmethod
+    def from_table(cls, table, source, prefix="law"):
+        table = dict(table)
+        table.pop("type", None)
+        known = {s.name for s in cls.SPEC} | set(cls.OPTIONS)
+        for key in table:
+            if key not in known:
+                owner = [k for k, law in LAWS.items()
+                         if key in {s.name for s in law.SPEC} | set(law.OPTIONS)]
+                hint = (f" (it belongs to the {', '.join(owner)} law)" if owner
+                        else f" (allowed: {', '.join(sorted(known))})")
+                raise SceneError(source, f"{prefix}.{key}",
+                                 f"not a parameter of the {cls.kind} law{hint}")
+        params = {}
+        for spec in cls.SPEC:
+            key = f"{prefix}.{spec.name}"
+            if spec.name in table:
+                params[spec.name] = _check_number(table[spec.name], spec.rule, source, key)
+            elif spec.default is not None:
+                params[spec.name] = float(spec.default)
+            elif not spec.optional:
+                needed = ", ".join(s.name for s in cls.SPEC
+                                   if s.default is None and not s.optional)
+                raise SceneError(source, key,
+                                 f"missing (the {cls.kind} law needs {needed})")
+        options = {}
+        for name, allowed in cls.OPTIONS.items():
+            value = table.get(name, allowed[0])
+            if value not in allowed:
+                raise SceneError(source, f"{prefix}.{name}",
+                                 f"= {value!r}: must be one of {', '.join(map(repr, allowed))}")
+            options[name] = value
+        law = cls(params, options)
+        law.validate(source, prefix)
+        return law
+
+    def validate(self, source, prefix):
+        """Cross-parameter checks; the single-parameter rules are in SPEC."""
+
+    # -- what the kernels need -------------------------------------------------------
+    @property
+    def param_names(self):
+        return tuple(self.params)
+
+    @property
+    def param_values(self):
+        return np.array([self.params[n] for n in self.params], dtype=float)
+
+    def signature(self):
+        """A key that changes whenever the expressions' structure changes."""
+        return f"{self.kind}[{','.join(self.param_names)}|{sorted(self.options.items())}]"
+
+    def initial_state(self, L0):
+        """States of a bar at rest, shape (bars, len(states))."""
+        return np.zeros((len(L0), 0))
+
+    def expressions(self, l, L0, z, zd, mode, p):
+        raise NotImplementedError
+
+    @property
+    def field_names(self):
+        """Names of the per-bar fields, in kernel order (evaluated once symbolically)."""
+        l, L0 = ca.SX.sym("l"), ca.SX.sym("L0")
+        z, zd = ca.SX.sym("z", len(self.states)), ca.SX.sym("zd", len(self.states))
+        mode = ca.SX.sym("m", self.n_switch)
+        p = {n: ca.SX.sym(n) for n in self.param_names}
+        return tuple(self.expressions(l, L0, z, zd, mode, p).fields)
+
+
+class ElasticLaw(Law):
+    """Linear spring on the initial length: N = k (l - L0)/L0, eq. (2.1)-(2.3)."""
+
+    kind = "elastic"
+    SPEC = (ParamSpec("k", "positive", doc="stiffness"),)
+
+    def expressions(self, l, L0, z, zd, mode, p):
+        strain = (l - L0) / L0
+        N = p["k"] * strain
+        return LawExpressions(
+            tension=N, rate_residual=ca.SX(0, 1), switch=ca.SX(0, 1),
+            bounds=ca.SX(0, 1), bound_names=(),
+            fields={"elastic_strain": strain,
+                    "effective_stiffness": _effective_stiffness(N, l, L0)})
+
+
+class ActiveLaw(Law):
+    """Evolving resting length L (eq. 3.24), with the Ch. 5 options.
+
+    N = k ee with ee = (l - L)/L, or N = k ee|ee| with ``elasticity = "quadratic"``
+    (model.md's reading of (5.9)).  Rate: Ldot = gamma L (ee - ec); with ec = 0 this is
+    (3.24), Ldot = gamma (l - L); ec > 0 is the contractility of (5.8).
+    """
+
+    kind = "active"
+    SPEC = (ParamSpec("k", "positive", doc="stiffness"),
+            ParamSpec("gamma", "nonnegative", doc="remodelling rate (1/s)"),
+            ParamSpec("ec", "finite", default=0.0, doc="contractility strain (5.8)"))
+    OPTIONS = {"elasticity": ("linear", "quadratic")}
+    states = ("L",)
+
+    def initial_state(self, L0):
+        return np.asarray(L0, float)[:, None].copy()
+
+    def expressions(self, l, L0, z, zd, mode, p):
+        L = z[0]
+        ee = (l - L) / L
+        if self.options.get("elasticity") == "quadratic":
+            N = p["k"] * ee * ca.fabs(ee)
+        else:
+            N = p["k"] * ee
+        rate = p["gamma"] * L * (ee - p["ec"])
+        return LawExpressions(
+            tension=N, rate_residual=zd[0] - rate, switch=ca.SX(0, 1),
+            bounds=L / L0 - LENGTH_FLOOR, bound_names=("resting length L/L0 > 0.001",),
+            fields={"elastic_strain": ee,
+                    "effective_stiffness": _effective_stiffness(N, l, L)})
+
+
+class PorousLaw(Law):
+    """Resting length L and porosity P (eqs. 4.10-4.14, with 4.11 and 4.13; model.md 8).
+
+    N = k (1 - c1 (P - P0)/P0) (l - L)/L;   Ldot = gamma0 P (l - L);
+    Pdot = c2(s) s,  s = P0 - P (L0/L)^c3,  c2 = c2_plus if s > 0 else c2_minus.
+    """
+
+    kind = "porous"
+    SPEC = (ParamSpec("k", "positive", doc="stiffness"),
+            ParamSpec("gamma0", "nonnegative", doc="remodelling rate per porosity (1/s)"),
+            ParamSpec("c1", "nonnegative", doc="damage coefficient"),
+            ParamSpec("c2_plus", "nonnegative", doc="porosity rate while P rises (1/s)"),
+            ParamSpec("c2_minus", "nonnegative", doc="porosity rate while P falls (1/s)"),
+            ParamSpec("c3", "nonnegative", doc="resting-length exponent"),
+            ParamSpec("P0", "positive", doc="homeostatic porosity"))
+    states = ("L", "P")
+    n_switch = 1
+
+    def validate(self, source, prefix):
+        if self.params["c2_minus"] > self.params["c2_plus"]:
+            raise SceneError(source, f"{prefix}.c2_minus",
+                             f"= {self.params['c2_minus']:g} exceeds c2_plus = "
+                             f"{self.params['c2_plus']:g} (the model needs "
+                             f"c2_plus >= c2_minus)")
+
+    @property
+    def porosity_max(self):
+        """Upper end of the admissible porosity P0 (1 + c1)/c1 (stiffness factor >= 0)."""
+        c1 = self.params["c1"]
+        return math.inf if c1 == 0 else self.params["P0"] * (1 + c1) / c1
+
+    def initial_state(self, L0):
+        L0 = np.asarray(L0, float)
+        return np.column_stack([L0, np.full_like(L0, self.params["P0"])])
+
+    def expressions(self, l, L0, z, zd, mode, p):
+        L, P = z[0], z[1]
+        ee = (l - L) / L
+        stiffness_factor = 1 - p["c1"] * (P - p["P0"]) / p["P0"]       # 1 - D, (4.2)
+        N = p["k"] * stiffness_factor * ee                               # (4.11)
+        s = p["P0"] - P * (L0 / L) ** p["c3"]                            # (4.14)
+        by_sign = ca.if_else(s > 0, p["c2_plus"], p["c2_minus"])
+        c2 = ca.if_else(mode[0] > 0, p["c2_plus"],
+                        ca.if_else(mode[0] < 0, p["c2_minus"], by_sign))
+        rate = ca.vertcat(zd[0] - p["gamma0"] * P * (l - L),             # (4.13)
+                          zd[1] - c2 * s)                                # (4.14)
+        return LawExpressions(
+            tension=N, rate_residual=rate, switch=s,
+            bounds=ca.vertcat(P / p["P0"], stiffness_factor, L / L0 - LENGTH_FLOOR),
+            bound_names=("porosity P >= 0",
+                         "porosity P <= P0 (1 + c1)/c1 (stiffness factor 1 - D >= 0)",
+                         "resting length L/L0 > 0.001"),
+            fields={"elastic_strain": ee, "stiffness_factor": stiffness_factor,
+                    "effective_stiffness": _effective_stiffness(N, l, L), "s": s})
+
+
+LAWS = {law.kind: law for law in (ElasticLaw, ActiveLaw, PorousLaw)}
+
+
+def law_from_table(table, source, prefix="law"):
+    """Build and validate the law described by a ``[law]`` table."""
+    if not isinstance(table, dict):
+        raise SceneError(source, prefix, "must be a table")
+    kind = table.get("type")
+    if kind is None:
+        raise SceneError(source, f"{prefix}.type", f"missing (one of {', '.join(LAWS)})")
+    if kind not in LAWS:
+        raise SceneError(source, f"{prefix}.type",
+                         f"= {kind!r}: unknown law (one of {', '.join(LAWS)})")
+    return LAWS[kind].from_table(table, source, prefix)

@@ -1,0 +1,253 @@
+"""The solution at output times: in memory (:class:`Result`) and on disk, as it goes.
+
+Files written in the run directory (interface.md):
+
+``series.csv``    t,strain,force first, then force_fixed and the mean of each state;
+                  rows are appended and flushed at least every second of wall time
+``summary.json``  method, status ("running" | "ok" | "failed" | "interrupted"), message,
+                  counts; rewritten when the run starts and when it ends
+``fields.npz``    t, x (times x nodes x dim), bars, one array per state (times x bars),
+                  tension, length and the law's fields; written at the end, and every
+                  ~10 s while the run goes, atomically (a killed run keeps the last copy)
+``events.csv``    time, kind, bar, detail of every located event (when there are any)
+"""
+
+from dataclasses import dataclass, field
+import json
+import math
+import os
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+
+@dataclass
+class Result:
+    """A finished (or stopped) run, in the spirit of scipy's OdeResult."""
+
+    t: np.ndarray
+    strain: np.ndarray
+    force: np.ndarray
+    force_fixed: np.ndarray
+    x: np.ndarray                      # (times, nodes, dim)
+    states: dict                       # name -> (times, bars)
+    fields: dict                       # name -> (times, bars): length, tension, law fields
+    bars: np.ndarray
+    success: bool
+    status: str                        # "ok" | "failed" | "interrupted"
+    message: str
+    method: str
+    steps: int = 0
+    residual_evals: int = 0
+    jacobian_evals: int = 0
+    events: list = field(default_factory=list)
+    wall_time_s: float = 0.0
+    n_nodes: int = 0
+    n_bars: int = 0
+    n_unknowns: int = 0
+    t_failed: float | None = None
+    timing: dict = field(default_factory=dict)
+    options: dict = field(default_factory=dict)
+
+    def summary(self):
+        out = {"method": self.method, "status": self.status, "message": self.message,
+               "wall_time_s": round(self.wall_time_s, 6), "steps": self.steps,
+               "residual_evals": self.residual_evals, "jacobian_evals": self.jacobian_evals,
+               "events": len(self.events), "n_nodes": self.n_nodes, "n_bars": self.n_bars,
+               "n_unknowns": self.n_unknowns,
+               "t_end": float(self.t[-1]) if len(self.t) else None,
+               "t_failed": self.t_failed, "options": self.options}
+        if self.timing:
+            out["timing_s"] = self.timing
+        return out
+
+
+class Progress:
+    """A progress line on stderr for runs longer than a couple of seconds."""
+
+    def __init__(self, t_end, enabled=True, stream=None):
+        self.t_end, self.enabled = t_end, enabled
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.start = time.perf_counter()
+        self.last = self.start
+        self.shown = False
+
+    def update(self, t, steps):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < 2.0 or now - self.last < (0.5 if self.tty else 10.0):
+            return
+        self.last = now
+        frac = min(max(t / self.t_end, 1e-12), 1.0)
+        left = elapsed * (1 - frac) / frac
+        line = (f"daetissue: t = {t:.4g} of {self.t_end:g} s ({100 * frac:.0f}%), "
+                f"{steps} steps, {elapsed:.1f} s elapsed, about {left:.0f} s left")
+        self.stream.write(("\r" + line.ljust(90)) if self.tty else line + "\n")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self):
+        if self.enabled and self.shown and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class Recorder:
+    """Collects the solution at output times and streams it to a run directory."""
+
+    def __init__(self, system, method, out_dir=None, options=None, progress=False):
+        self.system = system
+        self.method = method
+        self.options = dict(options or {})
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.t, self.strain, self.force, self.force_fixed = [], [], [], []
+        self.x, self.z, self.per_bar = [], [], []
+        self.events = []
+        self.started = time.perf_counter()
+        self.progress = Progress(system.scene.protocol.end, progress)
+        self.steps = 0
+        law = system.law
+        self.state_names = tuple(law.states)
+        self.field_names = system.bar.observe_names
+        # bars outside the system (moving rigidly) keep their rest values
+        self._rest_bar_values = self._rest_observables()
+        self._csv = None
+        self._last_flush = self._last_npz = time.perf_counter()
+        self._npz_cost = 0.0
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._csv = open(self.out_dir / "series.csv", "w", buffering=1 << 16)
+            cols = ["t", "strain", "force", "force_fixed"] + [f"mean_{s}" for s in
+                                                                self.state_names]
+            self._csv.write(",".join(cols) + "\n")
+            for name in ("events.csv", "fields.npz"):
+                (self.out_dir / name).unlink(missing_ok=True)
+            self._write_summary(self._result("running", "the run is in progress", False))
+
+    def _rest_observables(self):
+        s = self.system
+        all_bars = np.arange(s.n_bars_total)
+        rigid = np.setdiff1d(all_bars, s.bar_ids)
+        if rigid.size == 0:
+            return np.zeros((0, len(self.field_names)))
+        f = s.bar.observe
+        X = s.scene.geometry.X
+        bars = s.scene.geometry.bars[rigid]
+        out = []
+        for k, (i, j) in zip(rigid, bars):
+            val = f(X[i], X[j], s.L0_all[k], s.z_rest[k], np.zeros(s.nz), np.zeros(s.nsw),
+                    s.params)
+            out.append(np.array(val).ravel())
+        return np.array(out)
+
+    # -- collecting ------------------------------------------------------------------
+    def record(self, t, y, yd, drive, strain):
+        s = self.system
+        force, force_fixed, x, per_bar = s.observe(y, yd, drive)
+        self.t.append(float(t))
+        self.strain.append(float(strain))
+        self.force.append(float(force))
+        self.force_fixed.append(float(force_fixed))
+        self.x.append(x)
+        self.z.append(y[s.n_x:].copy())
+        self.per_bar.append(per_bar)
+        if self._csv is not None:
+            z = y[s.n_x:].reshape(s.nb, s.nz)
+            means = z.mean(axis=0) if s.nb else np.zeros(s.nz)
+            row = [t, strain, force, force_fixed] + list(means)
+            self._csv.write(",".join(f"{v:.17g}" for v in row) + "\n")
+            now = time.perf_counter()
+            if now - self._last_flush > 1.0:
+                self._csv.flush()
+                self._last_flush = now
+            if now - self._last_npz > max(10.0, 20 * self._npz_cost):
+                self._write_fields()
+        self.progress.update(t, self.steps)
+
+    def event(self, t, kind, bar=-1, detail=""):
+        self.events.append((float(t), kind, int(bar), str(detail)))
+
+    # -- finishing -------------------------------------------------------------------
+    def arrays(self):
+        s = self.system
+        n_out = len(self.t)
+        nbars = s.n_bars_total
+        states = {}
+        Z = np.array(self.z).reshape(n_out, s.nb, s.nz) if n_out else np.zeros((0, s.nb, s.nz))
+        for c, name in enumerate(self.state_names):
+            a = np.empty((n_out, nbars))
+            a[:, :] = s.z_rest[:, c][None, :]
+            a[:, s.bar_ids] = Z[:, :, c]
+            states[name] = a
+        fields = {}
+        P = np.array(self.per_bar) if n_out else np.zeros((0, s.nb, len(self.field_names)))
+        rigid = np.setdiff1d(np.arange(nbars), s.bar_ids)
+        for c, name in enumerate(self.field_names):
+            a = np.empty((n_out, nbars))
+            a[:, s.bar_ids] = P[:, :, c]
+            if rigid.size:
+                a[:, rigid] = self._rest_bar_values[:, c][None, :]
+            fields[name] = a
+        x = np.array(self.x) if n_out else np.zeros((0, s.n_nodes, s.dim))
+        return states, fields, x
+
+    def _result(self, status, message, success, stats=None, t_failed=None, timing=None):
+        stats = stats or {}
+        states, fields, x = self.arrays()
+        s = self.system
+        return Result(
+            t=np.array(self.t), strain=np.array(self.strain), force=np.array(self.force),
+            force_fixed=np.array(self.force_fixed), x=x, states=states, fields=fields,
+            bars=s.scene.geometry.bars.copy(), success=success, status=status,
+            message=message, method=self.method, steps=stats.get("steps", self.steps),
+            residual_evals=stats.get("residual_evals", 0),
+            jacobian_evals=stats.get("jacobian_evals", 0), events=list(self.events),
+            wall_time_s=time.perf_counter() - self.started, n_nodes=s.n_nodes,
+            n_bars=s.n_bars_total, n_unknowns=s.n, t_failed=t_failed,
+            timing=timing or {}, options=self.options)
+
+    def _write_fields(self):
+        start = time.perf_counter()
+        states, fields, x = self.arrays()
+        tmp = self.out_dir / "fields.tmp.npz"
+        arrays = {"t": np.array(self.t), "x": x, "bars": self.system.scene.geometry.bars}
+        arrays.update(fields)
+        arrays.update(states)
+        np.savez(tmp, **arrays)
+        os.replace(tmp, self.out_dir / "fields.npz")
+        self._last_npz = time.perf_counter()
+        self._npz_cost = self._last_npz - start
+
+    def _write_summary(self, result):
+        tmp = self.out_dir / "summary.tmp.json"
+        tmp.write_text(json.dumps(result.summary(), indent=2, default=_jsonable) + "\n")
+        os.replace(tmp, self.out_dir / "summary.json")
+
+    def finish(self, status, message, stats=None, t_failed=None, timing=None):
+        result = self._result(status, message, status == "ok", stats, t_failed, timing)
+        self.progress.close()
+        if self.out_dir is not None:
+            self._csv.close()
+            self._write_fields()
+            if self.events:
+                with open(self.out_dir / "events.csv", "w") as fh:
+                    fh.write("t,kind,bar,detail\n")
+                    for t, kind, bar, detail in self.events:
+                        fh.write(f"{t:.17g},{kind},{bar},{detail}\n")
+            self._write_summary(result)
+        return result
+
+
+def _jsonable(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)

@@ -1,0 +1,340 @@
+"""Scene files (TOML, interface.md): reading, validation, and the :class:`Scene` object.
+
+Every scene is validated completely before anything runs; each refusal is one
+:class:`~daetissue.errors.SceneError` line naming the file, the key and the reason.
+"""
+
+import copy
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+import tomllib
+
+import numpy as np
+
+from . import geometry as geo
+from .errors import SceneError
+from .laws import law_from_table
+from .protocol import Oscillation, Protocol
+
+SECTIONS = {
+    "name": None,
+    "geometry": {"type", "length", "nx", "ny", "spacing", "diagonals"},
+    "law": None,                       # checked by the law itself
+    "boundary": {"fixed", "driven", "direction"},
+    "protocol": {"strain", "end", "oscillation"},
+    "output": {"every", "times"},
+    "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
+               "newton_maxiter"},
+}
+OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
+SOLVER_DEFAULTS = {"method": "ida", "rtol": 1e-6, "atol": 1e-9, "dt": 0.01, "theta": 0.5,
+                   "max_steps": 100000, "newton_tol": 1e-10, "newton_maxiter": 25}
+
+
+@dataclass
+class Boundary:
+    fixed: np.ndarray        # node ids held at their reference positions
+    driven: np.ndarray       # node ids moved rigidly by eps(t) H along `direction`
+    axis: int                # stretch direction (0, 1, 2)
+    H: float                 # reference distance fixed -> driven along the axis (> 0)
+    sign: float              # +1 if the driven side lies at larger coordinate
+
+
+@dataclass
+class Scene:
+    """A validated scene: geometry, law, boundary sets, protocol, output times, solver."""
+
+    name: str
+    source: str
+    geometry: geo.Geometry
+    law: object
+    boundary: Boundary
+    protocol: Protocol
+    output_times: np.ndarray
+    solver: dict
+    raw: dict = field(repr=False, default_factory=dict)
+
+    def updated(self, changes):
+        """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``.
+
+        The result is validated exactly like a file.
+        """
+        data = copy.deepcopy(self.raw)
+        for dotted, value in changes.items():
+            table = data
+            *parents, last = dotted.split(".")
+            for key in parents:
+                table = table.setdefault(key, {})
+            if value is None:
+                table.pop(last, None)
+            else:
+                table[last] = value
+        return scene_from_dict(data, self.source, self._base)
+
+    _base: Path = field(repr=False, default=Path("."))
+
+
+def load_scene(path):
+    """Read and validate a scene file (TOML).  Raises SceneError with one clear line."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise SceneError(path, None, "no such scene file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(path, None, f"not valid TOML ({exc})") from None
+    scene = scene_from_dict(data, str(path), path.parent)
+    if "name" not in data:
+        scene.name = path.stem
+    return scene
+
+
+def scene_from_dict(data, source="<scene>", base=Path(".")):
+    """Validate a scene given as a dictionary with the layout of the TOML file."""
+    src = source
+    for key in data:
+        if key not in SECTIONS:
+            raise SceneError(src, key, f"unknown section (allowed: {', '.join(SECTIONS)})")
+    for key, allowed in SECTIONS.items():
+        if allowed is None or key not in data:
+            continue
+        if not isinstance(data[key], dict):
+            raise SceneError(src, key, "must be a table")
+        for sub in data[key]:
+            if sub not in allowed:
+                raise SceneError(src, f"{key}.{sub}",
+                                 f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    name = data.get("name", Path(str(source)).stem)
+    if not isinstance(name, str) or not name:
+        raise SceneError(src, "name", "must be a non-empty string")
+
+    geometry = _geometry(data.get("geometry"), src)
+    if "law" not in data:
+        raise SceneError(src, "law", "missing section")
+    law = law_from_table(data["law"], src)
+    boundary = _boundary(data.get("boundary", {}), geometry, data["geometry"]["type"], src)
+    protocol = _protocol(data.get("protocol"), src)
+    output_times = _output_times(data.get("output", {}), protocol.end, src)
+    solver = _solver(data.get("solver", {}), src)
+
+    scene = Scene(name, src, geometry, law, boundary, protocol, output_times, solver,
+                  copy.deepcopy(data))
+    scene._base = Path(base)
+    _check_held(scene)
+    return scene
+
+
+# -- sections ------------------------------------------------------------------------
+
+def _number(table, key, src, prefix, rule="finite", default=None, integer=False):
+    if key not in table:
+        if default is None:
+            raise SceneError(src, f"{prefix}.{key}", "missing")
+        return default
+    value = table[key]
+    full = f"{prefix}.{key}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(src, full, f"must be a number, got {value!r}")
+    if integer and not (isinstance(value, int) or float(value).is_integer()):
+        raise SceneError(src, full, f"= {value}: must be an integer")
+    value = float(value)
+    if not math.isfinite(value):
+        raise SceneError(src, full, f"= {value}: must be a finite number")
+    if rule == "positive" and not value > 0:
+        raise SceneError(src, full, f"= {value:g}: must be > 0")
+    if rule == "nonnegative" and value < 0:
+        raise SceneError(src, full, f"= {value:g}: must be >= 0")
+    if rule == "unit" and not 0 <= value <= 1:
+        raise SceneError(src, full, f"= {value:g}: must lie in [0, 1]")
+    return int(value) if integer else value
+
+
+def _geometry(table, src):
+    if table is None:
+        raise SceneError(src, "geometry", "missing section")
+    kind = table.get("type")
+    allowed = {"bar": {"type", "length"},
+               "grid": {"type", "nx", "ny", "spacing", "diagonals"}}
+    if kind not in allowed:
+        raise SceneError(src, "geometry.type",
+                         f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
+                         if kind is not None else f"missing (one of {', '.join(allowed)})")
+    for key in table:
+        if key not in allowed[kind]:
+            raise SceneError(src, f"geometry.{key}", f"not used by geometry type {kind!r}")
+    if kind == "bar":
+        g = geo.bar(_number(table, "length", src, "geometry", "positive", 1.0))
+    else:
+        nx = _number(table, "nx", src, "geometry", "positive", integer=True)
+        ny = _number(table, "ny", src, "geometry", "positive", integer=True)
+        if nx < 2 or ny < 2:
+            raise SceneError(src, "geometry.nx" if nx < 2 else "geometry.ny",
+                             "a grid needs at least 2 nodes per side")
+        spacing = _number(table, "spacing", src, "geometry", "positive", 1.0)
+        diagonals = table.get("diagonals", "one")
+        if diagonals not in ("one", "both", "none"):
+            raise SceneError(src, "geometry.diagonals",
+                             f"= {diagonals!r}: must be 'one', 'both' or 'none'")
+        g = geo.grid(nx, ny, spacing, diagonals)
+    g.check(src)
+    return g
+
+
+def _node_set(value, geometry, src, key):
+    if isinstance(value, str):
+        if value not in geo.SIDES:
+            raise SceneError(src, key, f"= {value!r}: not a side "
+                                       f"(one of {', '.join(geo.SIDES)}) nor a list of node ids")
+        nodes = geo.side_nodes(geometry, value)
+    elif isinstance(value, list):
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise SceneError(src, key, "node ids must be integers")
+        nodes = np.array(value, dtype=np.int64)
+        bad = nodes[(nodes < 0) | (nodes >= geometry.n_nodes)]
+        if bad.size:
+            raise SceneError(src, key, f"node {bad[0]} does not exist "
+                                       f"(the geometry has nodes 0..{geometry.n_nodes - 1})")
+    else:
+        raise SceneError(src, key, "must be a side name or a list of node ids")
+    nodes = np.unique(nodes)
+    if nodes.size == 0:
+        raise SceneError(src, key, "selects no node")
+    return nodes
+
+
+def _boundary(table, geometry, kind, src):
+    defaults = {"bar": ([0], [1], "x"), "grid": ("bottom", "top", "y")}[kind]
+    fixed = _node_set(table.get("fixed", defaults[0]), geometry, src, "boundary.fixed")
+    driven = _node_set(table.get("driven", defaults[1]), geometry, src, "boundary.driven")
+    both = np.intersect1d(fixed, driven)
+    if both.size:
+        raise SceneError(src, "boundary", f"fixed and driven sets share node"
+                                          f"{'s' if both.size > 1 else ''} "
+                                          f"{', '.join(map(str, both[:5]))}")
+    direction = table.get("direction", defaults[2])
+    if direction not in geo.AXES or geo.AXES[direction] >= geometry.dim:
+        raise SceneError(src, "boundary.direction",
+                         f"= {direction!r}: must be one of "
+                         f"{', '.join(list(geo.AXES)[:geometry.dim])}")
+    axis = geo.AXES[direction]
+    X = geometry.X[:, axis]
+    H = X[driven].mean() - X[fixed].mean()
+    scale = max(np.ptp(geometry.X, axis=0).max(), 1e-300)
+    if abs(H) <= 1e-12 * scale:
+        raise SceneError(src, "boundary", f"fixed and driven sets are at the same "
+                                          f"{direction}: the stretch height H is zero")
+    return Boundary(fixed, driven, axis, abs(H), float(np.sign(H)))
+
+
+def _protocol(table, src):
+    if table is None:
+        raise SceneError(src, "protocol", "missing section")
+    if "strain" not in table:
+        raise SceneError(src, "protocol.strain", "missing (a list of [time, strain] knots)")
+    knots = table["strain"]
+    if (not isinstance(knots, list) or not knots
+            or not all(isinstance(k, list) and len(k) == 2 for k in knots)):
+        raise SceneError(src, "protocol.strain", "must be a list of [time, strain] pairs")
+    for i, k in enumerate(knots):
+        for v in k:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise SceneError(src, f"protocol.strain[{i}]",
+                                 f"= {k}: time and strain must be finite numbers")
+    knots = np.array(knots, dtype=float)
+    if knots[0, 0] != 0:
+        raise SceneError(src, "protocol.strain[0]",
+                         f"starts at t = {knots[0, 0]:g}: the first knot must be at t = 0")
+    steps = np.diff(knots[:, 0])
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0)) + 1
+        raise SceneError(src, f"protocol.strain[{i}]",
+                         f"knot times must increase (t = {knots[i, 0]:g} after "
+                         f"t = {knots[i - 1, 0]:g})")
+    if np.any(knots[:, 1] <= -1):
+        i = int(np.argmax(knots[:, 1] <= -1))
+        raise SceneError(src, f"protocol.strain[{i}]",
+                         f"strain {knots[i, 1]:g} <= -1 would invert the driven boundary")
+    last = knots[-1, 0]
+    end = _number(table, "end", src, "protocol", "finite", last)
+    if end < last:
+        raise SceneError(src, "protocol.end", f"= {end:g} is before the last knot "
+                                              f"(t = {last:g})")
+    if end <= 0:
+        raise SceneError(src, "protocol.end", f"= {end:g}: the protocol must last some time")
+    osc = None
+    if "oscillation" in table:
+        o = table["oscillation"]
+        if not isinstance(o, dict):
+            raise SceneError(src, "protocol.oscillation", "must be a table")
+        for key in o:
+            if key not in OSCILLATION_KEYS:
+                raise SceneError(src, f"protocol.oscillation.{key}",
+                                 f"unknown key (allowed: {', '.join(sorted(OSCILLATION_KEYS))})")
+        pre = "protocol.oscillation"
+        osc = Oscillation(_number(o, "amplitude", src, pre, "finite"),
+                          _number(o, "frequency", src, pre, "positive"),
+                          _number(o, "start", src, pre, "nonnegative", 0.0),
+                          _number(o, "end", src, pre, "finite", end))
+        if osc.end <= osc.start:
+            raise SceneError(src, f"{pre}.end", f"= {osc.end:g} is not after its start "
+                                                f"(t = {osc.start:g})")
+        if osc.end > end:
+            raise SceneError(src, f"{pre}.end", f"= {osc.end:g} is after protocol.end "
+                                                f"= {end:g}")
+    return Protocol(knots, end, osc)
+
+
+def _output_times(table, end, src):
+    if "every" in table and "times" in table:
+        raise SceneError(src, "output", "give either 'every' or 'times', not both")
+    if "times" in table:
+        times = table["times"]
+        if not isinstance(times, list) or not all(
+                isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+                for t in times):
+            raise SceneError(src, "output.times", "must be a list of finite numbers")
+        times = np.asarray(times, float)
+        outside = times[(times < 0) | (times > end)]
+        if outside.size:
+            raise SceneError(src, "output.times", f"t = {outside[0]:g} lies outside "
+                                                  f"[0, {end:g}]")
+    else:
+        every = _number(table, "every", src, "output", "positive", end / 100)
+        n = int(math.floor(end / every + 1e-9))
+        times = every * np.arange(n + 1)
+    return np.unique(np.concatenate([[0.0], times, [end]]))
+
+
+def _solver(table, src):
+    out = dict(SOLVER_DEFAULTS)
+    for key, value in table.items():
+        if key == "method":
+            if value not in ("ida", "theta"):
+                raise SceneError(src, "solver.method", f"= {value!r}: must be 'ida' or 'theta'")
+            out[key] = value
+        elif key == "theta":
+            out[key] = _number(table, key, src, "solver", "unit")
+        elif key in ("max_steps", "newton_maxiter"):
+            out[key] = _number(table, key, src, "solver", "positive", integer=True)
+        else:
+            out[key] = _number(table, key, src, "solver", "positive")
+    return out
+
+
+def _check_held(scene):
+    """Refuse a scene whose free nodes are not held (singular tangent at t = 0)."""
+    g, b = scene.geometry, scene.boundary
+    prescribed = np.zeros(g.n_nodes, bool)
+    prescribed[b.fixed] = True
+    prescribed[b.driven] = True
+    dof_index = -np.ones((g.n_nodes, g.dim), dtype=np.int64)
+    free = np.flatnonzero(~prescribed)
+    dof_index[free] = np.arange(free.size * g.dim).reshape(free.size, g.dim)
+    node = geo.find_mechanism(g, dof_index, free.size * g.dim)
+    if node is not None:
+        where = ", ".join(f"{'xyz'[k]} = {g.X[node, k]:g}" for k in range(g.dim))
+        raise SceneError(scene.source, "boundary",
+                         f"free node {node} (at {where}) is not held: the tangent stiffness "
+                         f"at t = 0 is singular (a mechanism); fix more nodes or add bars")

@@ -1,0 +1,66 @@
+"""One entry point, :func:`simulate`: a scene in, a :class:`~daetissue.output.Result` out.
+
+The model (the scene's assembled DAE), the integrator and its step control are kept
+apart; ``method`` picks the integrator and the keyword options override the scene's
+``[solver]`` table.
+"""
+
+from .assembly import System
+from .errors import DaetissueError, SolverError
+from .output import Recorder
+
+METHODS = ("ida", "theta")
+
+
+def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
+             max_steps=None, out=None, progress=False, profile=False):
+    """Integrate ``scene`` and return a Result (``success`` False if the run failed).
+
+    method     "ida" (adaptive, SUNDIALS IDA) or "theta" (the thesis's fixed-step
+               scheme); default from the scene's [solver] table
+    rtol, atol IDA tolerances (relative; absolute, in the units of the unknowns)
+    dt, theta  theta-scheme step (s) and weight (1 backward Euler, 1/2 trapezoidal)
+    out        directory to stream series.csv, summary.json and fields.npz into
+    progress   print a progress line on stderr for runs longer than a few seconds
+    profile    measure the time spent in the residual, Jacobian and event callbacks
+
+    Bad input raises SceneError / DaetissueError; a failure of the integrator during
+    the run does not raise: it returns the partial Result with status "failed" and a
+    message saying when and why.
+    """
+    opts = dict(scene.solver)
+    for key, value in (("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt),
+                       ("theta", theta), ("max_steps", max_steps)):
+        if value is not None:
+            opts[key] = value
+    if opts["method"] not in METHODS:
+        raise DaetissueError(f"method {opts['method']!r}: must be one of {', '.join(METHODS)}")
+    for key in ("rtol", "atol", "dt"):
+        if not float(opts[key]) > 0:
+            raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
+    if not 0 <= float(opts["theta"]) <= 1:
+        raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
+    system = System(scene, force_control=scene.protocol.control == "force")
+    shown = {k: opts[k] for k in (("rtol", "atol", "max_steps") if opts["method"] == "ida"
+                                  else ("dt", "theta", "newton_tol", "newton_maxiter"))}
+    recorder = Recorder(system, opts["method"], out, shown, progress)
+    stats = {}
+    try:
+        if opts["method"] == "ida":
+            from .integrators import ida
+            stats = ida.integrate(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
+                                  max_steps=opts["max_steps"], profile=profile)
+        else:
+            from .integrators import theta as theta_scheme
+            stats = theta_scheme.integrate(system, recorder, dt=opts["dt"],
+                                           theta=opts["theta"], tol=opts["newton_tol"],
+                                           maxiter=opts["newton_maxiter"])
+    except SolverError as exc:
+        return recorder.finish("failed", str(exc), stats or {"steps": recorder.steps},
+                               t_failed=exc.t)
+    except KeyboardInterrupt:
+        recorder.finish("interrupted", "interrupted by the user (or a signal) at "
+                        f"t = {recorder.t[-1] if recorder.t else 0:g}", {"steps": recorder.steps})
+        raise
+    return recorder.finish("ok", "the run reached the end of the protocol", stats,
+                           timing=stats.pop("timing", None))
