@@ -1,11 +1,17 @@
 """The scene's DAE F(t, y, ydot) = 0, assembled over all bars (model.md section 3).
 
-Unknowns ``y = [x_free, (u), z]``:
+Unknowns ``y = [x_free, (u), z]``, all measured from the rest state:
 
-* ``x_free`` -- coordinates of the free nodes, node-major (node 0 x, node 0 y, ...);
+* ``x_free`` -- displacements of the free nodes from their reference positions,
+  node-major (node 0 x, node 0 y, ...);
 * ``u``      -- only under force control: the displacement of the rigidly driven
   boundary along the stretch direction;
-* ``z``      -- the states of every bar that carries any, bar-major.
+* ``z``      -- every bar's states minus their rest values (L - L0, P - P0, ev), bar-major.
+
+Measuring from rest is what makes a relative tolerance meaningful: IDA weighs errors by
+rtol |y_i|, and the force depends on l - L, a deformation of a few percent of lengths of
+order one (or of node coordinates of order the tissue size).  With absolute positions
+and lengths as unknowns, rtol = 1e-6 gave force errors a hundred times larger.
 
 Rows follow the same order: equilibrium of each free coordinate (4.12), the force
 balance of the driven boundary (force control), then each bar's rate residuals.
@@ -61,6 +67,7 @@ class System:
         self.nz = nz = len(law.states)
         self.nsw = law.n_switch
         self.L0 = self.L0_all[self.bar_ids]
+        self.z_rest_active = self.z_rest[self.bar_ids]          # (nb, nz)
 
         # -- unknown layout ---------------------------------------------------------
         free = np.flatnonzero(kind == FREE)
@@ -83,10 +90,6 @@ class System:
         self.X_flat = g.X.ravel().copy()
         self.D_flat = D.ravel()
         rows, cols = np.nonzero(dof >= 0)
-        # base of every coordinate: reference position where prescribed, 0 where it is an
-        # unknown position; the force-control unknown u is a displacement, added to X
-        self.X_base = self.X_flat.copy()
-        self.X_base[((dof >= 0) & (dof < self.n_free)).ravel()] = 0.0
         self.S = sp.csc_matrix((np.ones(rows.size), (rows * dim + cols, dof[rows, cols])),
                                shape=(nn * dim, self.n))
         self.ends = bars
@@ -183,10 +186,10 @@ class System:
         cj = ca.MX.sym("cj")
         u_app, F_target, c_force = drive[0], drive[1], drive[2]
 
-        x_all = _dm(self.X_base) + _dm(self.D_flat) * u_app + ca.mtimes(_dm(self.S), y)
+        x_all = _dm(self.X_flat) + _dm(self.D_flat) * u_app + ca.mtimes(_dm(self.S), y)
         Xi = ca.reshape(x_all[self.i_coord.tolist()], dim, nb)
         Xj = ca.reshape(x_all[self.j_coord.tolist()], dim, nb)
-        Z = ca.reshape(y[self.n_x:], nz, nb)
+        Z = _dm(self.z_rest_active.T) + ca.reshape(y[self.n_x:], nz, nb)
         Zd = ca.reshape(yd[self.n_x:], nz, nb)
         M = ca.reshape(mode, nsw, nb)
         L0 = _dm(self.L0[None, :])
@@ -287,20 +290,12 @@ class System:
 
     # -- states ---------------------------------------------------------------------
     def initial_y(self):
-        """y at rest: nodes at their reference positions, every bar at its rest state."""
-        y = np.zeros(self.n)
-        coord = np.flatnonzero((self.dof >= 0).ravel())
-        unknown = self.dof.ravel()[coord]
-        free = unknown < self.n_free
-        y[unknown[free]] = self.X_flat[coord[free]]
-        y[self.n_x:] = self.z_rest[self.bar_ids].ravel()
-        return y
+        """y at rest: no displacement, every bar at its rest state."""
+        return np.zeros(self.n)
 
     def states_of(self, y):
-        """All bars' states (all bars, nz) from y, rigid bars at rest."""
-        z = self.z_rest.copy()
-        z[self.bar_ids] = y[self.n_x:].reshape(self.nb, self.nz)
-        return z
+        """The states of the bars in the system, (nb, nz), from y."""
+        return self.z_rest_active + y[self.n_x:].reshape(self.nb, self.nz)
 
     def drive(self, segment, t):
         """The drive vector [u_applied, F_target, c_force] of a protocol segment at t."""

@@ -154,10 +154,10 @@ class Recorder:
         self.force.append(float(force))
         self.force_fixed.append(float(force_fixed))
         self.x.append(x)
-        self.z.append(y[s.n_x:].copy())
+        z = s.states_of(y)
+        self.z.append(z)
         self.per_bar.append(per_bar)
         if self._csv is not None:
-            z = y[s.n_x:].reshape(s.nb, s.nz)
             means = z.mean(axis=0) if s.nb else np.zeros(s.nz)
             row = [t, strain, force, force_fixed] + list(means)
             self._csv.write(",".join(f"{v:.17g}" for v in row) + "\n")

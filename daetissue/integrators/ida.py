@@ -21,6 +21,7 @@ The loop, and why it has this shape (see ../shared/spec/solver-notes.md):
 
 import math
 import time
+import warnings
 
 import numpy as np
 import sksundae as sun
@@ -78,6 +79,8 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000, profile=
     segments = scene.protocol.segments()
     outputs = scene.output_times
     n, nx = system.n, system.n_x
+    if n == 0:
+        return _without_unknowns(system, recorder, segments, outputs)
     counter = _Counter()
     stats = {"steps": 0, "residual_evals": 0, "jacobian_evals": 0, "restarts": 0}
     timing = {"residual": 0.0, "jacobian": 0.0, "events": 0.0} if profile else None
@@ -166,7 +169,10 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000, profile=
         options["linsolver"] = "dense"
     else:
         options.update(linsolver="sparse", sparsity=system.sparsity())
-    solver = sun.ida.IDA(resfn, **options)
+    with warnings.catch_warnings():
+        # sksundae says its own sparse finite differences are unused: that is the point
+        warnings.simplefilter("ignore", UserWarning)
+        solver = sun.ida.IDA(resfn, **options)
 
     def keep_if_unfactorised():
         if not dense and jac_calls[0] == 0:
@@ -243,6 +249,20 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000, profile=
     return stats
 
 
+def _without_unknowns(system, recorder, segments, outputs):
+    """A scene with nothing to integrate (elastic bars between prescribed nodes): the
+    solution is the protocol itself, evaluated at the output times."""
+    empty = np.zeros(0)
+    for t in outputs:
+        seg = next(s for s in segments if t <= s.t1 * (1 + 1e-14))
+        drive = system.drive(seg, t)
+        margins = system.monitor(empty, empty, drive)[:, :len(system.bar.bound_names)]
+        if margins.size and margins.min() < 0:
+            raise SolverError(_domain_message(system, empty, empty, t, {"seg": seg}), t)
+        recorder.record(t, empty, empty, drive, seg.value(t))
+    return {"steps": 0, "residual_evals": 0, "jacobian_evals": 0}
+
+
 def _reset_events(fn):
     """Forget recorded events: scikit-sundae accumulates them on the function object,
     and a past terminal event would otherwise stop every later solve at once."""
@@ -259,8 +279,7 @@ def _domain_message(system, y, yp, t, current):
     bar = system.bar_ids[k]
     i, j = system.scene.geometry.bars[bar]
     states = ", ".join(f"{name} = {v:.6g}" for name, v in
-                       zip(system.law.states, y[system.n_x + k * system.nz:
-                                                 system.n_x + (k + 1) * system.nz]))
+                       zip(system.law.states, system.states_of(y)[k]))
     return (f"bar {bar} (nodes {i}-{j}) left the admissible domain at t = {t:.10g}: "
             f"{system.bar.bound_names[c]} no longer holds"
             + (f" ({states})" if states else ""))

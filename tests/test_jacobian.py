@@ -1,0 +1,63 @@
+"""The iteration matrix IDA uses is the CasADi one, and it is the residual's derivative."""
+
+import numpy as np
+import pytest
+
+import daetissue
+from daetissue.assembly import System
+from daetissue.integrators import ida
+
+from conftest import POROUS_TISSUE, grid_scene
+
+PROTOCOL = {"strain": [[0.0, 0.0], [2.0, 0.1]], "end": 3.0}
+
+
+@pytest.mark.parametrize("law", [POROUS_TISSUE, {"type": "active", "k": 2.0, "gamma": 0.3},
+                                 {"type": "elastic", "k": 1.5}])
+def test_casadi_iteration_matrix_matches_finite_differences(law):
+    system = System(daetissue.scene_from_dict(grid_scene(law, PROTOCOL, 4, 3)))
+    rng = np.random.default_rng(1)
+    y = system.initial_y()
+    y[:system.n_x] += 0.05 * rng.standard_normal(system.n_x)
+    y[system.n_x:] += 0.02 * rng.standard_normal(system.n - system.n_x)
+    yd = 0.01 * rng.standard_normal(system.n)
+    drive, cj = np.array([0.2, 0.0, 0.0]), 7.0
+    J = system.jacobian(y, yd, drive, cj).toarray()
+    h = 1e-6
+    fd = np.empty_like(J)
+    for k in range(system.n):
+        e = np.zeros(system.n)
+        e[k] = h
+        fd[:, k] = (system.residual(y + e, yd + cj * e, drive)
+                    - system.residual(y - e, yd - cj * e, drive)) / (2 * h)
+    assert np.abs(J - fd).max() < 1e-7 * np.abs(J).max()
+    # and the declared pattern holds every entry that is not zero
+    assert np.all(np.abs(fd[J == 0]) < 1e-9)
+
+
+def test_ida_uses_the_casadi_jacobian(monkeypatch):
+    scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, PROTOCOL, 8, 8))
+    calls = []
+    original = System.__init__
+
+    def counting_init(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        real = self.jacobian_eval._trigger
+
+        def trigger():
+            calls.append(1)
+            real()
+        self.jacobian_eval._trigger = trigger
+
+    monkeypatch.setattr(System, "__init__", counting_init)
+    system_n = System(scene).n
+    calls.clear()
+    result = daetissue.simulate(scene, rtol=1e-7)
+    assert result.success
+    assert system_n > ida.DENSE_LIMIT              # the sparse (SuperLU_MT) path
+    # every Jacobian IDA counted came from our function (plus our own consistent
+    # initialisation), and IDA did not fall back to difference quotients, which would
+    # cost one residual per column group and evaluation
+    assert result.jacobian_evals > 0
+    assert len(calls) >= result.jacobian_evals
+    assert result.residual_evals < 3 * result.steps
