@@ -90,3 +90,30 @@ def test_console_script_runs_a_model(tmp_path):
                           capture_output=True, text=True, cwd=__file__.rsplit("/tests", 1)[0])
     assert done.returncode == 0, done.stderr
     assert (out / "summary.json").exists()
+
+
+def test_interrupted_run_keeps_its_rows_and_says_so(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "grid"
+    proc = subprocess.Popen([sys.executable, "-m", "daetissue", "run",
+                             "models/fluidisation_grid.toml", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=__file__.rsplit("/tests", 1)[0])
+    series = out / "series.csv"
+    deadline = time.time() + 60
+    while time.time() < deadline:       # wait until rows have been flushed
+        time.sleep(0.5)
+        if series.exists() and len(series.read_text().splitlines()) > 5:
+            break
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    rows = np.loadtxt(series, delimiter=",", skiprows=1)
+    assert rows.shape[0] > 5 and rows[-1, 0] < 1004
+    assert np.load(out / "fields.npz")["t"].shape[0] == rows.shape[0]

@@ -218,6 +218,8 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000, profile=
                 wall = time.perf_counter()
                 sol = solver.solve(np.array(span), y, yd)
                 wall = time.perf_counter() - wall
+                if timing is not None:
+                    timing["solve"] = timing.get("solve", 0.0) + wall
                 if sol.success and sol.status != 2:
                     counter.steps += 1
                 stats["residual_evals"] += int(sol.nfev)
