@@ -41,6 +41,21 @@ def _dm(a):
     return ca.DM(sp.csc_matrix(a)) if sp.issparse(a) else ca.DM(np.asarray(a, float))
 
 
+def csc_assembler(rows, cols, src, sign, n, n_src):
+    """CSC pattern (rows, cols, indptr; int32, diagonal included) of an n x n matrix
+    whose entries are signed sums of source values, and the sparse matrix A with
+    ``data = A @ sources``."""
+    diag = np.arange(n)
+    keys = np.concatenate([cols * n + rows, diag * n + diag])
+    unique, inverse = np.unique(keys, return_inverse=True)
+    inverse = inverse[:rows.size]
+    pattern_rows = (unique % n).astype(np.int32)
+    pattern_cols = (unique // n).astype(np.int32)
+    indptr = np.searchsorted(pattern_cols, np.arange(n + 1)).astype(np.int32)
+    A = sp.csc_matrix((sign.astype(float), (inverse, src)), shape=(unique.size, n_src))
+    return pattern_rows, pattern_cols, indptr, A
+
+
 class System:
     """Index maps, CasADi functions and bound evaluators of one scene's DAE."""
 
@@ -115,56 +130,62 @@ class System:
         keep = rows >= 0
         return sp.csc_matrix((vals[keep], (rows[keep], cols[keep])), shape=(n_rows, nb * dim))
 
-    def _jacobian_triplets(self):
-        """(row, col, source, sign) of every entry of the local blocks in the global matrix."""
+    def block_triplets(self, stride, offsets, mask=None):
+        """Where the entries of every bar's local blocks go in the global matrix.
+
+        Each bar's kernel output is a vector of length ``stride``; ``offsets`` gives
+        the position of the blocks ``K`` (dim x dim), ``Gz`` (dim x nz), ``Rx``
+        (nz x dim), ``Rz`` (nz x nz) in it (column-major; omit a block to leave it out).
+        Returns (row, col, source index, sign) arrays; ``mask`` drops block entries that
+        are structurally zero.
+        """
         nb, dim, nz = self.nb, self.dim, self.nz
-        m = self.bar.block_size
-        base = np.arange(nb)[:, None, None] * m
+        base = np.arange(nb)[:, None, None] * stride
         zid = self.n_x + np.arange(nb)[:, None] * nz + np.arange(nz)[None, :]   # (nb, nz)
         gi, gj = self.gi, self.gj
+        a, c = np.arange(dim), np.arange(nz)
         out = []
 
-        def add(rows, cols, offset, sign):
-            src = base + offset
+        def add(rows, cols, local, sign):
+            src = base + local
             rows, cols, src = np.broadcast_arrays(rows, cols, src)
-            out.append((rows.ravel(), cols.ravel(), src.ravel(), np.full(src.size, sign)))
+            out.append((rows.ravel(), cols.ravel(), src.ravel(), np.full(src.size, sign),
+                        np.broadcast_to(local, src.shape).ravel()))
 
-        a = np.arange(dim)
-        c = np.arange(nz)
-        # K[a, b] at a + dim*b
-        offK = a[:, None] + dim * a[None, :]
-        for R, sr in ((gj, 1), (gi, -1)):
-            for C, sc in ((gj, 1), (gi, -1)):
-                add(R[:, :, None], C[:, None, :], offK[None], sr * sc)
-        # Gz[a, c] at dim^2 + a + dim*c
-        offG = dim * dim + a[:, None] + dim * c[None, :]
-        for R, sr in ((gj, 1), (gi, -1)):
-            add(R[:, :, None], zid[:, None, :], offG[None], sr)
-        # Rx[c, a] at dim^2 + dim nz + c + nz*a
-        offR = dim * dim + dim * nz + c[:, None] + nz * a[None, :]
-        for C, sc in ((gj, 1), (gi, -1)):
-            add(zid[:, :, None], C[:, None, :], offR[None], sc)
-        # Rz[c, d] at dim^2 + 2 dim nz + c + nz*d
-        offZ = dim * dim + 2 * dim * nz + c[:, None] + nz * c[None, :]
-        add(zid[:, :, None], zid[:, None, :], offZ[None], 1)
-        rows, cols, src, sign = (np.concatenate(v) for v in zip(*out)) if out else ([],) * 4
-        keep = (rows >= 0) & (cols >= 0) & self.bar.block_mask[src % m]
+        ends = ((gj, 1), (gi, -1))        # dg_i/d. = -dg_j/d. ;  d./dx_i = -d./dx_j
+        if "K" in offsets:
+            local = offsets["K"] + a[:, None] + dim * a[None, :]
+            for R, sr in ends:
+                for C, sc in ends:
+                    add(R[:, :, None], C[:, None, :], local[None], sr * sc)
+        if "Gz" in offsets:
+            local = offsets["Gz"] + a[:, None] + dim * c[None, :]
+            for R, sr in ends:
+                add(R[:, :, None], zid[:, None, :], local[None], sr)
+        if "Rx" in offsets:
+            local = offsets["Rx"] + c[:, None] + nz * a[None, :]
+            for C, sc in ends:
+                add(zid[:, :, None], C[:, None, :], local[None], sc)
+        if "Rz" in offsets:
+            local = offsets["Rz"] + c[:, None] + nz * c[None, :]
+            add(zid[:, :, None], zid[:, None, :], local[None], 1)
+        if not out:
+            return (np.zeros(0, np.int64),) * 4
+        rows, cols, src, sign, local = (np.concatenate(v) for v in zip(*out))
+        keep = (rows >= 0) & (cols >= 0)
+        if mask is not None:
+            keep &= mask[local]
         return rows[keep], cols[keep], src[keep], sign[keep]
 
     def _pattern(self):
         """CSC pattern of the iteration matrix and the map from local blocks to it."""
-        n = self.n
-        rows, cols, src, sign = self._jacobian_triplets()
-        diag = np.arange(n)                      # keep the diagonal structurally present
-        keys = np.concatenate([cols * n + rows, diag * n + diag])
-        unique, inverse = np.unique(keys, return_inverse=True)
-        inverse = inverse[:rows.size]
-        self.pattern_rows = (unique % n).astype(np.int32)
-        self.pattern_cols = (unique // n).astype(np.int32)
-        self.indptr = np.searchsorted(self.pattern_cols, np.arange(n + 1)).astype(np.int32)
-        self.nnz = unique.size
-        assemble = sp.csc_matrix((sign.astype(float), (inverse, src)),
-                                 shape=(self.nnz, self.nb * self.bar.block_size))
+        d, nz = self.dim, self.nz
+        m = self.bar.block_size
+        offsets = {"K": 0, "Gz": d * d, "Rx": d * d + d * nz, "Rz": d * d + 2 * d * nz}
+        triplets = self.block_triplets(m, offsets, self.bar.block_mask)
+        (self.pattern_rows, self.pattern_cols, self.indptr,
+         assemble) = csc_assembler(*triplets, self.n, self.nb * m)
+        self.nnz = self.pattern_rows.size
         return assemble
 
     def sparsity(self):
@@ -184,12 +205,7 @@ class System:
         mode = ca.MX.sym("mode", nb * nsw)
         p = ca.MX.sym("p", self.bar.n_params)
         cj = ca.MX.sym("cj")
-        u_app, F_target, c_force = drive[0], drive[1], drive[2]
-
-        x_all = _dm(self.X_flat) + _dm(self.D_flat) * u_app + ca.mtimes(_dm(self.S), y)
-        Xi = ca.reshape(x_all[self.i_coord.tolist()], dim, nb)
-        Xj = ca.reshape(x_all[self.j_coord.tolist()], dim, nb)
-        Z = _dm(self.z_rest_active.T) + ca.reshape(y[self.n_x:], nz, nb)
+        x_all, Xi, Xj, Z = self.gather(y, drive)
         Zd = ca.reshape(yd[self.n_x:], nz, nb)
         M = ca.reshape(mode, nsw, nb)
         L0 = _dm(self.L0[None, :])
@@ -197,13 +213,8 @@ class System:
         args = [y, yd, drive, mode, p]
 
         G, R = mapped(self.bar.residual, nb, [6])(*bar_args)
-        A_g = self._force_scatter(lambda nodes: self.dof[nodes], self.n_x)
-        res_x = ca.mtimes(_dm(A_g), ca.vec(G))
-        if self.force_control:
-            u = self.u_index
-            row_u = (c_force * (self.sign * res_x[u] - F_target)
-                     + (1 - c_force) * (y[u] - u_app))
-            res_x = ca.vertcat(res_x[:u], row_u)
+        self.A_force = self._force_scatter(lambda nodes: self.dof[nodes], self.n_x)
+        res_x = self.force_control_row(ca.mtimes(_dm(self.A_force), ca.vec(G)), y, drive)
         res = ca.vertcat(res_x, ca.vec(R))
         self.f_residual = ca.Function("residual", args, [res])
         self.f_residual_drive = ca.Function("residual_drive", args,
@@ -211,14 +222,8 @@ class System:
 
         assemble = self._pattern()
         B = mapped(self.bar.blocks, nb, [6])(*bar_args, cj)
-        JJ = ca.mtimes(_dm(assemble), ca.vec(B))
-        if self.force_control:
-            u = self.u_index
-            in_row = np.zeros(self.nnz)
-            in_row[self.pattern_rows == u] = 1.0
-            uu = np.zeros(self.nnz)
-            uu[np.flatnonzero((self.pattern_rows == u) & (self.pattern_cols == u))] = 1.0
-            JJ = JJ * (1 + (c_force * self.sign - 1) * _dm(in_row)) + (1 - c_force) * _dm(uu)
+        JJ = self.force_control_matrix(ca.mtimes(_dm(assemble), ca.vec(B)), drive,
+                                       self.pattern_rows, self.pattern_cols)
         self.f_jacobian = ca.Function("jacobian", args + [cj], [JJ])
 
         obs = mapped(self.bar.observe, nb, [6])(*bar_args)
@@ -245,6 +250,35 @@ class System:
         self.monitor_eval = self._bind(self.f_monitor)
         self.events_eval = self._bind(self.f_events)
         self.drive_eval = self._bind(self.f_residual_drive)
+
+    def gather(self, y, drive):
+        """MX: all node coordinates, both ends of every bar (dim x nb), and the states
+        (nz x nb) for unknowns y and drive [u_applied, F_target, c_force]."""
+        x_all = (_dm(self.X_flat) + _dm(self.D_flat) * drive[0]
+                 + ca.mtimes(_dm(self.S), y))
+        Xi = ca.reshape(x_all[self.i_coord.tolist()], self.dim, self.nb)
+        Xj = ca.reshape(x_all[self.j_coord.tolist()], self.dim, self.nb)
+        Z = _dm(self.z_rest_active.T) + ca.reshape(y[self.n_x:], self.nz, self.nb)
+        return x_all, Xi, Xj, Z
+
+    def force_control_row(self, res_x, y, drive):
+        """MX: under force control, the driven boundary's row becomes
+        c (sign sum g - F) + (1 - c)(u - u_applied): force balance in force-controlled
+        phases, the prescribed displacement in strain-controlled ones."""
+        if not self.force_control:
+            return res_x
+        u, c = self.u_index, drive[2]
+        row = c * (self.sign * res_x[u] - drive[1]) + (1 - c) * (y[u] - drive[0])
+        return ca.vertcat(res_x[:u], row)
+
+    def force_control_matrix(self, data, drive, rows, cols):
+        """MX: the same row change applied to the CSC data of a matrix."""
+        if not self.force_control:
+            return data
+        u, c = self.u_index, drive[2]
+        in_row = (rows == u).astype(float)
+        uu = ((rows == u) & (cols == u)).astype(float)
+        return data * (1 + (c * self.sign - 1) * _dm(in_row)) + (1 - c) * _dm(uu)
 
     def _bind(self, fn):
         bound = Bound(fn)
@@ -346,16 +380,24 @@ class System:
         from the time derivative of equilibrium, K xdot = -(dF/dz zdot + dF/du udot)."""
         nx, n = self.n_x, self.n
         yd = np.zeros(n)
-        if n > nx:
-            for _ in range(3):
-                r = self.residual(y, yd, drive)[nx:]
-                if np.abs(r).max() <= 1e-14 * (1 + np.abs(yd[nx:]).max()):
-                    break
-                Jd = (self.jacobian(y, yd, drive, 1.0) - self.jacobian(y, yd, drive, 0.0))
-                yd[nx:] -= spla.spsolve(Jd[nx:, nx:].tocsc(), r)
-        if nx:
-            J0 = self.jacobian(y, yd, drive, 0.0).tocsc()
-            rhs = J0[:nx, nx:] @ yd[nx:] + self._eval(self.drive_eval, y, yd, drive
-                                                      ).reshape(3, n).T[:nx] @ drive_rate
-            yd[:nx] = spla.splu(J0[:nx, :nx].tocsc()).solve(-rhs)
+        try:
+            if n > nx:
+                for _ in range(3):
+                    r = self.residual(y, yd, drive)[nx:]
+                    if np.abs(r).max() <= 1e-14 * (1 + np.abs(yd[nx:]).max()):
+                        break
+                    Jd = self.jacobian(y, yd, drive, 1.0) - self.jacobian(y, yd, drive, 0.0)
+                    yd[nx:] -= spla.splu(Jd[nx:, nx:].tocsc()).solve(r)
+            if nx:
+                J0 = self.jacobian(y, yd, drive, 0.0).tocsc()
+                rhs = J0[:nx, nx:] @ yd[nx:] + self._eval(
+                    self.drive_eval, y, yd, drive).reshape(3, n).T[:nx] @ drive_rate
+                yd[:nx] = spla.splu(J0[:nx, :nx].tocsc()).solve(-rhs)
+        except RuntimeError:
+            raise SolverError("the rates are not determined by the state: a rate law "
+                              "has no dependence on its state's derivative, or the "
+                              "tangent stiffness is singular (the DAE is not index 1)"
+                              ) from None
+        if not np.all(np.isfinite(yd)):
+            raise SolverError("non-finite rates: the state left the model's domain")
         return yd

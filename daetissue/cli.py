@@ -2,6 +2,7 @@
 
     daetissue run SCENE [--out DIR] [--method ida|theta] [--rtol R] [--atol A]
                         [--dt DT] [--theta TH] [--every E]
+    daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
 
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
 "failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
@@ -65,6 +66,26 @@ def _run(args):
     return 0
 
 
+def _compare(args):
+    from .compare import compare
+
+    scene = _scene_with_options(args)
+    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-compare"
+    ida, fixed, diff = compare(scene, dt=args.dt, theta=args.theta, rtol=args.rtol,
+                               atol=args.atol, out=out, progress=not args.quiet)
+    for name, result in (("IDA", ida), ("theta", fixed)):
+        status = "ok" if result.success else f"FAILED: {result.message}"
+        print(f"{name:6s} {result.wall_time_s:8.2f} s  {result.steps:8d} steps  {status}")
+    scale = diff["force_scale"]
+    print(f"{'':14s}{'max |theta - IDA|':>20s}{'RMS':>14s}")
+    for key, d in diff.items():
+        if isinstance(d, dict) and "max" in d:
+            rel = f"  ({d['max'] / scale:.2e} of max |force|)" if key == "force" else ""
+            print(f"{key:14s}{d['max']:20.4e}{d['rms']:14.4e}{rel}")
+    print(f"-> {out / 'compare.png'}")
+    return 0 if ida.success and fixed.success else 1
+
+
 def build_parser():
     parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -80,6 +101,17 @@ def build_parser():
     run.add_argument("--every", type=_positive, help="output interval (s)")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(handler=_run)
+
+    cmp_ = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
+    cmp_.add_argument("scene", help="scene file (TOML)")
+    cmp_.add_argument("--out", help="directory (default: runs/<scene name>-compare)")
+    cmp_.add_argument("--rtol", type=_positive)
+    cmp_.add_argument("--atol", type=_positive)
+    cmp_.add_argument("--dt", type=_positive, help="theta-scheme step (s)")
+    cmp_.add_argument("--theta", type=_unit, help="theta-scheme weight in [0, 1]")
+    cmp_.add_argument("--every", type=_positive, help="output interval (s)")
+    cmp_.add_argument("--quiet", action="store_true", help="no progress line")
+    cmp_.set_defaults(handler=_compare)
     return parser
 
 

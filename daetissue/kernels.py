@@ -43,6 +43,20 @@ class BarFunctions:
         return d * d + 2 * d * n + n * n
 
 
+def law_at(law, length, L0, z, zd, mode, p):
+    """The law's expressions with the bar length given as an expression.
+
+    Laws are written in a scalar length symbol (so that they may differentiate with
+    respect to it); it is substituted here by ``length``."""
+    l_sym = ca.SX.sym("l")
+    ex = law.expressions(l_sym, L0, z, zd, mode, p)
+    subs = lambda expr: ca.substitute(ca.SX(expr), l_sym, length)
+    ex.tension, ex.rate_residual = subs(ex.tension), subs(ex.rate_residual)
+    ex.switch, ex.bounds = subs(ex.switch), subs(ex.bounds)
+    ex.fields = {name: subs(v) for name, v in ex.fields.items()}
+    return ex
+
+
 def bar_functions(law, dim):
     """Build the per-bar functions of ``law`` (see module docstring)."""
     nz, nsw = len(law.states), law.n_switch
@@ -57,13 +71,8 @@ def bar_functions(law, dim):
     d = xj - xi
     l = ca.sqrt(ca.dot(d, d))
     e = d / l
-    # the law is written in terms of a scalar length; substitute l afterwards so that
-    # d/dl (effective stiffness) is available to the law itself
-    l_sym = ca.SX.sym("l")
-    ex = law.expressions(l_sym, L0, z, zd, mode, pdict)
-    subs = lambda expr: ca.substitute(ca.SX(expr), l_sym, l)
-    N = subs(ex.tension)
-    r = subs(ex.rate_residual)
+    ex = law_at(law, l, L0, z, zd, mode, pdict)
+    N, r = ex.tension, ex.rate_residual
     g = N * e
 
     args = [xi, xj, L0, z, zd, mode, p]
@@ -78,14 +87,12 @@ def bar_functions(law, dim):
     mask[stacked.sparsity().row()] = True
     blocks = ca.Function("bar_blocks", args + [cj], [ca.densify(stacked)])
 
-    fields = {name: subs(v) for name, v in ex.fields.items()}
-    names = ("length", "tension") + tuple(fields)
+    names = ("length", "tension") + tuple(ex.fields)
     observe = ca.Function("bar_observe", args,
-                          [ca.densify(ca.vertcat(l, N, *fields.values()))])
-    bounds = subs(ex.bounds)
+                          [ca.densify(ca.vertcat(l, N, *ex.fields.values()))])
     monitor = ca.Function("bar_monitor", args,
-                          [ca.densify(ca.vertcat(l / L0 - LENGTH_FLOOR, bounds,
-                                                 subs(ex.switch)))])
+                          [ca.densify(ca.vertcat(l / L0 - LENGTH_FLOOR, ex.bounds,
+                                                 ex.switch))])
     return BarFunctions(dim, nz, nsw, len(law.param_names), residual, blocks, mask,
                         observe, monitor, names,
                         ("bar length l/L0 > 0.001",) + tuple(ex.bound_names))
@@ -121,3 +128,91 @@ class Bound:
     def __call__(self):
         self._trigger()
         return self.outputs
+
+
+@dataclass
+class ThetaFunctions:
+    """The per-bar function of one theta-step (thesis 4.17-4.22).
+
+    Inputs (xi1, xj1, L0, z1, z0, l0, mode, p, h, theta): end positions and states at
+    n+1, states and length at n, the step h and the weight theta.  The equilibrium is
+    imposed at n+1 with ``g = N(l1, z1) e1``; each rate law is imposed at n+theta,
+    ``fz = h r(l_theta, z_theta, (z1 - z0)/h)`` with ``(.)_theta = (1-theta)(.)_n +
+    theta (.)_{n+1}`` -- for ``r = zdot - rate`` this is ``z1 - z0 - h rate``.
+
+    One output vector per bar holds, at ``offsets``: g, fz, the Newton blocks
+    K = dg/dxj1, Gz = dg/dz1, Rx = dfz/dxj1, Rz = dfz/dz1, and the static condensation
+    of the states (4.20)-(4.22): Kc = K - Gz Rz^-1 Rx, gc = g - Gz Rz^-1 fz, and for the
+    back-substitution w = Rz^-1 fz, W = Rz^-1 Rx (dz = -w - W (dxj - dxi)).
+    """
+
+    function: ca.Function
+    offsets: dict
+    size: int
+
+
+def theta_functions(law, dim):
+    nz, nsw = len(law.states), law.n_switch
+    xi1, xj1 = ca.SX.sym("xi1", dim), ca.SX.sym("xj1", dim)
+    L0 = ca.SX.sym("L0")
+    z1, z0 = ca.SX.sym("z1", nz), ca.SX.sym("z0", nz)
+    l0 = ca.SX.sym("l0")
+    mode = ca.SX.sym("mode", nsw)
+    p = ca.SX.sym("p", len(law.param_names))
+    h, theta = ca.SX.sym("h"), ca.SX.sym("theta")
+    pdict = {name: p[k] for k, name in enumerate(law.param_names)}
+
+    d = xj1 - xi1
+    l1 = ca.sqrt(ca.dot(d, d))
+    e1 = d / l1
+    l_theta = (1 - theta) * l0 + theta * l1
+    z_theta = (1 - theta) * z0 + theta * z1
+    zd = (z1 - z0) / h
+    at_end = law_at(law, l1, L0, z1, zd, mode, pdict)               # equilibrium at n+1
+    at_theta = law_at(law, l_theta, L0, z_theta, zd, mode, pdict)   # rates at n+theta
+    g = at_end.tension * e1
+    fz = h * at_theta.rate_residual
+
+    K = ca.jacobian(g, xj1)
+    Gz = ca.jacobian(g, z1)
+    Rx = ca.jacobian(fz, xj1)
+    Rz = ca.jacobian(fz, z1)
+    if nz:
+        solved = ca.solve(Rz, ca.horzcat(Rx, fz))
+        W, w = solved[:, :dim], solved[:, dim]
+        Kc = K - ca.mtimes(Gz, W)
+        gc = g - ca.mtimes(Gz, w)
+    else:
+        W, w, Kc, gc = ca.SX(0, dim), ca.SX(0, 1), K, g
+    parts = [("g", g), ("fz", fz), ("K", K), ("Gz", Gz), ("Rx", Rx), ("Rz", Rz),
+             ("Kc", Kc), ("gc", gc), ("w", w), ("W", W)]
+    offsets, pieces, at = {}, [], 0
+    for name, expr in parts:
+        offsets[name] = at
+        flat = ca.densify(ca.vec(ca.SX(expr)))
+        pieces.append(flat)
+        at += flat.shape[0]
+    fn = ca.Function("bar_theta", [xi1, xj1, L0, z1, z0, l0, mode, p, h, theta],
+                     [ca.vertcat(*pieces)])
+    return ThetaFunctions(fn, offsets, at)
+
+
+def rest_stiffness(law, L0):
+    """dN/dl of every bar at rest (l = L0, states at rest), force per length.
+
+    The tangent stiffness of a tissue at rest is sum_b (dN/dl)_b e_b e_b^T: its null
+    space, and so whether the scene is a mechanism, depends on these weights (a
+    quadratic-elastic bar has none at rest)."""
+    nz, nsw = len(law.states), law.n_switch
+    l, L0s = ca.SX.sym("l"), ca.SX.sym("L0")
+    z, zd = ca.SX.sym("z", nz), ca.SX.sym("zd", nz)
+    mode = ca.SX.sym("mode", nsw)
+    p = ca.SX.sym("p", len(law.param_names))
+    ex = law_at(law, l, L0s, z, zd, mode, {n: p[k] for k, n in enumerate(law.param_names)})
+    fn = ca.Function("rest_stiffness", [l, L0s, z, zd, mode, p],
+                     [ca.jacobian(ex.tension, l)])
+    L0 = np.asarray(L0, float)
+    n = L0.size
+    out = fn.map(n)(L0[None, :], L0[None, :], law.initial_state(L0).T, np.zeros((nz, n)),
+                    np.zeros((nsw, n)), np.repeat(law.param_values[:, None], n, axis=1))
+    return np.array(out).ravel()

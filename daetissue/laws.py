@@ -140,8 +140,8 @@ class Law:
         return f"{self.kind}[{','.join(self.param_names)}|{sorted(self.options.items())}]"
 
     def initial_state(self, L0):
-        """States of a bar at rest, shape (bars, len(states))."""
-        return np.zeros((len(L0), 0))
+        """States of a bar at rest, shape (bars, len(states)); zero unless overridden."""
+        return np.zeros((len(L0), len(self.states)))
 
     def expressions(self, l, L0, z, zd, mode, p):
         raise NotImplementedError
@@ -261,7 +261,121 @@ class PorousLaw(Law):
                     "effective_stiffness": _effective_stiffness(N, l, L), "s": s})
 
 
-LAWS = {law.kind: law for law in (ElasticLaw, ActiveLaw, PorousLaw)}
+class MaxwellLaw(Law):
+    """Spring and dashpot in series on the bar axis, state ev (eqs. 3.1-3.23).
+
+    ee = (l - L0)/L0 - ev;  N = sigma_e(ee) = k ee, or k0 ee exp(-alpha ee^2) when
+    ``alpha`` is given (3.19, ``k`` is then k0);  rate: eta(ev) evdot = sigma_e(ee) with
+    eta = eta, or eta0 exp(-beta ev^2) when ``beta`` is given (3.23, ``eta`` is eta0).
+    """
+
+    kind = "maxwell"
+    SPEC = (ParamSpec("k", "positive", doc="stiffness (k0 with alpha)"),
+            ParamSpec("eta", "positive", doc="viscosity (eta0 with beta)"),
+            ParamSpec("alpha", "nonnegative", optional=True, doc="exponential elasticity"),
+            ParamSpec("beta", "nonnegative", optional=True, doc="exponential viscosity"))
+    states = ("ev",)
+
+    def expressions(self, l, L0, z, zd, mode, p):
+        ev = z[0]
+        ee = (l - L0) / L0 - ev
+        N = p["k"] * ee
+        if "alpha" in p:
+            N = N * ca.exp(-p["alpha"] * ee**2)                         # (3.19)
+        viscosity = p["eta"]
+        if "beta" in p:
+            viscosity = viscosity * ca.exp(-p["beta"] * ev**2)          # (3.23)
+        return LawExpressions(
+            tension=N, rate_residual=viscosity * zd[0] - N, switch=ca.SX(0, 1),
+            bounds=ca.SX(0, 1), bound_names=(),
+            fields={"elastic_strain": ee, "viscous_strain": ev,
+                    "effective_stiffness": _effective_stiffness(N, l, L0),
+                    "effective_viscosity": viscosity})
+
+
+class GeneralizedLaw(Law):
+    """A spring k_spring (l - L0)/L0 in parallel with branches (Ch. 5, Fig. 5.3, 5.6).
+
+    Each ``[[law.branch]]`` table is a law of its own (active, maxwell, porous or
+    elastic) with its own parameters and states; the tension is the sum, the states and
+    rate residuals are the branches' in order.  Branch states, parameters and fields are
+    named with their branch index: ``0_L``, ``1_ev``; parameters ``0.k``.
+    """
+
+    kind = "generalized"
+    SPEC = (ParamSpec("k_spring", "nonnegative", default=0.0, doc="parallel spring"),)
+
+    def __init__(self, params, options=None, branches=()):
+        super().__init__(params, options)
+        self.branches = list(branches)
+        for i, branch in enumerate(self.branches):
+            for name, value in branch.params.items():
+                self.params[f"{i}.{name}"] = value
+        self.states = tuple(f"{i}_{s}" for i, b in enumerate(self.branches)
+                            for s in b.states)
+        self.n_switch = sum(b.n_switch for b in self.branches)
+
+    @classmethod
+    def from_table(cls, table, source, prefix="law"):
+        table = dict(table)
+        raw = table.pop("branch", [])
+        if not isinstance(raw, list) or not all(isinstance(b, dict) for b in raw):
+            raise SceneError(source, f"{prefix}.branch",
+                             "must be an array of tables ([[law.branch]])")
+        branches = []
+        for i, b in enumerate(raw):
+            key = f"{prefix}.branch[{i}]"
+            kind = b.get("type")
+            if kind not in BRANCH_LAWS:
+                raise SceneError(source, f"{key}.type",
+                                 f"= {kind!r}: a branch must be one of "
+                                 f"{', '.join(BRANCH_LAWS)}" if kind is not None else
+                                 f"missing (one of {', '.join(BRANCH_LAWS)})")
+            branches.append(LAWS[kind].from_table(b, source, key))
+        base = super().from_table(table, source, prefix)
+        law = cls(base.params, base.options, branches)
+        if not branches and law.params["k_spring"] == 0:
+            raise SceneError(source, prefix, "a generalized law needs a spring "
+                                             "(k_spring > 0) or at least one [[law.branch]]")
+        return law
+
+    def signature(self):
+        return f"generalized[{';'.join(b.signature() for b in self.branches)}]"
+
+    def initial_state(self, L0):
+        parts = [b.initial_state(L0) for b in self.branches]
+        return np.hstack(parts) if parts else np.zeros((len(L0), 0))
+
+    def expressions(self, l, L0, z, zd, mode, p):
+        N = p["k_spring"] * (l - L0) / L0
+        stiffness = p["k_spring"] * ca.SX.ones(1)
+        rates, switches, bounds, names, fields = [], [], [], [], {}
+        at, at_mode = 0, 0
+        for i, b in enumerate(self.branches):
+            nz, nsw = len(b.states), b.n_switch
+            pb = {name: p[f"{i}.{name}"] for name in b.params}
+            ex = b.expressions(l, L0, z[at:at + nz], zd[at:at + nz],
+                               mode[at_mode:at_mode + nsw], pb)
+            at, at_mode = at + nz, at_mode + nsw
+            N = N + ex.tension
+            rates.append(ex.rate_residual)
+            switches.append(ex.switch)
+            bounds.append(ex.bounds)
+            names += [f"branch {i}: {n}" for n in ex.bound_names]
+            stiffness = stiffness + ex.fields.get("effective_stiffness", 0)
+            fields.update({f"{i}_{name}": v for name, v in ex.fields.items()})
+            fields[f"{i}_tension"] = ex.tension
+        fields = {"effective_stiffness": stiffness, **fields}
+        return LawExpressions(
+            tension=N, rate_residual=ca.vertcat(*rates) if rates else ca.SX(0, 1),
+            switch=ca.vertcat(*switches) if switches else ca.SX(0, 1),
+            bounds=ca.vertcat(*bounds) if bounds else ca.SX(0, 1),
+            bound_names=tuple(names), fields=fields)
+
+
+LAWS = {law.kind: law for law in (ElasticLaw, ActiveLaw, PorousLaw, MaxwellLaw,
+                                  GeneralizedLaw)}
+BRANCH_LAWS = ("active", "maxwell", "porous", "elastic")
 
 
 def law_from_table(table, source, prefix="law"):

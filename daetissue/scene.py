@@ -332,9 +332,17 @@ def _check_held(scene):
     dof_index = -np.ones((g.n_nodes, g.dim), dtype=np.int64)
     free = np.flatnonzero(~prescribed)
     dof_index[free] = np.arange(free.size * g.dim).reshape(free.size, g.dim)
-    node = geo.find_mechanism(g, dof_index, free.size * g.dim)
+    if free.size == 0:
+        return
+    from .kernels import rest_stiffness
+
+    weights = rest_stiffness(scene.law, g.rest_lengths)
+    node = geo.find_mechanism(g, dof_index, free.size * g.dim, weights)
     if node is not None:
         where = ", ".join(f"{'xyz'[k]} = {g.X[node, k]:g}" for k in range(g.dim))
+        soft = int(np.sum(weights <= 0))
+        why = (f"; {soft} bars have no stiffness at rest under this law" if soft
+               else "; fix more nodes or add bars")
         raise SceneError(scene.source, "boundary",
                          f"free node {node} (at {where}) is not held: the tangent stiffness "
-                         f"at t = 0 is singular (a mechanism); fix more nodes or add bars")
+                         f"at t = 0 is singular (a mechanism){why}")
