@@ -299,7 +299,8 @@ class GeneralizedLaw(Law):
     Each ``[[law.branch]]`` table is a law of its own (active, maxwell, porous or
     elastic) with its own parameters and states; the tension is the sum, the states and
     rate residuals are the branches' in order.  Branch states, parameters and fields are
-    named with their branch index: ``0_L``, ``1_ev``; parameters ``0.k``.
+    named with their branch index: ``0_L``, ``1_ev``, ``0_tension``; parameters ``0.k``.
+    The law's own ``effective_stiffness`` is that of the whole bar, L0 dN/dl.
     """
 
     kind = "generalized"
@@ -322,6 +323,15 @@ class GeneralizedLaw(Law):
         if not isinstance(raw, list) or not all(isinstance(b, dict) for b in raw):
             raise SceneError(source, f"{prefix}.branch",
                              "must be an array of tables ([[law.branch]])")
+        branch_keys = set().union(*({s.name for s in LAWS[k].SPEC} | set(LAWS[k].OPTIONS)
+                                    for k in BRANCH_LAWS))
+        for key in table:
+            if key in branch_keys and key not in {s.name for s in cls.SPEC}:
+                # a branch parameter written on the law itself: say where it goes
+                raise SceneError(source, f"{prefix}.{key}",
+                                 f"not a parameter of the generalized law (it takes "
+                                 f"k_spring and [[law.branch]] tables: put {key} in a "
+                                 f"branch)")
         branches = []
         for i, b in enumerate(raw):
             key = f"{prefix}.branch[{i}]"
@@ -348,7 +358,6 @@ class GeneralizedLaw(Law):
 
     def expressions(self, l, L0, z, zd, mode, p):
         N = p["k_spring"] * (l - L0) / L0
-        stiffness = p["k_spring"] * ca.SX.ones(1)
         rates, switches, bounds, names, fields = [], [], [], [], {}
         at, at_mode = 0, 0
         for i, b in enumerate(self.branches):
@@ -362,10 +371,12 @@ class GeneralizedLaw(Law):
             switches.append(ex.switch)
             bounds.append(ex.bounds)
             names += [f"branch {i}: {n}" for n in ex.bound_names]
-            stiffness = stiffness + ex.fields.get("effective_stiffness", 0)
             fields.update({f"{i}_{name}": v for name, v in ex.fields.items()})
             fields[f"{i}_tension"] = ex.tension
-        fields = {"effective_stiffness": stiffness, **fields}
+        # The bar's tangent dN/d eps, eps = (l - L0)/L0 its apparent strain.  Summing the
+        # branches' own fields would add dN/d ee of strains measured on different
+        # lengths (L of an active branch, L0 of a Maxwell one).
+        fields = {"effective_stiffness": _effective_stiffness(N, l, L0), **fields}
         return LawExpressions(
             tension=N, rate_residual=ca.vertcat(*rates) if rates else ca.SX(0, 1),
             switch=ca.vertcat(*switches) if switches else ca.SX(0, 1),
