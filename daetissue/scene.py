@@ -19,9 +19,10 @@ from .protocol import Oscillation, Protocol
 
 SECTIONS = {
     "name": None,
-    "geometry": {"type", "length", "nx", "ny", "spacing", "diagonals"},
+    "geometry": {"type", "length", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals",
+                 "file", "filter"},
     "law": None,                       # checked by the law itself
-    "boundary": {"fixed", "driven", "direction"},
+    "boundary": {"fixed", "driven", "direction", "tolerance"},
     "protocol": {"strain", "end", "oscillation"},
     "output": {"every", "times"},
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
@@ -110,7 +111,7 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     if not isinstance(name, str) or not name:
         raise SceneError(src, "name", "must be a non-empty string")
 
-    geometry = _geometry(data.get("geometry"), src)
+    geometry = _geometry(data.get("geometry"), src, Path(base))
     if "law" not in data:
         raise SceneError(src, "law", "missing section")
     law = law_from_table(data["law"], src)
@@ -151,12 +152,13 @@ def _number(table, key, src, prefix, rule="finite", default=None, integer=False)
     return int(value) if integer else value
 
 
-def _geometry(table, src):
+def _geometry(table, src, base=Path(".")):
     if table is None:
         raise SceneError(src, "geometry", "missing section")
     kind = table.get("type")
     allowed = {"bar": {"type", "length"},
-               "grid": {"type", "nx", "ny", "spacing", "diagonals"}}
+               "grid": {"type", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals"},
+               "points": {"type", "file", "filter"}}
     if kind not in allowed:
         raise SceneError(src, "geometry.type",
                          f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
@@ -166,28 +168,65 @@ def _geometry(table, src):
             raise SceneError(src, f"geometry.{key}", f"not used by geometry type {kind!r}")
     if kind == "bar":
         g = geo.bar(_number(table, "length", src, "geometry", "positive", 1.0))
+    elif kind == "points":
+        from .points import points_geometry, read_points
+
+        name = table.get("file")
+        if not isinstance(name, str) or not name:
+            raise SceneError(src, "geometry.file", "missing (a CSV of cell centres x,y[,z])"
+                             if name is None else f"= {name!r}: must be a file name")
+        path = Path(name) if Path(name).is_absolute() else Path(base) / name
+        P, lines = read_points(path, src, "geometry.file")
+        tol = (_number(table, "filter", src, "geometry", "unit") if "filter" in table
+               else None)
+        g = points_geometry(P, tol, src, "geometry.file", lines, "geometry.filter")
     else:
         nx = _number(table, "nx", src, "geometry", "positive", integer=True)
         ny = _number(table, "ny", src, "geometry", "positive", integer=True)
+        nz = _number(table, "nz", src, "geometry", "positive", 1, integer=True)
         if nx < 2 or ny < 2:
             raise SceneError(src, "geometry.nx" if nx < 2 else "geometry.ny",
                              "a grid needs at least 2 nodes per side")
         spacing = _number(table, "spacing", src, "geometry", "positive", 1.0)
+        if "spacing_z" in table and nz < 2:
+            raise SceneError(src, "geometry.spacing_z", "used only with nz >= 2 layers")
+        spacing_z = _number(table, "spacing_z", src, "geometry", "positive", spacing)
         diagonals = table.get("diagonals", "one")
         if diagonals not in ("one", "both", "none"):
             raise SceneError(src, "geometry.diagonals",
                              f"= {diagonals!r}: must be 'one', 'both' or 'none'")
-        g = geo.grid(nx, ny, spacing, diagonals)
+        g = geo.grid(nx, ny, spacing, diagonals, nz, spacing_z)
     g.check(src)
     return g
 
 
-def _node_set(value, geometry, src, key):
+def _node_set(value, geometry, src, key, tol=None):
+    """Node ids from a side name (within ``tol`` of that side of the bounding box), a
+    predicate table such as ``{ y_below = 0.5 }``, or a list of node ids."""
     if isinstance(value, str):
         if value not in geo.SIDES:
             raise SceneError(src, key, f"= {value!r}: not a side "
                                        f"(one of {', '.join(geo.SIDES)}) nor a list of node ids")
-        nodes = geo.side_nodes(geometry, value)
+        if geo.SIDES[value][0] >= geometry.dim:
+            raise SceneError(src, key, f"= {value!r}: the geometry is {geometry.dim}D "
+                                       f"(no z side)")
+        nodes = geo.side_nodes(geometry, value, tol)
+    elif isinstance(value, dict):
+        if not value:
+            raise SceneError(src, key, "an empty predicate table; give one or more of "
+                                       f"{', '.join(geo.PREDICATES)}")
+        for sub, bound in value.items():
+            if sub not in geo.PREDICATES:
+                raise SceneError(src, f"{key}.{sub}", "unknown predicate (allowed: "
+                                                      f"{', '.join(geo.PREDICATES)})")
+            if geo.PREDICATES[sub][0] >= geometry.dim:
+                raise SceneError(src, f"{key}.{sub}", f"the geometry is {geometry.dim}D "
+                                                      f"(no z coordinate)")
+            if (isinstance(bound, bool) or not isinstance(bound, (int, float))
+                    or not math.isfinite(bound)):
+                raise SceneError(src, f"{key}.{sub}", f"must be a finite number, got "
+                                                      f"{bound!r}")
+        nodes = geo.predicate_nodes(geometry, value)
     elif isinstance(value, list):
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
             raise SceneError(src, key, "node ids must be integers")
@@ -197,7 +236,8 @@ def _node_set(value, geometry, src, key):
             raise SceneError(src, key, f"node {bad[0]} does not exist "
                                        f"(the geometry has nodes 0..{geometry.n_nodes - 1})")
     else:
-        raise SceneError(src, key, "must be a side name or a list of node ids")
+        raise SceneError(src, key, "must be a side name, a predicate table such as "
+                                   "{ y_below = 0.5 } or a list of node ids")
     nodes = np.unique(nodes)
     if nodes.size == 0:
         raise SceneError(src, key, "selects no node")
@@ -205,9 +245,16 @@ def _node_set(value, geometry, src, key):
 
 
 def _boundary(table, geometry, kind, src):
-    defaults = {"bar": ([0], [1], "x"), "grid": ("bottom", "top", "y")}[kind]
-    fixed = _node_set(table.get("fixed", defaults[0]), geometry, src, "boundary.fixed")
-    driven = _node_set(table.get("driven", defaults[1]), geometry, src, "boundary.driven")
+    defaults = {"bar": ([0], [1], "x"), "grid": ("bottom", "top", "y"),
+                "points": ("bottom", "top", "y")}[kind]
+    # sides of an irregular tissue are bands half a mean bar length deep; a lattice's
+    # sides are its exact outer rows
+    tol = _number(table, "tolerance", src, "boundary", "positive",
+                  0.5 * geo.mean_bar_length(geometry) if kind == "points" else 0.0)
+    tol = tol or None
+    fixed = _node_set(table.get("fixed", defaults[0]), geometry, src, "boundary.fixed", tol)
+    driven = _node_set(table.get("driven", defaults[1]), geometry, src, "boundary.driven",
+                       tol)
     both = np.intersect1d(fixed, driven)
     if both.size:
         raise SceneError(src, "boundary", f"fixed and driven sets share node"
