@@ -59,9 +59,11 @@ def csc_assembler(rows, cols, src, sign, n, n_src):
 class System:
     """Index maps, CasADi functions and bound evaluators of one scene's DAE."""
 
-    def __init__(self, scene, force_control=False):
+    def __init__(self, scene, force_control=None):
         g, b, law = scene.geometry, scene.boundary, scene.law
         self.scene, self.law = scene, law
+        if force_control is None:
+            force_control = "force" in scene.protocol.controls
         self.dim = dim = g.dim
         self.n_nodes = nn = g.n_nodes
         self.force_control = force_control
@@ -72,11 +74,19 @@ class System:
         kind[b.driven] = DRIVEN
         self.node_kind = kind
         ki, kj = kind[g.bars[:, 0]], kind[g.bars[:, 1]]
-        rigid = (ki == kj) & (ki != FREE)
-        self.bar_ids = np.flatnonzero(~rigid)          # bars that are in the system
         self.n_bars_total = g.n_bars
         self.L0_all = g.rest_lengths
-        self.z_rest = law.initial_state(self.L0_all)    # (all bars, nz)
+        # the start: the reference configuration and every bar at rest, or the last
+        # state of an earlier run (scene.initial, prestress)
+        start = scene.initial
+        X_start = g.X if start is None else start["x"]
+        self.z_rest = (law.initial_state(self.L0_all) if start is None else
+                       np.column_stack([start[name] for name in law.states])
+                       if law.states else np.zeros((g.n_bars, 0)))
+        rigid = (ki == kj) & (ki != FREE)
+        if start is not None:
+            rigid &= self._at_rest(X_start, g.bars)
+        self.bar_ids = np.flatnonzero(~rigid)          # bars that are in the system
         bars = g.bars[self.bar_ids]
         self.nb = nb = len(self.bar_ids)
         self.nz = nz = len(law.states)
@@ -102,7 +112,7 @@ class System:
         D = np.zeros((nn, dim))
         if not force_control:
             D[b.driven, self.axis] = 1.0
-        self.X_flat = g.X.ravel().copy()
+        self.X_flat = np.asarray(X_start, float).ravel().copy()
         self.D_flat = D.ravel()
         rows, cols = np.nonzero(dof >= 0)
         self.S = sp.csc_matrix((np.ones(rows.size), (rows * dim + cols, dof[rows, cols])),
@@ -117,6 +127,18 @@ class System:
         self.params = law.param_values
         self.modes = np.zeros(nb * self.nsw)
         self._build()
+
+    def _at_rest(self, X, bars):
+        """Which bars' start states do not evolve at their (start) length."""
+        if not self.law.states:
+            return np.ones(len(bars), bool)
+        f = bar_functions(self.law, X.shape[1]).residual
+        n = len(bars)
+        nsw = self.law.n_switch
+        _, r = f.map(n)(X[bars[:, 0]].T, X[bars[:, 1]].T, self.L0_all[None, :],
+                        self.z_rest.T, np.zeros((len(self.law.states), n)),
+                        np.zeros((nsw, n)), np.repeat(self.law.param_values[:, None], n, 1))
+        return np.all(np.abs(np.array(r)) <= 1e-12 * (1 + np.abs(self.z_rest.T)), axis=0)
 
     # -- scatter maps ----------------------------------------------------------------
     def _force_scatter(self, target_rows, n_rows):
@@ -238,11 +260,11 @@ class System:
         mon = mapped(self.bar.monitor, nb, [6])(*bar_args)
         n_margins = len(self.bar.bound_names)
         self.f_monitor = ca.Function("monitor", args, [ca.vec(mon)])
-        # the event functions: the smallest admissibility margin over all bars, then
-        # every bar's switch function
+        # the event functions: the smallest admissibility margin over all bars, the
+        # force on the driven side (for phase conditions), every bar's switch function
         smallest = ca.mmin(mon[:n_margins, :]) if nb else ca.MX(1.0)
         self.f_events = ca.Function("events", args,
-                                    [ca.vertcat(smallest, ca.vec(mon[n_margins:, :]))])
+                                    [ca.vertcat(smallest, force, ca.vec(mon[n_margins:, :]))])
 
         self.residual_eval = self._bind(self.f_residual)
         self.jacobian_eval = self._bind(self.f_jacobian)
@@ -269,7 +291,7 @@ class System:
             return res_x
         u, c = self.u_index, drive[2]
         row = c * (self.sign * res_x[u] - drive[1]) + (1 - c) * (y[u] - drive[0])
-        return ca.vertcat(res_x[:u], row)
+        return ca.vertcat(res_x[:u], row) if u else row     # [:0] of an MX is 1 x 0
 
     def force_control_matrix(self, data, drive, rows, cols):
         """MX: the same row change applied to the CSC data of a matrix."""

@@ -143,7 +143,8 @@ class ThetaFunctions:
     One output vector per bar holds, at ``offsets``: g, fz, the Newton blocks
     K = dg/dxj1, Gz = dg/dz1, Rx = dfz/dxj1, Rz = dfz/dz1, and the static condensation
     of the states (4.20)-(4.22): Kc = K - Gz Rz^-1 Rx, gc = g - Gz Rz^-1 fz, and for the
-    back-substitution w = Rz^-1 fz, W = Rz^-1 Rx (dz = -w - W (dxj - dxi)).
+    back-substitution w = Rz^-1 fz, W = Rz^-1 Rx (dz = -w - W (dxj - dxi)); and the
+    switch functions s at n+theta, which decide the porosity modes.
     """
 
     function: ca.Function
@@ -185,7 +186,7 @@ def theta_functions(law, dim):
     else:
         W, w, Kc, gc = ca.SX(0, dim), ca.SX(0, 1), K, g
     parts = [("g", g), ("fz", fz), ("K", K), ("Gz", Gz), ("Rx", Rx), ("Rz", Rz),
-             ("Kc", Kc), ("gc", gc), ("w", w), ("W", W)]
+             ("Kc", Kc), ("gc", gc), ("w", w), ("W", W), ("s", at_theta.switch)]
     offsets, pieces, at = {}, [], 0
     for name, expr in parts:
         offsets[name] = at

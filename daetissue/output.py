@@ -50,6 +50,7 @@ class Result:
     t_failed: float | None = None
     timing: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)    # restarts, switches, max_newton_evals
 
     def summary(self):
         out = {"method": self.method, "status": self.status, "message": self.message,
@@ -58,7 +59,7 @@ class Result:
                "events": len(self.events), "n_nodes": self.n_nodes, "n_bars": self.n_bars,
                "n_unknowns": self.n_unknowns,
                "t_end": float(self.t[-1]) if len(self.t) else None,
-               "t_failed": self.t_failed, "options": self.options}
+               "t_failed": self.t_failed, "options": self.options, **self.stats}
         if self.timing:
             out["timing_s"] = self.timing
         return out
@@ -209,7 +210,9 @@ class Recorder:
             jacobian_evals=stats.get("jacobian_evals", 0), events=list(self.events),
             wall_time_s=time.perf_counter() - self.started, n_nodes=s.n_nodes,
             n_bars=s.n_bars_total, n_unknowns=s.n, t_failed=t_failed,
-            timing=timing or {}, options=self.options)
+            timing=timing or {}, options=self.options,
+            stats={k: stats[k] for k in ("restarts", "switches", "max_newton_evals")
+                   if k in stats})
 
     def _write_fields(self):
         start = time.perf_counter()

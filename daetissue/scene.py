@@ -15,7 +15,8 @@ import numpy as np
 from . import geometry as geo
 from .errors import SceneError
 from .laws import law_from_table
-from .protocol import Oscillation, Protocol
+from . import protocol
+from .protocol import Protocol
 
 SECTIONS = {
     "name": None,
@@ -23,14 +24,19 @@ SECTIONS = {
                  "file", "filter"},
     "law": None,                       # checked by the law itself
     "boundary": {"fixed", "driven", "direction", "tolerance"},
-    "protocol": {"strain", "end", "oscillation"},
+    "protocol": {"strain", "force", "end", "oscillation", "phase"},
     "output": {"every", "times"},
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
-               "newton_maxiter"},
+               "newton_maxiter", "switching"},
+    "initial": None,                   # a run's fields.npz to start from (prestress)
 }
 OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
+PHASE_KEYS = {"control", "value", "rate", "target", "duration", "until", "oscillation"}
+CONDITION_KEYS = {"force_below", "force_above", "strain_below", "strain_above"}
+SWITCHING = ("continuous", "recorded", "exact")
 SOLVER_DEFAULTS = {"method": "ida", "rtol": 1e-6, "atol": 1e-9, "dt": 0.01, "theta": 0.5,
-                   "max_steps": 100000, "newton_tol": 1e-10, "newton_maxiter": 25}
+                   "max_steps": 100000, "newton_tol": 1e-10, "newton_maxiter": 25,
+                   "switching": "continuous"}
 
 
 @dataclass
@@ -55,6 +61,7 @@ class Scene:
     output_times: np.ndarray
     solver: dict
     raw: dict = field(repr=False, default_factory=dict)
+    initial: dict | None = None   # start state: {"x": (nodes, dim), state: (bars,) ...}
 
     def updated(self, changes):
         """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``.
@@ -123,6 +130,8 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     scene = Scene(name, src, geometry, law, boundary, protocol, output_times, solver,
                   copy.deepcopy(data))
     scene._base = Path(base)
+    if "initial" in data:
+        scene.initial = _initial(data["initial"], geometry, law, Path(base), src)
     _check_held(scene)
     return scene
 
@@ -278,30 +287,38 @@ def _boundary(table, geometry, kind, src):
 def _protocol(table, src):
     if table is None:
         raise SceneError(src, "protocol", "missing section")
-    if "strain" not in table:
-        raise SceneError(src, "protocol.strain", "missing (a list of [time, strain] knots)")
-    knots = table["strain"]
+    tables = [k for k in ("strain", "force", "phase") if k in table]
+    if len(tables) != 1:
+        raise SceneError(src, "protocol",
+                         "give exactly one of 'strain' (a table), 'force' (a table) or "
+                         "[[protocol.phase]] tables" + (f"; found {', '.join(tables)}"
+                                                        if tables else ""))
+    if tables[0] == "phase":
+        return _phases(table, src)
+    control = tables[0]
+    key = f"protocol.{control}"
+    knots = table[control]
     if (not isinstance(knots, list) or not knots
             or not all(isinstance(k, list) and len(k) == 2 for k in knots)):
-        raise SceneError(src, "protocol.strain", "must be a list of [time, strain] pairs")
+        raise SceneError(src, key, f"must be a list of [time, {control}] pairs")
     for i, k in enumerate(knots):
         for v in k:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SceneError(src, f"protocol.strain[{i}]",
-                                 f"= {k}: time and strain must be finite numbers")
+                raise SceneError(src, f"{key}[{i}]",
+                                 f"= {k}: time and {control} must be finite numbers")
     knots = np.array(knots, dtype=float)
     if knots[0, 0] != 0:
-        raise SceneError(src, "protocol.strain[0]",
+        raise SceneError(src, f"{key}[0]",
                          f"starts at t = {knots[0, 0]:g}: the first knot must be at t = 0")
     steps = np.diff(knots[:, 0])
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0)) + 1
-        raise SceneError(src, f"protocol.strain[{i}]",
+        raise SceneError(src, f"{key}[{i}]",
                          f"knot times must increase (t = {knots[i, 0]:g} after "
                          f"t = {knots[i - 1, 0]:g})")
-    if np.any(knots[:, 1] <= -1):
+    if control == "strain" and np.any(knots[:, 1] <= -1):
         i = int(np.argmax(knots[:, 1] <= -1))
-        raise SceneError(src, f"protocol.strain[{i}]",
+        raise SceneError(src, f"{key}[{i}]",
                          f"strain {knots[i, 1]:g} <= -1 would invert the driven boundary")
     last = knots[-1, 0]
     end = _number(table, "end", src, "protocol", "finite", last)
@@ -312,25 +329,147 @@ def _protocol(table, src):
         raise SceneError(src, "protocol.end", f"= {end:g}: the protocol must last some time")
     osc = None
     if "oscillation" in table:
-        o = table["oscillation"]
-        if not isinstance(o, dict):
-            raise SceneError(src, "protocol.oscillation", "must be a table")
-        for key in o:
-            if key not in OSCILLATION_KEYS:
-                raise SceneError(src, f"protocol.oscillation.{key}",
-                                 f"unknown key (allowed: {', '.join(sorted(OSCILLATION_KEYS))})")
+        o = _table(table["oscillation"], OSCILLATION_KEYS, src, "protocol.oscillation")
         pre = "protocol.oscillation"
-        osc = Oscillation(_number(o, "amplitude", src, pre, "finite"),
-                          _number(o, "frequency", src, pre, "positive"),
-                          _number(o, "start", src, pre, "nonnegative", 0.0),
-                          _number(o, "end", src, pre, "finite", end))
-        if osc.end <= osc.start:
-            raise SceneError(src, f"{pre}.end", f"= {osc.end:g} is not after its start "
-                                                f"(t = {osc.start:g})")
-        if osc.end > end:
-            raise SceneError(src, f"{pre}.end", f"= {osc.end:g} is after protocol.end "
+        osc = (_number(o, "amplitude", src, pre, "finite"),
+               _number(o, "frequency", src, pre, "positive"),
+               _number(o, "start", src, pre, "nonnegative", 0.0),
+               _number(o, "end", src, pre, "finite", end))
+        if osc[3] <= osc[2]:
+            raise SceneError(src, f"{pre}.end", f"= {osc[3]:g} is not after its start "
+                                                f"(t = {osc[2]:g})")
+        if osc[3] > end:
+            raise SceneError(src, f"{pre}.end", f"= {osc[3]:g} is after protocol.end "
                                                 f"= {end:g}")
-    return Protocol(knots, end, osc)
+    return Protocol(protocol.from_table(knots, end, control, osc), end)
+
+
+def _table(value, allowed, src, key):
+    if not isinstance(value, dict):
+        raise SceneError(src, key, "must be a table")
+    for sub in value:
+        if sub not in allowed:
+            raise SceneError(src, f"{key}.{sub}",
+                             f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    return value
+
+
+def _phases(table, src):
+    """[[protocol.phase]] tables -> Phases (see daetissue/protocol.py)."""
+    if "oscillation" in table:
+        raise SceneError(src, "protocol.oscillation", "with phases, give each phase its "
+                                                      "own oscillation = {amplitude, frequency}")
+    raw = table["phase"]
+    if not isinstance(raw, list) or not raw:
+        raise SceneError(src, "protocol.phase", "must be a non-empty array of tables "
+                                                "([[protocol.phase]])")
+    phases, total, open_ended = [], 0.0, False
+    for i, p in enumerate(raw):
+        key = f"protocol.phase[{i}]"
+        p = _table(p, PHASE_KEYS, src, key)
+        control = p.get("control", "strain")
+        if control not in ("strain", "force"):
+            raise SceneError(src, f"{key}.control", f"= {control!r}: must be 'strain' or "
+                                                     f"'force'")
+        phase = protocol.Phase(i, control)
+        if "value" in p:
+            phase.value = _number(p, "value", src, key)
+            if control == "strain" and phase.value <= -1:
+                raise SceneError(src, f"{key}.value", f"= {phase.value:g}: a strain <= -1 "
+                                                      f"would invert the driven boundary")
+        if "rate" in p and "target" in p:
+            raise SceneError(src, key, "give either a rate or a target, not both")
+        phase.rate = _number(p, "rate", src, key, "finite", 0.0)
+        if "duration" in p:
+            phase.duration = _number(p, "duration", src, key, "positive")
+            total += phase.duration
+        if "target" in p:
+            phase.target = _number(p, "target", src, key)
+            if phase.duration is None:
+                raise SceneError(src, f"{key}.target", "a ramp to a target needs a duration")
+        if "until" in p:
+            phase.until = _condition(p["until"], src, f"{key}.until")
+            _check_reachable(phase, src, key)
+        if phase.duration is None and phase.until is None:
+            raise SceneError(src, key, "a phase needs a duration or an end condition "
+                                       "(until = { force_below = ... })")
+        open_ended |= phase.duration is None
+        if "oscillation" in p:
+            o = _table(p["oscillation"], {"amplitude", "frequency"}, src,
+                       f"{key}.oscillation")
+            phase.amplitude = _number(o, "amplitude", src, f"{key}.oscillation")
+            phase.frequency = _number(o, "frequency", src, f"{key}.oscillation", "positive")
+        phases.append(phase)
+    if open_ended and "end" not in table:
+        raise SceneError(src, "protocol.end", "missing: a phase that ends only on a "
+                                              "condition needs the latest time the run "
+                                              "may reach")
+    end = _number(table, "end", src, "protocol", "positive", total)
+    return Protocol(phases, end)
+
+
+def _condition(value, src, key):
+    value = _table(value, CONDITION_KEYS | {"relative"}, src, key)
+    which = [k for k in CONDITION_KEYS if k in value]
+    if len(which) != 1:
+        raise SceneError(src, key, f"give exactly one of {', '.join(sorted(CONDITION_KEYS))}")
+    quantity, sense = which[0].split("_")
+    relative = value.get("relative", False)
+    if not isinstance(relative, bool):
+        raise SceneError(src, f"{key}.relative", "must be true or false")
+    threshold = _number(value, which[0], src, key)
+    return protocol.Condition(quantity, sense, threshold, relative)
+
+
+def _check_reachable(phase, src, key):
+    """A condition on the controlled quantity itself must be reachable by its ramp."""
+    cond = phase.until
+    if cond.quantity != phase.control or phase.amplitude or phase.target is not None:
+        return
+    wrong = (cond.sense == "above" and phase.rate <= 0) or \
+            (cond.sense == "below" and phase.rate >= 0)
+    if wrong and not cond.relative:
+        direction = "rises" if cond.sense == "above" else "falls"
+        raise SceneError(src, f"{key}.until",
+                         f"{cond.describe()} can never be met: the {phase.control} is "
+                         f"prescribed with rate {phase.rate:g}, so it never {direction}; "
+                         f"the target has the wrong sign for the control")
+
+
+def _initial(value, geometry, law, base, src):
+    """The last state of an earlier run (prestress, as for the thesis's Fig. 4.10)."""
+    if not isinstance(value, str):
+        raise SceneError(src, "initial", "must be the path of a run's fields.npz")
+    path = Path(value) if Path(value).is_absolute() else base / value
+    try:
+        with np.load(path) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except FileNotFoundError:
+        raise SceneError(src, "initial", f"= {value!r}: no such file") from None
+    except (OSError, ValueError) as exc:
+        raise SceneError(src, "initial", f"= {value!r}: not a fields.npz ({exc})") from None
+    for key in ("x", "bars"):
+        if key not in arrays:
+            raise SceneError(src, "initial", f"{value!r} has no array {key!r}")
+    x, bars = arrays["x"], arrays["bars"]
+    if x.ndim != 3 or x.shape[1:] != geometry.X.shape or x.shape[0] == 0:
+        raise SceneError(src, "initial", f"{value!r} holds {x.shape[1]} nodes in "
+                                         f"{x.shape[2]}D; the geometry has "
+                                         f"{geometry.n_nodes} nodes in {geometry.dim}D"
+                         if x.ndim == 3 else f"{value!r}: x is not (times, nodes, dim)")
+    if bars.shape != geometry.bars.shape or np.any(bars != geometry.bars):
+        raise SceneError(src, "initial", f"{value!r} has other bars than the geometry "
+                                         f"({bars.shape[0]} against {geometry.n_bars})")
+    out = {"x": x[-1].astype(float), "source": str(path)}
+    for name in law.states:
+        if name not in arrays:
+            raise SceneError(src, "initial", f"{value!r} has no state {name!r} (the "
+                                             f"{law.kind} law needs "
+                                             f"{', '.join(law.states)})")
+        out[name] = arrays[name][-1].astype(float)
+    if not all(np.all(np.isfinite(v)) for k, v in out.items() if k != "source"):
+        raise SceneError(src, "initial", f"{value!r} holds non-finite values")
+    return out
 
 
 def _output_times(table, end, src):
@@ -361,6 +500,11 @@ def _solver(table, src):
             if value not in ("ida", "theta"):
                 raise SceneError(src, "solver.method", f"= {value!r}: must be 'ida' or 'theta'")
             out[key] = value
+        elif key == "switching":
+            if value not in SWITCHING:
+                raise SceneError(src, "solver.switching",
+                                 f"= {value!r}: must be one of {', '.join(map(repr, SWITCHING))}")
+            out[key] = value
         elif key == "theta":
             out[key] = _number(table, key, src, "solver", "unit")
         elif key in ("max_steps", "newton_maxiter"):
@@ -379,12 +523,20 @@ def _check_held(scene):
     dof_index = -np.ones((g.n_nodes, g.dim), dtype=np.int64)
     free = np.flatnonzero(~prescribed)
     dof_index[free] = np.arange(free.size * g.dim).reshape(free.size, g.dim)
-    if free.size == 0:
+    n_unknowns = free.size * g.dim
+    if "force" in scene.protocol.controls:     # the driven boundary moves as one unknown
+        dof_index[b.driven, b.axis] = n_unknowns
+        n_unknowns += 1
+    if n_unknowns == 0:
         return
     from .kernels import rest_stiffness
 
     weights = rest_stiffness(scene.law, g.rest_lengths)
-    node = geo.find_mechanism(g, dof_index, free.size * g.dim, weights)
+    node = geo.find_mechanism(g, dof_index, n_unknowns, weights)
+    if node is not None and node in b.driven:
+        raise SceneError(scene.source, "boundary",
+                         "the force-controlled driven boundary is not held along the "
+                         "stretch direction (the tangent stiffness at t = 0 is singular)")
     if node is not None:
         where = ", ".join(f"{'xyz'[k]} = {g.X[node, k]:g}" for k in range(g.dim))
         soft = int(np.sum(weights <= 0))

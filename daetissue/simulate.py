@@ -13,13 +13,15 @@ METHODS = ("ida", "theta")
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
-             max_steps=None, out=None, progress=False, profile=False):
+             max_steps=None, switching=None, out=None, progress=False, profile=False):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     method     "ida" (adaptive, SUNDIALS IDA) or "theta" (the thesis's fixed-step
                scheme); default from the scene's [solver] table
     rtol, atol IDA tolerances (relative; absolute, in the units of the unknowns)
     dt, theta  theta-scheme step (s) and weight (1 backward Euler, 1/2 trapezoidal)
+    switching  porosity switches: "continuous" (step over the kink), "recorded" (locate
+               and log every crossing), "exact" (IDA: restart at every crossing)
     out        directory to stream series.csv, summary.json and fields.npz into
     progress   print a progress line on stderr for runs longer than a few seconds
     profile    measure the time spent in the residual, Jacobian and event callbacks
@@ -30,7 +32,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     """
     opts = dict(scene.solver)
     for key, value in (("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt),
-                       ("theta", theta), ("max_steps", max_steps)):
+                       ("theta", theta), ("max_steps", max_steps),
+                       ("switching", switching)):
         if value is not None:
             opts[key] = value
     if opts["method"] not in METHODS:
@@ -40,16 +43,21 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
     if not 0 <= float(opts["theta"]) <= 1:
         raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
-    system = System(scene, force_control=scene.protocol.control == "force")
-    shown = {k: opts[k] for k in (("rtol", "atol", "max_steps") if opts["method"] == "ida"
-                                  else ("dt", "theta", "newton_tol", "newton_maxiter"))}
+    if opts["switching"] not in ("continuous", "recorded", "exact"):
+        raise DaetissueError(f"switching {opts['switching']!r}: must be 'continuous', "
+                             f"'recorded' or 'exact'")
+    system = System(scene)
+    shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching")
+                                  if opts["method"] == "ida" else
+                                  ("dt", "theta", "newton_tol", "newton_maxiter"))}
     recorder = Recorder(system, opts["method"], out, shown, progress)
     stats = {}
     try:
         if opts["method"] == "ida":
             from .integrators import ida
             stats = ida.integrate(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
-                                  max_steps=opts["max_steps"], profile=profile)
+                                  max_steps=opts["max_steps"], switching=opts["switching"],
+                                  profile=profile)
         else:
             from .integrators import theta as theta_scheme
             stats = theta_scheme.integrate(system, recorder, dt=opts["dt"],

@@ -2,23 +2,33 @@
 
 The loop, and why it has this shape (see ../shared/spec/solver-notes.md):
 
-* The protocol is cut at its breakpoints; each smooth segment is integrated with the
-  breakpoint as IDA's stop time, and the next one restarts there from a consistent
-  state (equilibrium re-solved, rates recomputed) -- IDA never steps across a kink.
-* Within a segment, ``solve()`` is called on chunks of output times: ``solve`` with a
-  two-point span stores every internal step (a memory trap), and a chunk holding all
-  outputs of a long segment would neither stream to disk nor fit in memory for large
-  tissues.  The chunk length adapts to about a second of wall time and a memory cap.
+* The protocol runs phase by phase; each phase is one smooth segment whose end is
+  IDA's stop time, and the next phase restarts there from a consistent state
+  (equilibrium re-solved, rates recomputed) -- IDA never steps across a kink.  A phase
+  that ends on a condition (force below a threshold, ...) ends at the root of that
+  condition, located by IDA.
+* ``step()`` is called once per output time (``solve`` with a two-point span would
+  store every internal step; ``step`` costs ~5 µs more per output than a chunked
+  ``solve`` and never re-initialises the integrator).
 * IDA exposes no step counter, so one root function is always present: it counts
   accepted steps (it is evaluated once at the end of each step) and watches the
   admissible domain of every bar (length, resting length, porosity range), stopping
   the run exactly where a bar leaves it.
+* Porosity switches (model.md 2) are treated in one of three ways, ``switching``:
+  "continuous" steps over the kink of c2(s) s under error control; "recorded" adds a
+  root function s_b + mu_b eps per porous bar and logs every crossing without
+  restarting; "exact" also fixes each bar's c2 to its side and, at each crossing,
+  flips that bar's mode and re-initialises IDA.  The offset mu_b eps (mu_b the side the
+  bar is on, eps = 1e-12) keeps every root function away from an exact zero: at rest
+  s = 0 identically, and SUNDIALS ignores roots that are zero at the start and stops
+  with "root found at and very near t" when one is zero at two nearby times.
 * A NaN in the residual can make IDA spin without advancing, so non-finite residuals
   raise at once, naming the bar and the time.
 * An IDA object with the sparse solver that never factorised crashes the interpreter
   when freed; such objects are kept alive.
 """
 
+import inspect
 import math
 import time
 import warnings
@@ -30,21 +40,21 @@ from ..diagnose import singular_equilibrium
 from ..errors import SolverError
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
-DENSE_LIMIT = 40            # up to this many unknowns the dense LAPACK-free solver wins
-MEMORY_CAP = 64e6           # bytes of y and y' that one solve() may hold
+DENSE_LIMIT = 40            # up to this many unknowns the dense solver wins
+SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 
 
-class _Interrupted(Exception):
-    pass
+class ProtocolError(SolverError):
+    """A phase cannot run as written (its condition is already met at its start)."""
 
 
 class _Counter:
     """Counts accepted steps from the root-function calls.
 
     IDA evaluates the root functions once at the end of every step, and also at the
-    output times it interpolates to (and at the start); those are excluded.  Each
-    ``solve()`` ends with a step landing exactly on its stop time, an output time
-    itself, which is added when the solve completes.
+    output times it interpolates to; evaluations at output times that are not stop
+    times are excluded, as are evaluations at times already seen (root finding,
+    re-evaluation after a root return).
     """
 
     __slots__ = ("t_last", "steps", "excluded")
@@ -69,243 +79,365 @@ def describe_row(system, row):
     return f"bar {bar} (nodes {i}-{j}), state {state}"
 
 
-def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000, profile=False):
+def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000,
+              switching="continuous", profile=False):
     """Integrate the scene's protocol with IDA; returns a stats dict.
 
     Raises SolverError when the run cannot go on; everything recorded so far stays in
     ``recorder``.
     """
-    scene = system.scene
-    segments = scene.protocol.segments()
-    outputs = scene.output_times
-    n, nx = system.n, system.n_x
-    if n == 0:
-        return _without_unknowns(system, recorder, segments, outputs)
-    counter = _Counter()
-    stats = {"steps": 0, "residual_evals": 0, "jacobian_evals": 0, "restarts": 0}
-    timing = {"residual": 0.0, "jacobian": 0.0, "events": 0.0} if profile else None
+    if system.n == 0:
+        return _without_unknowns(system, recorder)
+    run = _Run(system, recorder, rtol, atol, max_steps, switching, profile)
+    try:
+        run.protocol()
+    finally:
+        run.finish()
+    return run.stats
 
-    # -- the segment whose drive the callbacks see --------------------------------------
-    current = {"seg": segments[0]}
 
-    def strain_of(seg, t, y):
-        if seg.control == "force":
-            return system.sign * y[system.u_index] / system.H
-        return seg.value(t)
+class _Run:
+    """The state of one IDA run: the callbacks, the modes, and the loop."""
 
-    def drive_into(arr, t):
-        seg = current["seg"]
+    def __init__(self, system, recorder, rtol, atol, max_steps, switching, profile):
+        s = self.system = system
+        self.recorder = recorder
+        self.max_steps = max_steps
+        self.switching = switching if s.nsw else "continuous"
+        self.stats = {"steps": 0, "residual_evals": 0, "jacobian_evals": 0,
+                      "restarts": 0, "switches": 0}
+        self.timing = {"residual": 0.0, "jacobian": 0.0, "events": 0.0,
+                       "solve": 0.0} if profile else None
+        self.counter = _Counter()
+        self.seg = None
+        self.threshold = math.nan             # the current phase's condition, absolute
+        self.condition_force = True
+        # one root per porous bar's switch function, for "recorded" and "exact"
+        self.n_switch_roots = s.nb * s.nsw if self.switching != "continuous" else 0
+        self.side = np.zeros(self.n_switch_roots)        # mu_b: +1 / -1
+        self.ida = self._make_solver(rtol, atol)
+
+    # -- callbacks ----------------------------------------------------------------------
+    def _drive_into(self, arr, t):
+        seg = self.seg
         v = seg.value0 + seg.rate * (t - seg.t0)
         if seg.amplitude:
             v += seg.amplitude * math.sin(seg.omega * (t - seg.phase_t0))
         if seg.control == "force":
             arr[0], arr[1], arr[2] = 0.0, v, 1.0
         else:
-            arr[0], arr[1], arr[2] = system.sign * system.H * v, 0.0, 0.0
+            arr[0], arr[1], arr[2] = self.system.sign * self.system.H * v, 0.0, 0.0
 
-    # -- callbacks ---------------------------------------------------------------------
-    R = system.residual_eval
-    r_y, r_yd, r_drive = R.inputs[0], R.inputs[1], R.inputs[2]
-    r_out, r_trigger = R.outputs[0], R._trigger
+    def _make_solver(self, rtol, atol):
+        s = self.system
+        drive_into = self._drive_into
+        R = s.residual_eval
+        r_y, r_yd, r_drive = R.inputs[0], R.inputs[1], R.inputs[2]
+        r_out, r_trigger = R.outputs[0], R._trigger
 
-    def resfn(t, y, yp, res):
-        r_y[:] = y
-        r_yd[:] = yp
-        drive_into(r_drive, t)
-        r_trigger()
-        if not math.isfinite(r_out.dot(r_out)):
-            bad = int(np.flatnonzero(~np.isfinite(r_out))[0])
-            raise SolverError(f"non-finite residual at t = {t:.10g} in "
-                              f"{describe_row(system, bad)}: the state left the model's "
-                              f"domain", t)
-        res[:] = r_out
+        def resfn(t, y, yp, res):
+            r_y[:] = y
+            r_yd[:] = yp
+            drive_into(r_drive, t)
+            r_trigger()
+            if not math.isfinite(r_out.dot(r_out)):
+                bad = int(np.flatnonzero(~np.isfinite(r_out))[0])
+                raise SolverError(f"non-finite residual at t = {t:.10g} in "
+                                  f"{describe_row(s, bad)}: the state left the model's "
+                                  f"domain", t)
+            res[:] = r_out
 
-    J = system.jacobian_eval
-    j_y, j_yd, j_drive, j_cj = J.inputs[0], J.inputs[1], J.inputs[2], J.inputs[5]
-    j_out, j_trigger = J.outputs[0], J._trigger
-    dense = n <= DENSE_LIMIT
-    rows, cols = system.pattern_rows, system.pattern_cols
-    jac_calls = [0]
+        J = s.jacobian_eval
+        j_y, j_yd, j_drive, j_cj = J.inputs[0], J.inputs[1], J.inputs[2], J.inputs[5]
+        j_out, j_trigger = J.outputs[0], J._trigger
+        self.dense = dense = s.n <= DENSE_LIMIT
+        rows, cols = s.pattern_rows, s.pattern_cols
+        self.jac_calls = jac_calls = [0]
 
-    def jacfn(t, y, yp, res, cj, JJ):
-        j_y[:] = y
-        j_yd[:] = yp
-        drive_into(j_drive, t)
-        j_cj[0] = cj
-        j_trigger()
+        def jacfn(t, y, yp, res, cj, JJ):
+            j_y[:] = y
+            j_yd[:] = yp
+            drive_into(j_drive, t)
+            j_cj[0] = cj
+            j_trigger()
+            if dense:
+                JJ[rows, cols] = j_out
+            else:
+                JJ[:] = j_out
+            jac_calls[0] += 1
+
+        E = s.events_eval
+        e_y, e_yd, e_drive = E.inputs[0], E.inputs[1], E.inputs[2]
+        e_out, e_trigger = E.outputs[0], E._trigger
+        counter, excluded = self.counter, self.counter.excluded
+        n_roots = self.n_switch_roots
+        side = self.side
+        u_index, sign, H = s.u_index, s.sign, s.H
+        run = self
+
+        def eventsfn(t, y, yp, ev):
+            if t > counter.t_last:
+                counter.t_last = t
+                if t not in excluded:
+                    counter.steps += 1
+            e_y[:] = y
+            e_yd[:] = yp
+            drive_into(e_drive, t)
+            e_trigger()
+            ev[0] = e_out[0]
+            if run.seg.condition is None:
+                ev[1] = 1.0
+            elif run.condition_force:
+                ev[1] = e_out[1] - run.threshold
+            elif run.seg.control == "force":
+                ev[1] = sign * y[u_index] / H - run.threshold
+            else:
+                ev[1] = run.seg.value(t) - run.threshold
+            if n_roots:
+                ev[2:] = e_out[2:] + SWITCH_OFFSET * side
+
+        n_events = 2 + n_roots
+        # the phase condition (root 1) is not met at its phase's start, so its first
+        # crossing in either direction is the condition being met (IDA reads the
+        # directions once, at its first initialisation)
+        eventsfn.terminal = [True, True] + [False] * n_roots
+        eventsfn.direction = [-1, 0] + [0] * n_roots
+        if self.timing is not None:
+            resfn = _timed(resfn, self.timing, "residual")
+            jacfn = _timed(jacfn, self.timing, "jacobian")
+            eventsfn = _timed(eventsfn, self.timing, "events", copy_from=eventsfn)
+        self.eventsfn = eventsfn
+        options = dict(rtol=rtol, atol=atol, max_num_steps=int(self.max_steps),
+                       algebraic_idx=list(range(s.n_x)) or None, jacfn=jacfn,
+                       eventsfn=eventsfn, num_events=n_events)
         if dense:
-            JJ[rows, cols] = j_out
+            options["linsolver"] = "dense"
         else:
-            JJ[:] = j_out
-        jac_calls[0] += 1
+            options.update(linsolver="sparse", sparsity=s.sparsity())
+        with warnings.catch_warnings():
+            # sksundae says its own sparse finite differences are unused: that is the point
+            warnings.simplefilter("ignore", UserWarning)
+            return sun.ida.IDA(resfn, **options)
 
-    E = system.events_eval
-    e_y, e_yd, e_drive = E.inputs[0], E.inputs[1], E.inputs[2]
-    e_out, e_trigger = E.outputs[0], E._trigger
-    excluded = counter.excluded
-
-    def eventsfn(t, y, yp, ev):
-        if t > counter.t_last:
-            counter.t_last = t
-            if t not in excluded:
-                counter.steps += 1
-        e_y[:] = y
-        e_yd[:] = yp
-        drive_into(e_drive, t)
-        e_trigger()
-        ev[0] = e_out[0]
-
-    eventsfn.terminal = [True]
-    eventsfn.direction = [-1]
-
-    if profile:
-        resfn, jacfn, eventsfn = _timed(resfn, timing, "residual"), \
-            _timed(jacfn, timing, "jacobian"), _timed_events(eventsfn, timing)
-
-    options = dict(rtol=rtol, atol=atol, max_num_steps=int(max_steps),
-                   algebraic_idx=list(range(nx)) or None, jacfn=jacfn,
-                   eventsfn=eventsfn, num_events=1)
-    if dense:
-        options["linsolver"] = "dense"
-    else:
-        options.update(linsolver="sparse", sparsity=system.sparsity())
-    with warnings.catch_warnings():
-        # sksundae says its own sparse finite differences are unused: that is the point
-        warnings.simplefilter("ignore", UserWarning)
-        solver = sun.ida.IDA(resfn, **options)
-
-    def keep_if_unfactorised():
-        if not dense and jac_calls[0] == 0:
-            _KEEP_ALIVE.append(solver)
-
-    # -- consistent start ----------------------------------------------------------------
-    seg = segments[0]
-    current["seg"] = seg
-    drive = system.drive(seg, 0.0)
-    y = system.equilibrate(system.initial_y(), drive, t=0.0)
-    yd = system.rates(y, drive, system.drive_rate(seg, 0.0))
-    recorder.record(0.0, y, yd, drive, strain_of(seg, 0.0, y))
-    out_i = 1
-    t = 0.0
-    chunk = 8
-    cap = max(2, int(MEMORY_CAP / (16 * max(n, 1))))
-
-    try:
-        for k_seg, seg in enumerate(segments):
-            current["seg"] = seg
-            if k_seg > 0:
-                drive = system.drive(seg, t)
-                y = system.equilibrate(y, drive, t=t)
-                yd = system.rates(y, drive, system.drive_rate(seg, t))
-                stats["restarts"] += 1
-            # output times inside this segment (the segment end closes it)
+    # -- the protocol, phase by phase ------------------------------------------------------
+    def protocol(self):
+        s, rec = self.system, self.recorder
+        scene = s.scene
+        phases = scene.protocol.phases
+        end = scene.protocol.end
+        outputs = scene.output_times
+        t = 0.0
+        y = s.initial_y()
+        self.seg = phases[0].start(0.0, 0.0 if phases[0].value is None else phases[0].value,
+                                   end)
+        y = s.equilibrate(y, s.drive(self.seg, 0.0), t=0.0)
+        out_i = 0
+        for k, phase in enumerate(phases):
+            if t >= end:
+                break
+            if k > 0:
+                force, strain = self.measure(t, y, yd)
+                self.seg = phase.start(t, force if phase.control == "force" else strain, end)
+            seg = self.seg
+            drive = s.drive(seg, t)
+            y = s.equilibrate(y, drive, t=t)
+            yd = s.rates(y, drive, s.drive_rate(seg, t))
+            self.start_condition(seg, t, y, yd)
+            if k == 0:
+                self.set_sides(t, y, yd, initial=True)
+                rec.record(0.0, y, yd, drive, self.strain_at(t, y))
+                out_i = 1
+            else:
+                self.stats["restarts"] += 1
             targets = []
             while out_i < len(outputs) and outputs[out_i] <= seg.t1 * (1 + 1e-14):
                 targets.append(float(outputs[out_i]))
                 out_i += 1
-            recorded = set(targets)
-            if not targets or targets[-1] < seg.t1:
-                targets.append(seg.t1)
-            pos = 0
-            while pos < len(targets):
-                part = targets[pos:pos + chunk]
-                pos += len(part)
-                span = [t] + part
-                if len(span) == 2:                     # a 2-point span means "store every step"
-                    span = [t, 0.5 * (t + span[1]), span[1]]
-                excluded.clear()
-                excluded.update(span)
-                wall = time.perf_counter()
-                sol = solver.solve(np.array(span), y, yd)
-                wall = time.perf_counter() - wall
-                if timing is not None:
-                    timing["solve"] = timing.get("solve", 0.0) + wall
-                if sol.success and sol.status != 2:
-                    counter.steps += 1
-                stats["residual_evals"] += int(sol.nfev)
-                stats["jacobian_evals"] += int(sol.njev)
-                recorder.steps = counter.steps
-                _reset_events(eventsfn)
-                for tk, yk, ypk in zip(sol.t[1:], sol.y[1:], sol.yp[1:]):
-                    if tk in recorded:
-                        drive_into(r_drive, tk)
-                        recorder.record(tk, yk, ypk, r_drive.copy(), strain_of(seg, tk, yk))
-                if sol.status == 2:                    # admissibility root: terminal
-                    y_ev, yp_ev, t_ev = sol.y[-1], sol.yp[-1], float(sol.t[-1])
-                    raise SolverError(_domain_message(system, y_ev, yp_ev, t_ev, current),
-                                      t_ev)
-                if not sol.success:
-                    t_fail = float(sol.t[-1])
-                    raise SolverError(_failure_message(system, sol, t_fail, max_steps,
-                                                       sol.y[-1], current), t_fail)
-                t, y, yd = float(sol.t[-1]), sol.y[-1].copy(), sol.yp[-1].copy()
-                # about one second of wall per chunk, within the memory cap
-                rate = chunk / max(wall, 1e-6)
-                chunk = int(min(cap, max(2, min(4 * chunk, rate * 1.0))))
-    finally:
-        keep_if_unfactorised()
-        stats["steps"] = counter.steps
-        recorder.steps = counter.steps
-    if timing is not None:
-        stats["timing"] = timing
-    return stats
+            self.counter.excluded.clear()
+            self.counter.excluded.update(tk for tk in targets if tk != seg.t1)
+            t, y, yd, ended = self.segment(t, y, yd, targets)
+            if ended:
+                # the phase ended on its condition: outputs after it belong to the next
+                out_i = int(np.searchsorted(outputs, t, side="right"))
+        if rec.t and rec.t[-1] < t:
+            rec.record(t, y, yd, s.drive(self.seg, t), self.strain_at(t, y))
+
+    def start_condition(self, seg, t, y, yd):
+        cond = seg.condition
+        self.condition_force = True
+        if cond is None:
+            return
+        force, strain = self.measure(t, y, yd)
+        start = force if cond.quantity == "force" else strain
+        self.threshold = seg.threshold = cond.resolve(start)
+        self.condition_force = cond.quantity == "force"
+        met = start <= self.threshold if cond.sense == "below" else start >= self.threshold
+        if met:
+            raise ProtocolError(
+                f"protocol.phase[{seg.index}]: the end condition {cond.describe()} is "
+                f"already met at the phase start (t = {t:g}, {cond.quantity} = "
+                f"{start:.6g}, threshold {self.threshold:.6g})", t)
+
+    def measure(self, t, y, yd):
+        force, *_ = self.system.observe(y, yd, self.system.drive(self.seg, t))
+        return force, self.strain_at(t, y)
+
+    def strain_at(self, t, y):
+        s = self.system
+        if self.seg.control == "force":
+            return s.sign * y[s.u_index] / s.H
+        return self.seg.value(t)
+
+    def set_sides(self, t, y, yd, initial=False):
+        """mu_b from the sign of each bar's switch function (s <= 0: c2_minus)."""
+        if not self.n_switch_roots:
+            return
+        s = self.system
+        switch = s.monitor(y, yd, s.drive(self.seg, t))[:, len(s.bar.bound_names):].ravel()
+        self.side[:] = np.where(switch > 0, 1.0, -1.0)
+        if self.switching == "exact":
+            s.set_modes(self.side)
+
+    # -- one segment: step() to every output time ------------------------------------------
+    def segment(self, t, y, yd, targets):
+        s, rec, seg = self.system, self.recorder, self.seg
+        ida = self.ida
+        if seg.t1 <= t:
+            return t, y, yd, False
+        recorded = set(targets)
+        if not targets or targets[-1] < seg.t1:
+            targets = targets + [seg.t1]
+        self.init(t, y, yd)
+        for target in targets:
+            while True:
+                start = time.perf_counter()
+                sol = ida.step(target, "normal", tstop=seg.t1)
+                if self.timing is not None:
+                    self.timing["solve"] += time.perf_counter() - start
+                self.stats["residual_evals"] = self.evals_before[0] + int(sol.nfev)
+                self.stats["jacobian_evals"] = self.evals_before[1] + int(sol.njev)
+                rec.steps = self.counter.steps
+                if sol.status < 0:
+                    t_fail = float(sol.t)
+                    raise SolverError(self.failure_message(sol, t_fail), t_fail)
+                t_now, y, yd = float(sol.t), sol.y.copy(), sol.yp.copy()
+                if sol.status != 2:
+                    break
+                which = self.roots_found()
+                if which[0]:
+                    raise SolverError(self.domain_message(y, yd, t_now), t_now)
+                if which[1]:
+                    rec.event(t_now, "phase", -1, f"phase {seg.index} ended: "
+                                                  f"{seg.condition.describe()}")
+                    if t_now in recorded:
+                        rec.record(t_now, y, yd, s.drive(seg, t_now), self.strain_at(t_now, y))
+                    return t_now, y, yd, True
+                self.switch(t_now, y, yd, which[2:])
+            if target in recorded:
+                rec.record(t_now, y, yd, s.drive(seg, t_now), self.strain_at(t_now, y))
+        return t_now, y, yd, False
+
+    def init(self, t, y, yd):
+        self.counter.t_last = t
+        self.evals_before = (self.stats["residual_evals"], self.stats["jacobian_evals"])
+        self.ida.init_step(t, y, yd)
+
+    def roots_found(self):
+        fn = self.eventsfn
+        found = np.any(np.asarray(fn._i), axis=0) if fn._i else np.zeros(1, bool)
+        _reset_events(fn)
+        out = np.zeros(2 + self.n_switch_roots, bool)
+        out[:found.size] = found
+        return out
+
+    def switch(self, t, y, yd, crossed):
+        """Bars whose switch function crossed zero: log them, flip their side."""
+        s, rec = self.system, self.recorder
+        hits = np.flatnonzero(crossed)
+        self.side[hits] *= -1
+        for k in hits:
+            bar = s.bar_ids[k // s.nsw]
+            rec.event(t, "switch", bar, "c2_plus" if self.side[k] > 0 else "c2_minus")
+        self.stats["switches"] += hits.size
+        if self.switching == "exact":
+            s.set_modes(self.side)
+            yd = s.rates(y, s.drive(self.seg, t), s.drive_rate(self.seg, t))
+            self.init(t, y, yd)
+            self.stats["restarts"] += 1
+
+    # -- messages ---------------------------------------------------------------------------
+    def domain_message(self, y, yd, t):
+        s = self.system
+        drive = s.drive(self.seg, t)
+        mon = s.monitor(y, yd, drive)[:, :len(s.bar.bound_names)]
+        k, c = np.unravel_index(np.argmin(mon), mon.shape)
+        bar = s.bar_ids[k]
+        i, j = s.scene.geometry.bars[bar]
+        states = ", ".join(f"{name} = {v:.6g}"
+                           for name, v in zip(s.law.states, s.states_of(y)[k]))
+        return (f"bar {bar} (nodes {i}-{j}) left the admissible domain at t = {t:.10g}: "
+                f"{s.bar.bound_names[c]} no longer holds"
+                + (f" ({states})" if states else ""))
+
+    def failure_message(self, sol, t):
+        s = self.system
+        status = int(sol.status)
+        text = str(sol.message).rstrip(".")
+        hint = {
+            -1: f"more than max_steps = {self.max_steps} steps between two output times; "
+                f"raise [solver] max_steps, output more often, or loosen rtol",
+            -3: "error test failures: the solution is not smooth here or the tolerances "
+                "are too tight for the problem's scale",
+            -4: "Newton (corrector) failures: the equilibrium Jacobian may be singular "
+                "(the DAE leaving index 1) or the state may have left the model's domain",
+        }.get(status, "see the SUNDIALS message")
+        diagnosis = ""
+        if status in (-3, -4) and s.n_x:
+            diagnosis = singular_equilibrium(s, np.asarray(sol.y), self.seg, t)
+        return (f"IDA failed at t = {t:.10g}: {text} (status {status}); {hint}"
+                + (f"; {diagnosis}" if diagnosis else ""))
+
+    def finish(self):
+        if not self.dense and self.jac_calls[0] == 0:
+            _KEEP_ALIVE.append(self.ida)
+        self.stats["steps"] = self.counter.steps
+        self.recorder.steps = self.counter.steps
+        self.stats["events"] = len(self.recorder.events)
+        if self.timing is not None:
+            self.stats["timing"] = self.timing
 
 
-def _without_unknowns(system, recorder, segments, outputs):
+def _without_unknowns(system, recorder):
     """A scene with nothing to integrate (elastic bars between prescribed nodes): the
     solution is the protocol itself, evaluated at the output times."""
     empty = np.zeros(0)
-    for t in outputs:
+    protocol = system.scene.protocol
+    segments = protocol.segments()
+    if protocol.has_conditions or "force" in protocol.controls:
+        raise SolverError("a scene without unknowns cannot end phases on conditions "
+                          "or prescribe forces")
+    for t in system.scene.output_times:
         seg = next(s for s in segments if t <= s.t1 * (1 + 1e-14))
         drive = system.drive(seg, t)
         margins = system.monitor(empty, empty, drive)[:, :len(system.bar.bound_names)]
         if margins.size and margins.min() < 0:
-            raise SolverError(_domain_message(system, empty, empty, t, {"seg": seg}), t)
+            k = int(np.argmin(margins.min(axis=1)))
+            raise SolverError(f"bar {system.bar_ids[k]} left the admissible domain at "
+                              f"t = {t:.10g}", t)
         recorder.record(t, empty, empty, drive, seg.value(t))
     return {"steps": 0, "residual_evals": 0, "jacobian_evals": 0}
 
 
 def _reset_events(fn):
-    """Forget recorded events: scikit-sundae accumulates them on the function object,
-    and a past terminal event would otherwise stop every later solve at once."""
+    """Forget recorded events: scikit-sundae accumulates them on the function object
+    (and a past terminal event would stop every later call at once)."""
     for name in ("_i", "_t", "_y", "_yp"):
         getattr(fn, name, []).clear()
     if hasattr(fn, "_i_cnt"):
         fn._i_cnt[:] = 0
 
 
-def _domain_message(system, y, yp, t, current):
-    drive = system.drive(current["seg"], t)
-    mon = system.monitor(y, yp, drive)[:, :len(system.bar.bound_names)]
-    k, c = np.unravel_index(np.argmin(mon), mon.shape)
-    bar = system.bar_ids[k]
-    i, j = system.scene.geometry.bars[bar]
-    states = ", ".join(f"{name} = {v:.6g}" for name, v in
-                       zip(system.law.states, system.states_of(y)[k]))
-    return (f"bar {bar} (nodes {i}-{j}) left the admissible domain at t = {t:.10g}: "
-            f"{system.bar.bound_names[c]} no longer holds"
-            + (f" ({states})" if states else ""))
-
-
-def _failure_message(system, sol, t, max_steps, y, current):
-    status = int(sol.status)
-    text = str(sol.message).rstrip(".")
-    hint = {
-        -1: f"more than max_steps = {max_steps} steps between two output times; raise "
-            f"[solver] max_steps, output more often, or loosen rtol",
-        -3: "error test failures: the solution is not smooth here or the tolerances are "
-            "too tight for the problem's scale",
-        -4: "Newton (corrector) failures: the equilibrium Jacobian may be singular "
-            "(the DAE leaving index 1) or the state may have left the model's domain",
-    }.get(status, "see the SUNDIALS message")
-    diagnosis = ""
-    if status in (-3, -4) and system.n_x:
-        diagnosis = singular_equilibrium(system, y, current["seg"], t)
-    return (f"IDA failed at t = {t:.10g}: {text} (status {status}); {hint}"
-            + (f"; {diagnosis}" if diagnosis else ""))
-
-
-def _timed(fn, timing, key):
+def _timed(fn, timing, key, copy_from=None):
     clock = time.perf_counter
 
     def wrapped(*args):
@@ -313,12 +445,7 @@ def _timed(fn, timing, key):
         fn(*args)
         timing[key] += clock() - start
 
-    import inspect
     wrapped.__signature__ = inspect.signature(fn)
-    return wrapped
-
-
-def _timed_events(fn, timing):
-    wrapped = _timed(fn, timing, "events")
-    wrapped.terminal, wrapped.direction = fn.terminal, fn.direction
+    if copy_from is not None:
+        wrapped.terminal, wrapped.direction = copy_from.terminal, copy_from.direction
     return wrapped
