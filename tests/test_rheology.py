@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.special import erfinv
 
 import daetissue
 from daetissue import SceneError
@@ -312,8 +313,9 @@ def test_exponential_viscosity_of_fig_3_6():
     """(3.23), Fig. 3.6 (alpha = 30): beta = 100 against beta = 0.
 
     With the stated eta0 = 4 the viscous strain stays small during the 2 s stretch:
-    ev <= (2 s) sigma_max/eta0, sigma_max = k0/sqrt(2 e alpha) the peak of (3.19), so the
-    viscosity cannot fall by 50%.  With eta0/k0 = 1/4 (the relaxation within about one
+    evdot = sigma/(eta0 exp(-beta ev^2)) with sigma <= sigma_max = k0/sqrt(2 e alpha), the
+    peak of (3.19), so int_0^ev exp(-beta e^2) de <= (2 s) sigma_max/eta0 bounds ev, and
+    the viscosity cannot fall by 50%.  With eta0/k0 = 1/4 (the relaxation within about one
     time unit that the text describes) it falls by more than 50% while the effective
     stiffness moves by less than 5%: the thesis's statements.
     """
@@ -328,9 +330,10 @@ def test_exponential_viscosity_of_fig_3_6():
         change = np.abs(soft.fields["effective_stiffness"]
                         - plain.fields["effective_stiffness"]).max()     # k0 = 1
         if eta0 == 4.0:
-            ev_bound = 2.0 / math.sqrt(2 * math.e * alpha) / eta0
-            assert ev.max() < ev_bound
-            assert drop > math.exp(-beta * ev_bound**2) > 0.5       # measured drop 0.967
+            integral = 2.0 / math.sqrt(2 * math.e * alpha) / eta0
+            ev_bound = erfinv(integral * 2 * math.sqrt(beta / math.pi)) / math.sqrt(beta)
+            assert ev.max() < ev_bound                              # 0.018 < 0.041
+            assert drop > math.exp(-beta * ev_bound**2) > 0.5       # 0.967 > 0.842
         else:
             assert drop < 0.5                                       # measured 0.445
             assert change < 0.05                                    # measured 0.032
