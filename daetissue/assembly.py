@@ -239,8 +239,12 @@ class System:
         res_x = self.force_control_row(ca.mtimes(_dm(self.A_force), ca.vec(G)), y, drive)
         res = ca.vertcat(res_x, ca.vec(R))
         self.f_residual = ca.Function("residual", args, [res])
+        # dF/d(drive), by differentiation: needs the uncompiled kernel (used at restarts)
+        G_ad, R_ad = mapped(self.bar.residual, nb, [6], compiled=False)(*bar_args)
+        res_ad = ca.vertcat(self.force_control_row(
+            ca.mtimes(_dm(self.A_force), ca.vec(G_ad)), y, drive), ca.vec(R_ad))
         self.f_residual_drive = ca.Function("residual_drive", args,
-                                            [ca.densify(ca.jacobian(res, drive))])
+                                            [ca.densify(ca.jacobian(res_ad, drive))])
 
         assemble = self._pattern()
         B = mapped(self.bar.blocks, nb, [6])(*bar_args, cj)

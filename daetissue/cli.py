@@ -1,8 +1,13 @@
 """The ``daetissue`` command line (interface.md).
 
     daetissue run SCENE [--out DIR] [--method ida|theta] [--rtol R] [--atol A]
-                        [--dt DT] [--theta TH] [--every E]
+                        [--dt DT] [--theta TH] [--every E] [--switching S]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
+    daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
+                          [--seed S] [--jitter J] [--spacing A] [--aspect W/H]
+    daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
+                           [--gif] [--frames N] [--out DIR]
+    daetissue export-vtk RUN_DIR [--out DIR] [--every K]
 
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
 "failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
@@ -13,6 +18,8 @@ import argparse
 import signal
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from .errors import DaetissueError
 
@@ -55,7 +62,8 @@ def _run(args):
     scene = _scene_with_options(args)
     out = Path(args.out) if args.out else Path("runs") / scene.name
     result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
-                      dt=args.dt, theta=args.theta, out=out, progress=not args.quiet)
+                      dt=args.dt, theta=args.theta, switching=args.switching, out=out,
+                      progress=not args.quiet)
     if not result.success:
         sys.stderr.write(f"daetissue: {result.message} (output up to "
                          f"t = {result.t[-1]:g} kept in {out})\n")
@@ -86,6 +94,69 @@ def _compare(args):
     return 0 if ida.success and fixed.success else 1
 
 
+def _make_tissue(args):
+    from .points import DEFAULT_FILTER, points_geometry, write_points
+    from .tissue import make_tissue
+
+    try:
+        P = make_tissue(args.cells, args.shape, args.packing, args.seed, args.jitter,
+                        args.spacing, args.aspect)
+    except ValueError as exc:
+        raise DaetissueError(f"make-tissue: {exc}") from None
+    # the centres must make a valid points geometry before anything is written
+    g = points_geometry(P, DEFAULT_FILTER, source=args.out, key="make-tissue")
+    write_points(args.out, P)
+    size = " x ".join(f"{v:.3g}" for v in np.ptp(P, axis=0))
+    print(f"{args.out}: {len(P)} cell centres ({args.packing} packing, {args.shape} "
+          f"{size}, seed {args.seed}); {g.n_bars} bars after the boundary filter "
+          f"r/R < {DEFAULT_FILTER:g}")
+    return 0
+
+
+def _plot(args):
+    from .plot import plot_run
+
+    if args.field is None:
+        args.field = "tension"
+    written, notes = plot_run(Path(args.run), args.times, args.field, args.cells,
+                              args.gif, args.frames, Path(args.out) if args.out else None)
+    for note in notes:
+        print(f"note: {note}")
+    print(f"wrote {len(written)} file{'s' if len(written) != 1 else ''}: "
+          + ", ".join(str(w) for w in written))
+    return 0
+
+
+def _export_vtk(args):
+    from .vtk import export_vtk
+
+    pvd, count = export_vtk(Path(args.run), Path(args.out) if args.out else None,
+                            args.every)
+    print(f"wrote {count} .vtu file{'s' if count != 1 else ''} and {pvd} (open it in "
+          f"ParaView)")
+    return 0
+
+
+def _count(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
+    return value
+
+
+def _nonnegative(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 0")
+    return value
+
+
 def build_parser():
     parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -99,6 +170,9 @@ def build_parser():
     run.add_argument("--dt", type=_positive, help="theta-scheme step (s)")
     run.add_argument("--theta", type=_unit, help="theta-scheme weight in [0, 1]")
     run.add_argument("--every", type=_positive, help="output interval (s)")
+    run.add_argument("--switching", choices=("continuous", "recorded", "exact"),
+                     help="porosity switches: step over the kink, log every crossing, or "
+                          "restart at every crossing")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.set_defaults(handler=_run)
 
@@ -112,6 +186,43 @@ def build_parser():
     cmp_.add_argument("--every", type=_positive, help="output interval (s)")
     cmp_.add_argument("--quiet", action="store_true", help="no progress line")
     cmp_.set_defaults(handler=_compare)
+
+    mk = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
+                                            "monolayer (a points CSV)")
+    mk.add_argument("--cells", type=_count, required=True, help="number of cells")
+    mk.add_argument("--out", required=True, help="CSV file to write")
+    mk.add_argument("--shape", choices=("rect", "disc"), default="rect")
+    mk.add_argument("--packing", choices=("hex", "random"), default="random")
+    mk.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    mk.add_argument("--jitter", type=_nonnegative, default=0.1,
+                    help="random displacement of each centre, in spacings (default 0.1)")
+    mk.add_argument("--spacing", type=_positive, default=1.0,
+                    help="mean distance between neighbouring centres (default 1)")
+    mk.add_argument("--aspect", type=_positive, default=1.0,
+                    help="width / height of the rectangle (default 1)")
+    mk.set_defaults(handler=_make_tissue)
+
+    pl = sub.add_parser("plot", help="PNGs (and a GIF) of a run directory")
+    pl.add_argument("run", help="run directory")
+    pl.add_argument("--times", type=float, nargs="+",
+                    help="output times to draw (nearest recorded; default: 0, the "
+                         "largest strain, the end)")
+    pl.add_argument("--field", help="bar field (tension, P, L/L0, l/L0, "
+                                    "effective_stiffness, ...) or node field (stress_xx, "
+                                    "stress_yy, stress_xy, stress_mean); default tension")
+    pl.add_argument("--cells", choices=("voronoi", "barycentric", "none"),
+                    default="barycentric", help="cell boundaries (2D; default barycentric)")
+    pl.add_argument("--gif", action="store_true", help="also an animated GIF over the run")
+    pl.add_argument("--frames", type=_count, default=40, help="GIF frames (default 40)")
+    pl.add_argument("--out", help="directory for the pictures (default: RUN_DIR)")
+    pl.set_defaults(handler=_plot)
+
+    vt = sub.add_parser("export-vtk", help="a .vtu per output time and a .pvd collection "
+                                           "(ParaView)")
+    vt.add_argument("run", help="run directory")
+    vt.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
+    vt.add_argument("--every", type=_count, default=1, help="write every K-th output")
+    vt.set_defaults(handler=_export_vtk)
     return parser
 
 

@@ -61,3 +61,23 @@ def test_ida_uses_the_casadi_jacobian(monkeypatch):
     assert result.jacobian_evals > 0
     assert len(calls) >= result.jacobian_evals
     assert result.residual_evals < 3 * result.steps
+
+
+def test_compiled_kernels_give_the_virtual_machine_s_answers(monkeypatch):
+    from daetissue import kernels
+
+    scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, PROTOCOL, 10, 9))
+    compiled = System(scene)
+    assert compiled.nb >= kernels.CHUNK                # large enough to be compiled
+    assert kernels._COMPILED, "no kernel was compiled (is gcc missing?)"
+    monkeypatch.setenv("DAETISSUE_COMPILE", "0")
+    machine = System(scene)
+    rng = np.random.default_rng(2)
+    y = 0.01 * rng.standard_normal(compiled.n)
+    yd = 0.01 * rng.standard_normal(compiled.n)
+    drive = np.array([0.3, 0.0, 0.0])
+    assert np.array_equal(compiled.residual(y, yd, drive), machine.residual(y, yd, drive))
+    a = compiled.jacobian(y, yd, drive, 3.0)
+    b = machine.jacobian(y, yd, drive, 3.0)
+    assert np.abs(a - b).max() <= 1e-15 * np.abs(b).max()
+    assert np.array_equal(compiled.monitor(y, yd, drive), machine.monitor(y, yd, drive))
