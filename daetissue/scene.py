@@ -64,7 +64,8 @@ class Scene:
     initial: dict | None = None   # start state: {"x": (nodes, dim), state: (bars,) ...}
 
     def updated(self, changes):
-        """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``.
+        """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``;
+        an entry of an array of tables is indexed: ``{"law.branch[1].gamma": 0.08}``.
 
         The result is validated exactly like a file.
         """
@@ -73,7 +74,17 @@ class Scene:
             table = data
             *parents, last = dotted.split(".")
             for key in parents:
-                table = table.setdefault(key, {})
+                name, _, index = key.partition("[")
+                if not index:
+                    table = table.setdefault(key, {})
+                    continue
+                entries = table.get(name)       # "branch[1]": entry 1 of an existing array
+                i = int(index.rstrip("]")) if index.rstrip("]").isdigit() else None
+                if not isinstance(entries, list) or i is None or i >= len(entries):
+                    have = len(entries) if isinstance(entries, list) else 0
+                    raise SceneError(self.source, dotted, f"no entry {key} (the scene has "
+                                                          f"{have} {name} tables)")
+                table = entries[i]
             if value is None:
                 table.pop(last, None)
             else:
