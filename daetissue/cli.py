@@ -211,7 +211,7 @@ def build_parser():
                                     "effective_stiffness, ...) or node field (stress_xx, "
                                     "stress_yy, stress_xy, stress_mean); default tension")
     pl.add_argument("--cells", choices=("voronoi", "barycentric", "none"),
-                    default="barycentric", help="cell boundaries (2D; default barycentric)")
+                    help="cell boundaries (2D only; default barycentric, none in 3D)")
     pl.add_argument("--gif", action="store_true", help="also an animated GIF over the run")
     pl.add_argument("--frames", type=_count, default=40, help="GIF frames (default 40)")
     pl.add_argument("--out", help="directory for the pictures (default: RUN_DIR)")

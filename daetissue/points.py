@@ -81,16 +81,23 @@ def on_boundary(simplices):
     return (counts[inverse.ravel()] == 1).reshape(f.shape[:2]).any(axis=1)
 
 
-def filter_boundary(P, simplices, tol):
-    """Mask of the simplices kept by the repeated boundary filter (see module doc)."""
+def filter_boundary(P, simplices, tol, passes=None):
+    """Mask of the simplices kept by the repeated boundary filter (see module doc).
+
+    Each pass removes every boundary simplex with r/R < tol at once; removal only
+    exposes more candidates, so the result does not depend on the order.  ``passes``
+    caps the number of passes (default: until none is removed)."""
     ratio = radius_ratio(P, simplices)
     keep = np.ones(len(simplices), bool)
-    while True:
+    done = 0
+    while passes is None or done < passes:
         kept = np.flatnonzero(keep)
         drop = on_boundary(simplices[kept]) & (ratio[kept] < tol)
         if not drop.any():
-            return keep
+            break
         keep[kept[drop]] = False
+        done += 1
+    return keep
 
 
 def simplex_edges(simplices):

@@ -112,13 +112,17 @@ def _random(n, shape, half, rng, sweeps=60):
 
 def make_tissue(n, shape="rect", packing="random", seed=0, jitter=0.1, spacing=1.0,
                 aspect=1.0):
-    """Cell centres (n, 2) of a synthetic monolayer, centred at the origin.
+    """Cell centres (n, 2) of a synthetic monolayer, bounding box from the origin.
 
     n        number of cells (>= 3)
     shape    "rect" (width/height = ``aspect``) or "disc"
     packing  "hex" (jittered triangular lattice) or "random" (relaxed random packing)
     jitter   random displacement of each centre, up to jitter * spacing (>= 0, < 0.5)
     spacing  mean distance between neighbouring centres (length unit of the scene)
+    aspect   width / height of the rectangle
+
+    The lower-left corner of the centres' bounding box is at the origin, and the centres
+    are sorted by y, then x (node ids go row by row from the bottom).
     """
     if shape not in SHAPES:
         raise ValueError(f"shape {shape!r}: must be one of {', '.join(SHAPES)}")
@@ -138,4 +142,5 @@ def make_tissue(n, shape="rect", packing="random", seed=0, jitter=0.1, spacing=1
         r = jitter * np.sqrt(rng.random(n))
         a = 2 * np.pi * rng.random(n)
         P = P + np.column_stack([r * np.cos(a), r * np.sin(a)])
-    return P * spacing
+    P = (P - P.min(axis=0)) * spacing
+    return P[np.lexsort((P[:, 0], np.round(P[:, 1], 9)))]  # ids row by row from the bottom
