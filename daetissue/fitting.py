@@ -1,0 +1,642 @@
+"""Least-squares fitting of law parameters to a measured curve (thesis 4.5.2, 5.2).
+
+The thesis minimises, with Matlab's lsqcurvefit,
+
+    E(p) = sum_i (sigma(p)_i - sigma_exp,i)^2                                     (5.1)
+
+for a force (stress) relaxation curve, and for the fluidisation experiment the unweighted
+sum of the squared differences of delta and G' at 5% and 10% stretch (4.5.2).  Here
+:func:`fit` minimises ``sum_i (w_i (model_i(p) - data_i))^2`` with
+``scipy.optimize.least_squares`` (trust-region reflective, bounds), one IDA run of the
+scene per evaluation of the model:
+
+* force data (``t, force``): the model's force at the data times (the scene's output
+  times are set to them);
+* moduli data (``t, G_storage, delta``): G' and delta of the model over sliding windows
+  of whole cycles of the scene's oscillation (4.23, :func:`observables.moduli_series`),
+  interpolated to the data times.  G' (force per strain) and delta (rad) have different
+  sizes: by default each series is divided by the RMS of its data (``weights="scale"``),
+  ``weights="none"`` is the thesis's plain sum.
+
+The Jacobian of the residuals is taken by finite differences (forward by default, or
+central) in steps relative to each parameter; the 95% confidence intervals come from it
+at the optimum: covariance s^2 (J^T J)^-1 with s^2 = SSR / (m - p), and Student's t with
+m - p degrees of freedom.  They assume independent Gaussian errors of one variance (after
+weighting) and a model linear in the parameters over the interval (docs/fitting.md).
+"""
+
+import csv
+from dataclasses import dataclass, field
+import json
+import math
+from pathlib import Path
+import time
+
+import numpy as np
+
+from .errors import DaetissueError, SceneError
+
+FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
+BOUND_RULES = {"positive": (0.0, math.inf), "nonnegative": (0.0, math.inf),
+               "finite": (-math.inf, math.inf)}
+
+
+class FitError(DaetissueError):
+    """A fit cannot start or cannot go on (bad data, parameters, bounds, failed runs)."""
+
+
+# -- data ------------------------------------------------------------------------------
+
+@dataclass
+class Data:
+    """A measured curve: ``kind`` "force" (series ``force``) or "moduli" (``G_storage``,
+    ``delta`` in rad), sampled at the times ``t`` (s)."""
+
+    kind: str
+    t: np.ndarray
+    series: dict
+    source: str = "<data>"
+
+    @property
+    def m(self):
+        return self.t.size * len(self.series)
+
+
+def _check_series(t, series, source):
+    t = np.asarray(t, float)
+    if t.ndim != 1 or t.size == 0:
+        raise FitError(f"{source}: no data rows")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0)) + 1
+        raise FitError(f"{source}: row {i + 1}: t = {t[i]:g} is not after t = {t[i - 1]:g} "
+                       f"(times must increase)")
+    for name, v in series.items():
+        if v.shape != t.shape:
+            raise FitError(f"{source}: {name} has {v.size} values for {t.size} times")
+        if not np.all(np.isfinite(v)):
+            i = int(np.argmax(~np.isfinite(v)))
+            raise FitError(f"{source}: row {i + 1}: {name} = {v[i]} is not a finite number")
+    return t
+
+
+def read_data(path):
+    """Read a data CSV: ``t, force`` or ``t, G_storage, delta`` (delta in rad; a header
+    ``t,G_storage,delta_deg`` gives it in degrees).  The header line is optional: without
+    it, 2 columns are force data and 3 columns moduli data.  Blank lines and lines
+    starting with ``#`` are skipped.  Refusals are one line naming the file and line."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FitError(f"{path}: no such data file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FitError(f"{path}: cannot read the data file ({exc})") from None
+    rows = [(n, [c.strip() for c in row]) for n, row in
+            enumerate(csv.reader(text.splitlines()), 1)
+            if row and "".join(row).strip() and not row[0].lstrip().startswith("#")]
+    if not rows:
+        raise FitError(f"{path}: no data rows")
+    line, first = rows[0]
+    expected = "expected 't,force' (force data) or 't,G_storage,delta' (moduli data)"
+    degrees = False
+    if not all(_is_number(c) for c in first):          # a header
+        names = [c.lower() for c in first]
+        if names == ["t", "force"]:
+            columns = FORCE
+        elif names in (["t", "g_storage", "delta"], ["t", "g_storage", "delta_deg"]):
+            columns, degrees = MODULI, names[2] == "delta_deg"
+        else:
+            raise FitError(f"{path}: line {line}: columns {','.join(first)!r}: {expected}")
+        rows = rows[1:]
+        if not rows:
+            raise FitError(f"{path}: no data rows after the header")
+    elif len(first) in (2, 3):
+        columns = FORCE if len(first) == 2 else MODULI
+    else:
+        raise FitError(f"{path}: line {line}: {len(first)} columns: {expected}")
+    values = np.empty((len(rows), len(columns)))
+    for r, (line, row) in enumerate(rows):
+        if len(row) != len(columns):
+            raise FitError(f"{path}: line {line}: {len(row)} columns, expected "
+                           f"{len(columns)} ({', '.join(columns)})")
+        for c, cell in enumerate(row):
+            if not _is_number(cell):
+                raise FitError(f"{path}: line {line}, column {columns[c]}: {cell!r} is "
+                               f"not a number")
+            values[r, c] = float(cell)
+            if not math.isfinite(values[r, c]):
+                raise FitError(f"{path}: line {line}, column {columns[c]}: {cell!r} is "
+                               f"not a finite number")
+    t, series = values[:, 0], {name: values[:, c] for c, name in enumerate(columns)
+                               if c > 0}
+    if degrees:
+        series["delta"] = np.radians(series["delta"])
+    _check_series(t, series, str(path))
+    return Data("force" if columns == FORCE else "moduli", t, series, str(path))
+
+
+def _is_number(text):
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def as_data(data):
+    """A :class:`Data` from a path, a Data, or a mapping ``{"t": ..., "force": ...}`` /
+    ``{"t": ..., "G_storage": ..., "delta": ...}``."""
+    if isinstance(data, Data):
+        return data
+    if isinstance(data, (str, Path)):
+        return read_data(data)
+    if isinstance(data, dict):
+        keys = tuple(data)
+        for columns, kind in ((FORCE, "force"), (MODULI, "moduli")):
+            if set(keys) == set(columns):
+                series = {k: np.asarray(data[k], float).ravel() for k in columns[1:]}
+                t = _check_series(np.asarray(data["t"], float).ravel(), series, "<data>")
+                return Data(kind, t, series)
+        raise FitError(f"data: keys {', '.join(keys)}: expected t, force or "
+                       f"t, G_storage, delta")
+    raise FitError(f"data: {type(data).__name__}: give a CSV path or a mapping of arrays")
+
+
+def write_data(path, data):
+    """Write a :class:`Data` (or mapping) as a CSV with its header."""
+    data = as_data(data)
+    columns = FORCE if data.kind == "force" else MODULI
+    table = np.column_stack([data.t] + [data.series[c] for c in columns[1:]])
+    np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="",
+               fmt="%.12g")
+
+
+# -- parameters ----------------------------------------------------------------------
+
+def scene_key(name):
+    """Scene-file path of a law parameter: ``k`` -> ``law.k``, ``1.gamma`` (branch 1 of
+    a generalized law) -> ``law.branch[1].gamma``."""
+    branch, dot, sub = name.partition(".")
+    return f"law.branch[{branch}].{sub}" if dot and branch.isdigit() else f"law.{name}"
+
+
+def _spec(law, name):
+    branch, dot, sub = name.partition(".")
+    owner = law.branches[int(branch)] if dot and branch.isdigit() else law
+    return next(s for s in owner.SPEC if s.name == (sub if dot else name))
+
+
+def _parameters(scene, parameters, bounds, x0):
+    law = scene.law
+    names = tuple(parameters)
+    if not names:
+        raise FitError("no parameters to fit (give --parameters NAME ...)")
+    known = law.param_names
+    for name in names:
+        if name not in known:
+            raise FitError(f"parameter {name!r}: not a parameter of the {law.kind} law of "
+                           f"{scene.source} (its parameters: {', '.join(known)})")
+    if len(set(names)) < len(names):
+        twice = next(n for n in names if names.count(n) > 1)
+        raise FitError(f"parameter {twice!r} is given twice")
+    for label, table in (("bounds", bounds), ("x0", x0)):
+        for name in table or {}:
+            if name not in names:
+                raise FitError(f"{label} of {name!r}: not among the fitted parameters "
+                               f"({', '.join(names)})")
+    start = np.array([float((x0 or {}).get(n, law.params[n])) for n in names])
+    lo, hi = np.empty(len(names)), np.empty(len(names))
+    for i, name in enumerate(names):
+        rule = BOUND_RULES[_spec(law, name).rule]
+        b = (bounds or {}).get(name, rule)
+        try:
+            lo[i], hi[i] = (float(v) for v in b)
+        except (TypeError, ValueError):
+            raise FitError(f"bounds of {name!r}: {b!r}: give (lower, upper)") from None
+        if not lo[i] < hi[i]:
+            raise FitError(f"bounds of {name!r}: lower {lo[i]:g} is not below upper "
+                           f"{hi[i]:g}")
+        if not (math.isfinite(start[i]) and lo[i] <= start[i] <= hi[i]):
+            raise FitError(f"bounds of {name!r}: x0 = {start[i]:g} lies outside "
+                           f"[{lo[i]:g}, {hi[i]:g}]")
+    return names, start, lo, hi
+
+
+# -- the model at the data ---------------------------------------------------------
+
+def _oscillation(scene):
+    """(frequency, start, end) of the scene's oscillation (table or phase protocol)."""
+    raw = scene.raw.get("protocol", {})
+    if raw.get("probe", "signal") != "signal":
+        raise FitError(f"{scene.source}: protocol.probe = {raw['probe']!r}: moduli fits "
+                       f"integrate the oscillation (probe = 'signal')")
+    if "oscillation" in raw:
+        o = raw["oscillation"]
+        return (float(o["frequency"]), float(o.get("start", 0.0)),
+                float(o.get("end", scene.protocol.end)))
+    segments = ([] if scene.protocol.has_conditions else
+                [s for s in scene.protocol.segments() if s.amplitude])
+    if not segments:
+        raise FitError(f"{scene.source}: moduli data need an oscillation of fixed times "
+                       f"(protocol.oscillation, or phases with durations)")
+    omegas = {s.omega for s in segments}
+    if len(omegas) > 1:
+        raise FitError(f"{scene.source}: the phases oscillate at {len(omegas)} frequencies; "
+                       f"moduli fits need one")
+    return omegas.pop() / (2 * math.pi), segments[0].t0, segments[-1].t1
+
+
+class Model:
+    """The scene's prediction of the data as a function of the fitted parameters."""
+
+    def __init__(self, scene, data, names, rtol, atol, moduli=None):
+        self.names, self.rtol, self.atol, self.data = names, rtol, atol, data
+        end = scene.protocol.end
+        src = data.source
+        if data.t[0] < 0 or data.t[-1] > end:
+            bad = data.t[0] if data.t[0] < 0 else data.t[-1]
+            raise FitError(f"{src}: t = {bad:g} lies outside the scene's protocol "
+                           f"[0, {end:g}] s")
+        if data.kind == "force":
+            self.scene = scene.updated({"output.times": [float(t) for t in data.t],
+                                        "output.every": None})
+        else:
+            freq, start, stop = _oscillation(scene)
+            opts = {"window_cycles": float(scene.raw.get("output", {}).get(
+                "moduli_cycles", 4.0)), "step_cycles": 1.0, "start": start, "end": stop,
+                    "drift": 2}
+            unknown = set(moduli or {}) - set(opts)
+            if unknown:
+                raise FitError(f"moduli option {sorted(unknown)[0]!r}: unknown (allowed: "
+                               f"{', '.join(opts)})")
+            opts.update(moduli or {})
+            self.frequency, self.moduli = freq, opts
+            period, width = 1 / freq, opts["window_cycles"] / freq
+            step = opts["step_cycles"] * period
+            n = math.floor((opts["end"] - opts["start"] - width) / step + 1e-9) + 1
+            if n < 2:
+                raise FitError(f"{scene.source}: the oscillation [{opts['start']:g}, "
+                               f"{opts['end']:g}] s holds fewer than two windows of "
+                               f"{opts['window_cycles']:g} cycles")
+            first = opts["start"] + 0.5 * width
+            last = first + (n - 1) * step
+            outside = data.t[(data.t < first - 1e-9) | (data.t > last + 1e-9)]
+            if outside.size:
+                raise FitError(f"{src}: t = {outside[0]:g} lies outside the centres "
+                               f"[{first:g}, {last:g}] s of the model's moduli windows "
+                               f"({opts['window_cycles']:g} cycles from t = "
+                               f"{opts['start']:g} to {opts['end']:g} s)")
+            # the harmonic fit needs a few samples per cycle; keep the scene's sampling
+            # if it has them (the data were presumably processed like it)
+            spacing = np.diff(scene.output_times).max()
+            self.scene = (scene if spacing <= period / 8 else
+                          scene.updated({"output.every": period / 16, "output.times": None}))
+        self.runs = self.failed = 0
+        self.last_failure = ""
+
+    def __call__(self, x):
+        """Model values at the data, series by series; None if the run failed."""
+        from .simulate import simulate
+
+        self.runs += 1
+        try:
+            scene = self.scene.updated({scene_key(n): float(v)
+                                        for n, v in zip(self.names, x)})
+        except SceneError as exc:              # a combination the law refuses
+            return self._fail(str(exc))
+        result = simulate(scene, rtol=self.rtol, atol=self.atol)
+        if not result.success:
+            return self._fail(result.message)
+        t = result.t
+        if self.data.kind == "force":
+            idx = np.clip(np.searchsorted(t, self.data.t - 1e-9), 0, t.size - 1)
+            if np.abs(t[idx] - self.data.t).max() > 1e-9 * max(1.0, t[-1]):
+                return self._fail("the run did not record the data times")
+            return {"force": result.force[idx]}
+        from .observables import moduli_series
+
+        o = self.moduli
+        m = moduli_series(t, result.strain, result.force, self.frequency, o["start"],
+                          o["end"], o["window_cycles"], o["step_cycles"], drift=o["drift"])
+        if m["t"].size < 2:
+            return self._fail("too few moduli windows in the run")
+        return {k: np.interp(self.data.t, m["t"], m[k]) for k in ("G_storage", "delta")}
+
+    def _fail(self, message):
+        self.failed += 1
+        self.last_failure = message
+        return None
+
+
+# -- the fit ---------------------------------------------------------------------------
+
+@dataclass
+class FitResult:
+    """Estimates, their uncertainty, the fitted curve and the cost of the fit.
+
+    ``parameters``, ``stderr``: dict name -> value; ``ci95``: name -> (lo, hi);
+    ``covariance``, ``correlation``: p x p in the order of ``names``;
+    ``residual_rms``: RMS of the weighted residuals (data units with unit weights);
+    ``residual_rms_by_series``: RMS of model - data per series, unweighted;
+    ``curve``: t, and per series the data, the fitted model and the residual;
+    ``n_runs``: simulations (model evaluations) used, ``nfev``/``njev``: least_squares'
+    residual / Jacobian evaluations.
+    """
+
+    names: tuple
+    parameters: dict
+    stderr: dict
+    ci95: dict
+    covariance: np.ndarray
+    correlation: np.ndarray
+    residual_rms: float
+    residual_rms_by_series: dict
+    success: bool
+    message: str
+    n_runs: int
+    n_failed_runs: int
+    wall_time_s: float
+    nfev: int
+    njev: int
+    kind: str
+    x0: dict
+    bounds: dict
+    dof: int
+    s2: float
+    weights: dict
+    curve: dict = field(repr=False)
+    jacobian: np.ndarray = field(repr=False)
+    options: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+    def table(self):
+        """The estimates as a text table: value, standard error, 95% interval."""
+        width = max(9, max(len(n) for n in self.names))
+        lines = [f"{'parameter':<{width}} {'value':>12} {'stderr':>11}   95% CI"]
+        for n in self.names:
+            lo, hi = self.ci95[n]
+            lines.append(f"{n:<{width}} {self.parameters[n]:12.6g} {self.stderr[n]:11.3g}"
+                         f"   [{lo:.6g}, {hi:.6g}]")
+        return "\n".join(lines)
+
+    def to_json(self):
+        def clean(v):
+            if isinstance(v, dict):
+                return {k: clean(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple, np.ndarray)):
+                return [clean(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
+            if isinstance(v, (float, np.floating)):
+                return float(v) if math.isfinite(v) else str(float(v))
+            return v.item() if isinstance(v, np.generic) else v
+        keys = ("names", "parameters", "stderr", "ci95", "covariance", "correlation",
+                "residual_rms", "residual_rms_by_series", "success", "message", "n_runs",
+                "n_failed_runs", "wall_time_s", "nfev", "njev", "kind", "x0", "bounds",
+                "dof", "s2", "weights", "options", "notes", "curve")
+        return {k: clean(getattr(self, k)) for k in keys}
+
+
+def _weights(data, weights):
+    """Per-series weights: None -> unit for force data, "scale" for moduli data;
+    "none" -> 1; "scale" -> 1 / RMS of the series' data; or a dict series -> number or
+    array (one weight per data point)."""
+    if weights is None:
+        weights = "none" if data.kind == "force" else "scale"
+    out = {}
+    for name, v in data.series.items():
+        if weights == "none":
+            w = 1.0
+        elif weights == "scale":
+            rms = float(np.sqrt(np.mean(v**2)))
+            if rms == 0:
+                raise FitError(f"{data.source}: {name} is zero everywhere: give weights")
+            w = 1.0 / rms
+        elif isinstance(weights, dict):
+            if set(weights) != set(data.series):
+                raise FitError(f"weights: give one for each series "
+                               f"({', '.join(data.series)}), got {', '.join(weights)}")
+            w = np.asarray(weights[name], float)
+            if w.shape not in ((), v.shape) or not np.all(np.isfinite(w) & (w > 0)):
+                raise FitError(f"weights of {name}: must be > 0, one number or one per "
+                               f"data point ({v.size})")
+        else:
+            raise FitError(f"weights = {weights!r}: give 'none', 'scale' or a dict of "
+                           f"weights per series")
+        out[name] = w
+    return out
+
+
+def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="forward",
+        diff_step=1e-5, rtol=1e-9, atol=1e-12, moduli=None, ftol=1e-10, xtol=1e-10,
+        gtol=1e-10, max_nfev=None, on_failure="penalty", verbose=0):
+    """Fit law ``parameters`` of ``scene`` to ``data`` by least squares.
+
+    scene       a Scene or a scene file
+    data        a CSV path (``t, force`` or ``t, G_storage, delta``), a Data, or a
+                mapping of arrays with those keys
+    parameters  names as the law names them (``Law.param_names``: ``k``, ``gamma0``;
+                for a generalized law ``k_spring``, ``0.k``, ``1.gamma``)
+    bounds      name -> (lower, upper); default from the law's rules ((0, inf) for
+                positive and nonnegative parameters)
+    x0          name -> start value; default the scene's value
+    weights     None (unit for force, "scale" for moduli), "none", "scale" (each series
+                divided by the RMS of its data) or a dict per series
+    jac         "forward" (p runs per Jacobian) or "central" (2p runs) differences, in
+                steps ``diff_step`` relative to each parameter
+    rtol, atol  IDA tolerances of every model run
+    moduli      window options of the moduli (window_cycles, step_cycles, start, end,
+                drift); default: the scene's output.moduli_cycles (else 4) cycles moved
+                by one cycle over the whole oscillation
+    on_failure  "penalty": a trial point whose run fails (or whose parameters the law
+                refuses) gets a residual far above any real one, so the trust region
+                rejects the step and shrinks; "raise": stop with a FitError.  A failure
+                at x0 or in a Jacobian (after trying the other side) always raises.
+
+    Returns a :class:`FitResult`.  Bad input raises FitError (one line).
+    """
+    from scipy.optimize import least_squares
+    from scipy.stats import t as student
+
+    from .scene import load_scene
+
+    started = time.perf_counter()
+    if isinstance(scene, (str, Path)):
+        scene = load_scene(scene)
+    if jac not in ("forward", "central"):
+        raise FitError(f"jac = {jac!r}: must be 'forward' or 'central'")
+    if on_failure not in ("penalty", "raise"):
+        raise FitError(f"on_failure = {on_failure!r}: must be 'penalty' or 'raise'")
+    if not (0 < diff_step < 0.1):
+        raise FitError(f"diff_step = {diff_step}: must lie in (0, 0.1)")
+    data = as_data(data)
+    names, start, lo, hi = _parameters(scene, parameters, bounds, x0)
+    p, m = len(names), data.m
+    if m <= p:
+        raise FitError(f"{data.source}: {m} data values for {p} parameters: a fit with "
+                       f"confidence intervals needs more values than parameters")
+    w = _weights(data, weights)
+    model = Model(scene, data, names, rtol, atol, moduli)
+    y = np.concatenate([w[k] * data.series[k] * np.ones(data.t.size) for k in data.series])
+    wvec = np.concatenate([w[k] * np.ones(data.t.size) for k in data.series])
+    cache = {}
+
+    def raw(x):
+        key = np.asarray(x, float).tobytes()
+        if key not in cache:
+            values = model(x)
+            cache[key] = (None if values is None else
+                          np.concatenate([values[k] for k in data.series]) * wvec - y)
+            if len(cache) > 4 * (p + 2):          # keep the points of the last Jacobian
+                cache.pop(next(iter(cache)))
+        return cache[key]
+
+    r0 = raw(start)
+    if r0 is None:
+        raise FitError(f"the model run at x0 failed: {model.last_failure}")
+    penalty = 10.0 * (np.abs(r0).max() + np.abs(y).max())
+
+    def residual(x):
+        r = raw(x)
+        if r is None:
+            if on_failure == "raise":
+                raise FitError(f"the model run failed at "
+                               f"{_fmt(names, x)}: {model.last_failure}")
+            return np.full(m, penalty)
+        return r
+
+    typical = np.where(start != 0, np.abs(start), 1.0)
+
+    def jacobian(x, f0=None):
+        x = np.asarray(x, float)
+        f0 = residual(x) if f0 is None else f0
+        J = np.empty((m, p))
+        for i in range(p):
+            h = diff_step * max(abs(x[i]), 1e-3 * typical[i])
+            sides = (1.0, -1.0) if x[i] + h <= hi[i] else (-1.0, 1.0)
+            for sign in sides:
+                if not lo[i] <= x[i] + sign * h <= hi[i]:
+                    continue
+                xp = x.copy()
+                xp[i] += sign * h
+                fp = raw(xp)
+                if fp is None:
+                    continue
+                if jac == "central":
+                    xm = x.copy()
+                    xm[i] -= sign * h
+                    fm = raw(xm) if lo[i] <= xm[i] <= hi[i] else None
+                    if fm is not None:
+                        J[:, i] = (fp - fm) / (2 * sign * h)
+                        break
+                J[:, i] = (fp - f0) / (sign * h)
+                break
+            else:
+                raise FitError(f"the Jacobian column of {names[i]} cannot be formed: the "
+                               f"runs on both sides of {_fmt(names, x)} failed "
+                               f"({model.last_failure})")
+        return J
+
+    res = least_squares(residual, start, jac=jacobian, bounds=(lo, hi), method="trf",
+                        x_scale="jac", ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev,
+                        verbose=verbose)
+    x = res.x
+    r = residual(x)
+    J = jacobian(x, r)      # at the optimum (the cached runs make it cheap if known)
+    dof = m - p
+    ssr = float(r @ r)
+    s2 = ssr / dof
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    notes = []
+    rank = int(np.sum(S > S[0] * max(m, p) * np.finfo(float).eps)) if S[0] > 0 else 0
+    if rank < p:
+        cov = np.full((p, p), np.inf)
+        notes.append(f"the Jacobian has rank {rank} < {p}: the parameters are not all "
+                     f"identifiable from these data; no confidence intervals")
+    else:
+        cov = s2 * (Vt.T / S**2) @ Vt
+    stderr = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(stderr, stderr)
+    q = float(student.ppf(0.975, dof))
+    near = 1e-6 * np.minimum(np.maximum(np.abs(x), 1e-3 * typical), hi - lo)
+    for i, n in enumerate(names):
+        if min(x[i] - lo[i], hi[i] - x[i]) <= near[i]:
+            notes.append(f"{n} = {x[i]:g} is at its bound: its interval assumes an "
+                         f"unconstrained optimum and does not hold")
+    if model.failed:
+        notes.append(f"{model.failed} of {model.runs} model runs failed (the last: "
+                     f"{model.last_failure})")
+    at = {}
+    offset = 0
+    for k in data.series:
+        n_t = data.t.size
+        rk = r[offset:offset + n_t] / (w[k] * np.ones(n_t))
+        at[k] = {"data": data.series[k], "model": data.series[k] + rk, "residual": rk}
+        offset += n_t
+    curve = {"t": data.t, **at}
+    return FitResult(
+        names=names, parameters=dict(zip(names, map(float, x))),
+        stderr=dict(zip(names, map(float, stderr))),
+        ci95={n: (float(x[i] - q * stderr[i]), float(x[i] + q * stderr[i]))
+              for i, n in enumerate(names)},
+        covariance=cov, correlation=corr, residual_rms=math.sqrt(ssr / m),
+        residual_rms_by_series={k: float(np.sqrt(np.mean(v["residual"]**2)))
+                                for k, v in at.items()},
+        success=bool(res.success), message=res.message, n_runs=model.runs,
+        n_failed_runs=model.failed, wall_time_s=time.perf_counter() - started,
+        nfev=int(res.nfev), njev=int(res.njev or 0), kind=data.kind,
+        x0=dict(zip(names, map(float, start))),
+        bounds={n: (float(lo[i]), float(hi[i])) for i, n in enumerate(names)},
+        dof=dof, s2=s2, weights={k: (v if np.ndim(v) == 0 else "per point")
+                                 for k, v in w.items()},
+        curve=curve, jacobian=J,
+        options={"jac": jac, "diff_step": diff_step, "rtol": rtol, "atol": atol,
+                 "moduli": getattr(model, "moduli", None), "scene": scene.source,
+                 "data": data.source},
+        notes=notes)
+
+
+def _fmt(names, x):
+    return ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, x))
+
+
+# -- pictures --------------------------------------------------------------------------
+
+def plot_fit(result, path, title=None):
+    """Data and fitted curve (top) and residuals (bottom), one column per series."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = [k for k in result.curve if k != "t"]
+    t = result.curve["t"]
+    labels = {"force": "force", "G_storage": "G'", "delta": "delta (rad)"}
+    fig, axes = plt.subplots(2, len(series), figsize=(5.5 * len(series), 5.5),
+                             sharex=True, squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 1.3]})
+    for c, k in enumerate(series):
+        v = result.curve[k]
+        top, bottom = axes[0, c], axes[1, c]
+        top.plot(t, v["data"], "o", ms=2.5, color="0.45", label="data")
+        top.plot(t, v["model"], "-", lw=1.4, color="C3", label="fit")
+        top.set_ylabel(labels.get(k, k))
+        top.legend(frameon=False)
+        bottom.plot(t, v["residual"], ".", ms=2.5, color="C0")
+        bottom.axhline(0, color="0.3", lw=0.8)
+        bottom.set_ylabel("fit - data")
+        bottom.set_xlabel("t (s)")
+    fit_text = ", ".join(f"{n} = {result.parameters[n]:.4g}" for n in result.names)
+    fig.suptitle(title or fit_text, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_fit(result, out, title=None):
+    """``fit.json`` and ``fit.png`` of a result into directory ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fit.json").write_text(json.dumps(result.to_json(), indent=1) + "\n")
+    plot_fit(result, out / "fit.png", title)
+    return out / "fit.json", out / "fit.png"
