@@ -8,6 +8,9 @@
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
                            [--gif] [--frames N] [--out DIR]
     daetissue export-vtk RUN_DIR [--out DIR] [--every K]
+    daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
+                  [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
+                  [--out DIR]
 
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
 "failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
@@ -137,6 +140,47 @@ def _export_vtk(args):
     return 0
 
 
+def _fit(args):
+    from .fitting import fit, write_fit
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
+                 x0=dict(args.x0 or ()), weights=args.weights, jac=args.jac,
+                 diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
+                 max_nfev=args.max_nfev)
+    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-fit"
+    files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
+    n = result.curve["t"].size
+    print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
+          f"{args.data} ({result.kind} data, {result.dof} degrees of freedom)")
+    print(result.table())
+    by_series = ", ".join(f"{k} {v:.3g}" for k, v in result.residual_rms_by_series.items())
+    print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} Jacobians, "
+          f"{result.wall_time_s:.1f} s; {result.message}")
+    for note in result.notes:
+        print(f"note: {note}")
+    print(f"-> {files[0]}, {files[1]}")
+    return 0 if result.success else 1
+
+
+def _name_value(text, bounds=False):
+    name, eq, value = text.partition("=")
+    form = "NAME=LO:HI" if bounds else "NAME=VALUE"
+    if not eq or not name:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {form}")
+    try:
+        if bounds:
+            lo, colon, hi = value.partition(":")
+            if not colon:
+                raise ValueError
+            return name, (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {form} with numbers "
+                                         f"(an empty LO or HI is unbounded)") from None
+
+
 def _count(text):
     try:
         value = int(text)
@@ -223,6 +267,31 @@ def build_parser():
     vt.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
     vt.add_argument("--every", type=_count, default=1, help="write every K-th output")
     vt.set_defaults(handler=_export_vtk)
+
+    ft = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
+                                    "moduli curve (CSV)")
+    ft.add_argument("scene", help="scene file (TOML)")
+    ft.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
+    ft.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
+                    help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
+                         "1.gamma)")
+    ft.add_argument("--bounds", nargs="+", metavar="NAME=LO:HI",
+                    type=lambda v: _name_value(v, bounds=True),
+                    help="bounds (default: the law's rules, e.g. 0:inf)")
+    ft.add_argument("--x0", nargs="+", metavar="NAME=V", type=_name_value,
+                    help="start values (default: the scene's)")
+    ft.add_argument("--weights", choices=("none", "scale"),
+                    help="residual weights per series: none, or scale = 1/RMS of the "
+                         "series (default: none for force, scale for moduli)")
+    ft.add_argument("--jac", choices=("forward", "central"), default="forward",
+                    help="finite differences of the Jacobian (default forward)")
+    ft.add_argument("--diff-step", type=_positive, default=1e-5,
+                    help="relative finite-difference step (default 1e-5)")
+    ft.add_argument("--rtol", type=_positive, default=1e-9, help="IDA rtol (default 1e-9)")
+    ft.add_argument("--atol", type=_positive, default=1e-12, help="IDA atol (default 1e-12)")
+    ft.add_argument("--max-nfev", type=_count, help="most residual evaluations")
+    ft.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
+    ft.set_defaults(handler=_fit)
     return parser
 
 
