@@ -3,6 +3,7 @@
     daetissue run SCENE [--out DIR] [--method ida|theta] [--rtol R] [--atol A]
                         [--dt DT] [--theta TH] [--every E] [--switching S]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
+    daetissue sweep-frequency SCENE [--time T] [--fmin F] [--fmax F] [--points N]
     daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
                           [--seed S] [--jitter J] [--spacing A] [--aspect W/H]
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
@@ -201,6 +202,27 @@ def _nonnegative(text):
     return value
 
 
+def _sweep(args):
+    from .rheometry import frequency_sweep, write_sweep
+
+    scene = _scene_with_options(args)
+    if not (0 < args.fmin < args.fmax):
+        raise DaetissueError(f"sweep-frequency: need 0 < --fmin < --fmax (got {args.fmin:g}, "
+                             f"{args.fmax:g})")
+    if args.time < 0 or args.time > scene.protocol.end:
+        raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
+                             f"protocol [0, {scene.protocol.end:g}]")
+    freqs = np.geomspace(args.fmin, args.fmax, args.points)
+    G1, G2, delta = frequency_sweep(scene, freqs, t=args.time)
+    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-sweep"
+    write_sweep(out, freqs, G1, G2, delta, f"{scene.name}, t = {args.time:g} s")
+    print(f"{'f (Hz)':>10s}{'G_storage':>14s}{'G_loss':>14s}{'delta':>10s}")
+    for f, a, b, d in list(zip(freqs, G1, G2, delta))[::max(1, len(freqs) // 10)]:
+        print(f"{f:10.4g}{a:14.6g}{b:14.6g}{d:10.4f}")
+    print(f"-> {out / 'sweep.csv'}, {out / 'sweep.png'}")
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -230,6 +252,17 @@ def build_parser():
     cmp_.add_argument("--every", type=_positive, help="output interval (s)")
     cmp_.add_argument("--quiet", action="store_true", help="no progress line")
     cmp_.set_defaults(handler=_compare)
+
+    sweep = sub.add_parser("sweep-frequency",
+                           help="G'(f), G''(f) of the linearised tissue at a time of its run")
+    sweep.add_argument("scene", help="scene file (TOML)")
+    sweep.add_argument("--time", type=float, default=0.0,
+                       help="state at this time of the protocol (without its oscillation)")
+    sweep.add_argument("--fmin", type=_positive, default=0.01, help="lowest frequency (Hz)")
+    sweep.add_argument("--fmax", type=_positive, default=100.0, help="highest frequency (Hz)")
+    sweep.add_argument("--points", type=int, default=41, help="frequencies, log-spaced")
+    sweep.add_argument("--out", help="directory (default: runs/<scene name>-sweep)")
+    sweep.set_defaults(handler=_sweep)
 
     mk = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
                                             "monolayer (a points CSV)")

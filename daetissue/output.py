@@ -10,6 +10,7 @@ Files written in the run directory (interface.md):
                   tension, length and the law's fields; written at the end, and every
                   ~10 s while the run goes, atomically (a killed run keeps the last copy)
 ``events.csv``    time, kind, bar, detail of every located event (when there are any)
+``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
 """
 
 from dataclasses import dataclass, field
@@ -51,6 +52,8 @@ class Result:
     timing: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)    # restarts, switches, max_newton_evals
+    moduli: dict | None = None         # t, G_storage, G_loss, delta, G_storage_n
+    final_state: tuple | None = None   # (y, ydot, drive) at the last output (keep_state)
 
     def summary(self):
         out = {"method": self.method, "status": self.status, "message": self.message,
@@ -101,8 +104,17 @@ class Progress:
 class Recorder:
     """Collects the solution at output times and streams it to a run directory."""
 
-    def __init__(self, system, method, out_dir=None, options=None, progress=False):
+    def __init__(self, system, method, out_dir=None, options=None, progress=False,
+                 keep_state=False):
         self.system = system
+        self.keep_state = keep_state
+        self.last_state = None
+        scene = system.scene
+        self.linear_moduli = []
+        self.probe = None
+        if scene.protocol.probe == "linear":
+            from .rheometry import LinearProbe
+            self.probe = LinearProbe(system)
         self.method = method
         self.options = dict(options or {})
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -150,6 +162,13 @@ class Recorder:
     def record(self, t, y, yd, drive, strain):
         s = self.system
         force, force_fixed, x, per_bar = s.observe(y, yd, drive)
+        if self.keep_state:
+            self.last_state = (y.copy(), yd.copy(), np.array(drive, float))
+        if self.probe is not None:
+            amplitude, frequency, start, end = s.scene.protocol.oscillation
+            if start <= t <= end:
+                G = self.probe.modulus(y, yd, drive, frequency)[0]
+                self.linear_moduli.append((t, G.real, G.imag))
         self.t.append(float(t))
         self.strain.append(float(strain))
         self.force.append(float(force))
@@ -233,10 +252,21 @@ class Recorder:
 
     def finish(self, status, message, stats=None, t_failed=None, timing=None):
         result = self._result(status, message, status == "ok", stats, t_failed, timing)
+        result.final_state = self.last_state
+        try:
+            from .rheometry import moduli_table
+            result.moduli = moduli_table(self) if self.t else None
+        except (ValueError, RuntimeError):        # too short a run for one cycle
+            result.moduli = None
         self.progress.close()
         if self.out_dir is not None:
             self._csv.close()
             self._write_fields()
+            if result.moduli is not None and len(result.moduli["t"]):
+                names = ("t", "G_storage", "G_loss", "delta", "G_storage_n")
+                np.savetxt(self.out_dir / "moduli.csv",
+                           np.column_stack([result.moduli[k] for k in names]),
+                           delimiter=",", header=",".join(names), comments="", fmt="%.12g")
             if self.events:
                 with open(self.out_dir / "events.csv", "w") as fh:
                     fh.write("t,kind,bar,detail\n")

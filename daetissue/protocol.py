@@ -113,6 +113,8 @@ class Phase:
 class Protocol:
     phases: list
     end: float
+    oscillation: tuple | None = None     # (amplitude, frequency, start, end) of a table
+    probe: str = "signal"                # "signal" | "linear" (moduli without cycles)
 
     @property
     def controls(self):

@@ -24,8 +24,8 @@ SECTIONS = {
                  "file", "filter"},
     "law": None,                       # checked by the law itself
     "boundary": {"fixed", "driven", "direction", "tolerance"},
-    "protocol": {"strain", "force", "end", "oscillation", "phase"},
-    "output": {"every", "times"},
+    "protocol": {"strain", "force", "end", "oscillation", "phase", "probe"},
+    "output": {"every", "times", "moduli_cycles"},
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
                "newton_maxiter", "switching"},
     "initial": None,                   # a run's fields.npz to start from (prestress)
@@ -62,6 +62,7 @@ class Scene:
     solver: dict
     raw: dict = field(repr=False, default_factory=dict)
     initial: dict | None = None   # start state: {"x": (nodes, dim), state: (bars,) ...}
+    moduli_cycles: float = 1.0    # window of the moduli from the signals, in cycles
 
     def updated(self, changes):
         """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``;
@@ -136,10 +137,12 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     boundary = _boundary(data.get("boundary", {}), geometry, data["geometry"]["type"], src)
     protocol = _protocol(data.get("protocol"), src)
     output_times = _output_times(data.get("output", {}), protocol.end, src)
+    cycles = _moduli_cycles(data.get("output", {}), src)
     solver = _solver(data.get("solver", {}), src)
 
     scene = Scene(name, src, geometry, law, boundary, protocol, output_times, solver,
                   copy.deepcopy(data))
+    scene.moduli_cycles = cycles
     scene._base = Path(base)
     if "initial" in data:
         scene.initial = _initial(data["initial"], geometry, law, Path(base), src)
@@ -352,7 +355,17 @@ def _protocol(table, src):
         if osc[3] > end:
             raise SceneError(src, f"{pre}.end", f"= {osc[3]:g} is after protocol.end "
                                                 f"= {end:g}")
-    return Protocol(protocol.from_table(knots, end, control, osc), end)
+    probe = table.get("probe", "signal")
+    if probe not in ("signal", "linear"):
+        raise SceneError(src, "protocol.probe", f"= {probe!r}: must be 'signal' (integrate "
+                                                f"the oscillation) or 'linear'")
+    if probe == "linear" and (osc is None or control != "strain"):
+        raise SceneError(src, "protocol.probe", "'linear' needs a strain protocol with an "
+                                                "oscillation (its frequency and window)")
+    # with the linear probe the oscillation is not integrated: the run follows the
+    # stretch alone and the moduli come from the linearised DAE at the output times
+    phases = protocol.from_table(knots, end, control, None if probe == "linear" else osc)
+    return Protocol(phases, end, osc, probe)
 
 
 def _table(value, allowed, src, key):
@@ -367,9 +380,10 @@ def _table(value, allowed, src, key):
 
 def _phases(table, src):
     """[[protocol.phase]] tables -> Phases (see daetissue/protocol.py)."""
-    if "oscillation" in table:
-        raise SceneError(src, "protocol.oscillation", "with phases, give each phase its "
-                                                      "own oscillation = {amplitude, frequency}")
+    if "oscillation" in table or "probe" in table:
+        key = "protocol.oscillation" if "oscillation" in table else "protocol.probe"
+        raise SceneError(src, key, "with phases, give each phase its own oscillation = "
+                                   "{amplitude, frequency} (the linear probe needs a table)")
     raw = table["phase"]
     if not isinstance(raw, list) or not raw:
         raise SceneError(src, "protocol.phase", "must be a non-empty array of tables "
@@ -481,6 +495,10 @@ def _initial(value, geometry, law, base, src):
     if not all(np.all(np.isfinite(v)) for k, v in out.items() if k != "source"):
         raise SceneError(src, "initial", f"{value!r} holds non-finite values")
     return out
+
+
+def _moduli_cycles(table, src):
+    return _number(table, "moduli_cycles", src, "output", "positive", 1.0)
 
 
 def _output_times(table, end, src):

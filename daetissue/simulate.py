@@ -13,7 +13,8 @@ METHODS = ("ida", "theta")
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
-             max_steps=None, switching=None, out=None, progress=False, profile=False):
+             max_steps=None, switching=None, out=None, progress=False, profile=False,
+             keep_state=False):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     method     "ida" (adaptive, SUNDIALS IDA) or "theta" (the thesis's fixed-step
@@ -25,6 +26,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     out        directory to stream series.csv, summary.json and fields.npz into
     progress   print a progress line on stderr for runs longer than a few seconds
     profile    measure the time spent in the residual, Jacobian and event callbacks
+    keep_state keep (y, ydot, drive) of the last output in ``result.final_state``
 
     Bad input raises SceneError / DaetissueError; a failure of the integrator during
     the run does not raise: it returns the partial Result with status "failed" and a
@@ -50,7 +52,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching")
                                   if opts["method"] == "ida" else
                                   ("dt", "theta", "newton_tol", "newton_maxiter"))}
-    recorder = Recorder(system, opts["method"], out, shown, progress)
+    recorder = Recorder(system, opts["method"], out, shown, progress, keep_state)
     stats = {}
     try:
         if opts["method"] == "ida":

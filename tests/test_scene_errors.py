@@ -32,7 +32,7 @@ def test_unknown_key_in_a_section(write_scene):
     data = bar_scene(POROUS_BAR, PROTOCOL)
     data["protocol"]["finish"] = 3.0
     refuse(write_scene, data, "protocol.finish: unknown key (allowed: end, force, oscillation, "
-                              "phase, strain)")
+                              "phase, probe, strain)")
 
 
 def test_unknown_section(write_scene):
