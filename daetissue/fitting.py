@@ -62,21 +62,24 @@ class Data:
         return self.t.size * len(self.series)
 
 
-def _check_series(t, series, source):
+def _check_series(t, series, source, lines=None):
+    """Times increasing, every series finite and as long; ``lines``: the file's line of
+    each row, for the messages."""
+    where = (lambda i: f"line {lines[i]}") if lines else (lambda i: f"row {i + 1}")
     t = np.asarray(t, float)
     if t.ndim != 1 or t.size == 0:
         raise FitError(f"{source}: no data rows")
     steps = np.diff(t)
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0)) + 1
-        raise FitError(f"{source}: row {i + 1}: t = {t[i]:g} is not after t = {t[i - 1]:g} "
+        raise FitError(f"{source}: {where(i)}: t = {t[i]:g} is not after t = {t[i - 1]:g} "
                        f"(times must increase)")
     for name, v in series.items():
         if v.shape != t.shape:
             raise FitError(f"{source}: {name} has {v.size} values for {t.size} times")
         if not np.all(np.isfinite(v)):
             i = int(np.argmax(~np.isfinite(v)))
-            raise FitError(f"{source}: row {i + 1}: {name} = {v[i]} is not a finite number")
+            raise FitError(f"{source}: {where(i)}: {name} = {v[i]} is not a finite number")
     return t
 
 
@@ -132,7 +135,7 @@ def read_data(path):
                                if c > 0}
     if degrees:
         series["delta"] = np.radians(series["delta"])
-    _check_series(t, series, str(path))
+    _check_series(t, series, str(path), [line for line, _ in rows])
     return Data("force" if columns == FORCE else "moduli", t, series, str(path))
 
 
