@@ -11,16 +11,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 
-def null_mode(K, rel_tol=1e-10):
-    """A unit vector v with v.Kv <= rel_tol * mean(diag K), or None if K is regular.
-
-    Inverse iteration on K shifted by a tiny multiple of its mean diagonal: a null mode
-    dominates after a couple of solves; the Rayleigh quotient never undershoots the
-    smallest eigenvalue, so a small quotient proves a (near) null mode exists.
-    """
+def smallest_mode(K):
+    """(v, ratio): the unit vector of K's smallest-magnitude eigenvalue, by inverse
+    iteration, and |v.Kv| over the mean |diagonal| of K (0 for an exact null mode)."""
     n = K.shape[0]
-    if n == 0:
-        return None
     K = sp.csc_matrix(K)
     diag = K.diagonal()
     scale = np.abs(diag).mean() or 1.0
@@ -28,7 +22,7 @@ def null_mode(K, rel_tol=1e-10):
     if small.size:
         v = np.zeros(n)
         v[small[0]] = 1.0
-        return v
+        return v, abs(v @ (K @ v)) / scale
     v = np.random.default_rng(0).standard_normal(n)
     try:
         lu = spla.splu((K + 1e-12 * scale * sp.identity(n, format="csc")).tocsc())
@@ -39,23 +33,44 @@ def null_mode(K, rel_tol=1e-10):
         dense = K.toarray()
         w, vecs = np.linalg.eigh(0.5 * (dense + dense.T))
         v = vecs[:, np.argmin(np.abs(w))]
-    return v if abs(v @ (K @ v)) <= rel_tol * scale else None
+    return v, abs(v @ (K @ v)) / scale
+
+
+def null_mode(K, rel_tol=1e-10):
+    """A unit vector v with v.Kv <= rel_tol * mean(diag K), or None if K is regular.
+
+    Inverse iteration on K shifted by a tiny multiple of its mean diagonal: a null mode
+    dominates after a couple of solves; the Rayleigh quotient never undershoots the
+    smallest eigenvalue, so a small quotient proves a (near) null mode exists.
+    """
+    if K.shape[0] == 0:
+        return None
+    v, ratio = smallest_mode(K)
+    return v if ratio <= rel_tol else None
+
+
+NEAR_SINGULAR = 1e-3     # smallest eigenvalue / mean diagonal of the tangent stiffness
 
 
 def singular_equilibrium(system, y, segment, t):
-    """A sentence on the equilibrium Jacobian at (t, y) if it is (nearly) singular."""
+    """A sentence on the equilibrium Jacobian at (t, y) if it is (nearly) singular or
+    if bars have lost their stiffness; empty otherwise."""
     nx = system.n_x
     drive = system.drive(segment, t)
     yd = np.zeros(system.n)
-    K = system.jacobian(y, yd, drive, 0.0)[:nx, :nx]
-    v = null_mode(K, rel_tol=1e-8)
-    if v is None:
+    if not np.all(np.isfinite(y)):
         return ""
-    unknown = int(np.argmax(np.abs(v)))
-    nodes = np.flatnonzero((system.dof == unknown).any(axis=1))
-    where = f"node {nodes[0]}" if nodes.size else "the driven boundary"
-    text = (f"the equilibrium Jacobian is singular at t = {t:.10g} (the DAE has left "
-            f"index 1); its null mode is largest at {where}")
+    K = system.jacobian(y, yd, drive, 0.0)[:nx, :nx]
+    v, ratio = smallest_mode(K)
+    parts = []
+    if ratio <= NEAR_SINGULAR:
+        unknown = int(np.argmax(np.abs(v)))
+        nodes = np.flatnonzero((system.dof == unknown).any(axis=1))
+        where = f"node {nodes[0]}" if nodes.size else "the driven boundary"
+        parts.append(f"the equilibrium Jacobian is {'singular' if ratio < 1e-10 else 'nearly singular'} "
+                     f"at t = {t:.10g} (smallest eigenvalue {ratio:.1e} of the mean "
+                     f"stiffness: the DAE is leaving index 1), its softest mode largest at "
+                     f"{where}")
     names = system.bar.observe_names
     if "effective_stiffness" in names:
         _, _, _, per_bar = system.observe(y, yd, drive)
@@ -63,6 +78,7 @@ def singular_equilibrium(system, y, segment, t):
         soft = np.flatnonzero(k <= 0)
         if soft.size:
             ids = system.bar_ids[soft]
-            text += (f"; {soft.size} bar(s) have non-positive effective stiffness: "
-                     f"{', '.join(map(str, ids[:8]))}{' ...' if soft.size > 8 else ''}")
-    return text
+            parts.append(f"{soft.size} bar(s) have non-positive effective stiffness "
+                         f"(softened past their stress peak): "
+                         f"{', '.join(map(str, ids[:8]))}{' ...' if soft.size > 8 else ''}")
+    return "; ".join(parts)

@@ -7,9 +7,9 @@ tolerance: the error of the force and of the mean porosity against a reference r
 (continuous, rtol 1e-11 for the bar, 1e-10 for tissues), wall time, steps, switches.
 
 Scenes: the Fig. 4.7 single bar (1004 s) at the scene's 0.1% oscillation and at 1%
-(which switches every cycle); a 20 x 20 porous grid under the Fig. 4.7 protocol,
-shortened to 104 s; a column of 3 x 30 nodes whose hundreds of identical bars switch
-together.
+(which switches every cycle); a 20 x 20 porous grid under the Fig. 4.7 protocol with a
+1% oscillation, shortened to 24 s (the stretch and 15 cycles: thousands of switches); a
+column of 3 x 30 nodes whose hundreds of identical bars switch together.
 
     python studies/switching.py [--quick]     -> docs/figures/switching.csv
 """
@@ -37,7 +37,7 @@ def scenes(quick):
     yield "bar, 0.1% oscillation", bar, 1e-11
     yield "bar, 1% oscillation", bar.updated({"protocol.oscillation.amplitude": 0.01}), 1e-11
     grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
-    end = 24.0 if quick else 104.0
+    end = 14.0 if quick else 24.0
     grid = grid.updated({"geometry.nx": 20, "geometry.ny": 20, "protocol.end": end,
                          "protocol.oscillation.end": end,
                          "protocol.oscillation.amplitude": 0.01, "output.every": 0.5})

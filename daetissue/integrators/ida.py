@@ -28,7 +28,9 @@ The loop, and why it has this shape (see ../shared/spec/solver-notes.md):
   when freed; such objects are kept alive.
 """
 
+import contextlib
 import inspect
+import io
 import math
 import time
 import warnings
@@ -89,8 +91,12 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000,
     if system.n == 0:
         return _without_unknowns(system, recorder)
     run = _Run(system, recorder, rtol, atol, max_steps, switching, profile)
+    # SUNDIALS' own messages are printed (to stdout) by scikit-sundae: keep them for
+    # the failure message instead of letting them interleave with the output
+    run.sundials = io.StringIO()
     try:
-        run.protocol()
+        with contextlib.redirect_stdout(run.sundials):
+            run.protocol()
     finally:
         run.finish()
     return run.stats
@@ -360,8 +366,9 @@ class _Run:
             rec.event(t, "switch", bar, "c2_plus" if self.side[k] > 0 else "c2_minus")
         self.stats["switches"] += hits.size
         if self.switching == "exact":
+            # at the crossing s = -+1e-12, so the flipped c2 changes the porosity rate
+            # by ~1e-14: IDA's ydot stays consistent and a re-initialisation is enough
             s.set_modes(self.side)
-            yd = s.rates(y, s.drive(self.seg, t), s.drive_rate(self.seg, t))
             self.init(t, y, yd)
             self.stats["restarts"] += 1
 
@@ -394,7 +401,12 @@ class _Run:
         diagnosis = ""
         if status in (-3, -4) and s.n_x:
             diagnosis = singular_equilibrium(s, np.asarray(sol.y), self.seg, t)
-        return (f"IDA failed at t = {t:.10g}: {text} (status {status}); {hint}"
+        said = [line.strip() for line in self.sundials.getvalue().splitlines()
+                if line.strip()]
+        step = ""
+        if said and " and h = " in said[-1]:
+            step = f" with step h = {said[-1].split(' and h = ')[1].split(',')[0]}"
+        return (f"IDA failed at t = {t:.10g}{step}: {text} (status {status}); {hint}"
                 + (f"; {diagnosis}" if diagnosis else ""))
 
     def finish(self):
