@@ -336,15 +336,17 @@ class Model:
 
 @dataclass
 class FitResult:
-    """Estimates, their uncertainty, the fitted curve and the cost of the fit.
+    """Estimates, their uncertainty, the fitted curves and the cost of the fit.
 
     ``parameters``, ``stderr``: dict name -> value; ``ci95``: name -> (lo, hi);
     ``covariance``, ``correlation``: p x p in the order of ``names``;
     ``residual_rms``: RMS of the weighted residuals (data units with unit weights);
-    ``residual_rms_by_series``: RMS of model - data per series, unweighted;
-    ``curve``: t, and per series the data, the fitted model and the residual;
-    ``n_runs``: simulations (model evaluations) used, ``nfev``/``njev``: least_squares'
-    residual / Jacobian evaluations.
+    ``residual_rms_by_series``: RMS of model - data per series, unweighted (series of
+    the i-th of several data sets are named ``force[i]``, ``delta[i]``);
+    ``curve``: t, and per series the data, the fitted model and the residual (the first
+    data set; ``curves``: all of them);
+    ``n_runs``: simulations used, ``nfev``/``njev``: least_squares' residual / Jacobian
+    evaluations; ``jacobian``: of the weighted residuals at the optimum.
     """
 
     names: tuple
@@ -367,11 +369,15 @@ class FitResult:
     bounds: dict
     dof: int
     s2: float
-    weights: dict
-    curve: dict = field(repr=False)
+    weights: list
+    curves: list = field(repr=False)
     jacobian: np.ndarray = field(repr=False)
     options: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+
+    @property
+    def curve(self):
+        return self.curves[0]
 
     def table(self):
         """The estimates as a text table: value, standard error, 95% interval."""
@@ -384,6 +390,7 @@ class FitResult:
         return "\n".join(lines)
 
     def to_json(self):
+        """Everything but the Jacobian, as JSON types (inf and nan as strings)."""
         def clean(v):
             if isinstance(v, dict):
                 return {k: clean(x) for k, x in v.items()}
@@ -395,8 +402,11 @@ class FitResult:
         keys = ("names", "parameters", "stderr", "ci95", "covariance", "correlation",
                 "residual_rms", "residual_rms_by_series", "success", "message", "n_runs",
                 "n_failed_runs", "wall_time_s", "nfev", "njev", "kind", "x0", "bounds",
-                "dof", "s2", "weights", "options", "notes", "curve")
-        return {k: clean(getattr(self, k)) for k in keys}
+                "dof", "s2", "weights", "options", "notes")
+        out = {k: clean(getattr(self, k)) for k in keys}
+        out["curve" if len(self.curves) == 1 else "curves"] = clean(
+            self.curves[0] if len(self.curves) == 1 else self.curves)
+        return out
 
 
 def _weights(data, weights):
@@ -407,9 +417,9 @@ def _weights(data, weights):
         weights = "none" if data.kind == "force" else "scale"
     out = {}
     for name, v in data.series.items():
-        if weights == "none":
+        if isinstance(weights, str) and weights == "none":
             w = 1.0
-        elif weights == "scale":
+        elif isinstance(weights, str) and weights == "scale":
             rms = float(np.sqrt(np.mean(v**2)))
             if rms == 0:
                 raise FitError(f"{data.source}: {name} is zero everywhere: give weights")
@@ -434,14 +444,16 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
         gtol=1e-10, max_nfev=None, on_failure="penalty", verbose=0):
     """Fit law ``parameters`` of ``scene`` to ``data`` by least squares.
 
-    scene       a Scene or a scene file
+    scene       a Scene or a scene file, or a list of them fitted together (the thesis
+                fits its 5% and 10% stretches at once, 4.5.2) -- then ``data`` is a list
+                of the same length and ``weights`` apply to each data set
     data        a CSV path (``t, force`` or ``t, G_storage, delta``), a Data, or a
                 mapping of arrays with those keys
     parameters  names as the law names them (``Law.param_names``: ``k``, ``gamma0``;
                 for a generalized law ``k_spring``, ``0.k``, ``1.gamma``)
     bounds      name -> (lower, upper); default from the law's rules ((0, inf) for
                 positive and nonnegative parameters)
-    x0          name -> start value; default the scene's value
+    x0          name -> start value; default the (first) scene's value
     weights     None (unit for force, "scale" for moduli), "none", "scale" (each series
                 divided by the RMS of its data) or a dict per series
     jac         "forward" (p runs per Jacobian) or "central" (2p runs) differences, in
@@ -450,6 +462,7 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
     moduli      window options of the moduli (window_cycles, step_cycles, start, end,
                 drift); default: the scene's output.moduli_cycles (else 4) cycles moved
                 by one cycle over the whole oscillation
+    ftol, xtol, gtol, max_nfev, verbose   passed to scipy.optimize.least_squares
     on_failure  "penalty": a trial point whose run fails (or whose parameters the law
                 refuses) gets a residual far above any real one, so the trust region
                 rejects the step and shrinks; "raise": stop with a FitError.  A failure
@@ -463,53 +476,71 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
     from .scene import load_scene
 
     started = time.perf_counter()
-    if isinstance(scene, (str, Path)):
-        scene = load_scene(scene)
+    several = isinstance(scene, (list, tuple))
+    scenes = list(scene) if several else [scene]
+    datas = list(data) if several and isinstance(data, (list, tuple)) else [data]
+    if len(scenes) != len(datas) or not scenes:
+        raise FitError(f"give one data set per scene ({len(scenes)} scenes, "
+                       f"{len(datas)} data sets)")
+    scenes = [load_scene(s) if isinstance(s, (str, Path)) else s for s in scenes]
     if jac not in ("forward", "central"):
         raise FitError(f"jac = {jac!r}: must be 'forward' or 'central'")
     if on_failure not in ("penalty", "raise"):
         raise FitError(f"on_failure = {on_failure!r}: must be 'penalty' or 'raise'")
     if not (0 < diff_step < 0.1):
         raise FitError(f"diff_step = {diff_step}: must lie in (0, 0.1)")
-    data = as_data(data)
-    names, start, lo, hi = _parameters(scene, parameters, bounds, x0)
-    p, m = len(names), data.m
+    datas = [as_data(d) for d in datas]
+    for s in scenes[1:]:                     # every law must have the parameters
+        _parameters(s, parameters, bounds, x0)
+    names, start, lo, hi = _parameters(scenes[0], parameters, bounds, x0)
+    p, m = len(names), sum(d.m for d in datas)
     if m <= p:
-        raise FitError(f"{data.source}: {m} data values for {p} parameters: a fit with "
-                       f"confidence intervals needs more values than parameters")
-    w = _weights(data, weights)
-    model = Model(scene, data, names, rtol, atol, moduli)
-    y = np.concatenate([w[k] * data.series[k] * np.ones(data.t.size) for k in data.series])
-    wvec = np.concatenate([w[k] * np.ones(data.t.size) for k in data.series])
+        raise FitError(f"{datas[0].source}: {m} data values for {p} parameters: a fit "
+                       f"with confidence intervals needs more values than parameters")
+    ws = [_weights(d, weights) for d in datas]
+    models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
+    # residual r = w (model - data), series after series, data set after data set
+    wvec = np.concatenate([w[k] * np.ones(d.t.size) for d, w in zip(datas, ws)
+                           for k in d.series])
+    y = wvec * np.concatenate([d.series[k] for d in datas for k in d.series])
     cache = {}
 
     def raw(x):
         key = np.asarray(x, float).tobytes()
         if key not in cache:
-            values = model(x)
-            cache[key] = (None if values is None else
-                          np.concatenate([values[k] for k in data.series]) * wvec - y)
+            parts = []
+            for model, d in zip(models, datas):
+                values = model(x)
+                if values is None:
+                    parts = None
+                    break
+                parts += [values[k] for k in d.series]
+            cache[key] = None if parts is None else np.concatenate(parts) * wvec - y
             if len(cache) > 4 * (p + 2):          # keep the points of the last Jacobian
                 cache.pop(next(iter(cache)))
         return cache[key]
 
+    def failure():
+        return "; ".join(mo.last_failure for mo in models if mo.last_failure)
+
     r0 = raw(start)
     if r0 is None:
-        raise FitError(f"the model run at x0 failed: {model.last_failure}")
+        raise FitError(f"the model run at x0 failed: {failure()}")
     penalty = 10.0 * (np.abs(r0).max() + np.abs(y).max())
 
     def residual(x):
         r = raw(x)
         if r is None:
             if on_failure == "raise":
-                raise FitError(f"the model run failed at "
-                               f"{_fmt(names, x)}: {model.last_failure}")
+                raise FitError(f"the model run failed at {_fmt(names, x)}: {failure()}")
             return np.full(m, penalty)
         return r
 
     typical = np.where(start != 0, np.abs(start), 1.0)
 
     def jacobian(x, f0=None):
+        """Finite differences in steps relative to each parameter (1e-3 of its start
+        value near zero), away from a bound, the other side if a run fails."""
         x = np.asarray(x, float)
         f0 = residual(x) if f0 is None else f0
         J = np.empty((m, p))
@@ -536,7 +567,7 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
             else:
                 raise FitError(f"the Jacobian column of {names[i]} cannot be formed: the "
                                f"runs on both sides of {_fmt(names, x)} failed "
-                               f"({model.last_failure})")
+                               f"({failure()})")
         return J
 
     res = least_squares(residual, start, jac=jacobian, bounds=(lo, hi), method="trf",
@@ -544,11 +575,13 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
                         verbose=verbose)
     x = res.x
     r = residual(x)
-    J = jacobian(x, r)      # at the optimum (the cached runs make it cheap if known)
+    J = jacobian(x, r)      # at the optimum (the cached runs make it free if known)
+
+    # covariance s^2 (J^T J)^-1 from the SVD J = U S V^T, s^2 = SSR / (m - p)
     dof = m - p
     ssr = float(r @ r)
     s2 = ssr / dof
-    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    _, S, Vt = np.linalg.svd(J, full_matrices=False)
     notes = []
     rank = int(np.sum(S > S[0] * max(m, p) * np.finfo(float).eps)) if S[0] > 0 else 0
     if rank < p:
@@ -566,36 +599,38 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
         if min(x[i] - lo[i], hi[i] - x[i]) <= near[i]:
             notes.append(f"{n} = {x[i]:g} is at its bound: its interval assumes an "
                          f"unconstrained optimum and does not hold")
-    if model.failed:
-        notes.append(f"{model.failed} of {model.runs} model runs failed (the last: "
-                     f"{model.last_failure})")
-    at = {}
-    offset = 0
-    for k in data.series:
-        n_t = data.t.size
-        rk = r[offset:offset + n_t] / (w[k] * np.ones(n_t))
-        at[k] = {"data": data.series[k], "model": data.series[k] + rk, "residual": rk}
-        offset += n_t
-    curve = {"t": data.t, **at}
+    runs, failed = sum(mo.runs for mo in models), sum(mo.failed for mo in models)
+    if failed:
+        notes.append(f"{failed} of {runs} model runs failed (the last: {failure()})")
+
+    curves, rms, offset = [], {}, 0
+    for j, (d, w) in enumerate(zip(datas, ws)):
+        curve = {"t": d.t}
+        for k in d.series:
+            rk = r[offset:offset + d.t.size] / (w[k] * np.ones(d.t.size))
+            curve[k] = {"data": d.series[k], "model": d.series[k] + rk, "residual": rk}
+            rms[k if not several else f"{k}[{j}]"] = float(np.sqrt(np.mean(rk**2)))
+            offset += d.t.size
+        curves.append(curve)
     return FitResult(
         names=names, parameters=dict(zip(names, map(float, x))),
         stderr=dict(zip(names, map(float, stderr))),
         ci95={n: (float(x[i] - q * stderr[i]), float(x[i] + q * stderr[i]))
               for i, n in enumerate(names)},
         covariance=cov, correlation=corr, residual_rms=math.sqrt(ssr / m),
-        residual_rms_by_series={k: float(np.sqrt(np.mean(v["residual"]**2)))
-                                for k, v in at.items()},
-        success=bool(res.success), message=res.message, n_runs=model.runs,
-        n_failed_runs=model.failed, wall_time_s=time.perf_counter() - started,
-        nfev=int(res.nfev), njev=int(res.njev or 0), kind=data.kind,
+        residual_rms_by_series=rms, success=bool(res.success), message=res.message,
+        n_runs=runs, n_failed_runs=failed, wall_time_s=time.perf_counter() - started,
+        nfev=int(res.nfev), njev=int(res.njev or 0),
+        kind=datas[0].kind if len({d.kind for d in datas}) == 1 else "mixed",
         x0=dict(zip(names, map(float, start))),
         bounds={n: (float(lo[i]), float(hi[i])) for i, n in enumerate(names)},
-        dof=dof, s2=s2, weights={k: (v if np.ndim(v) == 0 else "per point")
-                                 for k, v in w.items()},
-        curve=curve, jacobian=J,
+        dof=dof, s2=s2,
+        weights=[{k: (float(v) if np.ndim(v) == 0 else "per point") for k, v in w.items()}
+                 for w in ws],
+        curves=curves, jacobian=J,
         options={"jac": jac, "diff_step": diff_step, "rtol": rtol, "atol": atol,
-                 "moduli": getattr(model, "moduli", None), "scene": scene.source,
-                 "data": data.source},
+                 "moduli": [getattr(mo, "moduli", None) for mo in models],
+                 "scenes": [s.source for s in scenes], "data": [d.source for d in datas]},
         notes=notes)
 
 
@@ -606,28 +641,31 @@ def _fmt(names, x):
 # -- pictures --------------------------------------------------------------------------
 
 def plot_fit(result, path, title=None):
-    """Data and fitted curve (top) and residuals (bottom), one column per series."""
+    """Data and fitted curve above residuals, a column per series, a pair of rows per
+    data set."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    series = [k for k in result.curve if k != "t"]
-    t = result.curve["t"]
     labels = {"force": "force", "G_storage": "G'", "delta": "delta (rad)"}
-    fig, axes = plt.subplots(2, len(series), figsize=(5.5 * len(series), 5.5),
-                             sharex=True, squeeze=False,
-                             gridspec_kw={"height_ratios": [3, 1.3]})
-    for c, k in enumerate(series):
-        v = result.curve[k]
-        top, bottom = axes[0, c], axes[1, c]
-        top.plot(t, v["data"], "o", ms=2.5, color="0.45", label="data")
-        top.plot(t, v["model"], "-", lw=1.4, color="C3", label="fit")
-        top.set_ylabel(labels.get(k, k))
-        top.legend(frameon=False)
-        bottom.plot(t, v["residual"], ".", ms=2.5, color="C0")
-        bottom.axhline(0, color="0.3", lw=0.8)
-        bottom.set_ylabel("fit - data")
-        bottom.set_xlabel("t (s)")
+    n_cols = max(len(c) - 1 for c in result.curves)
+    n_sets = len(result.curves)
+    fig, axes = plt.subplots(2 * n_sets, n_cols, figsize=(5.5 * n_cols, 5.5 * n_sets),
+                             squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 1.3] * n_sets})
+    for j, curve in enumerate(result.curves):
+        t = curve["t"]
+        for c, k in enumerate(key for key in curve if key != "t"):
+            v = curve[k]
+            top, bottom = axes[2 * j, c], axes[2 * j + 1, c]
+            top.plot(t, v["data"], "o", ms=2.5, color="0.45", label="data")
+            top.plot(t, v["model"], "-", lw=1.4, color="C3", label="fit")
+            top.set_ylabel(labels.get(k, k) + (f" [{j}]" if n_sets > 1 else ""))
+            top.legend(frameon=False)
+            bottom.plot(t, v["residual"], ".", ms=2.5, color="C0")
+            bottom.axhline(0, color="0.3", lw=0.8)
+            bottom.set_ylabel("fit - data")
+            bottom.set_xlabel("t (s)")
     fit_text = ", ".join(f"{n} = {result.parameters[n]:.4g}" for n in result.names)
     fig.suptitle(title or fit_text, fontsize=10)
     fig.tight_layout()

@@ -87,6 +87,23 @@ def test_moduli_fit_of_an_active_bar_recovers_k_and_gamma_from_3_39():
     assert set(r.curve) == {"t", "G_storage", "delta"}
 
 
+def test_several_data_sets_are_fitted_together():
+    """As the thesis fits its 5% and 10% stretches at once (4.5.2): one parameter
+    vector, the residuals of both curves."""
+    scenes = [daetissue.scene_from_dict(bar_scene(
+        ACTIVE, {"strain": [[0.0, 0.0], [1.0, eps]], "end": 6.0}, {"every": 0.1}))
+        for eps in (0.1, 0.3)]
+    data = [dict(zip(("t", "force"), truth_curve(s))) for s in scenes]
+    r = fit(scenes, data, ["k", "gamma"], x0={"k": 0.5, "gamma": 1.0})
+    assert r.success and len(r.curves) == 2 and r.dof == 2 * 61 - 2
+    assert set(r.residual_rms_by_series) == {"force[0]", "force[1]"}
+    assert r.parameters["k"] == pytest.approx(1.0, rel=1e-6)
+    assert r.parameters["gamma"] == pytest.approx(0.5, rel=1e-6)
+    with pytest.raises(FitError) as err:
+        fit(scenes, data[:1], ["k"])
+    assert str(err.value) == "give one data set per scene (2 scenes, 1 data sets)"
+
+
 def test_scene_updated_reaches_a_branch_and_refuses_a_missing_one():
     scene = daetissue.load_scene("models/relaxation_three_branch_active.toml")
     assert scene.updated({"law.branch[1].gamma": 0.1}).law.params["1.gamma"] == 0.1
