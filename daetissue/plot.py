@@ -77,7 +77,7 @@ def field_range(run, field, indices):
 def _triangles(run):
     from .tessellation import network_triangles
     if not hasattr(run, "_tri"):
-        run._tri = network_triangles(run.x[0], run.bars)
+        run._tri = network_triangles(run.X, run.bars)
     return run._tri
 
 
@@ -139,8 +139,9 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
     if bad is not None and bad.any():
         ids = np.flatnonzero(bad)
         note.append(f"{ids.size} node{'s' if ids.size > 1 else ''} whose bars do not span "
-                    f"the {'plane' if run.dim == 2 else 'space'}: stress not defined "
-                    f"(x): {', '.join(map(str, ids[:8]))}{' ...' if ids.size > 8 else ''}")
+                    f"the {'plane' if run.dim == 2 else 'space'} (or without a cell): "
+                    f"stress not defined (x): {', '.join(map(str, ids[:8]))}"
+                    f"{' ...' if ids.size > 8 else ''}")
     return mappable, "; ".join(note)
 
 

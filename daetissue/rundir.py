@@ -2,8 +2,9 @@
 fields that pictures and VTK files show: every per-bar array of ``fields.npz``, the
 derived ratios ``L/L0`` and ``l/L0``, and nodal stresses (:mod:`daetissue.stress`).
 
-The reference configuration is taken as the positions at the first output time,
-``x[0]`` (the rest state of a run that starts from rest); L0 = |x0_j - x0_i|.
+The reference configuration is the array ``X`` of ``fields.npz`` when it is there,
+otherwise the positions at the first output time, ``x[0]`` (the rest state of a run that
+starts from rest; not for a run started from another run's state); L0 = |X_j - X_i|.
 """
 
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ class Run:
     t: np.ndarray
     x: np.ndarray                     # (times, nodes, dim)
     bars: np.ndarray
+    X: np.ndarray                     # reference positions (nodes, dim)
     arrays: dict                      # name -> (times, bars)
     series: dict                      # column -> (rows,)
     summary: dict
@@ -35,8 +37,8 @@ class Run:
 
     @property
     def L0(self):
-        x0 = self.x[0]
-        return np.linalg.norm(x0[self.bars[:, 1]] - x0[self.bars[:, 0]], axis=1)
+        X = self.X
+        return np.linalg.norm(X[self.bars[:, 1]] - X[self.bars[:, 0]], axis=1)
 
     def bar_fields(self):
         names = sorted(self.arrays)
@@ -111,6 +113,8 @@ def load_run(path):
     t, x, bars = arrays.pop("t"), arrays.pop("x"), arrays.pop("bars").astype(np.int64)
     if len(t) == 0:
         raise DaetissueError(f"{npz}: no output time recorded")
+    X = arrays.pop("X", None)
+    X = x[0] if X is None or np.shape(X) != x.shape[1:] else X
     per_bar = {k: v for k, v in arrays.items() if v.shape == (len(t), len(bars))}
     series = {}
     csv = path / "series.csv"
@@ -123,4 +127,4 @@ def load_run(path):
     summary = {}
     if (path / "summary.json").exists():
         summary = json.loads((path / "summary.json").read_text())
-    return Run(path, t, x, bars, per_bar, series, summary)
+    return Run(path, t, x, bars, X, per_bar, series, summary)

@@ -140,7 +140,8 @@ def nodal_stress(x, bars, tension, volume=None, span_tol=SPAN_TOL):
     x (nodes, d) current positions; bars (bars, 2); tension (bars,) the bar tensions N
     (> 0 in traction); volume (nodes,) the tributary measures V_i (default
     :func:`tributary_volume`).  Returns (sigma (nodes, d, d), unresolved mask): NaN
-    where the node's bars do not span the space."""
+    where the node's bars do not span the space, or where it has no cell (V_i = 0: in
+    2D, a node that belongs to no triangle)."""
     x = np.asarray(x, float)
     n_nodes, dim = x.shape
     e, l = directions(x, bars)
@@ -150,6 +151,7 @@ def nodal_stress(x, bars, tension, volume=None, span_tol=SPAN_TOL):
     # N_j l_j n_j is the same seen from either end up to the sign of n: fit with the
     # per-node factor left out (it is constant at each node), then scale.
     S, bad = fit_nodal_tensor(x, bars, (np.asarray(tension) * l)[:, None] * e, span_tol)
+    bad |= ~(V > 0)                     # a node without a cell has no traction either
     return S * scale[:, None, None], bad
 
 

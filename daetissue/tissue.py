@@ -4,9 +4,13 @@ Two packings of ``n`` cells of mean spacing ``spacing`` (the distance between
 neighbouring centres, the thesis's unit cell size by default):
 
 * ``hex``    -- the triangular lattice (hexagonal cells), cut to the shape;
-* ``random`` -- a disordered packing: uniform random centres relaxed by a soft-disc
-  repulsion of range 0.9 ``spacing`` (a dense liquid-like arrangement, like an
-  epithelium: no two centres closer than about 0.8 ``spacing``, 5 to 7 neighbours).
+* ``random`` -- a disordered packing: uniform random centres relaxed by 60 sweeps of a
+  soft-disc repulsion of range ``spacing`` at the density of the hexagonal packing.
+  Measured on 2000 cells: nearest neighbour >= 0.68 ``spacing`` (mean 0.87), 63% of the
+  cells with 6 neighbours, 17% with 5, 14% with 7, no voids (the largest empty circle
+  of a triangle has radius 1.5 ``spacing``, 99% of them below 0.92).  A shorter range
+  (0.9) leaves voids that the Delaunay fills with rosettes of long bars; a longer one
+  (1.1) crystallises into hexagonal domains.
 
 Both then get a random displacement of up to ``jitter * spacing`` (uniform in a disc).
 Shapes: ``rect`` (width/height = ``aspect``) and ``disc``, with the area of ``n``
@@ -87,14 +91,14 @@ def _hex(n, shape, half):
 
 
 def _random(n, shape, half, rng, sweeps=60):
-    """Uniform random centres relaxed by a soft-disc repulsion (range 0.9)."""
+    """Uniform random centres relaxed by a soft-disc repulsion of range 1."""
     if shape == "rect":
         P = (rng.random((n, 2)) * 2 - 1) * half
     else:
         r = half[0] * np.sqrt(rng.random(n))
         a = 2 * np.pi * rng.random(n)
         P = np.column_stack([r * np.cos(a), r * np.sin(a)])
-    reach = 0.9
+    reach = 1.0
     for _ in range(sweeps):
         pairs = close_pairs(P, reach)
         if len(pairs) == 0:

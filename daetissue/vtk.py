@@ -2,7 +2,7 @@
 output time and a ``.pvd`` collection that lists them with their times.
 
 Each ``.vtu`` holds the nodes at their current positions (always 3 coordinates; z = 0
-in 2D), one VTK_LINE cell per bar, point data ``displacement`` (from the first output)
+in 2D), one VTK_LINE cell per bar, point data ``displacement`` (from the reference)
 and the nodal ``stress`` (9 components, 0 where undefined) with ``stress_defined``
 (1/0, Appendix B), and cell data: every per-bar array of ``fields.npz`` (states,
 length, tension, law fields) plus ``L_over_L0`` and ``l_over_L0`` (L/L0, l/L0) where
@@ -73,7 +73,7 @@ def export_vtk(path, out=None, every=1, stress=True):
     for k in idx:
         x = run.x[k]
         u = np.zeros((len(x), 3))
-        u[:, :run.dim] = x - run.x[0]
+        u[:, :run.dim] = x - run.X
         point_data = {"displacement": u}
         if stress and "tension" in run.arrays:
             sigma, bad = run.stress(k)

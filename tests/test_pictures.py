@@ -10,6 +10,7 @@ from PIL import Image
 import daetissue
 from daetissue.cli import main
 from daetissue.points import points_geometry, write_points
+from daetissue.rundir import load_run
 from daetissue.tissue import make_tissue
 
 from conftest import POROUS_TISSUE
@@ -74,12 +75,15 @@ def test_stress_picture_says_which_nodes_have_no_stress(tmp_path, capsys):
     tension = np.vstack([np.zeros(len(bars)), np.linspace(0.1, 0.2, len(bars))])
     run = tmp_path / "hand"
     run.mkdir()
-    np.savez(run / "fields.npz", t=t, x=np.stack([x, 1.02 * x]), bars=bars,
+    np.savez(run / "fields.npz", t=t, x=np.stack([1.01 * x, 1.02 * x]), X=x, bars=bars,
              tension=tension, length=tension + 1.0)
+    # the reference is the file's X (here the first output is already stretched)
+    L0 = np.linalg.norm(x[bars[:, 1]] - x[bars[:, 0]], axis=1)
+    assert np.allclose(load_run(run).L0, L0)
     assert main(["plot", str(run), "--field", "stress_mean", "--times", "1"]) == 0
     said = capsys.readouterr().out
-    assert ("note: t = 1: 2 nodes whose bars do not span the plane: stress not defined "
-            "(x): 40, 41") in said
+    assert ("note: t = 1: 2 nodes whose bars do not span the plane (or without a cell): "
+            "stress not defined (x): 40, 41") in said
     assert (run / "tissue_stress_mean_t1.png").read_bytes()[:8] == PNG
 
 

@@ -172,9 +172,9 @@ def test_make_tissue_is_reproducible_and_packs_like_cells(tmp_path, capsys):
             assert np.array_equal(a, make_tissue(250, shape, packing, seed=11, jitter=0.1))
             d = np.linalg.norm(a[:, None] - a[None], axis=2) + np.eye(250) * 1e9
             nearest = d.min(axis=1)
-            # measured: hex 0.81 / 0.91, random 0.65-0.70 / 0.82 (min / mean nearest)
-            assert nearest.min() > (0.75 if packing == "hex" else 0.6)
-            assert 0.8 < nearest.mean() < 1.0
+            # measured: hex 0.82 / 0.91, random 0.74 / 0.89 (min / mean nearest)
+            assert nearest.min() > (0.8 if packing == "hex" else 0.7)
+            assert 0.85 < nearest.mean() < 0.95
     assert not np.array_equal(make_tissue(100, seed=1), make_tissue(100, seed=2))
     out1, out2 = tmp_path / "a.csv", tmp_path / "b.csv"
     for out in (out1, out2):
