@@ -121,10 +121,9 @@ def tributary_volume(x, bars, simplices=None):
     x = np.asarray(x, float)
     n, dim = x.shape
     if dim == 2:
-        from .tessellation import network_triangles, polygon_area, voronoi_cells
+        from .tessellation import network_triangles, polygon_areas, voronoi_cells
         tri = network_triangles(x, bars) if simplices is None else simplices
-        return np.array([polygon_area(c) if len(c) else 0.0
-                         for c in voronoi_cells(x, tri)])
+        return polygon_areas(*voronoi_cells(x, tri, flat=True))
     from scipy.spatial import Delaunay
     S = Delaunay(x).simplices if simplices is None else simplices
     V = x[S]

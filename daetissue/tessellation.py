@@ -25,7 +25,7 @@ Cells are returned as a list of (k, 2) vertex arrays, counter-clockwise, one per
 """
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError, Voronoi
+from scipy.spatial import Delaunay, QhullError
 
 from .errors import DaetissueError
 
@@ -51,6 +51,21 @@ def polygon_area(P):
     """Shoelace area of a polygon (k, 2); positive when counter-clockwise."""
     x, y = P[:, 0], P[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def polygon_areas(V, counts):
+    """Shoelace areas of polygons given as all their vertices V (m, 2), polygon after
+    polygon, and the vertex count of each (0 for an empty one)."""
+    counts = np.asarray(counts)
+    if len(V) == 0:
+        return np.zeros(len(counts))
+    start = np.cumsum(counts) - counts
+    nxt = np.arange(len(V)) + 1
+    full = counts > 0
+    nxt[(start + counts - 1)[full]] = start[full]
+    cross = V[:, 0] * V[nxt, 1] - V[:, 1] * V[nxt, 0]
+    owner = np.repeat(np.arange(len(counts)), counts)
+    return 0.5 * np.bincount(owner, cross, minlength=len(counts))
 
 
 def _pair_keys(pairs, n):
@@ -138,30 +153,63 @@ def offset_layer(x, tri, eps=None):
     return nodes, x[nodes] + eps * sum_n, eps, be
 
 
-def voronoi_cells(x, tri, eps=None):
+def _cells_around(x, centres, simplices, n):
+    """Polygons of nodes 0..n-1 from per-triangle points, sorted by angle around the
+    node (the points of the corners of ``simplices`` at node i form the cell of i):
+    all vertices (m, 2), cell after cell, and the vertex count of each cell."""
+    corner = simplices.ravel()
+    c = np.repeat(centres, 3, axis=0)
+    own = corner < n
+    corner, c = corner[own], c[own]
+    angle = np.arctan2(c[:, 1] - x[corner, 1], c[:, 0] - x[corner, 0])
+    order = np.lexsort((angle, corner))
+    return c[order], np.bincount(corner, minlength=n)
+
+
+def split_cells(V, counts):
+    """The list of polygons from all vertices and the vertex count of each."""
+    return np.split(V, np.cumsum(counts)[:-1])
+
+
+def circumcentres(P, tri):
+    """Circumcentres of triangles (t, 3) of points P (n, 2)."""
+    a, b, c = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
+    b, c = b - a, c - a
+    d = 2 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    bb, cc = (b * b).sum(axis=1), (c * c).sum(axis=1)
+    return a + np.column_stack([c[:, 1] * bb - b[:, 1] * cc, b[:, 0] * cc - c[:, 0] * bb]) / d[:, None]
+
+
+def voronoi_cells(x, tri, eps=None, flat=False):
     """Bounded Voronoi cells of every node of configuration x (n, 2), with the offset
-    layer (2.8) built on the boundary of the triangles ``tri``.  Cells of nodes that
-    belong to no triangle are left empty (0, 2)."""
+    layer (2.8) built on the boundary of the triangles ``tri``.
+
+    The Voronoi vertices are the circumcentres of the Delaunay triangles of the
+    original and offset nodes, and the cell of node i is the polygon of the
+    circumcentres of its triangles in angular order (a Voronoi cell is convex and holds
+    its node); a node on the hull of that set would have an unbounded cell, which the
+    offset layer excludes.  Four cocircular nodes (a square lattice) repeat a vertex.
+    Cells of nodes that belong to no triangle of ``tri`` are left empty (0, 2).
+    ``flat``: return (all vertices, vertex count per cell) instead of a list."""
     x = np.asarray(x, float)
     tri = _ccw(x, tri)
     n = len(x)
     _, off, _, _ = offset_layer(x, tri, eps)
-    vor = Voronoi(np.vstack([x, off]))
-    regions = [vor.regions[r] for r in vor.point_region[:n]]
+    pts = np.vstack([x, off])
+    dt = Delaunay(pts)
     used = np.zeros(n, bool)
     used[np.unique(tri)] = True
-    bad = [i for i in np.flatnonzero(used) if -1 in regions[i] or not regions[i]]
-    if bad:
+    on_hull = np.zeros(len(pts), bool)
+    on_hull[dt.convex_hull.ravel()] = True
+    bad = np.flatnonzero(used & on_hull[:n])
+    if bad.size:
         raise DaetissueError(f"the Voronoi cell of node {bad[0]} is unbounded "
-                             f"({len(bad)} such nodes): the offset layer does not "
+                             f"({bad.size} such nodes): the offset layer does not "
                              f"enclose it")
-    counts = np.array([len(r) if used[i] else 0 for i, r in enumerate(regions)])
-    idx = np.concatenate([r for i, r in enumerate(regions) if used[i]] or [[]]).astype(int)
-    owner = np.repeat(np.arange(n), counts)
-    V = vor.vertices[idx]
-    angle = np.arctan2(V[:, 1] - x[owner, 1], V[:, 0] - x[owner, 0])
-    order = np.lexsort((angle, owner))
-    return np.split(V[order], np.cumsum(counts)[:-1])
+    S = dt.simplices
+    S = np.where(used[np.minimum(S, n - 1)] | (S >= n), S, n + len(off))  # drop unused
+    V, counts = _cells_around(x, circumcentres(pts, dt.simplices), S, n)
+    return (V, counts) if flat else split_cells(V, counts)
 
 
 def extended_triangles(x, tri, eps=None):
@@ -179,9 +227,10 @@ def extended_triangles(x, tri, eps=None):
     return np.vstack([x, off]), np.vstack([tri, strip])
 
 
-def barycentric_cells(x, tri, eps=None):
+def barycentric_cells(x, tri, eps=None, flat=False):
     """Barycentric cells (2.9) of every node of configuration x (n, 2) (see module doc).
-    Cells of nodes that belong to no triangle are left empty (0, 2)."""
+    Cells of nodes that belong to no triangle are left empty (0, 2).
+    ``flat``: return (all vertices, vertex count per cell) instead of a list."""
     x = np.asarray(x, float)
     n = len(x)
     xe, te = extended_triangles(x, tri, eps)
@@ -197,7 +246,7 @@ def barycentric_cells(x, tri, eps=None):
     mid = 0.5 * (xe[corner] + xe[after])
     V = np.stack([mid, c], axis=1).reshape(-1, 2)
     counts = 2 * np.bincount(corner, minlength=n)
-    return np.split(V, np.cumsum(counts)[:-1])
+    return (V, counts) if flat else split_cells(V, counts)
 
 
 def cells(x, tri, kind="barycentric", eps=None):
