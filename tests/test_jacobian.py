@@ -81,3 +81,20 @@ def test_compiled_kernels_give_the_virtual_machine_s_answers(monkeypatch):
     b = machine.jacobian(y, yd, drive, 3.0)
     assert np.abs(a - b).max() <= 1e-15 * np.abs(b).max()
     assert np.array_equal(compiled.monitor(y, yd, drive), machine.monitor(y, yd, drive))
+
+
+def test_step_counts_agree_with_and_without_root_functions():
+    # "recorded" switching leaves IDA's steps as they are and counts them from the root
+    # functions; "continuous" has none and counts them from the residual's calls
+    from conftest import FIG_4_7, POROUS_BAR, bar_scene
+
+    protocol = dict(FIG_4_7, end=40.0, oscillation=dict(FIG_4_7["oscillation"],
+                                                         amplitude=0.01, end=40.0))
+    for data in (bar_scene(POROUS_BAR, protocol, {"every": 0.1}),
+                 grid_scene(POROUS_TISSUE, protocol, 4, 4, {"every": 0.5})):
+        scene = daetissue.scene_from_dict(data)
+        plain = daetissue.simulate(scene, rtol=1e-7, switching="continuous")
+        rooted = daetissue.simulate(scene, rtol=1e-7, switching="recorded")
+        assert rooted.stats["switches"] > 10
+        assert plain.residual_evals == rooted.residual_evals      # the same steps taken
+        assert plain.steps == rooted.steps > 1000

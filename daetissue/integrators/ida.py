@@ -121,7 +121,16 @@ class _Run:
         # one root per porous bar's switch function, for "recorded" and "exact"
         self.n_switch_roots = s.nb * s.nsw if self.switching != "continuous" else 0
         self.side = np.zeros(self.n_switch_roots)        # mu_b: +1 / -1
-        self.ida = self._make_solver(rtol, atol)
+        # Root functions cost a callback at every step (a third of a one-bar run): they
+        # are attached only when the scene needs them (phase conditions, recorded or
+        # exact switching).  Otherwise the domain is checked at every output, an exit
+        # is located afterwards by a watching solver, and steps are counted from the
+        # residual's time sequence.
+        self.watching = (s.scene.protocol.has_conditions or self.n_switch_roots > 0)
+        self.tolerances = (rtol, atol)
+        self.solvers = []                     # (IDA object, its Jacobian call count)
+        self.ida = self._make_solver(rtol, atol, roots=self.watching)
+        self.watch = None
 
     # -- callbacks ----------------------------------------------------------------------
     def _drive_into(self, arr, t):
@@ -134,14 +143,23 @@ class _Run:
         else:
             arr[0], arr[1], arr[2] = self.system.sign * self.system.H * v, 0.0, 0.0
 
-    def _make_solver(self, rtol, atol):
+    def _make_solver(self, rtol, atol, roots):
         s = self.system
         drive_into = self._drive_into
         R = s.residual_eval
         r_y, r_yd, r_drive = R.inputs[0], R.inputs[1], R.inputs[2]
         r_out, r_trigger = R.outputs[0], R._trigger
+        counter = self.counter
 
         def resfn(t, y, yp, res):
+            # without root functions, steps are counted here: the Newton iterations of
+            # an attempt share its t; a later t than the last attempt's starts a new one
+            # (the last was accepted), an earlier t retries a rejected attempt, whose
+            # count it inherits (steps after a rejection may stay below it)
+            if not roots and t != counter.t_last:
+                if t > counter.t_last:
+                    counter.steps += 1
+                counter.t_last = t
             r_y[:] = y
             r_yd[:] = yp
             drive_into(r_drive, t)
@@ -158,7 +176,7 @@ class _Run:
         j_out, j_trigger = J.outputs[0], J._trigger
         self.dense = dense = s.n <= DENSE_LIMIT
         rows, cols = s.pattern_rows, s.pattern_cols
-        self.jac_calls = jac_calls = [0]
+        jac_calls = [0]
 
         def jacfn(t, y, yp, res, cj, JJ):
             j_y[:] = y
@@ -175,7 +193,7 @@ class _Run:
         E = s.events_eval
         e_y, e_yd, e_drive = E.inputs[0], E.inputs[1], E.inputs[2]
         e_out, e_trigger = E.outputs[0], E._trigger
-        counter, excluded = self.counter, self.counter.excluded
+        excluded = self.counter.excluded
         n_roots = self.n_switch_roots
         side = self.side
         u_index, sign, H = s.u_index, s.sign, s.H
@@ -212,10 +230,11 @@ class _Run:
             resfn = _timed(resfn, self.timing, "residual")
             jacfn = _timed(jacfn, self.timing, "jacobian")
             eventsfn = _timed(eventsfn, self.timing, "events", copy_from=eventsfn)
-        self.eventsfn = eventsfn
         options = dict(rtol=rtol, atol=atol, max_num_steps=int(self.max_steps),
-                       algebraic_idx=list(range(s.n_x)) or None, jacfn=jacfn,
-                       eventsfn=eventsfn, num_events=n_events)
+                       algebraic_idx=list(range(s.n_x)) or None, jacfn=jacfn)
+        if roots:
+            self.eventsfn = eventsfn
+            options.update(eventsfn=eventsfn, num_events=n_events)
         if dense:
             options["linsolver"] = "dense"
         else:
@@ -223,7 +242,9 @@ class _Run:
         with warnings.catch_warnings():
             # sksundae says its own sparse finite differences are unused: that is the point
             warnings.simplefilter("ignore", UserWarning)
-            return sun.ida.IDA(resfn, **options)
+            solver = sun.ida.IDA(resfn, **options)
+        self.solvers.append((solver, jac_calls))
+        return solver
 
     # -- the protocol, phase by phase ------------------------------------------------------
     def protocol(self):
@@ -314,10 +335,16 @@ class _Run:
         if not targets or targets[-1] < seg.t1:
             targets = targets + [seg.t1]
         self.init(t, y, yd)
+        last = (t, y, yd)                       # the last state known to be admissible
         for target in targets:
             while True:
                 start = time.perf_counter()
-                sol = ida.step(target, "normal", tstop=seg.t1)
+                try:
+                    sol = ida.step(target, "normal", tstop=seg.t1)
+                except SolverError:
+                    if not self.watching:       # a NaN: did a bar leave its domain first?
+                        self.locate_exit(last, target)
+                    raise
                 if self.timing is not None:
                     self.timing["solve"] += time.perf_counter() - start
                 self.stats["residual_evals"] = self.evals_before[0] + int(sol.nfev)
@@ -325,8 +352,14 @@ class _Run:
                 rec.steps = self.counter.steps
                 if sol.status < 0:
                     t_fail = float(sol.t)
+                    if not self.watching:
+                        self.locate_exit(last, t_fail)
                     raise SolverError(self.failure_message(sol, t_fail), t_fail)
                 t_now, y, yd = float(sol.t), sol.y.copy(), sol.yp.copy()
+                if not self.watching:
+                    if self.smallest_margin(t_now, y, yd) < 0:
+                        self.locate_exit(last, t_now)
+                    last = (t_now, y, yd)
                 if sol.status != 2:
                     break
                 which = self.roots_found()
@@ -342,6 +375,33 @@ class _Run:
             if target in recorded:
                 rec.record(t_now, y, yd, s.drive(seg, t_now), self.strain_at(t_now, y))
         return t_now, y, yd, False
+
+    def smallest_margin(self, t, y, yd):
+        E = self.system.events_eval
+        E.inputs[0][:] = y
+        E.inputs[1][:] = yd
+        self._drive_into(E.inputs[2], t)
+        return E()[0][0]
+
+    def locate_exit(self, last, t_end):
+        """Re-integrate from the last admissible output with the domain's root function
+        on; raise the domain message at the exact exit if there is one before t_end."""
+        if self.watch is None:
+            counter, self.counter = self.counter, _Counter()    # the watcher's own count
+            try:
+                self.watch = self._make_solver(*self.tolerances, roots=True)
+            finally:
+                self.counter = counter
+        t0, y0, yd0 = last
+        self.watch.init_step(t0, y0, yd0)
+        _reset_events(self.eventsfn)
+        try:
+            sol = self.watch.step(t_end, "normal", tstop=self.seg.t1)
+        except SolverError:
+            return
+        if sol.status == 2 and self.roots_found()[0]:
+            t = float(sol.t)
+            raise SolverError(self.domain_message(sol.y, sol.yp, t), t)
 
     def init(self, t, y, yd):
         self.counter.t_last = t
@@ -410,8 +470,9 @@ class _Run:
                 + (f"; {diagnosis}" if diagnosis else ""))
 
     def finish(self):
-        if not self.dense and self.jac_calls[0] == 0:
-            _KEEP_ALIVE.append(self.ida)
+        for solver, jac_calls in self.solvers:
+            if not self.dense and jac_calls[0] == 0:
+                _KEEP_ALIVE.append(solver)
         self.stats["steps"] = self.counter.steps
         self.recorder.steps = self.counter.steps
         self.stats["events"] = len(self.recorder.events)

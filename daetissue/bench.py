@@ -1,0 +1,199 @@
+"""Work-precision measurements: every speed claim against an error, on the same problem.
+
+The protocol (Hairer & Wanner's work-precision diagrams): a reference solution per
+scene at tight tolerance, trusted because two independent methods agree on it; the
+error of a run is the maximum over the output times of |force - force_ref| over
+max |force_ref| (and the same for each state); the time is the median of several runs
+after a warm-up; a failed run is kept, marked failed.
+
+What a user would otherwise write is here too: SciPy's ``solve_ivp`` (BDF, Radau,
+LSODA) on the reduced ODE zdot = f(t, z), in which each right-hand side finds the
+positions by a Newton solve of the force balance at fixed states (warm-started from the
+previous call, with this package's own residual and Jacobian, to be fair to it) and
+then the rates from r(l, z, zdot) = 0, which is affine in zdot for every law here.
+"""
+
+from dataclasses import dataclass, field
+import math
+import statistics
+import time
+
+import numpy as np
+import scipy.sparse.linalg as spla
+from scipy.integrate import solve_ivp
+
+from .assembly import System
+from .simulate import simulate
+
+
+@dataclass
+class Point:
+    """One run of a work-precision diagram."""
+
+    method: str
+    setting: str                 # "rtol 1e-6", "dt 0.01", ...
+    value: float                 # the tolerance or step
+    status: str
+    error: float                 # max |F - F_ref| / max |F_ref| (nan if failed)
+    state_errors: dict = field(default_factory=dict)
+    wall_s: float = math.nan     # median over the repeats
+    walls: list = field(default_factory=list)
+    steps: int = 0
+    residual_evals: int = 0
+    jacobian_evals: int = 0
+
+
+def force_error(force, reference):
+    return float(np.abs(np.asarray(force) - reference.force).max()
+                 / np.abs(reference.force).max())
+
+
+def state_errors(states, reference):
+    out = {}
+    for name, ref in reference.states.items():
+        scale = max(np.abs(ref).max(), 1e-300)
+        out[name] = float(np.abs(np.asarray(states[name]) - ref).max() / scale)
+    return out
+
+
+def timed(fn, repeats):
+    """(last result, median wall, all walls): one warm-up call, then ``repeats``."""
+    result = fn()
+    walls = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        walls.append(time.perf_counter() - start)
+    return result, (statistics.median(walls) if walls else math.nan), walls
+
+
+def daetissue_point(scene, reference, method, repeats=3, **options):
+    """A Point for ``simulate(scene, method, **options)``."""
+    setting = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                        for k, v in options.items() if k != "atol")
+    value = options.get("rtol", options.get("dt"))
+    result, wall, walls = timed(lambda: simulate(scene, method, **options), repeats)
+    ok = result.success and len(result.t) == len(reference.t)
+    return Point(method if method != "theta" else f"theta {options.get('theta', 0.5):g}",
+                 setting, value, result.status,
+                 force_error(result.force, reference) if ok else math.nan,
+                 state_errors(result.states, reference) if ok else {}, wall, walls,
+                 result.steps, result.residual_evals, result.jacobian_evals)
+
+
+class ReducedODE:
+    """zdot = f(t, z) of a scene: positions by Newton inside every right-hand side."""
+
+    def __init__(self, scene):
+        s = self.system = System(scene)
+        if s.force_control or scene.protocol.has_conditions:
+            raise ValueError("the reduced ODE is built for strain-controlled tables")
+        self.segments = scene.protocol.segments()
+        self.x = np.zeros(s.n_x)          # warm start of the inner Newton
+        self.calls = 0
+
+    def segment_at(self, t):
+        for seg in self.segments:
+            if t <= seg.t1 * (1 + 1e-14):
+                return seg
+        return self.segments[-1]
+
+    def rhs(self, t, z):
+        s = self.system
+        self.calls += 1
+        drive = s.drive(self.segment_at(t), t)
+        y = np.concatenate([self.x, z])
+        if s.n_x:
+            for _ in range(20):
+                r = s.residual(y, np.zeros(s.n), drive)[:s.n_x]
+                if np.abs(r).max() <= 1e-12 * max(1.0, np.abs(s.params).max()):
+                    break
+                K = s.jacobian(y, np.zeros(s.n), drive, 0.0)[:s.n_x, :s.n_x].tocsc()
+                y[:s.n_x] -= spla.splu(K).solve(r)
+            self.x = y[:s.n_x].copy()
+        zeros = np.zeros(s.n)
+        r0 = s.residual(y, zeros, drive)[s.n_x:]
+        ones = np.concatenate([np.zeros(s.n_x), np.ones(s.n - s.n_x)])
+        r1 = s.residual(y, ones, drive)[s.n_x:]
+        return -r0 / (r1 - r0)       # each state's residual is affine in its own rate
+
+    def solve(self, times, method, rtol, atol):
+        """Integrate segment by segment (SciPy too is stopped at every kink)."""
+        s = self.system
+        self.x = np.zeros(s.n_x)
+        self.calls = 0
+        z = np.zeros(s.n - s.n_x)
+        Z = [z.copy()]
+        X = [self.x.copy()]
+        steps = 0
+        for seg in self.segments:
+            inside = times[(times > seg.t0 + 1e-12) & (times <= seg.t1 * (1 + 1e-14))]
+            if seg.t1 <= seg.t0:
+                continue
+            sol = solve_ivp(self.rhs, (seg.t0, seg.t1), z, method=method, rtol=rtol,
+                            atol=atol, t_eval=inside if inside.size else None)
+            if not sol.success:
+                return None, sol.message, steps
+            steps += len(sol.t) if not inside.size else 0
+            for k in range(len(sol.t)):
+                self.rhs(sol.t[k], sol.y[:, k])          # positions at the output
+                Z.append(sol.y[:, k].copy())
+                X.append(self.x.copy())
+            z = sol.y[:, -1] if inside.size and abs(inside[-1] - seg.t1) < 1e-12 else \
+                solve_ivp(self.rhs, (seg.t0, seg.t1), z, method=method, rtol=rtol,
+                          atol=atol).y[:, -1]
+        return (np.array(X), np.array(Z)), "ok", steps
+
+    def force(self, times, X, Z):
+        s = self.system
+        out = []
+        for t, x, z in zip(times, X, Z):
+            y = np.concatenate([x, z])
+            out.append(s.observe(y, np.zeros(s.n), s.drive(self.segment_at(t), t))[0])
+        return np.array(out)
+
+    def states(self, Z):
+        s = self.system
+        out = {}
+        for c, name in enumerate(s.law.states):
+            a = np.repeat(s.z_rest[None, :, c], len(Z), axis=0)
+            a[:, s.bar_ids] = (s.z_rest_active[None, :, c]
+                               + Z.reshape(len(Z), s.nb, s.nz)[:, :, c])
+            out[name] = a
+        return out
+
+
+def scipy_point(scene, reference, method, rtol, repeats=3, atol=None):
+    """A Point for SciPy's ``solve_ivp`` on the reduced ODE."""
+    ode = ReducedODE(scene)
+    times = scene.output_times
+    atol = rtol * 1e-3 if atol is None else atol
+
+    def run():
+        return ode.solve(times, method, rtol, atol)
+
+    out, wall, walls = timed(run, repeats)
+    (solution, message, _) = out
+    if solution is None or len(solution[1]) != len(times):
+        return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "failed", math.nan, {},
+                     wall, walls, 0, ode.calls, 0)
+    X, Z = solution
+    force = ode.force(times, X, Z)
+    return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "ok",
+                 force_error(force, reference), state_errors(ode.states(Z), reference),
+                 wall, walls, 0, ode.calls, 0)
+
+
+def time_at_error(points, target):
+    """Wall time at a given error, interpolated log-log along a method's curve
+    (None if the curve does not reach the error)."""
+    good = sorted((p.error, p.wall_s) for p in points
+                  if p.status == "ok" and math.isfinite(p.error) and p.error > 0)
+    if not good:
+        return None
+    errors = np.log([e for e, _ in good])
+    walls = np.log([w for _, w in good])
+    if not errors.min() <= math.log(target) <= errors.max():
+        return None
+    order = np.argsort(errors)
+    return float(np.exp(np.interp(math.log(target), errors[order], walls[order])))
