@@ -102,6 +102,7 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
         lo, hi = x.min(axis=0), x.max(axis=0)
         ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_zlim(lo[2], hi[2])
         ax.set_box_aspect(np.maximum(hi - lo, 1e-3 * (hi - lo).max()))
+        ax.set_zticks([lo[2], hi[2]])         # a thin patch: ends only, no overlap
         if cells != "none":
             note.append("cell boundaries are drawn in 2D only")
     else:
