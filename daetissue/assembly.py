@@ -251,6 +251,7 @@ class System:
         JJ = self.force_control_matrix(ca.mtimes(_dm(assemble), ca.vec(B)), drive,
                                        self.pattern_rows, self.pattern_cols)
         self.f_jacobian = ca.Function("jacobian", args + [cj], [JJ])
+        self.f_blocks = ca.Function("blocks", args + [cj], [ca.vec(B)])  # per bar, raw
 
         obs = mapped(self.bar.observe, nb, [6])(*bar_args)
         in_set = lambda which: (lambda nodes: np.where(
@@ -276,6 +277,7 @@ class System:
         self.monitor_eval = self._bind(self.f_monitor)
         self.events_eval = self._bind(self.f_events)
         self.drive_eval = self._bind(self.f_residual_drive)
+        self.blocks_eval = self._bind(self.f_blocks)
 
     def gather(self, y, drive):
         """MX: all node coordinates, both ends of every bar (dim x nb), and the states
@@ -316,7 +318,8 @@ class System:
         """Fix the porosity-switch mode of every bar (+1, -1, or 0 = by sign of s)."""
         self.modes[:] = modes
         for b in (self.residual_eval, self.jacobian_eval, self.observe_eval,
-                  self.monitor_eval, self.events_eval, self.drive_eval):
+                  self.monitor_eval, self.events_eval, self.drive_eval,
+                  self.blocks_eval):
             b.inputs[3][:] = self.modes
 
     # -- evaluation helpers (not on the hot path) ------------------------------------
@@ -334,6 +337,18 @@ class System:
     def jacobian(self, y, yd, drive, cj):
         """The iteration matrix dF/dy + cj dF/dydot as a scipy CSC matrix."""
         return self.matrix(self._eval(self.jacobian_eval, y, yd, drive, cj))
+
+    def blocks(self, y, yd, drive, cj):
+        """Every bar's local blocks (K, Gz, Rx, Rz at cj) as arrays (nb, ., .)."""
+        out = self._eval(self.blocks_eval, y, yd, drive, cj)
+        d, nz, nb = self.dim, self.nz, self.nb
+        v = out.reshape(nb, self.bar.block_size)
+        col = lambda a, rows, cols: a.reshape(nb, cols, rows).transpose(0, 2, 1)
+        K = col(v[:, :d * d], d, d)
+        Gz = col(v[:, d * d:d * d + d * nz], d, nz)
+        Rx = col(v[:, d * d + d * nz:d * d + 2 * d * nz], nz, d)
+        Rz = col(v[:, d * d + 2 * d * nz:], nz, nz)
+        return K, Gz, Rx, Rz
 
     def observe(self, y, yd, drive):
         """force, force on the fixed side, node positions, per-bar observables."""

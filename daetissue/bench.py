@@ -91,6 +91,9 @@ class ReducedODE:
         self.segments = scene.protocol.segments()
         self.x = np.zeros(s.n_x)          # warm start of the inner Newton
         self.calls = 0
+        self.deadline = math.inf          # a wall-clock budget (time.perf_counter)
+        R = s.residual_eval
+        self._r_in, self._r_out, self._trigger = R.inputs, R.outputs[0], R._trigger
 
     def segment_at(self, t):
         for seg in self.segments:
@@ -101,6 +104,18 @@ class ReducedODE:
     def rhs(self, t, z):
         s = self.system
         self.calls += 1
+        if not self.calls % 256 and time.perf_counter() > self.deadline:
+            raise TimeoutError
+        if s.n_x == 0:                    # no positions: the residual buffers directly
+            y, yd, drive = self._r_in[0], self._r_in[1], self._r_in[2]
+            y[:] = z
+            yd[:] = 0.0
+            drive[:] = s.drive(self.segment_at(t), t)
+            self._trigger()
+            r0 = self._r_out.copy()
+            yd[:] = 1.0
+            self._trigger()
+            return -r0 / (self._r_out - r0)
         drive = s.drive(self.segment_at(t), t)
         y = np.concatenate([self.x, z])
         if s.n_x:
@@ -163,16 +178,22 @@ class ReducedODE:
         return out
 
 
-def scipy_point(scene, reference, method, rtol, repeats=3, atol=None):
-    """A Point for SciPy's ``solve_ivp`` on the reduced ODE."""
+def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600.0):
+    """A Point for SciPy's ``solve_ivp`` on the reduced ODE (failed if a run takes more
+    than ``budget`` seconds)."""
     ode = ReducedODE(scene)
     times = scene.output_times
     atol = rtol * 1e-3 if atol is None else atol
 
     def run():
+        ode.deadline = time.perf_counter() + budget
         return ode.solve(times, method, rtol, atol)
 
-    out, wall, walls = timed(run, repeats)
+    try:
+        out, wall, walls = timed(run, repeats)
+    except TimeoutError:
+        return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, f"over {budget:g} s",
+                     math.nan, {}, math.nan, [], 0, ode.calls, 0)
     (solution, message, _) = out
     if solution is None or len(solution[1]) != len(times):
         return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "failed", math.nan, {},

@@ -42,6 +42,7 @@ class BarFunctions:
     residual: ca.Function       # (xi, xj, L0, z, zd, mode, p) -> (g, r)
     blocks: ca.Function         # (xi, xj, L0, z, zd, mode, p, cj) -> vec[K, Gz, Rx, Rz]
     block_mask: np.ndarray      # which block entries are structurally non-zero
+    condensed: ca.Function      # (xi, xj, L0, z, zd, mode, p, cj) -> vec[Kc, Gz, W]
     observe: ca.Function        # (xi, xj, L0, z, zd, mode, p) -> [l, N, s..., fields...]
     monitor: ca.Function        # (xi, xj, L0, z, zd, mode, p) -> [margins..., switches...]
     observe_names: tuple
@@ -96,6 +97,16 @@ def bar_functions(law, dim):
     mask = np.zeros(stacked.shape[0], bool)
     mask[stacked.sparsity().row()] = True
     blocks = ca.Function("bar_blocks", args + [cj], [ca.densify(stacked)])
+    # the iteration matrix with the bar's states eliminated (static condensation, as
+    # (4.20)-(4.22) for the theta-scheme): Kc = K - Gz Rz^-1 Rx, and for the solve with
+    # it, Gz and W = Rz^-1 [Rx, I] (dz = W [-(dxj - dxi); r_z])
+    if nz:
+        W = ca.solve(Rz, ca.horzcat(Rx, ca.SX.eye(nz)))
+        Kc = K - ca.mtimes(Gz, W[:, :dim])
+    else:
+        W, Kc = ca.SX(0, dim), K
+    condensed = ca.Function("bar_condensed", args + [cj],
+                            [ca.densify(ca.vertcat(ca.vec(Kc), ca.vec(Gz), ca.vec(W)))])
 
     names = ("length", "tension") + tuple(ex.fields)
     observe = ca.Function("bar_observe", args,
@@ -104,7 +115,7 @@ def bar_functions(law, dim):
                           [ca.densify(ca.vertcat(l / L0 - LENGTH_FLOOR, ex.bounds,
                                                  ex.switch))])
     return BarFunctions(dim, nz, nsw, len(law.param_names), residual, blocks, mask,
-                        observe, monitor, names,
+                        condensed, observe, monitor, names,
                         ("bar length l/L0 > 0.001",) + tuple(ex.bound_names))
 
 

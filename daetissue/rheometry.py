@@ -24,7 +24,9 @@ import casadi as ca
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from .assembly import DRIVEN, System, _dm
+import scipy.sparse as sp
+
+from .assembly import DRIVEN, System, _dm, csc_assembler
 from .kernels import mapped
 from .observables import moduli_series
 
@@ -50,30 +52,60 @@ class LinearProbe:
         self.f_force = ca.Function("force_gradient", [y, yd, drive, mode, p],
                                    [ca.densify(ca.jacobian(force, y)),
                                     ca.densify(ca.jacobian(force, drive))])
+        self._assemble = None
 
     def modulus(self, y, yd, drive, frequencies):
-        """G* (complex, force per unit strain) at the state, for each frequency (Hz)."""
+        """G* (complex, force per unit strain) at the state, for each frequency (Hz).
+
+        The complex system is solved by static condensation, as IDA's real one is
+        (daetissue.linalg): each bar's states are eliminated with its own complex
+        block Rz = dr/dz + i omega dr/dzd, and only the positions-only stiffness is
+        factorised -- the whole complex matrix would fill in badly under pivoting."""
         s = self.system
         if s.force_control and drive[2] != 0:
             raise ValueError("moduli are defined under strain control")
-        J0 = s.jacobian(y, yd, drive, 0.0)
-        Jd = s.jacobian(y, yd, drive, 1.0) - J0
         F_u = s._eval(s.drive_eval, y, yd, drive).reshape(3, s.n).T[:, 0]
         dforce_dy, dforce_du = self.f_force(y, yd, drive, s.modes, s.params)
         dforce_dy = np.array(dforce_dy).ravel()
         dforce_du = float(np.array(dforce_du).ravel()[0])
-        du_deps = s.sign * s.H
+        if s.nb:
+            K, Gz, Rx, Rz0 = s.blocks(y, yd, drive, 0.0)
+            Rzd = s.blocks(y, yd, drive, 1.0)[3] - Rz0
         out = []
         for f in np.atleast_1d(frequencies):
             omega = 2 * math.pi * f
+            response = dforce_du
             if s.n:
-                M = (J0 + 1j * omega * Jd).tocsc()
-                dy = spla.splu(M).solve(-F_u.astype(complex))
+                dy = self._solve(K, Gz, Rx, Rz0 + 1j * omega * Rzd, -F_u.astype(complex))
                 response = dforce_dy @ dy + dforce_du
-            else:
-                response = dforce_du
-            out.append(response * du_deps)
+            out.append(response * s.sign * s.H)
         return np.array(out)
+
+    def _solve(self, K, Gz, Rx, Rz, r):
+        """(K_xx - K_xz Rz^-1 K_zx) dx = r_x - K_xz Rz^-1 r_z, then dz, all complex."""
+        s = self.system
+        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
+        r_x, r_z = r[:nx], r[nx:].reshape(nb, nz)
+        if nz:
+            solved = np.linalg.solve(Rz, np.concatenate([Rx, r_z[:, :, None]], axis=2))
+            Wx, v = solved[:, :, :dim], solved[:, :, dim]
+            Kc = K - np.einsum("bij,bjk->bik", Gz, Wx)
+            rhs = r_x - s.A_force @ np.einsum("bij,bj->bi", Gz, v).ravel()
+        else:
+            Kc, rhs, v, Wx = K, r_x, np.zeros((nb, 0)), np.zeros((nb, 0, dim))
+        dx = np.zeros(0, complex)
+        if nx:
+            if self._assemble is None:
+                rows, cols, src, sign = s.block_triplets(dim * dim, {"K": 0})
+                self._rows, _, self._indptr, self._assemble = csc_assembler(
+                    rows, cols, src, sign, nx, nb * dim * dim)
+            data = self._assemble @ Kc.transpose(0, 2, 1).reshape(-1)   # column-major
+            M = sp.csc_matrix((data.astype(complex), self._rows, self._indptr),
+                              shape=(nx, nx))
+            dx = spla.splu(M).solve(rhs.astype(complex))
+        ext = np.append(dx, 0.0)
+        dz = v - np.einsum("bij,bj->bi", Wx, ext[s.gj] - ext[s.gi])
+        return np.concatenate([dx, dz.ravel()])
 
 
 def moduli_table(recorder):

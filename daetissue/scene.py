@@ -27,7 +27,7 @@ SECTIONS = {
     "protocol": {"strain", "force", "end", "oscillation", "phase", "probe"},
     "output": {"every", "times", "moduli_cycles"},
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
-               "newton_maxiter", "switching"},
+               "newton_maxiter", "switching", "linear_solver"},
     "initial": None,                   # a run's fields.npz to start from (prestress)
 }
 OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
@@ -36,7 +36,7 @@ CONDITION_KEYS = {"force_below", "force_above", "strain_below", "strain_above"}
 SWITCHING = ("continuous", "recorded", "exact")
 SOLVER_DEFAULTS = {"method": "ida", "rtol": 1e-6, "atol": 1e-9, "dt": 0.01, "theta": 0.5,
                    "max_steps": 100000, "newton_tol": 1e-10, "newton_maxiter": 25,
-                   "switching": "continuous"}
+                   "switching": "continuous", "linear_solver": "auto"}
 
 
 @dataclass
@@ -528,6 +528,12 @@ def _solver(table, src):
         if key == "method":
             if value not in ("ida", "theta"):
                 raise SceneError(src, "solver.method", f"= {value!r}: must be 'ida' or 'theta'")
+            out[key] = value
+        elif key == "linear_solver":
+            if value not in ("auto", "dense", "sparse", "condensed"):
+                raise SceneError(src, "solver.linear_solver",
+                                 f"= {value!r}: must be 'auto', 'dense', 'sparse' or "
+                                 f"'condensed'")
             out[key] = value
         elif key == "switching":
             if value not in SWITCHING:

@@ -13,8 +13,8 @@ METHODS = ("ida", "theta")
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
-             max_steps=None, switching=None, out=None, progress=False, profile=False,
-             keep_state=False):
+             max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
+             profile=False, keep_state=False):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     method     "ida" (adaptive, SUNDIALS IDA) or "theta" (the thesis's fixed-step
@@ -27,6 +27,9 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     progress   print a progress line on stderr for runs longer than a few seconds
     profile    measure the time spent in the residual, Jacobian and event callbacks
     keep_state keep (y, ydot, drive) of the last output in ``result.final_state``
+    linear_solver  IDA's linear algebra: "dense", "sparse" (SuperLU_MT on the whole
+               iteration matrix), "condensed" (GMRES preconditioned by the exact solve
+               through the positions only), or "auto" (by size; the default)
 
     Bad input raises SceneError / DaetissueError; a failure of the integrator during
     the run does not raise: it returns the partial Result with status "failed" and a
@@ -35,7 +38,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     opts = dict(scene.solver)
     for key, value in (("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt),
                        ("theta", theta), ("max_steps", max_steps),
-                       ("switching", switching)):
+                       ("switching", switching), ("linear_solver", linear_solver)):
         if value is not None:
             opts[key] = value
     if opts["method"] not in METHODS:
@@ -45,11 +48,15 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
     if not 0 <= float(opts["theta"]) <= 1:
         raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
+    if opts["linear_solver"] not in ("auto", "dense", "sparse", "condensed"):
+        raise DaetissueError(f"linear_solver {opts['linear_solver']!r}: must be 'auto', "
+                             f"'dense', 'sparse' or 'condensed'")
     if opts["switching"] not in ("continuous", "recorded", "exact"):
         raise DaetissueError(f"switching {opts['switching']!r}: must be 'continuous', "
                              f"'recorded' or 'exact'")
     system = System(scene)
-    shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching")
+    shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching",
+                                   "linear_solver")
                                   if opts["method"] == "ida" else
                                   ("dt", "theta", "newton_tol", "newton_maxiter"))}
     recorder = Recorder(system, opts["method"], out, shown, progress, keep_state)
@@ -59,7 +66,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             from .integrators import ida
             stats = ida.integrate(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                                   max_steps=opts["max_steps"], switching=opts["switching"],
-                                  profile=profile)
+                                  profile=profile, linear_solver=opts["linear_solver"])
         else:
             from .integrators import theta as theta_scheme
             stats = theta_scheme.integrate(system, recorder, dt=opts["dt"],

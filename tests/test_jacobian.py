@@ -98,3 +98,32 @@ def test_step_counts_agree_with_and_without_root_functions():
         assert rooted.stats["switches"] > 10
         assert plain.residual_evals == rooted.residual_evals      # the same steps taken
         assert plain.steps == rooted.steps > 1000
+
+
+@pytest.mark.parametrize("protocol", [PROTOCOL, {"force": [[0.0, 0.0], [1.0, 0.3]],
+                                                 "end": 2.0}])
+def test_condensed_solve_is_exact(protocol):
+    from daetissue.linalg import CondensedSolver
+
+    system = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, protocol, 7, 6)))
+    solver = CondensedSolver(system)
+    rng = np.random.default_rng(4)
+    y = 0.01 * rng.standard_normal(system.n)
+    yd = 0.01 * rng.standard_normal(system.n)
+    drive = np.array([0.2, 0.1, 1.0 if system.force_control else 0.0])
+    solver.setup(y, yd, drive, 5.0)
+    r = rng.standard_normal(system.n)
+    d = solver.solve(r)
+    J = system.jacobian(y, yd, drive, 5.0)
+    assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
+
+
+def test_condensed_gmres_path_matches_the_direct_one():
+    scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, {
+        "strain": [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]], "end": 8.0}, 9, 9, {"every": 0.25}))
+    direct = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, linear_solver="sparse")
+    condensed = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, linear_solver="condensed")
+    assert direct.success and condensed.success
+    assert condensed.options["linear_solver"] == "condensed"
+    scale = np.abs(direct.force).max()
+    assert np.abs(condensed.force - direct.force).max() < 1e-7 * scale

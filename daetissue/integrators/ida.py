@@ -82,7 +82,7 @@ def describe_row(system, row):
 
 
 def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000,
-              switching="continuous", profile=False):
+              switching="continuous", profile=False, linear_solver="auto"):
     """Integrate the scene's protocol with IDA; returns a stats dict.
 
     Raises SolverError when the run cannot go on; everything recorded so far stays in
@@ -90,7 +90,7 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000,
     """
     if system.n == 0:
         return _without_unknowns(system, recorder)
-    run = _Run(system, recorder, rtol, atol, max_steps, switching, profile)
+    run = _Run(system, recorder, rtol, atol, max_steps, switching, profile, linear_solver)
     # SUNDIALS' own messages are printed (to stdout) by scikit-sundae: keep them for
     # the failure message instead of letting them interleave with the output
     run.sundials = io.StringIO()
@@ -105,8 +105,10 @@ def integrate(system, recorder, rtol=1e-6, atol=1e-9, max_steps=100000,
 class _Run:
     """The state of one IDA run: the callbacks, the modes, and the loop."""
 
-    def __init__(self, system, recorder, rtol, atol, max_steps, switching, profile):
+    def __init__(self, system, recorder, rtol, atol, max_steps, switching, profile,
+                 linear_solver="auto"):
         s = self.system = system
+        self.linear_solver = choose_linear_solver(s, linear_solver)
         self.recorder = recorder
         self.max_steps = max_steps
         self.switching = switching if s.nsw else "continuous"
@@ -174,7 +176,7 @@ class _Run:
         J = s.jacobian_eval
         j_y, j_yd, j_drive, j_cj = J.inputs[0], J.inputs[1], J.inputs[2], J.inputs[5]
         j_out, j_trigger = J.outputs[0], J._trigger
-        self.dense = dense = s.n <= DENSE_LIMIT
+        self.dense = dense = self.linear_solver == "dense"
         rows, cols = s.pattern_rows, s.pattern_cols
         jac_calls = [0]
 
@@ -231,20 +233,44 @@ class _Run:
             jacfn = _timed(jacfn, self.timing, "jacobian")
             eventsfn = _timed(eventsfn, self.timing, "events", copy_from=eventsfn)
         options = dict(rtol=rtol, atol=atol, max_num_steps=int(self.max_steps),
-                       algebraic_idx=list(range(s.n_x)) or None, jacfn=jacfn)
+                       algebraic_idx=list(range(s.n_x)) or None)
         if roots:
             self.eventsfn = eventsfn
             options.update(eventsfn=eventsfn, num_events=n_events)
-        if dense:
-            options["linsolver"] = "dense"
+        if self.linear_solver == "condensed":
+            options.update(linsolver="gmres", krylov_dim=5,
+                           precond=self._condensed_preconditioner(jac_calls))
+        elif dense:
+            options.update(linsolver="dense", jacfn=jacfn)
         else:
-            options.update(linsolver="sparse", sparsity=s.sparsity())
+            options.update(linsolver="sparse", sparsity=s.sparsity(), jacfn=jacfn)
         with warnings.catch_warnings():
             # sksundae says its own sparse finite differences are unused: that is the point
             warnings.simplefilter("ignore", UserWarning)
             solver = sun.ida.IDA(resfn, **options)
         self.solvers.append((solver, jac_calls))
         return solver
+
+    def _condensed_preconditioner(self, setups):
+        """IDA's GMRES, preconditioned by the exact condensed solve (daetissue.linalg)."""
+        from ..linalg import CondensedSolver
+
+        solver = self.condensed = CondensedSolver(self.system)
+        drive = np.zeros(3)
+        timing = self.timing
+
+        def psetup(t, y, yp, res, cj):
+            start = time.perf_counter() if timing is not None else 0.0
+            self._drive_into(drive, t)
+            solver.setup(y, yp, drive, cj)
+            setups[0] += 1
+            if timing is not None:
+                timing["jacobian"] += time.perf_counter() - start
+
+        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+            zvec[:] = solver.solve(rvec)
+
+        return sun.ida.IDAPrecond(psetup, psolve)
 
     # -- the protocol, phase by phase ------------------------------------------------------
     def protocol(self):
@@ -348,7 +374,9 @@ class _Run:
                 if self.timing is not None:
                     self.timing["solve"] += time.perf_counter() - start
                 self.stats["residual_evals"] = self.evals_before[0] + int(sol.nfev)
-                self.stats["jacobian_evals"] = self.evals_before[1] + int(sol.njev)
+                self.stats["jacobian_evals"] = (self.evals_before[1] + int(sol.njev)
+                                                if self.linear_solver != "condensed" else
+                                                self.solvers[0][1][0])
                 rec.steps = self.counter.steps
                 if sol.status < 0:
                     t_fail = float(sol.t)
@@ -478,6 +506,26 @@ class _Run:
         self.stats["events"] = len(self.recorder.events)
         if self.timing is not None:
             self.stats["timing"] = self.timing
+
+
+CONDENSED_LIMIT = 8000      # from this many unknowns the condensed GMRES path is the default
+LINEAR_SOLVERS = ("auto", "dense", "sparse", "condensed")
+
+
+def choose_linear_solver(system, choice):
+    """The linear solver for a system: ``choice``, or by size for "auto" (the
+    crossovers are measured in studies/scaling.py)."""
+    if choice not in LINEAR_SOLVERS:
+        raise ValueError(f"linear_solver {choice!r}: one of {', '.join(LINEAR_SOLVERS)}")
+    if choice != "auto":
+        if choice == "condensed" and system.nz == 0:
+            return "sparse"           # nothing to condense
+        return choice
+    if system.n <= DENSE_LIMIT:
+        return "dense"
+    if system.n >= CONDENSED_LIMIT and system.nz > 0:
+        return "condensed"
+    return "sparse"
 
 
 def _without_unknowns(system, recorder):

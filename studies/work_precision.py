@@ -1,0 +1,159 @@
+"""Work-precision diagrams: IDA, the theta-scheme and SciPy on the same problems (issue 8).
+
+For each scene: a reference run (IDA at tight tolerance), trusted because an
+independent method agrees with it (stated per scene); then every method over its
+range of tolerance or step, each point the median of several timed runs after a
+warm-up, with its solver counts, failures kept as failures.  Writes
+docs/figures/work_precision_<scene>.{csv,png} and a table of speed ratios at matched
+error, docs/figures/work_precision_ratios.csv.
+
+    python studies/work_precision.py [--quick] [--scenes bar,branches,grid,tissue]
+"""
+
+import argparse
+import csv
+import math
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import daetissue  # noqa: E402
+from daetissue import bench  # noqa: E402
+
+
+def scene_bar(quick):
+    s = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml")
+    end = 104.0 if quick else 1004.0
+    return s.updated({"protocol.end": end, "protocol.oscillation.end": end})
+
+
+def scene_branches(quick):
+    return daetissue.load_scene(ROOT / "models" / "relaxation_three_branch_active.toml")
+
+
+def scene_grid(quick):
+    s = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    end = 24.0 if quick else 100.0
+    return s.updated({"geometry.nx": 20, "geometry.ny": 20, "protocol.end": end,
+                      "protocol.oscillation.end": end, "output.every": 0.5})
+
+
+def scene_tissue(quick):
+    s = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
+    end = 24.0 if quick else 100.0
+    return s.updated({"protocol.end": end, "protocol.oscillation.end": end,
+                      "output.every": 0.5})
+
+
+SCENES = {"bar": scene_bar, "branches": scene_branches, "grid": scene_grid,
+          "tissue": scene_tissue}
+
+
+def reference(name, scene):
+    """The reference run and how far an independent method is from it."""
+    ref = daetissue.simulate(scene, rtol=1e-11, atol=1e-14)
+    if not ref.success:
+        raise RuntimeError(f"{name}: the reference failed: {ref.message}")
+    # independent check: the theta-scheme at two steps, Richardson-extrapolated
+    dt = {"bar": 0.0025, "branches": 0.005, "grid": 0.005, "tissue": 0.005}[name]
+    a = daetissue.simulate(scene, "theta", dt=dt)
+    b = daetissue.simulate(scene, "theta", dt=dt / 2)
+    extrapolated = b.force + (b.force - a.force) / 3
+    agreement = float(np.abs(extrapolated - ref.force).max() / np.abs(ref.force).max())
+    return ref, agreement
+
+
+def points(name, scene, ref, quick):
+    repeats = 1 if quick else 3
+    out = []
+    rtols = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+    for rtol in rtols:
+        out.append(bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,
+                                         atol=rtol * 1e-3))
+    if scene.law.n_switch:               # the same with every switch located
+        for rtol in rtols[2::2]:
+            p = bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,
+                                      atol=rtol * 1e-3, switching="recorded")
+            p.method = "ida, switches recorded"
+            out.append(p)
+    steps = {"bar": (0.04, 0.02, 0.01, 0.005), "branches": (0.1, 0.05, 0.02, 0.01),
+             "grid": (0.04, 0.02, 0.01), "tissue": (0.04, 0.02, 0.01)}[name]
+    for theta in (0.5, 1.0):
+        for dt in steps:
+            out.append(bench.daetissue_point(scene, ref, "theta", 1, dt=dt, theta=theta))
+    budget = 120.0 if quick else 900.0
+    for method in ("LSODA", "BDF", "Radau"):
+        for rtol in (1e-4, 1e-6, 1e-8):
+            out.append(bench.scipy_point(scene, ref, method, rtol,
+                                         1 if name in ("grid", "tissue") else repeats,
+                                         budget=budget))
+    return out
+
+
+def write(name, scene, ref, agreement, pts):
+    figures = ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    keys = ["method", "setting", "status", "error", "wall_s", "steps", "residual_evals",
+            "jacobian_evals"]
+    with open(figures / f"work_precision_{name}.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(keys + ["state_errors", "walls", "reference_agreement"])
+        for p in pts:
+            writer.writerow([getattr(p, k) for k in keys]
+                            + [";".join(f"{k}={v:.3g}" for k, v in p.state_errors.items()),
+                               ";".join(f"{w:.4g}" for w in p.walls), f"{agreement:.3g}"])
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(7, 5), layout="constrained")
+    ax = fig.subplots()
+    for method in dict.fromkeys(p.method for p in pts):
+        good = [p for p in pts if p.method == method and p.status == "ok"
+                and math.isfinite(p.error) and p.error > 0]
+        if good:
+            good.sort(key=lambda p: p.error)
+            ax.loglog([p.wall_s for p in good], [p.error for p in good], "o-", label=method)
+    ax.set_xlabel("wall time (s), median")
+    ax.set_ylabel("max relative force error")
+    ax.set_title(f"{name}: {scene.geometry.n_bars} bars, t_end = {scene.protocol.end:g} s")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(figures / f"work_precision_{name}.png", dpi=120)
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--scenes", default="bar,branches,grid,tissue")
+    args = parser.parse_args()
+    ratios = []
+    for name in args.scenes.split(","):
+        scene = SCENES[name](args.quick)
+        start = time.perf_counter()
+        ref, agreement = reference(name, scene)
+        print(f"{name}: reference (IDA rtol 1e-11) and extrapolated theta differ by "
+              f"{agreement:.2e}", flush=True)
+        pts = points(name, scene, ref, args.quick)
+        for p in pts:
+            print(f"  {p.method:24s} {p.setting:22s} {p.status:10s} error {p.error:9.2e} "
+                  f"wall {p.wall_s:8.3f} s steps {p.steps}", flush=True)
+        write(name, scene, ref, agreement, pts)
+        for target in (1e-4, 1e-6):
+            by = {m: bench.time_at_error([p for p in pts if p.method == m], target)
+                  for m in dict.fromkeys(p.method for p in pts)}
+            ida = by.get("ida")
+            for m, w in by.items():
+                ratios.append({"scene": name, "error": target, "method": m,
+                               "wall_s": w, "ida_speedup": (w / ida if (w and ida) else None)})
+        print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
+    with open(ROOT / "docs" / "figures" / "work_precision_ratios.csv", "w",
+              newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(ratios[0]))
+        writer.writeheader()
+        writer.writerows(ratios)
+
+
+if __name__ == "__main__":
+    main()
