@@ -13,8 +13,10 @@ than the fits' (rtol 1e-9), plus independent Gaussian noise of standard deviatio
 3. (b) the three-branch fits of 5.3.2 (active and Maxwell) from starts perturbed by
    -40% .. +50%, noise-free and with 1% noise         -> fitting_three_branch.csv/.png
 4. (c) cost per fit: runs and seconds, median of repeats -> fitting_cost.csv
-5. a porous single-bar moduli fit (Fig. 4.9 style, fit values of 4.5.2, the Fig. 4.7
-   scene shortened to 204 s)                          -> fitting_porous.csv/.png
+5. porous single-bar moduli fits (Fig. 4.9 style, fit values of 4.5.2, the Fig. 4.7
+   scene shortened to 204 s): the 10% curve alone for (k, gamma0, c1); the 5% and 10%
+   curves together for all six parameters, as 4.5.2 does -> fitting_porous.csv/.png;
+   the 10% curve after 40 s of baseline oscillation  -> fitting_porous_baseline.csv
 
     python studies/fitting.py [--quick] [--only jacobian,synthetic,...]
 """
@@ -198,11 +200,13 @@ def plot_synthetic(shown):
             if res is None:
                 continue
             t, v = res.curve["t"], res.curve["force"]
-            axes[0, c].plot(t, v["data"], ".", ms=2.5, color=colour,
+            on = t > 0 if case.startswith("three") else t >= 0     # log axis: no t = 0
+            axes[0, c].plot(t[on], v["data"][on], ".", ms=2.5, color=colour,
                             label=f"data, {level:.0%} noise")
-            axes[0, c].plot(t, v["model"], "-", lw=1.2, color="C3" if level == 0.05
-                            else "k")
-            axes[1, c].plot(t, v["residual"], ".", ms=2, color=colour)
+            axes[0, c].plot(t[on], v["model"][on], "-", lw=1.2,
+                            color="C3" if level == 0.05 else "k",
+                            label=f"fit to the {level:.0%} data")
+            axes[1, c].plot(t[on], v["residual"][on], ".", ms=2, color=colour)
         axes[0, c].set_title(case, fontsize=10)
         axes[0, c].set_ylabel("force")
         axes[0, c].legend(frameon=False, fontsize=8)
@@ -292,63 +296,113 @@ def cost_study(quick):
 
 # -- 5. porous single bar, moduli (Fig. 4.9 style) -------------------------------
 
-def porous_study(quick):
-    end = 104.0 if quick else 204.0
-    s = scene("fluidisation_single_bar", **{"protocol.end": end,
-                                            "protocol.oscillation.end": end})
+def porous_data(s, end, level, rng):
+    """Moduli of a run (4-cycle windows every 3 cycles, 4 s) from the window that starts
+    8 s after the stretch ends (earlier windows still hold the relaxing mean, see
+    observables.py), with noise ``level`` x the RMS of each series."""
     r = truth_run(s)
-    # data: 4-cycle windows every 3 cycles (4 s), from the window that starts 6 s after
-    # the stretch (earlier windows still hold the relaxing mean, see observables.py)
     m = moduli_series(r.t, r.strain, r.force, 0.75, 4.0, end, 4, 3)
     keep = m["t"] >= 14.0
-    t, G, delta = m["t"][keep], m["G_storage"][keep], m["delta"][keep]
-    rows, shown = [], {}
-    sets = [("k", "gamma0", "c1")] if quick else [("k", "gamma0", "c1"),
-                                                  ("k", "gamma0", "c1", "c2_plus", "c3")]
+    out = {"t": m["t"][keep]}
+    for k in ("G_storage", "delta"):
+        v = m[k][keep]
+        out[k] = v + level * np.sqrt(np.mean(v**2)) * rng.standard_normal(v.size)
+    return out
+
+
+def porous_study(quick):
+    end = 104.0 if quick else 204.0
+    base = scene("fluidisation_single_bar", **{"protocol.end": end,
+                                               "protocol.oscillation.end": end})
+    stretch = {a: base.updated({"protocol.strain": [[0.0, 0.0], [2.0, a], [4.0, 0.0]]})
+               for a in (0.05, 0.1)}
     factors = dict(zip(("k", "gamma0", "c1", "c2_plus", "c2_minus", "c3"),
                        (1.2, 0.8, 1.25, 0.8, 0.9, 1.1)))
-    for names in sets:
-        truth = {n: s.law.params[n] for n in names}
+    cases = [("10% stretch, (k, gamma0, c1)", (0.1,), ("k", "gamma0", "c1"))]
+    if not quick:
+        cases.append(("5% and 10% together, all six", (0.05, 0.1), tuple(factors)))
+    rows, shown = [], {}
+    for case, amplitudes, names in cases:
+        truth = {n: base.law.params[n] for n in names}
         x0 = {n: truth[n] * factors[n] for n in names}
         for level in (0.0, 0.01):
             rng = np.random.default_rng(31)
-            data = {"t": t,
-                    "G_storage": G + level * np.sqrt(np.mean(G**2)) * rng.standard_normal(t.size),
-                    "delta": delta + level * np.sqrt(np.mean(delta**2))
-                    * rng.standard_normal(t.size)}
-            res = fit(s, data, names, x0=x0)
-            case = f"porous bar moduli, {len(names)} parameters"
+            scenes = [stretch[a] for a in amplitudes]
+            data = [porous_data(s, end, level, rng) for s in scenes]
+            res = fit(scenes, data, names, x0=x0)
             rows += rows_of(case, level, res, truth, x0)
             print(f"{case}, noise {level:.0%}: {res.n_runs} runs, {res.wall_time_s:.1f} s,"
-                  f" {res.message} {res.notes}\n{res.table()}", flush=True)
+                  f" {res.message} {res.notes}\n{res.table()}\nresidual RMS "
+                  f"{res.residual_rms_by_series}", flush=True)
             print("correlation:\n" + np.array2string(res.correlation, precision=3),
                   flush=True)
-            shown[(len(names), level)] = res
+            shown[(case, level)] = res
     write_csv("fitting_porous.csv", rows)
 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    res = shown[(len(sets[-1]), 0.01)]
+    res = shown[(cases[-1][0], 0.01)]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, key, label in zip(axes, ("G_storage", "delta"), ("G'", "delta (rad)")):
-        v = res.curve[key]
-        ax.plot(t, v["data"], "o", ms=3, color="0.5", label="synthetic data (1% noise)")
-        ax.plot(t, v["model"], "-", color="C3", label="fit")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(label)
-        ax.legend(frameon=False, fontsize=8)
-    fig.suptitle(", ".join(f"{n} = {res.parameters[n]:.4g} ± {res.stderr[n]:.2g}"
-                           for n in res.names), fontsize=9)
+    for j, (curve, a) in enumerate(zip(res.curves, cases[-1][1])):
+        for ax, key, label in zip(axes, ("G_storage", "delta"), ("G'", "delta (rad)")):
+            v = curve[key]
+            ax.plot(curve["t"], v["data"], "o", ms=3, color=f"C{j}", alpha=0.6,
+                    label=f"data, {a:.0%} stretch (1% noise)")
+            ax.plot(curve["t"], v["model"], "-", color=f"C{j}", label="fit")
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel(label)
+            ax.legend(frameon=False, fontsize=8)
+    fig.suptitle(cases[-1][0] + ": " + ", ".join(
+        f"{n} = {res.parameters[n]:.4g} ± {res.stderr[n]:.2g}" for n in res.names),
+        fontsize=8)
     fig.tight_layout()
     fig.savefig(FIG / "fitting_porous.png", dpi=120)
     plt.close(fig)
     print(f"-> {FIG / 'fitting_porous.png'}", flush=True)
 
 
+def porous_baseline_study(quick):
+    """The 10% curve with 40 s of oscillation before the stretch: the baseline G' fixes
+    k, and the drop after the stretch then measures c1 (without it, only the product
+    k (1 - c1 (P - P0)/P0) is seen: correlation 0.998)."""
+    end, lead = (104.0, 20.0) if quick else (244.0, 40.0)
+    s = scene("fluidisation_single_bar", **{
+        "protocol.strain": [[0.0, 0.0], [lead, 0.0], [lead + 2, 0.1], [lead + 4, 0.0]],
+        "protocol.end": end, "protocol.oscillation": {"amplitude": 0.001,
+                                                      "frequency": 0.75, "start": 0.0,
+                                                      "end": end}})
+    r = truth_run(s)
+    m = moduli_series(r.t, r.strain, r.force, 0.75, 0.0, end, 4, 3)
+    half = 2.0 / 0.75                  # half a window of 4 cycles
+    # baseline windows from 4 s (the start-up transient has died) to the stretch, and
+    # windows starting 8 s after it ends (as in porous_data)
+    keep = (((m["t"] - half >= 4.0) & (m["t"] + half <= lead))
+            | (m["t"] - half >= lead + 4.0 + 8.0))
+    names = ("k", "gamma0", "c1")
+    truth = {n: s.law.params[n] for n in names}
+    x0 = {"k": truth["k"] * 1.2, "gamma0": truth["gamma0"] * 0.8, "c1": truth["c1"] * 1.25}
+    rows = []
+    for level in (0.0, 0.01):
+        rng = np.random.default_rng(31)
+        data = {"t": m["t"][keep]}
+        for k in ("G_storage", "delta"):
+            v = m[k][keep]
+            data[k] = v + level * np.sqrt(np.mean(v**2)) * rng.standard_normal(v.size)
+        res = fit(s, data, names, x0=x0, moduli={"start": 0.0})
+        case = f"10% stretch after {lead:g} s of baseline, (k, gamma0, c1)"
+        rows += rows_of(case, level, res, truth, x0)
+        print(f"{case}, noise {level:.0%}: {data['t'].size} windows, {res.n_runs} runs, "
+              f"{res.wall_time_s:.1f} s, {res.message} {res.notes}\n{res.table()}\n"
+              f"residual RMS {res.residual_rms_by_series}", flush=True)
+        print("correlation:\n" + np.array2string(res.correlation, precision=3), flush=True)
+    write_csv("fitting_porous_baseline.csv", rows)
+
+
 STUDIES = {"jacobian": jacobian_study, "synthetic": synthetic_study,
-           "three_branch": three_branch_study, "cost": cost_study, "porous": porous_study}
+           "three_branch": three_branch_study, "cost": cost_study, "porous": porous_study,
+           "porous_baseline": porous_baseline_study}
 
 
 def main():
