@@ -6,9 +6,11 @@ Files written in the run directory (interface.md):
                   rows are appended and flushed at least every second of wall time
 ``summary.json``  method, status ("running" | "ok" | "failed" | "interrupted"), message,
                   counts; rewritten when the run starts and when it ends
-``fields.npz``    t, x (times x nodes x dim), bars, one array per state (times x bars),
-                  tension, length and the law's fields; written at the end, and every
-                  ~10 s while the run goes, atomically (a killed run keeps the last copy)
+``fields.npz``    t, x (times x nodes x dim), X (reference positions), bars, one array
+                  per state (times x bars), tension, length and the law's fields;
+                  written at the end, and while the run goes whenever its data have
+                  doubled (at most every 10 s), atomically: a killed run keeps the
+                  last copy, and all copies together write about twice the final size
 ``events.csv``    time, kind, bar, detail of every located event (when there are any)
 ``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
 """
@@ -51,7 +53,7 @@ class Result:
     t_failed: float | None = None
     timing: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
-    stats: dict = field(default_factory=dict)    # restarts, switches, max_newton_evals
+    stats: dict = field(default_factory=dict)    # restarts, switches, linear_solver, ...
     moduli: dict | None = None         # t, G_storage, G_loss, delta, G_storage_n
     final_state: tuple | None = None   # (y, ydot, drive) at the last output (keep_state)
 
@@ -131,7 +133,7 @@ class Recorder:
         self._rest_bar_values = self._rest_observables()
         self._csv = None
         self._last_flush = self._last_npz = time.perf_counter()
-        self._npz_cost = 0.0
+        self._npz_rows = 1
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._csv = open(self.out_dir / "series.csv", "w", buffering=1 << 16)
@@ -143,20 +145,18 @@ class Recorder:
             self._write_summary(self._result("running", "the run is in progress", False))
 
     def _rest_observables(self):
+        """Observables of the bars outside the system (moving rigidly, at rest)."""
         s = self.system
-        all_bars = np.arange(s.n_bars_total)
-        rigid = np.setdiff1d(all_bars, s.bar_ids)
+        rigid = np.setdiff1d(np.arange(s.n_bars_total), s.bar_ids)
         if rigid.size == 0:
             return np.zeros((0, len(self.field_names)))
-        f = s.bar.observe
-        X = s.scene.geometry.X
-        bars = s.scene.geometry.bars[rigid]
-        out = []
-        for k, (i, j) in zip(rigid, bars):
-            val = f(X[i], X[j], s.L0_all[k], s.z_rest[k], np.zeros(s.nz), np.zeros(s.nsw),
-                    s.params)
-            out.append(np.array(val).ravel())
-        return np.array(out)
+        X = s.X_flat.reshape(s.n_nodes, s.dim)
+        i, j = s.scene.geometry.bars[rigid].T
+        n = rigid.size
+        values = s.bar.observe.map(n)(X[i].T, X[j].T, s.L0_all[rigid][None, :],
+                                      s.z_rest[rigid].T, np.zeros((s.nz, n)),
+                                      np.zeros((s.nsw, n)), np.repeat(s.params[:, None], n, 1))
+        return np.array(values).T
 
     # -- collecting ------------------------------------------------------------------
     def record(self, t, y, yd, drive, strain):
@@ -185,7 +185,9 @@ class Recorder:
             if now - self._last_flush > 1.0:
                 self._csv.flush()
                 self._last_flush = now
-            if now - self._last_npz > max(10.0, 20 * self._npz_cost):
+            # rewrite fields.npz when its data have doubled (so that all the rewrites
+            # together write at most about twice the final file) and 10 s have passed
+            if (len(self.t) >= 2 * self._npz_rows and now - self._last_npz > 10.0):
                 self._write_fields()
         self.progress.update(t, self.steps)
 
@@ -230,20 +232,20 @@ class Recorder:
             wall_time_s=time.perf_counter() - self.started, n_nodes=s.n_nodes,
             n_bars=s.n_bars_total, n_unknowns=s.n, t_failed=t_failed,
             timing=timing or {}, options=self.options,
-            stats={k: stats[k] for k in ("restarts", "switches", "max_newton_evals")
-                   if k in stats})
+            stats={k: stats[k] for k in ("restarts", "switches", "max_newton_evals",
+                                         "linear_solver") if k in stats})
 
     def _write_fields(self):
-        start = time.perf_counter()
         states, fields, x = self.arrays()
         tmp = self.out_dir / "fields.tmp.npz"
-        arrays = {"t": np.array(self.t), "x": x, "bars": self.system.scene.geometry.bars}
+        arrays = {"t": np.array(self.t), "x": x, "bars": self.system.scene.geometry.bars,
+                  "X": self.system.scene.geometry.X}
         arrays.update(fields)
         arrays.update(states)
         np.savez(tmp, **arrays)
         os.replace(tmp, self.out_dir / "fields.npz")
         self._last_npz = time.perf_counter()
-        self._npz_cost = self._last_npz - start
+        self._npz_rows = len(self.t)
 
     def _write_summary(self, result):
         tmp = self.out_dir / "summary.tmp.json"

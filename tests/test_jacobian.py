@@ -50,11 +50,10 @@ def test_ida_uses_the_casadi_jacobian(monkeypatch):
         self.jacobian_eval._trigger = trigger
 
     monkeypatch.setattr(System, "__init__", counting_init)
-    system_n = System(scene).n
     calls.clear()
-    result = daetissue.simulate(scene, rtol=1e-7)
+    result = daetissue.simulate(scene, rtol=1e-7, linear_solver="sparse")
     assert result.success
-    assert system_n > ida.DENSE_LIMIT              # the sparse (SuperLU_MT) path
+    assert result.stats["linear_solver"] == "sparse"        # SuperLU_MT with our jacfn
     # every Jacobian IDA counted came from our function (plus our own consistent
     # initialisation), and IDA did not fall back to difference quotients, which would
     # cost one residual per column group and evaluation
@@ -124,6 +123,7 @@ def test_condensed_gmres_path_matches_the_direct_one():
     direct = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, linear_solver="sparse")
     condensed = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, linear_solver="condensed")
     assert direct.success and condensed.success
-    assert condensed.options["linear_solver"] == "condensed"
+    assert condensed.stats["linear_solver"] == "condensed"
+    assert direct.stats["linear_solver"] == "sparse"
     scale = np.abs(direct.force).max()
     assert np.abs(condensed.force - direct.force).max() < 1e-7 * scale

@@ -42,7 +42,7 @@ from ..diagnose import singular_equilibrium
 from ..errors import SolverError
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
-DENSE_LIMIT = 40            # up to this many unknowns the dense solver wins
+DENSE_LIMIT = 200           # up to this many unknowns the dense solver wins (measured)
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 
 
@@ -504,28 +504,27 @@ class _Run:
         self.stats["steps"] = self.counter.steps
         self.recorder.steps = self.counter.steps
         self.stats["events"] = len(self.recorder.events)
+        self.stats["linear_solver"] = self.linear_solver
         if self.timing is not None:
             self.stats["timing"] = self.timing
 
 
-CONDENSED_LIMIT = 8000      # from this many unknowns the condensed GMRES path is the default
 LINEAR_SOLVERS = ("auto", "dense", "sparse", "condensed")
 
 
 def choose_linear_solver(system, choice):
-    """The linear solver for a system: ``choice``, or by size for "auto" (the
-    crossovers are measured in studies/scaling.py)."""
+    """The linear solver for a system: ``choice``, or by size for "auto".
+
+    Measured (docs/performance.md): below ~200 unknowns IDA's dense LU is fastest;
+    above, GMRES preconditioned by the condensed solve beats SuperLU_MT on the whole
+    matrix at every size tried (2.8x at 646 unknowns), and takes fewer steps, since its
+    Jacobian-vector products are always current where a direct solver reuses a stale
+    matrix.  SuperLU_MT ("sparse") stays available."""
     if choice not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver {choice!r}: one of {', '.join(LINEAR_SOLVERS)}")
     if choice != "auto":
-        if choice == "condensed" and system.nz == 0:
-            return "sparse"           # nothing to condense
         return choice
-    if system.n <= DENSE_LIMIT:
-        return "dense"
-    if system.n >= CONDENSED_LIMIT and system.nz > 0:
-        return "condensed"
-    return "sparse"
+    return "dense" if system.n <= DENSE_LIMIT else "condensed"
 
 
 def _without_unknowns(system, recorder):
