@@ -18,7 +18,7 @@ than the fits' (rtol 1e-9), plus independent Gaussian noise of standard deviatio
    curves together for all six parameters, as 4.5.2 does -> fitting_porous.csv/.png;
    the 10% curve after 40 s of baseline oscillation  -> fitting_porous_baseline.csv
 
-    python studies/fitting.py [--quick] [--only jacobian,synthetic,...]
+    python studies/fitting.py [--quick] [--only jacobian,synthetic,...] [--out DIR]
 """
 
 import argparse
@@ -409,9 +409,16 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="fewer cases and repeats")
     parser.add_argument("--only", help="comma-separated: " + ",".join(STUDIES))
+    parser.add_argument("--out", help="directory for the CSVs and PNGs (default "
+                                      "docs/figures; give another for --quick runs)")
     args = parser.parse_args()
+    global FIG
+    FIG = Path(args.out) if args.out else FIG
     FIG.mkdir(parents=True, exist_ok=True)
     chosen = args.only.split(",") if args.only else list(STUDIES)
+    unknown = [c for c in chosen if c not in STUDIES]
+    if unknown:
+        parser.error(f"--only {unknown[0]!r}: one of {', '.join(STUDIES)}")
     for name in chosen:
         start = time.perf_counter()
         STUDIES[name](args.quick)

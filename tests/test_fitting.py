@@ -195,3 +195,25 @@ def test_cli_fit_writes_fit_json_and_png(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err == f"daetissue: error: {tmp_path / 'none.csv'}: no such data file\n"
     assert not (tmp_path / "never").exists()
+
+
+def test_the_fitting_study_runs_in_its_quick_form(tmp_path):
+    """studies/fitting.py, the Jacobian table and the noise-free 5.3.2 fits, written
+    into a temporary directory (the full study writes docs/figures)."""
+    import csv
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "studies" / "fitting.py"
+    done = subprocess.run([sys.executable, str(script), "--quick", "--only",
+                           "jacobian,three_branch", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = list(csv.DictReader(open(tmp_path / "fitting_three_branch.csv")))
+    assert {r["case"] for r in rows} == {"three-branch active", "three-branch maxwell"}
+    assert max(abs(float(r["rel_error"])) for r in rows) < 1e-6
+    jac = {(r["rtol"], r["step"]): float(r["max_rel_error"])
+           for r in csv.DictReader(open(tmp_path / "fitting_jacobian.csv"))}
+    assert jac[("1e-09", "forward 1e-05")] < 2e-5           # the default step's error
+    assert (tmp_path / "fitting_three_branch.png").exists()
