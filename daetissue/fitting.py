@@ -208,7 +208,11 @@ def _parameters(scene, parameters, bounds, x0):
             if name not in names:
                 raise FitError(f"{label} of {name!r}: not among the fitted parameters "
                                f"({', '.join(names)})")
-    start = np.array([float((x0 or {}).get(n, law.params[n])) for n in names])
+    try:
+        start = np.array([float((x0 or {}).get(n, law.params[n])) for n in names])
+    except (TypeError, ValueError):
+        bad = next(n for n in names if not _is_number(str((x0 or {}).get(n, 0))))
+        raise FitError(f"x0 of {bad!r}: {x0[bad]!r} is not a number") from None
     lo, hi = np.empty(len(names)), np.empty(len(names))
     for i, name in enumerate(names):
         rule = BOUND_RULES[_spec(law, name).rule]
@@ -274,6 +278,15 @@ class Model:
                 raise FitError(f"moduli option {sorted(unknown)[0]!r}: unknown (allowed: "
                                f"{', '.join(opts)})")
             opts.update(moduli or {})
+            for key, value in opts.items():
+                if (isinstance(value, bool) or not isinstance(value, (int, float))
+                        or not math.isfinite(value)
+                        or (key in ("window_cycles", "step_cycles") and value <= 0)
+                        or (key == "drift" and (value < 0 or value != int(value)))):
+                    raise FitError(f"moduli option {key} = {value!r}: must be "
+                                   + ("an integer >= 0" if key == "drift" else
+                                      "> 0" if key.endswith("cycles") else "a number"))
+            opts["drift"] = int(opts["drift"])
             self.frequency, self.moduli = freq, opts
             period, width = 1 / freq, opts["window_cycles"] / freq
             step = opts["step_cycles"] * period
