@@ -25,6 +25,10 @@ import time
 
 import numpy as np
 
+from .kernels import Bound
+
+BATCH = 64            # output states whose observables are computed by one call
+
 
 @dataclass
 class Result:
@@ -54,8 +58,22 @@ class Result:
     timing: dict = field(default_factory=dict)
     options: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)    # restarts, switches, linear_solver, ...
-    moduli: dict | None = None         # t, G_storage, G_loss, delta, G_storage_n
     final_state: tuple | None = None   # (y, ydot, drive) at the last output (keep_state)
+    _moduli_source: object = field(default=None, repr=False)
+    _moduli: dict | None = field(default=None, repr=False)
+
+    @property
+    def moduli(self):
+        """t, G_storage, G_loss, delta, G_storage_n of an oscillating protocol (None
+        without one): computed on first access (rheometry.moduli_table)."""
+        if self._moduli is None and self._moduli_source is not None and len(self.t):
+            from .rheometry import moduli_table
+            try:
+                self._moduli = moduli_table(self._moduli_source)
+            except (ValueError, RuntimeError):      # too short a run for one cycle
+                self._moduli = None
+            self._moduli_source = None
+        return self._moduli
 
     def summary(self):
         out = {"method": self.method, "status": self.status, "message": self.message,
@@ -113,6 +131,8 @@ class Recorder:
         self.last_state = None
         scene = system.scene
         self.linear_moduli = []
+        self._pending = []
+        self._batch = None
         self.probe = None
         if scene.protocol.probe == "linear":
             from .rheometry import LinearProbe
@@ -160,8 +180,10 @@ class Recorder:
 
     # -- collecting ------------------------------------------------------------------
     def record(self, t, y, yd, drive, strain):
+        """Take the state at an output time.  Observables are computed in batches of
+        BATCH states by one mapped CasADi call (an output then costs about a
+        microsecond instead of ten), at least every second of wall time."""
         s = self.system
-        force, force_fixed, x, per_bar = s.observe(y, yd, drive)
         if self.keep_state:
             self.last_state = (y.copy(), yd.copy(), np.array(drive, float))
         if self.probe is not None:
@@ -169,33 +191,71 @@ class Recorder:
             if start <= t <= end:
                 G = self.probe.modulus(y, yd, drive, frequency)[0]
                 self.linear_moduli.append((t, G.real, G.imag))
-        self.t.append(float(t))
-        self.strain.append(float(strain))
-        self.force.append(float(force))
-        self.force_fixed.append(float(force_fixed))
-        self.x.append(x)
-        z = s.states_of(y)
-        self.z.append(z)
-        self.per_bar.append(per_bar)
-        if self._csv is not None:
-            means = z.mean(axis=0) if s.nb else np.zeros(s.nz)
-            row = [t, strain, force, force_fixed] + list(means)
-            self._csv.write(",".join(f"{v:.17g}" for v in row) + "\n")
-            now = time.perf_counter()
-            if now - self._last_flush > 1.0:
+        self._pending.append((float(t), y, yd, drive, float(strain)))
+        now = time.perf_counter()
+        if len(self._pending) >= BATCH or now - self._last_flush > 1.0:
+            self._flush()
+            self._last_flush = now
+            if self._csv is not None:
                 self._csv.flush()
-                self._last_flush = now
-            # rewrite fields.npz when its data have doubled (so that all the rewrites
-            # together write at most about twice the final file) and 10 s have passed
-            if (len(self.t) >= 2 * self._npz_rows and now - self._last_npz > 10.0):
-                self._write_fields()
+                # rewrite fields.npz when its data have doubled (all the rewrites
+                # together write about twice the final file) and 10 s have passed
+                if len(self.t) >= 2 * self._npz_rows and now - self._last_npz > 10.0:
+                    self._write_fields()
         self.progress.update(t, self.steps)
+
+    @property
+    def last_time(self):
+        """The last output time taken (pending or not), or None."""
+        if self._pending:
+            return self._pending[-1][0]
+        return self.t[-1] if self.t else None
+
+    def _flush(self):
+        """Observables of the pending states, appended to the series (and CSV)."""
+        if not self._pending:
+            return
+        s = self.system
+        if self._batch is None:
+            self._batch = Bound(s.f_observe.map("observe_batch", "serial", BATCH, [3, 4], []))
+            self._batch.inputs[3][:] = s.modes
+            self._batch.inputs[4][:] = s.params
+        pending, self._pending = self._pending, []
+        padded = pending + [pending[-1]] * (BATCH - len(pending))
+        ins = self._batch.inputs
+        ins[0][:] = np.concatenate([p[1] for p in padded]) if s.n else 0.0
+        ins[1][:] = np.concatenate([p[2] for p in padded]) if s.n else 0.0
+        ins[2][:] = np.concatenate([np.asarray(p[3], float) for p in padded])
+        # a copy: the buffer is the next batch's too
+        out = self._batch()[0].reshape(BATCH, -1)[:len(pending)].copy()
+        k = len(pending)
+        nn, dim, nb, nz = s.n_nodes, s.dim, s.nb, s.nz
+        Z = (s.z_rest_active[None] +
+             (ins[0].reshape(BATCH, s.n)[:k, s.n_x:] if s.n else np.zeros((k, 0)))
+             .reshape(k, nb, nz))
+        X = out[:, 2:2 + nn * dim].reshape(k, nn, dim)
+        per_bar = out[:, 2 + nn * dim:].reshape(k, nb, len(s.bar.observe_names))
+        times = [p[0] for p in pending]
+        strains = [p[4] for p in pending]
+        self.t += times
+        self.strain += strains
+        self.force += out[:, 0].tolist()
+        self.force_fixed += out[:, 1].tolist()
+        self.x += list(X)
+        self.z += list(Z)
+        self.per_bar += list(per_bar)
+        if self._csv is not None:
+            means = Z.mean(axis=1) if nb else np.zeros((k, nz))
+            rows = np.column_stack([times, strains, out[:, 0], out[:, 1], means])
+            self._csv.write("".join(",".join(f"{v:.17g}" for v in row) + "\n"
+                                    for row in rows))
 
     def event(self, t, kind, bar=-1, detail=""):
         self.events.append((float(t), kind, int(bar), str(detail)))
 
     # -- finishing -------------------------------------------------------------------
     def arrays(self):
+        self._flush()
         s = self.system
         n_out = len(self.t)
         nbars = s.n_bars_total
@@ -253,18 +313,15 @@ class Recorder:
         os.replace(tmp, self.out_dir / "summary.json")
 
     def finish(self, status, message, stats=None, t_failed=None, timing=None):
+        self._flush()
         result = self._result(status, message, status == "ok", stats, t_failed, timing)
         result.final_state = self.last_state
-        try:
-            from .rheometry import moduli_table
-            result.moduli = moduli_table(self) if self.t else None
-        except (ValueError, RuntimeError):        # too short a run for one cycle
-            result.moduli = None
+        result._moduli_source = self
         self.progress.close()
         if self.out_dir is not None:
             self._csv.close()
             self._write_fields()
-            if result.moduli is not None and len(result.moduli["t"]):
+            if result.moduli is not None and len(result.moduli["t"]):   # computed here
                 names = ("t", "G_storage", "G_loss", "delta", "G_storage_n")
                 np.savetxt(self.out_dir / "moduli.csv",
                            np.column_stack([result.moduli[k] for k in names]),

@@ -77,7 +77,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                                t_failed=exc.t)
     except KeyboardInterrupt:
         recorder.finish("interrupted", "interrupted by the user (or a signal) at "
-                        f"t = {recorder.t[-1] if recorder.t else 0:g}", {"steps": recorder.steps})
+                        f"t = {recorder.last_time or 0:g}", {"steps": recorder.steps})
         raise
     return recorder.finish("ok", "the run reached the end of the protocol", stats,
                            timing=stats.pop("timing", None))

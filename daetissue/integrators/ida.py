@@ -135,15 +135,28 @@ class _Run:
         self.watch = None
 
     # -- callbacks ----------------------------------------------------------------------
+    @property
+    def seg(self):
+        return self._seg
+
+    @seg.setter
+    def seg(self, seg):
+        """The running segment; its drive's constants are kept flat for the callbacks."""
+        self._seg = seg
+        if seg is not None:
+            scale = 1.0 if seg.control == "force" else self.system.sign * self.system.H
+            self._drive = (seg.value0 * scale, seg.rate * scale, seg.t0,
+                           seg.amplitude * scale, seg.omega, seg.phase_t0,
+                           1 if seg.control == "force" else 0)
+
     def _drive_into(self, arr, t):
-        seg = self.seg
-        v = seg.value0 + seg.rate * (t - seg.t0)
-        if seg.amplitude:
-            v += seg.amplitude * math.sin(seg.omega * (t - seg.phase_t0))
-        if seg.control == "force":
-            arr[0], arr[1], arr[2] = 0.0, v, 1.0
-        else:
-            arr[0], arr[1], arr[2] = self.system.sign * self.system.H * v, 0.0, 0.0
+        v0, rate, t0, amplitude, omega, phase_t0, slot = self._drive
+        v = v0 + rate * (t - t0)
+        if amplitude:
+            v += amplitude * math.sin(omega * (t - phase_t0))
+        arr[0] = arr[1] = 0.0
+        arr[slot] = v
+        arr[2] = slot
 
     def _make_solver(self, rtol, atol, roots):
         s = self.system
@@ -312,7 +325,7 @@ class _Run:
             if ended:
                 # the phase ended on its condition: outputs after it belong to the next
                 out_i = int(np.searchsorted(outputs, t, side="right"))
-        if rec.t and rec.t[-1] < t:
+        if rec.last_time is not None and rec.last_time < t:
             rec.record(t, y, yd, s.drive(self.seg, t), self.strain_at(t, y))
 
     def start_condition(self, seg, t, y, yd):

@@ -205,7 +205,7 @@ class _ThetaRun:
                     break
                 if stop in recorded:
                     rec.record(t, y, yd, s.drive(seg, t), self.strain_at(t, y))
-        if rec.t and rec.t[-1] < t:
+        if rec.last_time is not None and rec.last_time < t:
             rec.record(t, y, yd, s.drive(self.seg, t), self.strain_at(t, y))
 
     def scales(self, y, yd, drive):
