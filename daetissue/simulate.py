@@ -55,6 +55,15 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         raise DaetissueError(f"switching {opts['switching']!r}: must be 'continuous', "
                              f"'recorded' or 'exact'")
     system = System(scene)
+    if (opts["method"] == "ida" and opts["switching"] == "exact" and system.nsw
+            and opts["linear_solver"] == "sparse"):
+        # measured: scikit-sundae's SuperLU_MT path leaks its factor storage at every
+        # re-initialisation (~0.4 MB each at 646 unknowns: 24 GB for the 14,000 restarts
+        # of exact switching on a 20 x 20 grid), and renewing the solver object crashes
+        # the interpreter when the old one is freed
+        raise DaetissueError("linear_solver 'sparse' cannot be combined with switching "
+                             "'exact': SuperLU_MT leaks memory at every restart; use "
+                             "'condensed' (the default for tissues) or 'dense'")
     shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching",
                                    "linear_solver")
                                   if opts["method"] == "ida" else

@@ -239,3 +239,11 @@ def test_chattering_bar_is_frozen_to_its_side():
         fake.switch = np.array(s)
         frozen = _freeze_chattering(fake, sides, None if len(sides) == 0 else frozen)
     assert list(fake.modes) == [1.0, 0.0]
+
+
+def test_exact_switching_with_superlu_mt_is_refused():
+    scene = daetissue.load_scene("models/fluidisation_grid.toml")
+    with pytest.raises(daetissue.DaetissueError,
+                       match="linear_solver 'sparse' cannot be combined with switching "
+                             "'exact': SuperLU_MT leaks memory at every restart"):
+        daetissue.simulate(scene, switching="exact", linear_solver="sparse")

@@ -109,6 +109,7 @@ class _Run:
                  linear_solver="auto"):
         s = self.system = system
         self.linear_solver = choose_linear_solver(s, linear_solver)
+
         self.recorder = recorder
         self.max_steps = max_steps
         self.switching = switching if s.nsw else "continuous"
@@ -389,7 +390,7 @@ class _Run:
                 self.stats["residual_evals"] = self.evals_before[0] + int(sol.nfev)
                 self.stats["jacobian_evals"] = (self.evals_before[1] + int(sol.njev)
                                                 if self.linear_solver != "condensed" else
-                                                self.solvers[0][1][0])
+                                                sum(c[0] for _, c in self.solvers))
                 rec.steps = self.counter.steps
                 if sol.status < 0:
                     t_fail = float(sol.t)
