@@ -218,3 +218,56 @@ def time_at_error(points, target):
         return None
     order = np.argsort(errors)
     return float(np.exp(np.interp(math.log(target), errors[order], walls[order])))
+
+
+def run_bench(scene, methods=("ida", "theta", "scipy"), repeats=3, rtols=None, steps=None,
+              reference_rtol=1e-11):
+    """A work-precision diagram of ``scene``: (reference, points).  IDA over ``rtols``
+    (atol = rtol/1000), the theta-scheme (theta = 1/2 and 1) over ``steps``, SciPy's
+    LSODA, BDF and Radau on the reduced ODE over a few tolerances."""
+    reference = simulate(scene, rtol=reference_rtol, atol=reference_rtol * 1e-3)
+    if not reference.success:
+        raise RuntimeError(f"the reference run failed: {reference.message}")
+    rtols = rtols or (1e-4, 1e-6, 1e-8)
+    steps = steps or (0.04, 0.02, 0.01)
+    points = []
+    if "ida" in methods:
+        points += [daetissue_point(scene, reference, "ida", repeats, rtol=r, atol=r * 1e-3)
+                   for r in rtols]
+    if "theta" in methods:
+        points += [daetissue_point(scene, reference, "theta", 1, dt=dt, theta=th)
+                   for th in (0.5, 1.0) for dt in steps]
+    if "scipy" in methods:
+        points += [scipy_point(scene, reference, m, r, repeats) for m in
+                   ("LSODA", "BDF", "Radau") for r in rtols]
+    return reference, points
+
+
+def write_bench(out, scene, points):
+    """bench.csv and bench.png (error against wall time) in ``out``."""
+    from pathlib import Path
+    import csv as csv_module
+    from matplotlib.figure import Figure
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    keys = ["method", "setting", "status", "error", "wall_s", "steps", "residual_evals",
+            "jacobian_evals"]
+    with open(out / "bench.csv", "w", newline="") as fh:
+        writer = csv_module.writer(fh)
+        writer.writerow(keys)
+        for p in points:
+            writer.writerow([getattr(p, k) for k in keys])
+    fig = Figure(figsize=(7, 5), layout="constrained")
+    ax = fig.subplots()
+    for method in dict.fromkeys(p.method for p in points):
+        good = sorted((p.error, p.wall_s) for p in points if p.method == method
+                      and p.status == "ok" and math.isfinite(p.error) and p.error > 0)
+        if good:
+            ax.loglog([w for _, w in good], [e for e, _ in good], "o-", label=method)
+    ax.set_xlabel("wall time (s), median")
+    ax.set_ylabel("max relative force error")
+    ax.set_title(scene.name)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(out / "bench.png", dpi=120)

@@ -4,6 +4,7 @@
                         [--dt DT] [--theta TH] [--every E] [--switching S]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
     daetissue sweep-frequency SCENE [--time T] [--fmin F] [--fmax F] [--points N]
+    daetissue bench SCENE [--methods ida,theta,scipy] [--repeats N] [--out DIR]
     daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
                           [--seed S] [--jitter J] [--spacing A] [--aspect W/H]
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
@@ -223,6 +224,28 @@ def _sweep(args):
     return 0
 
 
+def _bench(args):
+    from .bench import run_bench, write_bench
+
+    scene = _scene_with_options(args)
+    methods = tuple(m.strip() for m in args.methods.split(","))
+    unknown = set(methods) - {"ida", "theta", "scipy"}
+    if unknown:
+        raise DaetissueError(f"bench: unknown method {sorted(unknown)[0]!r} "
+                             f"(ida, theta, scipy)")
+    reference, points = run_bench(scene, methods, repeats=args.repeats)
+    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-bench"
+    write_bench(out, scene, points)
+    print(f"reference: IDA at rtol 1e-11 ({reference.steps} steps)")
+    print(f"{'method':24s}{'setting':22s}{'status':>10s}{'error':>11s}{'wall s':>10s}"
+          f"{'steps':>9s}")
+    for p in points:
+        print(f"{p.method:24s}{p.setting:22s}{p.status:>10s}{p.error:11.2e}"
+              f"{p.wall_s:10.3f}{p.steps:9d}")
+    print(f"-> {out / 'bench.csv'}, {out / 'bench.png'}")
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -263,6 +286,15 @@ def build_parser():
     sweep.add_argument("--points", type=int, default=41, help="frequencies, log-spaced")
     sweep.add_argument("--out", help="directory (default: runs/<scene name>-sweep)")
     sweep.set_defaults(handler=_sweep)
+
+    bench = sub.add_parser("bench", help="work-precision diagram of a scene: IDA, the "
+                                         "theta-scheme and SciPy against a reference")
+    bench.add_argument("scene", help="scene file (TOML)")
+    bench.add_argument("--methods", default="ida,theta,scipy")
+    bench.add_argument("--repeats", type=int, default=3, help="timed runs per point "
+                                                              "(median; after a warm-up)")
+    bench.add_argument("--out", help="directory (default: runs/<scene name>-bench)")
+    bench.set_defaults(handler=_bench)
 
     mk = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
                                             "monolayer (a points CSV)")

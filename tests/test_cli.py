@@ -117,3 +117,19 @@ def test_interrupted_run_keeps_its_rows_and_says_so(tmp_path):
     rows = np.loadtxt(series, delimiter=",", skiprows=1)
     assert rows.shape[0] > 5 and rows[-1, 0] < 1004
     assert np.load(out / "fields.npz")["t"].shape[0] == rows.shape[0]
+
+
+def test_bench_command_draws_a_work_precision_diagram(write_scene, tmp_path, capsys):
+    scene = write_scene(bar_scene({"type": "active", "k": 1.0, "gamma": 0.5},
+                                  {"strain": [[0.0, 0.0], [1.0, 0.2]], "end": 3.0},
+                                  {"every": 0.1}))
+    assert main(["bench", str(scene), "--methods", "ida,theta,scipy", "--repeats", "1",
+                 "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "bench.csv").read_text().splitlines()
+    assert table[0].startswith("method,setting,status,error,wall_s")
+    rows = [line.split(",") for line in table[1:]]
+    ida = sorted(float(r[3]) for r in rows if r[0] == "ida")
+    assert ida[0] < 1e-6 < ida[-1]             # tighter tolerance, smaller error
+    assert {r[0] for r in rows} >= {"ida", "theta 0.5", "theta 1", "scipy LSODA"}
+    assert (tmp_path / "bench.png").exists()
+    assert main(["bench", str(scene), "--methods", "matlab"]) == 2
