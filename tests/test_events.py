@@ -247,3 +247,25 @@ def test_exact_switching_with_superlu_mt_is_refused():
                        match="linear_solver 'sparse' cannot be combined with switching "
                              "'exact': SuperLU_MT leaks memory at every restart"):
         daetissue.simulate(scene, switching="exact", linear_solver="sparse")
+
+
+@pytest.mark.parametrize("sigma0", [0.01, 0.1])
+def test_active_and_maxwell_creep_agree_for_small_loads_3_5_3(sigma0):
+    # with gamma = k/eta the two models creep alike near t = 0 and for small sigma0/k:
+    # (3.32) - (3.34) = (s + 1) exp(s gamma t) - 1 - s (1 + gamma t),  s = sigma0/k
+    k, eta = 1.0, 4.0
+    gamma = k / eta
+    protocol = {"force": [[0.0, sigma0]], "end": 8.0}
+    active = daetissue.simulate(daetissue.scene_from_dict(bar_scene(
+        {"type": "active", "k": k, "gamma": gamma}, protocol, {"every": 0.2})),
+        rtol=1e-10, atol=1e-13)
+    maxwell = daetissue.simulate(daetissue.scene_from_dict(bar_scene(
+        {"type": "maxwell", "k": k, "eta": eta}, protocol, {"every": 0.2})),
+        rtol=1e-10, atol=1e-13)
+    s, t = sigma0 / k, active.t
+    difference = (s + 1) * np.exp(s * gamma * t) - 1 - s * (1 + gamma * t)
+    assert np.abs((active.strain - maxwell.strain) - difference).max() < 1e-9
+    # relative to the creep itself the difference is first order in the load:
+    # s gamma t / (1 + gamma t) (1 + O(s gamma t)), below s to first order
+    relative = np.abs(active.strain - maxwell.strain).max() / np.abs(maxwell.strain).max()
+    assert relative < 2 * s
