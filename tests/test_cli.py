@@ -133,3 +133,24 @@ def test_bench_command_draws_a_work_precision_diagram(write_scene, tmp_path, cap
     assert {r[0] for r in rows} >= {"ida", "theta 0.5", "theta 1", "scipy LSODA"}
     assert (tmp_path / "bench.png").exists()
     assert main(["bench", str(scene), "--methods", "matlab"]) == 2
+
+
+def test_progress_line_appears_only_for_long_runs(monkeypatch):
+    import io
+
+    from daetissue import output
+
+    clock = [100.0]
+    monkeypatch.setattr(output.time, "perf_counter", lambda: clock[0])
+    stream = io.StringIO()                       # not a terminal: one line per 10 s
+    progress = output.Progress(1000.0, stream=stream)
+    clock[0] += 1.0
+    progress.update(100.0, 50)
+    assert stream.getvalue() == ""               # a short run says nothing
+    clock[0] += 11.0
+    progress.update(250.0, 400)
+    line = stream.getvalue()
+    assert line == ("daetissue: t = 250 of 1000 s (25%), 400 steps, 12.0 s elapsed, "
+                    "about 36 s left\n")
+    progress.update(260.0, 410)                  # too soon after the last line
+    assert stream.getvalue() == line
