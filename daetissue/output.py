@@ -129,6 +129,7 @@ class Recorder:
         self.system = system
         self.keep_state = keep_state
         self.last_state = None
+        self.first_state = None
         scene = system.scene
         self.linear_moduli = []
         self._pending = []
@@ -186,6 +187,8 @@ class Recorder:
         s = self.system
         if self.keep_state:
             self.last_state = (y.copy(), yd.copy(), np.array(drive, float))
+        if self.first_state is None:      # the reference of G'_n: the state at t = 0
+            self.first_state = (y.copy(), yd.copy(), np.array(drive, float))
         if self.probe is not None:
             amplitude, frequency, start, end = s.scene.protocol.oscillation
             if start <= t <= end:

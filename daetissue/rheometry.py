@@ -112,7 +112,8 @@ def moduli_table(recorder):
     """The moduli of a finished run with an oscillation, or None: from the signals over
     sliding windows of ``scene.moduli_cycles`` cycles (moved by one cycle), or, with
     ``probe = "linear"``, the linearised moduli recorded at the output times.  G'_n is
-    G' over the linearised G' at rest (before the stretch)."""
+    G' over the linearised G' of the state the run started from (before the stretch:
+    at rest, or the prestressed state of ``initial``)."""
     scene = recorder.system.scene
     osc = scene.protocol.oscillation
     if osc is None:
@@ -129,7 +130,10 @@ def moduli_table(recorder):
                               np.array(recorder.force), frequency, start, end,
                               window_cycles=scene.moduli_cycles, step_cycles=1.0, t0=start)
         table.pop("amplitude")
-    rest = rest_modulus(recorder.system, frequency)
+    # the reference is the tissue as the run started (at rest, or the prestressed
+    # state of `initial`), with its consistent rates
+    y0, yd0, drive0 = recorder.first_state
+    rest = LinearProbe(recorder.system).modulus(y0, yd0, drive0, frequency)[0]
     table["G_storage_n"] = table["G_storage"] / rest.real
     return table
 

@@ -519,7 +519,9 @@ def _output_times(table, end, src):
         every = _number(table, "every", src, "output", "positive", end / 100)
         n = int(math.floor(end / every + 1e-9))
         times = every * np.arange(n + 1)
-    return np.unique(np.concatenate([[0.0], times, [end]]))
+    # a multiple of `every` that rounds to just past (or before) the end is the end
+    times = times[np.abs(times - end) > 1e-9 * max(end, 1.0)]
+    return np.unique(np.concatenate([[0.0], times[(times >= 0) & (times < end)], [end]]))
 
 
 def _solver(table, src):

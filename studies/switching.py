@@ -9,12 +9,16 @@ tolerance: the error of the force and of the mean porosity against a reference r
 Scenes: the Fig. 4.7 single bar (1004 s) at the scene's 0.1% oscillation and at 1%
 (which switches every cycle); a 20 x 20 porous grid under the Fig. 4.7 protocol with a
 1% oscillation, shortened to 24 s (the stretch and 15 cycles: thousands of switches); a
-column of 3 x 30 nodes whose hundreds of identical bars switch together.
+strip of 100 x 3 nodes stretched across its height, whose hundreds of nearly identical
+bars switch together (198 at the same instant).  (A tall 3 x 30 column was tried
+first: on the release it buckles in compression, and IDA stops with a nearly singular
+equilibrium Jacobian -- which the run reports as such.)
 
     python studies/switching.py [--quick]     -> docs/figures/switching.csv
 """
 
 import argparse
+import collections
 import csv
 from pathlib import Path
 import sys
@@ -42,8 +46,8 @@ def scenes(quick):
                          "protocol.oscillation.end": end,
                          "protocol.oscillation.amplitude": 0.01, "output.every": 0.5})
     yield "20 x 20 grid, 1% oscillation", grid, 1e-10
-    column = grid.updated({"geometry.nx": 3, "geometry.ny": 30})
-    yield "3 x 30 column, 1% oscillation", column, 1e-10
+    strip = grid.updated({"geometry.nx": 100, "geometry.ny": 3})
+    yield "100 x 3 strip, 1% oscillation", strip, 1e-10
 
 
 def run(scene, **options):
@@ -55,9 +59,12 @@ def run(scene, **options):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--only", default=None, help="a word of the scenes to run")
     args = parser.parse_args()
     rows = []
     for name, scene, ref_rtol in scenes(args.quick):
+        if args.only and args.only not in name:
+            continue
         ref, _ = run(scene, rtol=ref_rtol, atol=ref_rtol * 1e-3)
         scale = np.abs(ref.force).max()
         mean_P = ref.states["P"].mean(axis=1)
@@ -72,12 +79,15 @@ def main():
                                         if r.success else np.nan),
                        "wall_s": wall, "steps": r.steps,
                        "switches": r.stats.get("switches", 0),
+                       "most_at_once": max(collections.Counter(
+                           round(e[0], 6) for e in r.events if e[1] == "switch").values(),
+                           default=0),
                        "restarts": r.stats.get("restarts", 0)}
                 rows.append(row)
                 print(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                 for k, v in row.items()), flush=True)
-    out = ROOT / "docs" / "figures" / ("switching_quick.csv" if args.quick
-                                       else "switching.csv")
+    out = ROOT / "docs" / "figures" / ("switching_quick.csv" if args.quick else
+                                       f"switching{'_' + args.only if args.only else ''}.csv")
     with open(out, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()

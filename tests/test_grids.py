@@ -64,3 +64,12 @@ def test_scene_without_unknowns_is_the_protocol_itself():
     result = daetissue.simulate(scene)
     assert result.success and result.steps == 0
     assert np.allclose(result.force, 2.5 * result.strain, rtol=1e-13, atol=1e-15)
+
+
+def test_output_times_do_not_repeat_the_end():
+    # 50 * 0.20000000000000004 rounds to just past 10: it is the end, once
+    scene = daetissue.scene_from_dict(bar_scene({"type": "elastic", "k": 1.0},
+                                                {"strain": [[0.0, 0.0]], "end": 10.0},
+                                                {"every": 0.20000000000000004}))
+    times = scene.output_times
+    assert len(times) == 51 and times[-1] == 10.0 and np.all(np.diff(times) > 0.1)
