@@ -157,6 +157,11 @@ def cache_dir():
 
 def compiled_chunk(fn, broadcast):
     """The map of ``fn`` over CHUNK bars as compiled C, or None if it cannot be built."""
+    # the per-bar function's serialisation identifies it; generating the C source to
+    # hash it would cost ~0.2 s per kernel for every new system
+    identity = hashlib.sha256(fn.serialize().encode()).hexdigest() + str(broadcast)
+    if identity in _COMPILED:
+        return _COMPILED[identity]
     chunk = fn.map(f"{fn.name()}_c{CHUNK}", "serial", CHUNK, list(broadcast), [])
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{chunk.name()}.c", {"with_header": False})
@@ -187,7 +192,7 @@ def compiled_chunk(fn, broadcast):
         external = ca.external(chunk.name(), str(library))
     except RuntimeError:
         return None
-    _COMPILED[key] = external
+    _COMPILED[key] = _COMPILED[identity] = external
     return external
 
 

@@ -219,23 +219,29 @@ class Recorder:
         if not self._pending:
             return
         s = self.system
-        if self._batch is None:
-            self._batch = Bound(s.f_observe.map("observe_batch", "serial", BATCH, [3, 4], []))
-            self._batch.inputs[3][:] = s.modes
-            self._batch.inputs[4][:] = s.params
         pending, self._pending = self._pending, []
-        padded = pending + [pending[-1]] * (BATCH - len(pending))
-        ins = self._batch.inputs
-        ins[0][:] = np.concatenate([p[1] for p in padded]) if s.n else 0.0
-        ins[1][:] = np.concatenate([p[2] for p in padded]) if s.n else 0.0
-        ins[2][:] = np.concatenate([np.asarray(p[3], float) for p in padded])
-        # a copy: the buffer is the next batch's too
-        out = self._batch()[0].reshape(BATCH, -1)[:len(pending)].copy()
         k = len(pending)
+        if k < BATCH // 4:          # a few states: one by one, not a padded batch of 64
+            out = np.array([np.concatenate(
+                [np.atleast_1d(v).ravel() for v in s.observe(p[1], p[2], p[3])])
+                for p in pending])
+            Y = np.array([p[1] for p in pending]) if s.n else np.zeros((k, 0))
+        else:
+            if self._batch is None:
+                self._batch = Bound(s.f_observe.map("observe_batch", "serial", BATCH,
+                                                    [3, 4], []))
+                self._batch.inputs[3][:] = s.modes       # observables do not use them
+                self._batch.inputs[4][:] = s.params
+            padded = pending + [pending[-1]] * (BATCH - k)
+            ins = self._batch.inputs
+            ins[0][:] = np.concatenate([p[1] for p in padded]) if s.n else 0.0
+            ins[1][:] = np.concatenate([p[2] for p in padded]) if s.n else 0.0
+            ins[2][:] = np.concatenate([np.asarray(p[3], float) for p in padded])
+            # a copy: the buffer is the next batch's too
+            out = self._batch()[0].reshape(BATCH, -1)[:k].copy()
+            Y = ins[0].reshape(BATCH, s.n)[:k] if s.n else np.zeros((k, 0))
         nn, dim, nb, nz = s.n_nodes, s.dim, s.nb, s.nz
-        Z = (s.z_rest_active[None] +
-             (ins[0].reshape(BATCH, s.n)[:k, s.n_x:] if s.n else np.zeros((k, 0)))
-             .reshape(k, nb, nz))
+        Z = s.z_rest_active[None] + Y[:, s.n_x:].reshape(k, nb, nz)
         X = out[:, 2:2 + nn * dim].reshape(k, nn, dim)
         per_bar = out[:, 2 + nn * dim:].reshape(k, nb, len(s.bar.observe_names))
         times = [p[0] for p in pending]

@@ -180,7 +180,8 @@ class _Run:
             r_yd[:] = yp
             drive_into(r_drive, t)
             r_trigger()
-            if not math.isfinite(r_out.dot(r_out)):
+            # a sum, not a dot: BLAS's threaded dot costs 100x more on large vectors
+            if not math.isfinite(r_out.sum()):
                 bad = int(np.flatnonzero(~np.isfinite(r_out))[0])
                 raise SolverError(f"non-finite residual at t = {t:.10g} in "
                                   f"{describe_row(s, bad)}: the state left the model's "
