@@ -43,10 +43,14 @@ def factorisation_cost(scene):
     return float(np.median(lu_times)), float(np.median(solve_times)), system.n, J.nnz
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for the tables and figures "
+                                                    "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true", help="shorten the protocols")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in ("fluidisation_single_bar", "fluidisation_grid"):
         scene = daetissue.load_scene(ROOT / "models" / f"{name}.toml")
@@ -73,7 +77,7 @@ def main():
             rows.append(row)
             print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                             for k, v in row.items()), flush=True)
-    out = ROOT / "docs" / "figures" / "core_timing.csv"
+    out = figures / "core_timing.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))

@@ -61,10 +61,14 @@ def timed(scene, **options):
     return result, time.perf_counter() - start
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for the tables and figures "
+                                                    "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true", help="104 s instead of 1004 s")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
     scene = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml")
     if args.quick:
         scene = scene.updated({"protocol.end": 104.0, "protocol.oscillation.end": 104.0})
@@ -92,7 +96,7 @@ def main():
         rows.append(row)
         print(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                         for k, v in row.items()), flush=True)
-    out = ROOT / "docs" / "figures" / ("integrator_table_quick.csv" if args.quick
+    out = figures / ("integrator_table_quick.csv" if args.quick
                                        else "integrator_table.csv")
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "w", newline="") as fh:

@@ -23,10 +23,14 @@ sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for the tables and figures "
+                                                    "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true", help="204 s instead of 1004 s")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
     end = 204.0 if args.quick else 1004.0
     base = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml").updated(
         {"protocol.end": end, "protocol.oscillation.end": end, "output.every": 1 / 30,
@@ -60,8 +64,7 @@ def main():
         curves[amplitude] = (m["t"], m["G_storage_n"], m["delta"])
         print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                         for k, v in row.items()), flush=True)
-    out = ROOT / "docs" / "figures"
-    out.mkdir(parents=True, exist_ok=True)
+    out = figures
     name = "linear_probe_quick" if args.quick else "linear_probe"
     with open(out / f"{name}.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))

@@ -53,13 +53,17 @@ print(json.dumps({{"kind": kind, "n": n, "cells": scene.geometry.n_nodes,
 """
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for the tables and figures "
+                                                    "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--sizes", default=None)
     parser.add_argument("--kinds", default="grid,tissue")
     parser.add_argument("--solvers", default="sparse,condensed")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
     sizes = [int(s) for s in (args.sizes or ("10,18,32" if args.quick
                                               else "10,18,32,56,100")).split(",")]
     code = WORKER.format(root=str(ROOT))
@@ -81,7 +85,7 @@ def main():
                       f"{row['jacobian_evals']:4d} res {t['residual']:.2f} jacobian "
                       f"{t['jacobian']:.2f} solve {t['solve']:.2f} rss "
                       f"{row['peak_rss_mb']:.0f} MB", flush=True)
-    out = ROOT / "docs" / "figures" / ("scaling_quick.csv" if args.quick else "scaling.csv")
+    out = figures / ("scaling_quick.csv" if args.quick else "scaling.csv")
     with open(out, "w", newline="") as fh:
         keys = [k for k in rows[0] if k != "timing"] + ["residual_s", "jacobian_s",
                                                           "solve_s"]

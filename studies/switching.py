@@ -56,11 +56,15 @@ def run(scene, **options):
     return result, time.perf_counter() - start
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for the tables and figures "
+                                                    "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--only", default=None, help="a word of the scenes to run")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
     rows = []
     for name, scene, ref_rtol in scenes(args.quick):
         if args.only and args.only not in name:
@@ -86,7 +90,7 @@ def main():
                 rows.append(row)
                 print(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                 for k, v in row.items()), flush=True)
-    out = ROOT / "docs" / "figures" / ("switching_quick.csv" if args.quick else
+    out = figures / ("switching_quick.csv" if args.quick else
                                        f"switching{'_' + args.only if args.only else ''}.csv")
     with open(out, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))

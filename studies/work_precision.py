@@ -94,9 +94,7 @@ def points(name, scene, ref, quick):
     return out
 
 
-def write(name, scene, ref, agreement, pts):
-    figures = ROOT / "docs" / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
+def write(name, scene, ref, agreement, pts, figures):
     keys = ["method", "setting", "status", "error", "wall_s", "steps", "residual_evals",
             "jacobian_evals"]
     with open(figures / f"work_precision_{name}.csv", "w", newline="") as fh:
@@ -123,11 +121,15 @@ def write(name, scene, ref, agreement, pts):
     fig.savefig(figures / f"work_precision_{name}.png", dpi=120)
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for the tables and figures "
+                                                    "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--scenes", default="bar,branches,grid,tissue")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
     ratios = []
     for name in args.scenes.split(","):
         scene = SCENES[name](args.quick)
@@ -139,7 +141,7 @@ def main():
         for p in pts:
             print(f"  {p.method:24s} {p.setting:22s} {p.status:10s} error {p.error:9.2e} "
                   f"wall {p.wall_s:8.3f} s steps {p.steps}", flush=True)
-        write(name, scene, ref, agreement, pts)
+        write(name, scene, ref, agreement, pts, figures)
         for target in (1e-4, 1e-6):
             by = {m: bench.time_at_error([p for p in pts if p.method == m], target)
                   for m in dict.fromkeys(p.method for p in pts)}
@@ -148,7 +150,7 @@ def main():
                 ratios.append({"scene": name, "error": target, "method": m,
                                "wall_s": w, "ida_speedup": (w / ida if (w and ida) else None)})
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
-    with open(ROOT / "docs" / "figures" / "work_precision_ratios.csv", "w",
+    with open(figures / "work_precision_ratios.csv", "w",
               newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(ratios[0]))
         writer.writeheader()
