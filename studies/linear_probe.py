@@ -61,7 +61,7 @@ def main(argv=None):
                "linear_wall_s": linear_wall, "linear_steps": linear.steps,
                "speedup": wall / linear_wall}
         rows.append(row)
-        curves[amplitude] = (m["t"], m["G_storage_n"], m["delta"])
+        curves[amplitude] = (m["t"][late], m["G_storage_n"][late], m["delta"][late])
         print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                         for k, v in row.items()), flush=True)
     out = figures
@@ -74,10 +74,12 @@ def main(argv=None):
     fig = Figure(figsize=(8, 6), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True)
     for amplitude, (t, Gn, d) in curves.items():
-        top.plot(t, Gn, lw=1, label=f"signal, amplitude {amplitude:g}")
-        bottom.plot(t, d, lw=1)
-    top.plot(lin["t"], lin["G_storage_n"], "k--", lw=1.5, label="linearised")
-    bottom.plot(lin["t"], lin["delta"], "k--", lw=1.5)
+        top.semilogx(t, Gn, lw=1, label=f"signal, amplitude {amplitude:g}")
+        bottom.semilogx(t, d, lw=1)
+    shown = lin["t"] > 20.0            # the first windows after the stretch are not moduli
+    top.semilogx(lin["t"][shown], lin["G_storage_n"][shown], "k--", lw=1.5,
+                 label="linearised")
+    bottom.semilogx(lin["t"][shown], lin["delta"][shown], "k--", lw=1.5)
     top.set_ylabel("G'_n")
     top.legend(fontsize=7)
     bottom.set_ylabel("delta (rad)")

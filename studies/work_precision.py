@@ -85,11 +85,14 @@ def points(name, scene, ref, quick):
     for theta in (0.5, 1.0):
         for dt in steps:
             out.append(bench.daetissue_point(scene, ref, "theta", 1, dt=dt, theta=theta))
-    budget = 120.0 if quick else 900.0
+    # on tissues every SciPy right-hand side solves the force balance and every
+    # Jacobian takes one right-hand side per state: a run is given a budget, and a run
+    # that exceeds it is recorded as such (a lower bound on its time)
+    tissue = name in ("grid", "tissue")
+    budget = 120.0 if quick else (600.0 if tissue else 900.0)
     for method in ("LSODA", "BDF", "Radau"):
-        for rtol in (1e-4, 1e-6, 1e-8):
-            out.append(bench.scipy_point(scene, ref, method, rtol,
-                                         1 if name in ("grid", "tissue") else repeats,
+        for rtol in ((1e-4, 1e-6) if tissue else (1e-4, 1e-6, 1e-8)):
+            out.append(bench.scipy_point(scene, ref, method, rtol, 1 if tissue else repeats,
                                          budget=budget))
     return out
 

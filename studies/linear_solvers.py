@@ -1,0 +1,86 @@
+"""Which of IDA's linear-algebra paths wins, by size and by kind of run (issue 8).
+
+Porous grids of n x n cells, two runs: "recovery" (the 10% transient stretch and 150 s
+at rest: a few hundred steps, long ones) and "oscillation" (the stretch and a 1%
+oscillation at 0.75 Hz to 24 s: thousands of short steps).  For each path -- "dense",
+"sparse" (SuperLU_MT on the whole iteration matrix), "condensed" (GMRES preconditioned
+by the exact solve through the positions) -- wall time (median of 3 after a warm-up,
+1 for the largest), steps, and the force error against a reference (the sparse path
+at rtol 1e-9 -- the condensed one for the largest grid).  Run it on a quiet machine: SuperLU_MT's threads suffer most when the
+cores are shared.
+
+    python studies/linear_solvers.py [--sizes 10,18,32,56,100] [--out DIR]
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import statistics
+import sys
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import daetissue  # noqa: E402
+
+
+def scene(n, kind):
+    base = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    changes = {"geometry.nx": n, "geometry.ny": n, "output.every": 1.0}
+    if kind == "recovery":
+        changes.update({"protocol.oscillation": None, "protocol.end": 154.0,
+                        "output.every": 7.7})
+    else:
+        changes.update({"protocol.end": 24.0, "protocol.oscillation.end": 24.0,
+                        "protocol.oscillation.amplitude": 0.01, "output.every": 0.25})
+    return base.updated(changes)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sizes", default="10,18,32,56,100")
+    parser.add_argument("--kinds", default="recovery,oscillation")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for kind in args.kinds.split(","):
+        for n in (int(v) for v in args.sizes.split(",")):
+            if kind == "oscillation" and n > 56:
+                continue                    # thousands of steps at 78k unknowns: hours
+            sc = scene(n, kind)
+            ref = daetissue.simulate(sc, rtol=1e-9, atol=1e-12,
+                                     linear_solver="sparse" if n < 100 else "condensed")
+            scale = np.abs(ref.force).max()
+            for solver in ("dense", "sparse", "condensed"):
+                if solver == "dense" and ref.n_unknowns > 3000:
+                    continue
+                repeats = 1 if n >= 56 else 3
+                daetissue.simulate(sc.updated({"protocol.end": 0.5, "protocol.strain":
+                                               [[0.0, 0.0]], "protocol.oscillation": None}),
+                                   linear_solver=solver)      # compile the kernels first
+                walls = []
+                for _ in range(repeats):
+                    start = time.perf_counter()
+                    r = daetissue.simulate(sc, rtol=1e-6, atol=1e-9, linear_solver=solver)
+                    walls.append(time.perf_counter() - start)
+                row = {"kind": kind, "cells": n * n, "unknowns": r.n_unknowns,
+                       "linear_solver": solver, "status": r.status,
+                       "wall_s": statistics.median(walls), "steps": r.steps,
+                       "residual_evals": r.residual_evals,
+                       "jacobian_evals": r.jacobian_evals,
+                       "force_error": float(np.abs(r.force - ref.force).max() / scale)}
+                rows.append(row)
+                print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                for k, v in row.items()), flush=True)
+    with open(figures / "linear_solvers.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
