@@ -28,6 +28,7 @@ import numpy as np
 from .kernels import Bound
 
 BATCH = 64            # output states whose observables are computed by one call
+BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than it saves
 
 
 @dataclass
@@ -221,7 +222,9 @@ class Recorder:
         s = self.system
         pending, self._pending = self._pending, []
         k = len(pending)
-        if k < BATCH // 4:          # a few states: one by one, not a padded batch of 64
+        # a few states, or large ones: one by one, not a padded batch of 64 (at 78k
+        # unknowns the batch's construction alone took 0.5 s)
+        if k < BATCH // 4 or s.n > BATCH_UNKNOWNS:
             out = np.array([np.concatenate(
                 [np.atleast_1d(v).ravel() for v in s.observe(p[1], p[2], p[3])])
                 for p in pending])

@@ -56,7 +56,7 @@ def main(argv=None):
                                      linear_solver="sparse" if n < 100 else "condensed")
             scale = np.abs(ref.force).max()
             for solver in ("dense", "sparse", "condensed"):
-                if solver == "dense" and ref.n_unknowns > 3000:
+                if solver == "dense" and ref.n_unknowns > 700:     # 65 s at 2310 unknowns
                     continue
                 repeats = 1 if n >= 56 else 3
                 daetissue.simulate(sc.updated({"protocol.end": 0.5, "protocol.strain":
@@ -76,10 +76,44 @@ def main(argv=None):
                 rows.append(row)
                 print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                 for k, v in row.items()), flush=True)
-    with open(figures / "linear_solvers.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+    write(figures, rows)
+
+
+FIELDS = ["kind", "cells", "unknowns", "linear_solver", "status", "wall_s", "steps",
+          "residual_evals", "jacobian_evals", "force_error"]
+
+
+def write(figures, rows):
+    """Merge ``rows`` into linear_solvers.csv (rows of sizes not run this time are
+    kept) and plot wall time against unknowns, one panel per kind of run."""
+    path = figures / "linear_solvers.csv"
+    new = {(r["kind"], int(r["cells"]), r["linear_solver"]) for r in rows}
+    if path.exists():
+        with open(path, newline="") as fh:
+            old = [r for r in csv.DictReader(fh)
+                   if (r["kind"], int(r["cells"]), r["linear_solver"]) not in new]
+        rows = old + rows
+    rows.sort(key=lambda r: (r["kind"], int(r["cells"]), r["linear_solver"]))
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=FIELDS)
         writer.writeheader()
         writer.writerows(rows)
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    for ax, kind in zip(fig.subplots(1, 2), ("recovery", "oscillation")):
+        for solver in ("dense", "sparse", "condensed"):
+            pts = sorted((int(r["unknowns"]), float(r["wall_s"])) for r in rows
+                         if r["kind"] == kind and r["linear_solver"] == solver
+                         and r["status"] == "ok")
+            if pts:
+                ax.loglog(*zip(*pts), "o-", label=solver)
+        ax.set_xlabel("unknowns")
+        ax.set_ylabel("wall time (s), median")
+        ax.set_title({"recovery": "stretch + 150 s recovery",
+                      "oscillation": "stretch + 1% oscillation to 24 s"}[kind])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.savefig(figures / "linear_solvers.png", dpi=120)
 
 
 if __name__ == "__main__":

@@ -89,11 +89,20 @@ def points(name, scene, ref, quick):
     # Jacobian takes one right-hand side per state: a run is given a budget, and a run
     # that exceeds it is recorded as such (a lower bound on its time)
     tissue = name in ("grid", "tissue")
-    budget = 120.0 if quick else (600.0 if tissue else 900.0)
+    budget = 120.0 if quick else (200.0 if tissue else 900.0)
     for method in ("LSODA", "BDF", "Radau"):
+        over = None
         for rtol in ((1e-4, 1e-6) if tissue else (1e-4, 1e-6, 1e-8)):
-            out.append(bench.scipy_point(scene, ref, method, rtol, 1 if tissue else repeats,
-                                         budget=budget))
+            if over is not None:            # a tighter tolerance only takes longer
+                out.append(bench.Point(f"scipy {method}", f"rtol {rtol:g}", rtol,
+                                       f"not run: rtol {over:g} was over budget",
+                                       math.nan))
+                continue
+            p = bench.scipy_point(scene, ref, method, rtol, 1 if tissue else repeats,
+                                  budget=budget)
+            if p.status.startswith("over"):
+                over = rtol
+            out.append(p)
     return out
 
 
@@ -153,9 +162,15 @@ def main(argv=None):
                 ratios.append({"scene": name, "error": target, "method": m,
                                "wall_s": w, "ida_speedup": (w / ida if (w and ida) else None)})
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
-    with open(figures / "work_precision_ratios.csv", "w",
-              newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(ratios[0]))
+    # the ratios of scenes not run this time are kept
+    path = figures / "work_precision_ratios.csv"
+    done = {r["scene"] for r in ratios}
+    if path.exists():
+        with open(path, newline="") as fh:
+            ratios = [r for r in csv.DictReader(fh) if r["scene"] not in done] + ratios
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["scene", "error", "method", "wall_s",
+                                                "ida_speedup"])
         writer.writeheader()
         writer.writerows(ratios)
 

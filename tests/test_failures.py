@@ -79,3 +79,23 @@ def test_too_many_steps_is_a_message_with_a_hint():
     assert "IDA failed at t = " in result.message
     assert "more than max_steps = 200 steps between two output times" in result.message
     assert result.t[0] == 0.0
+
+
+def test_chunked_outputs_agree_with_one_step_per_output(monkeypatch):
+    # without root functions the outputs come from solve() over chunks of output times,
+    # each chunk re-initialising IDA; a failure in a chunk is replayed step by step
+    import daetissue.integrators.ida as ida
+
+    law = dict(POROUS_BAR, c2_plus=0.5)
+    scene = daetissue.scene_from_dict(bar_scene(law, {"strain": [[0.0, 0.0], [1.0, 0.5]],
+                                                      "end": 40.0}, {"every": 0.1}))
+    runs = {}
+    for chunk in (1, 7):                   # 1: every output by step()
+        monkeypatch.setattr(ida, "SOLVE_CHUNK", chunk)
+        runs[chunk] = daetissue.simulate(scene, rtol=1e-9, atol=1e-12)
+    one, seven = runs[1], runs[7]
+    assert not one.success and not seven.success
+    assert seven.t_failed == pytest.approx(one.t_failed, rel=1e-8)
+    np.testing.assert_array_equal(seven.t, one.t)           # the same rows kept
+    scale = np.abs(one.force).max()
+    assert np.abs(seven.force - one.force).max() < 1e-7 * scale

@@ -7,13 +7,14 @@ The loop, and why it has this shape (see ../shared/spec/solver-notes.md):
   (equilibrium re-solved, rates recomputed) -- IDA never steps across a kink.  A phase
   that ends on a condition (force below a threshold, ...) ends at the root of that
   condition, located by IDA.
-* ``step()`` is called once per output time (``solve`` with a two-point span would
-  store every internal step; ``step`` costs ~5 µs more per output than a chunked
-  ``solve`` and never re-initialises the integrator).
-* IDA exposes no step counter, so one root function is always present: it counts
-  accepted steps (it is evaluated once at the end of each step) and watches the
-  admissible domain of every bar (length, resting length, porosity range), stopping
-  the run exactly where a bar leaves it.
+* Without root functions, in small systems (where Python's cost per output matters),
+  a segment's outputs come from ``solve`` over chunks of SOLVE_CHUNK output times (scikit-sundae's C loop; a two-point ``solve`` would store
+  every internal step); with root functions, and to replay a failed chunk, ``step()``
+  is called once per output time, so a failure keeps every output before it.
+* Root functions are attached only when the scene needs them (phase conditions,
+  recorded or exact switching); root 0, the smallest admissibility margin, comes with
+  them.  Otherwise the domain is checked at the outputs and an exit is located by a
+  watching solver; steps are counted from the residual's time sequence.
 * Porosity switches (model.md 2) are treated in one of three ways, ``switching``:
   "continuous" steps over the kink of c2(s) s under error control; "recorded" adds a
   root function s_b + mu_b eps per porous bar and logs every crossing without
@@ -42,7 +43,10 @@ from ..diagnose import singular_equilibrium
 from ..errors import SolverError
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
-DENSE_LIMIT = 200           # up to this many unknowns the dense solver wins (measured)
+DENSE_LIMIT = 40            # up to this many unknowns IDA's dense LU wins (measured)
+SPARSE_LIMIT = 2500         # up to this many, SuperLU_MT on the whole matrix (measured)
+SOLVE_CHUNK = 1000           # output times per solve() call without root functions
+CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 
 
@@ -108,7 +112,8 @@ class _Run:
     def __init__(self, system, recorder, rtol, atol, max_steps, switching, profile,
                  linear_solver="auto"):
         s = self.system = system
-        self.linear_solver = choose_linear_solver(s, linear_solver)
+        self.linear_solver = choose_linear_solver(
+            s, linear_solver, switching if s.nsw else "continuous")
 
         self.recorder = recorder
         self.max_steps = max_steps
@@ -368,13 +373,20 @@ class _Run:
 
     # -- one segment: step() to every output time ------------------------------------------
     def segment(self, t, y, yd, targets):
-        s, rec, seg = self.system, self.recorder, self.seg
-        ida = self.ida
+        seg = self.seg
         if seg.t1 <= t:
             return t, y, yd, False
         recorded = set(targets)
         if not targets or targets[-1] < seg.t1:
             targets = targets + [seg.t1]
+        if not self.watching and len(targets) >= 2 and self.system.n <= CHUNK_UNKNOWNS:
+            return self.chunked(t, y, yd, targets, recorded)
+        return self.step_loop(t, y, yd, targets, recorded)
+
+    def step_loop(self, t, y, yd, targets, recorded):
+        """One ``step`` per output time, from (t, y, yd); roots handled on return."""
+        s, rec, seg = self.system, self.recorder, self.seg
+        ida = self.ida
         self.init(t, y, yd)
         last = (t, y, yd)                       # the last state known to be admissible
         for target in targets:
@@ -388,11 +400,7 @@ class _Run:
                     raise
                 if self.timing is not None:
                     self.timing["solve"] += time.perf_counter() - start
-                self.stats["residual_evals"] = self.evals_before[0] + int(sol.nfev)
-                self.stats["jacobian_evals"] = (self.evals_before[1] + int(sol.njev)
-                                                if self.linear_solver != "condensed" else
-                                                sum(c[0] for _, c in self.solvers))
-                rec.steps = self.counter.steps
+                self.count(sol)
                 if sol.status < 0:
                     t_fail = float(sol.t)
                     if not self.watching:
@@ -418,6 +426,52 @@ class _Run:
             if target in recorded:
                 rec.record(t_now, y, yd, s.drive(seg, t_now), self.strain_at(t_now, y))
         return t_now, y, yd, False
+
+    def count(self, sol):
+        """Solver counts after a return of IDA (its counters restart at every init)."""
+        self.stats["residual_evals"] = self.evals_before[0] + int(sol.nfev)
+        self.stats["jacobian_evals"] = (self.evals_before[1] + int(sol.njev)
+                                        if self.linear_solver != "condensed" else
+                                        sum(c[0] for _, c in self.solvers))
+        self.recorder.steps = self.counter.steps
+
+    def chunked(self, t, y, yd, targets, recorded):
+        """A segment without root functions, by ``solve`` over chunks of SOLVE_CHUNK
+        output times: a chunk's outputs come from scikit-sundae's C loop, without
+        Python per output but the recording (a third of a one-bar run's wall time
+        otherwise).  Each chunk re-initialises IDA (a few extra steps).  The domain
+        is checked at the chunk's outputs; if it fails there, or IDA fails, the chunk
+        is replayed output by output (``step_loop``), which records every output
+        before the failure and locates it."""
+        s, rec, seg = self.system, self.recorder, self.seg
+        i = 0
+        while len(targets) - i >= 2:
+            chunk = targets[i:i + SOLVE_CHUNK]
+            if len(chunk) < 2:
+                break
+            start = time.perf_counter()
+            self.init(t, y, yd)
+            try:
+                sol = self.ida.solve(np.array([t] + chunk), y, yd)
+            except SolverError:
+                return self.step_loop(t, y, yd, targets[i:], recorded)
+            if self.timing is not None:
+                self.timing["solve"] += time.perf_counter() - start
+            self.count(sol)
+            ts, Y, YD = sol.t, sol.y, sol.yp
+            if (sol.status < 0 or len(ts) != len(chunk) + 1
+                    or min(self.smallest_margin(ts[k], Y[k], YD[k])
+                           for k in range(1, len(ts))) < 0):
+                return self.step_loop(t, y, yd, targets[i:], recorded)
+            for k in range(1, len(ts)):
+                if chunk[k - 1] in recorded:
+                    tk = float(ts[k])
+                    rec.record(tk, Y[k], YD[k], s.drive(seg, tk), self.strain_at(tk, Y[k]))
+            t, y, yd = float(ts[-1]), Y[-1].copy(), YD[-1].copy()
+            i += len(chunk)
+        if i < len(targets):
+            return self.step_loop(t, y, yd, targets[i:], recorded)
+        return t, y, yd, False
 
     def smallest_margin(self, t, y, yd):
         E = self.system.events_eval
@@ -527,19 +581,26 @@ class _Run:
 LINEAR_SOLVERS = ("auto", "dense", "sparse", "condensed")
 
 
-def choose_linear_solver(system, choice):
+def choose_linear_solver(system, choice, switching="continuous"):
     """The linear solver for a system: ``choice``, or by size for "auto".
 
-    Measured (docs/performance.md): below ~200 unknowns IDA's dense LU is fastest;
-    above, GMRES preconditioned by the condensed solve beats SuperLU_MT on the whole
-    matrix at every size tried (2.8x at 646 unknowns), and takes fewer steps, since its
-    Jacobian-vector products are always current where a direct solver reuses a stale
-    matrix.  SuperLU_MT ("sparse") stays available."""
+    Measured on porous grids (docs/performance.md, studies/linear_solvers.py): IDA's
+    dense LU is fastest up to a few tens of unknowns and falls far behind above (65 s
+    against 0.34 s at 2310); SuperLU_MT on the whole matrix ("sparse") is fastest up to
+    about 2500 unknowns -- on oscillation runs, thousands of short steps, 1.6x the
+    condensed path at 646 unknowns; the condensed path (GMRES preconditioned by the
+    exact solve through the positions) wins above (1.6x at 7686, 2.6x at 24,198,
+    2-3x at 78,406 unknowns).  Exact switching re-initialises IDA at every switch,
+    which SuperLU_MT leaks memory on: it takes the condensed path instead."""
     if choice not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver {choice!r}: one of {', '.join(LINEAR_SOLVERS)}")
     if choice != "auto":
         return choice
-    return "dense" if system.n <= DENSE_LIMIT else "condensed"
+    if system.n <= DENSE_LIMIT:
+        return "dense"
+    if system.n <= SPARSE_LIMIT and switching != "exact":
+        return "sparse"
+    return "condensed"
 
 
 def _without_unknowns(system, recorder):
