@@ -181,11 +181,14 @@ class ReducedODE:
 def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600.0):
     """A Point for SciPy's ``solve_ivp`` on the reduced ODE (failed if a run takes more
     than ``budget`` seconds)."""
-    ode = ReducedODE(scene)
     times = scene.output_times
     atol = rtol * 1e-3 if atol is None else atol
+    ode = None
 
     def run():
+        # the reduced model's construction is timed, as a simulate() call's is
+        nonlocal ode
+        ode = ReducedODE(scene)
         ode.deadline = time.perf_counter() + budget
         return ode.solve(times, method, rtol, atol)
 
@@ -205,19 +208,27 @@ def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600
                  wall, walls, 0, ode.calls, 0)
 
 
-def time_at_error(points, target):
-    """Wall time at a given error, interpolated log-log along a method's curve
-    (None if the curve does not reach the error)."""
+def time_at_error(points, target, reach=3.0):
+    """Wall time at a given error, interpolated log-log along a method's curve, or
+    extrapolated along its end segment when the error lies within a factor ``reach``
+    beyond the measured range: (wall time, extrapolated?), or (None, False) if the
+    curve does not come that close."""
     good = sorted((p.error, p.wall_s) for p in points
-                  if p.status == "ok" and math.isfinite(p.error) and p.error > 0)
+                  if p.status == "ok" and math.isfinite(p.error) and p.error > 0
+                  and math.isfinite(p.wall_s))
     if not good:
-        return None
+        return None, False
     errors = np.log([e for e, _ in good])
     walls = np.log([w for _, w in good])
-    if not errors.min() <= math.log(target) <= errors.max():
-        return None
-    order = np.argsort(errors)
-    return float(np.exp(np.interp(math.log(target), errors[order], walls[order])))
+    x = math.log(target)
+    if errors[0] <= x <= errors[-1]:
+        return float(np.exp(np.interp(x, errors, walls))), False
+    if len(good) < 2 or not errors[0] - math.log(reach) <= x <= errors[-1] + math.log(reach):
+        return None, False
+    end = slice(0, 2) if x < errors[0] else slice(-2, None)
+    slope = np.diff(walls[end])[0] / np.diff(errors[end])[0]
+    x0, w0 = errors[end][0], walls[end][0]
+    return float(np.exp(w0 + slope * (x - x0))), True
 
 
 def run_bench(scene, methods=("ida", "theta", "scipy"), repeats=3, rtols=None, steps=None,

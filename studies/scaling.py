@@ -102,7 +102,32 @@ def main(argv=None):
             if len(pts) >= 3:
                 slope = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
                 print(f"{kind} {solver}: wall time ~ bars^{slope:.2f}")
+    plot(out, out.with_suffix(".png"))
     print(f"wrote {out}")
+
+
+def plot(table, png):
+    """Wall time against bars, per kind and linear solver, with the fitted exponents."""
+    with open(table, newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["status"] == "ok"]
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+    ax = fig.subplots()
+    for kind in dict.fromkeys(r["kind"] for r in rows):
+        for solver in dict.fromkeys(r["linear_solver"] for r in rows):
+            pts = sorted((int(r["bars"]), float(r["wall_s"])) for r in rows
+                         if r["kind"] == kind and r["linear_solver"] == solver)
+            if len(pts) < 2:
+                continue
+            slope = np.polyfit(*np.log(np.array(pts)).T, 1)[0]
+            ax.loglog(*zip(*pts), "o-" if kind == "grid" else "s--",
+                      label=f"{kind}, {solver}: ~ bars^{slope:.2f}")
+    ax.set_xlabel("bars")
+    ax.set_ylabel("wall time (s)")
+    ax.set_title("transient stretch + 150 s recovery, rtol 1e-6")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(png, dpi=120)
 
 
 if __name__ == "__main__":

@@ -133,17 +133,46 @@ def write(name, scene, ref, agreement, pts, figures):
     fig.savefig(figures / f"work_precision_{name}.png", dpi=120)
 
 
+def speed_ratios(name, pts):
+    """Each method's wall time at errors 1e-4 and 1e-6 and IDA's speed-up over it."""
+    out = []
+    for target in (1e-4, 1e-6):
+        by = {m: bench.time_at_error([p for p in pts if p.method == m], target)
+              for m in dict.fromkeys(p.method for p in pts)}
+        ida = by["ida"][0]
+        for m, (w, extrapolated) in by.items():
+            out.append({"scene": name, "error": target, "method": m, "wall_s": w,
+                        "ida_speedup": (w / ida if (w and ida) else None),
+                        "extrapolated": extrapolated or by["ida"][1]})
+    return out
+
+
+def from_table(path):
+    """The points of a written work_precision_<scene>.csv."""
+    with open(path, newline="") as fh:
+        return [bench.Point(r["method"], r["setting"], math.nan, r["status"],
+                            float(r["error"]), wall_s=float(r["wall_s"]))
+                for r in csv.DictReader(fh)]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default=None, help="directory for the tables and figures "
                                                     "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--scenes", default="bar,branches,grid,tissue")
+    parser.add_argument("--ratios-only", action="store_true",
+                        help="recompute the ratios table from the scenes' tables")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     ratios = []
     for name in args.scenes.split(","):
+        if args.ratios_only:
+            table = figures / f"work_precision_{name}.csv"
+            if table.exists():
+                ratios += speed_ratios(name, from_table(table))
+            continue
         scene = SCENES[name](args.quick)
         start = time.perf_counter()
         ref, agreement = reference(name, scene)
@@ -154,13 +183,7 @@ def main(argv=None):
             print(f"  {p.method:24s} {p.setting:22s} {p.status:10s} error {p.error:9.2e} "
                   f"wall {p.wall_s:8.3f} s steps {p.steps}", flush=True)
         write(name, scene, ref, agreement, pts, figures)
-        for target in (1e-4, 1e-6):
-            by = {m: bench.time_at_error([p for p in pts if p.method == m], target)
-                  for m in dict.fromkeys(p.method for p in pts)}
-            ida = by.get("ida")
-            for m, w in by.items():
-                ratios.append({"scene": name, "error": target, "method": m,
-                               "wall_s": w, "ida_speedup": (w / ida if (w and ida) else None)})
+        ratios += speed_ratios(name, pts)
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     # the ratios of scenes not run this time are kept
     path = figures / "work_precision_ratios.csv"
@@ -170,7 +193,8 @@ def main(argv=None):
             ratios = [r for r in csv.DictReader(fh) if r["scene"] not in done] + ratios
     with open(path, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=["scene", "error", "method", "wall_s",
-                                                "ida_speedup"])
+                                                "ida_speedup", "extrapolated"],
+                                restval="")
         writer.writeheader()
         writer.writerows(ratios)
 

@@ -1,5 +1,5 @@
 """The measurement studies (core timing, integrator table, switching, linear probe,
-scaling, work-precision) run in a quick form, and what they measure is consistent."""
+scaling, linear solvers, cycle cost, work-precision) run in a quick form, and what they measure is consistent."""
 
 import csv
 import importlib
@@ -7,6 +7,7 @@ from pathlib import Path
 import sys
 
 import numpy as np
+import pytest
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 sys.path.insert(0, str(STUDIES))
@@ -69,6 +70,24 @@ def test_scaling(tmp_path):
     (row,) = rows(tmp_path / "scaling.csv")
     assert row["status"] == "ok" and row["cells"] == "100" and row["bars"] == "261"
     assert row["linear_solver"] == "condensed" and float(row["peak_rss_mb"]) > 0
+    assert (tmp_path / "scaling.png").exists()
+
+
+def test_linear_solvers(tmp_path):
+    run("linear_solvers", tmp_path, "--sizes", "3", "--kinds", "recovery")
+    table = rows(tmp_path / "linear_solvers.csv")
+    assert {r["linear_solver"] for r in table} == {"dense", "sparse", "condensed"}
+    for r in table:                 # every path solves the same problem
+        assert r["status"] == "ok" and float(r["force_error"]) < 1e-4
+    assert (tmp_path / "linear_solvers.png").exists()
+
+
+def test_cycle_cost(tmp_path):
+    run("cycle_cost", tmp_path, "--sizes", "3", "--cycles", "2")
+    (row,) = rows(tmp_path / "cycle_cost.csv")
+    assert row["status"] == "ok" and row["cells"] == "9"
+    # the step is set by the oscillation: tens of steps per cycle
+    assert 10 < float(row["steps_per_cycle"]) < 200
 
 
 def test_work_precision(tmp_path):
@@ -81,3 +100,16 @@ def test_work_precision(tmp_path):
     assert {"theta 0.5", "theta 1", "scipy LSODA", "scipy BDF", "scipy Radau"} <= methods
     assert (tmp_path / "work_precision_branches.png").exists()
     assert rows(tmp_path / "work_precision_ratios.csv")
+
+
+def test_time_at_error_interpolates_and_extrapolates_log_log():
+    from daetissue.bench import Point, time_at_error
+
+    # a method on the line wall = 1e-3 error^(-1/2): exact in log-log
+    pts = [Point("m", "", 0.0, "ok", e, wall_s=1e-3 * e ** -0.5) for e in (1e-2, 1e-4)]
+    pts.append(Point("m", "", 0.0, "failed", float("nan")))       # failures are skipped
+    wall, extrapolated = time_at_error(pts, 1e-3)
+    assert wall == pytest.approx(1e-3 * 1e-3 ** -0.5) and not extrapolated
+    wall, extrapolated = time_at_error(pts, 5e-5)                   # 2x beyond the end
+    assert wall == pytest.approx(1e-3 * 5e-5 ** -0.5) and extrapolated
+    assert time_at_error(pts, 1e-5) == (None, False)                # 10x beyond: no
