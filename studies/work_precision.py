@@ -8,6 +8,7 @@ docs/figures/work_precision_<scene>.{csv,png} and a table of speed ratios at mat
 error, docs/figures/work_precision_ratios.csv.
 
     python studies/work_precision.py [--quick] [--scenes bar,branches,grid,tissue]
+                                     [--methods ida,theta,scipy] [--ratios-only]
 """
 
 import argparse
@@ -53,11 +54,14 @@ SCENES = {"bar": scene_bar, "branches": scene_branches, "grid": scene_grid,
           "tissue": scene_tissue}
 
 
-def reference(name, scene):
-    """The reference run and how far an independent method is from it."""
+def reference(name, scene, check=True):
+    """The reference run and how far an independent method is from it (nan when not
+    checked)."""
     ref = daetissue.simulate(scene, rtol=1e-11, atol=1e-14)
     if not ref.success:
         raise RuntimeError(f"{name}: the reference failed: {ref.message}")
+    if not check:
+        return ref, math.nan
     # independent check: the theta-scheme at two steps, Richardson-extrapolated
     dt = {"bar": 0.0025, "branches": 0.005, "grid": 0.005, "tissue": 0.005}[name]
     a = daetissue.simulate(scene, "theta", dt=dt)
@@ -67,14 +71,22 @@ def reference(name, scene):
     return ref, agreement
 
 
-def points(name, scene, ref, quick):
+def family(method):
+    """"ida", "theta" or "scipy": the groups that --methods selects."""
+    return method.split()[0].rstrip(",")
+
+
+def points(name, scene, ref, quick, methods=("ida", "theta", "scipy")):
     repeats = 1 if quick else 3
     out = []
-    rtols = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+    if "ida" not in methods:
+        rtols = ()
+    else:
+        rtols = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
     for rtol in rtols:
         out.append(bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,
                                          atol=rtol * 1e-3))
-    if scene.law.n_switch:               # the same with every switch located
+    if scene.law.n_switch and rtols:     # the same with every switch located
         for rtol in rtols[2::2]:
             p = bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,
                                       atol=rtol * 1e-3, switching="recorded")
@@ -82,7 +94,7 @@ def points(name, scene, ref, quick):
             out.append(p)
     steps = {"bar": (0.04, 0.02, 0.01, 0.005), "branches": (0.1, 0.05, 0.02, 0.01),
              "grid": (0.04, 0.02, 0.01), "tissue": (0.04, 0.02, 0.01)}[name]
-    for theta in (0.5, 1.0):
+    for theta in ((0.5, 1.0) if "theta" in methods else ()):
         for dt in steps:
             out.append(bench.daetissue_point(scene, ref, "theta", 1, dt=dt, theta=theta))
     # on tissues every SciPy right-hand side solves the force balance and every
@@ -90,7 +102,7 @@ def points(name, scene, ref, quick):
     # that exceeds it is recorded as such (a lower bound on its time)
     tissue = name in ("grid", "tissue")
     budget = 120.0 if quick else (200.0 if tissue else 900.0)
-    for method in ("LSODA", "BDF", "Radau"):
+    for method in (("LSODA", "BDF", "Radau") if "scipy" in methods else ()):
         over = None
         for rtol in ((1e-4, 1e-6) if tissue else (1e-4, 1e-6, 1e-8)):
             if over is not None:            # a tighter tolerance only takes longer
@@ -106,21 +118,36 @@ def points(name, scene, ref, quick):
     return out
 
 
-def write(name, scene, ref, agreement, pts, figures):
+def write(name, scene, agreement, pts, figures, methods):
+    """Write the scene's table and diagram; rows of method families not rerun (not in
+    ``methods``) are kept from the existing table.  Returns the table's points."""
     keys = ["method", "setting", "status", "error", "wall_s", "steps", "residual_evals",
             "jacobian_evals"]
-    with open(figures / f"work_precision_{name}.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(keys + ["state_errors", "walls", "reference_agreement"])
-        for p in pts:
-            writer.writerow([getattr(p, k) for k in keys]
-                            + [";".join(f"{k}={v:.3g}" for k, v in p.state_errors.items()),
-                               ";".join(f"{w:.4g}" for w in p.walls), f"{agreement:.3g}"])
+    header = keys + ["state_errors", "walls", "reference_agreement"]
+    path = figures / f"work_precision_{name}.csv"
+    kept = []
+    if path.exists() and set(methods) != {"ida", "theta", "scipy"}:
+        with open(path, newline="") as fh:
+            kept = [r for r in csv.DictReader(fh) if family(r["method"]) not in methods]
+        if math.isnan(agreement) and kept:
+            agreement = float(kept[0]["reference_agreement"])
+    rows = [dict(zip(header, [getattr(p, k) for k in keys] + [
+        ";".join(f"{k}={v:.3g}" for k, v in p.state_errors.items()),
+        ";".join(f"{w:.4g}" for w in p.walls), f"{agreement:.3g}"])) for p in pts]
+    order = {"ida": 0, "theta": 1, "scipy": 2}
+    rows = sorted(rows + kept, key=lambda r: order[family(r["method"])])
+    for r in rows:
+        r["reference_agreement"] = f"{agreement:.3g}"
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=header)
+        writer.writeheader()
+        writer.writerows(rows)
+    table = from_table(path)
     from matplotlib.figure import Figure
     fig = Figure(figsize=(7, 5), layout="constrained")
     ax = fig.subplots()
-    for method in dict.fromkeys(p.method for p in pts):
-        good = [p for p in pts if p.method == method and p.status == "ok"
+    for method in dict.fromkeys(p.method for p in table):
+        good = [p for p in table if p.method == method and p.status == "ok"
                 and math.isfinite(p.error) and p.error > 0]
         if good:
             good.sort(key=lambda p: p.error)
@@ -131,6 +158,7 @@ def write(name, scene, ref, agreement, pts, figures):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.savefig(figures / f"work_precision_{name}.png", dpi=120)
+    return table
 
 
 def speed_ratios(name, pts):
@@ -161,6 +189,8 @@ def main(argv=None):
                                                     "(default: docs/figures)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--scenes", default="bar,branches,grid,tissue")
+    parser.add_argument("--methods", default="ida,theta,scipy",
+                        help="the method families to (re)run; the others' rows are kept")
     parser.add_argument("--ratios-only", action="store_true",
                         help="recompute the ratios table from the scenes' tables")
     args = parser.parse_args(argv)
@@ -175,15 +205,16 @@ def main(argv=None):
             continue
         scene = SCENES[name](args.quick)
         start = time.perf_counter()
-        ref, agreement = reference(name, scene)
+        methods = tuple(args.methods.split(","))
+        full = set(methods) == {"ida", "theta", "scipy"}
+        ref, agreement = reference(name, scene, check=full)
         print(f"{name}: reference (IDA rtol 1e-11) and extrapolated theta differ by "
               f"{agreement:.2e}", flush=True)
-        pts = points(name, scene, ref, args.quick)
+        pts = points(name, scene, ref, args.quick, methods)
         for p in pts:
             print(f"  {p.method:24s} {p.setting:22s} {p.status:10s} error {p.error:9.2e} "
                   f"wall {p.wall_s:8.3f} s steps {p.steps}", flush=True)
-        write(name, scene, ref, agreement, pts, figures)
-        ratios += speed_ratios(name, pts)
+        ratios += speed_ratios(name, write(name, scene, agreement, pts, figures, methods))
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     # the ratios of scenes not run this time are kept
     path = figures / "work_precision_ratios.csv"

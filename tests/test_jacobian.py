@@ -127,3 +127,21 @@ def test_condensed_gmres_path_matches_the_direct_one():
     assert direct.stats["linear_solver"] == "sparse"
     scale = np.abs(direct.force).max()
     assert np.abs(condensed.force - direct.force).max() < 1e-7 * scale
+
+
+def test_auto_linear_solver_follows_the_measured_crossover():
+    from types import SimpleNamespace
+
+    from daetissue.integrators.ida import DENSE_LIMIT, SPARSE_LIMIT, choose_linear_solver
+
+    def pick(n, switching="continuous"):
+        return choose_linear_solver(SimpleNamespace(n=n), "auto", switching)
+
+    assert pick(2) == pick(DENSE_LIMIT) == "dense"
+    assert pick(DENSE_LIMIT + 1) == pick(SPARSE_LIMIT) == "sparse"
+    assert pick(SPARSE_LIMIT + 1) == pick(78406) == "condensed"
+    # SuperLU_MT leaks at every re-initialisation: exact switching avoids it
+    assert pick(646, "exact") == "condensed" and pick(2, "exact") == "dense"
+    assert choose_linear_solver(SimpleNamespace(n=2), "sparse") == "sparse"
+    with pytest.raises(ValueError, match="linear_solver 'lu': one of auto, dense"):
+        choose_linear_solver(SimpleNamespace(n=2), "lu")

@@ -44,7 +44,7 @@ from ..errors import SolverError
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
 DENSE_LIMIT = 40            # up to this many unknowns IDA's dense LU wins (measured)
-SPARSE_LIMIT = 2500         # up to this many, SuperLU_MT on the whole matrix (measured)
+SPARSE_LIMIT = 4000         # up to this many, SuperLU_MT on the whole matrix (measured)
 SOLVE_CHUNK = 1000           # output times per solve() call without root functions
 CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
@@ -587,10 +587,11 @@ def choose_linear_solver(system, choice, switching="continuous"):
     Measured on porous grids (docs/performance.md, studies/linear_solvers.py): IDA's
     dense LU is fastest up to a few tens of unknowns and falls far behind above (65 s
     against 0.34 s at 2310); SuperLU_MT on the whole matrix ("sparse") is fastest up to
-    about 2500 unknowns -- on oscillation runs, thousands of short steps, 1.6x the
-    condensed path at 646 unknowns; the condensed path (GMRES preconditioned by the
-    exact solve through the positions) wins above (1.6x at 7686, 2.6x at 24,198,
-    2-3x at 78,406 unknowns).  Exact switching re-initialises IDA at every switch,
+    about 4000 unknowns on oscillation runs, thousands of short steps (1.6x the
+    condensed path at 646 unknowns, 1.5x at 2886) -- recovery runs cross over lower,
+    near 2300, but cost far less; the condensed path (GMRES preconditioned by the exact
+    solve through the positions) wins above (1.3-1.6x at 7686, 2.6x at 24,198, 3.8x
+    at 78,406 unknowns).  Exact switching re-initialises IDA at every switch,
     which SuperLU_MT leaks memory on: it takes the condensed path instead."""
     if choice not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver {choice!r}: one of {', '.join(LINEAR_SOLVERS)}")
