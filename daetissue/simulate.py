@@ -63,7 +63,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         # the interpreter when the old one is freed
         raise DaetissueError("linear_solver 'sparse' cannot be combined with switching "
                              "'exact': SuperLU_MT leaks memory at every restart; use "
-                             "'condensed' (the default for tissues) or 'dense'")
+                             "'condensed' (what 'auto' takes with exact switching) or "
+                             "'dense'")
     shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching",
                                    "linear_solver")
                                   if opts["method"] == "ida" else
