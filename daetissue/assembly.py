@@ -385,6 +385,16 @@ class System:
             return np.array([0.0, v, 1.0])
         return np.array([self.sign * self.H * v, 0.0, 0.0])
 
+    def drives(self, segment, times):
+        """drive(segment, t) for an array of times: shape (len(times), 3)."""
+        v = segment.values(times)
+        out = np.zeros((v.size, 3))
+        if segment.control == "force":
+            out[:, 1], out[:, 2] = v, 1.0
+        else:
+            out[:, 0] = self.sign * self.H * v
+        return out
+
     def drive_rate(self, segment, t):
         dv = segment.value_rate(t)
         if segment.control == "force":

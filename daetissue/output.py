@@ -196,6 +196,21 @@ class Recorder:
                 G = self.probe.modulus(y, yd, drive, frequency)[0]
                 self.linear_moduli.append((t, G.real, G.imag))
         self._pending.append((float(t), y, yd, drive, float(strain)))
+        self._taken(t)
+
+    def record_many(self, times, Y, YD, drives, strains):
+        """Take several output states at once (rows of Y, YD, drives): what record()
+        does for each, without its per-call work where nothing else is kept."""
+        if self.keep_state or self.first_state is None or self.probe is not None:
+            for row in zip(times, Y, YD, drives, strains):
+                self.record(*row)
+            return
+        self._pending.extend(zip(np.asarray(times, float).tolist(), Y, YD, drives,
+                                 np.asarray(strains, float).tolist()))
+        self._taken(float(times[-1]))
+
+    def _taken(self, t):
+        """After states were taken: flush (batches, at least every second), progress."""
         now = time.perf_counter()
         if len(self._pending) >= BATCH or now - self._last_flush > 1.0:
             self._flush()
@@ -217,10 +232,13 @@ class Recorder:
 
     def _flush(self):
         """Observables of the pending states, appended to the series (and CSV)."""
-        if not self._pending:
-            return
-        s = self.system
         pending, self._pending = self._pending, []
+        for i in range(0, len(pending), BATCH):
+            self._flush_batch(pending[i:i + BATCH])
+
+    def _flush_batch(self, pending):
+        """_flush for at most BATCH states."""
+        s = self.system
         k = len(pending)
         # a few states, or large ones: one by one, not a padded batch of 64 (at 78k
         # unknowns the batch's construction alone took 0.5 s)

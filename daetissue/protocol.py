@@ -72,6 +72,14 @@ class Segment:
             v += self.amplitude * math.sin(self.omega * (t - self.phase_t0))
         return v
 
+    def values(self, t):
+        """value(t) for an array of times."""
+        t = np.asarray(t, float)
+        v = self.value0 + self.rate * (t - self.t0)
+        if self.amplitude:
+            v = v + self.amplitude * np.sin(self.omega * (t - self.phase_t0))
+        return v
+
     def value_rate(self, t):
         d = self.rate
         if self.amplitude:

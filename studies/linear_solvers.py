@@ -112,7 +112,8 @@ def write(figures, rows):
         ax.set_title({"recovery": "stretch + 150 s recovery",
                       "oscillation": "stretch + 1% oscillation to 24 s"}[kind])
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
+        if ax.get_lines():
+            ax.legend()
     fig.savefig(figures / "linear_solvers.png", dpi=120)
 
 

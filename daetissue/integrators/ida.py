@@ -41,12 +41,14 @@ import sksundae as sun
 
 from ..diagnose import singular_equilibrium
 from ..errors import SolverError
+from ..kernels import Bound
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
 DENSE_LIMIT = 40            # up to this many unknowns IDA's dense LU wins (measured)
 SPARSE_LIMIT = 4000         # up to this many, SuperLU_MT on the whole matrix (measured)
 SOLVE_CHUNK = 1000           # output times per solve() call without root functions
 CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
+MARGIN_BATCH = 64           # states per call of the mapped event function
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 
 
@@ -139,6 +141,7 @@ class _Run:
         self.solvers = []                     # (IDA object, its Jacobian call count)
         self.ida = self._make_solver(rtol, atol, roots=self.watching)
         self.watch = None
+        self._margin_batch = None
 
     # -- callbacks ----------------------------------------------------------------------
     @property
@@ -171,6 +174,7 @@ class _Run:
         r_y, r_yd, r_drive = R.inputs[0], R.inputs[1], R.inputs[2]
         r_out, r_trigger = R.outputs[0], R._trigger
         counter = self.counter
+        small = s.n <= 64
 
         def resfn(t, y, yp, res):
             # without root functions, steps are counted here: the Newton iterations of
@@ -185,8 +189,9 @@ class _Run:
             r_yd[:] = yp
             drive_into(r_drive, t)
             r_trigger()
-            # a sum, not a dot: BLAS's threaded dot costs 100x more on large vectors
-            if not math.isfinite(r_out.sum()):
+            # a sum, not a dot: BLAS's threaded dot costs 100x more on large vectors;
+            # for a few unknowns Python's sum of a list is 4x cheaper than numpy's
+            if not math.isfinite(sum(r_out.tolist()) if small else r_out.sum()):
                 bad = int(np.flatnonzero(~np.isfinite(r_out))[0])
                 raise SolverError(f"non-finite residual at t = {t:.10g} in "
                                   f"{describe_row(s, bad)}: the state left the model's "
@@ -458,20 +463,42 @@ class _Run:
             if self.timing is not None:
                 self.timing["solve"] += time.perf_counter() - start
             self.count(sol)
-            ts, Y, YD = sol.t, sol.y, sol.yp
-            if (sol.status < 0 or len(ts) != len(chunk) + 1
-                    or min(self.smallest_margin(ts[k], Y[k], YD[k])
-                           for k in range(1, len(ts))) < 0):
+            ts, Y, YD = sol.t[1:], sol.y[1:], sol.yp[1:]
+            if sol.status < 0 or len(ts) != len(chunk):
                 return self.step_loop(t, y, yd, targets[i:], recorded)
-            for k in range(1, len(ts)):
-                if chunk[k - 1] in recorded:
-                    tk = float(ts[k])
-                    rec.record(tk, Y[k], YD[k], s.drive(seg, tk), self.strain_at(tk, Y[k]))
+            drives = s.drives(seg, ts)
+            if self.margins(Y, YD, drives).min() < 0:
+                return self.step_loop(t, y, yd, targets[i:], recorded)
+            keep = np.array([tk in recorded for tk in chunk])
+            if keep.any():
+                strains = (s.sign * Y[keep, s.u_index] / s.H if seg.control == "force"
+                           else seg.values(ts[keep]))
+                rec.record_many(ts[keep], Y[keep], YD[keep], drives[keep], strains)
             t, y, yd = float(ts[-1]), Y[-1].copy(), YD[-1].copy()
             i += len(chunk)
         if i < len(targets):
             return self.step_loop(t, y, yd, targets[i:], recorded)
         return t, y, yd, False
+
+    def margins(self, Y, YD, drives):
+        """The smallest admissibility margin at each of several states (rows), by a
+        CasADi map over MARGIN_BATCH states at a time."""
+        s = self.system
+        if self._margin_batch is None:
+            self._margin_batch = Bound(s.f_events.map("events_batch", "serial",
+                                                      MARGIN_BATCH, [3, 4], []))
+            self._margin_batch.inputs[4][:] = s.params
+        E = self._margin_batch
+        E.inputs[3][:] = s.modes
+        out = np.empty(len(Y))
+        for i in range(0, len(Y), MARGIN_BATCH):
+            k = min(MARGIN_BATCH, len(Y) - i)
+            pad = np.r_[np.arange(i, i + k), np.full(MARGIN_BATCH - k, i + k - 1)]
+            E.inputs[0][:] = Y[pad].ravel()
+            E.inputs[1][:] = YD[pad].ravel()
+            E.inputs[2][:] = drives[pad].ravel()
+            out[i:i + k] = E()[0].reshape(MARGIN_BATCH, -1)[:k, 0]
+        return out
 
     def smallest_margin(self, t, y, yd):
         E = self.system.events_eval
