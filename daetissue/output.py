@@ -343,6 +343,18 @@ class Recorder:
         os.replace(tmp, self.out_dir / "summary.json")
 
     def finish(self, status, message, stats=None, t_failed=None, timing=None):
+        """Write everything and return the Result.  Interrupted while writing (Ctrl-C,
+        SIGTERM), the summary says "interrupted" and the interrupt goes on."""
+        try:
+            return self._finish(status, message, stats, t_failed, timing)
+        except KeyboardInterrupt:
+            if self.out_dir is not None and status != "interrupted":
+                self._write_summary(self._result(
+                    "interrupted", f"interrupted while the output was written (the run "
+                    f"itself had ended: {message})", False, stats, t_failed, None))
+            raise
+
+    def _finish(self, status, message, stats, t_failed, timing):
         self._flush()
         result = self._result(status, message, status == "ok", stats, t_failed, timing)
         result.final_state = self.last_state

@@ -126,7 +126,8 @@ def plot(table, png):
     ax.set_ylabel("wall time (s)")
     ax.set_title("transient stretch + 150 s recovery, rtol 1e-6")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_lines():
+        ax.legend(fontsize=8)
     fig.savefig(png, dpi=120)
 
 

@@ -5,6 +5,9 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+
+import daetissue
 
 from daetissue.cli import main
 
@@ -97,8 +100,10 @@ def test_interrupted_run_keeps_its_rows_and_says_so(tmp_path):
     import time
 
     out = tmp_path / "grid"
+    # the theta-scheme at a small step: a run of a minute, certain to be mid-run
     proc = subprocess.Popen([sys.executable, "-m", "daetissue", "run",
-                             "models/fluidisation_grid.toml", "--out", str(out), "--quiet"],
+                             "models/fluidisation_grid.toml", "--out", str(out), "--quiet",
+                             "--method", "theta", "--dt", "0.005"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=__file__.rsplit("/tests", 1)[0])
     series = out / "series.csv"
@@ -154,3 +159,20 @@ def test_progress_line_appears_only_for_long_runs(monkeypatch):
                     "about 36 s left\n")
     progress.update(260.0, 410)                  # too soon after the last line
     assert stream.getvalue() == line
+
+
+def test_interrupt_while_writing_the_output_says_so(tmp_path, monkeypatch):
+    from daetissue.output import Recorder
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    scene = daetissue.load_scene(__file__.rsplit("/tests", 1)[0]
+                                 + "/models/active_ramp_hold.toml")
+    monkeypatch.setattr(Recorder, "_write_fields", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        daetissue.simulate(scene, out=tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert summary["message"].startswith("interrupted while the output was written (the "
+                                         "run itself had ended: the run reached the end")
