@@ -132,6 +132,7 @@ class System:
         self.bar = bar_functions(law, dim)
         self.params = law.param_values
         self.modes = np.zeros(nb * self.nsw)
+        self._many = {}                   # mapped whole-system functions (evaluate_many)
         self._build()
 
     def _at_rest(self, X, bars):
@@ -355,6 +356,27 @@ class System:
         Rx = col(v[:, d * d + d * nz:d * d + 2 * d * nz], nz, d)
         Rz = col(v[:, d * d + 2 * d * nz:], nz, nz)
         return K, Gz, Rx, Rz
+
+    def evaluate_many(self, fn, Y, YD, drives, batch=64):
+        """Rows fn(y_k, yd_k, drive_k) of a whole-system function (f_observe,
+        f_events, ...) for many states (rows of Y, YD, drives), by one CasADi map over
+        ``batch`` states per call (the last call padded with the last state)."""
+        bound = self._many.get((fn.name(), batch))
+        if bound is None:
+            bound = Bound(fn.map(f"{fn.name()}_many", "serial", batch, [3, 4], []))
+            bound.inputs[4][:] = self.params
+            self._many[fn.name(), batch] = bound
+        bound.inputs[3][:] = self.modes
+        k = len(Y)
+        out = np.empty((k, fn.nnz_out(0)))
+        for i in range(0, k, batch):
+            m = min(batch, k - i)
+            pad = np.r_[np.arange(i, i + m), np.full(batch - m, i + m - 1)]
+            bound.inputs[0][:] = Y[pad].ravel()
+            bound.inputs[1][:] = YD[pad].ravel()
+            bound.inputs[2][:] = drives[pad].ravel()
+            out[i:i + m] = bound()[0].reshape(batch, -1)[:m]
+        return out
 
     def observe(self, y, yd, drive):
         """force, force on the fixed side, node positions, per-bar observables."""

@@ -25,7 +25,6 @@ import time
 
 import numpy as np
 
-from .kernels import Bound
 
 BATCH = 64            # output states whose observables are computed by one call
 BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than it saves
@@ -134,7 +133,6 @@ class Recorder:
         scene = system.scene
         self.linear_moduli = []
         self._pending = []
-        self._batch = None
         self.probe = None
         if scene.protocol.probe == "linear":
             from .rheometry import LinearProbe
@@ -242,25 +240,15 @@ class Recorder:
         k = len(pending)
         # a few states, or large ones: one by one, not a padded batch of 64 (at 78k
         # unknowns the batch's construction alone took 0.5 s)
+        Y = np.array([p[1] for p in pending]).reshape(k, s.n)
         if k < BATCH // 4 or s.n > BATCH_UNKNOWNS:
             out = np.array([np.concatenate(
                 [np.atleast_1d(v).ravel() for v in s.observe(p[1], p[2], p[3])])
                 for p in pending])
-            Y = np.array([p[1] for p in pending]) if s.n else np.zeros((k, 0))
         else:
-            if self._batch is None:
-                self._batch = Bound(s.f_observe.map("observe_batch", "serial", BATCH,
-                                                    [3, 4], []))
-                self._batch.inputs[3][:] = s.modes       # observables do not use them
-                self._batch.inputs[4][:] = s.params
-            padded = pending + [pending[-1]] * (BATCH - k)
-            ins = self._batch.inputs
-            ins[0][:] = np.concatenate([p[1] for p in padded]) if s.n else 0.0
-            ins[1][:] = np.concatenate([p[2] for p in padded]) if s.n else 0.0
-            ins[2][:] = np.concatenate([np.asarray(p[3], float) for p in padded])
-            # a copy: the buffer is the next batch's too
-            out = self._batch()[0].reshape(BATCH, -1)[:k].copy()
-            Y = ins[0].reshape(BATCH, s.n)[:k] if s.n else np.zeros((k, 0))
+            YD = np.array([p[2] for p in pending]).reshape(k, s.n)
+            drives = np.array([np.asarray(p[3], float) for p in pending])
+            out = s.evaluate_many(s.f_observe, Y, YD, drives, BATCH)
         nn, dim, nb, nz = s.n_nodes, s.dim, s.nb, s.nz
         Z = s.z_rest_active[None] + Y[:, s.n_x:].reshape(k, nb, nz)
         X = out[:, 2:2 + nn * dim].reshape(k, nn, dim)

@@ -8,9 +8,10 @@ The loop, and why it has this shape (see ../shared/spec/solver-notes.md):
   that ends on a condition (force below a threshold, ...) ends at the root of that
   condition, located by IDA.
 * Without root functions, in small systems (where Python's cost per output matters),
-  a segment's outputs come from ``solve`` over chunks of SOLVE_CHUNK output times (scikit-sundae's C loop; a two-point ``solve`` would store
-  every internal step); with root functions, and to replay a failed chunk, ``step()``
-  is called once per output time, so a failure keeps every output before it.
+  a segment's outputs come from ``solve`` over chunks of SOLVE_CHUNK output times
+  (scikit-sundae's C loop; a two-point ``solve`` would store every internal step);
+  with root functions, and to replay a failed chunk, ``step()`` is called once per
+  output time, so a failure keeps every output before it.
 * Root functions are attached only when the scene needs them (phase conditions,
   recorded or exact switching); root 0, the smallest admissibility margin, comes with
   them.  Otherwise the domain is checked at the outputs and an exit is located by a
@@ -41,14 +42,12 @@ import sksundae as sun
 
 from ..diagnose import singular_equilibrium
 from ..errors import SolverError
-from ..kernels import Bound
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
 DENSE_LIMIT = 40            # up to this many unknowns IDA's dense LU wins (measured)
 SPARSE_LIMIT = 4000         # up to this many, SuperLU_MT on the whole matrix (measured)
 SOLVE_CHUNK = 1000           # output times per solve() call without root functions
 CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
-MARGIN_BATCH = 64           # states per call of the mapped event function
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 
 
@@ -141,7 +140,6 @@ class _Run:
         self.solvers = []                     # (IDA object, its Jacobian call count)
         self.ida = self._make_solver(rtol, atol, roots=self.watching)
         self.watch = None
-        self._margin_batch = None
 
     # -- callbacks ----------------------------------------------------------------------
     @property
@@ -361,10 +359,12 @@ class _Run:
         return force, self.strain_at(t, y)
 
     def strain_at(self, t, y):
+        """The strain at time t for state y -- or at an array of times for the rows
+        of y."""
         s = self.system
         if self.seg.control == "force":
-            return s.sign * y[s.u_index] / s.H
-        return self.seg.value(t)
+            return s.sign * y[..., s.u_index] / s.H
+        return self.seg.values(t) if np.ndim(t) else self.seg.value(t)
 
     def set_sides(self, t, y, yd, initial=False):
         """mu_b from the sign of each bar's switch function (s <= 0: c2_minus)."""
@@ -467,38 +467,17 @@ class _Run:
             if sol.status < 0 or len(ts) != len(chunk):
                 return self.step_loop(t, y, yd, targets[i:], recorded)
             drives = s.drives(seg, ts)
-            if self.margins(Y, YD, drives).min() < 0:
+            if s.evaluate_many(s.f_events, Y, YD, drives)[:, 0].min() < 0:
                 return self.step_loop(t, y, yd, targets[i:], recorded)
             keep = np.array([tk in recorded for tk in chunk])
             if keep.any():
-                strains = (s.sign * Y[keep, s.u_index] / s.H if seg.control == "force"
-                           else seg.values(ts[keep]))
-                rec.record_many(ts[keep], Y[keep], YD[keep], drives[keep], strains)
+                rec.record_many(ts[keep], Y[keep], YD[keep], drives[keep],
+                                self.strain_at(ts[keep], Y[keep]))
             t, y, yd = float(ts[-1]), Y[-1].copy(), YD[-1].copy()
             i += len(chunk)
         if i < len(targets):
             return self.step_loop(t, y, yd, targets[i:], recorded)
         return t, y, yd, False
-
-    def margins(self, Y, YD, drives):
-        """The smallest admissibility margin at each of several states (rows), by a
-        CasADi map over MARGIN_BATCH states at a time."""
-        s = self.system
-        if self._margin_batch is None:
-            self._margin_batch = Bound(s.f_events.map("events_batch", "serial",
-                                                      MARGIN_BATCH, [3, 4], []))
-            self._margin_batch.inputs[4][:] = s.params
-        E = self._margin_batch
-        E.inputs[3][:] = s.modes
-        out = np.empty(len(Y))
-        for i in range(0, len(Y), MARGIN_BATCH):
-            k = min(MARGIN_BATCH, len(Y) - i)
-            pad = np.r_[np.arange(i, i + k), np.full(MARGIN_BATCH - k, i + k - 1)]
-            E.inputs[0][:] = Y[pad].ravel()
-            E.inputs[1][:] = YD[pad].ravel()
-            E.inputs[2][:] = drives[pad].ravel()
-            out[i:i + k] = E()[0].reshape(MARGIN_BATCH, -1)[:k, 0]
-        return out
 
     def smallest_margin(self, t, y, yd):
         E = self.system.events_eval
