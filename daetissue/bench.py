@@ -56,9 +56,11 @@ def state_errors(states, reference):
     return out
 
 
-def timed(fn, repeats):
-    """(last result, median wall, all walls): one warm-up call, then ``repeats``."""
-    result = fn()
+def timed(fn, repeats, warmup=None):
+    """(last result, median wall, all walls): one warm-up call (of ``fn``, or of
+    ``warmup`` when given: a cheaper run that compiles the same kernels), then
+    ``repeats``."""
+    result = (warmup or fn)()
     walls = []
     for _ in range(repeats):
         start = time.perf_counter()

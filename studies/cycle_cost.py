@@ -14,24 +14,21 @@ the extrapolated time of the full 1004 s protocol.
 import argparse
 import csv
 from pathlib import Path
-import statistics
 import sys
-import time
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
+from daetissue import bench  # noqa: E402
 
 
-def timed(scene, repeats):
-    walls, result = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = daetissue.simulate(scene, rtol=1e-6, atol=1e-9)
-        walls.append(time.perf_counter() - start)
-    return statistics.median(walls), result
+def timed(scene, repeats, warmup=None):
+    """(median wall, result) of IDA at rtol 1e-6 on ``scene``."""
+    result, wall, _ = bench.timed(lambda: daetissue.simulate(scene, rtol=1e-6, atol=1e-9),
+                                  repeats, warmup)
+    return wall, result
 
 
 def main(argv=None):
@@ -49,10 +46,9 @@ def main(argv=None):
         grid = base.updated({"geometry.nx": n, "geometry.ny": n, "output.every": 0.5})
         stretch = grid.updated({"protocol.end": 4.0, "protocol.oscillation": None})
         cycles = grid.updated({"protocol.end": end, "protocol.oscillation.end": end})
-        daetissue.simulate(stretch)                       # compile the kernels first
         repeats = 3 if n < 56 else 1
-        w0, r0 = timed(stretch, repeats)
-        w1, r = timed(cycles, repeats)
+        w0, r0 = timed(stretch, repeats)       # its warm-up compiles the kernels
+        w1, r = timed(cycles, repeats, warmup=lambda: None)
         per_cycle = (w1 - w0) / args.cycles
         row = {"cells": n * n, "bars": grid.geometry.n_bars, "unknowns": r.n_unknowns,
                "linear_solver": r.stats["linear_solver"], "status": r.status,

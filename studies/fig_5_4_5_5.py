@@ -59,17 +59,21 @@ def rates_summary(curves, prefix, times):
     return summary
 
 
+def write_tables(out, name, curves, summary):
+    """<name>.csv (t, stress and relaxation rate per model) and <name>_summary.csv."""
+    cols = {"t": curves["active"][0]}
+    for model, (tm, sig, inf) in curves.items():
+        cols[f"stress_{model}"] = sig
+        cols[f"rate_{model}"] = np.where(tm >= 1.0, decay_rate(tm, sig, inf), np.nan)
+    write_columns(out / f"{name}.csv", cols)
+    write_summary(out / f"{name}_summary.csv", summary)
+
+
 def main(quick=False, out=None):
     out = out_dir(quick, out)
     curves = relaxation(MODELS, quick)
     summary = rates_summary(curves, "5.4", (2.0, 5.0, 10.0, 20.0, 30.0, 150.0))
-    t = curves["active"][0]
-    cols = {"t": t}
-    for model, (tm, sig, inf) in curves.items():
-        cols[f"stress_{model}"] = sig
-        cols[f"rate_{model}"] = np.where(tm >= 1.0, decay_rate(tm, sig, inf), np.nan)
-    write_columns(out / f"{NAME}.csv", cols)
-    write_summary(out / f"{NAME}_summary.csv", summary)
+    write_tables(out, NAME, curves, summary)
 
     fig = Figure(figsize=(12, 4), layout="constrained")
     a, b, c = fig.subplots(1, 3)

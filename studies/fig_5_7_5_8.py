@@ -17,8 +17,8 @@ where a two-branch bar (Fig. 5.4) keeps one constant rate.
 import numpy as np
 from matplotlib.figure import Figure
 
-from _figures import cli, decay_rate, out_dir, value_at, write_columns, write_summary
-from fig_5_4_5_5 import rates_summary, relaxation
+from _figures import cli, decay_rate, out_dir, value_at
+from fig_5_4_5_5 import rates_summary, relaxation, write_tables
 
 NAME = "fig_5_7_5_8"
 MODELS = {"active": "relaxation_three_branch_active",
@@ -45,12 +45,7 @@ def main(quick=False, out=None):
     (t, sa, _), (_, sm, _) = curves["active"], curves["maxwell"]
     summary["5.7 max |active - maxwell| / active peak"] = np.abs(sa - sm).max() / sa.max()
     summary["5.7 t of the largest |active - maxwell| (s)"] = t[np.abs(sa - sm).argmax()]
-    cols = {"t": t}
-    for model, (tm, sig, inf) in curves.items():
-        cols[f"stress_{model}"] = sig
-        cols[f"rate_{model}"] = np.where(tm >= 1.0, decay_rate(tm, sig, inf), np.nan)
-    write_columns(out / f"{NAME}.csv", cols)
-    write_summary(out / f"{NAME}_summary.csv", summary)
+    write_tables(out, NAME, curves, summary)
 
     fig = Figure(figsize=(12, 4), layout="constrained")
     a, b, c = fig.subplots(1, 3)

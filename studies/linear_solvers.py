@@ -15,15 +15,14 @@ cores are shared.
 import argparse
 import csv
 from pathlib import Path
-import statistics
 import sys
-import time
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
+from daetissue import bench  # noqa: E402
 
 
 def scene(n, kind):
@@ -59,17 +58,15 @@ def main(argv=None):
                 if solver == "dense" and ref.n_unknowns > 700:     # 65 s at 2310 unknowns
                     continue
                 repeats = 1 if n >= 56 else 3
-                daetissue.simulate(sc.updated({"protocol.end": 0.5, "protocol.strain":
-                                               [[0.0, 0.0]], "protocol.oscillation": None}),
-                                   linear_solver=solver)      # compile the kernels first
-                walls = []
-                for _ in range(repeats):
-                    start = time.perf_counter()
-                    r = daetissue.simulate(sc, rtol=1e-6, atol=1e-9, linear_solver=solver)
-                    walls.append(time.perf_counter() - start)
+                short = sc.updated({"protocol.end": 0.5, "protocol.strain": [[0.0, 0.0]],
+                                    "protocol.oscillation": None})
+                r, wall, _ = bench.timed(
+                    lambda: daetissue.simulate(sc, rtol=1e-6, atol=1e-9,
+                                               linear_solver=solver), repeats,
+                    warmup=lambda: daetissue.simulate(short, linear_solver=solver))
                 row = {"kind": kind, "cells": n * n, "unknowns": r.n_unknowns,
                        "linear_solver": solver, "status": r.status,
-                       "wall_s": statistics.median(walls), "steps": r.steps,
+                       "wall_s": wall, "steps": r.steps,
                        "residual_evals": r.residual_evals,
                        "jacobian_evals": r.jacobian_evals,
                        "force_error": float(np.abs(r.force - ref.force).max() / scale)}

@@ -142,7 +142,7 @@ def write(name, scene, agreement, pts, figures, methods):
         writer = csv.DictWriter(fh, fieldnames=header)
         writer.writeheader()
         writer.writerows(rows)
-    table = from_table(path)
+    table = points_of(rows)
     from matplotlib.figure import Figure
     fig = Figure(figsize=(7, 5), layout="constrained")
     ax = fig.subplots()
@@ -175,12 +175,16 @@ def speed_ratios(name, pts):
     return out
 
 
+def points_of(rows):
+    """Points (method, setting, status, error, wall) of rows of a scene's table."""
+    return [bench.Point(r["method"], r["setting"], math.nan, r["status"],
+                        float(r["error"]), wall_s=float(r["wall_s"])) for r in rows]
+
+
 def from_table(path):
     """The points of a written work_precision_<scene>.csv."""
     with open(path, newline="") as fh:
-        return [bench.Point(r["method"], r["setting"], math.nan, r["status"],
-                            float(r["error"]), wall_s=float(r["wall_s"]))
-                for r in csv.DictReader(fh)]
+        return points_of(csv.DictReader(fh))
 
 
 def main(argv=None):
