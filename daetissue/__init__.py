@@ -13,9 +13,9 @@ thesis's fixed-step theta-scheme.
 """
 
 from .errors import DaetissueError, SceneError, SolverError
-from .output import Result
+from .results.recorder import Result
 from .scene import Scene, load_scene, scene_from_dict
-from .simulate import simulate
+from .api import simulate
 
 __version__ = "0.1.0"
 __all__ = ["load_scene", "scene_from_dict", "simulate", "Scene", "Result",

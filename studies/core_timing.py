@@ -21,7 +21,7 @@ import scipy.sparse.linalg as spla
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import daetissue  # noqa: E402
-from daetissue.assembly import System  # noqa: E402
+from daetissue.dae.system import System  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

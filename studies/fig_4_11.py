@@ -34,8 +34,8 @@ import numpy as np
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from daetissue.plot import draw_tissue
-from daetissue.rundir import load_run
+from daetissue.apps.plot import draw_tissue
+from daetissue.results.rundir import load_run
 from _figures import cli, out_dir, run, scene, value_at, write_rows, write_summary
 
 NAME = "fig_4_11"

@@ -24,8 +24,8 @@ import tempfile
 import numpy as np
 from matplotlib.figure import Figure
 
-from daetissue.plot import draw_tissue
-from daetissue.rundir import load_run
+from daetissue.apps.plot import draw_tissue
+from daetissue.results.rundir import load_run
 from _figures import cli, decay_rate, out_dir, run, scene, value_at, write_columns, \
     write_summary
 

@@ -33,8 +33,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
-from daetissue.fitting import fit, scene_key  # noqa: E402
-from daetissue.observables import moduli_series  # noqa: E402
+from daetissue.apps.fitting import fit, scene_key  # noqa: E402
+from daetissue.analysis.moduli import moduli_series  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
 ACTIVE3 = ("k_spring", "0.k", "1.k", "0.gamma", "1.gamma")

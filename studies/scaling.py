@@ -32,8 +32,8 @@ changes = {{"protocol.oscillation": None, "protocol.end": 154.0, "output.every":
 if kind == "grid":
     scene = grid.updated(dict(changes, **{{"geometry.nx": n, "geometry.ny": n}}))
 else:
-    from daetissue.tissue import make_tissue
-    from daetissue.points import write_points
+    from daetissue.scene.synthetic import make_tissue
+    from daetissue.scene.points import write_points
     path = tempfile.mktemp(suffix=".csv")
     write_points(path, make_tissue(n * n, "rect", "random", 1, 0.3))
     raw = dict(grid.raw)

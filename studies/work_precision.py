@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
-from daetissue import bench  # noqa: E402
+from daetissue.apps import bench  # noqa: E402
 
 
 def scene_bar(quick):

@@ -9,7 +9,7 @@ import pytest
 
 import daetissue
 
-from daetissue.cli import main
+from daetissue.apps.cli import main
 
 from conftest import POROUS_BAR, POROUS_TISSUE, bar_scene, grid_scene
 
@@ -143,12 +143,12 @@ def test_bench_command_draws_a_work_precision_diagram(write_scene, tmp_path, cap
 def test_progress_line_appears_only_for_long_runs(monkeypatch):
     import io
 
-    from daetissue import output
+    from daetissue.results import recorder
 
     clock = [100.0]
-    monkeypatch.setattr(output.time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(recorder.time, "perf_counter", lambda: clock[0])
     stream = io.StringIO()                       # not a terminal: one line per 10 s
-    progress = output.Progress(1000.0, stream=stream)
+    progress = recorder.Progress(1000.0, stream=stream)
     clock[0] += 1.0
     progress.update(100.0, 50)
     assert stream.getvalue() == ""               # a short run says nothing
@@ -162,7 +162,7 @@ def test_progress_line_appears_only_for_long_runs(monkeypatch):
 
 
 def test_interrupt_while_writing_the_output_says_so(tmp_path, monkeypatch):
-    from daetissue.output import Recorder
+    from daetissue.results.recorder import Recorder
 
     def interrupted(self):
         raise KeyboardInterrupt

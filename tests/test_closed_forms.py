@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import daetissue
-from daetissue.observables import harmonic_moduli
+from daetissue.analysis.moduli import harmonic_moduli
 
 from conftest import POROUS_BAR, bar_scene
 

@@ -228,7 +228,7 @@ def test_theta_order_is_kept_across_switches_and_newton_does_not_chatter():
 
 
 def test_chattering_bar_is_frozen_to_its_side():
-    from daetissue.integrators.theta import _freeze_chattering
+    from daetissue.solvers.theta import _freeze_chattering
 
     class Fake:
         modes = None

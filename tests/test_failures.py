@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import daetissue
-from daetissue.assembly import System
+from daetissue.dae.system import System
 
 from conftest import POROUS_BAR, bar_scene
 
@@ -84,7 +84,7 @@ def test_too_many_steps_is_a_message_with_a_hint():
 def test_chunked_outputs_agree_with_one_step_per_output(monkeypatch):
     # without root functions the outputs come from solve() over chunks of output times,
     # each chunk re-initialising IDA; a failure in a chunk is replayed step by step
-    import daetissue.integrators.ida as ida
+    import daetissue.solvers.ida as ida
 
     law = dict(POROUS_BAR, c2_plus=0.5)
     scene = daetissue.scene_from_dict(bar_scene(law, {"strain": [[0.0, 0.0], [1.0, 0.5]],

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import daetissue
-from daetissue.cli import main
-from daetissue.fitting import FitError, fit, read_data, write_data
+from daetissue.apps.cli import main
+from daetissue.apps.fitting import FitError, fit, read_data, write_data
 
 from conftest import bar_scene, toml_text
 

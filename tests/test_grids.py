@@ -3,7 +3,7 @@
 import numpy as np
 
 import daetissue
-from daetissue.assembly import System
+from daetissue.dae.system import System
 
 from conftest import POROUS_TISSUE, bar_scene, grid_scene
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import daetissue
-from daetissue.assembly import System
-from daetissue.integrators import ida
+from daetissue.dae.system import System
+from daetissue.solvers import ida
 
 from conftest import POROUS_TISSUE, grid_scene
 
@@ -63,7 +63,7 @@ def test_ida_uses_the_casadi_jacobian(monkeypatch):
 
 
 def test_compiled_kernels_give_the_virtual_machine_s_answers(monkeypatch):
-    from daetissue import kernels
+    from daetissue.model import kernels
 
     scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, PROTOCOL, 10, 9))
     compiled = System(scene)
@@ -102,7 +102,7 @@ def test_step_counts_agree_with_and_without_root_functions():
 @pytest.mark.parametrize("protocol", [PROTOCOL, {"force": [[0.0, 0.0], [1.0, 0.3]],
                                                  "end": 2.0}])
 def test_condensed_solve_is_exact(protocol):
-    from daetissue.linalg import CondensedSolver
+    from daetissue.dae.condensation import CondensedSolver
 
     system = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, protocol, 7, 6)))
     solver = CondensedSolver(system)
@@ -132,7 +132,7 @@ def test_condensed_gmres_path_matches_the_direct_one():
 def test_auto_linear_solver_follows_the_measured_crossover():
     from types import SimpleNamespace
 
-    from daetissue.integrators.ida import DENSE_LIMIT, SPARSE_LIMIT, choose_linear_solver
+    from daetissue.solvers.ida import DENSE_LIMIT, SPARSE_LIMIT, choose_linear_solver
 
     def pick(n, switching="continuous"):
         return choose_linear_solver(SimpleNamespace(n=n), "auto", switching)

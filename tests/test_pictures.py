@@ -8,10 +8,10 @@ import pytest
 from PIL import Image
 
 import daetissue
-from daetissue.cli import main
-from daetissue.points import points_geometry, write_points
-from daetissue.rundir import load_run
-from daetissue.tissue import make_tissue
+from daetissue.apps.cli import main
+from daetissue.scene.points import points_geometry, write_points
+from daetissue.results.rundir import load_run
+from daetissue.scene.synthetic import make_tissue
 
 from conftest import POROUS_TISSUE
 

@@ -15,7 +15,7 @@ from scipy.special import erfinv
 
 import daetissue
 from daetissue import SceneError
-from daetissue.observables import harmonic_moduli
+from daetissue.analysis.moduli import harmonic_moduli
 
 from conftest import bar_scene, toml_text
 

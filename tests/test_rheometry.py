@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import daetissue
-from daetissue.assembly import System
-from daetissue.cli import main
-from daetissue.observables import moduli_series
-from daetissue.rheometry import LinearProbe, frequency_sweep, rest_modulus
+from daetissue.dae.system import System
+from daetissue.apps.cli import main
+from daetissue.analysis.moduli import moduli_series
+from daetissue.analysis.linear_probe import LinearProbe, frequency_sweep, rest_modulus
 
 from conftest import bar_scene
 

@@ -147,7 +147,7 @@ def test_zero_length_bar(write_scene):
 
 
 def test_bar_of_zero_length_in_a_geometry():
-    from daetissue.geometry import Geometry
+    from daetissue.scene.geometry import Geometry
     import numpy as np
     g = Geometry(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]]),
                  np.array([[0, 1], [1, 2]]))

@@ -103,7 +103,7 @@ def test_work_precision(tmp_path):
 
 
 def test_time_at_error_interpolates_and_extrapolates_log_log():
-    from daetissue.bench import Point, time_at_error
+    from daetissue.apps.bench import Point, time_at_error
 
     # a method on the line wall = 1e-3 error^(-1/2): exact in log-log
     pts = [Point("m", "", 0.0, "ok", e, wall_s=1e-3 * e ** -0.5) for e in (1e-2, 1e-4)]

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import daetissue
-from daetissue.assembly import System
-from daetissue.cli import main
-from daetissue.integrators.theta import ThetaSystem
+from daetissue.dae.system import System
+from daetissue.apps.cli import main
+from daetissue.solvers.theta import ThetaSystem
 
 from conftest import POROUS_TISSUE, bar_scene, grid_scene
 from test_closed_forms import active_ramp_hold

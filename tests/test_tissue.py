@@ -5,14 +5,14 @@ import pytest
 from matplotlib.path import Path as MPath
 
 import daetissue
-from daetissue import geometry as geo
-from daetissue.points import (delaunay, filter_boundary, points_geometry, radius_ratio,
+from daetissue.scene import geometry as geo
+from daetissue.scene.points import (delaunay, filter_boundary, points_geometry, radius_ratio,
                               simplex_edges)
-from daetissue.stress import active_length_tensor, length_along, nodal_stress
-from daetissue.tessellation import (barycentric_cells, extended_triangles,
+from daetissue.analysis.stress import active_length_tensor, length_along, nodal_stress
+from daetissue.analysis.tessellation import (barycentric_cells, extended_triangles,
                                     network_triangles, polygon_area, signed_areas,
                                     voronoi_cells)
-from daetissue.tissue import make_tissue
+from daetissue.scene.synthetic import make_tissue
 
 # a 4 x 2 lattice (x = 0..3, y = 0, 1) and one cell P = (1.5, 1.25) above its top row:
 # Delaunay joins P to the top row by three triangles, checked by hand with (2.5)-(2.6),

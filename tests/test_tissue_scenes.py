@@ -6,9 +6,9 @@ import pytest
 
 import daetissue
 from daetissue import SceneError
-from daetissue.cli import main
-from daetissue.points import read_points
-from daetissue.tissue import make_tissue
+from daetissue.apps.cli import main
+from daetissue.scene.points import read_points
+from daetissue.scene.synthetic import make_tissue
 
 from conftest import POROUS_TISSUE
 

@@ -40,7 +40,7 @@ import warnings
 import numpy as np
 import sksundae as sun
 
-from ..diagnose import singular_equilibrium
+from ..dae.diagnosis import singular_equilibrium
 from ..errors import SolverError
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
@@ -276,7 +276,7 @@ class _Run:
 
     def _condensed_preconditioner(self, setups):
         """IDA's GMRES, preconditioned by the exact condensed solve (daetissue.linalg)."""
-        from ..linalg import CondensedSolver
+        from ..dae.condensation import CondensedSolver
 
         solver = self.condensed = CondensedSolver(self.system)
         drive = np.zeros(3)

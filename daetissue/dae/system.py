@@ -31,8 +31,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .errors import SolverError
-from .kernels import Bound, bar_functions, mapped
+from ..errors import SolverError
+from ..model.kernels import Bound, bar_functions, mapped
 
 FREE, FIXED, DRIVEN = 0, 1, 2
 

@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from .errors import DaetissueError, SceneError
+from ..errors import DaetissueError, SceneError
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
 BOUND_RULES = {"positive": (0.0, math.inf), "nonnegative": (0.0, math.inf),
@@ -313,7 +313,7 @@ class Model:
 
     def __call__(self, x):
         """Model values at the data, series by series; None if the run failed."""
-        from .simulate import simulate
+        from ..api import simulate
 
         self.runs += 1
         try:
@@ -330,7 +330,7 @@ class Model:
             if np.abs(t[idx] - self.data.t).max() > 1e-9 * max(1.0, t[-1]):
                 return self._fail("the run did not record the data times")
             return {"force": result.force[idx]}
-        from .observables import moduli_series
+        from ..analysis.moduli import moduli_series
 
         o = self.moduli
         m = moduli_series(t, result.strain, result.force, self.frequency, o["start"],
@@ -486,7 +486,7 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
     from scipy.optimize import least_squares
     from scipy.stats import t as student
 
-    from .scene import load_scene
+    from ..scene import load_scene
 
     started = time.perf_counter()
     several = isinstance(scene, (list, tuple))

@@ -5,9 +5,9 @@ apart; ``method`` picks the integrator and the keyword options override the scen
 ``[solver]`` table.
 """
 
-from .assembly import System
+from .dae.system import System
 from .errors import DaetissueError, SolverError
-from .output import Recorder
+from .results.recorder import Recorder
 
 METHODS = ("ida", "theta")
 
@@ -73,12 +73,12 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     stats = {}
     try:
         if opts["method"] == "ida":
-            from .integrators import ida
+            from .solvers import ida
             stats = ida.integrate(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                                   max_steps=opts["max_steps"], switching=opts["switching"],
                                   profile=profile, linear_solver=opts["linear_solver"])
         else:
-            from .integrators import theta as theta_scheme
+            from .solvers import theta as theta_scheme
             stats = theta_scheme.integrate(system, recorder, dt=opts["dt"],
                                            theta=opts["theta"], tol=opts["newton_tol"],
                                            maxiter=opts["newton_maxiter"])

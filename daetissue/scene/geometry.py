@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SceneError
+from ..errors import SceneError
 
 AXES = {"x": 0, "y": 1, "z": 2}
 SIDES = {"left": (0, "min"), "right": (0, "max"), "bottom": (1, "min"),
@@ -138,43 +138,3 @@ def predicate_nodes(geometry, predicate):
         c = geometry.X[:, axis]
         keep &= (c <= value) if which == "below" else (c >= value)
     return np.flatnonzero(keep)
-
-
-def find_mechanism(geometry, dof_index, n_unknowns, weights=None):
-    """Look for a zero-stiffness mode of the network on its unknown positions.
-
-    ``dof_index`` (nodes x dim) maps each node coordinate to its unknown (or -1 when
-    prescribed); several coordinates may share one unknown (a rigidly driven boundary
-    under force control).  At rest every bar has positive axial stiffness, so the null
-    space of the tangent stiffness is that of K = sum_b w_b e_b e_b^T, w_b = 1/L0 by
-    default.  Returns the node that moves most in the mode, or None if K is regular.
-    """
-    import scipy.sparse as sp
-
-    from .diagnose import null_mode
-
-    if n_unknowns == 0:
-        return None
-    X, bars = geometry.X, geometry.bars
-    dim = geometry.dim
-    d = X[bars[:, 1]] - X[bars[:, 0]]
-    L0 = np.linalg.norm(d, axis=1)
-    e = d / L0[:, None]
-    w = 1.0 / L0 if weights is None else weights
-    block = w[:, None, None] * e[:, :, None] * e[:, None, :]          # (bars, dim, dim)
-    gi, gj = dof_index[bars[:, 0]], dof_index[bars[:, 1]]             # (bars, dim)
-    rows, cols, vals = [], [], []
-    for ga, sa in ((gi, -1.0), (gj, 1.0)):
-        for gb, sb in ((gi, -1.0), (gj, 1.0)):
-            r = np.broadcast_to(ga[:, :, None], block.shape)
-            c = np.broadcast_to(gb[:, None, :], block.shape)
-            keep = (r >= 0) & (c >= 0)
-            rows.append(r[keep]); cols.append(c[keep]); vals.append((sa * sb * block)[keep])
-    K = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(n_unknowns, n_unknowns))
-    v = null_mode(K)
-    if v is None:
-        return None
-    unknown = int(np.argmax(np.abs(v)))
-    nodes = np.flatnonzero((dof_index == unknown).any(axis=1))
-    return int(nodes[0]) if nodes.size else None

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .simulate import simulate
+from ..api import simulate
 
 
 def differences(a, b):

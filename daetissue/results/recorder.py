@@ -67,7 +67,7 @@ class Result:
         """t, G_storage, G_loss, delta, G_storage_n of an oscillating protocol (None
         without one): computed on first access (rheometry.moduli_table)."""
         if self._moduli is None and self._moduli_source is not None and len(self.t):
-            from .rheometry import moduli_table
+            from ..analysis.linear_probe import moduli_table
             try:
                 self._moduli = moduli_table(self._moduli_source)
             except (ValueError, RuntimeError):      # too short a run for one cycle
@@ -135,7 +135,7 @@ class Recorder:
         self._pending = []
         self.probe = None
         if scene.protocol.probe == "linear":
-            from .rheometry import LinearProbe
+            from ..analysis.linear_probe import LinearProbe
             self.probe = LinearProbe(system)
         self.method = method
         self.options = dict(options or {})

@@ -26,9 +26,9 @@ import scipy.sparse.linalg as spla
 
 import scipy.sparse as sp
 
-from .assembly import DRIVEN, System, _dm, csc_assembler
-from .kernels import mapped
-from .observables import moduli_series
+from ..dae.system import DRIVEN, System, _dm, csc_assembler
+from ..model.kernels import mapped
+from .moduli import moduli_series
 
 
 class LinearProbe:
@@ -149,7 +149,7 @@ def rest_modulus(system, frequency):
 def frequency_sweep(scene, frequencies, t=0.0, rtol=1e-8):
     """G'(f), G''(f) of ``scene`` at time ``t`` of its protocol (the oscillation, if
     any, left out up to there).  Returns (G_storage, G_loss, delta) arrays."""
-    from .simulate import simulate
+    from ..api import simulate
 
     frequencies = np.asarray(frequencies, float)
     base = scene.updated({"protocol.oscillation": None}) if \

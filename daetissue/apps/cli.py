@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DaetissueError
+from ..errors import DaetissueError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -53,7 +53,7 @@ def _unit(text):
 
 
 def _scene_with_options(args):
-    from .scene import load_scene
+    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     if getattr(args, "every", None) is not None:
@@ -62,7 +62,7 @@ def _scene_with_options(args):
 
 
 def _run(args):
-    from .simulate import simulate
+    from ..api import simulate
 
     scene = _scene_with_options(args)
     out = Path(args.out) if args.out else Path("runs") / scene.name
@@ -100,8 +100,8 @@ def _compare(args):
 
 
 def _make_tissue(args):
-    from .points import DEFAULT_FILTER, points_geometry, write_points
-    from .tissue import make_tissue
+    from ..scene.points import DEFAULT_FILTER, points_geometry, write_points
+    from ..scene.synthetic import make_tissue
 
     try:
         P = make_tissue(args.cells, args.shape, args.packing, args.seed, args.jitter,
@@ -133,7 +133,7 @@ def _plot(args):
 
 
 def _export_vtk(args):
-    from .vtk import export_vtk
+    from ..results.vtk import export_vtk
 
     pvd, count = export_vtk(Path(args.run), Path(args.out) if args.out else None,
                             args.every)
@@ -144,7 +144,7 @@ def _export_vtk(args):
 
 def _fit(args):
     from .fitting import fit, write_fit
-    from .scene import load_scene
+    from ..scene import load_scene
 
     scene = load_scene(args.scene)
     result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
@@ -204,7 +204,7 @@ def _nonnegative(text):
 
 
 def _sweep(args):
-    from .rheometry import frequency_sweep, write_sweep
+    from ..analysis.linear_probe import frequency_sweep, write_sweep
 
     scene = _scene_with_options(args)
     if not (0 < args.fmin < args.fmax):

@@ -24,7 +24,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from .errors import SceneError
+from ..errors import SceneError
 
 # A length (bar or resting) that falls to this fraction of its initial value stops the
 # run: the strain measures divide by it, and no cell is compressed a thousandfold.

@@ -27,7 +27,7 @@ Cells are returned as a list of (k, 2) vertex arrays, counter-clockwise, one per
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from .errors import DaetissueError
+from ..errors import DaetissueError
 
 
 def _ccw(x, tri):

@@ -20,8 +20,8 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from .errors import DaetissueError
-from .rundir import load_run
+from ..errors import DaetissueError
+from ..results.rundir import load_run
 
 CMAP = "viridis"
 
@@ -75,7 +75,7 @@ def field_range(run, field, indices):
 
 
 def _triangles(run):
-    from .tessellation import network_triangles
+    from ..analysis.tessellation import network_triangles
     if not hasattr(run, "_tri"):
         run._tri = network_triangles(run.X, run.bars)
     return run._tri
@@ -108,7 +108,7 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
     else:
         polys = []
         if cells != "none":
-            from .tessellation import cells as make_cells
+            from ..analysis.tessellation import cells as make_cells
             tri = _triangles(run)
             if len(tri):
                 polys = make_cells(x, tri, cells)

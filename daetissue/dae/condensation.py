@@ -25,9 +25,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .assembly import _dm, csc_assembler
-from .errors import SolverError
-from .kernels import Bound, mapped
+from .system import _dm, csc_assembler
+from ..errors import SolverError
+from ..model.kernels import Bound, mapped
 
 
 class CondensedSolver:

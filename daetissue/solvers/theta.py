@@ -27,9 +27,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..assembly import _dm, csc_assembler
+from ..dae.system import _dm, csc_assembler
 from ..errors import SolverError
-from ..kernels import Bound, mapped, theta_functions
+from ..model.kernels import Bound, mapped, theta_functions
 
 
 class ThetaSystem:

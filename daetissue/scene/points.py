@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from .errors import SceneError
+from ..errors import SceneError
 from .geometry import Geometry
 
 DEFAULT_FILTER = 0.2

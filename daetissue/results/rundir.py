@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DaetissueError
+from ..errors import DaetissueError
 
 _COMPONENT = {"xx": (0, 0), "yy": (1, 1), "zz": (2, 2), "xy": (0, 1), "xz": (0, 2),
               "yz": (1, 2)}
@@ -67,7 +67,7 @@ class Run:
     def stress(self, k):
         """Nodal stress at output k: (sigma (nodes, d, d), unresolved mask)."""
         if k not in self._stress:
-            from .stress import nodal_stress
+            from ..analysis.stress import nodal_stress
             if "tension" not in self.arrays:
                 raise DaetissueError(f"{self.path}: fields.npz has no 'tension'")
             self._stress[k] = nodal_stress(self.x[k], self.bars, self.arrays["tension"][k])

@@ -22,8 +22,8 @@ import numpy as np
 import scipy.sparse.linalg as spla
 from scipy.integrate import solve_ivp
 
-from .assembly import System
-from .simulate import simulate
+from ..dae.system import System
+from ..api import simulate
 
 
 @dataclass

@@ -13,10 +13,11 @@ import tomllib
 import numpy as np
 
 from . import geometry as geo
-from .errors import SceneError
-from .laws import law_from_table
+from ..errors import SceneError
+from ..model.laws import law_from_table
 from . import protocol
 from .protocol import Protocol
+from .mechanism import check_held
 
 SECTIONS = {
     "name": None,
@@ -146,7 +147,7 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     scene._base = Path(base)
     if "initial" in data:
         scene.initial = _initial(data["initial"], geometry, law, Path(base), src)
-    _check_held(scene)
+    check_held(scene)
     return scene
 
 
@@ -549,36 +550,3 @@ def _solver(table, src):
         else:
             out[key] = _number(table, key, src, "solver", "positive")
     return out
-
-
-def _check_held(scene):
-    """Refuse a scene whose free nodes are not held (singular tangent at t = 0)."""
-    g, b = scene.geometry, scene.boundary
-    prescribed = np.zeros(g.n_nodes, bool)
-    prescribed[b.fixed] = True
-    prescribed[b.driven] = True
-    dof_index = -np.ones((g.n_nodes, g.dim), dtype=np.int64)
-    free = np.flatnonzero(~prescribed)
-    dof_index[free] = np.arange(free.size * g.dim).reshape(free.size, g.dim)
-    n_unknowns = free.size * g.dim
-    if "force" in scene.protocol.controls:     # the driven boundary moves as one unknown
-        dof_index[b.driven, b.axis] = n_unknowns
-        n_unknowns += 1
-    if n_unknowns == 0:
-        return
-    from .kernels import rest_stiffness
-
-    weights = rest_stiffness(scene.law, g.rest_lengths)
-    node = geo.find_mechanism(g, dof_index, n_unknowns, weights)
-    if node is not None and node in b.driven:
-        raise SceneError(scene.source, "boundary",
-                         "the force-controlled driven boundary is not held along the "
-                         "stretch direction (the tangent stiffness at t = 0 is singular)")
-    if node is not None:
-        where = ", ".join(f"{'xyz'[k]} = {g.X[node, k]:g}" for k in range(g.dim))
-        soft = int(np.sum(weights <= 0))
-        why = (f"; {soft} bars have no stiffness at rest under this law" if soft
-               else "; fix more nodes or add bars")
-        raise SceneError(scene.source, "boundary",
-                         f"free node {node} (at {where}) is not held: the tangent stiffness "
-                         f"at t = 0 is singular (a mechanism){why}")

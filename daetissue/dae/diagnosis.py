@@ -7,46 +7,8 @@ that do not hold a node), and during a run when bars soften past their stress pe
 """
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
-
-def smallest_mode(K):
-    """(v, ratio): the unit vector of K's smallest-magnitude eigenvalue, by inverse
-    iteration, and |v.Kv| over the mean |diagonal| of K (0 for an exact null mode)."""
-    n = K.shape[0]
-    K = sp.csc_matrix(K)
-    diag = K.diagonal()
-    scale = np.abs(diag).mean() or 1.0
-    small = np.flatnonzero(np.abs(diag) <= 1e-12 * scale)
-    if small.size:
-        v = np.zeros(n)
-        v[small[0]] = 1.0
-        return v, abs(v @ (K @ v)) / scale
-    v = np.random.default_rng(0).standard_normal(n)
-    try:
-        lu = spla.splu((K + 1e-12 * scale * sp.identity(n, format="csc")).tocsc())
-        for _ in range(4):
-            v = lu.solve(v)
-            v /= np.linalg.norm(v)
-    except RuntimeError:             # exactly singular even after the shift
-        dense = K.toarray()
-        w, vecs = np.linalg.eigh(0.5 * (dense + dense.T))
-        v = vecs[:, np.argmin(np.abs(w))]
-    return v, abs(v @ (K @ v)) / scale
-
-
-def null_mode(K, rel_tol=1e-10):
-    """A unit vector v with v.Kv <= rel_tol * mean(diag K), or None if K is regular.
-
-    Inverse iteration on K shifted by a tiny multiple of its mean diagonal: a null mode
-    dominates after a couple of solves; the Rayleigh quotient never undershoots the
-    smallest eigenvalue, so a small quotient proves a (near) null mode exists.
-    """
-    if K.shape[0] == 0:
-        return None
-    v, ratio = smallest_mode(K)
-    return v if ratio <= rel_tol else None
+from ..scene.mechanism import smallest_mode
 
 
 NEAR_SINGULAR = 1e-3     # smallest eigenvalue / mean diagonal of the tangent stiffness
