@@ -7,9 +7,9 @@ apart; ``method`` picks the integrator and the keyword options override the scen
 
 from .dae.system import System
 from .errors import DaetissueError, SolverError
+from .options import IDA_OPTIONS, LINEAR_SOLVERS, METHODS, SWITCHING, THETA_OPTIONS
 from .results.recorder import Recorder
 
-METHODS = ("ida", "theta")
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
@@ -48,12 +48,10 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
     if not 0 <= float(opts["theta"]) <= 1:
         raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
-    if opts["linear_solver"] not in ("auto", "dense", "sparse", "condensed"):
-        raise DaetissueError(f"linear_solver {opts['linear_solver']!r}: must be 'auto', "
-                             f"'dense', 'sparse' or 'condensed'")
-    if opts["switching"] not in ("continuous", "recorded", "exact"):
-        raise DaetissueError(f"switching {opts['switching']!r}: must be 'continuous', "
-                             f"'recorded' or 'exact'")
+    for key, allowed in (("linear_solver", LINEAR_SOLVERS), ("switching", SWITCHING)):
+        if opts[key] not in allowed:
+            raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
+                                 f"{', '.join(map(repr, allowed))}")
     system = System(scene)
     if (opts["method"] == "ida" and opts["switching"] == "exact" and system.nsw
             and opts["linear_solver"] == "sparse"):
@@ -65,10 +63,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                              "'exact': SuperLU_MT leaks memory at every restart; use "
                              "'condensed' (what 'auto' takes with exact switching) or "
                              "'dense'")
-    shown = {k: opts[k] for k in (("rtol", "atol", "max_steps", "switching",
-                                   "linear_solver")
-                                  if opts["method"] == "ida" else
-                                  ("dt", "theta", "newton_tol", "newton_maxiter"))}
+    shown = {k: opts[k] for k in (IDA_OPTIONS if opts["method"] == "ida" else
+                                  THETA_OPTIONS)}
     recorder = Recorder(system, opts["method"], out, shown, progress, keep_state)
     stats = {}
     try:

@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import SceneError
+from ..options import number
 
 # A length (bar or resting) that falls to this fraction of its initial value stops the
 # run: the strain measures divide by it, and no cell is compressed a thousandfold.
@@ -55,17 +56,8 @@ class LawExpressions:
 
 
 def _check_number(value, rule, source, key):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(source, key, f"must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise SceneError(source, key, f"= {value}: must be a finite number")
-    if rule == "positive" and not value > 0:
-        raise SceneError(source, key, f"= {value:g}: must be > 0")
-    if rule == "nonnegative" and value < 0:
-        raise SceneError(source, key, f"= {value:g}: must be >= 0 (negative rates and "
-                                      f"parameters are not physical)")
-    return value
+    return number(value, source, key, rule,
+                  hint=" (negative rates and parameters are not physical)")
 
 
 def _effective_stiffness(tension, l, resting_length):

@@ -14,6 +14,8 @@ import numpy as np
 
 from . import geometry as geo
 from ..errors import SceneError
+from ..options import (LINEAR_SOLVERS, METHODS, PROBES, SOLVER_DEFAULTS, SWITCHING,
+                       choice, number)
 from ..model.laws import law_from_table
 from . import protocol
 from .protocol import Protocol
@@ -34,10 +36,6 @@ SECTIONS = {
 OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
 PHASE_KEYS = {"control", "value", "rate", "target", "duration", "until", "oscillation"}
 CONDITION_KEYS = {"force_below", "force_above", "strain_below", "strain_above"}
-SWITCHING = ("continuous", "recorded", "exact")
-SOLVER_DEFAULTS = {"method": "ida", "rtol": 1e-6, "atol": 1e-9, "dt": 0.01, "theta": 0.5,
-                   "max_steps": 100000, "newton_tol": 1e-10, "newton_maxiter": 25,
-                   "switching": "continuous", "linear_solver": "auto"}
 
 
 @dataclass
@@ -154,26 +152,12 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
 # -- sections ------------------------------------------------------------------------
 
 def _number(table, key, src, prefix, rule="finite", default=None, integer=False):
+    """table[key] checked by :func:`daetissue.options.number`, or ``default``."""
     if key not in table:
         if default is None:
             raise SceneError(src, f"{prefix}.{key}", "missing")
         return default
-    value = table[key]
-    full = f"{prefix}.{key}"
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(src, full, f"must be a number, got {value!r}")
-    if integer and not (isinstance(value, int) or float(value).is_integer()):
-        raise SceneError(src, full, f"= {value}: must be an integer")
-    value = float(value)
-    if not math.isfinite(value):
-        raise SceneError(src, full, f"= {value}: must be a finite number")
-    if rule == "positive" and not value > 0:
-        raise SceneError(src, full, f"= {value:g}: must be > 0")
-    if rule == "nonnegative" and value < 0:
-        raise SceneError(src, full, f"= {value:g}: must be >= 0")
-    if rule == "unit" and not 0 <= value <= 1:
-        raise SceneError(src, full, f"= {value:g}: must lie in [0, 1]")
-    return int(value) if integer else value
+    return number(table[key], src, f"{prefix}.{key}", rule, integer)
 
 
 def _geometry(table, src, base=Path(".")):
@@ -357,7 +341,7 @@ def _protocol(table, src):
             raise SceneError(src, f"{pre}.end", f"= {osc[3]:g} is after protocol.end "
                                                 f"= {end:g}")
     probe = table.get("probe", "signal")
-    if probe not in ("signal", "linear"):
+    if probe not in PROBES:
         raise SceneError(src, "protocol.probe", f"= {probe!r}: must be 'signal' (integrate "
                                                 f"the oscillation) or 'linear'")
     if probe == "linear" and (osc is None or control != "strain"):
@@ -528,21 +512,10 @@ def _output_times(table, end, src):
 def _solver(table, src):
     out = dict(SOLVER_DEFAULTS)
     for key, value in table.items():
-        if key == "method":
-            if value not in ("ida", "theta"):
-                raise SceneError(src, "solver.method", f"= {value!r}: must be 'ida' or 'theta'")
-            out[key] = value
-        elif key == "linear_solver":
-            if value not in ("auto", "dense", "sparse", "condensed"):
-                raise SceneError(src, "solver.linear_solver",
-                                 f"= {value!r}: must be 'auto', 'dense', 'sparse' or "
-                                 f"'condensed'")
-            out[key] = value
-        elif key == "switching":
-            if value not in SWITCHING:
-                raise SceneError(src, "solver.switching",
-                                 f"= {value!r}: must be one of {', '.join(map(repr, SWITCHING))}")
-            out[key] = value
+        if key in ("method", "linear_solver", "switching"):
+            allowed = {"method": METHODS, "linear_solver": LINEAR_SOLVERS,
+                       "switching": SWITCHING}[key]
+            out[key] = choice(value, allowed, src, f"solver.{key}")
         elif key == "theta":
             out[key] = _number(table, key, src, "solver", "unit")
         elif key in ("max_steps", "newton_maxiter"):

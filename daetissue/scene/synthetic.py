@@ -20,8 +20,8 @@ hexagonal cells, n sqrt(3)/2 spacing^2.  Everything is drawn from one
 
 import numpy as np
 
-SHAPES = ("rect", "disc")
-PACKINGS = ("hex", "random")
+from ..options import PACKINGS, SHAPES
+
 CELL_AREA = np.sqrt(3) / 2          # area per cell of the triangular lattice, spacing 1
 
 

@@ -42,6 +42,7 @@ import sksundae as sun
 
 from ..dae.diagnosis import singular_equilibrium
 from ..errors import SolverError
+from ..options import LINEAR_SOLVERS
 
 _KEEP_ALIVE = []            # sparse IDA objects that must never be freed (see above)
 DENSE_LIMIT = 40            # up to this many unknowns IDA's dense LU wins (measured)
@@ -582,9 +583,6 @@ class _Run:
         self.stats["linear_solver"] = self.linear_solver
         if self.timing is not None:
             self.stats["timing"] = self.timing
-
-
-LINEAR_SOLVERS = ("auto", "dense", "sparse", "condensed")
 
 
 def choose_linear_solver(system, choice, switching="continuous"):
