@@ -13,7 +13,7 @@ thesis's fixed-step theta-scheme.
 """
 
 from .errors import DaetissueError, SceneError, SolverError
-from .results.recorder import Result
+from .results.result import Result
 from .scene import Scene, load_scene, scene_from_dict
 from .api import simulate
 

@@ -21,6 +21,7 @@ import scipy.sparse.linalg as spla
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import daetissue  # noqa: E402
+from daetissue.dae.consistent import equilibrate  # noqa: E402
 from daetissue.dae.system import System  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def factorisation_cost(scene):
     """Median time of one sparse LU of the iteration matrix, and of one solve (s)."""
     system = System(scene)
-    y = system.equilibrate(system.initial_y(), np.array([0.05 * system.H, 0, 0]))
+    y = equilibrate(system, system.layout.initial_y(), np.array([0.05 * system.H, 0, 0]))
     J = system.jacobian(y, np.zeros(system.n), np.array([0.05 * system.H, 0, 0]), 50.0)
     lu_times, solve_times = [], []
     for _ in range(7):

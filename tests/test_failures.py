@@ -54,13 +54,13 @@ def test_non_finite_residual_names_the_bar_and_time(monkeypatch):
     def poisoned(self, *args, **kwargs):
         original(self, *args, **kwargs)
         bound = self.residual_eval
-        real = bound._trigger
+        real = bound.trigger
 
         def trigger():
             real()
-            if bound.inputs[2][0] > 0.05:          # strain above 5%: t > 1 s
+            if bound.input("drive")[0] > 0.05:          # strain above 5%: t > 1 s
                 bound.outputs[0][1] = np.nan       # row 1: the porosity of bar 0
-        bound._trigger = trigger
+        bound.trigger = trigger
 
     monkeypatch.setattr(System, "__init__", poisoned)
     result = daetissue.simulate(scene)

@@ -49,7 +49,7 @@ def test_system_holds_only_the_states_the_scene_needs():
     # the horizontal bars of the fixed bottom row and the driven top row move rigidly
     rigid = 2 * (5 - 1)
     assert s.nb == porous.geometry.n_bars - rigid
-    assert s.n == s.n_free + 2 * s.nb
+    assert s.n == s.layout.n_free + 2 * s.nb
     result = daetissue.simulate(porous.updated({"protocol.end": 5.0,
                                                 "protocol.oscillation": None}))
     bottom = [b for b, (i, j) in enumerate(porous.geometry.bars) if i < 5 and j < 5]

@@ -17,7 +17,7 @@ PROTOCOL = {"strain": [[0.0, 0.0], [2.0, 0.1]], "end": 3.0}
 def test_casadi_iteration_matrix_matches_finite_differences(law):
     system = System(daetissue.scene_from_dict(grid_scene(law, PROTOCOL, 4, 3)))
     rng = np.random.default_rng(1)
-    y = system.initial_y()
+    y = system.layout.initial_y()
     y[:system.n_x] += 0.05 * rng.standard_normal(system.n_x)
     y[system.n_x:] += 0.02 * rng.standard_normal(system.n - system.n_x)
     yd = 0.01 * rng.standard_normal(system.n)
@@ -42,12 +42,12 @@ def test_ida_uses_the_casadi_jacobian(monkeypatch):
 
     def counting_init(self, *args, **kwargs):
         original(self, *args, **kwargs)
-        real = self.jacobian_eval._trigger
+        real = self.jacobian_eval.trigger
 
         def trigger():
             calls.append(1)
             real()
-        self.jacobian_eval._trigger = trigger
+        self.jacobian_eval.trigger = trigger
 
     monkeypatch.setattr(System, "__init__", counting_init)
     calls.clear()
@@ -63,12 +63,12 @@ def test_ida_uses_the_casadi_jacobian(monkeypatch):
 
 
 def test_compiled_kernels_give_the_virtual_machine_s_answers(monkeypatch):
-    from daetissue.model import kernels
+    from daetissue.model import codegen
 
     scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, PROTOCOL, 10, 9))
     compiled = System(scene)
-    assert compiled.nb >= kernels.CHUNK                # large enough to be compiled
-    assert kernels._COMPILED, "no kernel was compiled (is gcc missing?)"
+    assert compiled.nb >= codegen.CHUNK                # large enough to be compiled
+    assert codegen._COMPILED, "no kernel was compiled (is gcc missing?)"
     monkeypatch.setenv("DAETISSUE_COMPILE", "0")
     machine = System(scene)
     rng = np.random.default_rng(2)

@@ -9,7 +9,8 @@ import daetissue
 from daetissue.dae.system import System
 from daetissue.apps.cli import main
 from daetissue.analysis.moduli import moduli_series
-from daetissue.analysis.linear_probe import LinearProbe, frequency_sweep, rest_modulus
+from daetissue.analysis.linear_probe import LinearProbe, rest_modulus
+from daetissue.apps.frequency_sweep import frequency_sweep
 
 from conftest import bar_scene
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import daetissue
+from daetissue.dae.consistent import equilibrate
 from daetissue.dae.system import System
 from daetissue.apps.cli import main
 from daetissue.solvers.theta import ThetaSystem
@@ -51,10 +52,11 @@ def test_condensed_and_full_newton_give_the_same_iterates():
     system = System(scene)
     ts = ThetaSystem(system)
     seg = scene.protocol.segments()[0]
-    y0 = system.equilibrate(system.initial_y(), system.drive(seg, 1.0), t=1.0)
+    drive = system.drive_of(seg)
+    y0 = equilibrate(system, system.layout.initial_y(), drive.at(1.0), t=1.0)
     # a state off the rest state, so that the porosity and length blocks are coupled
     y0[system.n_x:] += 0.01 * np.random.default_rng(3).standard_normal(system.n - system.n_x)
-    drive0, drive1 = system.drive(seg, 1.0), system.drive(seg, 1.2)
+    drive0, drive1 = drive.at(1.0), drive.at(1.2)
     y_cond, y_full = y0.copy(), y0.copy()
     for _ in range(5):
         d_cond, *_ = ts.condensed_update(y_cond, y0, drive1, drive0, 0.2, 0.5)

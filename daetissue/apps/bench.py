@@ -19,11 +19,9 @@ import statistics
 import time
 
 import numpy as np
-import scipy.sparse.linalg as spla
-from scipy.integrate import solve_ivp
 
-from ..dae.system import System
 from ..api import simulate
+from ..solvers.reduced_ode import ReducedODE
 
 
 @dataclass
@@ -81,103 +79,6 @@ def daetissue_point(scene, reference, method, repeats=3, **options):
                  force_error(result.force, reference) if ok else math.nan,
                  state_errors(result.states, reference) if ok else {}, wall, walls,
                  result.steps, result.residual_evals, result.jacobian_evals)
-
-
-class ReducedODE:
-    """zdot = f(t, z) of a scene: positions by Newton inside every right-hand side."""
-
-    def __init__(self, scene):
-        s = self.system = System(scene)
-        if s.force_control or scene.protocol.has_conditions:
-            raise ValueError("the reduced ODE is built for strain-controlled tables")
-        self.segments = scene.protocol.segments()
-        self.x = np.zeros(s.n_x)          # warm start of the inner Newton
-        self.calls = 0
-        self.deadline = math.inf          # a wall-clock budget (time.perf_counter)
-        R = s.residual_eval
-        self._r_in, self._r_out, self._trigger = R.inputs, R.outputs[0], R._trigger
-
-    def segment_at(self, t):
-        for seg in self.segments:
-            if t <= seg.t1 * (1 + 1e-14):
-                return seg
-        return self.segments[-1]
-
-    def rhs(self, t, z):
-        s = self.system
-        self.calls += 1
-        if not self.calls % 256 and time.perf_counter() > self.deadline:
-            raise TimeoutError
-        if s.n_x == 0:                    # no positions: the residual buffers directly
-            y, yd, drive = self._r_in[0], self._r_in[1], self._r_in[2]
-            y[:] = z
-            yd[:] = 0.0
-            drive[:] = s.drive(self.segment_at(t), t)
-            self._trigger()
-            r0 = self._r_out.copy()
-            yd[:] = 1.0
-            self._trigger()
-            return -r0 / (self._r_out - r0)
-        drive = s.drive(self.segment_at(t), t)
-        y = np.concatenate([self.x, z])
-        if s.n_x:
-            for _ in range(20):
-                r = s.residual(y, np.zeros(s.n), drive)[:s.n_x]
-                if np.abs(r).max() <= 1e-12 * max(1.0, np.abs(s.params).max()):
-                    break
-                K = s.jacobian(y, np.zeros(s.n), drive, 0.0)[:s.n_x, :s.n_x].tocsc()
-                y[:s.n_x] -= spla.splu(K).solve(r)
-            self.x = y[:s.n_x].copy()
-        zeros = np.zeros(s.n)
-        r0 = s.residual(y, zeros, drive)[s.n_x:]
-        ones = np.concatenate([np.zeros(s.n_x), np.ones(s.n - s.n_x)])
-        r1 = s.residual(y, ones, drive)[s.n_x:]
-        return -r0 / (r1 - r0)       # each state's residual is affine in its own rate
-
-    def solve(self, times, method, rtol, atol):
-        """Integrate segment by segment (SciPy too is stopped at every kink)."""
-        s = self.system
-        self.x = np.zeros(s.n_x)
-        self.calls = 0
-        z = np.zeros(s.n - s.n_x)
-        Z = [z.copy()]
-        X = [self.x.copy()]
-        steps = 0
-        for seg in self.segments:
-            inside = times[(times > seg.t0 + 1e-12) & (times <= seg.t1 * (1 + 1e-14))]
-            if seg.t1 <= seg.t0:
-                continue
-            sol = solve_ivp(self.rhs, (seg.t0, seg.t1), z, method=method, rtol=rtol,
-                            atol=atol, t_eval=inside if inside.size else None)
-            if not sol.success:
-                return None, sol.message, steps
-            steps += len(sol.t) if not inside.size else 0
-            for k in range(len(sol.t)):
-                self.rhs(sol.t[k], sol.y[:, k])          # positions at the output
-                Z.append(sol.y[:, k].copy())
-                X.append(self.x.copy())
-            z = sol.y[:, -1] if inside.size and abs(inside[-1] - seg.t1) < 1e-12 else \
-                solve_ivp(self.rhs, (seg.t0, seg.t1), z, method=method, rtol=rtol,
-                          atol=atol).y[:, -1]
-        return (np.array(X), np.array(Z)), "ok", steps
-
-    def force(self, times, X, Z):
-        s = self.system
-        out = []
-        for t, x, z in zip(times, X, Z):
-            y = np.concatenate([x, z])
-            out.append(s.observe(y, np.zeros(s.n), s.drive(self.segment_at(t), t))[0])
-        return np.array(out)
-
-    def states(self, Z):
-        s = self.system
-        out = {}
-        for c, name in enumerate(s.law.states):
-            a = np.repeat(s.z_rest[None, :, c], len(Z), axis=0)
-            a[:, s.bar_ids] = (s.z_rest_active[None, :, c]
-                               + Z.reshape(len(Z), s.nb, s.nz)[:, :, c])
-            out[name] = a
-        return out
 
 
 def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600.0):

@@ -133,7 +133,7 @@ def _plot(args):
 
 
 def _export_vtk(args):
-    from ..results.vtk import export_vtk
+    from .vtk import export_vtk
 
     pvd, count = export_vtk(Path(args.run), Path(args.out) if args.out else None,
                             args.every)
@@ -204,7 +204,7 @@ def _nonnegative(text):
 
 
 def _sweep(args):
-    from ..analysis.linear_probe import frequency_sweep, write_sweep
+    from .frequency_sweep import frequency_sweep, write_sweep
 
     scene = _scene_with_options(args)
     if not (0 < args.fmin < args.fmax):

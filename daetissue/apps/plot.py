@@ -21,6 +21,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from ..errors import DaetissueError
+from ..analysis import fields
 from ..results.rundir import load_run
 
 CMAP = "viridis"
@@ -57,9 +58,7 @@ def series_figure(run):
 
 
 def _field_values(run, field, k):
-    if run.is_nodal(field):
-        return run.nodal_field(field, k)
-    return run.bar_field(field)[k], None
+    return fields.field_values(run, field, k)
 
 
 def field_range(run, field, indices):
@@ -87,7 +86,7 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
     x = run.x[k]
     note = []
     values, bad = _field_values(run, field, k)
-    nodal = run.is_nodal(field)
+    nodal = fields.is_nodal(field)
     norm = norm or Normalize(*field_range(run, field, [k]))
     if run.dim == 3:
         from mpl_toolkits.mplot3d.art3d import Line3DCollection
@@ -208,8 +207,8 @@ def plot_run(path, times=None, field="tension", cells=None, gif=False, frames=40
     run = load_run(path)
     if cells is None:
         cells = "barycentric" if run.dim == 2 else "none"
-    if field not in run.bar_fields() and field not in run.nodal_fields():
-        run.bar_field(field)                  # raises the one-line error with the list
+    if field not in run.bar_fields() and field not in fields.nodal_fields(run):
+        fields.field_values(run, field, 0)    # raises the one-line error with the lists
     out = run.path if out is None else out
     out.mkdir(parents=True, exist_ok=True)
     written, notes = [], []

@@ -1,22 +1,38 @@
-"""Reading a run directory back (``series.csv``, ``summary.json``, ``fields.npz``) and the
-fields that pictures and VTK files show: every per-bar array of ``fields.npz``, the
-derived ratios ``L/L0`` and ``l/L0``, and nodal stresses (:mod:`daetissue.stress`).
+"""The run directory: every file of it written and read here, and nowhere else.
 
-The reference configuration is the array ``X`` of ``fields.npz`` when it is there,
-otherwise the positions at the first output time, ``x[0]`` (the rest state of a run that
-starts from rest; not for a run started from another run's state); L0 = |X_j - X_i|.
+``series.csv``    t,strain,force first, then force_fixed and the mean of each state;
+                  rows are appended and flushed at least every second of wall time
+``summary.json``  method, status ("running" | "ok" | "failed" | "interrupted"), message,
+                  counts; rewritten when the run starts and when it ends
+``fields.npz``    t, x (times x nodes x dim), X (reference positions), bars, one array
+                  per state (times x bars), tension, length and the law's fields;
+                  written at the end, and while the run goes whenever its data have
+                  doubled (at most every 10 s), atomically: a killed run keeps the
+                  last copy, and all copies together write about twice the final size
+``events.csv``    time, kind, bar, detail of every located event (when there are any)
+``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
+
+:class:`RunWriter` writes them as a run goes; :func:`load_run` reads them back into a
+:class:`Run`: every per-bar array of ``fields.npz`` and the derived ratios ``L/L0`` and
+``l/L0`` (nodal stresses are derived in daetissue.analysis.fields).  The reference
+configuration is the array ``X`` of ``fields.npz`` when it is there, otherwise the
+positions at the first output time, ``x[0]`` (the rest state of a run that starts from
+rest; not for a run started from another run's state); L0 = |X_j - X_i|.
 """
 
 from dataclasses import dataclass, field
 import json
+import math
+import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DaetissueError
 
-_COMPONENT = {"xx": (0, 0), "yy": (1, 1), "zz": (2, 2), "xy": (0, 1), "xz": (0, 2),
-              "yz": (1, 2)}
+SERIES, SUMMARY, FIELDS, EVENTS, MODULI = ("series.csv", "summary.json", "fields.npz",
+                                           "events.csv", "moduli.csv")
+MODULI_COLUMNS = ("t", "G_storage", "G_loss", "delta", "G_storage_n")
 
 
 @dataclass
@@ -29,7 +45,7 @@ class Run:
     arrays: dict                      # name -> (times, bars)
     series: dict                      # column -> (rows,)
     summary: dict
-    _stress: dict = field(default_factory=dict, repr=False)
+    cache: dict = field(default_factory=dict, repr=False)   # derived fields, by output
 
     @property
     def dim(self):
@@ -48,10 +64,6 @@ class Run:
             names.append("l/L0")
         return names
 
-    def nodal_fields(self):
-        comps = ("xx", "yy", "xy") if self.dim == 2 else ("xx", "yy", "zz", "xy", "xz", "yz")
-        return [f"stress_{c}" for c in comps] + ["stress_mean"]
-
     def bar_field(self, name):
         """(times, bars) values of a per-bar field."""
         if name in self.arrays:
@@ -60,32 +72,8 @@ class Run:
             return self.arrays["L"] / self.L0[None, :]
         if name == "l/L0" and "length" in self.arrays:
             return self.arrays["length"] / self.L0[None, :]
-        raise DaetissueError(f"{self.path}: no field {name!r} (bar fields: "
-                             f"{', '.join(self.bar_fields())}; node fields: "
-                             f"{', '.join(self.nodal_fields())})")
-
-    def stress(self, k):
-        """Nodal stress at output k: (sigma (nodes, d, d), unresolved mask)."""
-        if k not in self._stress:
-            from ..analysis.stress import nodal_stress
-            if "tension" not in self.arrays:
-                raise DaetissueError(f"{self.path}: fields.npz has no 'tension'")
-            self._stress[k] = nodal_stress(self.x[k], self.bars, self.arrays["tension"][k])
-        return self._stress[k]
-
-    def nodal_field(self, name, k):
-        """(nodes,) values of a nodal field at output k, and the unresolved mask."""
-        if name not in self.nodal_fields():
-            raise DaetissueError(f"{self.path}: no node field {name!r} (node fields: "
-                                 f"{', '.join(self.nodal_fields())})")
-        sigma, bad = self.stress(k)
-        if name == "stress_mean":
-            return np.trace(sigma, axis1=1, axis2=2) / self.dim, bad
-        p, q = _COMPONENT[name[len("stress_"):]]
-        return sigma[:, p, q], bad
-
-    def is_nodal(self, name):
-        return name.startswith("stress_")
+        raise DaetissueError(f"{self.path}: no bar field {name!r} (bar fields: "
+                             f"{', '.join(self.bar_fields())})")
 
     def index_of(self, times):
         """Output indices nearest to the requested times."""
@@ -93,12 +81,85 @@ class Run:
         return np.unique(np.abs(self.t[None, :] - times[:, None]).argmin(axis=1))
 
 
+def jsonable(v):
+    """A JSON value for numpy scalars and arrays (non-finite floats become null)."""
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
+class RunWriter:
+    """Writes one run's files into ``out_dir`` as the run goes.
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if needed; the files of an earlier run there are replaced or removed.
+    columns : sequence of str
+        The columns of ``series.csv``.
+    """
+
+    def __init__(self, out_dir, columns):
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        for name in (EVENTS, FIELDS, MODULI):
+            (self.dir / name).unlink(missing_ok=True)
+        self._csv = open(self.dir / SERIES, "w", buffering=1 << 16)
+        self._csv.write(",".join(columns) + "\n")
+
+    def append(self, rows):
+        """Rows (2-D array) appended to series.csv, whole lines at a time."""
+        self._csv.write("".join(",".join(f"{v:.17g}" for v in row) + "\n" for row in rows))
+
+    def flush(self):
+        self._csv.flush()
+
+    def close(self):
+        self._csv.close()
+
+    def _atomic(self, name, write):
+        """Write a file through a temporary one and a rename (a kill keeps the last)."""
+        stem, dot, ext = name.rpartition(".")
+        tmp = self.dir / f"{stem}.tmp.{ext}"
+        write(tmp)
+        os.replace(tmp, self.dir / name)
+
+    def fields(self, arrays):
+        """fields.npz from a dict of arrays."""
+        self._atomic(FIELDS, lambda tmp: np.savez(tmp, **arrays))
+
+    def summary(self, summary):
+        """summary.json from a dict."""
+        self._atomic(SUMMARY, lambda tmp: tmp.write_text(
+            json.dumps(summary, indent=2, default=jsonable) + "\n"))
+
+    def events(self, events):
+        """events.csv from (t, kind, bar, detail) rows (nothing if there are none)."""
+        if not events:
+            return
+        with open(self.dir / EVENTS, "w") as fh:
+            fh.write("t,kind,bar,detail\n")
+            for t, kind, bar, detail in events:
+                fh.write(f"{t:.17g},{kind},{bar},{detail}\n")
+
+    def moduli(self, table):
+        """moduli.csv from the moduli table (nothing without rows)."""
+        if table is None or not len(table["t"]):
+            return
+        np.savetxt(self.dir / MODULI, np.column_stack([table[k] for k in MODULI_COLUMNS]),
+                   delimiter=",", header=",".join(MODULI_COLUMNS), comments="", fmt="%.12g")
+
+
 def load_run(path):
     """Read a run directory written by ``daetissue run`` / ``simulate(out=...)``."""
     path = Path(path)
     if not path.is_dir():
         raise DaetissueError(f"{path}: no such run directory")
-    npz = path / "fields.npz"
+    npz = path / FIELDS
     if not npz.exists():
         raise DaetissueError(f"{path}: no fields.npz (not a run directory, or the run "
                              f"has not written its fields yet)")
@@ -117,7 +178,7 @@ def load_run(path):
     X = x[0] if X is None or np.shape(X) != x.shape[1:] else X
     per_bar = {k: v for k, v in arrays.items() if v.shape == (len(t), len(bars))}
     series = {}
-    csv = path / "series.csv"
+    csv = path / SERIES
     if csv.exists():
         lines = csv.read_text().splitlines()
         if len(lines) > 1:
@@ -125,6 +186,6 @@ def load_run(path):
             table = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
             series = {n: table[:, c] for c, n in enumerate(names)}
     summary = {}
-    if (path / "summary.json").exists():
-        summary = json.loads((path / "summary.json").read_text())
+    if (path / SUMMARY).exists():
+        summary = json.loads((path / SUMMARY).read_text())
     return Run(path, t, x, bars, X, per_bar, series, summary)

@@ -27,18 +27,28 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..dae.system import _dm, csc_assembler
+from ..dae.assembly import csc_assembler, dm
+from ..dae.condensation import Condensation, Singular
+from ..dae.diagnosis import domain_exit
 from ..errors import SolverError
-from ..model.kernels import Bound, mapped, theta_functions
+from ..model.codegen import BufferedFunction, mapped
+from ..model.kernels import theta_functions
+from .base import Advance, Integrator, measure
+
+STEP_END_SLACK = 1e-9       # a step that ends within this fraction of dt of a stop ends on it
+LOCATE_MAXITER = 60         # secant iterations locating a phase's end inside a step
+LOCATE_TOL = 1e-12          # ... on the condition, relative to its value at the step start
+STEP_INPUTS = ("y1", "y0", "drive1", "drive0", "mode", "p", "h", "theta")
 
 
 class ThetaSystem:
-    """The theta-step equations of a :class:`~daetissue.assembly.System`."""
+    """The theta-step equations of a :class:`~daetissue.dae.system.System`."""
 
     def __init__(self, system):
         s = self.system = system
+        L = s.layout
         kern = self.kernel = theta_functions(s.law, s.dim)
-        n, nb, nz, dim, nx = s.n, s.nb, s.nz, s.dim, s.n_x
+        n, nb, nz, dim = s.n, s.nb, s.nz, s.dim
         y1, y0 = ca.MX.sym("y1", n), ca.MX.sym("y0", n)
         drive1, drive0 = ca.MX.sym("drive1", 3), ca.MX.sym("drive0", 3)
         mode = ca.MX.sym("mode", nb * s.nsw)
@@ -48,56 +58,51 @@ class ThetaSystem:
         _, Xi0, Xj0, Z0 = s.gather(y0, drive0)
         l0 = ca.sqrt(ca.sum1((Xj0 - Xi0) ** 2))
         M = ca.reshape(mode, s.nsw, nb)
-        out = mapped(kern.function, nb, [7, 8, 9])(Xi1, Xj1, _dm(s.L0[None, :]), Z1, Z0,
+        out = mapped(kern.function, nb, [7, 8, 9])(Xi1, Xj1, dm(L.L0[None, :]), Z1, Z0,
                                                    l0, M, p, h, theta)
         off = kern.offsets
         block = lambda name, rows: ca.vec(out[off[name]:off[name] + rows, :])
-        A = _dm(s.A_force)
-        F_x = s.force_control_row(ca.mtimes(A, block("g", dim)), y1, drive1)
-        G_hat = s.force_control_row(ca.mtimes(A, block("gc", dim)), y1, drive1)
+        F_x = s.equilibrium(out[off["g"]:off["g"] + dim, :], y1, drive1)
+        G_hat = s.equilibrium(out[off["gc"]:off["gc"] + dim, :], y1, drive1)
         F_z = block("fz", nz)
 
         # positions-only condensed matrix (4.21)-(4.22)
-        rows, cols, src, sign = s.block_triplets(kern.size, {"K": off["Kc"]})
-        self.rows_x, self.cols_x, self.indptr_x, A_K = csc_assembler(
-            rows, cols, src, sign, nx, nb * kern.size)
-        K_hat = s.force_control_matrix(ca.mtimes(_dm(A_K), ca.vec(out)), drive1,
-                                       self.rows_x, self.cols_x)
+        self.condensation = Condensation(s, kern.size, off["Kc"])
+        K_hat = self.condensation.graph(out, drive1)
         args = [y1, y0, drive1, drive0, mode, p, h, theta]
         self.f_step = ca.Function("theta_step", args,
                                   [F_x, F_z, G_hat, K_hat, block("w", nz),
-                                   block("W", nz * dim), block("s", s.nsw)])
+                                   block("W", nz * dim), block("s", s.nsw)], STEP_INPUTS,
+                                  ["F_x", "F_z", "G_hat", "K_hat", "w", "W", "s"])
         # the full (uncondensed) Newton matrix (4.18)-(4.19), for verification
         offsets = {k: off[k] for k in ("K", "Gz", "Rx", "Rz")}
-        rows, cols, src, sign = s.block_triplets(kern.size, offsets)
+        rows, cols, src, sign = L.block_triplets(kern.size, offsets)
         self.rows_full, self.cols_full, self.indptr_full, A_full = csc_assembler(
             rows, cols, src, sign, n, nb * kern.size)
-        J_full = s.force_control_matrix(ca.mtimes(_dm(A_full), ca.vec(out)), drive1,
+        J_full = s.force_control_matrix(ca.mtimes(dm(A_full), ca.vec(out)), drive1,
                                         self.rows_full, self.cols_full)
-        self.f_full = ca.Function("theta_full", args, [F_x, F_z, J_full])
-        self.step_eval = Bound(self.f_step)
-        self.full_eval = Bound(self.f_full)
+        self.f_full = ca.Function("theta_full", args, [F_x, F_z, J_full], STEP_INPUTS,
+                                  ["F_x", "F_z", "J"])
+        self.step_eval = BufferedFunction(self.f_step)
+        self.full_eval = BufferedFunction(self.f_full)
         for b in (self.step_eval, self.full_eval):
-            b.inputs[5][:] = s.params
+            b.set(p=s.params)
         self.set_modes(s.modes)
 
     def set_modes(self, modes):
         for b in (self.step_eval, self.full_eval):
-            b.inputs[4][:] = modes
+            b.input("mode")[:] = modes
 
-    def _load(self, bound, y1, y0, drive1, drive0, h, theta):
-        ins = bound.inputs
-        ins[0][:], ins[1][:], ins[2][:], ins[3][:] = y1, y0, drive1, drive0
-        ins[6][0], ins[7][0] = h, theta
-        return bound()
+    @staticmethod
+    def _load(bound, y1, y0, drive1, drive0, h, theta):
+        return bound(y1=y1, y0=y0, drive1=drive1, drive0=drive0, h=h, theta=theta)
 
     def condensed(self, y1, y0, drive1, drive0, h, theta):
-        """F_x, F_z, the condensed residual and matrix, and the back-substitution."""
+        """F_x, F_z, the condensed residual and matrix, and the back-substitution
+        blocks w = Rz^-1 fz, W = Rz^-1 Rx (flat, bar-major)."""
         F_x, F_z, G_hat, K_hat, w, W, self.switch = self._load(
             self.step_eval, y1, y0, drive1, drive0, h, theta)
-        nx = self.system.n_x
-        K = (sp.csc_matrix((K_hat.copy(), self.rows_x, self.indptr_x), shape=(nx, nx))
-             if nx else None)
+        K = self.condensation.matrix(K_hat.copy()) if self.system.n_x else None
         return F_x.copy(), F_z.copy(), G_hat.copy(), K, w.copy(), W.copy()
 
     def full(self, y1, y0, drive1, drive0, h, theta):
@@ -110,21 +115,22 @@ class ThetaSystem:
     def condensed_update(self, y1, y0, drive1, drive0, h, theta):
         """One condensed Newton update (dx from the positions-only system, then dz)."""
         s = self.system
+        nb, nz, dim = s.nb, s.nz, s.dim
         F_x, F_z, G_hat, K, w, W = self.condensed(y1, y0, drive1, drive0, h, theta)
         if not math.isfinite(w.sum() + W.sum() + (K.data.sum() if s.n_x else 0.0)):
             raise _Singular("non-finite Newton matrix")
         if s.n_x:
             try:
-                dx = spla.splu(K).solve(-G_hat)
-            except RuntimeError:
+                dx = self.condensation.factorise(K, symmetric=False).solve(-G_hat)
+            except Singular:
                 raise _Singular("the condensed stiffness is singular") from None
         else:
             dx = np.zeros(0)
-        ext = np.append(dx, 0.0)                      # index -1: a prescribed coordinate
-        rel = ext[s.gj] - ext[s.gi]                   # (nb, dim) relative end motion
-        dz = -w.reshape(s.nb, s.nz) - np.einsum(
-            "bcd,bd->bc", W.reshape(s.nb, s.dim, s.nz).transpose(0, 2, 1), rel)
-        return np.concatenate([dx, dz.ravel()]), F_x, F_z
+        # bars last: w (nz, nb), W (nz, dim, nb)
+        v = -w.reshape(nb, nz).T
+        Wx = W.reshape(nb, dim, nz).transpose(2, 1, 0)
+        dz = self.condensation.states(dx, v, Wx)
+        return np.concatenate([dx, dz.T.ravel()]), F_x, F_z
 
     def full_update(self, y1, y0, drive1, drive0, h, theta):
         """One uncondensed Newton update on (x, z) together (4.18)."""
@@ -136,77 +142,60 @@ class _Singular(Exception):
     """The Newton matrix of a theta-step cannot be factorised."""
 
 
-def integrate(system, recorder, dt=0.01, theta=0.5, tol=1e-10, maxiter=25):
-    """Integrate the scene's protocol with the theta-scheme; returns a stats dict."""
-    run = _ThetaRun(system, recorder, dt, theta, tol, maxiter)
-    run.protocol()
-    return run.stats
+class Theta(Integrator):
+    """The theta-scheme over protocol segments (the contract: daetissue.solvers.base).
 
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    recorder : the run's recorder
+    dt : float
+        The step (s); shortened to land on every breakpoint and output time.
+    theta : float
+        The weight: 1 backward Euler (order 1), 1/2 the trapezoidal rule (order 2).
+    tol : float
+        Newton's tolerance on the scaled residual and increment.
+    maxiter : int
+        Newton iterations per step before the run stops.
+    """
 
-class _ThetaRun:
-    def __init__(self, system, recorder, dt, theta, tol, maxiter):
-        self.system, self.recorder = system, recorder
+    def __init__(self, system, recorder, dt=0.01, theta=0.5, tol=1e-10, maxiter=25):
+        super().__init__(system, recorder)
         self.ts = ThetaSystem(system)
         self.dt, self.theta, self.tol, self.maxiter = dt, theta, tol, maxiter
-        self.stats = {"steps": 0, "residual_evals": 0, "jacobian_evals": 0,
-                      "switches": 0}
+        self.stats.update(switches=0)
         self.n_margins = len(system.bar.bound_names)
 
-    def protocol(self):
-        s, rec = self.system, self.recorder
-        scene = s.scene
-        phases, end, outputs = scene.protocol.phases, scene.protocol.end, scene.output_times
-        first = phases[0]
-        self.seg = first.start(0.0, 0.0 if first.value is None else first.value, end)
-        y = s.equilibrate(s.initial_y(), s.drive(self.seg, 0.0), t=0.0)
-        t, out_i, yd = 0.0, 0, None
-        for k, phase in enumerate(phases):
-            if t >= end:
-                break
-            if k > 0:
-                force, strain = self.measure(t, y)
-                self.seg = phase.start(t, force if phase.control == "force" else strain, end)
-            seg = self.seg
-            drive = s.drive(seg, t)
-            y = s.equilibrate(y, drive, t=t)
-            yd = s.rates(y, drive, s.drive_rate(seg, t))     # the predictor restarts
-            self.condition = self.start_condition(seg, t, y)
-            if k == 0:
-                self.scales(y, yd, drive)
-                self.switch_values = self.switches(t, y)
-                rec.record(0.0, y, yd, drive, self.strain_at(t, y))
-                out_i = 1
-            stops = []
-            while out_i < len(outputs) and outputs[out_i] <= seg.t1 * (1 + 1e-14):
-                stops.append(float(outputs[out_i]))
-                out_i += 1
-            recorded = set(stops)
-            if not stops or stops[-1] < seg.t1:
-                stops.append(seg.t1)
-            ended = False
-            for stop in stops:
-                while t < stop and not ended:
-                    t1 = t + self.dt
-                    if t1 >= stop - 1e-9 * self.dt:
-                        t1 = stop
-                    y1 = self.step(t, t1, y, yd)
-                    if self.condition is not None and self.condition(t1, y1) <= 0:
-                        t1, y1 = self.locate(t, t1, y, yd, y1)
-                        ended = True
-                    yd = (y1 - y) / (t1 - t)
-                    self.after_step(t, t1, y, y1, yd)
-                    y, t = y1, t1
+    def begin(self, t, y, yd, drive):
+        self.drive = drive
+        self.scales(y, yd, drive.at(t))
+        self.switch_values = self.switches(t, y)
+
+    def advance(self, run, t, y, yd, targets):
+        """Fixed steps from (t, y, yd) to every output time and the segment's end."""
+        self.drive = run.drive
+        self.condition = None if run.condition is None else self._condition(run.condition)
+        stops = list(targets)
+        recorded = set(stops)
+        if not stops or stops[-1] < run.t1:
+            stops.append(run.t1)
+        for stop in stops:
+            while t < stop:
+                t1 = t + self.dt
+                if t1 >= stop - STEP_END_SLACK * self.dt:
+                    t1 = stop
+                y1 = self.step(t, t1, y, yd)
+                ended = self.condition is not None and self.condition(t1, y1) <= 0
                 if ended:
-                    rec.event(t, "phase", -1, f"phase {seg.index} ended: "
-                                              f"{seg.condition.describe()}")
-                    if t in recorded:
-                        rec.record(t, y, yd, s.drive(seg, t), self.strain_at(t, y))
-                    out_i = int(np.searchsorted(outputs, t, side="right"))
-                    break
-                if stop in recorded:
-                    rec.record(t, y, yd, s.drive(seg, t), self.strain_at(t, y))
-        if rec.last_time is not None and rec.last_time < t:
-            rec.record(t, y, yd, s.drive(self.seg, t), self.strain_at(t, y))
+                    t1, y1 = self.locate(t, t1, y, yd, y1)
+                yd = (y1 - y) / (t1 - t)
+                self.after_step(t, t1, y, y1, yd)
+                y, t = y1, t1
+                if ended:
+                    return Advance(t, y, yd, ended=True)
+            if stop in recorded:
+                self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
+        return Advance(t, y, yd)
 
     def scales(self, y, yd, drive):
         """Scales of the Newton convergence test (see the module docstring)."""
@@ -216,14 +205,13 @@ class _ThetaRun:
         stiffness = (np.abs(per_bar[:, names.index("effective_stiffness")]).max()
                      if s.nb else 1.0)
         self.force_scale = max(stiffness, 1e-300)
-        self.length = float(np.mean(s.L0)) if s.nb else 1.0
-        self.state_scale = 1.0 + (np.abs(s.z_rest_active).max()
-                                  if s.z_rest_active.size else 0.0)
+        self.length = float(np.mean(s.layout.L0)) if s.nb else 1.0
+        z = s.layout.z_rest_active
+        self.state_scale = 1.0 + (np.abs(z).max() if z.size else 0.0)
 
     def step(self, t, t1, y, yd):
-        s, seg = self.system, self.seg
         h = t1 - t
-        drive0, drive1 = s.drive(seg, t), s.drive(seg, t1)
+        drive0, drive1 = self.drive.at(t), self.drive.at(t1)
         # predictor: the previous step's rate (converged answers do not depend on it,
         # the number of Newton iterations does)
         y1, history, why = _newton(self.ts, y, y + h * yd, drive1, drive0, h, self.theta,
@@ -243,24 +231,18 @@ class _ThetaRun:
     def after_step(self, t, t1, y, y1, yd):
         """Check the admissible domain, log porosity switches, count the step."""
         s, rec = self.system, self.recorder
-        drive1 = s.drive(self.seg, t1)
+        drive1 = self.drive.at(t1)
         if s.nb:
             mon = s.monitor(y1, yd, drive1)
-            margins = mon[:, :self.n_margins]
-            if margins.min() < 0:
-                k, c = np.unravel_index(np.argmin(margins), margins.shape)
-                bar = s.bar_ids[k]
-                i, j = s.scene.geometry.bars[bar]
-                raise SolverError(f"bar {bar} (nodes {i}-{j}) left the admissible domain "
-                                  f"in the step t = {t:.10g} -> {t1:.10g}: "
-                                  f"{s.bar.bound_names[c]} no longer holds", t1)
+            if mon[:, :self.n_margins].min() < 0:
+                raise SolverError(domain_exit(s, y1, yd, drive1, t1, t_from=t), t1)
             if s.nsw:
                 new = mon[:, self.n_margins:].ravel()
                 old = self.switch_values
                 crossed = np.flatnonzero((old > 0) != (new > 0))
                 for k in crossed:       # crossing time by linear interpolation in s
                     tc = t + (t1 - t) * old[k] / (old[k] - new[k])
-                    rec.event(tc, "switch", s.bar_ids[k // s.nsw],
+                    rec.event(tc, "switch", s.layout.bar_ids[k // s.nsw],
                               "c2_plus" if new[k] > 0 else "c2_minus")
                 self.stats["switches"] += crossed.size
                 self.switch_values = new
@@ -271,29 +253,14 @@ class _ThetaRun:
         s = self.system
         if not (s.nb and s.nsw):
             return np.zeros(0)
-        return s.monitor(y, np.zeros(s.n), s.drive(self.seg, t))[:, self.n_margins:].ravel()
+        return s.switches(y, np.zeros(s.n), self.drive.at(t))
 
     # -- phase conditions ---------------------------------------------------------------
-    def start_condition(self, seg, t, y):
-        """A function g(t, y) > 0 until the phase's condition is met, or None."""
-        cond = seg.condition
-        if cond is None:
-            return None
-        force, strain = self.measure(t, y)
-        start = force if cond.quantity == "force" else strain
-        threshold = seg.threshold = cond.resolve(start)
-        sense = 1.0 if cond.sense == "below" else -1.0
-        if sense * (start - threshold) <= 0:
-            from .ida import ProtocolError
-            raise ProtocolError(
-                f"protocol.phase[{seg.index}]: the end condition {cond.describe()} is "
-                f"already met at the phase start (t = {t:g}, {cond.quantity} = "
-                f"{start:.6g}, threshold {threshold:.6g})", t)
-
-        def g(tk, yk):
-            force, strain = self.measure(tk, yk)
-            return sense * ((force if cond.quantity == "force" else strain) - threshold)
-        return g
+    def _condition(self, condition):
+        """g(t, y) > 0 until the phase's condition is met."""
+        zeros = np.zeros(self.system.n)
+        return lambda tk, yk: condition.margin(*measure(self.system, self.drive, tk, yk,
+                                                        zeros))
 
     def locate(self, t, t1, y, yd, y1):
         """The end of the step in which the condition is met, found by the secant
@@ -301,11 +268,11 @@ class _ThetaRun:
         g0, g1 = self.condition(t, y), self.condition(t1, y1)
         a, b, ga, gb = t, t1, g0, g1
         tc, yc = t1, y1
-        for _ in range(60):
+        for _ in range(LOCATE_MAXITER):
             tc = b - gb * (b - a) / (gb - ga)
             yc = self.step(t, tc, y, yd)
             gc = self.condition(tc, yc)
-            if abs(gc) <= 1e-12 * (1 + abs(g0)) or abs(b - a) <= 1e-14 * (1 + abs(t1)):
+            if abs(gc) <= LOCATE_TOL * (1 + abs(g0)) or abs(b - a) <= 1e-14 * (1 + abs(t1)):
                 break
             if gc > 0:
                 a, ga = tc, gc
@@ -314,14 +281,6 @@ class _ThetaRun:
                 b, gb = tc, gc
                 ga *= 0.5
         return tc, yc
-
-    def measure(self, t, y):
-        s = self.system
-        force, *_ = s.observe(y, np.zeros(s.n), s.drive(self.seg, t))
-        return force, self.strain_at(t, y)
-
-    def strain_at(self, t, y):
-        return _strain(self.system, self.seg, t, y)
 
 
 def _newton(ts, y0, guess, drive1, drive0, h, theta, tol, maxiter, force_scale, length,
@@ -381,9 +340,3 @@ def _freeze_chattering(ts, sides, frozen):
             frozen[chatter] = side[chatter]
             ts.set_modes(frozen)
     return frozen
-
-
-def _strain(system, seg, t, y):
-    if seg.control == "force":
-        return system.sign * y[system.u_index] / system.H
-    return seg.value(t)

@@ -16,7 +16,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .rundir import load_run
+from ..analysis.fields import stress as nodal_stress
+from ..results.rundir import load_run
 
 VTK_LINE = 3
 
@@ -76,7 +77,7 @@ def export_vtk(path, out=None, every=1, stress=True):
         u[:, :run.dim] = x - run.X
         point_data = {"displacement": u}
         if stress and "tension" in run.arrays:
-            sigma, bad = run.stress(k)
+            sigma, bad = nodal_stress(run, k)
             full = np.zeros((len(x), 3, 3))
             full[:, :run.dim, :run.dim] = np.where(bad[:, None, None], 0.0, sigma)
             point_data["stress"] = full.reshape(-1, 9)

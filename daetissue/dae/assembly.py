@@ -1,0 +1,49 @@
+"""Assembly by constant scatter maps: per-bar values into global vectors and matrices.
+
+Every global quantity of the DAE (residual, iteration matrix, condensed stiffness,
+reaction forces) is a signed sum of per-bar kernel outputs.  Where each output goes is
+computed once, as a sparse matrix A with ``global_data = A @ per_bar_values``; inside
+a CasADi graph that product is one sparse multiplication (``dm(A)``).
+"""
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+
+def dm(a):
+    """A CasADi DM; a sparse matrix through its CSC arrays (6x faster than DM(scipy))."""
+    if sp.issparse(a):
+        a = sp.csc_matrix(a)
+        a.sum_duplicates()
+        return ca.DM(ca.Sparsity(a.shape[0], a.shape[1], a.indptr.tolist(),
+                                 a.indices.tolist()), a.data)
+    return ca.DM(np.asarray(a, float))
+
+
+def csc_assembler(rows, cols, src, sign, n, n_src):
+    """CSC pattern of an n x n matrix whose entries are signed sums of source values.
+
+    Parameters
+    ----------
+    rows, cols, src, sign : int arrays of equal length
+        Entry ``k`` adds ``sign[k] * source[src[k]]`` at (rows[k], cols[k]).
+    n, n_src : int
+        Matrix size and number of source values.
+
+    Returns
+    -------
+    pattern_rows, pattern_cols, indptr : int32 arrays
+        The CSC pattern (diagonal included, so that a shift never changes it).
+    A : scipy.sparse.csc_matrix
+        ``data = A @ sources`` gives the CSC data in that pattern.
+    """
+    diag = np.arange(n)
+    keys = np.concatenate([cols * n + rows, diag * n + diag])
+    unique, inverse = np.unique(keys, return_inverse=True)
+    inverse = inverse[:rows.size]
+    pattern_rows = (unique % n).astype(np.int32)
+    pattern_cols = (unique // n).astype(np.int32)
+    indptr = np.searchsorted(pattern_cols, np.arange(n + 1)).astype(np.int32)
+    A = sp.csc_matrix((sign.astype(float), (inverse, src)), shape=(unique.size, n_src))
+    return pattern_rows, pattern_cols, indptr, A
