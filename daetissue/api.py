@@ -13,6 +13,7 @@ from .dae.system import System
 from .errors import DaetissueError, SolverError
 from .options import IDA_OPTIONS, LINEAR_SOLVERS, METHODS, SWITCHING, THETA_OPTIONS
 from .results.recorder import Recorder
+from .results.rundir import read_checkpoint, read_summary
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
@@ -21,7 +22,7 @@ from .solvers.theta import Theta
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
-             profile=False, keep_state=False):
+             profile=False, keep_state=False, resume=False):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -50,6 +51,11 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         Measure the time spent in the residual, Jacobian and event callbacks.
     keep_state : bool
         Keep (y, ydot, drive) of the last output in ``result.final_state``.
+    resume : bool
+        Continue the run in ``out`` from its checkpoint (written every
+        ``[output] checkpoint_every`` wall seconds): the rows already written are kept.
+        Refused if the scene changed (the [solver] table may); without a checkpoint
+        the run starts from the beginning.
 
     Returns
     -------
@@ -81,9 +87,15 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                                           system.nsw)
     shown = {k: opts[k] for k in (IDA_OPTIONS if opts["method"] == "ida" else
                                   THETA_OPTIONS)}
+    checkpoint = _checkpoint_to_resume(scene, out, opts["method"]) if resume else None
     tap = ProbeTap(system) if scene.protocol.probe == "linear" else None
     recorder = Recorder(system, opts["method"], out, shown, progress, keep_state,
-                        taps=[tap] if tap else [])
+                        taps=[tap] if tap else [], checkpoint_every=scene.checkpoint_every,
+                        resume=checkpoint)
+    from_checkpoint, steps_before = None, 0
+    if checkpoint is not None:
+        state, meta = checkpoint
+        from_checkpoint, steps_before = (meta["context"], meta["t"], state["y"]), meta["steps"]
 
     def moduli(result):
         try:
@@ -97,19 +109,19 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             stats = without_unknowns(system, recorder)
         else:
             integrator = _integrator(system, recorder, opts, profile)
-            stats = run_protocol(system, recorder, integrator)
+            stats = run_protocol(system, recorder, integrator, resume=from_checkpoint)
     except SolverError as exc:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
-        return recorder.finish("failed", str(exc), _counted(stats, recorder),
+        return recorder.finish("failed", str(exc), _counted(stats, recorder, steps_before),
                                t_failed=exc.t, moduli=moduli)
     except KeyboardInterrupt:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
         recorder.finish("interrupted", "interrupted by the user (or a signal) at "
-                        f"t = {recorder.last_time or 0:g}", _counted(stats, recorder))
+                        f"t = {recorder.last_time or 0:g}", _counted(stats, recorder, steps_before))
         raise
     timing = stats.pop("timing", None)
     return recorder.finish("ok", "the run reached the end of the protocol",
-                           _counted(stats, recorder), timing=timing, moduli=moduli)
+                           _counted(stats, recorder, steps_before), timing=timing, moduli=moduli)
 
 
 def _integrator(system, recorder, opts, profile):
@@ -122,6 +134,46 @@ def _integrator(system, recorder, opts, profile):
                  tol=opts["newton_tol"], maxiter=opts["newton_maxiter"])
 
 
-def _counted(stats, recorder):
-    """The integrator's counts with the number of events recorded."""
-    return {**stats, "events": len(recorder.events)}
+def _counted(stats, recorder, steps_before=0):
+    """The integrator's counts (with the steps before a resumed checkpoint) and the
+    number of events recorded."""
+    return {**stats, "steps": stats.get("steps", 0) + steps_before,
+            "events": len(recorder.events)}
+
+
+def _checkpoint_to_resume(scene, out, method):
+    """The checkpoint of the run in ``out`` to continue, or None (start afresh);
+    refused in one line when the scene or the method changed, or the run is complete."""
+    if out is None:
+        raise DaetissueError("resume needs the run directory (out)")
+    found = read_checkpoint(out)
+    if found is None:
+        summary = read_summary(out)
+        if summary.get("status") == "ok":
+            raise DaetissueError(f"{out}: the run there is complete; nothing to resume")
+        return None
+    state, meta = found
+    changed = changed_keys(meta["scene"], scene.raw, ignore=("solver",
+                                                            "output.checkpoint_every"))
+    if changed:
+        raise DaetissueError(f"{out}: the scene changed since the checkpoint "
+                             f"({', '.join(changed)}); resume refused")
+    if meta["method"] != method:
+        raise DaetissueError(f"{out}: the run was made with method {meta['method']!r}, "
+                             f"not {method!r}; resume refused")
+    return found
+
+
+def changed_keys(old, new, ignore=(), prefix=""):
+    """The dotted keys whose values differ between two scene dictionaries."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        dotted = f"{prefix}{key}"
+        if dotted in ignore:
+            continue
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += changed_keys(a, b, ignore, f"{dotted}.")
+        elif a != b:
+            out.append(dotted)
+    return out

@@ -68,7 +68,7 @@ def _run(args):
     out = Path(args.out) if args.out else Path("runs") / scene.name
     result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
                       dt=args.dt, theta=args.theta, switching=args.switching, out=out,
-                      progress=not args.quiet)
+                      progress=not args.quiet, resume=args.resume)
     if not result.success:
         sys.stderr.write(f"daetissue: {result.message} (output up to "
                          f"t = {result.t[-1]:g} kept in {out})\n")
@@ -251,6 +251,9 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="integrate a scene and write its run directory")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the interrupted run in --out from its checkpoint "
+                          "(written every [output] checkpoint_every s, default 60)")
     run.add_argument("scene", help="scene file (TOML)")
     run.add_argument("--out", help="run directory (default: runs/<scene name>)")
     run.add_argument("--method", choices=("ida", "theta"))

@@ -106,7 +106,7 @@ def bar_functions(law, dim):
                                                  ex.switch))])
     return BarFunctions(dim, nz, nsw, len(law.param_names), residual, blocks, mask,
                         condensed, observe, monitor, names,
-                        ("bar length l/L0 > 0.001",) + tuple(ex.bound_names))
+                        (f"bar length l/L0 > {LENGTH_FLOOR:g}",) + tuple(ex.bound_names))
 
 
 @dataclass

@@ -192,7 +192,7 @@ class ActiveLaw(Law):
         rate = p["gamma"] * L * (ee - p["ec"])
         return LawExpressions(
             tension=N, rate_residual=zd[0] - rate, switch=ca.SX(0, 1),
-            bounds=L / L0 - LENGTH_FLOOR, bound_names=("resting length L/L0 > 0.001",),
+            bounds=L / L0 - LENGTH_FLOOR, bound_names=(f"resting length L/L0 > {LENGTH_FLOOR:g}",),
             fields={"elastic_strain": ee,
                     "effective_stiffness": _effective_stiffness(N, l, L)})
 
@@ -248,7 +248,7 @@ class PorousLaw(Law):
             bounds=ca.vertcat(P / p["P0"], stiffness_factor, L / L0 - LENGTH_FLOOR),
             bound_names=("porosity P >= 0",
                          "porosity P <= P0 (1 + c1)/c1 (stiffness factor 1 - D >= 0)",
-                         "resting length L/L0 > 0.001"),
+                         f"resting length L/L0 > {LENGTH_FLOOR:g}"),
             fields={"elastic_strain": ee, "stiffness_factor": stiffness_factor,
                     "effective_stiffness": _effective_stiffness(N, l, L), "s": s})
 

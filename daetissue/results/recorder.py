@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from .result import Result
-from .rundir import RunWriter
+from .rundir import OutputError, RunWriter, load_series, read_fields
 
 BATCH = 64            # output states whose observables are computed by one call
 BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than it saves
@@ -71,11 +71,17 @@ class Recorder:
     keep_state : bool
         Keep (y, ydot, drive) of the last output in ``Result.final_state``.
     taps : sequence
-        Objects whose ``take(t, y, yd, drive)`` sees every recorded state.
+        Objects whose ``take(t, y, yd, drive)`` sees every recorded state (and whose
+        ``rows`` list is kept in checkpoints).
+    checkpoint_every : float, optional
+        Wall seconds between checkpoints (with ``out_dir``; None: none).
+    resume : (state, meta), optional
+        A checkpoint (daetissue.results.rundir.read_checkpoint) to continue from: the
+        rows it counts are kept, the rest of the files rewritten.
     """
 
     def __init__(self, system, method, out_dir=None, options=None, progress=False,
-                 keep_state=False, taps=()):
+                 keep_state=False, taps=(), checkpoint_every=None, resume=None):
         self.system = system
         self.keep_state = keep_state
         self.taps = tuple(taps)
@@ -98,10 +104,16 @@ class Recorder:
         self._last_flush = self._last_npz = time.perf_counter()
         self._npz_rows = 1
         self.writer = None
+        self.checkpoint_every = checkpoint_every if out_dir is not None else None
+        self.context = None                # the running phase, for checkpoints
+        self._last_checkpoint = time.perf_counter()
         if out_dir is not None:
             cols = ["t", "strain", "force", "force_fixed"] + [f"mean_{s}" for s in
                                                                 self.state_names]
-            self.writer = RunWriter(out_dir, cols)
+            self.writer = RunWriter(out_dir, cols,
+                                    None if resume is None else resume[1]["rows"])
+            if resume is not None:
+                self._restore(*resume)
             self.writer.summary(self._result("running", "the run is in progress",
                                              False).summary())
 
@@ -144,10 +156,20 @@ class Recorder:
                                  np.asarray(strains, float).tolist()))
         self._taken(float(times[-1]))
 
+    def phase(self, context):
+        """The running phase as the driver describes it (a JSON-able dict): what a
+        checkpoint needs to restart the protocol there."""
+        self.context = context
+
     def _taken(self, t):
-        """After states were taken: flush (batches, at least every second), progress."""
+        """After states were taken: flush (batches, at least every second), checkpoint
+        (every checkpoint_every s), progress."""
         now = time.perf_counter()
-        if len(self._pending) >= BATCH or now - self._last_flush > FLUSH_EVERY:
+        if (self.checkpoint_every is not None and self.context is not None
+                and now - self._last_checkpoint >= self.checkpoint_every):
+            self._checkpoint(self._pending[-1])
+            self._last_checkpoint = self._last_flush = time.perf_counter()
+        elif len(self._pending) >= BATCH or now - self._last_flush > FLUSH_EVERY:
             self._flush()
             self._last_flush = now
             if self.writer is not None:
@@ -271,6 +293,45 @@ class Recorder:
                     f"itself had ended: {message})", False, stats, t_failed, None).summary())
             raise
 
+    def _checkpoint(self, last):
+        """Flush, write fields.npz, and save the state of the last taken output with
+        what the driver needs to continue from it (rundir's checkpoint.npz)."""
+        t, y, yd, drive, _ = last
+        self._flush()
+        self.writer.flush()
+        self._write_fields()
+        state = {"y": y, "yd": yd, "first_y": self.first_state[0],
+                 "first_yd": self.first_state[1], "first_drive": self.first_state[2]}
+        for k, tap in enumerate(self.taps):
+            state[f"tap{k}"] = np.array(tap.rows, float).reshape(-1, 3)
+        meta = {"context": self.context, "t": float(t), "rows": len(self.t),
+                "events": self.events, "steps": self.steps, "method": self.method,
+                "scene": self.system.scene.raw}
+        self.writer.checkpoint(state, meta)
+
+    def _restore(self, state, meta):
+        """The rows, events and taps of a checkpoint (its fields from fields.npz)."""
+        n = meta["rows"]
+        L = self.system.layout
+        series = load_series(self.writer.dir)
+        fields = read_fields(self.writer.dir)
+        self.t = series["t"][:n].tolist()
+        self.strain = series["strain"][:n].tolist()
+        self.force = series["force"][:n].tolist()
+        self.force_fixed = series["force_fixed"][:n].tolist()
+        self.x = list(fields["x"][:n])
+        Z = np.stack([fields[s][:n][:, L.bar_ids] for s in self.state_names], axis=2) \
+            if self.state_names else np.zeros((n, L.nb, 0))
+        self.z = list(Z)
+        P = np.stack([fields[f][:n][:, L.bar_ids] for f in self.field_names], axis=2)
+        self.per_bar = list(P)
+        self.events = [tuple(e) for e in meta["events"]]
+        self.steps = meta["steps"]
+        self.first_state = (state["first_y"], state["first_yd"], state["first_drive"])
+        for k, tap in enumerate(self.taps):
+            tap.rows = [tuple(r) for r in state[f"tap{k}"]]
+        self._npz_rows = n
+
     def _finish(self, status, message, stats, t_failed, timing, moduli):
         self._flush()
         result = self._result(status, message, status == "ok", stats, t_failed, timing)
@@ -279,9 +340,19 @@ class Recorder:
             result.moduli = moduli(result)
         self.progress.close()
         if self.writer is not None:
-            self.writer.close()
-            self._write_fields()
-            self.writer.moduli(result.moduli)
-            self.writer.events(self.events)
-            self.writer.summary(result.summary())
+            try:
+                self.writer.close()
+                self._write_fields()
+                self.writer.moduli(result.moduli)
+                self.writer.events(self.events)
+                if status == "ok":
+                    self.writer.drop_checkpoint()
+                self.writer.summary(result.summary())
+            except OutputError as exc:          # a full disk: say so, keep the rest
+                result.status, result.success = "failed", False
+                result.message = f"{message}; then {exc}"
+                try:
+                    self.writer.summary(result.summary())
+                except OutputError:
+                    pass
         return result

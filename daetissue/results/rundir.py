@@ -11,6 +11,13 @@
                   last copy, and all copies together write about twice the final size
 ``events.csv``    time, kind, bar, detail of every located event (when there are any)
 ``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
+``checkpoint.npz`` the integrator's state (y, ydot), the phase, the number of rows kept
+                  and the scene, every ``[output] checkpoint_every`` wall seconds, so
+                  that ``--resume`` continues a killed run (deleted when a run ends ok)
+
+Every file rewritten during a run goes through a temporary file and a rename, and
+``series.csv`` grows by whole lines: a kill at any moment leaves files that parse and
+agree (a reader drops a last line without its newline).
 
 :class:`RunWriter` writes them as a run goes; :func:`load_run` reads them back into a
 :class:`Run`: every per-bar array of ``fields.npz`` and the derived ratios ``L/L0`` and
@@ -28,10 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DaetissueError
+from ..errors import DaetissueError, SolverError
 
-SERIES, SUMMARY, FIELDS, EVENTS, MODULI = ("series.csv", "summary.json", "fields.npz",
-                                           "events.csv", "moduli.csv")
+SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT = (
+    "series.csv", "summary.json", "fields.npz", "events.csv", "moduli.csv", "checkpoint.npz")
 MODULI_COLUMNS = ("t", "G_storage", "G_loss", "delta", "G_storage_n")
 
 
@@ -92,6 +99,10 @@ def jsonable(v):
     return str(v)
 
 
+class OutputError(SolverError):
+    """Writing the run directory failed during the run (a full disk, ...)."""
+
+
 class RunWriter:
     """Writes one run's files into ``out_dir`` as the run goes.
 
@@ -101,32 +112,69 @@ class RunWriter:
         Created if needed; the files of an earlier run there are replaced or removed.
     columns : sequence of str
         The columns of ``series.csv``.
+    keep_rows : int, optional
+        Resume: keep the first ``keep_rows`` rows of ``series.csv`` and append after them.
+
+    Raises DaetissueError (one line) when the directory cannot be written before the
+    run; OutputError (the run stops, what was written stays) when a write fails during it.
     """
 
-    def __init__(self, out_dir, columns):
+    def __init__(self, out_dir, columns, keep_rows=None):
         self.dir = Path(out_dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
-        for name in (EVENTS, FIELDS, MODULI):
-            (self.dir / name).unlink(missing_ok=True)
-        self._csv = open(self.dir / SERIES, "w", buffering=1 << 16)
-        self._csv.write(",".join(columns) + "\n")
+        try:
+            if self.dir.exists() and not self.dir.is_dir():
+                raise DaetissueError(f"{self.dir}: is a file, not a run directory")
+            self.dir.mkdir(parents=True, exist_ok=True)
+            if keep_rows is None:
+                for name in (EVENTS, FIELDS, MODULI, CHECKPOINT):
+                    (self.dir / name).unlink(missing_ok=True)
+                self._csv = open(self.dir / SERIES, "w")
+                self._csv.write(",".join(columns) + "\n")
+            else:
+                lines = _series_lines(self.dir / SERIES)[:keep_rows + 1]
+                self._csv = open(self.dir / SERIES, "w")
+                self._csv.write("".join(line + "\n" for line in lines))
+            self._csv.flush()
+        except OSError as exc:
+            raise DaetissueError(f"{self.dir}: cannot write the run directory "
+                                 f"({exc.strerror or exc})") from None
+        self._lines = []
+
+    def _guarded(self, what, write):
+        try:
+            write()
+        except OSError as exc:
+            raise OutputError(f"writing {self.dir / what} failed: {exc.strerror or exc}; "
+                              f"the files written before are kept") from None
 
     def append(self, rows):
-        """Rows (2-D array) appended to series.csv, whole lines at a time."""
-        self._csv.write("".join(",".join(f"{v:.17g}" for v in row) + "\n" for row in rows))
+        """Rows (2-D array) for series.csv: written by whole lines at the next flush."""
+        self._lines.append("".join(",".join(f"{v:.17g}" for v in row) + "\n"
+                                   for row in rows))
 
     def flush(self):
-        self._csv.flush()
+        """Write the pending rows in one call (whole lines) and flush."""
+        if self._lines:
+            text, self._lines = "".join(self._lines), []
+
+            def write():
+                self._csv.write(text)
+                self._csv.flush()
+            self._guarded(SERIES, write)
 
     def close(self):
+        self.flush()
         self._csv.close()
 
     def _atomic(self, name, write):
         """Write a file through a temporary one and a rename (a kill keeps the last)."""
         stem, dot, ext = name.rpartition(".")
         tmp = self.dir / f"{stem}.tmp.{ext}"
-        write(tmp)
-        os.replace(tmp, self.dir / name)
+
+        def both():
+            write(tmp)
+            os.replace(tmp, self.dir / name)
+        self._guarded(name, both)
 
     def fields(self, arrays):
         """fields.npz from a dict of arrays."""
@@ -141,17 +189,72 @@ class RunWriter:
         """events.csv from (t, kind, bar, detail) rows (nothing if there are none)."""
         if not events:
             return
-        with open(self.dir / EVENTS, "w") as fh:
-            fh.write("t,kind,bar,detail\n")
-            for t, kind, bar, detail in events:
-                fh.write(f"{t:.17g},{kind},{bar},{detail}\n")
+        text = "t,kind,bar,detail\n" + "".join(f"{t:.17g},{kind},{bar},{detail}\n"
+                                               for t, kind, bar, detail in events)
+        self._atomic(EVENTS, lambda tmp: tmp.write_text(text))
 
     def moduli(self, table):
         """moduli.csv from the moduli table (nothing without rows)."""
         if table is None or not len(table["t"]):
             return
-        np.savetxt(self.dir / MODULI, np.column_stack([table[k] for k in MODULI_COLUMNS]),
-                   delimiter=",", header=",".join(MODULI_COLUMNS), comments="", fmt="%.12g")
+        self._atomic(MODULI, lambda tmp: np.savetxt(
+            tmp, np.column_stack([table[k] for k in MODULI_COLUMNS]), delimiter=",",
+            header=",".join(MODULI_COLUMNS), comments="", fmt="%.12g"))
+
+    def checkpoint(self, state, meta):
+        """checkpoint.npz: the arrays of ``state`` and the JSON of ``meta``."""
+        self._atomic(CHECKPOINT, lambda tmp: np.savez(
+            tmp, meta=np.array(json.dumps(meta, default=jsonable)), **state))
+
+    def drop_checkpoint(self):
+        (self.dir / CHECKPOINT).unlink(missing_ok=True)
+
+
+def _series_lines(path):
+    """The complete lines of series.csv (a last line without its newline is dropped)."""
+    text = Path(path).read_text()
+    lines = text.split("\n")
+    return lines[:-1]              # after the last newline: empty, or a partial line
+
+
+def read_checkpoint(path):
+    """(state arrays, meta dict) of a run directory's checkpoint, or None."""
+    file = Path(path) / CHECKPOINT
+    if not file.exists():
+        return None
+    try:
+        with np.load(file) as data:
+            state = {k: data[k] for k in data.files if k != "meta"}
+            meta = json.loads(str(data["meta"]))
+    except (OSError, ValueError, KeyError) as exc:
+        raise DaetissueError(f"{file}: cannot be read ({exc})") from None
+    return state, meta
+
+
+def load_series(path):
+    """The columns of a run directory's series.csv (whole lines only)."""
+    lines = _series_lines(Path(path) / SERIES)
+    names = lines[0].split(",")
+    table = (np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1
+             else np.zeros((0, len(names))))
+    return {n: table[:, c] for c, n in enumerate(names)}
+
+
+def read_summary(path):
+    """summary.json of a run directory as a dict ({} if there is none)."""
+    file = Path(path) / SUMMARY
+    if not file.exists():
+        return {}
+    try:
+        return json.loads(file.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def read_fields(path):
+    """The arrays of a run directory's fields.npz."""
+    with np.load(Path(path) / FIELDS) as data:
+        return {k: data[k] for k in data.files}
 
 
 def load_run(path):
@@ -177,15 +280,8 @@ def load_run(path):
     X = arrays.pop("X", None)
     X = x[0] if X is None or np.shape(X) != x.shape[1:] else X
     per_bar = {k: v for k, v in arrays.items() if v.shape == (len(t), len(bars))}
-    series = {}
-    csv = path / SERIES
-    if csv.exists():
-        lines = csv.read_text().splitlines()
-        if len(lines) > 1:
-            names = lines[0].split(",")
-            table = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
-            series = {n: table[:, c] for c, n in enumerate(names)}
-    summary = {}
-    if (path / SUMMARY).exists():
-        summary = json.loads((path / SUMMARY).read_text())
+    series = load_series(path) if (path / SERIES).exists() else {}
+    if series and not len(series["t"]):
+        series = {}
+    summary = read_summary(path)
     return Run(path, t, x, bars, X, per_bar, series, summary)

@@ -1,4 +1,4 @@
-"""Scene files (TOML, interface.md): reading, validation, and the :class:`Scene` object.
+"""Scene files (TOML, docs/scenes.md): reading, validation, and the :class:`Scene` object.
 
 Every scene is validated completely before anything runs; each refusal is one
 :class:`~daetissue.errors.SceneError` line naming the file, the key and the reason.
@@ -28,7 +28,7 @@ SECTIONS = {
     "law": None,                       # checked by the law itself
     "boundary": {"fixed", "driven", "direction", "tolerance"},
     "protocol": {"strain", "force", "end", "oscillation", "phase", "probe"},
-    "output": {"every", "times", "moduli_cycles"},
+    "output": {"every", "times", "moduli_cycles", "checkpoint_every"},
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
                "newton_maxiter", "switching", "linear_solver"},
     "initial": None,                   # a run's fields.npz to start from (prestress)
@@ -62,6 +62,7 @@ class Scene:
     raw: dict = field(repr=False, default_factory=dict)
     initial: dict | None = None   # start state: {"x": (nodes, dim), state: (bars,) ...}
     moduli_cycles: float = 1.0    # window of the moduli from the signals, in cycles
+    checkpoint_every: float = 60.0  # wall seconds between checkpoints of a run written to disk
 
     def updated(self, changes):
         """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``;
@@ -142,6 +143,8 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     scene = Scene(name, src, geometry, law, boundary, protocol, output_times, solver,
                   copy.deepcopy(data))
     scene.moduli_cycles = cycles
+    scene.checkpoint_every = _number(data.get("output", {}), "checkpoint_every", src,
+                                     "output", "nonnegative", 60.0)
     scene._base = Path(base)
     if "initial" in data:
         scene.initial = _initial(data["initial"], geometry, law, Path(base), src)

@@ -21,6 +21,7 @@ Each function answers one measured behaviour of scikit-sundae 1.2 (SUNDIALS 7):
 """
 
 import contextlib
+import ctypes
 import io
 import warnings
 
@@ -59,9 +60,14 @@ def preconditioner(setup, solve):
 
 
 def keep_alive(solver, factorised):
-    """Keep a sparse IDA object alive for ever if it never factorised (see above)."""
+    """Keep a sparse IDA object alive for ever if it never factorised (see above).
+
+    A list alone is not enough: the interpreter frees module globals at exit, and the
+    crash then comes at shutdown.  One reference more than Python will ever release
+    keeps the object (a few kilobytes) until the process ends."""
     if not factorised:
         _KEEP_ALIVE.append(solver)
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(solver))
 
 
 def reset_events(fn):

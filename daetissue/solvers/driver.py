@@ -8,31 +8,52 @@ its end.  A phase that ends on a condition (force below a threshold, ...) ends w
 the integrator locates the condition; outputs after it belong to the next phase.
 """
 
+from dataclasses import asdict
+
 import numpy as np
 
 from ..dae.consistent import at_segment_start, equilibrate
 from ..dae.diagnosis import domain_exit
 from ..errors import SolverError
+from ..scene import protocol
 from .base import Condition, ProtocolError, Running, measure
 
 SEGMENT_END_SLACK = 1e-14   # an output within this relative distance of a segment's end
                             # belongs to it (outputs are typed, ends are computed)
 
 
-def run_protocol(system, recorder, integrator):
+def run_protocol(system, recorder, integrator, resume=None):
     """Run the scene's protocol with ``integrator``; returns the integrator's stats.
 
-    Raises SolverError when the run cannot go on; everything recorded so far stays in
+    ``resume`` = (context, t, y): continue from a checkpoint -- the phase described by
+    ``context`` (as :func:`context_of` wrote it) from the state y at time t.  Raises
+    SolverError when the run cannot go on; everything recorded so far stays in
     ``recorder``.  ``integrator.finish()`` is called whatever happens.
     """
     try:
-        _phases(system, recorder, integrator)
+        _phases(system, recorder, integrator, resume)
     finally:
         integrator.finish()
     return integrator.stats
 
 
-def _phases(system, recorder, integrator):
+def context_of(k, run):
+    """The running phase as a JSON-able dict (for checkpoints)."""
+    return {"phase": k, "segment": asdict(run.segment),
+            "condition": None if run.condition is None else asdict(run.condition)}
+
+
+def _restored(context):
+    """(phase index, Segment, Condition or None) of a checkpoint's context."""
+    seg = dict(context["segment"])
+    if seg["condition"] is not None:
+        seg["condition"] = protocol.Condition(**seg["condition"])
+    cond = context["condition"]
+    return (context["phase"], protocol.Segment(**seg),
+            None if cond is None else Condition(**cond))
+
+
+def _phases(system, recorder, integrator, resume=None):
     scene = system.scene
     phases, end = scene.protocol.phases, scene.protocol.end
     outputs = scene.output_times
@@ -40,19 +61,33 @@ def _phases(system, recorder, integrator):
     segment = first.start(0.0, 0.0 if first.value is None else first.value, end)
     drive = system.drive_of(segment)
     t = 0.0
-    y = equilibrate(system, system.layout.initial_y(), drive.at(0.0), t=0.0)
     yd = None
     out_i = 0
+    start_k = 0
+    if resume is None:
+        y = equilibrate(system, system.layout.initial_y(), drive.at(0.0), t=0.0)
+    else:
+        context, t, y = resume
+        start_k, segment, condition = _restored(context)
+        drive = system.drive_of(segment)
+        out_i = int(np.searchsorted(outputs, t, side="right"))
     for k, phase in enumerate(phases):
+        if k < start_k:
+            continue
         if t >= end:
             break
-        if k > 0:
+        resumed = resume is not None and k == start_k
+        if k > 0 and not resumed:
             force, strain = measure(system, drive, t, y, yd)
             segment = phase.start(t, force if phase.control == "force" else strain, end)
             drive = system.drive_of(segment)
         y, yd = at_segment_start(system, y, drive, t)
-        run = Running(segment, drive, start_condition(system, segment, drive, t, y, yd))
-        if k == 0:
+        run = Running(segment, drive, condition if resumed else
+                      start_condition(system, segment, drive, t, y, yd))
+        recorder.phase(context_of(k, run))
+        if resumed:
+            integrator.begin(t, y, yd, drive)
+        elif k == 0:
             integrator.begin(t, y, yd, drive)
             recorder.record(0.0, y, yd, drive.at(t), drive.strain(t, y))
             out_i = 1

@@ -46,6 +46,7 @@ SPARSE_LIMIT = 4000         # up to this many, SuperLU_MT on the whole matrix (m
 SOLVE_CHUNK = 1000           # output times per solve() call without root functions
 CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
+LIST_SUM_LIMIT = 64         # up to this many unknowns, Python's sum of a list checks NaNs
 
 
 class _Counter:
@@ -123,7 +124,7 @@ class IDA(Integrator):
         r_y, r_yd, r_drive = R.input("y"), R.input("yd"), R.input("drive")
         r_out, r_trigger = R.outputs[0], R.trigger
         counter = self.counter
-        small = s.n <= 64
+        small = s.n <= LIST_SUM_LIMIT
         describe_row = s.layout.describe_row
 
         def resfn(t, y, yp, res):
@@ -460,15 +461,12 @@ class IDA(Integrator):
 def choose_linear_solver(system, choice, switching="continuous"):
     """The linear solver for a system: ``choice``, or by size for "auto".
 
-    Measured on porous grids (docs/performance.md, studies/linear_solvers.py): IDA's
-    dense LU is fastest up to a few tens of unknowns and falls far behind above (65 s
-    against 0.34 s at 2310); SuperLU_MT on the whole matrix ("sparse") is fastest up to
-    about 4000 unknowns on oscillation runs, thousands of short steps (1.6x the
-    condensed path at 646 unknowns, 1.5x at 2886) -- recovery runs cross over lower,
-    near 2300, but cost far less; the condensed path (GMRES preconditioned by the exact
-    solve through the positions) wins above (1.3-1.6x at 7686, 2.6x at 24,198, 3.8x
-    at 78,406 unknowns).  Exact switching re-initialises IDA at every switch,
-    which SuperLU_MT leaks memory on: it takes the condensed path instead."""
+    "auto" follows the measured crossover (docs/performance.md,
+    studies/linear_solvers.py): IDA's dense LU up to DENSE_LIMIT unknowns, SuperLU_MT on
+    the whole iteration matrix up to SPARSE_LIMIT, the condensed path (GMRES
+    preconditioned by the exact solve through the positions) above.  Exact switching
+    re-initialises IDA at every switch, which SuperLU_MT leaks memory on: it takes the
+    condensed path instead."""
     if choice not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver {choice!r}: one of {', '.join(LINEAR_SOLVERS)}")
     if choice != "auto":

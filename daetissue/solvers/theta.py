@@ -38,6 +38,7 @@ from .base import Advance, Integrator, measure
 STEP_END_SLACK = 1e-9       # a step that ends within this fraction of dt of a stop ends on it
 LOCATE_MAXITER = 60         # secant iterations locating a phase's end inside a step
 LOCATE_TOL = 1e-12          # ... on the condition, relative to its value at the step start
+LOCATE_SPAN = 1e-14         # ... or on the bracket, relative to the time
 STEP_INPUTS = ("y1", "y0", "drive1", "drive0", "mode", "p", "h", "theta")
 
 
@@ -272,7 +273,7 @@ class Theta(Integrator):
             tc = b - gb * (b - a) / (gb - ga)
             yc = self.step(t, tc, y, yd)
             gc = self.condition(tc, yc)
-            if abs(gc) <= LOCATE_TOL * (1 + abs(g0)) or abs(b - a) <= 1e-14 * (1 + abs(t1)):
+            if abs(gc) <= LOCATE_TOL * (1 + abs(g0)) or abs(b - a) <= LOCATE_SPAN * (1 + abs(t1)):
                 break
             if gc > 0:
                 a, ga = tc, gc

@@ -1,0 +1,187 @@
+"""Runs that survive a kill (issue 19, points 1-2): checkpoints, resume, atomic files."""
+
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import daetissue
+from daetissue.results.rundir import load_run, load_series, read_checkpoint
+
+from conftest import POROUS_TISSUE, grid_scene, toml_text
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOL = {"strain": [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]], "end": 40.0,
+            "oscillation": {"amplitude": 0.001, "frequency": 0.75, "start": 4.0,
+                            "end": 40.0}}
+
+
+def _scene_file(tmp_path, checkpoint_every=0.02, **extra):
+    # 9 x 9 nodes: more unknowns than the chunked solve() path takes, so that every
+    # output goes through the recorder one by one and checkpoints fall inside segments
+    data = grid_scene(POROUS_TISSUE, PROTOCOL, 9, 9,
+                      {"every": 0.05, "checkpoint_every": checkpoint_every})
+    for key, value in extra.items():
+        section, _, name = key.partition(".")
+        data[section][name] = value
+    path = tmp_path / "scene.toml"
+    path.write_text(toml_text(data))
+    return path
+
+
+def _run(scene, out, *more):
+    return subprocess.Popen([sys.executable, "-m", "daetissue", "run", str(scene), "--out",
+                             str(out), "--quiet", *more], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def _rows(out):
+    try:
+        return (out / "series.csv").read_bytes().count(b"\n") - 1
+    except OSError:
+        return 0
+
+
+def _files_agree(out):
+    """Every file of a killed run parses and agrees with the others."""
+    if not (out / "summary.json").exists():            # killed before the run started
+        assert not (out / "fields.npz").exists()
+        return
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] in ("running", "ok")
+    series = load_series(out)
+    assert np.all(np.diff(series["t"]) > 0)                  # whole rows, in order
+    if (out / "fields.npz").exists():
+        run = load_run(out)
+        n = len(run.t)
+        assert n <= len(series["t"])
+        np.testing.assert_array_equal(run.t, series["t"][:n])
+    found = read_checkpoint(out)
+    if found is not None:
+        state, meta = found
+        assert meta["rows"] <= len(series["t"])
+        assert series["t"][meta["rows"] - 1] == pytest.approx(meta["t"], abs=1e-12)
+        assert np.all(np.isfinite(state["y"]))
+
+
+def test_a_run_killed_at_random_moments_resumes_to_the_uninterrupted_result(tmp_path):
+    scene = _scene_file(tmp_path)
+    reference = daetissue.simulate(daetissue.load_scene(scene), out=tmp_path / "reference")
+    mean_P = load_series(tmp_path / "reference")["mean_P"]
+    out = tmp_path / "killed"
+    rng = np.random.default_rng(19)
+    kills, resumed = 0, False
+    for attempt in range(8):
+        # kill at a random moment: when the series has grown by a random number of rows
+        # (so the moments do not depend on the machine's speed), or right at the start
+        target = _rows(out) + int(rng.integers(60, 220))
+        proc = _run(scene, out, *(["--resume"] if attempt else []))
+        while proc.poll() is None and _rows(out) < target:
+            time.sleep(0.01)
+        if proc.poll() is not None:                       # it finished before the kill
+            break
+        time.sleep(rng.uniform(0.0, 0.05))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        kills += 1
+        _files_agree(out)
+        resumed = resumed or read_checkpoint(out) is not None
+    final = _run(scene, out, "--resume")
+    final.wait()
+    assert kills >= 2 and resumed, "the run ended before it could be killed twice"
+    assert final.returncode in (0, 2)      # 2: it had already completed ("nothing to resume")
+    series = load_series(out)
+    np.testing.assert_allclose(series["t"], reference.t, rtol=0, atol=1e-12)   # no duplicates
+    scale = np.abs(reference.force).max()
+    # a resume restarts IDA from an output state: equal within the tolerance (rtol 1e-6)
+    assert np.abs(series["force"] - reference.force).max() < 1e-5 * scale
+    assert np.abs(series["mean_P"] - mean_P).max() < 1e-6
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok" and not (out / "checkpoint.npz").exists()
+
+
+def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypatch):
+    # stop a run by an exception right after a checkpoint inside the oscillation phase,
+    # then resume it: the rows before are kept, none is repeated
+    scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=0.0))
+    reference = daetissue.simulate(scene)
+    from daetissue.results import recorder as rec_module
+
+    original = rec_module.Recorder._checkpoint
+    taken = []
+
+    def checkpoint_then_stop(self, last):
+        original(self, last)
+        taken.append(last[0])
+        if last[0] > 20.0:
+            raise KeyboardInterrupt
+    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", checkpoint_then_stop)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        daetissue.simulate(scene, out=out)
+    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", original)
+    state, meta = read_checkpoint(out)
+    assert 20.0 < meta["t"] < 21.0 and meta["context"]["phase"] >= 2   # inside a segment
+    result = daetissue.simulate(scene, out=out, resume=True)
+    assert result.success
+    np.testing.assert_allclose(result.t, reference.t, rtol=0, atol=1e-12)
+    scale = np.abs(reference.force).max()
+    assert np.abs(result.force - reference.force).max() < 1e-5 * scale
+    before = reference.t <= meta["t"]
+    np.testing.assert_array_equal(result.force[before], reference.force[before])
+
+
+def test_resume_against_a_changed_scene_is_refused_naming_what_changed(tmp_path,
+                                                                       monkeypatch):
+    path = _scene_file(tmp_path, checkpoint_every=0.0)
+    scene = daetissue.load_scene(path)
+    from daetissue.results import recorder as rec_module
+
+    original = rec_module.Recorder._checkpoint
+
+    def stop(self, last):
+        original(self, last)
+        if last[0] > 10.0:
+            raise KeyboardInterrupt
+    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", stop)
+    with pytest.raises(KeyboardInterrupt):
+        daetissue.simulate(scene, out=tmp_path / "run")
+    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", original)
+    changed = scene.updated({"law.k": 1.5, "protocol.oscillation.amplitude": 0.002})
+    with pytest.raises(daetissue.DaetissueError, match=r"the scene changed since the "
+                       r"checkpoint \(law\.k, protocol\.oscillation\.amplitude\); resume "
+                       r"refused"):
+        daetissue.simulate(changed, out=tmp_path / "run", resume=True)
+    # the solver options may change (a restart can change what failed)
+    result = daetissue.simulate(scene, out=tmp_path / "run", resume=True, rtol=1e-7)
+    assert result.success
+
+
+def test_an_unwritable_directory_is_one_line_and_exit_2(tmp_path):
+    scene = _scene_file(tmp_path)
+    proc = _run(scene, "/sys/daetissue-test-run")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    assert err.count("\n") == 1 and "cannot write the run directory" in err
+
+
+def test_a_full_disk_during_the_run_fails_with_what_was_kept(tmp_path):
+    scene = _scene_file(tmp_path, checkpoint_every=60.0)
+    out = tmp_path / "full"
+    out.mkdir()
+    # fields.npz goes through fields.tmp.npz: make that a device that is always full
+    (out / "fields.tmp.npz").symlink_to("/dev/full")
+    proc = _run(scene, out)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1
+    assert "fields.npz failed: No space left on device" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "No space left on device" in summary["message"]
+    assert len(load_series(out)["t"]) == 801                  # every row was kept
