@@ -31,8 +31,9 @@ def with_law(**changes):
 def test_unknown_key_in_a_section(write_scene):
     data = bar_scene(POROUS_BAR, PROTOCOL)
     data["protocol"]["finish"] = 3.0
-    refuse(write_scene, data, "protocol.finish: unknown key (allowed: end, force, oscillation, "
-                              "phase, probe, strain)")
+    refuse(write_scene, data, "protocol.finish: unknown key (allowed: breakpoints, columns, "
+                              "end, force, force_file, kink, oscillation, phase, probe, "
+                              "scale, strain, strain_file)")
 
 
 def test_unknown_section(write_scene):

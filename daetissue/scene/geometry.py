@@ -23,6 +23,7 @@ class Geometry:
     X: np.ndarray          # reference positions, (nodes, dim)
     bars: np.ndarray       # node ids, (bars, 2)
     simplices: np.ndarray | None = None   # kept Delaunay triangles/tetrahedra (points)
+    labels: np.ndarray | None = None      # label of each node (segmentations, label column)
 
     @property
     def dim(self):
@@ -108,6 +109,7 @@ def grid(nx, ny, spacing=1.0, diagonals="one", nz=1, spacing_z=None):
 
 
 def mean_bar_length(geometry):
+    """Mean reference bar length (1 without bars), in length units."""
     return float(geometry.rest_lengths.mean()) if geometry.n_bars else 1.0
 
 

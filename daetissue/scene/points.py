@@ -13,6 +13,8 @@ In 3D the simplices are tetrahedra and r/R is their in-radius / circumradius rat
 is on the boundary when one of its faces belongs to no other kept tetrahedron.
 """
 
+import csv
+import logging
 import math
 from pathlib import Path
 
@@ -22,6 +24,9 @@ from scipy.spatial import Delaunay, QhullError
 from ..errors import SceneError
 from .geometry import Geometry
 
+LOG = logging.getLogger("daetissue.scene")
+ISOLATED = ("drop", "error")                   # what to do with a centre left without a bar
+COLUMN_KEYS = ("x", "y", "z", "label")
 DEFAULT_FILTER = 0.2
 REGULAR_RATIO = {2: 0.5, 3: 1.0 / 3.0}         # r/R of the equilateral simplex
 
@@ -119,13 +124,32 @@ def delaunay(P):
 
 
 def points_geometry(P, filter=None, source="<points>", key="geometry.file", lines=None,
-                    filter_key="geometry.filter"):
+                    filter_key="geometry.filter", isolated="error", labels=None):
     """A Geometry from cell centres P (n, 2 or 3): filtered Delaunay connectivity.
 
-    Refuses (SceneError naming ``source`` and ``key``) coincident centres, point sets
-    with no simplex, a filter that removes everything, and nodes left without a bar --
-    node ids are the rows of the input (``lines`` gives their line numbers in the file,
-    for the messages), so a cell is never dropped silently.
+    Parameters
+    ----------
+    P : (n, 2 or 3) array
+        Cell centres, in length units.
+    filter : float, optional
+        The r/R tolerance of the boundary filter (default :func:`default_filter`).
+    source, key, filter_key : str
+        File and keys named by the refusals.
+    lines : array of int, optional
+        The file line of each centre, for the messages.
+    isolated : {"error", "drop"}
+        A centre left without a bar by the filter is refused ("error"), or dropped with
+        one warning line naming it ("drop"; the other nodes are renumbered in order).
+    labels : array of int, optional
+        The label of each centre (a segmentation's); kept on the Geometry for the nodes
+        that remain, and used to name dropped cells.
+
+    Returns
+    -------
+    Geometry
+        Node ids are the rows of the input, minus the dropped ones.  Refused (SceneError
+        naming ``source`` and ``key``): coincident centres, point sets with no simplex,
+        a filter that removes everything, and (with "error") a node left without a bar.
     """
     P = np.asarray(P, float)
     n, dim = P.shape
@@ -156,6 +180,17 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
     kept = simplices[keep]
     bars = simplex_edges(kept)
     lonely = np.setdiff1d(np.arange(n), bars.ravel())
+    labels = None if labels is None else np.asarray(labels)
+    if lonely.size and isolated == "drop":
+        names = (f"labels {', '.join(map(str, labels[lonely]))}" if labels is not None
+                 else ", ".join(where(i) for i in lonely))
+        warn_dropped(source, key, lonely.size, n,
+                     f"{names} left without a bar by the boundary filter r/R < {tol:g}")
+        keep_node = np.ones(n, bool)
+        keep_node[lonely] = False
+        new_id = np.cumsum(keep_node) - 1
+        return Geometry(P[keep_node], new_id[bars], simplices=new_id[kept],
+                        labels=None if labels is None else labels[keep_node])
     if lonely.size:
         i = lonely[0]
         at = ", ".join(f"{'xyz'[k]} = {P[i, k]:g}" for k in range(dim))
@@ -164,7 +199,12 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
                                       + (f" ({lonely.size} such cells)" if lonely.size > 1
                                          else "")
                                       + "; remove it or lower geometry.filter")
-    return Geometry(P, bars, simplices=kept)
+    return Geometry(P, bars, simplices=kept, labels=labels)
+
+
+def warn_dropped(source, key, count, total, what):
+    """The one warning line of cells dropped from a tissue (how many, which, why)."""
+    LOG.warning(f"{source}: {key}: dropped {count} of {total} cells: {what}")
 
 
 def read_points(path, source="<points>", key="geometry.file"):
@@ -211,6 +251,108 @@ def read_points(path, source="<points>", key="geometry.file"):
     if not rows:
         raise SceneError(source, key, f"{path.name}: no cell centres in the file")
     return np.array(rows, float), np.array(lines)
+
+
+def read_columns(path, columns, source="<points>", key="geometry.columns",
+                 file_key="geometry.file"):
+    """Cell centres from any CSV with a header, by column name.
+
+    Parameters
+    ----------
+    path : path
+        The CSV file; blank lines and lines starting with ``#`` are skipped, the first
+        other line is the header.
+    columns : dict
+        ``x``, ``y`` (and optionally ``z``, ``label``) -> header name, e.g.
+        ``{"x": "centroid-1", "y": "centroid-0", "label": "label"}``.
+    source, key, file_key : str
+        File and keys named by the refusals.
+
+    Returns
+    -------
+    P : (n, 2 or 3) array
+        The coordinates, in file units.
+    labels : (n,) int array or None
+        The ``label`` column, if mapped (integers).
+    lines : (n,) int array
+        The file line of each row.
+    """
+    if not isinstance(columns, dict) or not columns:
+        raise SceneError(source, key, "must be a table such as { x = \"centroid-1\", "
+                                      "y = \"centroid-0\" }")
+    for name, header in columns.items():
+        if name not in COLUMN_KEYS:
+            raise SceneError(source, f"{key}.{name}", f"unknown column role (allowed: "
+                                                      f"{', '.join(COLUMN_KEYS)})")
+        if not isinstance(header, str) or not header:
+            raise SceneError(source, f"{key}.{name}", f"must be a column name, got "
+                                                      f"{header!r}")
+    for need in ("x", "y"):
+        if need not in columns:
+            raise SceneError(source, f"{key}.{need}", "missing (x and y are needed)")
+    header, rows = read_csv(path, source, file_key)
+    if header is None:
+        raise SceneError(source, file_key, f"{Path(path).name}: no header line")
+    roles = [r for r in COLUMN_KEYS if r in columns]
+    index = {}
+    for role in roles:
+        if columns[role] not in header:
+            raise SceneError(source, f"{key}.{role}",
+                             f"= {columns[role]!r}: no such column in {Path(path).name} "
+                             f"(columns: {', '.join(header)})")
+        index[role] = header.index(columns[role])
+    if not rows:
+        raise SceneError(source, file_key, f"{Path(path).name}: no data rows")
+    values = np.empty((len(rows), len(roles)))
+    lines = np.array([line for line, _ in rows])
+    for r, (line, cells) in enumerate(rows):
+        for c, role in enumerate(roles):
+            cell = cells[index[role]] if index[role] < len(cells) else ""
+            try:
+                values[r, c] = float(cell)
+            except ValueError:
+                raise SceneError(source, file_key,
+                                 f"{Path(path).name}, line {line}, column "
+                                 f"{columns[role]!r}: {cell!r} is not a number") from None
+            if not math.isfinite(values[r, c]):
+                raise SceneError(source, file_key,
+                                 f"{Path(path).name}, line {line}, column "
+                                 f"{columns[role]!r}: {cell!r} is not a finite number")
+    coords = [c for c, role in enumerate(roles) if role != "label"]
+    labels = None
+    if "label" in roles:
+        labels = values[:, roles.index("label")]
+        bad = np.flatnonzero(labels != np.round(labels))
+        if bad.size:
+            raise SceneError(source, file_key,
+                             f"{Path(path).name}, line {lines[bad[0]]}, column "
+                             f"{columns['label']!r}: {labels[bad[0]]:g} is not an "
+                             f"integer label")
+        labels = labels.astype(np.int64)
+    return values[:, coords], labels, lines
+
+
+def read_csv(path, source, key):
+    """The header (list of names, or None if the first row is numeric) and the data rows
+    ``(line number, cells)`` of a CSV file; blank and ``#`` lines skipped."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise SceneError(source, key, f"no such file {str(path)!r}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(source, key, f"cannot read {str(path)!r} ({exc})") from None
+    rows = [(n, [c.strip() for c in row]) for n, row in
+            enumerate(csv.reader(text.splitlines()), 1)
+            if row and "".join(row).strip() and not row[0].lstrip().startswith("#")]
+    if not rows:
+        return None, []
+    first = rows[0][1]
+    try:
+        [float(c) for c in first]
+    except ValueError:
+        return first, rows[1:]
+    return None, rows
 
 
 def write_points(path, P, header=True):

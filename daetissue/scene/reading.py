@@ -8,11 +8,13 @@ import copy
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
+import re
 import tomllib
 
 import numpy as np
 
 from . import geometry as geo
+from . import regions, traces
 from ..errors import SceneError
 from ..options import (LINEAR_SOLVERS, METHODS, PROBES, SOLVER_DEFAULTS, SWITCHING,
                        choice, number)
@@ -20,15 +22,20 @@ from ..model.laws import law_from_table
 from . import protocol
 from .protocol import Protocol
 from .mechanism import check_held
+from .points import ISOLATED
+from .units import read_units, stress_scale
 
 SECTIONS = {
     "name": None,
     "geometry": {"type", "length", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals",
-                 "file", "filter"},
+                 "file", "filter", "columns", "scale", "isolated", "min_area", "pixel_size",
+                 "connectivity"},
     "law": None,                       # checked by the law itself
     "boundary": {"fixed", "driven", "direction", "tolerance"},
-    "protocol": {"strain", "force", "end", "oscillation", "phase", "probe"},
-    "output": {"every", "times", "moduli_cycles"},
+    "protocol": {"strain", "force", "end", "oscillation", "phase", "probe", "strain_file",
+                 "force_file", "columns", "scale", "breakpoints", "kink"},
+    "output": {"every", "times", "moduli_cycles", "fields_every"},
+    "units": None,                     # checked by units.read_units
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
                "newton_maxiter", "switching", "linear_solver"},
     "initial": None,                   # a run's fields.npz to start from (prestress)
@@ -62,25 +69,52 @@ class Scene:
     raw: dict = field(repr=False, default_factory=dict)
     initial: dict | None = None   # start state: {"x": (nodes, dim), state: (bars,) ...}
     moduli_cycles: float = 1.0    # window of the moduli from the signals, in cycles
+    #: per-bar law parameters, (n_bars, n_params) in ``law.param_names`` order, or None
+    #: when every bar has the law's own values ([[law.region]], law.bar_parameters)
+    bar_params: np.ndarray | None = None
+    #: ``[units]``: length, time, stress, force (names) and thickness (length units);
+    #: every entry None when the scene states no units
+    units: dict = field(default_factory=lambda: read_units({}))
+    #: 1 / (driven boundary length x thickness) for a 2D monolayer with a thickness:
+    #: stress = force x stress_scale, in units.stress; else None
+    stress_scale: float | None = None
+    #: ``[output] fields_every``: seconds between the fields kept, or None (every output)
+    fields_every: float | None = None
 
     def updated(self, changes):
         """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``;
         an entry of an array of tables is indexed: ``{"law.branch[1].gamma": 0.08}``.
 
-        The result is validated exactly like a file.
+        Accepted spellings (exactly those :func:`daetissue.apps.fitting.scene_key`
+        writes, and the tables of the file): ``section.key``, ``section.table.key``
+        and ``section.array[i].key`` with ``i`` an entry of an existing array of
+        tables.  Anything else (``law.branch.1.gamma``, ``law..k``, a key inside a
+        number) is a SceneError listing these forms.  The result is validated exactly
+        like a file.
         """
         data = copy.deepcopy(self.raw)
         for dotted, value in changes.items():
             table = data
-            *parents, last = dotted.split(".")
+            parts = dotted.split(".") if isinstance(dotted, str) else [""]
+            if len(parts) < 2 or not all(_KEY_PART.fullmatch(p) for p in parts) or \
+                    "[" in parts[-1]:
+                raise SceneError(self.source, dotted, f"not a scene key; {_KEY_FORMS}")
+            *parents, last = parts
             for key in parents:
                 name, _, index = key.partition("[")
                 if not index:
+                    if isinstance(table.get(key), list):
+                        raise SceneError(self.source, dotted,
+                                         f"{key} is an array of tables: index it, "
+                                         f"{key}[0]; {_KEY_FORMS}")
+                    if key in table and not isinstance(table[key], dict):
+                        raise SceneError(self.source, dotted,
+                                         f"{key} is a value, not a table; {_KEY_FORMS}")
                     table = table.setdefault(key, {})
                     continue
                 entries = table.get(name)       # "branch[1]": entry 1 of an existing array
-                i = int(index.rstrip("]")) if index.rstrip("]").isdigit() else None
-                if not isinstance(entries, list) or i is None or i >= len(entries):
+                i = int(index.rstrip("]"))
+                if not isinstance(entries, list) or i >= len(entries):
                     have = len(entries) if isinstance(entries, list) else 0
                     raise SceneError(self.source, dotted, f"no entry {key} (the scene has "
                                                           f"{have} {name} tables)")
@@ -92,6 +126,12 @@ class Scene:
         return scene_from_dict(data, self.source, self._base)
 
     _base: Path = field(repr=False, default=Path("."))
+
+
+_KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?")
+_KEY_FORMS = ("accepted: 'section.key' (law.k, protocol.end), 'section.table.key' "
+              "(protocol.oscillation.frequency) and 'section.array[i].key' "
+              "(law.branch[1].gamma, protocol.phase[0].duration)")
 
 
 def load_scene(path):
@@ -132,16 +172,23 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     geometry = _geometry(data.get("geometry"), src, Path(base))
     if "law" not in data:
         raise SceneError(src, "law", "missing section")
-    law = law_from_table(data["law"], src)
+    law_table, per_bar = regions.split_law_table(data["law"])
+    law = law_from_table(law_table, src)
+    bar_params = regions.bar_params(law_table, per_bar, law, geometry, src, Path(base))
     boundary = _boundary(data.get("boundary", {}), geometry, data["geometry"]["type"], src)
-    protocol = _protocol(data.get("protocol"), src)
+    units = read_units(data.get("units", {}), src)
+    protocol = _protocol(data.get("protocol"), src, Path(base))
     output_times = _output_times(data.get("output", {}), protocol.end, src)
     cycles = _moduli_cycles(data.get("output", {}), src)
+    fields_every = (_number(data["output"], "fields_every", src, "output", "positive")
+                    if "fields_every" in data.get("output", {}) else None)
     solver = _solver(data.get("solver", {}), src)
 
     scene = Scene(name, src, geometry, law, boundary, protocol, output_times, solver,
                   copy.deepcopy(data))
     scene.moduli_cycles = cycles
+    scene.bar_params, scene.units, scene.fields_every = bar_params, units, fields_every
+    scene.stress_scale = stress_scale(units, geometry, boundary, src)
     scene._base = Path(base)
     if "initial" in data:
         scene.initial = _initial(data["initial"], geometry, law, Path(base), src)
@@ -166,7 +213,9 @@ def _geometry(table, src, base=Path(".")):
     kind = table.get("type")
     allowed = {"bar": {"type", "length"},
                "grid": {"type", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals"},
-               "points": {"type", "file", "filter"}}
+               "points": {"type", "file", "filter", "columns", "scale", "isolated"},
+               "labels": {"type", "file", "pixel_size", "connectivity", "filter",
+                          "min_area", "isolated"}}
     if kind not in allowed:
         raise SceneError(src, "geometry.type",
                          f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
@@ -177,17 +226,9 @@ def _geometry(table, src, base=Path(".")):
     if kind == "bar":
         g = geo.bar(_number(table, "length", src, "geometry", "positive", 1.0))
     elif kind == "points":
-        from .points import points_geometry, read_points
-
-        name = table.get("file")
-        if not isinstance(name, str) or not name:
-            raise SceneError(src, "geometry.file", "missing (a CSV of cell centres x,y[,z])"
-                             if name is None else f"= {name!r}: must be a file name")
-        path = Path(name) if Path(name).is_absolute() else Path(base) / name
-        P, lines = read_points(path, src, "geometry.file")
-        tol = (_number(table, "filter", src, "geometry", "unit") if "filter" in table
-               else None)
-        g = points_geometry(P, tol, src, "geometry.file", lines, "geometry.filter")
+        g = _points(table, src, base)
+    elif kind == "labels":
+        g = _labels(table, src, base)
     else:
         nx = _number(table, "nx", src, "geometry", "positive", integer=True)
         ny = _number(table, "ny", src, "geometry", "positive", integer=True)
@@ -206,6 +247,53 @@ def _geometry(table, src, base=Path(".")):
         g = geo.grid(nx, ny, spacing, diagonals, nz, spacing_z)
     g.check(src)
     return g
+
+
+def _file(table, src, base, what):
+    """The path of ``geometry.file``, relative to the scene file."""
+    name = table.get("file")
+    if not isinstance(name, str) or not name:
+        raise SceneError(src, "geometry.file", f"missing ({what})"
+                         if name is None else f"= {name!r}: must be a file name")
+    return Path(name) if Path(name).is_absolute() else Path(base) / name
+
+
+def _points(table, src, base):
+    """``type = "points"``: cell centres from a CSV, plain (x,y[,z]) or mapped by
+    ``columns`` (then with an optional label column), times ``scale``."""
+    from .points import points_geometry, read_columns, read_points
+
+    path = _file(table, src, base, "a CSV of cell centres x,y[,z]")
+    labels = None
+    if "columns" in table:
+        P, labels, lines = read_columns(path, table["columns"], src)
+    else:
+        P, lines = read_points(path, src, "geometry.file")
+    P = P * _number(table, "scale", src, "geometry", "positive", 1.0)
+    tol = _number(table, "filter", src, "geometry", "unit") if "filter" in table else None
+    isolated = choice(table.get("isolated", "drop" if "columns" in table else "error"),
+                      ISOLATED, src, "geometry.isolated")
+    return points_geometry(P, tol, src, "geometry.file", lines, "geometry.filter",
+                           isolated, labels)
+
+
+def _labels(table, src, base):
+    """``type = "labels"``: one node per label of a segmentation (scene/labels.py)."""
+    from .labels import CONNECTIVITY, labels_geometry, read_label_image
+
+    path = _file(table, src, base, "an integer label image, .tif or .npy")
+    size = _number(table, "pixel_size", src, "geometry", "positive", 1.0)
+    connectivity = choice(table.get("connectivity", "delaunay"), CONNECTIVITY, src,
+                          "geometry.connectivity")
+    if connectivity == "contacts" and "filter" in table:
+        raise SceneError(src, "geometry.filter", "used only with connectivity = "
+                                                 "'delaunay'")
+    tol = _number(table, "filter", src, "geometry", "unit") if "filter" in table else None
+    min_area = _number(table, "min_area", src, "geometry", "nonnegative", 0.0)
+    isolated = choice(table.get("isolated", "drop"), ISOLATED, src, "geometry.isolated")
+    image = read_label_image(path, src, "geometry.file")
+    return labels_geometry(image, size, connectivity, tol, min_area, isolated, src,
+                           "geometry.file")
 
 
 def _node_set(value, geometry, src, key, tol=None):
@@ -253,12 +341,12 @@ def _node_set(value, geometry, src, key, tol=None):
 
 
 def _boundary(table, geometry, kind, src):
-    defaults = {"bar": ([0], [1], "x"), "grid": ("bottom", "top", "y"),
-                "points": ("bottom", "top", "y")}[kind]
+    defaults = {"bar": ([0], [1], "x")}.get(kind, ("bottom", "top", "y"))
+    irregular = kind in ("points", "labels")
     # sides of an irregular tissue are bands half a mean bar length deep; a lattice's
     # sides are its exact outer rows
     tol = _number(table, "tolerance", src, "boundary", "positive",
-                  0.5 * geo.mean_bar_length(geometry) if kind == "points" else 0.0)
+                  0.5 * geo.mean_bar_length(geometry) if irregular else 0.0)
     tol = tol or None
     fixed = _node_set(table.get("fixed", defaults[0]), geometry, src, "boundary.fixed", tol)
     driven = _node_set(table.get("driven", defaults[1]), geometry, src, "boundary.driven",
@@ -283,28 +371,42 @@ def _boundary(table, geometry, kind, src):
     return Boundary(fixed, driven, axis, abs(H), float(np.sign(H)))
 
 
-def _protocol(table, src):
+TRACE_KEYS = ("columns", "scale", "breakpoints", "kink")
+
+
+def _protocol(table, src, base=Path(".")):
     if table is None:
         raise SceneError(src, "protocol", "missing section")
-    tables = [k for k in ("strain", "force", "phase") if k in table]
+    forms = ("strain", "force", "phase", "strain_file", "force_file")
+    tables = [k for k in forms if k in table]
     if len(tables) != 1:
         raise SceneError(src, "protocol",
-                         "give exactly one of 'strain' (a table), 'force' (a table) or "
-                         "[[protocol.phase]] tables" + (f"; found {', '.join(tables)}"
-                                                        if tables else ""))
+                         "give exactly one of 'strain' (a table), 'force' (a table), "
+                         "[[protocol.phase]] tables, 'strain_file' or 'force_file' (a "
+                         "measured trace)" + (f"; found {', '.join(tables)}"
+                                               if tables else ""))
+    if not tables[0].endswith("_file"):
+        for k in TRACE_KEYS:
+            if k in table:
+                raise SceneError(src, f"protocol.{k}", "used only with strain_file or "
+                                                       "force_file")
     if tables[0] == "phase":
         return _phases(table, src)
-    control = tables[0]
-    key = f"protocol.{control}"
-    knots = table[control]
-    if (not isinstance(knots, list) or not knots
-            or not all(isinstance(k, list) and len(k) == 2 for k in knots)):
-        raise SceneError(src, key, f"must be a list of [time, {control}] pairs")
-    for i, k in enumerate(knots):
-        for v in k:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SceneError(src, f"{key}[{i}]",
-                                 f"= {k}: time and {control} must be finite numbers")
+    control = tables[0].removesuffix("_file")
+    if tables[0].endswith("_file"):
+        knots, key = _trace(table, tables[0], src, base), f"protocol.{tables[0]}"
+    else:
+        key = f"protocol.{control}"
+        knots = table[control]
+        if (not isinstance(knots, list) or not knots
+                or not all(isinstance(k, list) and len(k) == 2 for k in knots)):
+            raise SceneError(src, key, f"must be a list of [time, {control}] pairs")
+        for i, k in enumerate(knots):
+            for v in k:
+                if (isinstance(v, bool) or not isinstance(v, (int, float))
+                        or not math.isfinite(v)):
+                    raise SceneError(src, f"{key}[{i}]",
+                                     f"= {k}: time and {control} must be finite numbers")
     knots = np.array(knots, dtype=float)
     if knots[0, 0] != 0:
         raise SceneError(src, f"{key}[0]",
@@ -351,6 +453,28 @@ def _protocol(table, src):
     # stretch alone and the moduli come from the linearised DAE at the output times
     phases = protocol.from_table(knots, end, control, None if probe == "linear" else osc)
     return Protocol(phases, end, osc, probe)
+
+
+def _trace(table, which, src, base):
+    """The knots (time, value) of a measured trace: its breakpoints (scene/traces.py)."""
+    key = f"protocol.{which}"
+    name = table[which]
+    if not isinstance(name, str) or not name:
+        raise SceneError(src, key, f"= {name!r}: must be a file name")
+    path = Path(name) if Path(name).is_absolute() else Path(base) / name
+    scale = _number(table, "scale", src, "protocol", "finite", 1.0)
+    t, v, lines = traces.read_trace(path, table.get("columns"), scale, src, key)
+    how = choice(table.get("breakpoints", "kinks"), traces.BREAKPOINTS, src,
+                 "protocol.breakpoints")
+    if how == "all" and "kink" in table:
+        raise SceneError(src, "protocol.kink", "used only with breakpoints = 'kinks'")
+    kink = _number(table, "kink", src, "protocol", "nonnegative", traces.DEFAULT_KINK)
+    if which == "strain_file" and np.any(v <= -1):
+        i = int(np.argmax(v <= -1))
+        raise SceneError(src, key, f"{path.name}, line {lines[i]}: strain {v[i]:g} <= -1 "
+                                   f"would invert the driven boundary")
+    keep = traces.breakpoints(t, v, kink) if how == "kinks" else slice(None)
+    return np.column_stack([t[keep], v[keep]])
 
 
 def _table(value, allowed, src, key):
