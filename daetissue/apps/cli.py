@@ -13,6 +13,7 @@
     daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
                   [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
                   [--out DIR]
+    daetissue segment-to-scene IMAGE --pixel-size S --out SCENE.toml [--min-area A]
 
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
 "failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
@@ -357,6 +358,9 @@ def build_parser():
     ft.add_argument("--max-nfev", type=_count, help="most residual evaluations")
     ft.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
     ft.set_defaults(handler=_fit)
+
+    from .segment import add_segment
+    add_segment(sub)
     return parser
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import SceneError
 from .geometry import Geometry
-from .points import points_geometry, warn_dropped
+from .points import listed, points_geometry, warn_dropped
 
 CONNECTIVITY = ("delaunay", "contacts")
 SUFFIXES = (".tif", ".tiff", ".npy")
@@ -130,7 +130,7 @@ def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
     small = areas < min_area
     if small.any():
         warn_dropped(source, key, int(small.sum()), labels.size,
-                     f"labels {', '.join(map(str, labels[small]))} smaller than "
+                     f"labels {listed(labels[small])} smaller than "
                      f"min_area = {min_area:g} pixels")
         labels, P = labels[~small], P[~small]
     dim = image.ndim
@@ -145,6 +145,9 @@ def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
     pairs = contact_pairs(image)
     known = np.isin(pairs, labels).all(axis=1)       # dropped labels touch nothing
     bars = np.searchsorted(labels, pairs[known])
+    if len(bars) == 0:
+        raise SceneError(source, key, "no two labels touch: connectivity = 'contacts' "
+                                      "gives no bar")
     lonely = np.setdiff1d(np.arange(labels.size), bars.ravel())
     if lonely.size:
         if isolated == "error":
@@ -152,12 +155,9 @@ def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
                                           f"label" + (f" ({lonely.size} such labels)"
                                                       if lonely.size > 1 else ""))
         warn_dropped(source, key, lonely.size, labels.size,
-                     f"labels {', '.join(map(str, labels[lonely]))} touching no other label")
+                     f"labels {listed(labels[lonely])} touching no other label")
         keep = np.ones(labels.size, bool)
         keep[lonely] = False
         bars = (np.cumsum(keep) - 1)[bars]
         labels, P = labels[keep], P[keep]
-    if len(bars) == 0:
-        raise SceneError(source, key, "no two labels touch: connectivity = 'contacts' "
-                                      "gives no bar")
     return Geometry(P, bars.astype(np.int64), labels=labels)

@@ -182,8 +182,9 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
     lonely = np.setdiff1d(np.arange(n), bars.ravel())
     labels = None if labels is None else np.asarray(labels)
     if lonely.size and isolated == "drop":
-        names = (f"labels {', '.join(map(str, labels[lonely]))}" if labels is not None
-                 else ", ".join(where(i) for i in lonely))
+        names = (f"labels {listed(labels[lonely])}" if labels is not None
+                 else f"lines {listed(lines[lonely])}" if lines is not None
+                 else f"nodes {listed(lonely)}")
         warn_dropped(source, key, lonely.size, n,
                      f"{names} left without a bar by the boundary filter r/R < {tol:g}")
         keep_node = np.ones(n, bool)
@@ -200,6 +201,13 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
                                          else "")
                                       + "; remove it or lower geometry.filter")
     return Geometry(P, bars, simplices=kept, labels=labels)
+
+
+def listed(ids, most=20):
+    """``1, 2, 3`` -- the first ``most`` of them, then how many more."""
+    ids = [str(i) for i in ids]
+    more = f" and {len(ids) - most} more" if len(ids) > most else ""
+    return ", ".join(ids[:most]) + more
 
 
 def warn_dropped(source, key, count, total, what):
