@@ -128,10 +128,10 @@ def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
     """
     labels, P, areas = centroids(image, pixel_size)
     small = areas < min_area
+    total, parts = labels.size, []
     if small.any():
-        warn_dropped(source, key, int(small.sum()), labels.size,
-                     f"labels {listed(labels[small])} smaller than "
-                     f"min_area = {min_area:g} pixels")
+        parts.append((int(small.sum()), f"labels {listed(labels[small])} smaller than "
+                                        f"min_area = {min_area:g} pixels"))
         labels, P = labels[~small], P[~small]
     dim = image.ndim
     if labels.size < dim + 1:
@@ -141,7 +141,7 @@ def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
                                       f": a {dim}D tissue needs at least {dim + 1}")
     if connectivity == "delaunay":
         return points_geometry(P, filter, source, key, None, "geometry.filter", isolated,
-                               labels)
+                               labels, (total, parts))
     pairs = contact_pairs(image)
     known = np.isin(pairs, labels).all(axis=1)       # dropped labels touch nothing
     bars = np.searchsorted(labels, pairs[known])
@@ -154,10 +154,11 @@ def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
             raise SceneError(source, key, f"label {labels[lonely[0]]} touches no other "
                                           f"label" + (f" ({lonely.size} such labels)"
                                                       if lonely.size > 1 else ""))
-        warn_dropped(source, key, lonely.size, labels.size,
-                     f"labels {listed(labels[lonely])} touching no other label")
+        parts.append((lonely.size, f"labels {listed(labels[lonely])} touching no other "
+                                   f"label"))
         keep = np.ones(labels.size, bool)
         keep[lonely] = False
         bars = (np.cumsum(keep) - 1)[bars]
         labels, P = labels[keep], P[keep]
+    warn_dropped(source, key, total, parts)
     return Geometry(P, bars.astype(np.int64), labels=labels)

@@ -124,7 +124,8 @@ def delaunay(P):
 
 
 def points_geometry(P, filter=None, source="<points>", key="geometry.file", lines=None,
-                    filter_key="geometry.filter", isolated="error", labels=None):
+                    filter_key="geometry.filter", isolated="error", labels=None,
+                    dropped=None):
     """A Geometry from cell centres P (n, 2 or 3): filtered Delaunay connectivity.
 
     Parameters
@@ -143,6 +144,9 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
     labels : array of int, optional
         The label of each centre (a segmentation's); kept on the Geometry for the nodes
         that remain, and used to name dropped cells.
+    dropped : (int, list), optional
+        Cells dropped before (the count they were among, and (count, which and why)
+        pairs): said in the same warning line.
 
     Returns
     -------
@@ -181,12 +185,13 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
     bars = simplex_edges(kept)
     lonely = np.setdiff1d(np.arange(n), bars.ravel())
     labels = None if labels is None else np.asarray(labels)
+    total, parts = dropped if dropped is not None else (n, [])
     if lonely.size and isolated == "drop":
         names = (f"labels {listed(labels[lonely])}" if labels is not None
                  else f"lines {listed(lines[lonely])}" if lines is not None
                  else f"nodes {listed(lonely)}")
-        warn_dropped(source, key, lonely.size, n,
-                     f"{names} left without a bar by the boundary filter r/R < {tol:g}")
+        warn_dropped(source, key, total, parts + [(
+            lonely.size, f"{names} left without a bar by the boundary filter r/R < {tol:g}")])
         keep_node = np.ones(n, bool)
         keep_node[lonely] = False
         new_id = np.cumsum(keep_node) - 1
@@ -200,6 +205,7 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
                                       + (f" ({lonely.size} such cells)" if lonely.size > 1
                                          else "")
                                       + "; remove it or lower geometry.filter")
+    warn_dropped(source, key, total, parts)
     return Geometry(P, bars, simplices=kept, labels=labels)
 
 
@@ -210,9 +216,13 @@ def listed(ids, most=20):
     return ", ".join(ids[:most]) + more
 
 
-def warn_dropped(source, key, count, total, what):
-    """The one warning line of cells dropped from a tissue (how many, which, why)."""
-    LOG.warning(f"{source}: {key}: dropped {count} of {total} cells: {what}")
+def warn_dropped(source, key, total, parts):
+    """The one warning line of the cells dropped from a tissue of ``total``: how many,
+    which and why, from ``parts``, a list of (count, "which and why"); none: silent."""
+    if parts:
+        count = sum(c for c, _ in parts)
+        LOG.warning(f"{source}: {key}: dropped {count} of {total} cells: "
+                    + "; ".join(what for _, what in parts))
 
 
 def read_points(path, source="<points>", key="geometry.file"):

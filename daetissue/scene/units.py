@@ -64,7 +64,7 @@ def force_unit(stress, length):
     spelled out when it is not a power-of-1000 multiple of the newton."""
     value = STRESS[stress] * LENGTH[length] ** 2
     for name, factor in FORCE.items():
-        if np.isclose(value, factor, rtol=1e-9):
+        if np.isclose(value, factor, rtol=1e-9, atol=0):
             return name
     return f"{stress} {length}^2"
 
