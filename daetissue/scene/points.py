@@ -218,11 +218,18 @@ def listed(ids, most=20):
 
 def warn_dropped(source, key, total, parts):
     """The one warning line of the cells dropped from a tissue of ``total``: how many,
-    which and why, from ``parts``, a list of (count, "which and why"); none: silent."""
+    which and why, from ``parts``, a list of (count, "which and why"); none: silent.
+    Each line is said once per process (a fit re-reads its scene at every run)."""
     if parts:
         count = sum(c for c, _ in parts)
-        LOG.warning(f"{source}: {key}: dropped {count} of {total} cells: "
-                    + "; ".join(what for _, what in parts))
+        line = (f"{source}: {key}: dropped {count} of {total} cells: "
+                + "; ".join(what for _, what in parts))
+        if line not in _WARNED:         # once: Scene.updated re-reads the geometry
+            _WARNED.add(line)
+            LOG.warning(line)
+
+
+_WARNED = set()
 
 
 def read_points(path, source="<points>", key="geometry.file"):
