@@ -32,7 +32,7 @@ X0 = {"k": 0.7, "gamma0": 0.8}               # where the fit starts
 
 def moduli_figure(moduli, scene, trace):
     """G'(t) (with E' = G' x stress_scale on the right axis) and delta(t) in degrees,
-    the measured stretch in grey beneath; a matplotlib Figure."""
+    the time of the measured stretch shaded; a matplotlib Figure."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(7.0, 5.0), layout="constrained")
@@ -46,12 +46,11 @@ def moduli_figure(moduli, scene, trace):
     bx.plot(moduli["t"], np.degrees(moduli["delta"]), "C1")
     bx.set_ylabel("delta (deg)")
     bx.set_xlabel(f"t ({scene.units['time']})")
+    on = trace[0][trace[1] > 0.05 * trace[1].max()]        # the stretch, marked
     for a in (ax, bx):
-        s = a.twinx()
-        s.fill_between(trace[0], trace[1], color="0.85", zorder=0, step=None)
-        s.set_ylabel("stretch (%)", color="0.5")
-        s.set_zorder(a.get_zorder() - 1)
-        a.patch.set_visible(False)
+        a.axvspan(on.min(), on.max(), color="0.9", zorder=0)
+    ax.text(on.mean(), ax.get_ylim()[1], f"{trace[1].max():.0f}% stretch", ha="center",
+            va="top", color="0.4")
     return fig
 
 
