@@ -411,3 +411,60 @@ def test_fields_every(tmp_path):
     assert scene(tmp_path, {"type": "bar"}).fields_every is None
     refused(tmp_path, "output.fields_every: = -1: must be > 0", {"type": "bar"},
             output={"fields_every": -1.0})
+
+
+def test_a_plain_csv_drops_a_stray_centre_only_when_asked(tmp_path, caplog):
+    P = np.array([[x, y] for y in range(4) for x in range(4)], float)
+    P = np.vstack([P, [[40.0, 1.5]]])            # far away: only flat triangles reach it
+    np.savetxt(tmp_path / "c.csv", P, delimiter=",", header="x,y", comments="")
+    refused(tmp_path, "geometry.file: the cell centre on line 18 (x = 40, y = 1.5) is left "
+                      "without a bar", {"type": "points", "file": "c.csv"})
+    with caplog.at_level(logging.WARNING, logger="daetissue.scene"):
+        s = scene(tmp_path, {"type": "points", "file": "c.csv", "isolated": "drop"})
+    assert caplog.records[-1].getMessage().endswith(
+        "geometry.file: dropped 1 of 17 cells: lines 18 left without a bar by the "
+        "boundary filter r/R < 0.2")
+    np.testing.assert_array_equal(s.geometry.X, P[:16])
+
+
+def _recorder_uses(name):
+    """Feature check for the lead's recorder hooks (labels, units, stress)."""
+    from daetissue.results import recorder
+
+    return name in inspect.getsource(recorder)
+
+
+def test_run_directory_carries_labels_units_and_stress(tmp_path):
+    """End to end (needs the recorder hooks): fields.npz's labels, summary.json's units,
+    series.csv's stress = force x stress_scale, moduli.csv's E = G x stress_scale."""
+    image = blocks((3, 4), (6, 6), gap=1)
+    np.save(tmp_path / "seg.npy", image)
+    s = scene(tmp_path, {"type": "labels", "file": "seg.npy", "pixel_size": 2.0},
+              law={**ACTIVE, "type": "active"},
+              protocol={"strain": [[0.0, 0.0], [1.0, 0.02]], "end": 5.0,
+                        "oscillation": {"amplitude": 0.001, "frequency": 1.0,
+                                        "start": 1.0, "end": 5.0}},
+              boundary={"fixed": "bottom", "driven": "top", "direction": "y",
+                        "tolerance": 1.0},
+              output={"every": 0.05},
+              units={"length": "um", "time": "s", "stress": "Pa", "thickness": 4.0})
+    # the centres of the driven row lie at x = 2.5 .. 23.5 pixels: 42 um across
+    assert s.stress_scale == pytest.approx(1 / (42.0 * 4.0), rel=1e-12)
+    if not (_recorder_uses("labels") and _recorder_uses("stress_scale")):
+        pytest.skip("needs the recorder hooks: labels in fields.npz, units and stress")
+    import json
+
+    result = daetissue.simulate(s, out=tmp_path / "run")
+    assert result.success
+    with np.load(tmp_path / "run" / "fields.npz") as f:
+        np.testing.assert_array_equal(f["labels"], np.arange(1, 13))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["units"]["stress"] == "Pa" and summary["units"]["force"] == "pN"
+    series = np.genfromtxt(tmp_path / "run" / "series.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(series["stress"], series["force"] * s.stress_scale,
+                               rtol=1e-12, atol=1e-300)
+    moduli = np.genfromtxt(tmp_path / "run" / "moduli.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(moduli["E_storage"], moduli["G_storage"] * s.stress_scale,
+                               rtol=1e-12)
+    np.testing.assert_allclose(moduli["E_loss"], moduli["G_loss"] * s.stress_scale,
+                               rtol=1e-12)
