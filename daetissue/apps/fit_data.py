@@ -42,7 +42,8 @@ class MeasuredData(Data):
         self.sigma = dict(sigma or {})
 
 
-def read_measured(path, columns, scale=None):
+def read_measured(path: str | Path, columns: dict, scale: dict | None = None
+                  ) -> "MeasuredData":
     """Read a measured curve through a column mapping.
 
     Parameters
@@ -138,9 +139,19 @@ def read_measured(path, columns, scale=None):
     return MeasuredData(kind, t, series, str(path), sigma)
 
 
-def sigma_weights(data):
-    """Weights 1/sigma per data point for :func:`fitting.fit` (``weights=``): the
-    residuals become (model - data)/sigma.  Every series must have its sigma."""
+def sigma_weights(data: Data) -> dict:
+    """Weights for :func:`fitting.fit` (``weights=``) from the data's sigmas.
+
+    Parameters
+    ----------
+    data : MeasuredData
+        With a sigma for every series.
+
+    Returns
+    -------
+    dict
+        Series -> 1/sigma per data point: the residuals become (model - data)/sigma.
+    """
     sigma = getattr(data, "sigma", {})
     missing = [n for n in data.series if n not in sigma]
     if missing:
@@ -149,7 +160,7 @@ def sigma_weights(data):
     return {n: 1.0 / sigma[n] for n in data.series}
 
 
-def covariance(J, r, absolute):
+def covariance(J: np.ndarray, r: np.ndarray, absolute: bool) -> tuple[np.ndarray, float]:
     """The parameters' covariance and the 95% interval half-width factor.
 
     Parameters

@@ -38,7 +38,7 @@ end = 60.0
 """
 
 
-def guess_boundary(X, band=0.1):
+def guess_boundary(X: np.ndarray, band: float = 0.1) -> tuple[str, dict, dict]:
     """Boundary sets from a tissue's extent (see the module doc).
 
     Parameters
@@ -64,10 +64,32 @@ def guess_boundary(X, band=0.1):
     return name, {f"{name}_below": float(low)}, {f"{name}_above": float(high)}
 
 
-def segment_to_scene(image_path, pixel_size, out, min_area=0.0, filter=None,
-                     length_unit="um", band=0.1):
-    """Write the cell-centre CSV and the scene of a segmentation; returns (scene path,
-    CSV path, Scene) after loading the written scene (so it is known to be valid)."""
+def segment_to_scene(image_path: str | Path, pixel_size: float, out: str | Path,
+                     min_area: float = 0.0, filter: float | None = None,
+                     length_unit: str = "um", band: float = 0.1) -> tuple:
+    """Write the cell-centre CSV and the scene of a segmentation (module doc).
+
+    Parameters
+    ----------
+    image_path : path
+        The label image.
+    pixel_size : float
+        Length units per pixel.
+    out : path
+        The scene file to write (``.toml``); the centres go beside it.
+    min_area, filter : float
+        As the ``labels`` geometry's keys.
+    length_unit : str
+        ``[units] length`` of the scene.
+    band : float
+        Depth of the boundary bands, fraction of the extent (:func:`guess_boundary`).
+
+    Returns
+    -------
+    (Path, Path, Scene)
+        The scene file, the CSV, and the scene loaded from the file (so it is valid;
+        if it is not, both files are removed and the SceneError raised).
+    """
     from ..scene import load_scene
 
     image_path, out = Path(image_path), Path(out)
@@ -110,7 +132,7 @@ def segment_to_scene(image_path, pixel_size, out, min_area=0.0, filter=None,
     return out, cells, scene
 
 
-def add_segment(subparsers):
+def add_segment(subparsers) -> None:
     """Register ``segment-to-scene`` on the command line's sub-parsers."""
     from .cli import _nonnegative, _positive
 

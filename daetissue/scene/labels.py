@@ -21,8 +21,21 @@ CONNECTIVITY = ("delaunay", "contacts")
 SUFFIXES = (".tif", ".tiff", ".npy")
 
 
-def read_label_image(path, source="<labels>", key="geometry.file"):
+def read_label_image(path: str | Path, source: str = "<labels>",
+                     key: str = "geometry.file") -> np.ndarray:
     """The integer label image in ``path`` (TIFF via tifffile, or ``.npy``), 2D or 3D.
+
+    Parameters
+    ----------
+    path : path
+        The image file.
+    source, key : str
+        File and key named by the refusals.
+
+    Returns
+    -------
+    (rows, columns) or (planes, rows, columns) int array
+        Singleton axes squeezed.
 
     Refuses (one SceneError line) a missing or unreadable file, another format, a
     non-integer or negative image, and an image of other than 2 or 3 dimensions.
@@ -56,7 +69,8 @@ def read_label_image(path, source="<labels>", key="geometry.file"):
     return image
 
 
-def centroids(image, pixel_size=1.0):
+def centroids(image: np.ndarray, pixel_size: float = 1.0
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Labels, centroids and sizes of the regions of a label image.
 
     Parameters
@@ -86,9 +100,20 @@ def centroids(image, pixel_size=1.0):
     return labels, pixel_size * sums / areas[:, None], areas
 
 
-def contact_pairs(image):
-    """The pairs (a, b), a < b, of labels whose regions share a pixel face
-    (4-connectivity in 2D, 6 in 3D), sorted; the background touches nothing."""
+def contact_pairs(image: np.ndarray) -> np.ndarray:
+    """The pairs of labels whose regions share a pixel face (4-connectivity in 2D, 6 in
+    3D; the background touches nothing).
+
+    Parameters
+    ----------
+    image : int array
+        A label image, 0 = background.
+
+    Returns
+    -------
+    (m, 2) int array
+        Label pairs (a, b) with a < b, sorted lexicographically.
+    """
     pairs = []
     for axis in range(image.ndim):
         n = image.shape[axis]
@@ -100,8 +125,10 @@ def contact_pairs(image):
     return np.unique(pairs, axis=0) if len(pairs) else np.zeros((0, 2), image.dtype)
 
 
-def labels_geometry(image, pixel_size=1.0, connectivity="delaunay", filter=None,
-                    min_area=0, isolated="drop", source="<labels>", key="geometry.file"):
+def labels_geometry(image: np.ndarray, pixel_size: float = 1.0,
+                    connectivity: str = "delaunay", filter: float | None = None,
+                    min_area: float = 0, isolated: str = "drop", source: str = "<labels>",
+                    key: str = "geometry.file") -> Geometry:
     """A Geometry from a label image: one node per label, bars by ``connectivity``.
 
     Parameters

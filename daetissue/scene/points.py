@@ -209,14 +209,14 @@ def points_geometry(P, filter=None, source="<points>", key="geometry.file", line
     return Geometry(P, bars, simplices=kept, labels=labels)
 
 
-def listed(ids, most=20):
+def listed(ids, most: int = 20) -> str:
     """``1, 2, 3`` -- the first ``most`` of them, then how many more."""
     ids = [str(i) for i in ids]
     more = f" and {len(ids) - most} more" if len(ids) > most else ""
     return ", ".join(ids[:most]) + more
 
 
-def warn_dropped(source, key, total, parts):
+def warn_dropped(source: str, key: str, total: int, parts: list) -> None:
     """The one warning line of the cells dropped from a tissue of ``total``: how many,
     which and why, from ``parts``, a list of (count, "which and why"); none: silent.
     Each line is said once per process (a fit re-reads its scene at every run)."""
@@ -278,8 +278,9 @@ def read_points(path, source="<points>", key="geometry.file"):
     return np.array(rows, float), np.array(lines)
 
 
-def read_columns(path, columns, source="<points>", key="geometry.columns",
-                 file_key="geometry.file"):
+def read_columns(path: str | Path, columns: dict, source: str = "<points>",
+                 key: str = "geometry.columns", file_key: str = "geometry.file"
+                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Cell centres from any CSV with a header, by column name.
 
     Parameters
@@ -357,7 +358,7 @@ def read_columns(path, columns, source="<points>", key="geometry.columns",
     return values[:, coords], labels, lines
 
 
-def read_csv(path, source, key):
+def read_csv(path: str | Path, source: str, key: str) -> tuple[list | None, list]:
     """The header (list of names, or None if the first row is numeric) and the data rows
     ``(line number, cells)`` of a CSV file; blank and ``#`` lines skipped."""
     path = Path(path)

@@ -88,15 +88,16 @@ class Scene:
         Accepted spellings (exactly those :func:`daetissue.apps.fitting.scene_key`
         writes, and the tables of the file): ``section.key``, ``section.table.key``
         and ``section.array[i].key`` with ``i`` an entry of an existing array of
-        tables; the top-level ``name`` and ``initial``.  Anything else (``law.branch.1.gamma``, ``law..k``, a key inside a
-        number) is a SceneError listing these forms.  The result is validated exactly
-        like a file.
+        tables; a whole ``section`` (``name``, ``initial``, ``{"law": {...}}``).
+        Anything else (``law.branch.1.gamma``, ``law..k``, a key inside a number) is
+        a SceneError listing these forms.  The result is validated exactly like a
+        file.
         """
         data = copy.deepcopy(self.raw)
         for dotted, value in changes.items():
             table = data
             parts = dotted.split(".") if isinstance(dotted, str) else [""]
-            top = len(parts) == 1 and parts[0] in ("name", "initial")
+            top = len(parts) == 1 and parts[0] in SECTIONS      # a whole section
             if (len(parts) < 2 and not top) or "[" in parts[-1] or \
                     not all(_KEY_PART.fullmatch(p) for p in parts):
                 raise SceneError(self.source, dotted, f"not a scene key; {_KEY_FORMS}")
@@ -132,7 +133,7 @@ class Scene:
 _KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?")
 _KEY_FORMS = ("accepted: 'section.key' (law.k, protocol.end), 'section.table.key' "
               "(protocol.oscillation.frequency), 'section.array[i].key' "
-              "(law.branch[1].gamma, protocol.phase[0].duration), 'name', 'initial'")
+              "(law.branch[1].gamma, protocol.phase[0].duration) and 'section' (law, name)")
 
 
 def load_scene(path):

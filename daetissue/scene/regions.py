@@ -31,7 +31,7 @@ from .points import read_csv
 KEYS = ("region", "bar_parameters")
 
 
-def split_law_table(table):
+def split_law_table(table: dict) -> tuple[dict, dict]:
     """The ``[law]`` table without the per-bar keys, and those keys."""
     if not isinstance(table, dict):
         return table, {}
@@ -51,12 +51,13 @@ def _with_values(table, values):
     return out
 
 
-def midpoints(geometry):
+def midpoints(geometry) -> np.ndarray:
     """Reference midpoints of the bars, (n_bars, dim), in length units."""
     return 0.5 * (geometry.X[geometry.bars[:, 0]] + geometry.X[geometry.bars[:, 1]])
 
 
-def bar_params(table, extra, law, geometry, source="<scene>", base=Path(".")):
+def bar_params(table: dict, extra: dict, law, geometry, source: str = "<scene>",
+               base: Path = Path(".")) -> np.ndarray | None:
     """The per-bar parameter array of a scene (module doc), or None.
 
     Parameters

@@ -23,8 +23,10 @@ BREAKPOINTS = ("kinks", "all")
 DEFAULT_KINK = 0.05
 
 
-def read_trace(path, columns=None, scale=1.0, source="<trace>", key="protocol.strain_file",
-               columns_key="protocol.columns"):
+def read_trace(path: str | Path, columns: dict | None = None, scale: float = 1.0,
+               source: str = "<trace>", key: str = "protocol.strain_file",
+               columns_key: str = "protocol.columns"
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Times and values of a trace CSV.
 
     Parameters
@@ -98,10 +100,23 @@ def read_trace(path, columns=None, scale=1.0, source="<trace>", key="protocol.st
     return t, v, lines
 
 
-def breakpoints(t, v, kink=DEFAULT_KINK):
-    """Indices of the samples kept as breakpoints by the ``"kinks"`` rule (module doc):
-    the first, the last, and each sample where the next slope leaves the running
-    chord's slope by more than ``kink`` times the largest interval slope."""
+def breakpoints(t: np.ndarray, v: np.ndarray, kink: float = DEFAULT_KINK) -> np.ndarray:
+    """The samples kept as breakpoints by the ``"kinks"`` rule (module doc).
+
+    Parameters
+    ----------
+    t, v : (n,) arrays
+        Times (increasing) and values of the trace.
+    kink : float
+        The slope change that makes a breakpoint, as a fraction of the largest
+        interval slope |v[i+1] - v[i]| / (t[i+1] - t[i]).
+
+    Returns
+    -------
+    int array
+        Indices: the first, the last, and each sample where the next slope leaves the
+        slope of the chord from the previous breakpoint by more than the threshold.
+    """
     slopes = np.diff(v) / np.diff(t)
     scale = np.abs(slopes).max()
     if scale == 0:

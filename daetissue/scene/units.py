@@ -24,13 +24,26 @@ FORCE = {"N": 1.0, "mN": 1e-3, "uN": 1e-6, "nN": 1e-9, "pN": 1e-12, "fN": 1e-15}
 KEYS = {"length": LENGTH, "time": TIME, "stress": STRESS}
 
 
-def read_units(table, source="<scene>"):
-    """The ``[units]`` table checked: a dict with ``length``, ``time``, ``stress``
-    (names, or None when not given), ``thickness`` (a positive number in length units,
-    or None) and ``force``, the units of ``k`` implied by stress and length (or None).
+def read_units(table: dict, source: str = "<scene>") -> dict:
+    """The ``[units]`` table, checked.
+
+    Parameters
+    ----------
+    table : dict
+        The scene's ``[units]`` table (empty: no units stated).
+    source : str
+        The scene file, for the refusals.
+
+    Returns
+    -------
+    dict
+        ``length``, ``time``, ``stress`` (names, or None when not given),
+        ``thickness`` (a positive number in length units, or None) and ``force``, the
+        units of ``k`` implied by stress and length (or None).
 
     Refused: an unknown key, an unknown unit (the allowed ones listed), a thickness
-    without a length unit, a non-positive thickness, a stress unit without a length."""
+    without a length unit, a non-positive thickness, a stress unit without a length.
+    """
     if not isinstance(table, dict):
         raise SceneError(source, "units", "must be a table")
     out = {"length": None, "time": None, "stress": None, "thickness": None, "force": None}
@@ -59,7 +72,7 @@ def read_units(table, source="<scene>"):
     return out
 
 
-def force_unit(stress, length):
+def force_unit(stress: str, length: str) -> str:
     """The name of stress x length^2 (``"Pa", "um"`` -> ``"pN"``), or the product
     spelled out when it is not a power-of-1000 multiple of the newton."""
     value = STRESS[stress] * LENGTH[length] ** 2
@@ -69,7 +82,7 @@ def force_unit(stress, length):
     return f"{stress} {length}^2"
 
 
-def driven_length(geometry, boundary):
+def driven_length(geometry, boundary) -> float:
     """The length of the driven boundary of a 2D tissue, in length units: the extent
     (max - min) of the driven nodes' coordinate across the stretch direction.
 
@@ -91,12 +104,28 @@ def driven_length(geometry, boundary):
     return float(np.ptp(geometry.X[boundary.driven, across]))
 
 
-def stress_scale(units, geometry, boundary, source="<scene>"):
-    """1 / (driven boundary length x thickness) for a 2D monolayer with a thickness
-    (multiply a force by it to get a stress), else None.
+def stress_scale(units: dict | None, geometry, boundary, source: str = "<scene>"
+                 ) -> float | None:
+    """The factor from the reaction force to the monolayer's stress.
+
+    Parameters
+    ----------
+    units : dict or None
+        As :func:`read_units` returns it.
+    geometry, boundary : Geometry, Boundary
+        The tissue and its driven nodes.
+    source : str
+        The scene file, for the refusals.
+
+    Returns
+    -------
+    float or None
+        1 / (driven boundary length x thickness), in 1 / length^2, for a 2D monolayer
+        with a thickness (stress = force x it, in ``units["stress"]``); else None.
 
     Refused: a thickness on a 3D tissue (its driven face has an area of its own) or on
-    a tissue whose driven nodes span no length (a bar)."""
+    a tissue whose driven nodes span no length (a bar).
+    """
     if units is None or units["thickness"] is None:
         return None
     if geometry.dim != 2:
