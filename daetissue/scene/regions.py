@@ -24,7 +24,6 @@ import numpy as np
 
 from ..errors import SceneError
 from ..model.laws import law_from_table
-from ..options import RULES
 from . import geometry as geo
 from .points import read_csv
 
@@ -196,5 +195,4 @@ def _rules(law):
         branch, dot, sub = name.partition(".")
         owner = law.branches[int(branch)] if dot and branch.isdigit() else law
         spec = next(s for s in owner.SPEC if s.name == (sub if dot else name))
-        assert spec.rule in RULES
         yield name, spec.rule
