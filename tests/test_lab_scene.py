@@ -76,6 +76,12 @@ def test_a_3d_stack_puts_plane_row_column_at_z_y_x(tmp_path):
     expected = 2.0 * np.array([[6.5, 4.5, 0.5], [0.5, 0.5, 0.5], [1.5, 4.5, 2.5],
                                [6.5, 0.5, 2.5]])
     np.testing.assert_allclose(s.geometry.X, expected, atol=1e-13)
+    # the four blocks above are apart; in a stack labels touch across planes too
+    stack = np.zeros((2, 1, 3), np.int32)
+    stack[0, 0, :2], stack[1, 0, :] = 4, 6        # plane 0: 4 4 8, plane 1: 6 6 6
+    stack[0, 0, 2] = 8
+    np.testing.assert_array_equal(contact_pairs(stack), [[4, 6], [4, 8], [6, 8]])
+    np.testing.assert_array_equal(contact_pairs(image), np.zeros((0, 2)))
 
 
 def test_contacts_connectivity_gives_exactly_the_touching_pairs(tmp_path):
