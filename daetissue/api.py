@@ -8,12 +8,17 @@ moduli computed at the end (daetissue.analysis).  The keyword options override t
 scene's ``[solver]`` table.
 """
 
+import sys
+
+import numpy as np
+
 from .analysis.linear_probe import ProbeTap, moduli_table
 from .dae.system import System
 from .errors import DaetissueError, SolverError
 from .options import IDA_OPTIONS, LINEAR_SOLVERS, METHODS, SWITCHING, THETA_OPTIONS
 from .results.recorder import Recorder
 from .results.rundir import read_checkpoint, read_summary
+from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
@@ -65,13 +70,20 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         "failed" and a message saying when and why.
     """
     opts = dict(scene.solver)
-    for key, value in (("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt),
-                       ("theta", theta), ("max_steps", max_steps),
-                       ("switching", switching), ("linear_solver", linear_solver)):
-        if value is not None:
-            opts[key] = value
+    given = {key: value for key, value in (
+        ("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt), ("theta", theta),
+        ("max_steps", max_steps), ("switching", switching),
+        ("linear_solver", linear_solver)) if value is not None}
+    opts.update(given)
     if opts["method"] not in METHODS:
         raise DaetissueError(f"method {opts['method']!r}: must be one of {', '.join(METHODS)}")
+    # an option of the other integrator would be silently ignored: refuse it
+    other = THETA_OPTIONS if opts["method"] == "ida" else IDA_OPTIONS
+    for key in given:
+        if key in other:
+            raise DaetissueError(f"{key} does not apply to method {opts['method']!r} "
+                                 f"(it is an option of "
+                                 f"{'the theta-scheme' if opts['method'] == 'ida' else 'IDA'})")
     for key in ("rtol", "atol", "dt"):
         if not float(opts[key]) > 0:
             raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
@@ -81,6 +93,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         if opts[key] not in allowed:
             raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
                                  f"{', '.join(map(repr, allowed))}")
+    _warn_coarse_sampling(scene)
     system = System(scene)
     if opts["method"] == "ida":
         _sundials.refuse_leaking_restarts(opts["linear_solver"], opts["switching"],
@@ -92,6 +105,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     recorder = Recorder(system, opts["method"], out, shown, progress, keep_state,
                         taps=[tap] if tap else [], checkpoint_every=scene.checkpoint_every,
                         resume=checkpoint)
+    if recorder.writer is not None:
+        recorder.writer.scene(toml_text(resolved(scene, {"method": opts["method"], **shown})))
     from_checkpoint, steps_before = None, 0
     if checkpoint is not None:
         state, meta = checkpoint
@@ -177,3 +192,26 @@ def changed_keys(old, new, ignore=(), prefix=""):
         elif a != b:
             out.append(dotted)
     return out
+
+
+MODULI_SAMPLES = 8           # outputs per cycle the moduli from the signals need at least
+_warned = set()
+
+
+def _warn_coarse_sampling(scene):
+    """Say once (per scene name, on stderr) when the outputs sample an oscillation too
+    coarsely for the moduli from the signals."""
+    osc = scene.protocol.oscillation
+    if osc is None or scene.protocol.probe != "signal" or scene.name in _warned:
+        return
+    amplitude, frequency, start, end = osc
+    times = scene.output_times
+    inside = times[(times >= start) & (times <= end)]
+    spacing = float(np.max(np.diff(inside))) if inside.size > 1 else end - start
+    if spacing * frequency > 1.0 / MODULI_SAMPLES:
+        _warned.add(scene.name)
+        sys.stderr.write(
+            f"daetissue: warning: {scene.source}: the outputs are {spacing:g} s apart, "
+            f"{1 / (spacing * frequency):.2g} per cycle of the {frequency:g} Hz "
+            f"oscillation; the moduli need at least {MODULI_SAMPLES} (set [output] "
+            f"every <= {1 / (MODULI_SAMPLES * frequency):.3g}, or probe = \"linear\")\n")

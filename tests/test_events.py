@@ -216,14 +216,15 @@ def test_theta_order_is_kept_across_switches_and_newton_does_not_chatter():
     scene = daetissue.scene_from_dict(bar_scene(POROUS_BAR, oscillating(64.0),
                                                 {"every": 0.1}))
     reference = daetissue.simulate(scene, rtol=1e-12, atol=1e-15, switching="exact")
-    assert len(reference.events) > 50
+    assert len([e for e in reference.events if e[1] == "switch"]) > 50
     errors = []
     for dt in (0.02, 0.01, 0.005):
         result = daetissue.simulate(scene, method="theta", dt=dt)
         errors.append(np.abs(result.force - reference.force).max())
         # one Newton update and its check, or two: never a jump back and forth
         assert result.stats["max_newton_evals"] <= 3
-        assert result.stats["switches"] == pytest.approx(len(reference.events), abs=2)
+        switches = [e for e in reference.events if e[1] == "switch"]
+        assert result.stats["switches"] == pytest.approx(len(switches), abs=2)
     assert 3.6 < errors[0] / errors[1] < 4.4 and 3.6 < errors[1] / errors[2] < 4.4
 
 

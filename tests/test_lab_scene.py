@@ -1,7 +1,6 @@
 """From the lab to the scene (issue 16): segmentations, mapped CSVs, traces, units,
 per-bar parameters -- at the scene level, and end to end where the run needs them."""
 
-import inspect
 import logging
 from pathlib import Path
 
@@ -333,13 +332,6 @@ def test_regions_of_a_generalized_law_use_its_parameter_names(tmp_path):
     np.testing.assert_array_equal(s.bar_params[low, names.index("k_spring")], 1.5)
 
 
-def _dae_has_bar_params():
-    """Feature check for the lead's hook: the DAE reads Scene.bar_params."""
-    from daetissue.dae import system
-
-    return "bar_params" in inspect.getsource(system)
-
-
 def _truss_force(X, bars, k, fixed, driven, strain, axis=1):
     """Independent reference: the linear truss, K = sum k/L0 n n^T per bar, solved for
     the free nodes with the fixed and driven nodes prescribed; the reaction on the
@@ -380,8 +372,6 @@ def test_two_regions_with_k_doubled_in_one_half_stiffen_as_the_truss_does(tmp_pa
     run = lambda s: daetissue.simulate(s, rtol=1e-10, atol=1e-14).force[-1]
     uniform = run(one)                  # the reference is right where no hook is needed
     assert uniform == pytest.approx(expected[1], rel=1e-4)
-    if not _dae_has_bar_params():
-        pytest.skip("needs per-bar parameters in the DAE")
     assert run(two) == pytest.approx(expected[0], rel=1e-4)
     assert run(two) / uniform == pytest.approx(ratio, rel=1e-4)
 
@@ -433,13 +423,6 @@ def test_a_plain_csv_drops_a_stray_centre_only_when_asked(tmp_path, caplog):
     np.testing.assert_array_equal(s.geometry.X, P[:16])
 
 
-def _recorder_uses(name):
-    """Feature check for the lead's recorder hooks (labels, units, stress)."""
-    from daetissue.results import recorder
-
-    return name in inspect.getsource(recorder)
-
-
 def test_run_directory_carries_labels_units_and_stress(tmp_path):
     """End to end (needs the recorder hooks): fields.npz's labels, summary.json's units,
     series.csv's stress = force x stress_scale, moduli.csv's E = G x stress_scale."""
@@ -456,8 +439,6 @@ def test_run_directory_carries_labels_units_and_stress(tmp_path):
               units={"length": "um", "time": "s", "stress": "Pa", "thickness": 4.0})
     # the centres of the driven row lie at x = 2.5 .. 23.5 pixels: 42 um across
     assert s.stress_scale == pytest.approx(1 / (42.0 * 4.0), rel=1e-12)
-    if not (_recorder_uses("labels") and _recorder_uses("stress_scale")):
-        pytest.skip("needs the recorder hooks: labels in fields.npz, units and stress")
     import json
 
     result = daetissue.simulate(s, out=tmp_path / "run")

@@ -40,7 +40,7 @@ class LinearProbe:
     def __init__(self, system):
         s = self.system = system
         d = s.dim
-        G, _ = mapped(s.bar.residual, s.nb, [6], compiled=False)(*s.bar_args)
+        G, _ = mapped(s.bar.residual, s.nb, s.broadcast, compiled=False)(*s.bar_args)
         force = s.reaction(G)
         self.f_force = s.function("force_gradient",
                                   [ca.densify(ca.jacobian(force, s.sym["y"])),
@@ -143,6 +143,9 @@ def moduli_table(result, system, first_state, tap=None):
         reference = LinearProbe(system)
     rest = reference.modulus(*first_state, frequency)[0]
     table["G_storage_n"] = table["G_storage"] / rest.real
+    if scene.stress_scale is not None:        # the tissue's moduli in stress units
+        table["E_storage"] = table["G_storage"] * scene.stress_scale
+        table["E_loss"] = table["G_loss"] * scene.stress_scale
     return table
 
 

@@ -157,7 +157,7 @@ class CondensedSolver:
         s = self.system = system
         nb, nz, dim = s.nb, s.nz, s.dim
         stride = dim * dim + dim * nz + nz * (dim + nz)
-        out = mapped(s.bar.condensed, nb, [6])(*s.bar_args, s.sym["cj"])
+        out = mapped(s.bar.condensed, nb, s.broadcast)(*s.bar_args, s.sym["cj"])
         self.condensation = Condensation(s, stride)
         Kc = self.condensation.graph(out, s.sym["drive"])
         blocks = ca.vec(out[dim * dim:, :])

@@ -129,7 +129,8 @@ class Layout:
         ki, kj = kind[g.bars[:, 0]], kind[g.bars[:, 1]]
         rigid = (ki == kj) & (ki != FREE)
         if start is not None:
-            rigid &= at_rest(law, X, g.bars, L0, z)
+            params = None if scene.bar_params is None else np.asarray(scene.bar_params).T
+            rigid &= at_rest(law, X, g.bars, L0, z, params)
         return cls(X, g.bars, kind, law, L0, z, force_control, b.axis, active=~rigid)
 
     def rebuilt(self, X, bars, L0, z_rest):
@@ -238,14 +239,15 @@ class Layout:
         return f"bar {bar} (nodes {i}-{j}), state {state}"
 
 
-def at_rest(law, X, bars, L0, z):
+def at_rest(law, X, bars, L0, z, params=None):
     """Which bars' start states ``z`` do not evolve at their start length (their rate
-    residual with zero rates vanishes)."""
+    residual with zero rates vanishes); ``params`` (n_params, bars) per bar, or the
+    law's values."""
     if not law.states:
         return np.ones(len(bars), bool)
     f = bar_functions(law, X.shape[1]).residual
     n = len(bars)
     _, r = f.map(n)(X[bars[:, 0]].T, X[bars[:, 1]].T, np.asarray(L0, float)[None, :],
                     z.T, np.zeros((len(law.states), n)), np.zeros((law.n_switch, n)),
-                    np.repeat(law.param_values[:, None], n, 1))
+                    np.repeat(law.param_values[:, None], n, 1) if params is None else params)
     return np.all(np.abs(np.array(r)) <= REST_TOLERANCE * (1 + np.abs(z.T)), axis=0)

@@ -55,6 +55,10 @@ class System:
         self.sign, self.H = scene.boundary.sign, scene.boundary.H
         self.bar = bar_functions(self.law, L.dim)
         self.params = self.law.param_values
+        #: per-bar parameters (n_params, bars of the whole tissue), or None: every bar
+        #: has the law's values (scene.bar_params: [[law.region]], law.bar_parameters)
+        self.bar_params = None if scene.bar_params is None else \
+            np.asarray(scene.bar_params, float).T.copy()
         self.modes = np.zeros(L.nb * L.nsw)
         self._evaluators = []
         self._many = {}
@@ -85,15 +89,21 @@ class System:
         x_all, Xi, Xj, Z = self.gather(y, drive)
         Zd = ca.reshape(yd[L.n_x:], nz, nb)
         M = ca.reshape(sym["mode"], nsw, nb)
-        #: the per-bar kernels' arguments (xi, xj, L0, z, zd, mode, p) as graphs
-        self.bar_args = [Xi, Xj, dm(L.L0[None, :]), Z, Zd, M, sym["p"]]
+        #: the per-bar kernels' arguments (xi, xj, L0, z, zd, mode, p) as graphs; with
+        #: per-bar parameters p is a constant matrix (one column per bar), otherwise the
+        #: symbol ``p`` shared by all bars (``broadcast``: which arguments are shared)
+        if self.bar_params is None:
+            p_bars, self.broadcast = sym["p"], [6]
+        else:
+            p_bars, self.broadcast = dm(self.bar_params[:, L.bar_ids]), []
+        self.bar_args = [Xi, Xj, dm(L.L0[None, :]), Z, Zd, M, p_bars]
 
-        G, R = mapped(self.bar.residual, nb, [6])(*self.bar_args)
+        G, R = mapped(self.bar.residual, nb, self.broadcast)(*self.bar_args)
         self.A_force = L.equilibrium_scatter()
         res = ca.vertcat(self.equilibrium(G), ca.vec(R))
         self.f_residual = self.function("residual", [res])
         # dF/d(drive), by differentiation: needs the uncompiled kernel (used at restarts)
-        G_ad, R_ad = mapped(self.bar.residual, nb, [6], compiled=False)(*self.bar_args)
+        G_ad, R_ad = mapped(self.bar.residual, nb, self.broadcast, compiled=False)(*self.bar_args)
         res_ad = ca.vertcat(self.equilibrium(G_ad), ca.vec(R_ad))
         self.f_residual_drive = self.function("residual_drive",
                                               [ca.densify(ca.jacobian(res_ad, drive))])
@@ -105,18 +115,18 @@ class System:
         self.pattern_rows, self.pattern_cols, self.indptr, assemble = csc_assembler(
             *triplets, n, nb * m)
         self.nnz = self.pattern_rows.size
-        B = mapped(self.bar.blocks, nb, [6])(*self.bar_args, sym["cj"])
+        B = mapped(self.bar.blocks, nb, self.broadcast)(*self.bar_args, sym["cj"])
         JJ = self.force_control_matrix(ca.mtimes(dm(assemble), ca.vec(B)), drive,
                                        self.pattern_rows, self.pattern_cols)
         self.f_jacobian = self.function("jacobian", [JJ], with_cj=True)
         self.f_blocks = self.function("blocks", [ca.vec(B)], with_cj=True)  # per bar, raw
 
-        obs = mapped(self.bar.observe, nb, [6])(*self.bar_args)
+        obs = mapped(self.bar.observe, nb, self.broadcast)(*self.bar_args)
         force = self.reaction(G, DRIVEN)
         force_fixed = self.reaction(G, FIXED)
         self.f_observe = self.function("observe", [ca.vertcat(force, force_fixed, x_all,
                                                               ca.vec(obs))])
-        mon = mapped(self.bar.monitor, nb, [6])(*self.bar_args)
+        mon = mapped(self.bar.monitor, nb, self.broadcast)(*self.bar_args)
         n_margins = len(self.bar.bound_names)
         self.f_monitor = self.function("monitor", [ca.vec(mon)])
         # the event functions: the smallest admissibility margin over all bars, the
@@ -187,6 +197,14 @@ class System:
         in_row = (rows == u).astype(float)
         uu = ((rows == u) & (cols == u)).astype(float)
         return data * (1 + (c * self.sign - 1) * dm(in_row)) + (1 - c) * dm(uu)
+
+    def parameters_of(self, bars):
+        """The law's parameters of the given bars (ids of the whole tissue), shape
+        (n_params, len(bars))."""
+        bars = np.asarray(bars, np.int64)
+        if self.bar_params is None:
+            return np.repeat(self.params[:, None], bars.size, axis=1)
+        return self.bar_params[:, bars]
 
     def set_modes(self, modes):
         """Fix the porosity-switch mode of every bar (+1, -1, or 0 = by sign of s)."""

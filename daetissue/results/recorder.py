@@ -92,6 +92,11 @@ class Recorder:
         self.options = dict(options or {})
         self.t, self.strain, self.force, self.force_fixed = [], [], [], []
         self.x, self.z, self.per_bar = [], [], []
+        self.field_t = []                  # the output times whose fields are kept
+        self._tail = None                  # the latest output's fields, if not kept
+        scene = system.scene
+        self.fields_every = scene.fields_every
+        self.stress_scale = scene.stress_scale
         self.events = []
         self.started = time.perf_counter()
         self.progress = Progress(system.scene.protocol.end, progress)
@@ -108,8 +113,9 @@ class Recorder:
         self.context = None                # the running phase, for checkpoints
         self._last_checkpoint = time.perf_counter()
         if out_dir is not None:
-            cols = ["t", "strain", "force", "force_fixed"] + [f"mean_{s}" for s in
-                                                                self.state_names]
+            cols = (["t", "strain", "force", "force_fixed"]
+                    + [f"mean_{s}" for s in self.state_names]
+                    + (["stress"] if self.stress_scale is not None else []))
             self.writer = RunWriter(out_dir, cols,
                                     None if resume is None else resume[1]["rows"])
             if resume is not None:
@@ -128,7 +134,7 @@ class Recorder:
         n = rigid.size
         values = s.bar.observe.map(n)(X[i].T, X[j].T, L.L0_all[rigid][None, :],
                                       L.z_rest[rigid].T, np.zeros((L.nz, n)),
-                                      np.zeros((L.nsw, n)), np.repeat(s.params[:, None], n, 1))
+                                      np.zeros((L.nsw, n)), s.parameters_of(rigid))
         return np.array(values).T
 
     # -- collecting ------------------------------------------------------------------
@@ -218,31 +224,57 @@ class Recorder:
         self.strain += strains
         self.force += out[:, 0].tolist()
         self.force_fixed += out[:, 1].tolist()
-        self.x += list(X)
-        self.z += list(Z)
-        self.per_bar += list(per_bar)
+        self._keep_fields(times, X, Z, per_bar)
         if self.writer is not None:
             means = Z.mean(axis=1) if nb else np.zeros((k, nz))
-            self.writer.append(np.column_stack([times, strains, out[:, 0], out[:, 1], means]))
+            columns = [times, strains, out[:, 0], out[:, 1], means]
+            if self.stress_scale is not None:
+                columns.append(out[:, 0] * self.stress_scale)
+            self.writer.append(np.column_stack(columns))
+
+    def _keep_fields(self, times, X, Z, per_bar):
+        """Keep the fields of the outputs at least ``fields_every`` apart (all without
+        it); the latest output's are kept aside, so that the end is always there."""
+        if self.fields_every is None:
+            self.field_t += times
+            self.x += list(X)
+            self.z += list(Z)
+            self.per_bar += list(per_bar)
+            return
+        for k, tk in enumerate(times):
+            if not self.field_t or tk >= self.field_t[-1] + self.fields_every * (1 - 1e-9):
+                self.field_t.append(tk)
+                self.x.append(X[k])
+                self.z.append(Z[k])
+                self.per_bar.append(per_bar[k])
+                self._tail = None
+            else:
+                self._tail = (tk, X[k], Z[k], per_bar[k])
 
     def event(self, t, kind, bar=-1, detail=""):
         self.events.append((float(t), kind, int(bar), str(detail)))
 
     # -- finishing -------------------------------------------------------------------
     def arrays(self):
+        """(states, fields, x, field times): the kept fields as arrays over their output
+        times, every bar of the tissue (the bars outside the system at rest)."""
         self._flush()
         L = self.system.layout
-        n_out = len(self.t)
+        field_t, xs, zs, ps = self.field_t, self.x, self.z, self.per_bar
+        if self._tail is not None:
+            field_t, xs, zs, ps = (field_t + [self._tail[0]], xs + [self._tail[1]],
+                                   zs + [self._tail[2]], ps + [self._tail[3]])
+        n_out = len(field_t)
         nbars = L.n_bars_total
         states = {}
-        Z = np.array(self.z).reshape(n_out, L.nb, L.nz) if n_out else np.zeros((0, L.nb, L.nz))
+        Z = np.array(zs).reshape(n_out, L.nb, L.nz) if n_out else np.zeros((0, L.nb, L.nz))
         for c, name in enumerate(self.state_names):
             a = np.empty((n_out, nbars))
             a[:, :] = L.z_rest[:, c][None, :]
             a[:, L.bar_ids] = Z[:, :, c]
             states[name] = a
         fields = {}
-        P = np.array(self.per_bar) if n_out else np.zeros((0, L.nb, len(self.field_names)))
+        P = np.array(ps) if n_out else np.zeros((0, L.nb, len(self.field_names)))
         rigid = np.setdiff1d(np.arange(nbars), L.bar_ids)
         for c, name in enumerate(self.field_names):
             a = np.empty((n_out, nbars))
@@ -250,12 +282,12 @@ class Recorder:
             if rigid.size:
                 a[:, rigid] = self._rest_bar_values[:, c][None, :]
             fields[name] = a
-        x = np.array(self.x) if n_out else np.zeros((0, L.n_nodes, L.dim))
-        return states, fields, x
+        x = np.array(xs) if n_out else np.zeros((0, L.n_nodes, L.dim))
+        return states, fields, x, np.array(field_t)
 
     def _result(self, status, message, success, stats=None, t_failed=None, timing=None):
         stats = stats or {}
-        states, fields, x = self.arrays()
+        states, fields, x, field_t = self.arrays()
         s, L = self.system, self.system.layout
         return Result(
             t=np.array(self.t), strain=np.array(self.strain), force=np.array(self.force),
@@ -268,12 +300,16 @@ class Recorder:
             n_bars=L.n_bars_total, n_unknowns=L.n, t_failed=t_failed,
             timing=timing or {}, options=self.options,
             stats={k: stats[k] for k in ("restarts", "switches", "max_newton_evals",
-                                         "linear_solver") if k in stats})
+                                         "linear_solver") if k in stats},
+            fields_t=field_t, units=s.scene.units)
 
     def _write_fields(self):
-        states, fields, x = self.arrays()
-        arrays = {"t": np.array(self.t), "x": x, "bars": self.system.layout.bars_all,
-                  "X": self.system.scene.geometry.X}
+        states, fields, x, field_t = self.arrays()
+        scene = self.system.scene
+        arrays = {"t": field_t, "x": x, "bars": self.system.layout.bars_all,
+                  "X": scene.geometry.X}
+        if scene.geometry.labels is not None:
+            arrays["labels"] = scene.geometry.labels
         arrays.update(fields)
         arrays.update(states)
         self.writer.fields(arrays)
@@ -319,11 +355,13 @@ class Recorder:
         self.strain = series["strain"][:n].tolist()
         self.force = series["force"][:n].tolist()
         self.force_fixed = series["force_fixed"][:n].tolist()
-        self.x = list(fields["x"][:n])
-        Z = np.stack([fields[s][:n][:, L.bar_ids] for s in self.state_names], axis=2) \
-            if self.state_names else np.zeros((n, L.nb, 0))
+        m = int(np.searchsorted(fields["t"], meta["t"], side="right"))   # fields kept
+        self.field_t = fields["t"][:m].tolist()
+        self.x = list(fields["x"][:m])
+        Z = np.stack([fields[s][:m][:, L.bar_ids] for s in self.state_names], axis=2) \
+            if self.state_names else np.zeros((m, L.nb, 0))
         self.z = list(Z)
-        P = np.stack([fields[f][:n][:, L.bar_ids] for f in self.field_names], axis=2)
+        P = np.stack([fields[f][:m][:, L.bar_ids] for f in self.field_names], axis=2)
         self.per_bar = list(P)
         self.events = [tuple(e) for e in meta["events"]]
         self.steps = meta["steps"]

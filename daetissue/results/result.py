@@ -12,7 +12,8 @@ class Result:
     Arrays are over output times: ``t`` (s), ``strain``, ``force`` (the reaction on the
     driven boundary along the stretch direction, positive in traction; for one bar of
     unit length, the stress), ``force_fixed`` (the same on the fixed side), ``x``
-    (times, nodes, dim), ``states`` and ``fields`` (name -> (times, bars)).  ``moduli``
+    (times, nodes, dim), ``states`` and ``fields`` (name -> (times, bars)) -- over
+    ``fields_t``, which is ``t`` unless ``[output] fields_every`` thinned them.  ``moduli``
     holds t, G_storage, G_loss, delta, G_storage_n of an oscillating protocol (None
     without one).  ``success`` is False for a failed or interrupted run, whose arrays
     hold everything computed before ``t_failed``.
@@ -44,6 +45,12 @@ class Result:
     stats: dict = field(default_factory=dict)    # restarts, switches, linear_solver, ...
     final_state: tuple | None = None   # (y, ydot, drive) at the last output (keep_state)
     moduli: dict | None = None
+    fields_t: np.ndarray | None = None   # the times of x, states, fields (default: t)
+    units: dict | None = None          # [units] of the scene (names; None: not stated)
+
+    def __post_init__(self):
+        if self.fields_t is None:
+            self.fields_t = self.t
 
     def summary(self):
         """The counts and status of ``summary.json``."""
@@ -54,6 +61,8 @@ class Result:
                "n_unknowns": self.n_unknowns,
                "t_end": float(self.t[-1]) if len(self.t) else None,
                "t_failed": self.t_failed, "options": self.options, **self.stats}
+        if self.units and any(v is not None for v in self.units.values()):
+            out["units"] = self.units
         if self.timing:
             out["timing_s"] = self.timing
         return out

@@ -11,11 +11,16 @@
                   last copy, and all copies together write about twice the final size
 ``events.csv``    time, kind, bar, detail of every located event (when there are any)
 ``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
+``scene.toml``    the scene as run, fully resolved (absolute file names, the solver
+                  options used): ``daetissue run RUN/scene.toml`` repeats the run
 ``checkpoint.npz`` the integrator's state (y, ydot), the phase, the number of rows kept
                   and the scene, every ``[output] checkpoint_every`` wall seconds, so
                   that ``--resume`` continues a killed run (deleted when a run ends ok)
 
-Every file rewritten during a run goes through a temporary file and a rename, and
+A new run into a used directory first removes every file of the old run (the files
+above, and the pictures and exports made from it: PNG, GIF, VTK, netCDF); other
+files are left alone.  Every file rewritten during a run goes through a temporary file
+and a rename, and
 ``series.csv`` grows by whole lines: a kill at any moment leaves files that parse and
 agree (a reader drops a last line without its newline).
 
@@ -37,9 +42,15 @@ import numpy as np
 
 from ..errors import DaetissueError, SolverError
 
-SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT = (
-    "series.csv", "summary.json", "fields.npz", "events.csv", "moduli.csv", "checkpoint.npz")
+SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT, SCENE, SENSITIVITIES = (
+    "series.csv", "summary.json", "fields.npz", "events.csv", "moduli.csv", "checkpoint.npz",
+    "scene.toml", "sensitivities.csv")
+RUN_FILES = (SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT, SCENE, SENSITIVITIES)
+# what the pictures and exports of an earlier run left (removed with its files)
+PICTURES = ("*.png", "*.gif", "*.vtu", "*.pvd", "*.nc")
+PACKAGES = ("daetissue", "numpy", "scipy", "casadi", "scikit-sundae", "matplotlib")
 MODULI_COLUMNS = ("t", "G_storage", "G_loss", "delta", "G_storage_n")
+STRESS_MODULI = ("E_storage", "E_loss")         # with [units] and a thickness
 
 
 @dataclass
@@ -126,8 +137,7 @@ class RunWriter:
                 raise DaetissueError(f"{self.dir}: is a file, not a run directory")
             self.dir.mkdir(parents=True, exist_ok=True)
             if keep_rows is None:
-                for name in (EVENTS, FIELDS, MODULI, CHECKPOINT):
-                    (self.dir / name).unlink(missing_ok=True)
+                remove_run_files(self.dir)
                 self._csv = open(self.dir / SERIES, "w")
                 self._csv.write(",".join(columns) + "\n")
             else:
@@ -181,9 +191,14 @@ class RunWriter:
         self._atomic(FIELDS, lambda tmp: np.savez(tmp, **arrays))
 
     def summary(self, summary):
-        """summary.json from a dict."""
+        """summary.json from a dict, with the versions of the packages that ran it."""
+        summary = {**summary, "versions": package_versions()}
         self._atomic(SUMMARY, lambda tmp: tmp.write_text(
             json.dumps(summary, indent=2, default=jsonable) + "\n"))
+
+    def scene(self, text):
+        """scene.toml: the scene as run (TOML text)."""
+        self._atomic(SCENE, lambda tmp: tmp.write_text(text))
 
     def events(self, events):
         """events.csv from (t, kind, bar, detail) rows (nothing if there are none)."""
@@ -197,9 +212,10 @@ class RunWriter:
         """moduli.csv from the moduli table (nothing without rows)."""
         if table is None or not len(table["t"]):
             return
+        names = list(MODULI_COLUMNS) + [k for k in STRESS_MODULI if k in table]
         self._atomic(MODULI, lambda tmp: np.savetxt(
-            tmp, np.column_stack([table[k] for k in MODULI_COLUMNS]), delimiter=",",
-            header=",".join(MODULI_COLUMNS), comments="", fmt="%.12g"))
+            tmp, np.column_stack([table[k] for k in names]), delimiter=",",
+            header=",".join(names), comments="", fmt="%.17g"))
 
     def checkpoint(self, state, meta):
         """checkpoint.npz: the arrays of ``state`` and the JSON of ``meta``."""
@@ -208,6 +224,35 @@ class RunWriter:
 
     def drop_checkpoint(self):
         (self.dir / CHECKPOINT).unlink(missing_ok=True)
+
+
+def remove_run_files(folder):
+    """Remove the files of an earlier run in ``folder`` (nothing else)."""
+    folder = Path(folder)
+    earlier = (folder / SUMMARY).exists() or (folder / SERIES).exists()
+    for name in RUN_FILES:
+        (folder / name).unlink(missing_ok=True)
+    if earlier:
+        for pattern in PICTURES:
+            for path in folder.glob(pattern):
+                if path.is_file():
+                    path.unlink()
+
+
+_VERSIONS = {}
+
+
+def package_versions():
+    """The installed versions of daetissue and the packages it runs on."""
+    if not _VERSIONS:
+        from importlib import metadata
+
+        for name in PACKAGES:
+            try:
+                _VERSIONS[name] = metadata.version(name)
+            except metadata.PackageNotFoundError:
+                _VERSIONS[name] = None
+    return dict(_VERSIONS)
 
 
 def _series_lines(path):

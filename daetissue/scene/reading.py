@@ -130,6 +130,11 @@ class Scene:
 
     _base: Path = field(repr=False, default=Path("."))
 
+    @property
+    def folder(self):
+        """The folder the scene's file names are relative to (the scene file's)."""
+        return self._base
+
 
 _KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?")
 _KEY_FORMS = ("accepted: 'section.key' (law.k, protocol.end), 'section.table.key' "

@@ -95,8 +95,13 @@ def _phases(system, recorder, integrator, resume=None):
         while out_i < len(outputs) and outputs[out_i] <= segment.t1 * (1 + SEGMENT_END_SLACK):
             targets.append(float(outputs[out_i]))
             out_i += 1
+        t_start = t
         stop = integrator.advance(run, t, y, yd, targets)
         t, y, yd = stop.t, stop.y, stop.yd
+        if not stop.ended and t > t_start and t >= segment.t1:
+            recorder.event(t, "phase", -1, f"phase {segment.index} ended: "
+                                           + ("the end of the protocol" if t >= end
+                                              else "its duration"))
         if stop.ended:
             recorder.event(t, "phase", -1, f"phase {segment.index} ended: "
                                            f"{segment.condition.describe()}")

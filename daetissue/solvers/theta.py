@@ -59,8 +59,10 @@ class ThetaSystem:
         _, Xi0, Xj0, Z0 = s.gather(y0, drive0)
         l0 = ca.sqrt(ca.sum1((Xj0 - Xi0) ** 2))
         M = ca.reshape(mode, s.nsw, nb)
-        out = mapped(kern.function, nb, [7, 8, 9])(Xi1, Xj1, dm(L.L0[None, :]), Z1, Z0,
-                                                   l0, M, p, h, theta)
+        shared = [8, 9] if s.bar_params is not None else [7, 8, 9]   # p per bar or shared
+        p_bars = p if s.bar_params is None else s.bar_args[6]
+        out = mapped(kern.function, nb, shared)(Xi1, Xj1, dm(L.L0[None, :]), Z1, Z0,
+                                                l0, M, p_bars, h, theta)
         off = kern.offsets
         block = lambda name, rows: ca.vec(out[off[name]:off[name] + rows, :])
         F_x = s.equilibrium(out[off["g"]:off["g"] + dim, :], y1, drive1)
