@@ -86,8 +86,10 @@ def scene_data(name, models, short=True):
 
 def launch(tree, jobs):
     """Start the worker in ``tree`` on ``jobs``; returns the running process."""
+    # "python -c" puts the working directory first on sys.path, ahead of PYTHONPATH:
+    # run in the tree itself, or the caller's checkout would be imported
     env = dict(os.environ, PYTHONPATH=str(tree))
-    proc = subprocess.Popen([sys.executable, "-c", WORKER, str(tree)], env=env,
+    proc = subprocess.Popen([sys.executable, "-c", WORKER, str(tree)], env=env, cwd=tree,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     proc.stdin.write(json.dumps(jobs))

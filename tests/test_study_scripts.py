@@ -113,3 +113,46 @@ def test_time_at_error_interpolates_and_extrapolates_log_log():
     wall, extrapolated = time_at_error(pts, 5e-5)                   # 2x beyond the end
     assert wall == pytest.approx(1e-3 * 5e-5 ** -0.5) and extrapolated
     assert time_at_error(pts, 1e-5) == (None, False)                # 10x beyond: no
+
+
+def test_refactor_check_machinery(tmp_path):
+    # the repository against itself: tests the comparison, not the refactor
+    root = str(STUDIES.parent)
+    assert importlib.import_module("refactor_check").main(
+        ["--quick", "--old", root, "--new", root, "--out", str(tmp_path)]) == 0
+    table = rows(tmp_path / "refactor_check_quick.csv")
+    runs = {(r["scene"], r["method"]) for r in table}
+    assert runs == {("maxwell_exponential_fig3_5", "ida"), ("maxwell_exponential_fig3_5",
+                                                            "theta"), ("elastic_grid", "ida")}
+    for run_ in runs:
+        columns = {r["column"] for r in table if (r["scene"], r["method"]) == run_}
+        assert {"t", "strain", "force", "force_fixed"} <= columns
+    assert all(float(r["max_rel_diff"]) == 0.0 and r["passed"] == "True" for r in table)
+    assert all(r["old_steps"] == r["new_steps"] != "0" for r in table)
+    timing = {r["scene"]: r for r in rows(tmp_path / "refactor_timing_quick.csv")}
+    assert set(timing) == {"fluidisation_single_bar", "fluidisation_grid"}
+    for r in timing.values():
+        ratio = float(r["new_median_s"]) / float(r["old_median_s"])
+        assert float(r["ratio_new_old"]) == pytest.approx(ratio)
+
+
+def test_refactor_check_sees_a_difference(tmp_path):
+    from refactor_check import compare_series
+
+    def series(name, force, header="t,strain,force"):
+        path = tmp_path / name
+        path.write_text(header + "\n" + "".join(f"{t},0.0,{f}\n" for t, f in
+                                                zip((0.0, 1.0, 2.0), force)))
+        return path
+
+    old = series("old.csv", (0.0, 2.0, -4.0))
+    out = compare_series(old, series("new.csv", (0.0, 2.0, -4.0 + 4e-9)))
+    assert out["t"] == (0.0, 2.0, 0.0) and out["strain"] == (0.0, 0.0, 0.0)
+    assert out["force"][2] == pytest.approx(1e-9, rel=1e-6)   # scaled by max |force| = 4
+    assert compare_series(old, series("nan.csv", (0.0, float("nan"), -4.0)))["force"][2] \
+        == float("inf")
+    assert compare_series(old, series("cols.csv", (0.0, 2.0, -4.0), "t,strain,F")) == (
+        "columns differ: old ['t', 'strain', 'force'], new ['t', 'strain', 'F']")
+    short = tmp_path / "short.csv"
+    short.write_text("t,strain,force\n0.0,0.0,0.0\n")
+    assert compare_series(old, short) == "rows differ: old 3, new 1"
