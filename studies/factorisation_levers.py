@@ -8,7 +8,7 @@ at n x n nodes (25, 50, 100, 316: 625 to 99,856 cells).  Its states:
 
 - ``stretched``: the Fig. 4.7 stretch at its peak (10%), positions in equilibrium, the
   bars' states at rest, cj = 50 /s (a step of about 0.02 s, as IDA takes there);
-- ``compressed_eq``: compressed by 10% instead, in equilibrium (bars in compression:
+- ``compressed_eq``: compressed by 5% instead, in equilibrium (bars in compression:
   their geometric stiffness T/l across the bar is negative);
 - ``compressed``: the grid compressed affinely by ``COMPRESSION`` = 20%, beyond the
   buckling of the lattice (the equilibrium Newton finds no state there from rest);
@@ -23,8 +23,8 @@ side, medians of ``--repeats`` (5): SciPy's SuperLU (``splu``, minimum degree on
 A^T + A, SymmetricMode: today's path; and the same with a diagonal pivot threshold of
 0.01 instead of SciPy's 1.0) factorisation and solve; cholespy (CHOLMOD,
 supernodal Cholesky, from its wheels) factorisation and solve; pyamg smoothed
-aggregation (scalar, and 2 x 2 blocks with the rigid-body modes as near null space)
-setup, and CG and GMRES preconditioned by one V-cycle to a relative residual of 1e-8
+aggregation (2 x 2 blocks with the rigid-body modes as near null space; and scalar,
+with the constant, up to 50 x 50) setup, and CG and GMRES preconditioned by one V-cycle to a relative residual of 1e-8
 (iterations and time).  Every solution's residual ||K x - b|| / ||b|| is reported.
 The indefinite states are built up to ``--indefinite-max`` (100) nodes per side: there
 today's SuperLU pivots off the diagonal and its fill grows twelvefold at 50 x 50.
@@ -55,12 +55,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import daetissue  # noqa: E402
 from daetissue.dae.condensation import CondensedSolver  # noqa: E402
 from daetissue.dae.system import System  # noqa: E402
+from daetissue.errors import SolverError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STRETCH = 0.10            # the peak of Fig. 4.7's transient stretch
 COMPRESSION = 0.20
+COMPRESSION_EQ = 0.05     # 10% buckles the 100 x 100 grid: no equilibrium from rest
 CJ = 50.0                 # IDA's cj = alpha_0 / h at h ~ 0.02 s
 TOL = 1e-8                # the iterative solves' relative residual
+BUDGET = 120.0            # s: no more repeats of one measurement once spent
+SCALAR_AMG_MAX = 50       # scalar aggregation needs 137 CG iterations at 100 x 100
 PIVOT = 0.01              # SuperLU's diagonal pivot threshold for the variant
 MAXITER = 300            # iterations (CG; GMRES: inner ones, restart 30)
 SOFT_LAW = {"type": "maxwell", "k": 1.0, "eta": 4.0, "alpha": 100.0}
@@ -110,15 +114,16 @@ def condensed_stiffness(system, y, drive, cj=CJ):
     return K, J, (lambda r: r[:nx] - BD @ r[nx:])
 
 
-def median_time(fn, repeats, failed=lambda out: False):
-    """(median wall time of fn() over repeats, the last return value); a call whose
-    output ``failed`` says is a failure is not repeated."""
+def median_time(fn, repeats, failed=lambda out: False, budget=BUDGET):
+    """(median wall time of fn() over repeats, the last return value).  A call whose
+    output ``failed`` says is a failure is not repeated, nor any once ``budget`` seconds
+    are spent (the fill-in explosions of the indefinite states)."""
     times, out = [], None
     for _ in range(repeats):
         start = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - start)
-        if failed(out):
+        if failed(out) or sum(times) > budget:
             break
     return statistics.median(times), out
 
@@ -178,34 +183,35 @@ def cholmod(K, b, repeats):
             "residual": residual(K, x, b), "note": ""}
 
 
-def amg(K, b, repeats, B=None, accel="cg"):
-    """pyamg smoothed aggregation: setup, then CG or GMRES (restart 30) preconditioned by
-    one V-cycle to ||K x - b|| <= 1e-8 ||b||."""
+def amg(K, b, repeats, B=None):
+    """pyamg smoothed aggregation: one setup, then CG and GMRES (restart 30), each
+    preconditioned by one V-cycle, to ||K x - b|| <= 1e-8 ||b||; one result per method."""
     import pyamg
 
     A = K.tobsr(blocksize=(2, 2)) if B is not None else K.tocsr()
-
-    def setup():
-        return pyamg.smoothed_aggregation_solver(A, B=B, symmetry="symmetric")
-    t_setup, ml = median_time(setup, repeats)
+    t_setup, ml = median_time(
+        lambda: pyamg.smoothed_aggregation_solver(A, B=B, symmetry="symmetric"), repeats)
     M = ml.aspreconditioner(cycle="V")
-    count = [0]
-
-    def solve():
-        count[0] = 0
+    out = {}
+    for accel in ("cg", "gmres"):
+        count = [0]
 
         def tick(_):
             count[0] += 1
-        if accel == "cg":
-            return spla.cg(K, b, rtol=TOL, atol=0.0, M=M, maxiter=MAXITER, callback=tick)
-        return spla.gmres(K, b, rtol=TOL, atol=0.0, M=M, restart=30,
-                          maxiter=MAXITER // 30, callback=tick, callback_type="pr_norm")
-    t_solve, (x, info) = median_time(solve, repeats, lambda out: out[1] != 0)
-    res = residual(K, x, b)
-    note = "" if info == 0 else (f"stopped unconverged after {count[0]} iterations "
-                                 f"(info {info})")
-    return {"factor_s": t_setup, "solve_s": t_solve, "iterations": count[0],
-            "fill_nnz": math.nan, "residual": res, "note": note}
+
+        def solve():
+            count[0] = 0
+            if accel == "cg":
+                return spla.cg(K, b, rtol=TOL, atol=0.0, M=M, maxiter=MAXITER,
+                               callback=tick)
+            return spla.gmres(K, b, rtol=TOL, atol=0.0, M=M, restart=30,
+                              maxiter=MAXITER // 30, callback=tick, callback_type="pr_norm")
+        t_solve, (x, info) = median_time(solve, repeats, lambda out: out[1] != 0)
+        note = "" if info == 0 else (f"stopped unconverged after {count[0]} iterations "
+                                     f"(info {info})")
+        out[accel] = {"factor_s": t_setup, "solve_s": t_solve, "iterations": count[0],
+                      "fill_nnz": math.nan, "residual": residual(K, x, b), "note": note}
+    return out
 
 
 def extreme_eigenvalues(K):
@@ -242,8 +248,11 @@ def cases(n, indefinite=True):
     porous = System(grid_scene(n))
     u = np.array([porous.sign * STRETCH * porous.H, 0.0, 0.0])
     yield "stretched", porous, porous.equilibrate(porous.initial_y(), u), u
-    u = np.array([-porous.sign * 0.1 * porous.H, 0.0, 0.0])
-    yield "compressed_eq", porous, porous.equilibrate(porous.initial_y(), u), u
+    u = np.array([-porous.sign * COMPRESSION_EQ * porous.H, 0.0, 0.0])
+    try:
+        yield "compressed_eq", porous, porous.equilibrate(porous.initial_y(), u), u
+    except SolverError as exc:
+        print(f"{n:4d} compressed_eq: skipped, {exc}", flush=True)
     if not indefinite:
         return
     yield ("compressed", porous, *affine(porous, -COMPRESSION))
@@ -288,12 +297,13 @@ def main(argv=None):
                 warnings.simplefilter("ignore")
                 methods = {"superlu_mmd_sym": superlu(K, b, args.repeats),
                            "superlu_diag_pivot": superlu(K, b, args.repeats, PIVOT),
-                           "cholespy": cholmod(K, b, args.repeats),
-                           "amg_cg": amg(K, b, args.repeats),
-                           "amg_gmres": amg(K, b, args.repeats, accel="gmres"),
-                           "amg_rigid_cg": amg(K, b, args.repeats, rigid_modes(system)),
-                           "amg_rigid_gmres": amg(K, b, args.repeats, rigid_modes(system),
-                                                  "gmres")}
+                           "cholespy": cholmod(K, b, args.repeats)}
+                kinds = {"rigid": rigid_modes(system)}
+                if n <= SCALAR_AMG_MAX:
+                    kinds["scalar"] = None
+                for kind, B in kinds.items():
+                    for accel, m in amg(K, b, args.repeats, B).items():
+                        methods[f"amg_{kind}_{accel}"] = m
             base["positive_definite"] = methods["cholespy"]["note"] == ""
             ref = methods["superlu_mmd_sym"]
             for method, m in methods.items():

@@ -156,3 +156,42 @@ def test_refactor_check_sees_a_difference(tmp_path):
     short = tmp_path / "short.csv"
     short.write_text("t,strain,force\n0.0,0.0,0.0\n")
     assert compare_series(old, short) == "rows differ: old 3, new 1"
+
+
+def test_factorisation_levers(tmp_path):
+    run("factorisation_levers", tmp_path, "--sizes", "10", "--repeats", "1", "--run-max",
+        "10", "--eig-max", "10")
+    table = rows(tmp_path / "factorisation_levers.csv")
+    by = {(r["state"], r["method"]): r for r in table}
+    assert {s for s, _ in by} == {"stretched", "compressed_eq", "compressed", "softened"}
+    assert {m for _, m in by} == {"superlu_mmd_sym", "superlu_diag_pivot", "cholespy"} | {
+        f"amg_{k}_{a}" for k in ("rigid", "scalar") for a in ("cg", "gmres")}
+    for (state, method), r in by.items():
+        assert float(r["asymmetry"]) < 1e-14                   # symmetric to round-off
+        definite = state in ("stretched", "compressed_eq")
+        # CHOLMOD's verdict agrees with ARPACK's smallest eigenvalue
+        assert r["positive_definite"] == str(definite)
+        assert (float(r["lambda_min"]) > 0) == definite
+        if method.startswith("superlu") or (method == "cholespy" and definite):
+            assert float(r["residual"]) < 1e-10
+        if method == "cholespy" and not definite:
+            assert r["note"] == "cholespy refuses: Matrix is not positive definite!"
+        if method.endswith("_cg") and definite:                 # CG to 1e-8 converges
+            assert r["note"] == "" and float(r["residual"]) <= 1.01e-8
+        assert int(r["ida_solves"]) >= int(r["ida_setups"]) > 0
+
+
+def test_condensed_stiffness_is_the_schur_complement():
+    import scipy.sparse.linalg as spla
+    from factorisation_levers import System, affine, condensed_stiffness, grid_scene
+
+    system = System(grid_scene(6))
+    y, drive = affine(system, 0.05)
+    K, J, reduce = condensed_stiffness(system, y, drive)
+    r = np.random.default_rng(1).standard_normal(system.n)
+    whole = spla.spsolve(J.tocsc(), r)[:system.n_x]            # the whole iteration matrix
+    assert np.abs(spla.spsolve(K, reduce(r)) - whole).max() < 1e-10 * np.abs(whole).max()
+    # the affine state: every free node moved by 5% of its height above the fixed side
+    X = system.X_flat.reshape(-1, 2)
+    free = system.dof[:, 1] >= 0
+    assert np.allclose(y[system.dof[free, 1]], 0.05 * (X[free, 1] - X[:, 1].min()))
