@@ -34,22 +34,35 @@ setup, counted in a real run (the scaling study's stretch and 150 s of recovery,
 1e-6, the condensed path) at the sizes up to ``--run-max``; the table's ``est_run_s``
 is setups x factorisation + solves x solve, each method's linear algebra for that run.
 
+BLAS runs on one thread here (``OPENBLAS_NUM_THREADS=1`` unless set): the probe written
+to ``blas_threads.csv`` times one vector norm with OpenBLAS's default threads and with
+one, on this machine.
+
     python studies/factorisation_levers.py [--sizes 25,50,100,316] [--repeats 5]
-        -> docs/figures/factorisation_levers.csv
+        -> docs/figures/factorisation_levers.csv, docs/figures/blas_threads.csv
 """
 
 import argparse
 import csv
 import math
+import os
 from pathlib import Path
 import statistics
+import subprocess
 import sys
 import time
 import warnings
 
-import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+# BLAS on one thread (before NumPy loads it), unless the caller says otherwise: on the
+# 2 shared cores, OpenBLAS's threads made one norm of a 19,600-vector take up to 37 ms
+# instead of 4 us (blas_probe below), half of each AMG V-cycle.  Only as a script: an
+# importer (the tests) keeps its own environment.
+if __name__ == "__main__":
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+import scipy.sparse.linalg as spla  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import daetissue  # noqa: E402
@@ -242,6 +255,32 @@ def ida_solves_per_setup(n):
     return sum(s.setups for s in made), sum(s.solves for s in made)
 
 
+PROBE = r"""
+import time, numpy as np
+x, out = np.random.default_rng(0).random(19600), []
+for _ in range(400):
+    start = time.perf_counter(); np.linalg.norm(x); out.append(time.perf_counter() - start)
+print(np.median(out), np.percentile(out, 90))
+"""
+
+
+def blas_probe():
+    """[(threads, median, 90th percentile of one 2-norm of a 19,600-vector, s)] with
+    OpenBLAS's default threads and with one, each in a fresh process."""
+    out = []
+    for threads in ("default", "1"):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+        if threads != "default":
+            env["OPENBLAS_NUM_THREADS"] = threads
+        done = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True,
+                              text=True, check=True)
+        median, p90 = map(float, done.stdout.split())
+        out.append((threads, median, p90))
+        print(f"BLAS threads {threads:7s}: norm of 19,600 numbers median {median * 1e6:.1f} "
+              f"us, 90th percentile {p90 * 1e6:.1f} us", flush=True)
+    return out
+
+
 def cases(n, indefinite=True):
     """(name, system, y, drive) of the four states at n x n nodes (the stretched and
     compressed equilibria only, without ``indefinite``)."""
@@ -275,6 +314,10 @@ def main(argv=None):
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
+    with open(figures / "blas_threads.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["openblas_threads", "norm_median_s", "norm_p90_s"])
+        writer.writerows(blas_probe())
     rows = []
     rng = np.random.default_rng(18)
     for n in (int(s) for s in args.sizes.split(",")):
