@@ -27,7 +27,7 @@ from .solvers.theta import Theta
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
-             profile=False, keep_state=False, resume=False):
+             profile=False, keep_state=False, resume=False, keep_fields=True):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -56,6 +56,10 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         Measure the time spent in the residual, Jacobian and event callbacks.
     keep_state : bool
         Keep (y, ydot, drive) of the last output in ``result.final_state``.
+    keep_fields : bool
+        With ``out``, False streams the fields to ``out`` as the run goes instead of
+        keeping them in memory (the Result's fields are then memory maps of the file
+        parts): what ``daetissue run`` does.
     resume : bool
         Continue the run in ``out`` from its checkpoint (written every
         ``[output] checkpoint_every`` wall seconds): the rows already written are kept.
@@ -104,7 +108,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     tap = ProbeTap(system) if scene.protocol.probe == "linear" else None
     recorder = Recorder(system, opts["method"], out, shown, progress, keep_state,
                         taps=[tap] if tap else [], checkpoint_every=scene.checkpoint_every,
-                        resume=checkpoint)
+                        resume=checkpoint, keep_fields=keep_fields)
     if recorder.writer is not None:
         recorder.writer.scene(toml_text(resolved(scene, {"method": opts["method"], **shown})))
     from_checkpoint, steps_before = None, 0

@@ -110,7 +110,7 @@ def test_a_run_killed_at_random_moments_resumes_to_the_uninterrupted_result(tmp_
 def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypatch):
     # stop a run by an exception right after a checkpoint inside the oscillation phase,
     # then resume it: the rows before are kept, none is repeated
-    scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=0.0))
+    scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=1e-6))
     reference = daetissue.simulate(scene)
     from daetissue.results import recorder as rec_module
 
@@ -140,7 +140,7 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
 
 def test_resume_against_a_changed_scene_is_refused_naming_what_changed(tmp_path,
                                                                        monkeypatch):
-    path = _scene_file(tmp_path, checkpoint_every=0.0)
+    path = _scene_file(tmp_path, checkpoint_every=1e-6)
     scene = daetissue.load_scene(path)
     from daetissue.results import recorder as rec_module
 

@@ -104,3 +104,25 @@ def test_fields_every_thins_the_fields_not_the_series(tmp_path):
     rows = np.searchsorted(result.t, run.t)
     full = daetissue.simulate(scene.updated({"output.fields_every": None}))
     np.testing.assert_array_equal(run.arrays["P"], full.states["P"][rows])
+
+
+def test_streamed_fields_equal_the_fields_kept_in_memory(tmp_path):
+    scene = daetissue.scene_from_dict(bar_scene(POROUS_BAR, FIG, {"every": 0.05}))
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml").updated(
+        {"protocol.end": 6.0, "protocol.oscillation.end": 6.0, "output.every": 0.1,
+         "output.fields_every": 0.35})
+    for case, s in (("bar", scene), ("grid", grid)):
+        kept = daetissue.simulate(s, out=tmp_path / f"{case}_memory")
+        streamed = daetissue.simulate(s, out=tmp_path / f"{case}_streamed",
+                                      keep_fields=False)
+        assert not (tmp_path / f"{case}_streamed" / "fields.parts").exists()
+        a, b = load_run(tmp_path / f"{case}_memory"), load_run(tmp_path / f"{case}_streamed")
+        np.testing.assert_array_equal(a.t, b.t)
+        np.testing.assert_array_equal(a.x, b.x)
+        assert sorted(a.arrays) == sorted(b.arrays)
+        for name in a.arrays:
+            np.testing.assert_array_equal(a.arrays[name], b.arrays[name])
+        name = next(iter(kept.states))
+        np.testing.assert_array_equal(kept.states[name],
+                                      streamed.states[name])
+        np.testing.assert_array_equal(kept.x, streamed.x)

@@ -69,7 +69,8 @@ def _run(args):
     out = Path(args.out) if args.out else Path("runs") / scene.name
     result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
                       dt=args.dt, theta=args.theta, switching=args.switching, out=out,
-                      progress=not args.quiet, resume=args.resume)
+                      progress=not args.quiet, resume=args.resume,
+                      keep_fields=False)
     if not result.success:
         sys.stderr.write(f"daetissue: {result.message} (output up to "
                          f"t = {result.t[-1]:g} kept in {out})\n")

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from .result import Result
-from .rundir import OutputError, RunWriter, load_series, read_fields
+from .rundir import OutputError, RunWriter, StreamedFields, load_series, read_fields
 
 BATCH = 64            # output states whose observables are computed by one call
 BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than it saves
@@ -74,14 +74,18 @@ class Recorder:
         Objects whose ``take(t, y, yd, drive)`` sees every recorded state (and whose
         ``rows`` list is kept in checkpoints).
     checkpoint_every : float, optional
-        Wall seconds between checkpoints (with ``out_dir``; None: none).
+        Wall seconds between checkpoints (with ``out_dir``; 0 or None: none).
+    keep_fields : bool
+        With ``out_dir``, False streams the fields to disk as the run goes instead of
+        keeping them in memory (the Result's fields are then memory maps of them).
     resume : (state, meta), optional
         A checkpoint (daetissue.results.rundir.read_checkpoint) to continue from: the
         rows it counts are kept, the rest of the files rewritten.
     """
 
     def __init__(self, system, method, out_dir=None, options=None, progress=False,
-                 keep_state=False, taps=(), checkpoint_every=None, resume=None):
+                 keep_state=False, taps=(), checkpoint_every=None, resume=None,
+                 keep_fields=True):
         self.system = system
         self.keep_state = keep_state
         self.taps = tuple(taps)
@@ -106,10 +110,15 @@ class Recorder:
         self.field_names = system.bar.observe_names
         # bars outside the system (moving rigidly) keep their rest values
         self._rest_bar_values = self._rest_observables()
+        self._rigid = np.setdiff1d(np.arange(system.layout.n_bars_total),
+                                   system.layout.bar_ids)
+        self.streamed = None             # StreamedFields, or fields in memory
         self._last_flush = self._last_npz = time.perf_counter()
         self._npz_rows = 1
         self.writer = None
-        self.checkpoint_every = checkpoint_every if out_dir is not None else None
+        # 0 (or None) turns checkpoints off
+        self.checkpoint_every = checkpoint_every if out_dir is not None and \
+            checkpoint_every else None
         self.context = None                # the running phase, for checkpoints
         self._last_checkpoint = time.perf_counter()
         if out_dir is not None:
@@ -118,6 +127,8 @@ class Recorder:
                     + (["stress"] if self.stress_scale is not None else []))
             self.writer = RunWriter(out_dir, cols,
                                     None if resume is None else resume[1]["rows"])
+            if not keep_fields:
+                self.streamed = StreamedFields(out_dir)
             if resume is not None:
                 self._restore(*resume)
             self.writer.summary(self._result("running", "the run is in progress",
@@ -234,16 +245,29 @@ class Recorder:
 
     def _keep_fields(self, times, X, Z, per_bar):
         """Keep the fields of the outputs at least ``fields_every`` apart (all without
-        it); the latest output's are kept aside, so that the end is always there."""
-        if self.fields_every is None:
-            self.field_t += times
-            self.x += list(X)
-            self.z += list(Z)
-            self.per_bar += list(per_bar)
+        it); the latest output's are kept aside (provisionally), so that the end is
+        always there.  Streamed to disk, or kept in memory."""
+        if self.fields_every is None:                   # every output
+            self.field_t += list(times)
+            if self.streamed is not None:
+                states, fields = self._expand(Z, per_bar)
+                self.streamed.append({"x": X, **states, **fields})
+            else:
+                self.x += list(X)
+                self.z += list(Z)
+                self.per_bar += list(per_bar)
             return
         for k, tk in enumerate(times):
-            if not self.field_t or tk >= self.field_t[-1] + self.fields_every * (1 - 1e-9):
+            kept = (not self.field_t
+                    or tk >= self.field_t[-1] + self.fields_every * (1 - 1e-9))
+            if kept:
                 self.field_t.append(tk)
+            if self.streamed is not None:
+                states, fields = self._expand(Z[k:k + 1], per_bar[k:k + 1])
+                self.streamed.append({"x": X[k:k + 1], **states, **fields},
+                                     provisional=not kept)
+                self._tail = None if kept else (tk,)
+            elif kept:
                 self.x.append(X[k])
                 self.z.append(Z[k])
                 self.per_bar.append(per_bar[k])
@@ -251,37 +275,53 @@ class Recorder:
             else:
                 self._tail = (tk, X[k], Z[k], per_bar[k])
 
+    def _expand(self, Z, P):
+        """States and fields (name -> (k, bars of the tissue)) from the system's bars'
+        Z (k, nb, nz) and observables P (k, nb, fields); the bars outside the system
+        keep their rest values."""
+        L = self.system.layout
+        k, nbars = len(Z), L.n_bars_total
+        states, fields = {}, {}
+        for c, name in enumerate(self.state_names):
+            a = np.empty((k, nbars))
+            a[:, :] = L.z_rest[:, c][None, :]
+            a[:, L.bar_ids] = Z[:, :, c]
+            states[name] = a
+        rigid = self._rigid
+        for c, name in enumerate(self.field_names):
+            a = np.empty((k, nbars))
+            a[:, L.bar_ids] = P[:, :, c]
+            if rigid.size:
+                a[:, rigid] = self._rest_bar_values[:, c][None, :]
+            fields[name] = a
+        return states, fields
+
     def event(self, t, kind, bar=-1, detail=""):
         self.events.append((float(t), kind, int(bar), str(detail)))
 
     # -- finishing -------------------------------------------------------------------
     def arrays(self):
         """(states, fields, x, field times): the kept fields as arrays over their output
-        times, every bar of the tissue (the bars outside the system at rest)."""
+        times, every bar of the tissue (the bars outside the system at rest); memory
+        maps of the streamed parts when the fields are streamed."""
         self._flush()
         L = self.system.layout
-        field_t, xs, zs, ps = self.field_t, self.x, self.z, self.per_bar
+        field_t = list(self.field_t) + ([self._tail[0]] if self._tail is not None else [])
+        if self.streamed is not None:
+            arrays = self.streamed.arrays()
+            x = arrays.pop("x") if "x" in arrays else np.zeros((0, L.n_nodes, L.dim))
+            states = {n: arrays.get(n, np.zeros((0, L.n_bars_total)))
+                      for n in self.state_names}
+            fields = {n: arrays.get(n, np.zeros((0, L.n_bars_total)))
+                      for n in self.field_names}
+            return states, fields, x, np.array(field_t)
+        xs, zs, ps = self.x, self.z, self.per_bar
         if self._tail is not None:
-            field_t, xs, zs, ps = (field_t + [self._tail[0]], xs + [self._tail[1]],
-                                   zs + [self._tail[2]], ps + [self._tail[3]])
+            xs, zs, ps = xs + [self._tail[1]], zs + [self._tail[2]], ps + [self._tail[3]]
         n_out = len(field_t)
-        nbars = L.n_bars_total
-        states = {}
         Z = np.array(zs).reshape(n_out, L.nb, L.nz) if n_out else np.zeros((0, L.nb, L.nz))
-        for c, name in enumerate(self.state_names):
-            a = np.empty((n_out, nbars))
-            a[:, :] = L.z_rest[:, c][None, :]
-            a[:, L.bar_ids] = Z[:, :, c]
-            states[name] = a
-        fields = {}
         P = np.array(ps) if n_out else np.zeros((0, L.nb, len(self.field_names)))
-        rigid = np.setdiff1d(np.arange(nbars), L.bar_ids)
-        for c, name in enumerate(self.field_names):
-            a = np.empty((n_out, nbars))
-            a[:, L.bar_ids] = P[:, :, c]
-            if rigid.size:
-                a[:, rigid] = self._rest_bar_values[:, c][None, :]
-            fields[name] = a
+        states, fields = self._expand(Z, P)
         x = np.array(xs) if n_out else np.zeros((0, L.n_nodes, L.dim))
         return states, fields, x, np.array(field_t)
 
@@ -363,6 +403,11 @@ class Recorder:
         self.z = list(Z)
         P = np.stack([fields[f][:m][:, L.bar_ids] for f in self.field_names], axis=2)
         self.per_bar = list(P)
+        if self.streamed is not None:                   # back into the streamed parts
+            self.streamed.append({"x": fields["x"][:m],
+                                **{n: fields[n][:m] for n in self.state_names},
+                                **{n: fields[n][:m] for n in self.field_names}})
+            self.x, self.z, self.per_bar = [], [], []
         self.events = [tuple(e) for e in meta["events"]]
         self.steps = meta["steps"]
         self.first_state = (state["first_y"], state["first_yd"], state["first_drive"])
@@ -386,6 +431,8 @@ class Recorder:
                 if status == "ok":
                     self.writer.drop_checkpoint()
                 self.writer.summary(result.summary())
+                if self.streamed is not None:          # fields.npz holds them now
+                    self.streamed.close()
             except OutputError as exc:          # a full disk: say so, keep the rest
                 result.status, result.success = "failed", False
                 result.message = f"{message}; then {exc}"

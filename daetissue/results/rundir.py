@@ -226,6 +226,54 @@ class RunWriter:
         (self.dir / CHECKPOINT).unlink(missing_ok=True)
 
 
+class StreamedFields:
+    """Per-output fields streamed to raw files in ``RUN/fields.parts`` as the run goes
+    (nothing of them kept in memory), read back as memory maps to write fields.npz.
+
+    ``append`` takes rows of every array (name -> (k, ...) array); a provisional row
+    (the latest output, kept only until the next one is) is overwritten by the next
+    append.  Memory maps stay valid after the parts are removed (at the end of the run).
+    """
+
+    def __init__(self, folder):
+        self.dir = Path(folder) / "fields.parts"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.files, self.shapes, self.rows = {}, {}, 0
+        self.provisional = False
+
+    def append(self, arrays, provisional=False):
+        if self.provisional:                 # the last row was provisional: replace it
+            self.rows -= 1
+            for name, fh in self.files.items():
+                fh.seek(self.rows * int(np.prod(self.shapes[name])) * 8)
+                fh.truncate()
+        for name, rows in arrays.items():
+            rows = np.ascontiguousarray(rows, dtype=float)
+            if name not in self.files:
+                self.files[name] = open(self.dir / f"{name}.bin", "w+b")
+                self.shapes[name] = rows.shape[1:]
+            self.files[name].write(rows.tobytes())
+        self.rows += len(next(iter(arrays.values())))
+        self.provisional = provisional
+
+    def arrays(self):
+        """name -> memory map (rows, ...) of everything appended."""
+        out = {}
+        for name, fh in self.files.items():
+            fh.flush()
+            shape = (self.rows,) + self.shapes[name]
+            out[name] = (np.memmap(fh, dtype=float, mode="r", shape=shape) if self.rows
+                         else np.zeros(shape))
+        return out
+
+    def close(self):
+        for fh in self.files.values():
+            fh.close()
+        for path in self.dir.glob("*.bin"):
+            path.unlink()
+        self.dir.rmdir()
+
+
 def remove_run_files(folder):
     """Remove the files of an earlier run in ``folder`` (nothing else)."""
     folder = Path(folder)

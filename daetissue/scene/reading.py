@@ -69,7 +69,7 @@ class Scene:
     raw: dict = field(repr=False, default_factory=dict)
     initial: dict | None = None   # start state: {"x": (nodes, dim), state: (bars,) ...}
     moduli_cycles: float = 1.0    # window of the moduli from the signals, in cycles
-    checkpoint_every: float = 60.0  # wall seconds between checkpoints of a run written to disk
+    checkpoint_every: float = 60.0  # wall seconds between checkpoints of a run on disk; 0: none
     #: per-bar law parameters, (n_bars, n_params) in ``law.param_names`` order, or None
     #: when every bar has the law's own values ([[law.region]], law.bar_parameters)
     bar_params: np.ndarray | None = None

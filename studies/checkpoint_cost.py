@@ -1,0 +1,87 @@
+"""What checkpoints cost (issue 19): the same run with checkpoints every 60 s (the
+default), every 5 s, and without, side by side; and what a resume gives back.
+
+The run is the 2000-cell synthetic monolayer of docs/tissues.md through the Fig. 4.7
+stretch and 100 s of the oscillation (the full protocol takes minutes: the cost per
+checkpoint, not the protocol, is what is measured), written to disk as `daetissue run`
+does.  Runs alternate between the settings; medians of the repeats are reported.
+
+    python studies/checkpoint_cost.py [--quick] [--out DIR]   -> DIR/checkpoint_cost.csv
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import statistics
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import daetissue  # noqa: E402
+from daetissue.scene.points import write_points  # noqa: E402
+from daetissue.scene.synthetic import make_tissue  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def scene_of(cells, end, folder):
+    """The monolayer scene of docs/tissues.md with ``cells`` synthetic cells."""
+    P = make_tissue(cells, "rect", "random", seed=1)
+    write_points(folder / "cells.csv", P)
+    base = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
+    data = dict(base.raw)
+    data["geometry"] = {"type": "points", "file": str(folder / "cells.csv")}
+    scene = daetissue.scene_from_dict(data, str(folder / "scene.toml"), folder)
+    return scene.updated({"protocol.end": end, "protocol.oscillation.end": end})
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="300 cells, 20 s, 1 repeat")
+    parser.add_argument("--out", default=None, help="directory for the table "
+                                                    "(default: docs/figures)")
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    cells, end, repeats = (300, 20.0, 1) if args.quick else (2000, 104.0, 3)
+    settings = (0.0, 60.0, 5.0)
+    walls = {s: [] for s in settings}
+    counts = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        base = scene_of(cells, end, tmp)
+        daetissue.simulate(base.updated({"protocol.end": 5.0,
+                                         "protocol.oscillation.end": 5.0}))   # warm-up
+        forces = {}
+        for r in range(repeats):
+            for every in settings:
+                scene = base.updated({"output.checkpoint_every": every})
+                out = tmp / f"run_{every:g}"
+                start = time.perf_counter()
+                result = daetissue.simulate(scene, out=out)
+                walls[every].append(time.perf_counter() - start)
+                forces[every] = result.force
+                counts[every] = (result.steps, len(result.t))
+    rows = []
+    plain = statistics.median(walls[0.0])
+    for every in settings:
+        wall = statistics.median(walls[every])
+        rows.append({"cells": cells, "protocol_s": end, "checkpoint_every_s": every,
+                     "wall_s": round(wall, 3), "overhead": round(wall / plain - 1, 4),
+                     "steps": counts[every][0], "outputs": counts[every][1],
+                     "max_force_difference": float(np.abs(forces[every]
+                                                          - forces[0.0]).max())})
+        print(rows[-1], flush=True)
+    name = "checkpoint_cost_quick.csv" if args.quick else "checkpoint_cost.csv"
+    with open(figures / name, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
