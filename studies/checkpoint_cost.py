@@ -10,7 +10,6 @@ does.  Runs alternate between the settings; medians of the repeats are reported.
 """
 
 import argparse
-import csv
 from pathlib import Path
 import statistics
 import sys
@@ -23,6 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import daetissue  # noqa: E402
 from daetissue.scene.points import write_points  # noqa: E402
 from daetissue.scene.synthetic import make_tissue  # noqa: E402
+
+from _figures import write_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -76,10 +77,7 @@ def main(argv=None):
                                                           - forces[0.0]).max())})
         print(rows[-1], flush=True)
     name = "checkpoint_cost_quick.csv" if args.quick else "checkpoint_cost.csv"
-    with open(figures / name, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows(figures / name, rows)
     return rows
 
 

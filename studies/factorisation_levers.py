@@ -67,8 +67,11 @@ import scipy.sparse.linalg as spla  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import daetissue  # noqa: E402
 from daetissue.dae.condensation import CondensedSolver  # noqa: E402
+from daetissue.dae.consistent import equilibrate, rates  # noqa: E402
 from daetissue.dae.system import System  # noqa: E402
 from daetissue.errors import SolverError  # noqa: E402
+
+from _figures import write_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STRETCH = 0.10            # the peak of Fig. 4.7's transient stretch
@@ -97,10 +100,11 @@ def grid_scene(n, law=None):
 def affine(system, strain):
     """(y, drive): every node moved affinely, x_a = X_a (1 + strain) along the drive's
     axis (measured from the fixed side), the bars' states at rest."""
-    X = system.X_flat.reshape(system.n_nodes, system.dim)
-    a = system.axis
-    y = system.initial_y()
-    dof = system.dof[:, a]
+    L = system.layout
+    X = L.X_flat.reshape(L.n_nodes, L.dim)
+    a = L.axis
+    y = L.initial_y()
+    dof = L.dof[:, a]
     free = dof >= 0
     y[dof[free]] = strain * (X[free, a] - X[:, a].min())
     return y, np.array([system.sign * strain * system.H, 0.0, 0.0])
@@ -110,7 +114,7 @@ def condensed_stiffness(system, y, drive, cj=CJ):
     """The positions-only matrix K = K_xx - K_xz K_zz^-1 K_zx (CSC) of the iteration
     matrix at (y, consistent ydot, drive, cj), and the reduction r -> r_x - K_xz K_zz^-1 r_z
     of a right-hand side, for the cross-check against the whole matrix."""
-    yd = system.rates(y, drive, np.zeros(3))
+    yd = rates(system, y, drive, np.zeros(3))
     J = system.jacobian(y, yd, drive, cj).tocsr()
     nx, nb, nz = system.n_x, system.nb, system.nz
     A, B, C = J[:nx, :nx], J[:nx, nx:], J[nx:, :nx]
@@ -148,9 +152,9 @@ def residual(K, x, b):
 def rigid_modes(system):
     """The 2D rigid-body motions (two translations, one rotation) on the free dofs,
     as pyamg's near-null-space candidates B (n_x x 3), interleaved (x, y) per node."""
-    X = system.X_flat.reshape(system.n_nodes, system.dim)
-    free = system.dof[:, 0] >= 0
-    order = np.argsort(system.dof[free, 0])
+    X = system.layout.X_flat.reshape(system.layout.n_nodes, system.dim)
+    free = system.layout.dof[:, 0] >= 0
+    order = np.argsort(system.layout.dof[free, 0])
     P = X[free][order]
     B = np.zeros((system.n_x, 3))
     B[0::2, 0] = 1.0
@@ -286,10 +290,10 @@ def cases(n, indefinite=True):
     compressed equilibria only, without ``indefinite``)."""
     porous = System(grid_scene(n))
     u = np.array([porous.sign * STRETCH * porous.H, 0.0, 0.0])
-    yield "stretched", porous, porous.equilibrate(porous.initial_y(), u), u
+    yield "stretched", porous, equilibrate(porous, porous.layout.initial_y(), u), u
     u = np.array([-porous.sign * COMPRESSION_EQ * porous.H, 0.0, 0.0])
     try:
-        yield "compressed_eq", porous, porous.equilibrate(porous.initial_y(), u), u
+        yield "compressed_eq", porous, equilibrate(porous, porous.layout.initial_y(), u), u
     except SolverError as exc:
         print(f"{n:4d} compressed_eq: skipped, {exc}", flush=True)
     if not indefinite:
@@ -333,7 +337,7 @@ def main(argv=None):
             exact = spla.spsolve(J.tocsc(), r)[:system.n_x] if n <= 50 else None
             asym = float(abs(K - K.T).max() / abs(K).max())
             lo, hi = extreme_eigenvalues(K) if n <= args.eig_max else (math.nan, math.nan)
-            base = {"n": n, "cells": system.n_nodes, "bars": system.nb, "state": case,
+            base = {"n": n, "cells": system.layout.n_nodes, "bars": system.nb, "state": case,
                     "n_x": system.n_x, "nnz": K.nnz, "asymmetry": asym, "lambda_min": lo,
                     "lambda_max": hi, "ida_setups": setups, "ida_solves": solves}
             with warnings.catch_warnings():
@@ -371,10 +375,7 @@ def main(argv=None):
                   f"positive definite {base['positive_definite']} eigenvalues "
                   f"[{lo:.3g}, {hi:.3g}]", flush=True)
     out = figures / "factorisation_levers.csv"
-    with open(out, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows(out, rows)
     print(f"wrote {out}")
 
 

@@ -10,12 +10,13 @@ as ``daetissue run`` does (``keep_fields=False``: streamed to disk as the run go
 """
 
 import argparse
-import csv
 import json
 from pathlib import Path
 import subprocess
 import sys
 import tempfile
+
+from _figures import write_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,10 +61,7 @@ def main(argv=None):
             rows.append(row)
             print(row, flush=True)
     name = "fields_memory_quick.csv" if args.quick else "fields_memory.csv"
-    with open(figures / name, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows(figures / name, rows)
     return rows
 
 
