@@ -65,7 +65,6 @@ def find_mechanism(geometry, dof_index, n_unknowns, weights=None):
     if n_unknowns == 0:
         return None
     X, bars = geometry.X, geometry.bars
-    dim = geometry.dim
     d = X[bars[:, 1]] - X[bars[:, 0]]
     L0 = np.linalg.norm(d, axis=1)
     e = d / L0[:, None]
