@@ -1,0 +1,91 @@
+"""Networks against an independent reference solver (tests/reference.py).
+
+The reference shares nothing with daetissue but the geometry: its laws are written
+again from model.md section 2, the positions come from its own Newton iteration and
+the states from SciPy's Radau with every porosity switch located and restarted at.
+Both sides run at tight tolerances, so the differences measure the two integrators'
+errors, ~1e-9 relative here; the bounds below are the brief's 1e-7.
+"""
+
+import numpy as np
+import pytest
+
+import daetissue
+from daetissue.scene.synthetic import make_tissue
+
+import reference
+from conftest import POROUS_TISSUE, grid_scene
+from test_closed_forms import active_ramp_hold
+
+FIG_4_7_SHORT = [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]]      # the transient stretch of 4.7
+RAMP_HOLD = [[0.0, 0.0], [1.0, 0.3]]                        # Ch. 5 relaxation, shortened
+MAXWELL_EXP = {"type": "maxwell", "k": 1.0, "eta": 4.0, "alpha": 1.0, "beta": 10.0}
+GENERALIZED = {"type": "generalized", "k_spring": 0.27,
+               "branch": [{"type": "active", "k": 0.97, "gamma": 0.98},
+                          {"type": "maxwell", "k": 0.78, "eta": 0.76},
+                          {"type": "porous", **{k: v for k, v in POROUS_TISSUE.items()
+                                                if k != "type"}}]}
+
+
+def compare(data, law, knots, end, tol=1e-7):
+    """Run daetissue and the reference on one scene; check force and mean states.
+
+    Force: max over the output times of |F - F_ref| / max |F_ref|.  States: the change
+    of each state's mean over the bars from its value at rest, against the same change
+    in the reference, relative to the largest such change (a porosity that moves by
+    1e-3 is checked on that 1e-3, not on P ~ 1)."""
+    data = dict(data, protocol={"strain": knots, "end": end}, output={"every": 0.25})
+    scene = daetissue.scene_from_dict(data)
+    result = daetissue.simulate(scene, rtol=1e-10, atol=1e-12)
+    assert result.success, result.message
+    net, breaks = reference.from_scene(scene, law, knots)
+    force, states = net.solve(result.t, breaks)
+    assert np.abs(result.force - force).max() < tol * np.abs(force).max()
+    names = list(result.states)
+    assert len(names) == states.shape[2]
+    for k, name in enumerate(names):
+        mine = result.states[name].mean(axis=1)
+        ref = states[:, :, k].mean(axis=1)
+        change = np.abs(ref - ref[0]).max()
+        assert change > 0, name
+        assert np.abs((mine - mine[0]) - (ref - ref[0])).max() < tol * change, name
+    return result, force
+
+
+def test_reference_solver_reproduces_the_active_ramp_3_36_and_hold_3_37():
+    # the reference itself, on a closed form: one active bar, ramp then hold
+    k, gamma, c = 1.3, 0.7, 0.3
+    net = reference.Network([[0.0, 0.0], [1.0, 0.0]], [[0, 1]], [0], [1], [1.0, 0.0], 1.0,
+                            reference.Active(k, gamma),
+                            reference.piecewise_linear([[0, 0], [1.0, c]])[0])
+    t = np.linspace(0, 4, 17)
+    force, _ = net.solve(t, [1.0])
+    exact = active_ramp_hold(k, gamma, c, 1.0, t)
+    assert np.abs(force - exact).max() < 1e-9 * np.abs(exact).max()
+
+
+def test_porous_3x3_grid_matches_the_reference():
+    data = grid_scene(POROUS_TISSUE, {}, nx=3, ny=3)
+    data["solver"] = {"switching": "exact"}
+    result, force = compare(data, POROUS_TISSUE, FIG_4_7_SHORT, 8.0)
+    # the porosity rises under the stretch and some bars cross s = 0 back
+    assert (result.states["P"][-1] > 1).any()
+
+
+@pytest.mark.parametrize("switching", ["continuous", "exact"])
+def test_porous_irregular_20_cell_tissue_matches_the_reference(tmp_path, switching):
+    cells = tmp_path / "cells.csv"
+    np.savetxt(cells, make_tissue(20, packing="random", seed=3, jitter=0.1),
+               delimiter=",", header="x,y", comments="")
+    data = {"geometry": {"type": "points", "file": str(cells)}, "law": POROUS_TISSUE,
+            "boundary": {"fixed": "bottom", "driven": "top", "direction": "y"},
+            "solver": {"switching": switching}}
+    compare(data, POROUS_TISSUE, FIG_4_7_SHORT, 8.0)
+
+
+def test_exponential_maxwell_3x3_grid_matches_the_reference():
+    compare(grid_scene(MAXWELL_EXP, {}, nx=3, ny=3), MAXWELL_EXP, RAMP_HOLD, 4.0)
+
+
+def test_three_branch_generalized_grid_matches_the_reference():
+    compare(grid_scene(GENERALIZED, {}, nx=3, ny=3), GENERALIZED, RAMP_HOLD, 4.0)
