@@ -1,6 +1,8 @@
 """Shared scene builders for the tests: plain dictionaries in the TOML layout."""
 
 import copy
+import json
+import re
 
 import pytest
 
@@ -35,22 +37,31 @@ def grid_scene(law, protocol, nx=4, ny=4, output=None, diagonals="one"):
 
 
 def toml_text(data):
-    """A minimal TOML writer for the scene dictionaries used in the tests."""
+    """A minimal TOML writer for the scene dictionaries used in the tests (any string,
+    key, nan and inf included: the fuzzed scenes of test_fuzz.py go through it)."""
+    def string(v):
+        # JSON's string escapes are TOML's, but for characters outside the BMP
+        # (surrogate pairs) and DEL, which TOML wants raw and escaped respectively
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+    def key(k):
+        return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else string(k)
+
     def value(v):
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, str):
-            return '"' + v + '"'
+            return string(v)
         if isinstance(v, list):
             return "[" + ", ".join(value(x) for x in v) + "]"
         if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+            return "{ " + ", ".join(f"{key(k)} = {value(x)}" for k, x in v.items()) + " }"
         return repr(v)
-    lines = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    lines = [f"{key(k)} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
     for section, table in data.items():
         if isinstance(table, dict):
-            lines.append(f"\n[{section}]")
-            lines += [f"{k} = {value(v)}" for k, v in table.items()]
+            lines.append(f"\n[{key(section)}]")
+            lines += [f"{key(k)} = {value(v)}" for k, v in table.items()]
     return "\n".join(lines) + "\n"
 
 

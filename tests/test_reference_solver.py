@@ -42,7 +42,7 @@ def compare(data, law, knots, end, tol=1e-7):
     force, states = net.solve(result.t, breaks)
     assert np.abs(result.force - force).max() < tol * np.abs(force).max()
     names = list(result.states)
-    assert len(names) == states.shape[2]
+    assert len(names) == states.shape[2]           # an elastic network has no states
     for k, name in enumerate(names):
         mine = result.states[name].mean(axis=1)
         ref = states[:, :, k].mean(axis=1)
@@ -81,6 +81,13 @@ def test_porous_irregular_20_cell_tissue_matches_the_reference(tmp_path, switchi
             "boundary": {"fixed": "bottom", "driven": "top", "direction": "y"},
             "solver": {"switching": switching}}
     compare(data, POROUS_TISSUE, FIG_4_7_SHORT, 8.0)
+
+
+def test_elastic_grid_with_both_diagonals_matches_the_reference():
+    # bars of two rest lengths (1 and sqrt 2), stretched by 20% and released
+    law = {"type": "elastic", "k": 1.7}
+    compare(grid_scene(law, {}, nx=3, ny=4, diagonals="both"), law,
+            [[0.0, 0.0], [1.0, 0.2], [2.0, 0.0]], 2.0)
 
 
 def test_exponential_maxwell_3x3_grid_matches_the_reference():
