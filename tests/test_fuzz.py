@@ -15,8 +15,9 @@ Each example must end in exactly one of
 - "accepted, long": a valid scene that asks for more than ``LONG`` seconds of protocol
   or ``MAX_ROWS`` output rows is not run (it is not an error to ask for a long run);
 and never in another exception or a hang: hypothesis's deadline, and SIGALRM as a hard
-limit.  ``DAETISSUE_FUZZ_EXAMPLES`` sets the number of examples (CI: 40),
-``DAETISSUE_FUZZ_COUNTS`` a JSON file that receives the counts (docs/testing.md).
+limit.  ``DAETISSUE_FUZZ_EXAMPLES`` sets the number of examples (CI: 100, the same ones every
+run), ``DAETISSUE_FUZZ_SEED`` draws others, ``DAETISSUE_FUZZ_COUNTS`` names a JSON file
+that receives the counts (and a .log beside it, one line per example; docs/testing.md).
 """
 
 import collections
@@ -44,7 +45,8 @@ from conftest import toml_text  # noqa: E402
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SHORT = 0.2                 # seconds of protocol in every base
 LONG, MAX_ROWS = 5.0, 2000  # an accepted mutant asking for more is not run
-EXAMPLES = int(os.environ.get("DAETISSUE_FUZZ_EXAMPLES", "40"))
+EXAMPLES = int(os.environ.get("DAETISSUE_FUZZ_EXAMPLES", "100"))
+SEED = os.environ.get("DAETISSUE_FUZZ_SEED")      # unset: the same examples every run
 HARD_LIMIT = 120            # seconds per example (SIGALRM)
 # a refusal may name a section that depends on the one mutated
 DEPENDS = {"geometry": {"boundary"}, "protocol": {"output"}, "law": {"boundary"}}
@@ -87,8 +89,9 @@ def bases(tmp):
         out.append((path.stem, data, csv))
     phases = tomllib.loads((MODELS / "active_ramp_hold.toml").read_text())
     phases["protocol"], phases["output"] = PHASES, {"every": 0.05}
-    out.append(("active_phases", phases, None))
-    return out
+    creep = copy.deepcopy(phases)
+    creep["protocol"] = {"force": [[0.0, 0.2], [0.1, 0.3]], "end": SHORT}
+    return out + [("active_phases", phases, None), ("active_creep", creep, None)]
 
 
 # ------------------------------------------------------------------------ mutations
@@ -120,7 +123,9 @@ values = st.one_of(numbers, st.booleans(), texts,
 def mutated_scene(draw, all_bases):
     """(scene dict, CSV text, description, sections a refusal may name) -- a valid
     base, mutated."""
-    name, data, csv = draw(st.sampled_from(all_bases))
+    # the phase list and the force table are one base each among many: drawn more often
+    extra = [b for b in all_bases if b[0] in ("active_phases", "active_creep")] * 3
+    name, data, csv = draw(st.sampled_from(all_bases + extra))
     data = copy.deepcopy(data)
     if csv is not None and draw(st.booleans()):
         return data, mutate_csv(draw, csv), f"{name}: csv", {"geometry", "boundary"}
@@ -224,7 +229,8 @@ def test_every_base_scene_runs_its_short_protocol(all_bases, tmp_path):
 @settings(max_examples=EXAMPLES, deadline=datetime.timedelta(seconds=60),
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                  HealthCheck.function_scoped_fixture],
-          derandomize=os.environ.get("DAETISSUE_FUZZ_SEED") is None, database=None)
+          derandomize=SEED is None, database=None)
+@hypothesis.seed(int(SEED or 0))
 @given(data=st.data())
 def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data):
     scene, csv, what, sections = data.draw(mutated_scene(all_bases), label="mutant")

@@ -388,7 +388,7 @@ def law_from_table(table, source, prefix="law"):
     kind = table.get("type")
     if kind is None:
         raise SceneError(source, f"{prefix}.type", f"missing (one of {', '.join(LAWS)})")
-    if kind not in LAWS:
+    if not isinstance(kind, str) or kind not in LAWS:        # [] or {} are unhashable
         raise SceneError(source, f"{prefix}.type",
                          f"= {kind!r}: unknown law (one of {', '.join(LAWS)})")
     return LAWS[kind].from_table(table, source, prefix)

@@ -167,7 +167,7 @@ def _geometry(table, src, base=Path(".")):
     allowed = {"bar": {"type", "length"},
                "grid": {"type", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals"},
                "points": {"type", "file", "filter"}}
-    if kind not in allowed:
+    if not isinstance(kind, str) or kind not in allowed:     # [] or {} are unhashable
         raise SceneError(src, "geometry.type",
                          f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
                          if kind is not None else f"missing (one of {', '.join(allowed)})")
@@ -269,7 +269,8 @@ def _boundary(table, geometry, kind, src):
                                           f"{'s' if both.size > 1 else ''} "
                                           f"{', '.join(map(str, both[:5]))}")
     direction = table.get("direction", defaults[2])
-    if direction not in geo.AXES or geo.AXES[direction] >= geometry.dim:
+    if (not isinstance(direction, str) or direction not in geo.AXES    # [] is unhashable
+            or geo.AXES[direction] >= geometry.dim):
         raise SceneError(src, "boundary.direction",
                          f"= {direction!r}: must be one of "
                          f"{', '.join(list(geo.AXES)[:geometry.dim])}")
