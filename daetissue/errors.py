@@ -17,7 +17,10 @@ class SceneError(DaetissueError):
         self.key = key
         self.problem = problem
         where = f"{self.source}: " if source else ""
-        what = f"{key}: " if key else ""
+        # a key that is empty or holds a newline or control character (a scene may
+        # have any string as a key) is quoted, so that the message stays one line
+        what = ("" if key is None else f"{key}: " if key and key.isprintable()
+                else f"{key!r}: ")
         super().__init__(f"{where}{what}{problem}")
 
 

@@ -145,7 +145,7 @@ def mutated_scene(draw, all_bases):
                                               "end", "phase", "every"]), texts))
         parent[new] = parent.pop(last)
         if len(where) == 1:                     # a renamed section is named as such
-            sections.add(new or '""')
+            sections.add(new)
     elif op == "replace":
         parent[last] = draw(values)
     elif op == "reverse":
@@ -264,3 +264,28 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
         Path(out).write_text(json.dumps(dict(COUNTS), indent=1))
         with open(Path(out).with_suffix(".log"), "a") as log:
             log.write(f"{what} -> {kind}{': ' + str(error) if error else ''}\n")
+
+
+@pytest.mark.parametrize("change, expected", [
+    # found by the fuzz: a key with a newline made a two-line message, an empty one
+    # none at all, and a list as a type or direction an unhashable-type traceback
+    ({"\n": 1}, "'\\n': unknown section (allowed: name, geometry, law, boundary, "
+                "protocol, output, solver, initial)"),
+    ({"": 1}, "'': unknown section (allowed: name, geometry, law, boundary, protocol, "
+              "output, solver, initial)"),
+    ({"geometry": {"type": []}}, "geometry.type: = []: must be one of 'bar', 'grid', "
+                                 "'points'"),
+    ({"law": {"type": {}}}, "law.type: = {}: unknown law (one of elastic, active, porous, "
+                            "maxwell, generalized)"),
+    ({"boundary": {"direction": ["x"]}}, "boundary.direction: = ['x']: must be one of x, y"),
+])
+def test_odd_keys_and_types_are_refused_in_one_line(tmp_path, change, expected):
+    data = {"geometry": {"type": "bar"}, "law": {"type": "elastic", "k": 1.0},
+            "protocol": {"strain": [[0.0, 0.0], [1.0, 0.1]]}}
+    for key, value in change.items():
+        data[key] = dict(data[key], **value) if key in data else value
+    path = tmp_path / "scene.toml"
+    path.write_text(toml_text(data))
+    with pytest.raises(SceneError) as info:
+        daetissue.load_scene(path)
+    assert str(info.value) == f"{path}: {expected}"

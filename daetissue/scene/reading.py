@@ -115,7 +115,7 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     src = source
     for key in data:
         if key not in SECTIONS:
-            raise SceneError(src, key or '""', f"unknown section (allowed: {', '.join(SECTIONS)})")
+            raise SceneError(src, key, f"unknown section (allowed: {', '.join(SECTIONS)})")
     for key, allowed in SECTIONS.items():
         if allowed is None or key not in data:
             continue
