@@ -5,7 +5,7 @@ Each mutant is a textual patch of ``daetissue/model/laws.py`` or
 once, or the script stops and says which anchor is missing.  The patch is applied to a
 copy of the package and its tests in a temporary directory -- never in place -- and
 the fast test suite runs there with ``-x`` (``PYTHONPATH`` and the working directory
-point at the copy, which is checked; ``DAETISSUE_CACHE`` is a temporary directory, so
+point at the copy, which is checked in the process that runs pytest; ``DAETISSUE_CACHE`` is a temporary directory, so
 the compiled kernels of mutants never reach the real cache).  Before the mutants, the
 unpatched copy must pass the same suite, or a "caught" would mean nothing.
 
@@ -35,6 +35,10 @@ LAWS, KERNELS = "daetissue/model/laws.py", "daetissue/model/kernels.py"
 FAST_TESTS = ("tests/test_closed_forms.py", "tests/test_rheology.py",
               "tests/test_reference_solver.py", "tests/test_jacobian.py",
               "tests/test_theta.py")
+CHECK_AND_RUN = """import sys, daetissue, pytest
+if not daetissue.__file__.startswith(sys.argv[1]):
+    sys.exit('mutants: the package imported is not the copy: ' + daetissue.__file__)
+sys.exit(pytest.main(sys.argv[2:]))"""
 DESELECT = ("tests/test_theta.py::test_theta_and_ida_answer_for_each_other_on_the_porous_grid",)
 
 
@@ -129,13 +133,9 @@ def run_suite(mutant, tests, deselect, timeout):
             path.write_text(patch(path.read_text(), mutant))
         env = dict(os.environ, PYTHONPATH=str(tree), DAETISSUE_CACHE=str(Path(tmp, "cache")),
                    PYTHONDONTWRITEBYTECODE="1")
-        where = subprocess.run([sys.executable, "-c", "import daetissue; print(daetissue.__file__)"],
-                               cwd=tree, env=env, capture_output=True, text=True)
-        if not where.stdout.strip().startswith(str(tree)):
-            fail(f"the copy is not the package imported "
-                     f"({where.stdout.strip() or where.stderr.strip()[-300:]})")
-        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-               "-rfE", *tests, *(f"--deselect={d}" for d in deselect)]
+        # one process: check that the copy is the package imported, then run pytest
+        cmd = [sys.executable, "-c", CHECK_AND_RUN, str(tree), "-x", "-q", "-p",
+               "no:cacheprovider", "-rfE", *tests, *(f"--deselect={d}" for d in deselect)]
         start = time.perf_counter()
         try:
             out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True,
@@ -148,7 +148,7 @@ def run_suite(mutant, tests, deselect, timeout):
         failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", out.stdout, re.M)
         if not failed:                      # not a test failure: collection, usage, crash
             fail(f"pytest exited {out.returncode} without a failed test:\n"
-                     + (out.stdout + out.stderr)[-2000:])
+                 + (out.stdout + out.stderr)[-2000:])
         return True, failed[0], seconds
 
 
