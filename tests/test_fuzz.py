@@ -11,7 +11,8 @@ Each example must end in exactly one of
 - a refusal: one :class:`SceneError` line that names the scene file and a key of the
   section mutated (or of a section that depends on it: the boundary sets on the
   geometry, the output times on the protocol's end);
-- a run of the (short) protocol: a Result, or a :class:`SolverError` line;
+- a run of the (short) protocol: a Result; or a stop, a :class:`SolverError` line or a
+  failed Result with a one-line message;
 - "accepted, long": a valid scene that asks for more than ``LONG`` seconds of protocol
   or ``MAX_ROWS`` output rows is not run (it is not an error to ask for a long run);
 and never in another exception or a hang: hypothesis's deadline, and SIGALRM as a hard
@@ -204,7 +205,10 @@ def outcome(scene_path, csv_path):
     except SolverError as error:
         assert "\n" not in str(error) and str(error)
         return "stopped", None
-    assert result.t.size >= 1 and "\n" not in result.message
+    assert result.message and "\n" not in result.message
+    if not result.success:           # e.g. a phase whose condition holds at its start
+        return "stopped", None
+    assert result.t.size >= 2 and result.t[-1] > 0
     return "run", None
 
 
@@ -257,7 +261,7 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
         assert "\n" not in message, (what, message)
         assert error.source == str(scene_path), (what, message)
         assert message.startswith(f"{scene_path}: "), (what, message)
-        assert error.key, (what, message)
+        assert error.key is not None, (what, message)
         assert error.key.split(".")[0].split("[")[0] in sections, (what, message)
     out = os.environ.get("DAETISSUE_FUZZ_COUNTS")
     if out:
@@ -289,3 +293,20 @@ def test_odd_keys_and_types_are_refused_in_one_line(tmp_path, change, expected):
     with pytest.raises(SceneError) as info:
         daetissue.load_scene(path)
     assert str(info.value) == f"{path}: {expected}"
+
+
+def test_a_run_that_stops_before_its_first_row_is_one_line_on_the_cli(tmp_path, capsys):
+    # found by the fuzz: the first phase's condition already holds at t = 0 (a relative
+    # threshold of a zero force); the command line then indexed an empty time array
+    from daetissue.apps.cli import main
+    data = {"geometry": {"type": "bar"}, "law": {"type": "active", "k": 1.0, "gamma": 0.5},
+            "protocol": {"end": 1.0, "phase": [
+                {"until": {"force_below": 0.9, "relative": True}},
+                {"control": "force", "duration": 0.05}]}}
+    path = tmp_path / "scene.toml"
+    path.write_text(toml_text(data))
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err == ("daetissue: protocol.phase[0]: the end condition force_below 0.9 of its "
+                   "value at the phase start is already met at the phase start (t = 0, "
+                   f"force = 0, threshold 0) (no output row kept in {tmp_path / 'run'})\n")

@@ -70,8 +70,9 @@ def _run(args):
                       dt=args.dt, theta=args.theta, switching=args.switching, out=out,
                       progress=not args.quiet)
     if not result.success:
-        sys.stderr.write(f"daetissue: {result.message} (output up to "
-                         f"t = {result.t[-1]:g} kept in {out})\n")
+        # a run may stop before its first row (a phase condition met at t = 0)
+        kept = f"output up to t = {result.t[-1]:g}" if result.t.size else "no output row"
+        sys.stderr.write(f"daetissue: {result.message} ({kept} kept in {out})\n")
         return 1
     print(f"{scene.name}: {result.method} reached t = {result.t[-1]:g} s in "
           f"{result.wall_time_s:.2f} s ({result.steps} steps, {result.residual_evals} "
