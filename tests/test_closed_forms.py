@@ -38,13 +38,13 @@ def test_active_ramp_and_hold_match_3_36_and_3_37():
     exact = active_ramp_hold(k, gamma, c, t_ramp, result.t)
     positive = result.t > 0
     rel = np.abs(result.force[positive] - exact[positive]) / np.abs(exact[positive])
-    assert rel[result.t[positive] <= t_ramp].max() < 1e-6      # (3.36)
-    assert rel[result.t[positive] > t_ramp].max() < 1e-6       # (3.37)
+    assert rel[result.t[positive] <= t_ramp].max() < 1e-9      # (3.36)
+    assert rel[result.t[positive] > t_ramp].max() < 2e-7       # (3.37)
     # the resting length follows (3.36) too
     L = result.states["L"][:, 0]
     ramp = result.t <= t_ramp
     L_exact = 1 + c * result.t - c / gamma * (1 - np.exp(-gamma * result.t))
-    assert np.abs(L[ramp] - L_exact[ramp]).max() < 1e-8
+    assert np.abs(L[ramp] - L_exact[ramp]).max() < 1e-10
 
 
 def test_active_bar_under_small_oscillation_has_moduli_3_39():
@@ -60,10 +60,10 @@ def test_active_bar_under_small_oscillation_has_moduli_3_39():
     # after the transient exp(-gamma t) has died out: whole cycles from t = 4 s
     G1, G2, delta, amp = harmonic_moduli(result.t, result.strain, result.force, f, 4.0,
                                          12.0, t0=0.0)
-    assert amp == pytest.approx(eps0, rel=1e-6)
-    assert G1 == pytest.approx(k * omega**2 / (omega**2 + gamma**2), rel=0.01)
-    assert G2 == pytest.approx(k * gamma * omega / (omega**2 + gamma**2), rel=0.01)
-    assert delta == pytest.approx(math.atan(gamma / omega), rel=0.01)
+    assert amp == pytest.approx(eps0, rel=2e-15)
+    assert G1 == pytest.approx(k * omega**2 / (omega**2 + gamma**2), rel=5e-5)
+    assert G2 == pytest.approx(k * gamma * omega / (omega**2 + gamma**2), rel=5e-5)
+    assert delta == pytest.approx(math.atan(gamma / omega), rel=5e-6)
 
 
 def test_porous_law_without_damage_and_porosity_rate_is_the_active_law():
@@ -80,4 +80,4 @@ def test_porous_law_without_damage_and_porosity_rate_is_the_active_law():
                            rtol=1e-11, atol=1e-13)
     assert a.success and b.success
     assert np.abs(a.states["P"] - P0).max() == 0.0
-    assert np.abs(a.force - b.force).max() < 1e-8 * np.abs(b.force).max()
+    assert np.abs(a.force - b.force).max() < 1e-9 * np.abs(b.force).max()

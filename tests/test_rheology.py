@@ -17,6 +17,7 @@ import daetissue
 from daetissue import SceneError
 from daetissue.analysis.moduli import harmonic_moduli
 
+import reference
 from conftest import bar_scene, toml_text
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
@@ -87,10 +88,10 @@ def test_linear_maxwell_hold_matches_3_38():
     r = run({"type": "maxwell", "k": k, "eta": eta}, {"strain": [[0.0, eps0]], "end": 10.0},
             0.05)
     # IDA at rtol 1e-10: measured 4.7e-10 k eps0
-    assert np.abs(r.force - maxwell_hold(k, eta, eps0, r.t)).max() < 5e-9 * k * eps0
+    assert np.abs(r.force - maxwell_hold(k, eta, eps0, r.t)).max() < 2e-9 * k * eps0
     # the viscous strain takes what the spring gives up: ev = eps0 (1 - exp(-k t/eta))
     ev = eps0 * (1 - np.exp(-k / eta * r.t))
-    assert np.abs(r.states["ev"][:, 0] - ev).max() < 5e-9 * eps0
+    assert np.abs(r.states["ev"][:, 0] - ev).max() < 2e-9 * eps0
     assert np.allclose(r.fields["viscous_strain"][:, 0], r.states["ev"][:, 0], rtol=0,
                        atol=1e-15)
     assert np.allclose(r.fields["effective_stiffness"], k, rtol=1e-14)
@@ -107,10 +108,10 @@ def test_maxwell_moduli_from_a_small_oscillation_are_table_3_1():
     # the transient exp(-k t/eta) = exp(-5 t) is below 1e-8 after 4 s: 6 whole cycles
     G1, G2, delta, amp = harmonic_moduli(r.t, r.strain, r.force, f, 4.0, 12.0, t0=0.0)
     den = k**2 + eta**2 * omega**2
-    assert amp == pytest.approx(eps0, rel=1e-12)
-    assert G1 == pytest.approx(k * eta**2 * omega**2 / den, rel=1e-6)
-    assert G2 == pytest.approx(k**2 * eta * omega / den, rel=1e-6)
-    assert math.tan(delta) == pytest.approx(k / (eta * omega), rel=1e-6)
+    assert amp == pytest.approx(eps0, rel=1e-15)
+    assert G1 == pytest.approx(k * eta**2 * omega**2 / den, rel=5e-10)
+    assert G2 == pytest.approx(k**2 * eta * omega / den, rel=5e-9)
+    assert math.tan(delta) == pytest.approx(k / (eta * omega), rel=5e-9)
 
 
 # -- the theta-scheme on linear Maxwell is the update (3.3) ---------------------------------
@@ -137,7 +138,7 @@ def test_theta_scheme_on_linear_maxwell_is_the_update_3_3(theta):
     assert r.steps == len(h) and np.allclose(h, dt, rtol=1e-9)
     sigma = update_3_3(r.strain, h, k, eta, theta)
     scale = np.abs(sigma).max()
-    assert np.abs(r.force - sigma).max() < 1e-13 * scale
+    assert np.abs(r.force - sigma).max() < 5e-14 * scale
     # the comparison discriminates: another theta gives another sequence
     other = update_3_3(r.strain, h, k, eta, 1.0 - theta if theta != 0.5 else 1.0)
     assert np.abs(other - sigma).max() > 1e-3 * scale
@@ -178,7 +179,7 @@ def test_generalized_step_is_the_sum_of_5_4_and_5_5(name):
     stiffness = law["k_spring"] + sum(
         b["k"] if b["type"] == "maxwell" else b["k"] / r.states[f"{i}_L"][:, 0]
         for i, b in enumerate(law["branch"]))
-    assert np.abs(r.fields["effective_stiffness"][:, 0] - stiffness).max() < 1e-14
+    assert np.abs(r.fields["effective_stiffness"][:, 0] - stiffness).max() < 2e-15
 
 
 def maxwell_ramp_hold(k, eta, c, t_ramp, t):
@@ -214,7 +215,7 @@ def test_relaxation_scenes_of_5_3_2_follow_the_closed_forms(scene_file):
         else:
             total = total + active_ramp_hold(b["k"], b["gamma"], c, t_ramp, r.t)
     assert r.t[-1] == 151.0
-    assert np.abs(r.force - total).max() < 1e-8 * total.max()
+    assert np.abs(r.force - total).max() < 1e-9 * total.max()
 
 
 # -- incremental strain (5.6)-(5.7), contractility (5.8), quadratic elasticity (5.9) -------
@@ -223,11 +224,11 @@ def test_incremental_strain_of_one_maxwell_and_one_active_bar_is_5_6_and_5_7():
     a, T = 0.1, 10.0                                   # to 100% strain at 10%/s
     protocol = {"strain": [[0.0, 0.0], [T, a * T]], "end": T}
     m = run({"type": "maxwell", "k": 0.78, "eta": 0.76}, protocol, 0.1)
-    assert np.abs(m.force - maxwell_incremental(0.78, 0.76, a, m.t)).max() < 1e-9
+    assert np.abs(m.force - maxwell_incremental(0.78, 0.76, a, m.t)).max() < 5e-10
     # an active bar of length 1.5: l = L0 (1 + a t), the stress is (5.7) with l0 -> 1
     s = run({"type": "active", "k": 0.97, "gamma": 0.98}, protocol, 0.1, length=1.5)
-    assert np.abs(s.fields["length"][:, 0] - 1.5 * (1 + a * s.t)).max() < 1e-14
-    assert np.abs(s.force - active_incremental(0.97, 0.98, a, s.t)).max() < 1e-9
+    assert np.abs(s.fields["length"][:, 0] - 1.5 * (1 + a * s.t)).max() < 2e-15
+    assert np.abs(s.force - active_incremental(0.97, 0.98, a, s.t)).max() < 5e-10
 
 
 @pytest.mark.parametrize("fit", ["active", "maxwell"])
@@ -264,9 +265,9 @@ def test_contractility_and_quadratic_elasticity_under_incremental_strain(ec, ela
     ee = (1 + a * r.t - L) / L
     sigma = k * ee * (np.abs(ee) if elasticity == "quadratic" else 1.0)
     assert np.abs(r.states["L"][:, 0] - L).max() < 1e-9           # measured 1.1e-10
-    assert np.abs(r.force - sigma).max() < 1e-9
+    assert np.abs(r.force - sigma).max() < 5e-10
     if ec == 0.0 and elasticity == "linear":
-        assert np.abs(sigma - active_incremental(k, gamma, a, r.t)).max() < 1e-12
+        assert np.abs(sigma - active_incremental(k, gamma, a, r.t)).max() < 2e-15
     stiffness = k * (2 * np.abs(ee) if elasticity == "quadratic" else 1.0)
     assert np.abs(r.fields["effective_stiffness"][:, 0] - stiffness).max() < 1e-9
     if a < 0 and ec <= 0:
@@ -279,8 +280,8 @@ def test_contractile_bar_held_at_rest_reaches_the_homeostatic_tension():
     r = run({"type": "active", "k": k, "gamma": gamma, "ec": ec},
             {"strain": [[0.0, 0.0]], "end": 20.0}, 0.1)
     L = contractile_resting_length(gamma, ec, 0.0, r.t)
-    assert np.abs(r.force - k * (1 - L) / L).max() < 1e-9
-    assert r.force[-1] == pytest.approx(k * ec, rel=1e-8)   # exp(-21.6) = 4e-10 left
+    assert np.abs(r.force - k * (1 - L) / L).max() < 5e-10
+    assert r.force[-1] == pytest.approx(k * ec, rel=2e-9)   # exp(-21.6) = 4e-10 left
 
 
 # -- the exponential Maxwell bar of 3.5.1 -----------------------------------------------
@@ -292,7 +293,16 @@ def exponential_maxwell(eta0, alpha, beta=None):
     law = {"type": "maxwell", "k": 1.0, "eta": eta0, "alpha": alpha}
     if beta is not None:
         law["beta"] = beta
-    return run(law, FIG_3_5, 0.01)
+    r = run(law, FIG_3_5, 0.01)
+    # the viscous strain against the independent solution of (3.19)-(3.23),
+    # eta0 exp(-beta ev^2) evdot = k0 ee exp(-alpha ee^2), ee = eps(t) - ev (Radau)
+    strain, breaks = reference.piecewise_linear(FIG_3_5["strain"])
+    bar = reference.Network([[0.0, 0.0], [1.0, 0.0]], [[0, 1]], [0], [1], [1.0, 0.0], 1.0,
+                            reference.law(law), strain)
+    force, states = bar.solve(r.t, breaks)
+    assert np.abs(r.states["ev"][:, 0] - states[:, 0, 0]).max() < 5e-9 * states.max()
+    assert np.abs(r.force - force).max() < 5e-9 * np.abs(force).max()   # measured 1.8e-9
+    return r
 
 
 def test_exponential_elasticity_softens_more_as_alpha_grows():
@@ -303,10 +313,12 @@ def test_exponential_elasticity_softens_more_as_alpha_grows():
         ee = r.fields["elastic_strain"][:, 0]
         stiffness = r.fields["effective_stiffness"][:, 0]
         assert np.abs(stiffness - np.exp(-alpha * ee**2) * (1 - 2 * alpha * ee**2)).max() \
-            < 1e-14
-        assert np.abs(r.force - ee * np.exp(-alpha * ee**2)).max() < 1e-15
+            < 2e-15
+        assert np.abs(r.force - ee * np.exp(-alpha * ee**2)).max() < 1e-16
         lowest.append(stiffness.min())
-    assert np.all(np.diff(lowest) < -0.1), lowest        # measured 0.98, 0.78, 0.58, 0.41
+    # Fig. 3.5b: the deeper the softening, the larger alpha (the dynamics are checked
+    # against the reference above; this is the figure's statement)
+    assert np.all(np.diff(lowest) < 0), lowest
 
 
 def test_exponential_viscosity_of_fig_3_6():
@@ -324,7 +336,7 @@ def test_exponential_viscosity_of_fig_3_6():
         plain, soft = exponential_maxwell(eta0, alpha), exponential_maxwell(eta0, alpha, beta)
         viscosity = soft.fields["effective_viscosity"][:, 0]
         ev = soft.states["ev"][:, 0]
-        assert np.abs(viscosity - eta0 * np.exp(-beta * ev**2)).max() < 1e-14 * eta0
+        assert np.abs(viscosity - eta0 * np.exp(-beta * ev**2)).max() < 1e-15 * eta0
         assert np.all(plain.fields["effective_viscosity"] == eta0)
         drop = viscosity.min() / eta0
         change = np.abs(soft.fields["effective_stiffness"]
@@ -425,11 +437,11 @@ def test_two_element_bar_gives_the_stresses_of_the_ev_state(theta, law):
         error_half = np.abs(half.force - stress_half).max() / scale
         assert error < 1e-3 and 3.8 < error / error_half < 4.2
         return
-    assert np.abs(r.force - stress).max() < 1e-12 * scale
-    assert np.abs(r.states["ev"][:, 0] - ev).max() < 1e-12 * np.abs(ev).max()
+    assert np.abs(r.force - stress).max() < 1e-13 * scale
+    assert np.abs(r.states["ev"][:, 0] - ev).max() < 5e-14 * np.abs(ev).max()
     # lambda_0, the initial split of the bar, does not matter (thesis 3.2.3)
     assert np.abs(two_element_bar(r.t, r.strain, k, eta, theta, lam0=0.5, **law)[0]
-                  - stress).max() < 1e-12 * scale
+                  - stress).max() < 1e-13 * scale
 
 
 # -- active against Maxwell with gamma = k/eta (3.5.3) ------------------------------------
@@ -447,7 +459,7 @@ def test_active_and_maxwell_relaxations_differ_by_the_analytic_difference():
         x = np.exp(-gamma * maxwell.t)
         difference = k * eps0 * x * (1 - 1 / (1 + eps0 * (1 - x)))
         simulated = maxwell.force - active.force
-        assert np.abs(simulated - difference).max() < 1e-8 * k * eps0   # measured 4e-10
+        assert np.abs(simulated - difference).max() < 2e-9 * k * eps0   # measured 4.4e-10
         assert difference.max() > 0.2 * k * eps0**2      # about k eps0^2/4
         largest[eps0] = simulated.max() / (k * eps0)
     assert largest[0.01] < 0.01 / 4 < largest[0.3] / 10

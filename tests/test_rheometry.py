@@ -38,11 +38,11 @@ def test_time_domain_moduli_of_an_active_bar_match_3_39():
     m = result.moduli
     late = m["t"] > 10.0                       # the transient exp(-gamma t) has died out
     G1, G2 = active_moduli(f)
-    assert np.abs(m["G_storage"][late] / G1 - 1).max() < 0.005
-    assert np.abs(m["G_loss"][late] / G2 - 1).max() < 0.005
-    assert np.abs(m["delta"][late] / math.atan(GAMMA / (2 * math.pi * f)) - 1).max() < 0.005
+    assert np.abs(m["G_storage"][late] / G1 - 1).max() < 5e-5
+    assert np.abs(m["G_loss"][late] / G2 - 1).max() < 5e-5
+    assert np.abs(m["delta"][late] / math.atan(GAMMA / (2 * math.pi * f)) - 1).max() < 5e-5
     # G'_n is normalised by the modulus at rest, which for a linear law is the same
-    assert np.abs(m["G_storage_n"][late] - 1).max() < 0.005
+    assert np.abs(m["G_storage_n"][late] - 1).max() < 5e-5
 
 
 @pytest.mark.parametrize("law, exact", [
@@ -53,9 +53,9 @@ def test_linearised_moduli_match_3_39_and_table_3_1(law, exact):
     frequencies = np.geomspace(0.01, 100, 9)
     G1, G2, delta = frequency_sweep(scene, frequencies)
     E1, E2 = exact(frequencies)
-    assert np.abs(G1 / E1 - 1).max() < 1e-8
-    assert np.abs(G2 / E2 - 1).max() < 1e-8
-    assert np.abs(delta - np.arctan2(E2, E1)).max() < 1e-8
+    assert np.abs(G1 / E1 - 1).max() < 5e-14
+    assert np.abs(G2 / E2 - 1).max() < 5e-15
+    assert np.abs(delta - np.arctan2(E2, E1)).max() < 5e-15
 
 
 def test_linearised_and_time_domain_moduli_agree_on_the_porous_grid():
@@ -72,8 +72,8 @@ def test_linearised_and_time_domain_moduli_agree_on_the_porous_grid():
     late = m["t"] > 14.0
     G1 = np.interp(m["t"][late], lin["t"], lin["G_storage"])
     d = np.interp(m["t"][late], lin["t"], lin["delta"])
-    assert np.abs(m["G_storage"][late] / G1 - 1).max() < 0.01
-    assert np.abs(m["delta"][late] / d - 1).max() < 0.01
+    assert np.abs(m["G_storage"][late] / G1 - 1).max() < 2e-4
+    assert np.abs(m["delta"][late] / d - 1).max() < 1e-4
     # the linear probe did not integrate the oscillation: many fewer steps
     assert linear.steps < signal.steps / 5
 
@@ -86,7 +86,7 @@ def test_linear_probe_at_rest_of_a_tissue_is_its_small_strain_stiffness():
     # the same stiffness from a static 1e-6 stretch
     result = daetissue.simulate(scene.updated({"protocol.strain": [[0.0, 1e-6]],
                                                "protocol.end": 1.0}))
-    assert G.real == pytest.approx(result.force[-1] / 1e-6, rel=1e-5)
+    assert G.real == pytest.approx(result.force[-1] / 1e-6, rel=1e-6)
 
 
 def test_sweep_command_writes_its_table(write_scene, tmp_path, capsys):

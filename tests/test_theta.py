@@ -30,7 +30,7 @@ def test_order_of_convergence_on_the_active_ramp_and_hold(theta, order):
         exact = active_ramp_hold(K, GAMMA, RATE, T_RAMP, result.t)
         errors.append(np.abs(result.force - exact).max())
     slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    assert abs(slope - order) < 0.15, (slope, errors)
+    assert abs(slope - order) < 0.05, (slope, errors)
 
 
 def test_steps_land_on_breakpoints_and_output_times():
