@@ -94,5 +94,13 @@ def test_exponential_maxwell_3x3_grid_matches_the_reference():
     compare(grid_scene(MAXWELL_EXP, {}, nx=3, ny=3), MAXWELL_EXP, RAMP_HOLD, 4.0)
 
 
+def test_exponential_maxwell_3d_patch_matches_the_reference():
+    # two node layers (the Maxwell patch of models/, shrunk): the 3D tangent stiffness
+    law = {"type": "maxwell", "k": 1.0, "eta": 4.0, "alpha": 100.0}
+    data = {"geometry": {"type": "grid", "nx": 3, "ny": 3, "nz": 2, "spacing": 0.25},
+            "law": law, "boundary": {"fixed": "left", "driven": "right", "direction": "x"}}
+    compare(data, law, [[0.0, 0.0], [1.0, 0.02], [2.0, 0.0]], 3.0)
+
+
 def test_three_branch_generalized_grid_matches_the_reference():
     compare(grid_scene(GENERALIZED, {}, nx=3, ny=3), GENERALIZED, RAMP_HOLD, 4.0)
