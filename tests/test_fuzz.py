@@ -262,7 +262,8 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
         assert error.source == str(scene_path), (what, message)
         assert message.startswith(f"{scene_path}: "), (what, message)
         assert error.key is not None, (what, message)
-        assert error.key.split(".")[0].split("[")[0] in sections, (what, message)
+        assert any(error.key == s or error.key.startswith((s + ".", s + "["))
+                   for s in sections), (what, message)
     out = os.environ.get("DAETISSUE_FUZZ_COUNTS")
     if out:
         Path(out).write_text(json.dumps(dict(COUNTS), indent=1))
