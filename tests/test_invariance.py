@@ -34,7 +34,7 @@ from conftest import POROUS_TISSUE
 
 KNOTS = [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]]
 RUN = {"rtol": 1e-10, "atol": 1e-12}
-TOL = 1e-7                      # relative; both sides at rtol 1e-10 agree to ~1e-9
+TOL = 1e-8                      # relative; both sides at rtol 1e-10: at most 1.7e-9
 CELLS = make_tissue(24, packing="random", seed=11, jitter=0.1)
 MAXWELL = {"type": "maxwell", "k": 1.0, "eta": 2.0, "alpha": 1.0, "beta": 10.0}
 
@@ -91,7 +91,7 @@ def test_translation_changes_nothing(base, tmp_path):
     _, moved = run(tmp_path, CELLS + [37.5, -12.25],
                    {"fixed": "bottom", "driven": "top", "direction": "y"})
     assert_same(result, moved)
-    assert np.abs(moved.x - result.x - [37.5, -12.25]).max() < 1e-8
+    assert np.abs(moved.x - result.x - [37.5, -12.25]).max() < 2e-10
 
 
 def test_arbitrary_rotation_with_node_lists(base, tmp_path):
@@ -129,7 +129,7 @@ def test_relabelled_nodes_give_the_same_result(base, tmp_path):
     renamed = np.sort(perm[relabelled_scene.geometry.bars], axis=1)
     assert {tuple(b) for b in renamed} == {tuple(b) for b in np.sort(scene.geometry.bars, 1)}
     assert_same(result, relabelled, sort=True)
-    assert np.abs(relabelled.x - result.x[:, perm]).max() < 1e-8
+    assert np.abs(relabelled.x - result.x[:, perm]).max() < 2e-10
 
 
 @pytest.mark.parametrize("law", [POROUS_TISSUE, MAXWELL], ids=["porous", "maxwell"])
@@ -139,4 +139,4 @@ def test_uniform_scaling_keeps_force_and_strains_and_scales_lengths(tmp_path, la
     _, small = run(tmp_path, CELLS, boundary, law, name="small")
     _, large = run(tmp_path, lam * CELLS, boundary, law, name="large")
     assert_same(small, large, scale=lam)
-    assert np.abs(lam * small.x - large.x).max() < 1e-8 * lam * np.abs(small.x).max()
+    assert np.abs(lam * small.x - large.x).max() < 1e-9 * lam * np.abs(small.x).max()

@@ -4,7 +4,8 @@ The reference shares nothing with daetissue but the geometry: its laws are writt
 again from model.md section 2, the positions come from its own Newton iteration and
 the states from SciPy's Radau with every porosity switch located and restarted at.
 Both sides run at tight tolerances, so the differences measure the two integrators'
-errors, ~1e-9 relative here; the bounds below are the brief's 1e-7.
+errors: at most 1.3e-9 relative here (``python studies/tolerances.py
+tests/test_reference_solver.py``), asserted 1e-8.
 """
 
 import numpy as np
@@ -27,7 +28,7 @@ GENERALIZED = {"type": "generalized", "k_spring": 0.27,
                                                 if k != "type"}}]}
 
 
-def compare(data, law, knots, end, tol=1e-7):
+def compare(data, law, knots, end, tol=1e-8):
     """Run daetissue and the reference on one scene; check force and mean states.
 
     Force: max over the output times of |F - F_ref| / max |F_ref|.  States: the change
@@ -61,7 +62,7 @@ def test_reference_solver_reproduces_the_active_ramp_3_36_and_hold_3_37():
     t = np.linspace(0, 4, 17)
     force, _ = net.solve(t, [1.0])
     exact = active_ramp_hold(k, gamma, c, 1.0, t)
-    assert np.abs(force - exact).max() < 1e-9 * np.abs(exact).max()
+    assert np.abs(force - exact).max() < 4e-11 * np.abs(exact).max()   # measured 4.4e-12
 
 
 def test_porous_3x3_grid_matches_the_reference():
