@@ -283,6 +283,9 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
     ({"law": {"type": {}}}, "law.type: = {}: unknown law (one of elastic, active, porous, "
                             "maxwell, generalized)"),
     ({"boundary": {"direction": ["x"]}}, "boundary.direction: = ['x']: must be one of x, y"),
+    # and output.every = 1e-300 asked numpy for 1e300 output times (a ValueError)
+    ({"output": {"every": 1e-300}}, "output.every: = 1e-300 gives 1e+300 output times "
+                                    "over [0, 1] (at most 1e+07)"),
 ])
 def test_odd_keys_and_types_are_refused_in_one_line(tmp_path, change, expected):
     data = {"geometry": {"type": "bar"}, "law": {"type": "elastic", "k": 1.0},

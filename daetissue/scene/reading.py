@@ -36,6 +36,7 @@ SECTIONS = {
 OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
 PHASE_KEYS = {"control", "value", "rate", "target", "duration", "until", "oscillation"}
 CONDITION_KEYS = {"force_below", "force_above", "strain_below", "strain_above"}
+MAX_OUTPUT_TIMES = 10**7           # rows of series.csv: about a gigabyte
 
 
 @dataclass
@@ -503,7 +504,11 @@ def _output_times(table, end, src):
                                                   f"[0, {end:g}]")
     else:
         every = _number(table, "every", src, "output", "positive", end / 100)
-        n = int(math.floor(end / every + 1e-9))
+        n = math.floor(end / every + 1e-9)
+        if n >= MAX_OUTPUT_TIMES:          # numpy could not even allocate some of them
+            raise SceneError(src, "output.every", f"= {every:g} gives {n + 1:.3g} output "
+                                                  f"times over [0, {end:g}] (at most "
+                                                  f"{MAX_OUTPUT_TIMES:.0e})")
         times = every * np.arange(n + 1)
     # a multiple of `every` that rounds to just past (or before) the end is the end
     times = times[np.abs(times - end) > 1e-9 * max(end, 1.0)]
