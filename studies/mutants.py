@@ -145,7 +145,8 @@ def run_suite(mutant, tests, deselect, timeout):
         seconds = time.perf_counter() - start
         if out.returncode == 0:
             return False, "", seconds
-        failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", out.stdout, re.M)
+        # "FAILED tests/x.py::name[param id] - message"
+        failed = re.findall(r"^(?:FAILED|ERROR) (.+?)(?: - .*)?$", out.stdout, re.M)
         if not failed:                      # not a test failure: collection, usage, crash
             fail(f"pytest exited {out.returncode} without a failed test:\n"
                  + (out.stdout + out.stderr)[-2000:])

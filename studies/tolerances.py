@@ -81,6 +81,7 @@ def main(argv=None):
         tests = Path(tmp, "tests")
         shutil.copytree(ROOT / "tests", tests,
                         ignore=shutil.ignore_patterns("__pycache__", ".pytest_cache"))
+        shutil.copytree(ROOT / "models", Path(tmp, "models"))
         (tests / "_tolerance_probe.py").write_text(PROBE)
         with open(tests / "conftest.py", "a") as fh:
             fh.write(CONFTEST_HOOK)

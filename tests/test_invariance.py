@@ -139,4 +139,4 @@ def test_uniform_scaling_keeps_force_and_strains_and_scales_lengths(tmp_path, la
     _, small = run(tmp_path, CELLS, boundary, law, name="small")
     _, large = run(tmp_path, lam * CELLS, boundary, law, name="large")
     assert_same(small, large, scale=lam)
-    assert np.abs(lam * small.x - large.x).max() < 1e-9 * lam * np.abs(small.x).max()
+    assert np.abs(lam * small.x - large.x).max() < 1e-10 * lam * np.abs(small.x).max()
