@@ -31,7 +31,11 @@ def _measure(where, text, left, right):
     assert left < right, f"{text}: {left!r} >= {right!r}"
 
 def _measure_approx(where, text, value, approx):
-    exact = float(approx.expected)
+    try:
+        exact = float(approx.expected)
+    except (TypeError, ValueError):          # approx of a sequence: not recorded
+        assert value == approx, text
+        return
     error = abs(float(value) - exact)
     rel, tol_abs = approx.rel, approx.abs
     if rel is not None and exact != 0:

@@ -277,5 +277,5 @@ def test_3d_patch_keeps_equilibrium_and_its_x_bars_soften_most():
     # strain (the 3D dynamics are checked against the reference solver in
     # test_reference_solver.py); and it relaxes after the pulse
     ee, alpha = result.fields["elastic_strain"], small.law.params["alpha"]
-    assert np.abs(k - np.exp(-alpha * ee**2) * (1 - 2 * alpha * ee**2)).max() < 1e-14
+    assert np.abs(k - np.exp(-alpha * ee**2) * (1 - 2 * alpha * ee**2)).max() < 3e-15
     assert np.abs(ee[-1]).max() < np.abs(ee[at_peak]).max()
