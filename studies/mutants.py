@@ -5,8 +5,8 @@ Each mutant is a textual patch of ``daetissue/model/laws.py`` or
 once, or the script stops and says which anchor is missing.  The patch is applied to a
 copy of the package and its tests in a temporary directory -- never in place -- and
 the fast test suite runs there with ``-x`` (``PYTHONPATH`` and the working directory
-point at the copy, which is checked in the process that runs pytest; ``DAETISSUE_CACHE`` is a temporary directory, so
-the compiled kernels of mutants never reach the real cache).  Before the mutants, the
+point at the copy, which the process that runs pytest checks; ``DAETISSUE_CACHE`` is a
+temporary directory, so the compiled kernels of mutants never reach the real cache).  Before the mutants, the
 unpatched copy must pass the same suite, or a "caught" would mean nothing.
 
     python studies/mutants.py                  # every mutant, the table on stdout
@@ -84,8 +84,10 @@ MUTANTS = (
     Mutant("spring_on_l", "generalized spring k_spring (l - L0)/l instead of /L0", LAWS,
            (('N = p["k_spring"] * (l - L0) / L0', 'N = p["k_spring"] * (l - L0) / l'),)),
     Mutant("c2_mode_inverted", "a forced mode -1 gives c2_plus (exact switching only)",
-           LAWS, (('ca.if_else(mode[0] > 0, p["c2_plus"]', 'ca.if_else(mode[0] < 0, p["c2_plus"]'),
-                  ('ca.if_else(mode[0] < 0, p["c2_minus"]', 'ca.if_else(mode[0] > 0, p["c2_minus"]'))),
+           LAWS, (('ca.if_else(mode[0] > 0, p["c2_plus"]',
+                   'ca.if_else(mode[0] < 0, p["c2_plus"]'),
+                  ('ca.if_else(mode[0] < 0, p["c2_minus"]',
+                   'ca.if_else(mode[0] > 0, p["c2_minus"]'))),
     Mutant("rz_transposed", "bar_functions: Rz = dr/dz + cj dr/dzd transposed", KERNELS,
            (('Rz = ca.jacobian(r, z) + cj * ca.jacobian(r, zd)\n    stacked',
              'Rz = (ca.jacobian(r, z) + cj * ca.jacobian(r, zd)).T\n    stacked'),)),
