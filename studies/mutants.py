@@ -6,8 +6,9 @@ once, or the script stops and says which anchor is missing.  The patch is applie
 copy of the package and its tests in a temporary directory -- never in place -- and
 the fast test suite runs there with ``-x`` (``PYTHONPATH`` and the working directory
 point at the copy, which the process that runs pytest checks; ``DAETISSUE_CACHE`` is a
-temporary directory, so the compiled kernels of mutants never reach the real cache).  Before the mutants, the
-unpatched copy must pass the same suite, or a "caught" would mean nothing.
+temporary directory, so the compiled kernels of mutants never reach the real cache).
+Before the mutants, the unpatched copy must pass the same suite, or a "caught" would
+mean nothing.
 
     python studies/mutants.py                  # every mutant, the table on stdout
     python studies/mutants.py --only c2_swapped p_dropped_from_L
