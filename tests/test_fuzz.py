@@ -226,8 +226,10 @@ def test_every_base_scene_runs_its_short_protocol(all_bases, tmp_path):
         path.write_text(toml_text(data))
         result = daetissue.simulate(daetissue.load_scene(path))
         assert result.success, (name, result.message)
+        on_condition = [e[0] for e in result.events if e[1] == "phase" and not
+                        e[3].endswith(("its duration", "the end of the protocol"))]
         assert result.t[-1] == (SHORT if name != "active_phases" else pytest.approx(
-            result.events[-1][0] + 0.05)), name          # the phase ends + 0.05 s
+            on_condition[-1] + 0.05)), name     # the phase that ends on its condition + 0.05 s
 
 
 @settings(max_examples=EXAMPLES, deadline=datetime.timedelta(seconds=60),
@@ -275,11 +277,11 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
     # found by the fuzz: a key with a newline made a two-line message, an empty one
     # none at all, and a list as a type or direction an unhashable-type traceback
     ({"\n": 1}, "'\\n': unknown section (allowed: name, geometry, law, boundary, "
-                "protocol, output, solver, initial)"),
+                "protocol, output, units, solver, initial)"),
     ({"": 1}, "'': unknown section (allowed: name, geometry, law, boundary, protocol, "
-              "output, solver, initial)"),
+              "output, units, solver, initial)"),
     ({"geometry": {"type": []}}, "geometry.type: = []: must be one of 'bar', 'grid', "
-                                 "'points'"),
+                                 "'points', 'labels'"),
     ({"law": {"type": {}}}, "law.type: = {}: unknown law (one of elastic, active, porous, "
                             "maxwell, generalized)"),
     ({"boundary": {"direction": ["x"]}}, "boundary.direction: = ['x']: must be one of x, y"),
