@@ -73,30 +73,9 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         during the run does not raise: it returns the partial Result with status
         "failed" and a message saying when and why.
     """
-    opts = dict(scene.solver)
-    given = {key: value for key, value in (
-        ("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt), ("theta", theta),
-        ("max_steps", max_steps), ("switching", switching),
-        ("linear_solver", linear_solver)) if value is not None}
-    opts.update(given)
-    if opts["method"] not in METHODS:
-        raise DaetissueError(f"method {opts['method']!r}: must be one of {', '.join(METHODS)}")
-    # an option of the other integrator would be silently ignored: refuse it
-    other = THETA_OPTIONS if opts["method"] == "ida" else IDA_OPTIONS
-    for key in given:
-        if key in other:
-            raise DaetissueError(f"{key} does not apply to method {opts['method']!r} "
-                                 f"(it is an option of "
-                                 f"{'the theta-scheme' if opts['method'] == 'ida' else 'IDA'})")
-    for key in ("rtol", "atol", "dt"):
-        if not float(opts[key]) > 0:
-            raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
-    if not 0 <= float(opts["theta"]) <= 1:
-        raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
-    for key, allowed in (("linear_solver", LINEAR_SOLVERS), ("switching", SWITCHING)):
-        if opts[key] not in allowed:
-            raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
-                                 f"{', '.join(map(repr, allowed))}")
+    opts = solver_options(scene, method=method, rtol=rtol, atol=atol, dt=dt, theta=theta,
+                          max_steps=max_steps, switching=switching,
+                          linear_solver=linear_solver)
     _warn_coarse_sampling(scene)
     system = System(scene)
     if opts["method"] == "ida":
@@ -141,6 +120,33 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     timing = stats.pop("timing", None)
     return recorder.finish("ok", "the run reached the end of the protocol",
                            _counted(stats, recorder, steps_before), timing=timing, moduli=moduli)
+
+
+def solver_options(scene, **given):
+    """The scene's ``[solver]`` table overridden by the options ``given`` (None: not
+    given), checked: DaetissueError for a value out of range or an option of the
+    other integrator (it would be silently ignored)."""
+    opts = dict(scene.solver)
+    given = {key: value for key, value in given.items() if value is not None}
+    opts.update(given)
+    if opts["method"] not in METHODS:
+        raise DaetissueError(f"method {opts['method']!r}: must be one of {', '.join(METHODS)}")
+    other = THETA_OPTIONS if opts["method"] == "ida" else IDA_OPTIONS
+    for key in given:
+        if key in other:
+            raise DaetissueError(f"{key} does not apply to method {opts['method']!r} "
+                                 f"(it is an option of "
+                                 f"{'the theta-scheme' if opts['method'] == 'ida' else 'IDA'})")
+    for key in ("rtol", "atol", "dt"):
+        if not float(opts[key]) > 0:
+            raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
+    if not 0 <= float(opts["theta"]) <= 1:
+        raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
+    for key, allowed in (("linear_solver", LINEAR_SOLVERS), ("switching", SWITCHING)):
+        if opts[key] not in allowed:
+            raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
+                                 f"{', '.join(map(repr, allowed))}")
+    return opts
 
 
 def _integrator(system, recorder, opts, profile):
