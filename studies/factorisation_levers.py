@@ -10,8 +10,8 @@ at n x n nodes (25, 50, 100, 316: 625 to 99,856 cells).  Its states:
   bars' states at rest, cj = 50 /s (a step of about 0.02 s, as IDA takes there);
 - ``compressed_eq``: compressed by 5% instead, in equilibrium (bars in compression:
   their geometric stiffness T/l across the bar is negative);
-- ``compressed``: the grid compressed affinely by ``COMPRESSION`` = 20%, beyond the
-  buckling of the lattice (the equilibrium Newton finds no state there from rest);
+- ``compressed``: the grid compressed affinely by ``COMPRESSION`` = 20%, past the
+  buckling of the lattice (K has a negative eigenvalue);
 - ``softened``: the grid with the exponential Maxwell bars of Fig. 3.5 / 3.8
   (``models/maxwell_patch_3d.toml``: k = 1, eta = 4, alpha = 100) stretched affinely by
   10%, past the peak of the tension at ee = 1/sqrt(2 alpha) = 7.07%: the vertical bars'
@@ -24,10 +24,12 @@ A^T + A, SymmetricMode: today's path; and the same with a diagonal pivot thresho
 0.01 instead of SciPy's 1.0) factorisation and solve; cholespy (CHOLMOD,
 supernodal Cholesky, from its wheels) factorisation and solve; pyamg smoothed
 aggregation (2 x 2 blocks with the rigid-body modes as near null space; and scalar,
-with the constant, up to 50 x 50) setup, and CG and GMRES preconditioned by one V-cycle to a relative residual of 1e-8
-(iterations and time).  Every solution's residual ||K x - b|| / ||b|| is reported.
-The indefinite states are built up to ``--indefinite-max`` (100) nodes per side: there
-today's SuperLU pivots off the diagonal and its fill grows twelvefold at 50 x 50.
+with the constant, up to 50 x 50) setup, and CG and GMRES preconditioned by one
+V-cycle to a relative residual of 1e-8 (iterations and time).  Every solution's
+residual ||K x - b|| / ||b|| is reported.  The indefinite states are built up to
+``--indefinite-max`` (100) nodes per side: there today's SuperLU pivots off the
+diagonal, and its fill grows 28-fold at 100 x 100 (docs/performance-levers.md).
+Each measurement stops repeating once it has taken ``BUDGET`` seconds.
 
 Solves per factorisation: how many preconditioner solves IDA's GMRES asks for per
 setup, counted in a real run (the scaling study's stretch and 150 s of recovery, rtol
@@ -54,9 +56,9 @@ import time
 import warnings
 
 # BLAS on one thread (before NumPy loads it), unless the caller says otherwise: on the
-# 2 shared cores, OpenBLAS's threads made one norm of a 19,600-vector take up to 37 ms
-# instead of 4 us (blas_probe below), half of each AMG V-cycle.  Only as a script: an
-# importer (the tests) keeps its own environment.
+# 2 shared cores, OpenBLAS's threads make one norm of a 19,600-vector take tens of ms
+# instead of 4 us now and then (blas_probe below), and AMG makes many.  Only as a
+# script: an importer (the tests) keeps its own environment.
 if __name__ == "__main__":
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 

@@ -14,10 +14,11 @@ since a pointwise ratio is meaningless where a signal crosses zero.  A run passe
 both trees finish with the same columns and rows and every ``rel`` <= 1e-12.
 
 Timing: the bar and the 10 x 10 grid of ``studies/core_timing.py`` (the same whole
-1004 s scenes, cut as above with ``--quick``; rtol 1e-6, atol 1e-9 and its warm-up run), old and new alternately in fresh
-subprocesses (old first on even repeats, new first on odd ones, so a drift of the
-machine does not favour either), ``simulate``'s in-process wall time only; medians and
-the new/old ratio.
+1004 s scenes, cut as above with ``--quick``; rtol 1e-6, atol 1e-9 and its warm-up
+run), old and new alternately in fresh subprocesses (old first on even repeats, new
+first on odd ones, so a drift of the machine does not favour either), ``simulate``'s
+in-process wall time only; medians and the new/old ratio, and the ratio of the
+minima (the run least disturbed by the machine's other users).
 
     python studies/refactor_check.py [--quick] [--old /work/baseline] [--new .] [--out DIR]
         -> docs/figures/refactor_check.csv, docs/figures/refactor_timing.csv
@@ -212,13 +213,16 @@ def timing(old, new, models, quick, repeats):
         row = {"scene": name, "repeats": repeats, "old_median_s": statistics.median(o),
                "new_median_s": statistics.median(n),
                "ratio_new_old": statistics.median(n) / statistics.median(o),
+               # the fastest run is the least disturbed by the other users of the cores
+               "min_old_s": min(o), "min_new_s": min(n), "ratio_min_new_old": min(n) / min(o),
                "old_steps": steps[name, "old"], "new_steps": steps[name, "new"],
                "old_walls_s": " ".join(f"{w:.4f}" for w in o),
                "new_walls_s": " ".join(f"{w:.4f}" for w in n)}
         rows.append(row)
         print(f"timing {name:26s} old {row['old_median_s']:.4f} s  new "
-              f"{row['new_median_s']:.4f} s  new/old {row['ratio_new_old']:.3f}  "
-              f"(medians of {repeats}; steps {row['old_steps']}/{row['new_steps']})",
+              f"{row['new_median_s']:.4f} s  new/old {row['ratio_new_old']:.3f} (medians of "
+              f"{repeats}; of the minima {row['ratio_min_new_old']:.3f}; steps "
+              f"{row['old_steps']}/{row['new_steps']})",
               flush=True)
     return rows
 

@@ -134,6 +134,8 @@ def test_refactor_check_machinery(tmp_path):
     for r in timing.values():
         ratio = float(r["new_median_s"]) / float(r["old_median_s"])
         assert float(r["ratio_new_old"]) == pytest.approx(ratio)
+        assert float(r["ratio_min_new_old"]) == pytest.approx(
+            float(r["min_new_s"]) / float(r["min_old_s"]))
 
 
 def test_refactor_check_sees_a_difference(tmp_path):
