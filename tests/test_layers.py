@@ -213,6 +213,9 @@ def test_checker_reports_a_fake_upward_import_and_cycle():
         "fake.low.a (layer 0 low) imports fake.high.b (layer 1 high) at line 3"]
     assert cycles(graph) == ["fake.high.b -> fake.high.c -> fake.high.b"]
     assert unplaced(graph, layers) == ["fake.loose"]
+    # a new top-level module of the real package belongs to no layer until placed
+    assert layer_of("daetissue.newtool") is None and layer_of("daetissue") == (9, "top")
+    assert layer_of("daetissue.dae.layout") == (3, "dae")
     graph["fake.high.c"] = [("fake.low.d", 1)]               # a longer cycle across layers:
     assert cycles(graph) == [                                # c -> d -> a -> b -> c
         "fake.high.b -> fake.high.c -> fake.low.d -> fake.low.a -> fake.high.b"]
