@@ -194,6 +194,6 @@ def test_condensed_stiffness_is_the_schur_complement():
     whole = spla.spsolve(J.tocsc(), r)[:system.n_x]            # the whole iteration matrix
     assert np.abs(spla.spsolve(K, reduce(r)) - whole).max() < 1e-10 * np.abs(whole).max()
     # the affine state: every free node moved by 5% of its height above the fixed side
-    X = system.X_flat.reshape(-1, 2)
-    free = system.dof[:, 1] >= 0
-    assert np.allclose(y[system.dof[free, 1]], 0.05 * (X[free, 1] - X[:, 1].min()))
+    X = system.layout.X_flat.reshape(-1, 2)
+    free = system.layout.dof[:, 1] >= 0
+    assert np.allclose(y[system.layout.dof[free, 1]], 0.05 * (X[free, 1] - X[:, 1].min()))
