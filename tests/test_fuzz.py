@@ -13,8 +13,9 @@ Each example must end in exactly one of
   geometry, the output times on the protocol's end);
 - a run of the (short) protocol: a Result; or a stop, a :class:`SolverError` line or a
   failed Result with a one-line message;
-- "accepted, long": a valid scene that asks for more than ``LONG`` seconds of protocol
-  or ``MAX_ROWS`` output rows is not run (it is not an error to ask for a long run);
+- "accepted, long": a valid scene that asks for more than ``LONG`` seconds of protocol,
+  ``MAX_ROWS`` output rows or ``MAX_BARS`` bars is not run (it is not an error to ask
+  for a long run);
 and never in another exception or a hang: hypothesis's deadline, and SIGALRM as a hard
 limit.  ``DAETISSUE_FUZZ_EXAMPLES`` sets the number of examples (CI: 100, the same ones every
 run), ``DAETISSUE_FUZZ_SEED`` draws others, ``DAETISSUE_FUZZ_COUNTS`` names a JSON file
@@ -45,7 +46,8 @@ from conftest import toml_text  # noqa: E402
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SHORT = 0.2                 # seconds of protocol in every base
-LONG, MAX_ROWS = 5.0, 2000  # an accepted mutant asking for more is not run
+LONG, MAX_ROWS = 5.0, 2000  # an accepted mutant asking for more is not run,
+MAX_BARS = 3000             # nor one larger than the largest base (2433 bars)
 EXAMPLES = int(os.environ.get("DAETISSUE_FUZZ_EXAMPLES", "100"))
 SEED = os.environ.get("DAETISSUE_FUZZ_SEED")      # unset: the same examples every run
 HARD_LIMIT = 120            # seconds per example (SIGALRM)
@@ -198,7 +200,7 @@ def outcome(scene_path, csv_path):
     except SceneError as error:
         return "refused", error
     rows = len(scene.output_times)
-    if scene.protocol.end > LONG or rows > MAX_ROWS:
+    if scene.protocol.end > LONG or rows > MAX_ROWS or scene.geometry.n_bars > MAX_BARS:
         return "long", None
     try:
         result = daetissue.simulate(scene)
