@@ -17,7 +17,10 @@ Each function answers one measured behaviour of scikit-sundae 1.2 (SUNDIALS 7):
 * :func:`make_ida` -- scikit-sundae warns that its own sparse finite differences are
   unused when a Jacobian is given: that is the point, so the warning is silenced;
 * :data:`FAILURE_HINTS` -- IDA's failures do not raise: a status is returned, and these
-  are what daetissue tells the user for each.
+  are what daetissue tells the user for each;
+* :data:`WRAPPER_ERRORS` -- but some statuses the wrapper does not know raise from its
+  own code instead (found by fuzzing: ``KeyError: -60`` from ``IDA.step`` for a force
+  table jumping to 1e300); they are turned into a failure with the time.
 """
 
 import contextlib
@@ -45,6 +48,13 @@ FAILURE_HINTS = {
                           "the model's domain",
 }
 OTHER_FAILURE = "see the SUNDIALS message"
+WRAPPER_ERRORS = (KeyError, IndexError, ValueError, RuntimeError)
+
+
+def wrapper_failure(exc, t):
+    """The message of an exception raised by scikit-sundae itself at about time t."""
+    return (f"IDA failed near t = {t:.10g}: scikit-sundae raised {type(exc).__name__} "
+            f"({exc}); the state or the protocol is out of the integrator's range")
 
 
 def make_ida(resfn, **options):

@@ -301,6 +301,9 @@ class IDA(Integrator):
                     if not self.watching:       # a NaN: did a bar leave its domain first?
                         self.locate_exit(last, target)
                     raise
+                except _sundials.WRAPPER_ERRORS as exc:
+                    raise SolverError(_sundials.wrapper_failure(exc, last[0]),
+                                      last[0]) from None
                 if self.timing is not None:
                     self.timing["solve"] += time.perf_counter() - start
                 self.count(sol)
@@ -352,7 +355,7 @@ class IDA(Integrator):
             self.init(t, y, yd)
             try:
                 sol = self.ida.solve(np.array([t] + chunk), y, yd)
-            except SolverError:
+            except (SolverError, *_sundials.WRAPPER_ERRORS):
                 return self.step_loop(t, y, yd, targets[i:], recorded)
             if self.timing is not None:
                 self.timing["solve"] += time.perf_counter() - start
@@ -394,7 +397,7 @@ class IDA(Integrator):
         _sundials.reset_events(self.eventsfn)
         try:
             sol = self.watch.step(t_end, "normal", tstop=self.run.t1)
-        except SolverError:
+        except (SolverError, *_sundials.WRAPPER_ERRORS):
             return
         if sol.status == _sundials.ROOT_RETURN and self.roots_found()[0]:
             t = float(sol.t)
