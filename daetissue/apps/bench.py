@@ -147,11 +147,13 @@ class ReducedODE:
             inside = times[(times > seg.t0 + 1e-12) & (times <= seg.t1 * (1 + 1e-14))]
             if seg.t1 <= seg.t0:
                 continue
+            # dense_output keeps the step boundaries (sol.sol.ts) that t_eval hides
             sol = solve_ivp(self.rhs, (seg.t0, seg.t1), z, method=method, rtol=rtol,
-                            atol=atol, t_eval=inside if inside.size else None)
+                            atol=atol, t_eval=inside if inside.size else None,
+                            dense_output=True)
             if not sol.success:
                 return None, sol.message, steps
-            steps += len(sol.t) if not inside.size else 0
+            steps += len(sol.sol.ts) - 1
             for k in range(len(sol.t)):
                 self.rhs(sol.t[k], sol.y[:, k])          # positions at the output
                 Z.append(sol.y[:, k].copy())
@@ -199,7 +201,7 @@ def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600
     except TimeoutError:
         return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, f"over {budget:g} s",
                      math.nan, {}, math.nan, [], 0, ode.calls, 0)
-    (solution, message, _) = out
+    (solution, message, steps) = out
     if solution is None or len(solution[1]) != len(times):
         return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "failed", math.nan, {},
                      wall, walls, 0, ode.calls, 0)
@@ -207,7 +209,7 @@ def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600
     force = ode.force(times, X, Z)
     return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "ok",
                  force_error(force, reference), state_errors(ode.states(Z), reference),
-                 wall, walls, 0, ode.calls, 0)
+                 wall, walls, steps, ode.calls, 0)
 
 
 def time_at_error(points, target, reach=3.0):

@@ -1,32 +1,42 @@
-"""The ``daetissue`` command line (interface.md).
+"""The ``daetissue`` command line (interface.md); ``daetissue COMMAND --help`` for each.
 
     daetissue run SCENE [--out DIR] [--method ida|theta] [--rtol R] [--atol A]
-                        [--dt DT] [--theta TH] [--every E] [--switching S]
+                        [--dt DT] [--theta TH] [--every E] [--switching S] [--plot]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
     daetissue sweep-frequency SCENE [--time T] [--fmin F] [--fmax F] [--points N]
     daetissue bench SCENE [--methods ida,theta,scipy] [--repeats N] [--out DIR]
     daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
                           [--seed S] [--jitter J] [--spacing A] [--aspect W/H]
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
-                           [--gif] [--frames N] [--out DIR]
+                           [--zoom T ...] [--gif] [--frames N] [--out DIR]
     daetissue export-vtk RUN_DIR [--out DIR] [--every K]
+    daetissue export-netcdf RUN_DIR [--out FILE]
+    daetissue examples [NAME] [--copy DIR]
     daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
                   [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
                   [--out DIR]
 
+Each command is registered by one small function ``add_<command>(sub)`` listed in
+:data:`COMMANDS`; a new command adds its function there.  Choices come from
+:mod:`daetissue.options`; the options shared by the commands that integrate are added
+by :func:`_solver_options`.
+
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
-"failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
-130 when interrupted.
+"failed" in summary.json), 2 for bad input (one line on stderr, nothing written) and
+for a bare ``daetissue`` (the usage on stderr), 130 when interrupted.
 """
 
 import argparse
+import os
+from pathlib import Path
 import signal
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import DaetissueError
+from ..options import (CELLS, IDA_OPTIONS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
+                       SOLVER_DEFAULTS, SWITCHING, THETA_OPTIONS)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,135 +45,42 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _positive(text):
+# -- argument types: one line naming the value ----------------------------------------
+
+def _number(text, test, rule):
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text} must be > 0")
+    if not test(value):
+        raise argparse.ArgumentTypeError(f"{text} must be {rule}")
     return value
+
+
+def _positive(text):
+    return _number(text, lambda v: v > 0 and np.isfinite(v), "> 0")
+
+
+def _nonnegative(text):
+    return _number(text, lambda v: 0 <= v < np.inf, ">= 0")
 
 
 def _unit(text):
-    value = _positive(text) if text.strip() not in ("0", "0.0") else 0.0
-    if value > 1:
-        raise argparse.ArgumentTypeError(f"{text} must lie in [0, 1]")
-    return value
+    return _number(text, lambda v: 0 <= v <= 1, "in [0, 1]")
 
 
-def _scene_with_options(args):
-    from ..scene import load_scene
-
-    scene = load_scene(args.scene)
-    if getattr(args, "every", None) is not None:
-        scene = scene.updated({"output.every": args.every, "output.times": None})
-    return scene
+def _finite(text):
+    return _number(text, np.isfinite, "a finite number")
 
 
-def _run(args):
-    from ..api import simulate
-
-    scene = _scene_with_options(args)
-    out = Path(args.out) if args.out else Path("runs") / scene.name
-    result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
-                      dt=args.dt, theta=args.theta, switching=args.switching, out=out,
-                      progress=not args.quiet)
-    if not result.success:
-        sys.stderr.write(f"daetissue: {result.message} (output up to "
-                         f"t = {result.t[-1]:g} kept in {out})\n")
-        return 1
-    print(f"{scene.name}: {result.method} reached t = {result.t[-1]:g} s in "
-          f"{result.wall_time_s:.2f} s ({result.steps} steps, {result.residual_evals} "
-          f"residual and {result.jacobian_evals} Jacobian evaluations) -> {out}")
-    return 0
-
-
-def _compare(args):
-    from .compare import compare
-
-    scene = _scene_with_options(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-compare"
-    ida, fixed, diff = compare(scene, dt=args.dt, theta=args.theta, rtol=args.rtol,
-                               atol=args.atol, out=out, progress=not args.quiet)
-    for name, result in (("IDA", ida), ("theta", fixed)):
-        status = "ok" if result.success else f"FAILED: {result.message}"
-        print(f"{name:6s} {result.wall_time_s:8.2f} s  {result.steps:8d} steps  {status}")
-    scale = diff["force_scale"]
-    print(f"{'':14s}{'max |theta - IDA|':>20s}{'RMS':>14s}")
-    for key, d in diff.items():
-        if isinstance(d, dict) and "max" in d:
-            rel = f"  ({d['max'] / scale:.2e} of max |force|)" if key == "force" else ""
-            print(f"{key:14s}{d['max']:20.4e}{d['rms']:14.4e}{rel}")
-    print(f"-> {out / 'compare.png'}")
-    return 0 if ida.success and fixed.success else 1
-
-
-def _make_tissue(args):
-    from ..scene.points import DEFAULT_FILTER, points_geometry, write_points
-    from ..scene.synthetic import make_tissue
-
+def _count(text):
     try:
-        P = make_tissue(args.cells, args.shape, args.packing, args.seed, args.jitter,
-                        args.spacing, args.aspect)
-    except ValueError as exc:
-        raise DaetissueError(f"make-tissue: {exc}") from None
-    # the centres must make a valid points geometry before anything is written
-    g = points_geometry(P, DEFAULT_FILTER, source=args.out, key="make-tissue")
-    write_points(args.out, P)
-    size = " x ".join(f"{v:.3g}" for v in np.ptp(P, axis=0))
-    print(f"{args.out}: {len(P)} cell centres ({args.packing} packing, {args.shape} "
-          f"{size}, seed {args.seed}); {g.n_bars} bars after the boundary filter "
-          f"r/R < {DEFAULT_FILTER:g}")
-    return 0
-
-
-def _plot(args):
-    from .plot import plot_run
-
-    if args.field is None:
-        args.field = "tension"
-    written, notes = plot_run(Path(args.run), args.times, args.field, args.cells,
-                              args.gif, args.frames, Path(args.out) if args.out else None)
-    for note in notes:
-        print(f"note: {note}")
-    print(f"wrote {len(written)} file{'s' if len(written) != 1 else ''}: "
-          + ", ".join(str(w) for w in written))
-    return 0
-
-
-def _export_vtk(args):
-    from ..results.vtk import export_vtk
-
-    pvd, count = export_vtk(Path(args.run), Path(args.out) if args.out else None,
-                            args.every)
-    print(f"wrote {count} .vtu file{'s' if count != 1 else ''} and {pvd} (open it in "
-          f"ParaView)")
-    return 0
-
-
-def _fit(args):
-    from .fitting import fit, write_fit
-    from ..scene import load_scene
-
-    scene = load_scene(args.scene)
-    result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
-                 x0=dict(args.x0 or ()), weights=args.weights, jac=args.jac,
-                 diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
-                 max_nfev=args.max_nfev)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-fit"
-    files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
-    n = result.curve["t"].size
-    print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
-          f"{args.data} ({result.kind} data, {result.dof} degrees of freedom)")
-    print(result.table())
-    by_series = ", ".join(f"{k} {v:.3g}" for k, v in result.residual_rms_by_series.items())
-    print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} Jacobians, "
-          f"{result.wall_time_s:.1f} s; {result.message}")
-    for note in result.notes:
-        print(f"note: {note}")
-    print(f"-> {files[0]}, {files[1]}")
-    return 0 if result.success else 1
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
+    return value
 
 
 def _name_value(text, bounds=False):
@@ -183,39 +100,198 @@ def _name_value(text, bounds=False):
                                          f"(an empty LO or HI is unbounded)") from None
 
 
-def _count(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
-    return value
+# -- shared options and checks ---------------------------------------------------------
+
+def _scene_default(key):
+    return f"(default: the scene's [solver] {key}, else {SOLVER_DEFAULTS[key]:g})"
 
 
-def _nonnegative(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 0")
-    return value
+# name -> (add_argument keywords, help); IDA_OPTIONS / THETA_OPTIONS say which
+# integrator each belongs to
+_SOLVER = {
+    "method": ({"choices": METHODS}, "integrator: adaptive SUNDIALS IDA or the thesis's "
+               "fixed-step theta-scheme (default: the scene's [solver] method, else "
+               f"{SOLVER_DEFAULTS['method']})"),
+    "rtol": ({"type": _positive}, "IDA relative tolerance " + _scene_default("rtol")),
+    "atol": ({"type": _positive}, "IDA absolute tolerance, in the units of the unknowns "
+             + _scene_default("atol")),
+    "dt": ({"type": _positive}, "theta-scheme step, s " + _scene_default("dt")),
+    "theta": ({"type": _unit}, "theta-scheme weight in [0, 1]: 1 backward Euler, 0.5 "
+              "trapezoidal " + _scene_default("theta")),
+    "switching": ({"choices": SWITCHING}, "IDA's porosity switches: step over the kink, "
+                  "log every crossing, or restart at every crossing (default: the "
+                  f"scene's [solver] switching, else {SOLVER_DEFAULTS['switching']})"),
+    "linear_solver": ({"choices": LINEAR_SOLVERS}, "IDA's linear algebra (default: the "
+                      "scene's [solver] linear_solver, else "
+                      f"{SOLVER_DEFAULTS['linear_solver']}: chosen by size)"),
+    "every": ({"type": _positive}, "output interval, s (default: the scene's [output] "
+              "every or times)"),
+}
 
 
-def _sweep(args):
+def _solver_options(parser, names=tuple(_SOLVER), defaults=None):
+    """Add the solver options ``names`` (keys of ``_SOLVER``) to ``parser``, with
+    ``defaults`` (name -> value) replacing the scene's for a command that has its own."""
+    for name in names:
+        kwargs, text = _SOLVER[name]
+        default = (defaults or {}).get(name)
+        if default is not None:
+            text = text[:text.index("(default")] + f"(default: {default:g})"
+        parser.add_argument("--" + name.replace("_", "-"), default=default, help=text,
+                            **kwargs)
+
+
+def _refuse_foreign(args, method):
+    """A solver option of the other integrator is refused, in one line naming it."""
+    own, other, name = ((IDA_OPTIONS, THETA_OPTIONS, "IDA") if method == "ida" else
+                        (THETA_OPTIONS, IDA_OPTIONS, "the theta-scheme"))
+    for key in other:
+        if getattr(args, key, None) is not None:
+            owner = "the theta-scheme" if method == "ida" else "IDA"
+            raise DaetissueError(f"--{key.replace('_', '-')} applies to {owner} only; "
+                                 f"this run uses {name} (--method {method})")
+
+
+def _out_dir(path, option="--out"):
+    """``path`` as a directory that can be written (it is not created here)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise DaetissueError(f"{path}: {option} names a file, not a directory")
+    _writable_parent(path, option)
+    return path
+
+
+def _out_file(path, option="--out"):
+    """``path`` as a file that can be written (its directory is not created here)."""
+    path = Path(path)
+    if path.is_dir():
+        raise DaetissueError(f"{path}: {option} names a directory, not a file")
+    _writable_parent(path.parent if str(path.parent) else Path("."), option)
+    return path
+
+
+def _writable_parent(path, option):
+    base = path
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise DaetissueError(f"{path}: {option}: {base} is a file, not a directory")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise DaetissueError(f"{path}: {option}: {base} is not writable")
+
+
+def _scene(args):
+    """The scene of ``args.scene`` with ``--every`` applied."""
+    from ..scene import load_scene
+
+    if Path(args.scene).is_dir():
+        raise DaetissueError(f"{args.scene}: is a directory, not a scene file (a run "
+                             f"directory's scene is RUN/scene.toml)")
+    scene = load_scene(args.scene)
+    if getattr(args, "every", None) is not None:
+        scene = scene.updated({"output.every": args.every, "output.times": None})
+    return scene
+
+
+def _out(args, scene, suffix=""):
+    return _out_dir(args.out if args.out else Path("runs") / f"{scene.name}{suffix}")
+
+
+# -- the commands: one function to register each, one to run it ---------------------
+
+def add_run(sub):
+    p = sub.add_parser("run", help="integrate a scene and write its run directory")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--out", help="run directory (default: runs/<scene name>)")
+    _solver_options(p)
+    p.add_argument("--plot", action="store_true",
+                   help="draw the run's pictures at the end (daetissue plot; default: off)")
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.set_defaults(handler=_run)
+
+
+def _run(args):
+    from ..api import simulate
+
+    scene = _scene(args)
+    method = args.method or scene.solver["method"]
+    _refuse_foreign(args, method)
+    out = _out(args, scene)
+    result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
+                      dt=args.dt, theta=args.theta, switching=args.switching,
+                      linear_solver=args.linear_solver, out=out, progress=not args.quiet)
+    if not result.success:
+        sys.stderr.write(f"daetissue: {result.message} (output up to "
+                         f"t = {result.t[-1]:g} kept in {out})\n")
+    else:
+        print(f"{scene.name}: {result.method} reached t = {result.t[-1]:g} s in "
+              f"{result.wall_time_s:.2f} s ({result.steps} steps, {result.residual_evals} "
+              f"residual and {result.jacobian_evals} Jacobian evaluations) -> {out}")
+    if args.plot and len(result.t):
+        from .plot import plot_run
+        _said_plots(*plot_run(out))
+    return 0 if result.success else 1
+
+
+def add_compare(sub):
+    p = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--out", help="directory (default: runs/<scene name>-compare)")
+    _solver_options(p, ("rtol", "atol", "dt", "theta", "every"))
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.set_defaults(handler=_compare)
+
+
+def _compare(args):
+    from .compare import compare
+
+    scene = _scene(args)
+    out = _out(args, scene, "-compare")
+    ida, fixed, diff = compare(scene, dt=args.dt, theta=args.theta, rtol=args.rtol,
+                               atol=args.atol, out=out, progress=not args.quiet)
+    for name, result in (("IDA", ida), ("theta", fixed)):
+        status = "ok" if result.success else f"FAILED: {result.message}"
+        print(f"{name:6s} {result.wall_time_s:8.2f} s  {result.steps:8d} steps  {status}")
+    scale = diff["force_scale"]
+    print(f"{'':14s}{'max |theta - IDA|':>20s}{'RMS':>14s}")
+    for key, d in diff.items():
+        if isinstance(d, dict) and "max" in d:
+            rel = f"  ({d['max'] / scale:.2e} of max |force|)" if key == "force" else ""
+            print(f"{key:14s}{d['max']:20.4e}{d['rms']:14.4e}{rel}")
+    print(f"-> {out / 'compare.png'}")
+    return 0 if ida.success and fixed.success else 1
+
+
+def add_sweep_frequency(sub):
+    p = sub.add_parser("sweep-frequency",
+                       help="G'(f), G''(f) of the linearised tissue at a time of its run")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--time", type=_nonnegative, default=0.0,
+                   help="state at this time of the protocol, s, without its oscillation "
+                        "(default: 0)")
+    p.add_argument("--fmin", type=_positive, default=0.01,
+                   help="lowest frequency, Hz (default: 0.01)")
+    p.add_argument("--fmax", type=_positive, default=100.0,
+                   help="highest frequency, Hz (default: 100)")
+    p.add_argument("--points", type=_count, default=41,
+                   help="number of frequencies, log-spaced (default: 41)")
+    p.add_argument("--out", help="directory (default: runs/<scene name>-sweep)")
+    p.set_defaults(handler=_sweep_frequency)
+
+
+def _sweep_frequency(args):
     from ..analysis.linear_probe import frequency_sweep, write_sweep
 
-    scene = _scene_with_options(args)
-    if not (0 < args.fmin < args.fmax):
-        raise DaetissueError(f"sweep-frequency: need 0 < --fmin < --fmax (got {args.fmin:g}, "
+    scene = _scene(args)
+    if not args.fmin < args.fmax:
+        raise DaetissueError(f"sweep-frequency: need --fmin < --fmax (got {args.fmin:g}, "
                              f"{args.fmax:g})")
-    if args.time < 0 or args.time > scene.protocol.end:
+    if args.time > scene.protocol.end:
         raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
                              f"protocol [0, {scene.protocol.end:g}]")
+    out = _out(args, scene, "-sweep")
     freqs = np.geomspace(args.fmin, args.fmax, args.points)
     G1, G2, delta = frequency_sweep(scene, freqs, t=args.time)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-sweep"
     write_sweep(out, freqs, G1, G2, delta, f"{scene.name}, t = {args.time:g} s")
     print(f"{'f (Hz)':>10s}{'G_storage':>14s}{'G_loss':>14s}{'delta':>10s}")
     for f, a, b, d in list(zip(freqs, G1, G2, delta))[::max(1, len(freqs) // 10)]:
@@ -224,17 +300,34 @@ def _sweep(args):
     return 0
 
 
+BENCH_METHODS = ("ida", "theta", "scipy")
+
+
+def add_bench(sub):
+    p = sub.add_parser("bench", help="work-precision diagram of a scene: IDA, the "
+                                     "theta-scheme and SciPy against a reference")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--methods", default=",".join(BENCH_METHODS),
+                   help=f"comma-separated families of {', '.join(BENCH_METHODS)} "
+                        f"(default: {','.join(BENCH_METHODS)})")
+    p.add_argument("--repeats", type=_count, default=3,
+                   help="timed runs per point, median after a warm-up (default: 3)")
+    _solver_options(p, ("every",))
+    p.add_argument("--out", help="directory (default: runs/<scene name>-bench)")
+    p.set_defaults(handler=_bench)
+
+
 def _bench(args):
     from .bench import run_bench, write_bench
 
-    scene = _scene_with_options(args)
+    scene = _scene(args)
     methods = tuple(m.strip() for m in args.methods.split(","))
-    unknown = set(methods) - {"ida", "theta", "scipy"}
+    unknown = set(methods) - set(BENCH_METHODS)
     if unknown:
         raise DaetissueError(f"bench: unknown method {sorted(unknown)[0]!r} "
-                             f"(ida, theta, scipy)")
+                             f"({', '.join(BENCH_METHODS)})")
+    out = _out(args, scene, "-bench")
     reference, points = run_bench(scene, methods, repeats=args.repeats)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-bench"
     write_bench(out, scene, points)
     print(f"reference: IDA at rtol 1e-11 ({reference.steps} steps)")
     print(f"{'method':24s}{'setting':22s}{'status':>10s}{'error':>11s}{'wall s':>10s}"
@@ -246,117 +339,219 @@ def _bench(args):
     return 0
 
 
+def add_make_tissue(sub):
+    p = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
+                                           "monolayer (a points CSV)")
+    p.add_argument("--cells", type=_count, required=True, help="number of cells (required)")
+    p.add_argument("--out", required=True, help="CSV file to write (required)")
+    p.add_argument("--shape", choices=SHAPES, default="rect",
+                   help="outline of the tissue (default: rect)")
+    p.add_argument("--packing", choices=PACKINGS, default="random",
+                   help="hexagonal lattice or relaxed random packing (default: random)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--jitter", type=_nonnegative, default=0.1,
+                   help="random displacement of each centre, in spacings (default: 0.1)")
+    p.add_argument("--spacing", type=_positive, default=1.0,
+                   help="mean distance between neighbouring centres, in length units "
+                        "(default: 1)")
+    p.add_argument("--aspect", type=_positive, default=1.0,
+                   help="width / height of the rectangle (default: 1)")
+    p.set_defaults(handler=_make_tissue)
+
+
+def _make_tissue(args):
+    from ..scene.points import DEFAULT_FILTER, points_geometry, write_points
+    from ..scene.synthetic import make_tissue
+
+    out = _out_file(args.out)
+    try:
+        P = make_tissue(args.cells, args.shape, args.packing, args.seed, args.jitter,
+                        args.spacing, args.aspect)
+    except ValueError as exc:
+        raise DaetissueError(f"make-tissue: {exc}") from None
+    # the centres must make a valid points geometry before anything is written
+    g = points_geometry(P, DEFAULT_FILTER, source=args.out, key="make-tissue")
+    write_points(out, P)
+    size = " x ".join(f"{v:.3g}" for v in np.ptp(P, axis=0))
+    print(f"{args.out}: {len(P)} cell centres ({args.packing} packing, {args.shape} "
+          f"{size}, seed {args.seed}); {g.n_bars} bars after the boundary filter "
+          f"r/R < {DEFAULT_FILTER:g}")
+    return 0
+
+
+def add_plot(sub):
+    p = sub.add_parser("plot", help="PNGs (and a GIF) of a run directory")
+    p.add_argument("run", help="run directory")
+    p.add_argument("--times", type=_nonnegative, nargs="+",
+                   help="output times of the tissue pictures, s, nearest recorded "
+                        "(default: 0, the largest strain, the end)")
+    p.add_argument("--field", default="tension",
+                   help="bar field (tension, P, L/L0, l/L0, effective_stiffness, ...) or "
+                        "node field (stress_xx, stress_yy, stress_xy, stress_mean) "
+                        "(default: tension)")
+    p.add_argument("--cells", choices=CELLS,
+                   help="cell boundaries (default: barycentric in 2D, none in 3D)")
+    p.add_argument("--zoom", type=_nonnegative, nargs="+",
+                   help="times, s, of the force plot's insets of a few cycles, for an "
+                        "oscillation of many cycles (default: its start, middle and end)")
+    p.add_argument("--gif", action="store_true",
+                   help="also an animated GIF over the run (default: off)")
+    p.add_argument("--frames", type=_count, default=40, help="GIF frames (default: 40)")
+    p.add_argument("--out", help="directory for the pictures (default: RUN_DIR)")
+    p.set_defaults(handler=_plot)
+
+
+def _said_plots(written, notes):
+    for note in notes:
+        print(f"note: {note}")
+    print(f"wrote {len(written)} file{'s' if len(written) != 1 else ''}: "
+          + ", ".join(str(w) for w in written))
+
+
+def _plot(args):
+    from .plot import plot_run
+
+    out = _out_dir(args.out) if args.out else None
+    _said_plots(*plot_run(Path(args.run), args.times, args.field, args.cells, args.gif,
+                          args.frames, out, zoom=args.zoom))
+    return 0
+
+
+def add_export_vtk(sub):
+    p = sub.add_parser("export-vtk", help="a .vtu per output time and a .pvd collection "
+                                          "(ParaView)")
+    p.add_argument("run", help="run directory")
+    p.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
+    p.add_argument("--every", type=_count, default=1,
+                   help="write every K-th output (default: 1, every output)")
+    p.set_defaults(handler=_export_vtk)
+
+
+def _export_vtk(args):
+    from ..results.vtk import export_vtk
+
+    pvd, count = export_vtk(Path(args.run), _out_dir(args.out) if args.out else None,
+                            args.every)
+    print(f"wrote {count} .vtu file{'s' if count != 1 else ''} and {pvd} (open it in "
+          f"ParaView)")
+    return 0
+
+
+def add_export_netcdf(sub):
+    p = sub.add_parser("export-netcdf", help="the run as one labelled xarray dataset in "
+                                             "a netCDF file")
+    p.add_argument("run", help="run directory")
+    p.add_argument("--out", help="netCDF file to write (default: RUN_DIR/run.nc)")
+    p.set_defaults(handler=_export_netcdf)
+
+
+def _export_netcdf(args):
+    from ..results.dataset import to_xarray, write_netcdf
+
+    out = _out_file(args.out) if args.out else None
+    ds = to_xarray(Path(args.run))
+    path = write_netcdf(ds, out if out is not None else Path(args.run) / "run.nc")
+    sizes = ", ".join(f"{k} {v}" for k, v in ds.sizes.items())
+    print(f"wrote {path}: {len(ds.data_vars)} variables over {sizes}")
+    return 0
+
+
+def add_examples(sub):
+    p = sub.add_parser("examples", help="list, show or copy the scenes shipped with "
+                                        "daetissue")
+    p.add_argument("name", nargs="?", help="a scene (with or without .toml): print it, or "
+                                           "copy only it (default: list them all)")
+    p.add_argument("--copy", metavar="DIR",
+                   help="copy the scene (default: every scene) and the files it reads "
+                        "into DIR")
+    p.set_defaults(handler=_examples)
+
+
+def _examples(args):
+    from .examples import copy_examples, describe, example_path, list_examples
+
+    if args.copy:
+        names = [args.name] if args.name else None
+        copied = copy_examples(_out_dir(args.copy, "--copy"), names)
+        print(f"copied {len(copied)} file{'s' if len(copied) != 1 else ''} to "
+              f"{args.copy}: " + ", ".join(p.name for p in copied))
+    elif args.name:
+        sys.stdout.write(example_path(args.name).read_text())
+    else:
+        names = list_examples()
+        width = max(len(n) for n in names)
+        for n in names:
+            print(f"{n:<{width}}  {describe(n)}")
+    return 0
+
+
+def add_fit(sub):
+    p = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
+                                   "moduli curve (CSV)")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
+    p.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
+                   help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
+                        "1.gamma) (required)")
+    p.add_argument("--bounds", nargs="+", metavar="NAME=LO:HI",
+                   type=lambda v: _name_value(v, bounds=True),
+                   help="bounds (default: the law's rules, e.g. 0:inf)")
+    p.add_argument("--x0", nargs="+", metavar="NAME=V", type=_name_value,
+                   help="start values (default: the scene's)")
+    p.add_argument("--weights", choices=("none", "scale"),
+                   help="residual weights per series: none, or scale = 1/RMS of the "
+                        "series (default: none for force, scale for moduli)")
+    p.add_argument("--jac", choices=("forward", "central"), default="forward",
+                   help="finite differences of the Jacobian (default: forward)")
+    p.add_argument("--diff-step", type=_positive, default=1e-5,
+                   help="relative finite-difference step (default: 1e-05)")
+    _solver_options(p, ("rtol", "atol"), defaults={"rtol": 1e-9, "atol": 1e-12})
+    p.add_argument("--max-nfev", type=_count,
+                   help="most residual evaluations (default: least_squares', 100 per "
+                        "parameter)")
+    p.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
+    p.set_defaults(handler=_fit)
+
+
+def _fit(args):
+    from .fitting import fit, write_fit
+
+    scene = _scene(args)
+    out = _out(args, scene, "-fit")
+    result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
+                 x0=dict(args.x0 or ()), weights=args.weights, jac=args.jac,
+                 diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
+                 max_nfev=args.max_nfev)
+    files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
+    n = result.curve["t"].size
+    print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
+          f"{args.data} ({result.kind} data, {result.dof} degrees of freedom)")
+    print(result.table())
+    by_series = ", ".join(f"{k} {v:.3g}" for k, v in result.residual_rms_by_series.items())
+    print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} Jacobians, "
+          f"{result.wall_time_s:.1f} s; {result.message}")
+    for note in result.notes:
+        print(f"note: {note}")
+    print(f"-> {files[0]}, {files[1]}")
+    return 0 if result.success else 1
+
+
+COMMANDS = [add_run, add_compare, add_sweep_frequency, add_bench, add_make_tissue,
+            add_plot, add_export_vtk, add_export_netcdf, add_examples, add_fit]
+
+
 def build_parser():
-    parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    """The parser of every command in :data:`COMMANDS`."""
+    from .. import __version__
 
-    run = sub.add_parser("run", help="integrate a scene and write its run directory")
-    run.add_argument("scene", help="scene file (TOML)")
-    run.add_argument("--out", help="run directory (default: runs/<scene name>)")
-    run.add_argument("--method", choices=("ida", "theta"))
-    run.add_argument("--rtol", type=_positive)
-    run.add_argument("--atol", type=_positive)
-    run.add_argument("--dt", type=_positive, help="theta-scheme step (s)")
-    run.add_argument("--theta", type=_unit, help="theta-scheme weight in [0, 1]")
-    run.add_argument("--every", type=_positive, help="output interval (s)")
-    run.add_argument("--switching", choices=("continuous", "recorded", "exact"),
-                     help="porosity switches: step over the kink, log every crossing, or "
-                          "restart at every crossing")
-    run.add_argument("--quiet", action="store_true", help="no progress line")
-    run.set_defaults(handler=_run)
-
-    cmp_ = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
-    cmp_.add_argument("scene", help="scene file (TOML)")
-    cmp_.add_argument("--out", help="directory (default: runs/<scene name>-compare)")
-    cmp_.add_argument("--rtol", type=_positive)
-    cmp_.add_argument("--atol", type=_positive)
-    cmp_.add_argument("--dt", type=_positive, help="theta-scheme step (s)")
-    cmp_.add_argument("--theta", type=_unit, help="theta-scheme weight in [0, 1]")
-    cmp_.add_argument("--every", type=_positive, help="output interval (s)")
-    cmp_.add_argument("--quiet", action="store_true", help="no progress line")
-    cmp_.set_defaults(handler=_compare)
-
-    sweep = sub.add_parser("sweep-frequency",
-                           help="G'(f), G''(f) of the linearised tissue at a time of its run")
-    sweep.add_argument("scene", help="scene file (TOML)")
-    sweep.add_argument("--time", type=float, default=0.0,
-                       help="state at this time of the protocol (without its oscillation)")
-    sweep.add_argument("--fmin", type=_positive, default=0.01, help="lowest frequency (Hz)")
-    sweep.add_argument("--fmax", type=_positive, default=100.0, help="highest frequency (Hz)")
-    sweep.add_argument("--points", type=int, default=41, help="frequencies, log-spaced")
-    sweep.add_argument("--out", help="directory (default: runs/<scene name>-sweep)")
-    sweep.set_defaults(handler=_sweep)
-
-    bench = sub.add_parser("bench", help="work-precision diagram of a scene: IDA, the "
-                                         "theta-scheme and SciPy against a reference")
-    bench.add_argument("scene", help="scene file (TOML)")
-    bench.add_argument("--methods", default="ida,theta,scipy")
-    bench.add_argument("--repeats", type=int, default=3, help="timed runs per point "
-                                                              "(median; after a warm-up)")
-    bench.add_argument("--out", help="directory (default: runs/<scene name>-bench)")
-    bench.set_defaults(handler=_bench)
-
-    mk = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
-                                            "monolayer (a points CSV)")
-    mk.add_argument("--cells", type=_count, required=True, help="number of cells")
-    mk.add_argument("--out", required=True, help="CSV file to write")
-    mk.add_argument("--shape", choices=("rect", "disc"), default="rect")
-    mk.add_argument("--packing", choices=("hex", "random"), default="random")
-    mk.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    mk.add_argument("--jitter", type=_nonnegative, default=0.1,
-                    help="random displacement of each centre, in spacings (default 0.1)")
-    mk.add_argument("--spacing", type=_positive, default=1.0,
-                    help="mean distance between neighbouring centres (default 1)")
-    mk.add_argument("--aspect", type=_positive, default=1.0,
-                    help="width / height of the rectangle (default 1)")
-    mk.set_defaults(handler=_make_tissue)
-
-    pl = sub.add_parser("plot", help="PNGs (and a GIF) of a run directory")
-    pl.add_argument("run", help="run directory")
-    pl.add_argument("--times", type=float, nargs="+",
-                    help="output times to draw (nearest recorded; default: 0, the "
-                         "largest strain, the end)")
-    pl.add_argument("--field", help="bar field (tension, P, L/L0, l/L0, "
-                                    "effective_stiffness, ...) or node field (stress_xx, "
-                                    "stress_yy, stress_xy, stress_mean); default tension")
-    pl.add_argument("--cells", choices=("voronoi", "barycentric", "none"),
-                    help="cell boundaries (2D only; default barycentric, none in 3D)")
-    pl.add_argument("--gif", action="store_true", help="also an animated GIF over the run")
-    pl.add_argument("--frames", type=_count, default=40, help="GIF frames (default 40)")
-    pl.add_argument("--out", help="directory for the pictures (default: RUN_DIR)")
-    pl.set_defaults(handler=_plot)
-
-    vt = sub.add_parser("export-vtk", help="a .vtu per output time and a .pvd collection "
-                                           "(ParaView)")
-    vt.add_argument("run", help="run directory")
-    vt.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
-    vt.add_argument("--every", type=_count, default=1, help="write every K-th output")
-    vt.set_defaults(handler=_export_vtk)
-
-    ft = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
-                                    "moduli curve (CSV)")
-    ft.add_argument("scene", help="scene file (TOML)")
-    ft.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
-    ft.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
-                    help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
-                         "1.gamma)")
-    ft.add_argument("--bounds", nargs="+", metavar="NAME=LO:HI",
-                    type=lambda v: _name_value(v, bounds=True),
-                    help="bounds (default: the law's rules, e.g. 0:inf)")
-    ft.add_argument("--x0", nargs="+", metavar="NAME=V", type=_name_value,
-                    help="start values (default: the scene's)")
-    ft.add_argument("--weights", choices=("none", "scale"),
-                    help="residual weights per series: none, or scale = 1/RMS of the "
-                         "series (default: none for force, scale for moduli)")
-    ft.add_argument("--jac", choices=("forward", "central"), default="forward",
-                    help="finite differences of the Jacobian (default forward)")
-    ft.add_argument("--diff-step", type=_positive, default=1e-5,
-                    help="relative finite-difference step (default 1e-5)")
-    ft.add_argument("--rtol", type=_positive, default=1e-9, help="IDA rtol (default 1e-9)")
-    ft.add_argument("--atol", type=_positive, default=1e-12, help="IDA atol (default 1e-12)")
-    ft.add_argument("--max-nfev", type=_count, help="most residual evaluations")
-    ft.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
-    ft.set_defaults(handler=_fit)
+    parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE: "
+                     "cell-centre bar networks integrated by SUNDIALS IDA.",
+                     epilog="daetissue COMMAND --help describes a command.")
+    parser.add_argument("--version", action="version", version=f"daetissue {__version__}",
+                        help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for add in COMMANDS:
+        add(sub)
     return parser
 
 
@@ -365,12 +560,22 @@ def _terminate(signum, frame):
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); returns the exit
+    status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:                  # a bare ``daetissue``: the usage
+        parser.print_help(sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.handler(args)
     except DaetissueError as exc:
         sys.stderr.write(f"daetissue: error: {exc}\n")
+        return 2
+    except OSError as exc:                    # the file system refused: one line too
+        where = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(f"daetissue: error: {where}{exc.strerror or exc}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("daetissue: interrupted; the output so far is kept\n")
