@@ -424,6 +424,9 @@ def add_export_vtk(sub):
     p.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
     p.add_argument("--every", type=_count, default=1,
                    help="write every K-th output (default: 1, every output)")
+    p.add_argument("--format", choices=("binary", "ascii"), default="binary",
+                   help="zlib-compressed binary arrays, or plain text to read by eye "
+                        "(default: binary)")
     p.set_defaults(handler=_export_vtk)
 
 
@@ -431,7 +434,7 @@ def _export_vtk(args):
     from ..results.vtk import export_vtk
 
     pvd, count = export_vtk(Path(args.run), _out_dir(args.out) if args.out else None,
-                            args.every)
+                            args.every, fmt=args.format)
     print(f"wrote {count} .vtu file{'s' if count != 1 else ''} and {pvd} (open it in "
           f"ParaView)")
     return 0

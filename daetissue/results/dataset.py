@@ -1,0 +1,174 @@
+"""A run as one labelled :class:`xarray.Dataset`, and its netCDF file.
+
+Variables and dimensions (:func:`to_xarray`):
+
+* over ``time`` (s): ``strain`` (1), ``force`` and ``force_fixed`` (force units) and the
+  mean over the bars of every state (``mean_L``, ``mean_P``, ...), as in ``series.csv``;
+* the fields, over ``time`` when they are recorded at the series' times (else over
+  their own ``field_time``): ``x`` over (time, ``node``, ``dim``) in length units, and
+  every per-bar array of ``fields.npz`` over (time, ``bar``); ``X`` (node, dim) is the
+  reference configuration and ``bars`` (bar, ``end``) the node pairs;
+* the moduli of an oscillating protocol over ``moduli_time`` (s): ``G_storage``,
+  ``G_loss`` (force units per unit strain), ``delta`` (rad), ``G_storage_n`` (1).
+
+Attributes: ``units`` of length, force and time (``summary.json``'s ``units`` when the
+scene declared them, else "length units" / "force units" / "s"), ``scene`` (the
+resolved scene: ``RUN/scene.toml``'s text when there is one, else the scene's table as
+JSON, with ``scene_format`` saying which), the run's ``summary`` (JSON) and the package
+``versions``.  netCDF-3 names must start with a letter: a branch's ``0_L`` is stored as
+``branch0_L`` with its own name in the variable's ``name`` attribute.
+"""
+
+from importlib import metadata
+import json
+from pathlib import Path
+import sys
+
+import numpy as np
+
+from ..errors import DaetissueError
+from .rundir import load_run
+
+PACKAGES = ("numpy", "scipy", "casadi", "scikit-sundae", "xarray", "matplotlib")
+
+
+def units_of(summary: dict) -> dict:
+    """The units of length, force and time of a run (``summary.json``'s ``units``:
+    a table with ``length``, ``force``, ``time``, or one string for the length)."""
+    given = summary.get("units") if isinstance(summary, dict) else None
+    if isinstance(given, str):
+        given = {"length": given}
+    given = given if isinstance(given, dict) else {}
+    return {"length": str(given.get("length", "length units")),
+            "force": str(given.get("force", "force units")),
+            "time": str(given.get("time", "s"))}
+
+
+def package_versions() -> dict:
+    """Python's, daetissue's and its dependencies' versions ("absent" if not installed)."""
+    from .. import __version__
+
+    out = {"python": sys.version.split()[0], "daetissue": __version__}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def _name(key: str) -> str:
+    """A netCDF-3 name: letters, digits and underscores, starting with a letter."""
+    safe = key.replace("/", "_over_")
+    return f"branch{safe}" if safe[:1].isdigit() else safe
+
+
+def _read_moduli(path: Path):
+    csv = path / "moduli.csv"
+    if not csv.exists():
+        return None
+    lines = csv.read_text().splitlines()
+    if len(lines) < 2:
+        return None
+    table = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
+    return {n: table[:, c] for c, n in enumerate(lines[0].split(","))}
+
+
+def _from_run(path: Path) -> dict:
+    run = load_run(path)
+    if not run.series:
+        raise DaetissueError(f"{run.path}: no series.csv")
+    scene = run.path / "scene.toml"
+    return {"t": run.series["t"], "series": {k: v for k, v in run.series.items() if k != "t"},
+            "field_t": run.t, "x": run.x, "X": run.X, "bars": run.bars,
+            "per_bar": run.arrays, "moduli": _read_moduli(run.path),
+            "summary": run.summary,
+            "scene": (scene.read_text(), "toml") if scene.exists() else None,
+            "source": str(run.path)}
+
+
+def _from_result(result, scene=None) -> dict:
+    series = {"strain": result.strain, "force": result.force,
+              "force_fixed": result.force_fixed}
+    with np.errstate(all="ignore"):
+        series.update({f"mean_{k}": np.nanmean(v, axis=1) if np.size(v) else
+                       np.full(len(result.t), np.nan) for k, v in result.states.items()})
+    text = None
+    if scene is not None:
+        text = (json.dumps(scene.raw, default=str), "json")
+    return {"t": result.t, "series": series, "field_t": result.t, "x": result.x,
+            "X": getattr(result, "X", None), "bars": result.bars,
+            "per_bar": {**result.states, **result.fields}, "moduli": result.moduli,
+            "summary": result.summary(), "scene": text, "source": "<result>"}
+
+
+def to_xarray(result_or_run, scene=None):
+    """The run as an :class:`xarray.Dataset` (see the module's description).
+
+    Parameters
+    ----------
+    result_or_run : Result or path-like
+        A :class:`~daetissue.results.recorder.Result` of ``simulate``, or a run
+        directory written by ``daetissue run``.
+    scene : Scene, optional
+        The scene of a Result, stored (as JSON) in the ``scene`` attribute.
+
+    Returns
+    -------
+    xarray.Dataset
+    """
+    import xarray as xr
+
+    d = (_from_run(Path(result_or_run)) if isinstance(result_or_run, (str, Path))
+         else _from_result(result_or_run, scene))
+    units = units_of(d["summary"])
+    t, ft = np.asarray(d["t"], float), np.asarray(d["field_t"], float)
+    field_time = "time" if ft.shape == t.shape and np.array_equal(ft, t) else "field_time"
+    x = np.asarray(d["x"], float)
+    dims = ["x", "y", "z"][:x.shape[2]]
+    coords = {"time": ("time", t, {"units": "s", "long_name": "time"}),
+              "node": np.arange(x.shape[1]), "bar": np.arange(len(d["bars"])),
+              "dim": dims, "end": [0, 1]}
+    if field_time != "time":
+        coords["field_time"] = ("field_time", ft, {"units": "s"})
+    data = {}
+    for key, v in d["series"].items():
+        unit = ("1" if key == "strain" else units["force"] if key.startswith("force")
+                else "")
+        data[_name(key)] = ("time", np.asarray(v, float), {"units": unit, "name": key})
+    data["x"] = ((field_time, "node", "dim"), x,
+                 {"units": units["length"], "long_name": "node positions"})
+    if d["X"] is not None:
+        data["X"] = (("node", "dim"), np.asarray(d["X"], float),
+                     {"units": units["length"], "long_name": "reference positions"})
+    data["bars"] = (("bar", "end"), np.asarray(d["bars"], np.int32),
+                    {"long_name": "node ids of each bar"})
+    for key, v in d["per_bar"].items():
+        data[_name(key)] = ((field_time, "bar"), np.asarray(v, float), {"name": key})
+    m = d["moduli"]
+    if m is not None and len(m.get("t", ())):
+        coords["moduli_time"] = ("moduli_time", np.asarray(m["t"], float), {"units": "s"})
+        for key, unit in (("G_storage", f"{units['force']} per unit strain"),
+                          ("G_loss", f"{units['force']} per unit strain"),
+                          ("delta", "rad"), ("G_storage_n", "1")):
+            if key in m:
+                data[key] = ("moduli_time", np.asarray(m[key], float), {"units": unit})
+    versions = package_versions()
+    attrs = {"title": f"daetissue run {d['source']}",
+             "units_length": units["length"], "units_force": units["force"],
+             "units_time": units["time"],
+             "summary": json.dumps(d["summary"], default=str),
+             "versions": json.dumps(versions),
+             **{f"version_{k.replace('-', '_')}": v for k, v in versions.items()}}
+    if d["scene"] is not None:
+        attrs["scene"], attrs["scene_format"] = d["scene"]
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def write_netcdf(ds, path: Path) -> Path:
+    """Write ``ds`` to the netCDF-3 file ``path`` with xarray's scipy engine (no netCDF4
+    library needed); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ds.to_netcdf(path, engine="scipy")
+    return path

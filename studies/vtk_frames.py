@@ -1,0 +1,96 @@
+"""Time and size of one VTK frame at 10,000 cells: plain-text arrays against
+zlib-compressed binary ones (issue 17), with the zlib level.
+
+A relaxed random monolayer of ``--cells`` centres (filtered Delaunay bars) is written as
+a hand-made run directory of ``--frames`` output times (positions, tension, length and
+the porous law's states L, P with random perturbations, so that nothing compresses
+trivially); ``export_vtk`` then writes it in each format.  Reported: the median wall
+time per frame (the nodal stress of each frame included, as ``daetissue export-vtk``
+does) and without it (the writer alone), and the bytes per frame.
+
+    python studies/vtk_frames.py [--cells 10000] [--frames 5] [--out DIR] [--quick]
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from daetissue.results import vtk  # noqa: E402
+from daetissue.scene.points import points_geometry  # noqa: E402
+from daetissue.scene.synthetic import make_tissue  # noqa: E402
+
+
+def fake_run(path, cells, frames, seed=0):
+    """A run directory with the arrays of a porous monolayer's fields.npz."""
+    rng = np.random.default_rng(seed)
+    g = points_geometry(make_tissue(cells, "rect", "random", seed=seed))
+    X, bars = g.X, g.bars
+    t = np.linspace(0.0, 1.0, frames)
+    x = X[None] * (1 + 0.01 * t[:, None, None]) + 1e-3 * rng.standard_normal((frames, *X.shape))
+    length = np.linalg.norm(x[:, bars[:, 1]] - x[:, bars[:, 0]], axis=2)
+    L0 = np.linalg.norm(X[bars[:, 1]] - X[bars[:, 0]], axis=1)
+    L = L0 * (1 + 0.01 * rng.random((frames, len(bars))))
+    P = 1 + 0.1 * rng.random((frames, len(bars)))
+    tension = (length - L) / L
+    path.mkdir(parents=True, exist_ok=True)
+    np.savez(path / "fields.npz", t=t, x=x, X=X, bars=bars, L=L, P=P, length=length,
+             tension=tension)
+    return len(X), len(bars)
+
+
+def measure(run, out, fmt, frames, stress):
+    """Median seconds per frame of export_vtk and the mean bytes per .vtu."""
+    walls = []
+    for _ in range(2):                         # the first pass warms the caches
+        start = time.perf_counter()
+        vtk.export_vtk(run, out, stress=stress, fmt=fmt)
+        walls.append((time.perf_counter() - start) / frames)
+    size = np.mean([p.stat().st_size for p in out.glob("*.vtu")])
+    return float(np.median(walls[1:])), float(size)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cells", type=int, default=10000)
+    parser.add_argument("--frames", type=int, default=5)
+    parser.add_argument("--out", default=None, help="directory of vtk_frames.csv "
+                                                    "(default: docs/figures)")
+    parser.add_argument("--quick", action="store_true", help="300 cells, 2 frames")
+    args = parser.parse_args(argv)
+    cells, frames = (300, 2) if args.quick else (args.cells, args.frames)
+    out = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp) / "run"
+        n_nodes, n_bars = fake_run(run, cells, frames)
+        for fmt, level in (("ascii", None), ("binary", 1), ("binary", 6)):
+            if level is not None:
+                vtk.LEVEL = level
+            for stress in (True, False):
+                wall, size = measure(run, Path(tmp) / f"{fmt}{level}{stress}", fmt,
+                                     frames, stress)
+                rows.append({"cells": n_nodes, "bars": n_bars, "format": fmt,
+                             "zlib_level": level if level is not None else "",
+                             "stress": stress, "s_per_frame": f"{wall:.4g}",
+                             "MB_per_frame": f"{size / 1e6:.4g}"})
+                print(", ".join(f"{k} {v}" for k, v in rows[-1].items()), flush=True)
+    name = "vtk_frames_quick.csv" if args.quick else "vtk_frames.csv"
+    with open(out / name, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
