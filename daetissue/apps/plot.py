@@ -1,9 +1,13 @@
 """Pictures of a run (matplotlib, object-oriented :class:`~matplotlib.figure.Figure` API).
 
-* :func:`series_figure`  -- force and applied strain against time;
+* :func:`series_figure`  -- force and applied strain against time; through many cycles
+  of an oscillation the force is drawn as its envelope and running mean, with zoom
+  panels of a few cycles at chosen times;
+* :func:`moduli_figure`  -- G', G'', delta and G'_n against time (``moduli.csv``), the
+  stretch marked;
 * :func:`tissue_figure`  -- the tissue at one output time: bars coloured by a per-bar
   field (or cells coloured by a nodal stress component), with a colour bar and the
-  cell boundaries (Voronoi or barycentric, 2D);
+  cell boundaries (Voronoi or barycentric, 2D), axes in the scene's length unit;
 * :func:`write_gif`      -- the same picture over the run, as an animated GIF
   (matplotlib's PillowWriter), colour scale fixed over the run;
 * :func:`plot_run`       -- what ``daetissue plot RUN_DIR`` writes.
@@ -12,6 +16,7 @@ Nodes whose bars do not span the plane (or space) have no stress (Appendix B): t
 cells are left blank and crossed, and the picture says how many there are.
 """
 
+from pathlib import Path
 import re
 
 import numpy as np
@@ -21,9 +26,15 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from ..errors import DaetissueError
+from ..results.dataset import read_moduli, units_of
 from ..results.rundir import load_run
 
 CMAP = "viridis"
+MANY_TURNS = 200          # turning points of the strain above which the force is an envelope
+BINS = 400                # envelope bins across the run
+ZOOM_CYCLES = 3           # cycles in each zoom panel
+STRETCH = 0.5             # the stretch: where |strain| is at least this share of its peak
+MIN_DEPTH = 0.2           # thinnest side of a 3D picture's box, relative to its largest
 
 
 def _label(name):
@@ -36,23 +47,137 @@ def _slug(name):
     return re.sub(r"[^A-Za-z0-9]+", "_", name.replace("/", "_over_")).strip("_")
 
 
-def series_figure(run):
-    """Force and applied strain against time."""
-    fig = Figure(figsize=(8, 5.5), layout="constrained")
-    ax_f, ax_s = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+def _turns(strain):
+    """Indices of the strain's turning points (sign changes of its increments)."""
+    return np.flatnonzero(np.diff(np.sign(np.diff(strain))) != 0) + 1
+
+
+def period_of(t, strain):
+    """The oscillation's period, s: twice the median time between turning points of
+    the applied strain (None with fewer than four)."""
+    k = _turns(strain)
+    return 2.0 * float(np.median(np.diff(t[k]))) if k.size >= 4 else None
+
+
+def envelope(t, force, bins=BINS):
+    """Running (min, mean, max) of ``force`` over ``bins`` consecutive bins of samples;
+    returns (bin centre times, lower, mean, upper)."""
+    edges = np.unique(np.linspace(0, len(t), min(bins, len(t)) + 1).round().astype(int))
+    lo, hi = edges[:-1], edges[1:]
+    centre = 0.5 * (t[lo] + t[hi - 1])
+    lower = np.minimum.reduceat(force, lo)
+    upper = np.maximum.reduceat(force, lo)
+    mean = np.add.reduceat(force, lo) / (hi - lo)
+    return centre, lower, mean, upper
+
+
+def default_zoom(t, strain):
+    """Zoom times: the start, the middle and the end of the oscillation (its first
+    and last turning points a half period from the next: centred ZOOM_CYCLES / 2
+    periods inside them)."""
+    k, period = _turns(strain), period_of(t, strain)
+    half = np.diff(t[k])
+    regular = np.flatnonzero(np.abs(half - 0.5 * period) <= 0.1 * period)
+    first, last = t[k[regular[0]]], t[k[regular[-1] + 1]]
+    pad = 0.5 * ZOOM_CYCLES * period
+    return [float(first + pad), float(0.5 * (first + last)), float(last - pad)]
+
+
+def _stretch_spans(t, strain):
+    """Time intervals where |strain| >= STRETCH times its peak (none if that holds over
+    a quarter of the run or more: an oscillation alone has no stretch to mark)."""
+    a = np.abs(strain)
+    on = a >= STRETCH * a.max() if a.size and a.max() > 0 else np.zeros(a.size, bool)
+    if not on.any() or on.mean() > 0.25:
+        return []
+    d = np.diff(np.concatenate([[0], on.astype(int), [0]]))
+    return [(float(t[i]), float(t[j - 1])) for i, j in
+            zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1))]
+
+
+def series_figure(run, zoom=None):
+    """Force and applied strain against time.
+
+    Through more than ``MANY_TURNS / 2`` cycles of an oscillation the force is drawn as
+    its envelope (running min and max over :data:`BINS` bins) and running mean, with a
+    zoom panel of :data:`ZOOM_CYCLES` cycles of the sampled force at each time of
+    ``zoom`` (default :func:`default_zoom`), their spans shaded on the main axes.
+    """
     s = run.series
     if not s:
         raise DaetissueError(f"{run.path}: no series.csv to plot")
-    ax_f.plot(s["t"], s["force"], lw=0.8, label="driven side")
-    if "force_fixed" in s:
-        ax_f.plot(s["t"], -s["force_fixed"], lw=0.8, ls="--", label="minus fixed side")
-    ax_f.set_ylabel("reaction force")
+    t, force, strain = s["t"], s["force"], s["strain"]
+    units = units_of(run.summary)
+    many = _turns(strain).size > MANY_TURNS
+    zoom = (default_zoom(t, strain) if zoom is None else list(zoom)) if many else []
+    fig = Figure(figsize=(9, 7.5 if zoom else 5.5), layout="constrained")
+    rows = (2.2, 1.4, 1) if zoom else (2, 1)
+    grid = fig.add_gridspec(len(rows), max(len(zoom), 1), height_ratios=rows)
+    ax_f = fig.add_subplot(grid[0, :])
+    ax_s = fig.add_subplot(grid[-1, :], sharex=ax_f)
+    if many:
+        c, lower, mean, upper = envelope(t, force)
+        ax_f.fill_between(c, lower, upper, color="C0", alpha=0.35, lw=0,
+                          label="envelope (min, max)")
+        ax_f.plot(c, mean, color="C0", lw=1.2, label="running mean")
+        period = period_of(t, strain)
+        for j, tz in enumerate(zoom):
+            a, b = tz - 0.5 * ZOOM_CYCLES * period, tz + 0.5 * ZOOM_CYCLES * period
+            inside = (t >= a) & (t <= b)
+            ax_z = fig.add_subplot(grid[1, j])
+            ax_z.plot(t[inside], force[inside], ".-", ms=2, lw=0.8, color="C0")
+            ax_z.set_title(f"t = {tz:.4g} s ({ZOOM_CYCLES} cycles)", fontsize=9)
+            ax_z.set_xlabel("t (s)")
+            if j == 0:
+                ax_z.set_ylabel(f"force ({units['force']})")
+            ax_f.axvspan(a, b, color="C1", alpha=0.3, lw=0)
+    else:
+        ax_f.plot(t, force, lw=0.8, label="driven side")
+        if "force_fixed" in s:
+            ax_f.plot(t, -s["force_fixed"], lw=0.8, ls="--", label="minus fixed side")
+    ax_f.set_ylabel(f"reaction force ({units['force']})")
     ax_f.legend(loc="best", fontsize=8)
-    ax_s.plot(s["t"], s["strain"], lw=0.8, color="k")
+    ax_s.plot(t, strain, lw=0.8, color="k")
     ax_s.set_ylabel("applied strain")
     ax_s.set_xlabel("t (s)")
     status = run.summary.get("status")
     fig.suptitle(f"{run.path.name}" + (f" ({status})" if status and status != "ok" else ""))
+    return fig
+
+
+MODULI_PANELS = (("G_storage", "G' storage"), ("G_loss", "G'' loss"),
+                 ("delta", "delta (rad)"), ("G_storage_n", "G'_n = G'/G'(0)"))
+
+
+def moduli_figure(run, moduli=None):
+    """G', G'', delta and G'_n against time, one panel each, with the stretch (where
+    |strain| is at least half its peak) shaded and the applied strain below."""
+    m = read_moduli(run.path) if moduli is None else moduli
+    if m is None:
+        raise DaetissueError(f"{run.path}: no moduli.csv to plot")
+    units = units_of(run.summary)
+    panels = [(k, label) for k, label in MODULI_PANELS if k in m]
+    fig = Figure(figsize=(8, 2.0 * len(panels) + 1.8), layout="constrained")
+    axes = fig.subplots(len(panels) + 1, 1, sharex=True,
+                        height_ratios=[2] * len(panels) + [1])
+    s = run.series
+    spans = _stretch_spans(s["t"], s["strain"]) if s else []
+    for ax, (key, label) in zip(axes, panels):
+        ax.plot(m["t"], m[key], ".-", ms=3, lw=1.0, label=key)
+        unit = (f" ({units['force']})" if key in ("G_storage", "G_loss") else "")
+        ax.set_ylabel(label + unit, fontsize=9)
+    for ax in axes:            # a line too: a short stretch is visible at any scale
+        for j, (a, b) in enumerate(spans):
+            ax.axvspan(a, b, color="C3", alpha=0.25, lw=0)
+            ax.axvline(0.5 * (a + b), color="C3", lw=0.8, ls="--",
+                       label=f"stretch ({a:.3g}-{b:.3g} s)" if ax is axes[0] else None)
+    if spans:
+        axes[0].legend(loc="best", fontsize=8)
+    if s:
+        axes[-1].plot(s["t"], s["strain"], lw=0.6, color="k")
+    axes[-1].set_ylabel("applied strain", fontsize=9)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"{run.path.name}: moduli from the signals")
     return fig
 
 
@@ -101,8 +226,16 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
         ax.add_collection3d(lines)
         lo, hi = x.min(axis=0), x.max(axis=0)
         ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_zlim(lo[2], hi[2])
-        ax.set_box_aspect(np.maximum(hi - lo, 1e-3 * (hi - lo).max()))
-        ax.set_zticks([lo[2], hi[2]])         # a thin patch: ends only, no overlap
+        # a thin patch drawn to scale is a line: its thinnest side is stretched to at
+        # least MIN_DEPTH of the largest (the z label says by how much)
+        extent = np.maximum(hi - lo, 1e-9)
+        box = np.maximum(extent, MIN_DEPTH * extent.max())
+        ax.set_box_aspect(box)
+        ax.stretch = box / extent / (box / extent).min()
+        ax.set_zticks([lo[2], hi[2]])         # ends only: no overlapping labels
+        ax.view_init(elev=28, azim=-58)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.set_pane_color((1.0, 1.0, 1.0, 0.0))
         if cells != "none":
             note.append("cell boundaries are drawn in 2D only")
     else:
@@ -146,12 +279,24 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
     return mappable, "; ".join(note)
 
 
+def label_axes(ax, unit):
+    """x, y (and z) labels in the length unit; a stretched 3D axis says by how much."""
+    ax.set_xlabel(f"x ({unit})")
+    ax.set_ylabel(f"y ({unit})")
+    if hasattr(ax, "set_zlabel"):
+        stretch = getattr(ax, "stretch", np.ones(3))
+        ax.set_zlabel(f"z ({unit})" + (f", drawn x{stretch[2]:.2g}"
+                                       if stretch[2] > 1.05 else ""), labelpad=12)
+        ax.zaxis.set_major_formatter("{x:.3g}")
+
+
 def tissue_figure(run, k, field="tension", cells="barycentric", norm=None):
     """The tissue at output index k (see :func:`draw_tissue`); returns (Figure, note)."""
     fig = Figure(figsize=(8, 7), layout="constrained")
     ax = fig.add_subplot(projection="3d" if run.dim == 3 else None)
     mappable, note = draw_tissue(ax, run, k, field, cells, norm)
-    fig.colorbar(mappable, ax=ax, shrink=0.8, label=_label(field))
+    label_axes(ax, units_of(run.summary)["length"])
+    fig.colorbar(mappable, ax=ax, shrink=0.6 if run.dim == 3 else 0.8, label=_label(field))
     strain = run.series.get("strain")
     eps = f", strain {strain[np.abs(run.series['t'] - run.t[k]).argmin()]:.4g}" \
         if strain is not None and len(strain) else ""
@@ -186,6 +331,7 @@ def write_gif(run, path, field="tension", cells="barycentric", frames=40, fps=8,
             draw_tissue(ax, run, k, field, cells, norm)
             if run.dim == 2:
                 ax.set_xlim(*limits[0]); ax.set_ylim(*limits[1])
+            label_axes(ax, units_of(run.summary)["length"])
             ax.set_title(f"t = {run.t[k]:.4g} s", fontsize=11)
             writer.grab_frame()
     return len(idx)
@@ -201,22 +347,49 @@ def default_times(run):
 
 
 def plot_run(path, times=None, field="tension", cells=None, gif=False, frames=40,
-             out=None):
-    """Write the PNGs (and GIF) of a run directory; returns (written paths, notes).
+             out=None, zoom=None):
+    """Write the pictures of a run directory; returns (written paths, notes).
 
-    ``cells`` default: "barycentric" in 2D, "none" in 3D."""
+    Parameters
+    ----------
+    path : Path
+        Run directory.
+    times : list of float, optional
+        Output times of the tissue pictures (default :func:`default_times`).
+    field : str
+        Bar or node field coloured in the tissue pictures.
+    cells : {"voronoi", "barycentric", "none"}, optional
+        Cell boundaries; default "barycentric" in 2D, "none" in 3D.
+    gif : bool
+        Also an animated GIF of ``frames`` frames.
+    out : Path, optional
+        Directory of the pictures (default: the run directory).
+    zoom : list of float, optional
+        Times of the force plot's zoom panels (:func:`series_figure`).
+
+    Returns
+    -------
+    (list of Path, list of str)
+        ``force.png``, ``moduli.png`` when ``moduli.csv`` exists, and the tissue
+        pictures (none for a single bar); notes on what could not be drawn.
+    """
     run = load_run(path)
     if cells is None:
         cells = "barycentric" if run.dim == 2 else "none"
     if field not in run.bar_fields() and field not in run.nodal_fields():
         run.bar_field(field)                  # raises the one-line error with the list
-    out = run.path if out is None else out
+    out = run.path if out is None else Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written, notes = [], []
     if run.series:
-        fig = series_figure(run)
         written.append(out / "force.png")
-        fig.savefig(written[-1], dpi=110)
+        series_figure(run, zoom).savefig(written[-1], dpi=110)
+    if read_moduli(run.path) is not None:
+        written.append(out / "moduli.png")
+        moduli_figure(run).savefig(written[-1], dpi=110)
+    if len(run.bars) < 2:
+        notes.append("a single bar: no tissue picture")
+        return written, notes
     idx = default_times(run) if times is None else run.index_of(times)
     norm = Normalize(*field_range(run, field, idx))
     for k in idx:

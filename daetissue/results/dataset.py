@@ -63,7 +63,9 @@ def _name(key: str) -> str:
     return f"branch{safe}" if safe[:1].isdigit() else safe
 
 
-def _read_moduli(path: Path):
+def read_moduli(path: Path) -> dict | None:
+    """``moduli.csv`` of a run directory as a dict of columns (None if absent or
+    empty)."""
     csv = path / "moduli.csv"
     if not csv.exists():
         return None
@@ -81,7 +83,7 @@ def _from_run(path: Path) -> dict:
     scene = run.path / "scene.toml"
     return {"t": run.series["t"], "series": {k: v for k, v in run.series.items() if k != "t"},
             "field_t": run.t, "x": run.x, "X": run.X, "bars": run.bars,
-            "per_bar": run.arrays, "moduli": _read_moduli(run.path),
+            "per_bar": run.arrays, "moduli": read_moduli(run.path),
             "summary": run.summary,
             "scene": (scene.read_text(), "toml") if scene.exists() else None,
             "source": str(run.path)}
