@@ -254,6 +254,33 @@ def _oscillation(scene):
     return omegas.pop() / (2 * math.pi), segments[0].t0, segments[-1].t1
 
 
+def moduli_options(scene, moduli=None):
+    """The oscillation's frequency (Hz) and the moduli window options of a moduli fit:
+    ``window_cycles`` (default the scene's ``output.moduli_cycles``, else 4),
+    ``step_cycles`` (1), ``start`` and ``end`` (s, the oscillation's), ``drift`` (2, the
+    polynomial degree removed, an integer), with ``moduli`` replacing any of them.
+    Unknown or invalid options raise FitError."""
+    freq, start, stop = _oscillation(scene)
+    opts = {"window_cycles": float(scene.raw.get("output", {}).get(
+        "moduli_cycles", 4.0)), "step_cycles": 1.0, "start": start, "end": stop,
+            "drift": 2}
+    unknown = set(moduli or {}) - set(opts)
+    if unknown:
+        raise FitError(f"moduli option {sorted(unknown)[0]!r}: unknown (allowed: "
+                       f"{', '.join(opts)})")
+    opts.update(moduli or {})
+    for key, value in opts.items():
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or (key in ("window_cycles", "step_cycles") and value <= 0)
+                or (key == "drift" and (value < 0 or value != int(value)))):
+            raise FitError(f"moduli option {key} = {value!r}: must be "
+                           + ("an integer >= 0" if key == "drift" else
+                              "> 0" if key.endswith("cycles") else "a number"))
+    opts["drift"] = int(opts["drift"])
+    return freq, opts
+
+
 class Model:
     """The scene's prediction of the data as a function of the fitted parameters."""
 
@@ -269,24 +296,7 @@ class Model:
             self.scene = scene.updated({"output.times": [float(t) for t in data.t],
                                         "output.every": None})
         else:
-            freq, start, stop = _oscillation(scene)
-            opts = {"window_cycles": float(scene.raw.get("output", {}).get(
-                "moduli_cycles", 4.0)), "step_cycles": 1.0, "start": start, "end": stop,
-                    "drift": 2}
-            unknown = set(moduli or {}) - set(opts)
-            if unknown:
-                raise FitError(f"moduli option {sorted(unknown)[0]!r}: unknown (allowed: "
-                               f"{', '.join(opts)})")
-            opts.update(moduli or {})
-            for key, value in opts.items():
-                if (isinstance(value, bool) or not isinstance(value, (int, float))
-                        or not math.isfinite(value)
-                        or (key in ("window_cycles", "step_cycles") and value <= 0)
-                        or (key == "drift" and (value < 0 or value != int(value)))):
-                    raise FitError(f"moduli option {key} = {value!r}: must be "
-                                   + ("an integer >= 0" if key == "drift" else
-                                      "> 0" if key.endswith("cycles") else "a number"))
-            opts["drift"] = int(opts["drift"])
+            freq, opts = moduli_options(scene, moduli)
             self.frequency, self.moduli = freq, opts
             period, width = 1 / freq, opts["window_cycles"] / freq
             step = opts["step_cycles"] * period
@@ -452,6 +462,185 @@ def _weights(data, weights):
     return out
 
 
+def _check_arguments(scene, data, jac, on_failure, diff_step):
+    """The scenes and data sets of a fit (one each, or lists of the same length), the
+    options checked; returns (scenes, datas, several)."""
+    from ..scene import load_scene
+
+    several = isinstance(scene, (list, tuple))
+    scenes = list(scene) if several else [scene]
+    datas = list(data) if several and isinstance(data, (list, tuple)) else [data]
+    if len(scenes) != len(datas) or not scenes:
+        raise FitError(f"give one data set per scene ({len(scenes)} scenes, "
+                       f"{len(datas)} data sets)")
+    scenes = [load_scene(s) if isinstance(s, (str, Path)) else s for s in scenes]
+    if jac not in ("forward", "central"):
+        raise FitError(f"jac = {jac!r}: must be 'forward' or 'central'")
+    if on_failure not in ("penalty", "raise"):
+        raise FitError(f"on_failure = {on_failure!r}: must be 'penalty' or 'raise'")
+    if not (0 < diff_step < 0.1):
+        raise FitError(f"diff_step = {diff_step}: must lie in (0, 0.1)")
+    return scenes, [as_data(d) for d in datas], several
+
+
+class StackedResidual:
+    """r(x) = w (model(x) - data), series after series, data set after data set.
+
+    Runs are cached by x (the last ``4 (p + 2)`` points: those of the last Jacobian);
+    :meth:`raw` is None where a run fails, :meth:`__call__` then returns ``penalty``
+    everywhere (10 times the largest |r(x0)| + |w data|) or raises (``on_failure``).
+    """
+
+    def __init__(self, models, datas, ws, names, on_failure="penalty"):
+        self.models, self.datas, self.names = models, datas, names
+        self.on_failure = on_failure
+        self.w = np.concatenate([w[k] * np.ones(d.t.size) for d, w in zip(datas, ws)
+                                 for k in d.series])
+        self.y = self.w * np.concatenate([d.series[k] for d in datas for k in d.series])
+        self.m, self.cache, self.penalty = self.y.size, {}, None
+        self._keep = 4 * (len(names) + 2)
+
+    def raw(self, x):
+        """The residual at x, or None if a model run failed."""
+        key = np.asarray(x, float).tobytes()
+        if key not in self.cache:
+            parts = []
+            for model, d in zip(self.models, self.datas):
+                values = model(x)
+                if values is None:
+                    parts = None
+                    break
+                parts += [values[k] for k in d.series]
+            self.cache[key] = None if parts is None else np.concatenate(parts) * self.w - self.y
+            if len(self.cache) > self._keep:       # keep the points of the last Jacobian
+                self.cache.pop(next(iter(self.cache)))
+        return self.cache[key]
+
+    def failure(self):
+        """The last failure of each model, joined."""
+        return "; ".join(mo.last_failure for mo in self.models if mo.last_failure)
+
+    def start(self, x0):
+        """r(x0), which must succeed; sets the penalty from it."""
+        r0 = self.raw(x0)
+        if r0 is None:
+            raise FitError(f"the model run at x0 failed: {self.failure()}")
+        self.penalty = 10.0 * (np.abs(r0).max() + np.abs(self.y).max())
+        return r0
+
+    def __call__(self, x):
+        r = self.raw(x)
+        if r is None:
+            if self.on_failure == "raise":
+                raise FitError(f"the model run failed at {_fmt(self.names, x)}: "
+                               f"{self.failure()}")
+            return np.full(self.m, self.penalty)
+        return r
+
+
+def fd_column(fun, x, f0, i, h, lo, hi, central=False):
+    """Column i of the finite-difference Jacobian of ``fun`` at x: a step ``h`` up (down
+    if that leaves [lo, hi], or if the run up fails), central differences when asked
+    and the other side is inside the bounds and runs.  ``fun`` returns None for a
+    failed run; the column is None if both sides fail."""
+    sides = (1.0, -1.0) if x[i] + h <= hi[i] else (-1.0, 1.0)
+    for sign in sides:
+        if not lo[i] <= x[i] + sign * h <= hi[i]:
+            continue
+        xp = x.copy()
+        xp[i] += sign * h
+        fp = fun(xp)
+        if fp is None:
+            continue
+        if central:
+            xm = x.copy()
+            xm[i] -= sign * h
+            fm = fun(xm) if lo[i] <= xm[i] <= hi[i] else None
+            if fm is not None:
+                return (fp - fm) / (2 * sign * h)
+        return (fp - f0) / (sign * h)
+    return None
+
+
+def fd_jacobian(fun, x, f0, steps, lo=None, hi=None, central=False):
+    """The finite-difference Jacobian of ``fun`` at x, one :func:`fd_column` per
+    parameter with the steps ``steps`` (absolute, one per parameter).
+
+    Parameters
+    ----------
+    fun : callable
+        x -> residual vector, or None where the run fails.
+    x, f0 : arrays
+        The point and ``fun(x)``.
+    steps : array
+        Step of each parameter.
+    lo, hi : arrays, optional
+        Bounds that no evaluation leaves (default unbounded).
+    central : bool
+        Central instead of one-sided differences.
+
+    Returns
+    -------
+    (J, failed)
+        The (m, p) Jacobian and the indices of the columns that could not be formed
+        (their entries are NaN).
+    """
+    x = np.asarray(x, float)
+    p = x.size
+    lo = np.full(p, -np.inf) if lo is None else lo
+    hi = np.full(p, np.inf) if hi is None else hi
+    J = np.full((np.size(f0), p), np.nan)
+    failed = []
+    for i in range(p):
+        column = fd_column(fun, x, f0, i, steps[i], lo, hi, central)
+        if column is None:
+            failed.append(i)
+        else:
+            J[:, i] = column
+    return J, failed
+
+
+def uncertainty(J, r):
+    """Covariance, standard errors, 95% half-widths and notes of a least-squares
+    estimate from the Jacobian J (m, p) and the residual r at the optimum.
+
+    cov = s^2 (J^T J)^-1 from the SVD J = U S V^T, with s^2 = r.r / (m - p); the
+    half-widths are Student's t(0.975, m - p) times the standard errors.  A
+    rank-deficient J gives an infinite covariance and a note.
+    """
+    from scipy.stats import t as student
+
+    m, p = J.shape
+    dof = m - p
+    s2 = float(r @ r) / dof
+    _, S, Vt = np.linalg.svd(J, full_matrices=False)
+    notes = []
+    rank = int(np.sum(S > S[0] * max(m, p) * np.finfo(float).eps)) if S[0] > 0 else 0
+    if rank < p:
+        cov = np.full((p, p), np.inf)
+        notes.append(f"the Jacobian has rank {rank} < {p}: the parameters are not all "
+                     f"identifiable from these data; no confidence intervals")
+    else:
+        cov = s2 * (Vt.T / S**2) @ Vt
+    stderr = np.sqrt(np.diag(cov))
+    return cov, stderr, float(student.ppf(0.975, dof)) * stderr, notes
+
+
+def _curves(datas, ws, r, several):
+    """Per data set: t and, per series, data, model and (unweighted) residual; and the
+    residual RMS per series."""
+    curves, rms, offset = [], {}, 0
+    for j, (d, w) in enumerate(zip(datas, ws)):
+        curve = {"t": d.t}
+        for k in d.series:
+            rk = r[offset:offset + d.t.size] / (w[k] * np.ones(d.t.size))
+            curve[k] = {"data": d.series[k], "model": d.series[k] + rk, "residual": rk}
+            rms[k if not several else f"{k}[{j}]"] = float(np.sqrt(np.mean(rk**2)))
+            offset += d.t.size
+        curves.append(curve)
+    return curves, rms
+
+
 def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="forward",
         diff_step=1e-5, rtol=1e-9, atol=1e-12, moduli=None, ftol=1e-10, xtol=1e-10,
         gtol=1e-10, max_nfev=None, on_failure="penalty", verbose=0):
@@ -484,25 +673,9 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
     Returns a :class:`FitResult`.  Bad input raises FitError (one line).
     """
     from scipy.optimize import least_squares
-    from scipy.stats import t as student
-
-    from ..scene import load_scene
 
     started = time.perf_counter()
-    several = isinstance(scene, (list, tuple))
-    scenes = list(scene) if several else [scene]
-    datas = list(data) if several and isinstance(data, (list, tuple)) else [data]
-    if len(scenes) != len(datas) or not scenes:
-        raise FitError(f"give one data set per scene ({len(scenes)} scenes, "
-                       f"{len(datas)} data sets)")
-    scenes = [load_scene(s) if isinstance(s, (str, Path)) else s for s in scenes]
-    if jac not in ("forward", "central"):
-        raise FitError(f"jac = {jac!r}: must be 'forward' or 'central'")
-    if on_failure not in ("penalty", "raise"):
-        raise FitError(f"on_failure = {on_failure!r}: must be 'penalty' or 'raise'")
-    if not (0 < diff_step < 0.1):
-        raise FitError(f"diff_step = {diff_step}: must lie in (0, 0.1)")
-    datas = [as_data(d) for d in datas]
+    scenes, datas, several = _check_arguments(scene, data, jac, on_failure, diff_step)
     for s in scenes[1:]:                     # every law must have the parameters
         _parameters(s, parameters, bounds, x0)
     names, start, lo, hi = _parameters(scenes[0], parameters, bounds, x0)
@@ -512,75 +685,20 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
                        f"with confidence intervals needs more values than parameters")
     ws = [_weights(d, weights) for d in datas]
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
-    # residual r = w (model - data), series after series, data set after data set
-    wvec = np.concatenate([w[k] * np.ones(d.t.size) for d, w in zip(datas, ws)
-                           for k in d.series])
-    y = wvec * np.concatenate([d.series[k] for d in datas for k in d.series])
-    cache = {}
-
-    def raw(x):
-        key = np.asarray(x, float).tobytes()
-        if key not in cache:
-            parts = []
-            for model, d in zip(models, datas):
-                values = model(x)
-                if values is None:
-                    parts = None
-                    break
-                parts += [values[k] for k in d.series]
-            cache[key] = None if parts is None else np.concatenate(parts) * wvec - y
-            if len(cache) > 4 * (p + 2):          # keep the points of the last Jacobian
-                cache.pop(next(iter(cache)))
-        return cache[key]
-
-    def failure():
-        return "; ".join(mo.last_failure for mo in models if mo.last_failure)
-
-    r0 = raw(start)
-    if r0 is None:
-        raise FitError(f"the model run at x0 failed: {failure()}")
-    penalty = 10.0 * (np.abs(r0).max() + np.abs(y).max())
-
-    def residual(x):
-        r = raw(x)
-        if r is None:
-            if on_failure == "raise":
-                raise FitError(f"the model run failed at {_fmt(names, x)}: {failure()}")
-            return np.full(m, penalty)
-        return r
-
+    residual = StackedResidual(models, datas, ws, names, on_failure)
+    residual.start(start)
     typical = np.where(start != 0, np.abs(start), 1.0)
 
     def jacobian(x, f0=None):
-        """Finite differences in steps relative to each parameter (1e-3 of its start
-        value near zero), away from a bound, the other side if a run fails."""
+        """Steps relative to each parameter (1e-3 of its start value near zero)."""
         x = np.asarray(x, float)
         f0 = residual(x) if f0 is None else f0
-        J = np.empty((m, p))
-        for i in range(p):
-            h = diff_step * max(abs(x[i]), 1e-3 * typical[i])
-            sides = (1.0, -1.0) if x[i] + h <= hi[i] else (-1.0, 1.0)
-            for sign in sides:
-                if not lo[i] <= x[i] + sign * h <= hi[i]:
-                    continue
-                xp = x.copy()
-                xp[i] += sign * h
-                fp = raw(xp)
-                if fp is None:
-                    continue
-                if jac == "central":
-                    xm = x.copy()
-                    xm[i] -= sign * h
-                    fm = raw(xm) if lo[i] <= xm[i] <= hi[i] else None
-                    if fm is not None:
-                        J[:, i] = (fp - fm) / (2 * sign * h)
-                        break
-                J[:, i] = (fp - f0) / (sign * h)
-                break
-            else:
-                raise FitError(f"the Jacobian column of {names[i]} cannot be formed: the "
-                               f"runs on both sides of {_fmt(names, x)} failed "
-                               f"({failure()})")
+        steps = diff_step * np.maximum(np.abs(x), 1e-3 * typical)
+        J, failed = fd_jacobian(residual.raw, x, f0, steps, lo, hi, jac == "central")
+        if failed:
+            raise FitError(f"the Jacobian column of {names[failed[0]]} cannot be formed: "
+                           f"the runs on both sides of {_fmt(names, x)} failed "
+                           f"({residual.failure()})")
         return J
 
     res = least_squares(residual, start, jac=jacobian, bounds=(lo, hi), method="trf",
@@ -589,24 +707,10 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
     x = res.x
     r = residual(x)
     J = jacobian(x, r)      # at the optimum (the cached runs make it free if known)
-
-    # covariance s^2 (J^T J)^-1 from the SVD J = U S V^T, s^2 = SSR / (m - p)
-    dof = m - p
-    ssr = float(r @ r)
-    s2 = ssr / dof
-    _, S, Vt = np.linalg.svd(J, full_matrices=False)
-    notes = []
-    rank = int(np.sum(S > S[0] * max(m, p) * np.finfo(float).eps)) if S[0] > 0 else 0
-    if rank < p:
-        cov = np.full((p, p), np.inf)
-        notes.append(f"the Jacobian has rank {rank} < {p}: the parameters are not all "
-                     f"identifiable from these data; no confidence intervals")
-    else:
-        cov = s2 * (Vt.T / S**2) @ Vt
-    stderr = np.sqrt(np.diag(cov))
+    cov, stderr, half, notes = uncertainty(J, r)
+    dof, ssr = m - p, float(r @ r)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(stderr, stderr)
-    q = float(student.ppf(0.975, dof))
     near = 1e-6 * np.minimum(np.maximum(np.abs(x), 1e-3 * typical), hi - lo)
     for i, n in enumerate(names):
         if min(x[i] - lo[i], hi[i] - x[i]) <= near[i]:
@@ -614,21 +718,13 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
                          f"unconstrained optimum and does not hold")
     runs, failed = sum(mo.runs for mo in models), sum(mo.failed for mo in models)
     if failed:
-        notes.append(f"{failed} of {runs} model runs failed (the last: {failure()})")
-
-    curves, rms, offset = [], {}, 0
-    for j, (d, w) in enumerate(zip(datas, ws)):
-        curve = {"t": d.t}
-        for k in d.series:
-            rk = r[offset:offset + d.t.size] / (w[k] * np.ones(d.t.size))
-            curve[k] = {"data": d.series[k], "model": d.series[k] + rk, "residual": rk}
-            rms[k if not several else f"{k}[{j}]"] = float(np.sqrt(np.mean(rk**2)))
-            offset += d.t.size
-        curves.append(curve)
+        notes.append(f"{failed} of {runs} model runs failed (the last: "
+                     f"{residual.failure()})")
+    curves, rms = _curves(datas, ws, r, several)
     return FitResult(
         names=names, parameters=dict(zip(names, map(float, x))),
         stderr=dict(zip(names, map(float, stderr))),
-        ci95={n: (float(x[i] - q * stderr[i]), float(x[i] + q * stderr[i]))
+        ci95={n: (float(x[i] - half[i]), float(x[i] + half[i]))
               for i, n in enumerate(names)},
         covariance=cov, correlation=corr, residual_rms=math.sqrt(ssr / m),
         residual_rms_by_series=rms, success=bool(res.success), message=res.message,
@@ -637,7 +733,7 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
         kind=datas[0].kind if len({d.kind for d in datas}) == 1 else "mixed",
         x0=dict(zip(names, map(float, start))),
         bounds={n: (float(lo[i]), float(hi[i])) for i, n in enumerate(names)},
-        dof=dof, s2=s2,
+        dof=dof, s2=ssr / dof,
         weights=[{k: (float(v) if np.ndim(v) == 0 else "per point") for k, v in w.items()}
                  for w in ws],
         curves=curves, jacobian=J,
@@ -655,17 +751,15 @@ def _fmt(names, x):
 
 def plot_fit(result, path, title=None):
     """Data and fitted curve above residuals, a column per series, a pair of rows per
-    data set."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    data set; written to ``path`` (PNG).  Returns ``path``."""
+    from matplotlib.figure import Figure
 
     labels = {"force": "force", "G_storage": "G'", "delta": "delta (rad)"}
     n_cols = max(len(c) - 1 for c in result.curves)
     n_sets = len(result.curves)
-    fig, axes = plt.subplots(2 * n_sets, n_cols, figsize=(5.5 * n_cols, 5.5 * n_sets),
-                             squeeze=False,
-                             gridspec_kw={"height_ratios": [3, 1.3] * n_sets})
+    fig = Figure(figsize=(5.5 * n_cols, 5.5 * n_sets), layout="tight")
+    axes = fig.subplots(2 * n_sets, n_cols, squeeze=False,
+                        gridspec_kw={"height_ratios": [3, 1.3] * n_sets})
     for j, curve in enumerate(result.curves):
         t = curve["t"]
         for c, k in enumerate(key for key in curve if key != "t"):
@@ -681,9 +775,7 @@ def plot_fit(result, path, title=None):
             bottom.set_xlabel("t (s)")
     fit_text = ", ".join(f"{n} = {result.parameters[n]:.4g}" for n in result.names)
     fig.suptitle(title or fit_text, fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
