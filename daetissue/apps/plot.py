@@ -98,10 +98,22 @@ def _stretch_spans(t, strain):
 def series_figure(run, zoom=None):
     """Force and applied strain against time.
 
-    Through more than ``MANY_TURNS / 2`` cycles of an oscillation the force is drawn as
-    its envelope (running min and max over :data:`BINS` bins) and running mean, with a
-    zoom panel of :data:`ZOOM_CYCLES` cycles of the sampled force at each time of
-    ``zoom`` (default :func:`default_zoom`), their spans shaded on the main axes.
+    Through more than ``MANY_TURNS / 2`` cycles of an oscillation the force is drawn
+    as its envelope (running min and max over at most :data:`BINS` bins, each a period
+    at least) and running mean, with a zoom panel of :data:`ZOOM_CYCLES` cycles of the
+    sampled force at each time of ``zoom`` (default :func:`default_zoom`), their spans
+    shaded on the main axes.
+
+    Parameters
+    ----------
+    run : Run
+        A run directory read by :func:`~daetissue.results.rundir.load_run`.
+    zoom : list of float, optional
+        Centre times (s) of the zoom panels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     s = run.series
     if not s:
@@ -116,11 +128,13 @@ def series_figure(run, zoom=None):
     ax_f = fig.add_subplot(grid[0, :])
     ax_s = fig.add_subplot(grid[-1, :], sharex=ax_f)
     if many:
-        c, lower, mean, upper = envelope(t, force)
+        period = period_of(t, strain)
+        # a bin spans one period at least, so that each holds a whole swing
+        bins = min(BINS, max(1, int((t[-1] - t[0]) / period)))
+        c, lower, mean, upper = envelope(t, force, bins)
         ax_f.fill_between(c, lower, upper, color="C0", alpha=0.35, lw=0,
                           label="envelope (min, max)")
         ax_f.plot(c, mean, color="C0", lw=1.2, label="running mean")
-        period = period_of(t, strain)
         for j, tz in enumerate(zoom):
             a, b = tz - 0.5 * ZOOM_CYCLES * period, tz + 0.5 * ZOOM_CYCLES * period
             inside = (t >= a) & (t <= b)
