@@ -1,7 +1,9 @@
 """``daetissue plot`` and ``daetissue export-vtk``: the files they write, and their
 messages."""
 
+import base64
 import xml.etree.ElementTree as ET
+import zlib
 
 import numpy as np
 import pytest
@@ -87,7 +89,61 @@ def test_stress_picture_says_which_nodes_have_no_stress(tmp_path, capsys):
     assert (run / "tissue_stress_mean_t1.png").read_bytes()[:8] == PNG
 
 
-def test_vtk_files_are_well_formed_with_the_right_counts(run_dir, tmp_path, capsys):
+VTK_TYPES = {"Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
+             "Float32", "Float64"}
+DTYPES = {"Float64": "<f8", "Int64": "<i8", "UInt8": "u1"}
+
+
+def decode(array, header="<u8"):
+    """A reader written here from the VTK XML format's description: an inline binary
+    compressed DataArray is base64(header) + base64(zlib blocks), the header being
+    [number of blocks, block size, last partial block size, compressed sizes...]."""
+    text = "".join(array.text.split())
+    word = np.dtype(header).itemsize
+    first = base64.b64decode(text[:4 * -(-3 * word // 3)])
+    n = int(np.frombuffer(first[:word], header)[0])
+    length = 4 * -(-(3 + n) * word // 3)
+    head = np.frombuffer(base64.b64decode(text[:length]), header)
+    assert head.size == 3 + n
+    block, last, sizes = int(head[1]), int(head[2]), head[3:].astype(int)
+    packed = base64.b64decode(text[length:])
+    assert len(packed) == sizes.sum()
+    raw = b"".join(zlib.decompress(packed[a:a + s])
+                   for a, s in zip(np.concatenate([[0], np.cumsum(sizes)[:-1]]), sizes))
+    assert len(raw) == (n - 1) * block + (last or block) if n else len(raw) == 0
+    values = np.frombuffer(raw, DTYPES[array.get("type")])
+    comps = int(array.get("NumberOfComponents", 1))
+    return values.reshape(-1, comps) if comps > 1 else values
+
+
+def check_structure(root):
+    """The element and attribute structure that VTK's XML schema for an
+    UnstructuredGrid asks for; returns the Piece."""
+    assert root.tag == "VTKFile"
+    assert root.attrib == {"type": "UnstructuredGrid", "version": "1.0",
+                           "byte_order": "LittleEndian", "header_type": "UInt64",
+                           "compressor": "vtkZLibDataCompressor"}
+    assert [c.tag for c in root] == ["UnstructuredGrid"]
+    pieces = root.find("UnstructuredGrid").findall("Piece")
+    assert len(pieces) == 1
+    piece = pieces[0]
+    assert set(piece.attrib) == {"NumberOfPoints", "NumberOfCells"}
+    assert sorted(c.tag for c in piece) == ["CellData", "Cells", "PointData", "Points"]
+    for a in piece.iter("DataArray"):
+        assert a.get("type") in VTK_TYPES and a.get("format") == "binary"
+    points = piece.find("Points").findall("DataArray")
+    assert len(points) == 1 and points[0].get("NumberOfComponents") == "3"
+    assert [a.get("Name") for a in piece.find("Cells")] == ["connectivity", "offsets",
+                                                            "types"]
+    n, m = int(piece.get("NumberOfPoints")), int(piece.get("NumberOfCells"))
+    for a in piece.find("PointData"):
+        assert len(decode(a)) == n
+    for a in piece.find("CellData"):
+        assert len(decode(a)) == m
+    return piece
+
+
+def test_vtk_files_are_binary_compressed_and_read_back(run_dir, tmp_path, capsys):
     out = tmp_path / "vtk"
     assert main(["export-vtk", str(run_dir), "--out", str(out), "--every", "3"]) == 0
     assert "wrote 5 .vtu files" in capsys.readouterr().out
@@ -99,35 +155,49 @@ def test_vtk_files_are_well_formed_with_the_right_counts(run_dir, tmp_path, caps
     assert [float(d.get("timestep")) for d in sets] == [0.0, 0.75, 1.5, 2.25, 3.0]
     per_bar = {k for k in fields.files
                if fields[k].shape == (len(fields["t"]), n_bars)} | {"L_over_L0", "l_over_L0"}
+    L0 = np.linalg.norm(fields["X"][fields["bars"][:, 1]] - fields["X"][fields["bars"][:, 0]],
+                        axis=1)
     for d, k in zip(sets, (0, 3, 6, 9, 12)):
-        root = ET.parse(out / d.get("file")).getroot()
-        assert root.get("type") == "UnstructuredGrid"
-        piece = root.find("UnstructuredGrid/Piece")
+        piece = check_structure(ET.parse(out / d.get("file")).getroot())
         assert int(piece.get("NumberOfPoints")) == n_nodes
         assert int(piece.get("NumberOfCells")) == n_bars
-
-        def values(array):
-            return np.array(array.text.split(), float)
-
-        points = values(piece.find("Points/DataArray")).reshape(-1, 3)
-        assert np.allclose(points[:, :2], fields["x"][k], atol=1e-8)
+        points = decode(piece.find("Points/DataArray"))
+        assert np.array_equal(points[:, :2], fields["x"][k])       # binary: exact
         assert np.all(points[:, 2] == 0)
-        cells = {a.get("Name"): values(a) for a in piece.find("Cells")}
+        cells = {a.get("Name"): decode(a) for a in piece.find("Cells")}
         assert np.array_equal(cells["connectivity"].reshape(-1, 2), fields["bars"])
         assert np.array_equal(cells["offsets"], 2 * np.arange(1, n_bars + 1))
         assert np.all(cells["types"] == 3)                      # VTK_LINE
-        cell_data = {a.get("Name"): values(a) for a in piece.find("CellData")}
+        cell_data = {a.get("Name"): decode(a) for a in piece.find("CellData")}
         assert set(cell_data) == per_bar
-        assert all(v.size == n_bars for v in cell_data.values())
-        assert np.allclose(cell_data["tension"], fields["tension"][k], rtol=1e-8, atol=1e-14)
-        point_data = {a.get("Name"): (values(a), a.get("NumberOfComponents"))
-                      for a in piece.find("PointData")}
-        u, comps = point_data["displacement"]
-        assert comps == "3" and u.size == 3 * n_nodes
-        assert np.allclose(u.reshape(-1, 3)[:, :2], fields["x"][k] - fields["x"][0],
-                           atol=1e-8)
-        assert point_data["stress"][0].size == 9 * n_nodes
-        assert point_data["stress_defined"][0].size == n_nodes
+        assert np.array_equal(cell_data["tension"], fields["tension"][k])
+        assert np.array_equal(cell_data["L_over_L0"], fields["L"][k] / L0)
+        point_data = {a.get("Name"): decode(a) for a in piece.find("PointData")}
+        u = point_data["displacement"]
+        assert u.shape == (n_nodes, 3)
+        assert np.array_equal(u[:, :2], fields["x"][k] - fields["x"][0])
+        assert point_data["stress"].shape == (n_nodes, 9)
+        assert set(np.unique(point_data["stress_defined"])) <= {0, 1}
+
+
+def test_vtk_blocks_split_large_arrays(tmp_path):
+    from daetissue.results.vtk import BLOCK, encode_binary
+    # more than two blocks of bytes, and an empty array
+    values = np.arange(BLOCK // 4 + 7, dtype=float)
+    element = ET.fromstring(f'<DataArray type="Float64" format="binary">'
+                            f'{encode_binary(values)}</DataArray>')
+    assert np.array_equal(decode(element), values)
+    empty = ET.fromstring(f'<DataArray type="Int64" format="binary">'
+                          f'{encode_binary(np.zeros(0, int), "Int64")}</DataArray>')
+    assert decode(empty).size == 0
+
+
+def test_vtk_ascii_on_request(run_dir, tmp_path):
+    assert main(["export-vtk", str(run_dir), "--out", str(tmp_path), "--every", "12",
+                 "--format", "ascii"]) == 0
+    piece = ET.parse(tmp_path / "run_00012.vtu").getroot().find("UnstructuredGrid/Piece")
+    points = np.array(piece.find("Points/DataArray").text.split(), float).reshape(-1, 3)
+    assert np.allclose(points[:, :2], np.load(run_dir / "fields.npz")["x"][12], atol=1e-8)
 
 
 def test_3d_run_is_plotted_and_exported(tmp_path, capsys):
@@ -143,9 +213,7 @@ def test_3d_run_is_plotted_and_exported(tmp_path, capsys):
     assert main(["export-vtk", str(tmp_path / "p3")]) == 0
     x = np.load(tmp_path / "p3" / "fields.npz")["x"]
     assert x.shape == (5, 18, 3)
-    piece = ET.parse(tmp_path / "p3" / "vtk" / "p3_00002.vtu").getroot().find(
-        "UnstructuredGrid/Piece")
+    piece = check_structure(ET.parse(tmp_path / "p3" / "vtk" / "p3_00002.vtu").getroot())
     assert int(piece.get("NumberOfPoints")) == 18
-    points = np.array(piece.find("Points/DataArray").text.split(), float).reshape(-1, 3)
-    assert np.allclose(points, x[2], atol=1e-8)
+    assert np.array_equal(decode(piece.find("Points/DataArray")), x[2])
     assert x[0, :, 2].max() == 0.0625 and x[2, :, 2].max() != 0.0625   # it moves in z
