@@ -136,6 +136,11 @@ def test_bench_command_draws_a_work_precision_diagram(write_scene, tmp_path, cap
     ida = sorted(float(r[3]) for r in rows if r[0] == "ida")
     assert ida[0] < 1e-6 < ida[-1]             # tighter tolerance, smaller error
     assert {r[0] for r in rows} >= {"ida", "theta 0.5", "theta 1", "scipy LSODA"}
+    # SciPy's rows count their solver's steps: more at a tighter tolerance
+    for family in ("scipy LSODA", "scipy BDF", "scipy Radau"):
+        steps = [int(r[5]) for r in sorted((r for r in rows if r[0] == family),
+                                           key=lambda r: -float(r[1].split()[-1]))]
+        assert steps[0] > 0 and steps == sorted(steps) and steps[-1] > steps[0], family
     assert (tmp_path / "bench.png").exists()
     assert main(["bench", str(scene), "--methods", "matlab"]) == 2
 
