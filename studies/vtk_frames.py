@@ -35,7 +35,8 @@ def fake_run(path, cells, frames, seed=0):
     g = points_geometry(make_tissue(cells, "rect", "random", seed=seed))
     X, bars = g.X, g.bars
     t = np.linspace(0.0, 1.0, frames)
-    x = X[None] * (1 + 0.01 * t[:, None, None]) + 1e-3 * rng.standard_normal((frames, *X.shape))
+    x = (X[None] * (1 + 0.01 * t[:, None, None])
+         + 1e-3 * rng.standard_normal((frames, *X.shape)))
     length = np.linalg.norm(x[:, bars[:, 1]] - x[:, bars[:, 0]], axis=2)
     L0 = np.linalg.norm(X[bars[:, 1]] - X[bars[:, 0]], axis=1)
     L = L0 * (1 + 0.01 * rng.random((frames, len(bars))))

@@ -35,7 +35,8 @@ def test_version_is_single_sourced(capsys):
     assert done.value.code == 0
     assert capsys.readouterr().out == f"daetissue {daetissue.__version__}\n"
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    assert "version" not in project["project"] and project["project"]["dynamic"] == ["version"]
+    assert "version" not in project["project"]
+    assert project["project"]["dynamic"] == ["version"]
     assert project["tool"]["setuptools"]["dynamic"]["version"] == {
         "attr": "daetissue.__version__"}
 
@@ -43,7 +44,8 @@ def test_version_is_single_sourced(capsys):
 def test_bare_daetissue_prints_the_usage_and_exits_2(capsys):
     assert main([]) == 2
     said = capsys.readouterr()
-    assert said.out == "" and said.err.startswith("usage: daetissue [-h] [--version] COMMAND")
+    assert said.out == ""
+    assert said.err.startswith("usage: daetissue [-h] [--version] COMMAND")
     for name in subparsers():
         assert f"    {name}" in said.err
 
@@ -68,7 +70,8 @@ def test_choices_are_the_options_module_tuples():
     assert by_dest["switching"].choices is options.SWITCHING
     assert by_dest["linear_solver"].choices is options.LINEAR_SOLVERS
     mk = {a.dest: a for a in commands["make-tissue"]._actions}
-    assert mk["shape"].choices is options.SHAPES and mk["packing"].choices is options.PACKINGS
+    assert mk["shape"].choices is options.SHAPES
+    assert mk["packing"].choices is options.PACKINGS
     assert {a.dest: a for a in commands["plot"]._actions}["cells"].choices is options.CELLS
     # the solver options are one definition shared by run, compare, bench and fit
     for name in ("compare", "fit"):
@@ -87,7 +90,8 @@ def test_an_option_of_the_other_integrator_is_refused(write_scene, tmp_path, cap
     argv += ["--method", method] if method else []
     assert main(argv) == 2
     owner = "IDA" if method == "theta" else "the theta-scheme"
-    used = "the theta-scheme (--method theta)" if method == "theta" else "IDA (--method ida)"
+    used = ("the theta-scheme (--method theta)" if method == "theta" else
+            "IDA (--method ida)")
     assert capsys.readouterr().err == (f"daetissue: error: {option} applies to {owner} "
                                        f"only; this run uses {used}\n")
     assert not (tmp_path / "never").exists()
@@ -169,7 +173,8 @@ def test_examples_lists_shows_and_copies_the_shipped_scenes(tmp_path, capsys):
     listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
     assert listed == sorted(p.stem for p in (ROOT / "models").glob("*.toml"))
     assert main(["examples", "active_ramp_hold"]) == 0
-    assert capsys.readouterr().out == (ROOT / "models" / "active_ramp_hold.toml").read_text()
+    shipped = ROOT / "models" / "active_ramp_hold.toml"
+    assert capsys.readouterr().out == shipped.read_text()
     out = tmp_path / "mine"
     assert main(["examples", "fluidisation_monolayer", "--copy", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["fluidisation_monolayer.toml",
@@ -178,11 +183,12 @@ def test_examples_lists_shows_and_copies_the_shipped_scenes(tmp_path, capsys):
     assert scene.geometry.n_nodes == 300
     capsys.readouterr()
     assert main(["examples", "fluidisation_monolayer", "--copy", str(out)]) == 2
-    assert capsys.readouterr().err == (f"daetissue: error: {out / 'fluidisation_monolayer.toml'}"
-                                       f": exists; not overwritten (copy into an empty "
-                                       f"directory)\n")
+    clash = out / "fluidisation_monolayer.toml"
+    assert capsys.readouterr().err == (f"daetissue: error: {clash}: exists; not "
+                                       f"overwritten (copy into an empty directory)\n")
     assert main(["examples", "nope"]) == 2
-    assert "examples: no scene 'nope' (the scenes: active_ramp_hold" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "examples: no scene 'nope' (the scenes: active_ramp_hold" in err
     every = tmp_path / "all"
     assert main(["examples", "--copy", str(every)]) == 0
     assert {p.name for p in every.iterdir()} == {p.name for p in (ROOT / "models").iterdir()

@@ -284,8 +284,8 @@ def _sweep_frequency(args):
 
     scene = _scene(args)
     if not args.fmin < args.fmax:
-        raise DaetissueError(f"sweep-frequency: need --fmin < --fmax (got {args.fmin:g}, "
-                             f"{args.fmax:g})")
+        raise DaetissueError(f"sweep-frequency: need 0 < --fmin < --fmax (got "
+                             f"{args.fmin:g}, {args.fmax:g})")
     if args.time > scene.protocol.end:
         raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
                              f"protocol [0, {scene.protocol.end:g}]")

@@ -511,7 +511,8 @@ class StackedResidual:
                     parts = None
                     break
                 parts += [values[k] for k in d.series]
-            self.cache[key] = None if parts is None else np.concatenate(parts) * self.w - self.y
+            self.cache[key] = (None if parts is None else
+                               np.concatenate(parts) * self.w - self.y)
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
                 self.cache.pop(next(iter(self.cache)))
         return self.cache[key]

@@ -30,7 +30,7 @@ from ..results.dataset import read_moduli, units_of
 from ..results.rundir import load_run
 
 CMAP = "viridis"
-MANY_TURNS = 200          # turning points of the strain above which the force is an envelope
+MANY_TURNS = 200          # turning points of the strain making the force an envelope
 BINS = 400                # envelope bins across the run
 ZOOM_CYCLES = 3           # cycles in each zoom panel
 STRETCH = 0.5             # the stretch: where |strain| is at least this share of its peak

@@ -81,7 +81,8 @@ def _from_run(path: Path) -> dict:
     if not run.series:
         raise DaetissueError(f"{run.path}: no series.csv")
     scene = run.path / "scene.toml"
-    return {"t": run.series["t"], "series": {k: v for k, v in run.series.items() if k != "t"},
+    series = {k: v for k, v in run.series.items() if k != "t"}
+    return {"t": run.series["t"], "series": series,
             "field_t": run.t, "x": run.x, "X": run.X, "bars": run.bars,
             "per_bar": run.arrays, "moduli": read_moduli(run.path),
             "summary": run.summary,
