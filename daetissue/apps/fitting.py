@@ -751,8 +751,14 @@ def _fmt(names, x):
 # -- pictures --------------------------------------------------------------------------
 
 def plot_fit(result, path, title=None):
+    """:func:`fit_figure` written to ``path`` (PNG); returns ``path``."""
+    fit_figure(result, title).savefig(path, dpi=120)
+    return path
+
+
+def fit_figure(result, title=None):
     """Data and fitted curve above residuals, a column per series, a pair of rows per
-    data set; written to ``path`` (PNG).  Returns ``path``."""
+    data set (a :class:`~matplotlib.figure.Figure`)."""
     from matplotlib.figure import Figure
 
     labels = {"force": "force", "G_storage": "G'", "delta": "delta (rad)"}
@@ -776,8 +782,7 @@ def plot_fit(result, path, title=None):
             bottom.set_xlabel("t (s)")
     fit_text = ", ".join(f"{n} = {result.parameters[n]:.4g}" for n in result.names)
     fig.suptitle(title or fit_text, fontsize=10)
-    fig.savefig(path, dpi=120)
-    return path
+    return fig
 
 
 def write_fit(result, out, title=None):
