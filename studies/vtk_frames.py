@@ -1,14 +1,17 @@
 """Time and size of one VTK frame at 10,000 cells: plain-text arrays against
 zlib-compressed binary ones (issue 17), with the zlib level.
 
-A relaxed random monolayer of ``--cells`` centres (filtered Delaunay bars) is written as
-a hand-made run directory of ``--frames`` output times (positions, tension, length and
-the porous law's states L, P with random perturbations, so that nothing compresses
-trivially); ``export_vtk`` then writes it in each format.  Reported: the median wall
+A relaxed random monolayer of ``--cells`` centres (filtered Delaunay bars) is either
+simulated (``--simulate``: the porous tissue of ``models/fluidisation_grid.toml`` on
+those centres, a 5% stretch over 1 s, ``--frames`` outputs) or written as a hand-made
+run directory (positions, tension, length and the porous law's states L, P with random
+perturbations: a worst case for compression); ``export_vtk`` then writes it in each
+format.  Reported: the median wall
 time per frame (the nodal stress of each frame included, as ``daetissue export-vtk``
 does) and without it (the writer alone), and the bytes per frame.
 
-    python studies/vtk_frames.py [--cells 10000] [--frames 5] [--out DIR] [--quick]
+    python studies/vtk_frames.py [--cells 10000] [--frames 5] [--simulate] [--out DIR]
+                                 [--quick]
 """
 
 import argparse
@@ -48,6 +51,22 @@ def fake_run(path, cells, frames, seed=0):
     return len(X), len(bars)
 
 
+def simulated_run(path, cells, frames, seed=1):
+    """A simulated run directory of the porous monolayer (see the module's text)."""
+    import daetissue
+    from daetissue.scene.points import write_points
+
+    write_points(path.parent / "cells.csv", make_tissue(cells, "rect", "random", seed))
+    raw = dict(daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml").raw)
+    raw.update(geometry={"type": "points", "file": "cells.csv"},
+               protocol={"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 1.0},
+               output={"every": 1.0 / (frames - 1)})
+    scene = daetissue.scene_from_dict(raw, "tissue.toml", path.parent)
+    result = daetissue.simulate(scene, out=path)
+    assert result.success, result.message
+    return scene.geometry.n_nodes, scene.geometry.n_bars
+
+
 def measure(run, out, fmt, frames, stress):
     """Median seconds per frame of export_vtk and the mean bytes per .vtu."""
     walls = []
@@ -65,6 +84,8 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=5)
     parser.add_argument("--out", default=None, help="directory of vtk_frames.csv "
                                                     "(default: docs/figures)")
+    parser.add_argument("--simulate", action="store_true",
+                        help="a simulated run instead of hand-made fields")
     parser.add_argument("--quick", action="store_true", help="300 cells, 2 frames")
     args = parser.parse_args(argv)
     cells, frames = (300, 2) if args.quick else (args.cells, args.frames)
@@ -73,19 +94,23 @@ def main(argv=None):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        n_nodes, n_bars = fake_run(run, cells, frames)
+        n_nodes, n_bars = (simulated_run if args.simulate else fake_run)(run, cells,
+                                                                          frames)
         for fmt, level in (("ascii", None), ("binary", 1), ("binary", 6)):
             if level is not None:
                 vtk.LEVEL = level
             for stress in (True, False):
                 wall, size = measure(run, Path(tmp) / f"{fmt}{level}{stress}", fmt,
                                      frames, stress)
-                rows.append({"cells": n_nodes, "bars": n_bars, "format": fmt,
+                rows.append({"cells": n_nodes, "bars": n_bars,
+                             "fields": "simulated" if args.simulate else "random",
+                             "format": fmt,
                              "zlib_level": level if level is not None else "",
                              "stress": stress, "s_per_frame": f"{wall:.4g}",
                              "MB_per_frame": f"{size / 1e6:.4g}"})
                 print(", ".join(f"{k} {v}" for k, v in rows[-1].items()), flush=True)
-    name = "vtk_frames_quick.csv" if args.quick else "vtk_frames.csv"
+    name = "vtk_frames" + ("_simulated" if args.simulate else "") + (
+        "_quick" if args.quick else "") + ".csv"
     with open(out / name, "w", newline="") as fh:
         writer = csv.DictWriter(fh, list(rows[0]))
         writer.writeheader()

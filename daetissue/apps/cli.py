@@ -152,6 +152,10 @@ def _refuse_foreign(args, method):
                                  f"this run uses {name} (--method {method})")
 
 
+def _out_option(parser, what, default, metavar="DIR"):
+    parser.add_argument("--out", metavar=metavar, help=f"{what} (default: {default})")
+
+
 def _out_dir(path, option="--out"):
     """``path`` as a directory that can be written (it is not created here)."""
     path = Path(path)
@@ -202,7 +206,7 @@ def _out(args, scene, suffix=""):
 def add_run(sub):
     p = sub.add_parser("run", help="integrate a scene and write its run directory")
     p.add_argument("scene", help="scene file (TOML)")
-    p.add_argument("--out", help="run directory (default: runs/<scene name>)")
+    _out_option(p, "run directory", "runs/<scene name>")
     _solver_options(p)
     p.add_argument("--plot", action="store_true",
                    help="draw the run's pictures at the end (daetissue plot; default: off)")
@@ -236,7 +240,7 @@ def _run(args):
 def add_compare(sub):
     p = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
     p.add_argument("scene", help="scene file (TOML)")
-    p.add_argument("--out", help="directory (default: runs/<scene name>-compare)")
+    _out_option(p, "directory", "runs/<scene name>-compare")
     _solver_options(p, ("rtol", "atol", "dt", "theta", "every"))
     p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
     p.set_defaults(handler=_compare)
@@ -275,7 +279,7 @@ def add_sweep_frequency(sub):
                    help="highest frequency, Hz (default: 100)")
     p.add_argument("--points", type=_count, default=41,
                    help="number of frequencies, log-spaced (default: 41)")
-    p.add_argument("--out", help="directory (default: runs/<scene name>-sweep)")
+    _out_option(p, "directory", "runs/<scene name>-sweep")
     p.set_defaults(handler=_sweep_frequency)
 
 
@@ -313,7 +317,7 @@ def add_bench(sub):
     p.add_argument("--repeats", type=_count, default=3,
                    help="timed runs per point, median after a warm-up (default: 3)")
     _solver_options(p, ("every",))
-    p.add_argument("--out", help="directory (default: runs/<scene name>-bench)")
+    _out_option(p, "directory", "runs/<scene name>-bench")
     p.set_defaults(handler=_bench)
 
 
@@ -343,7 +347,8 @@ def add_make_tissue(sub):
     p = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
                                            "monolayer (a points CSV)")
     p.add_argument("--cells", type=_count, required=True, help="number of cells (required)")
-    p.add_argument("--out", required=True, help="CSV file to write (required)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="CSV file to write (required)")
     p.add_argument("--shape", choices=SHAPES, default="rect",
                    help="outline of the tissue (default: rect)")
     p.add_argument("--packing", choices=PACKINGS, default="random",
@@ -382,7 +387,7 @@ def _make_tissue(args):
 def add_plot(sub):
     p = sub.add_parser("plot", help="PNGs (and a GIF) of a run directory")
     p.add_argument("run", help="run directory")
-    p.add_argument("--times", type=_nonnegative, nargs="+",
+    p.add_argument("--times", type=_nonnegative, nargs="+", metavar="T",
                    help="output times of the tissue pictures, s, nearest recorded "
                         "(default: 0, the largest strain, the end)")
     p.add_argument("--field", default="tension",
@@ -391,13 +396,13 @@ def add_plot(sub):
                         "(default: tension)")
     p.add_argument("--cells", choices=CELLS,
                    help="cell boundaries (default: barycentric in 2D, none in 3D)")
-    p.add_argument("--zoom", type=_nonnegative, nargs="+",
+    p.add_argument("--zoom", type=_nonnegative, nargs="+", metavar="T",
                    help="times, s, of the force plot's insets of a few cycles, for an "
                         "oscillation of many cycles (default: its start, middle and end)")
     p.add_argument("--gif", action="store_true",
                    help="also an animated GIF over the run (default: off)")
     p.add_argument("--frames", type=_count, default=40, help="GIF frames (default: 40)")
-    p.add_argument("--out", help="directory for the pictures (default: RUN_DIR)")
+    _out_option(p, "directory for the pictures", "RUN_DIR")
     p.set_defaults(handler=_plot)
 
 
@@ -421,7 +426,7 @@ def add_export_vtk(sub):
     p = sub.add_parser("export-vtk", help="a .vtu per output time and a .pvd collection "
                                           "(ParaView)")
     p.add_argument("run", help="run directory")
-    p.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
+    _out_option(p, "directory", "RUN_DIR/vtk")
     p.add_argument("--every", type=_count, default=1,
                    help="write every K-th output (default: 1, every output)")
     p.add_argument("--format", choices=("binary", "ascii"), default="binary",
@@ -444,7 +449,7 @@ def add_export_netcdf(sub):
     p = sub.add_parser("export-netcdf", help="the run as one labelled xarray dataset in "
                                              "a netCDF file")
     p.add_argument("run", help="run directory")
-    p.add_argument("--out", help="netCDF file to write (default: RUN_DIR/run.nc)")
+    _out_option(p, "netCDF file to write", "RUN_DIR/run.nc", "FILE")
     p.set_defaults(handler=_export_netcdf)
 
 
@@ -512,7 +517,7 @@ def add_fit(sub):
     p.add_argument("--max-nfev", type=_count,
                    help="most residual evaluations (default: least_squares', 100 per "
                         "parameter)")
-    p.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
+    _out_option(p, "directory", "runs/<scene name>-fit")
     p.set_defaults(handler=_fit)
 
 
