@@ -7,8 +7,9 @@ those centres, a 5% stretch over 1 s, ``--frames`` outputs) or written as a hand
 run directory (positions, tension, length and the porous law's states L, P with random
 perturbations: a worst case for compression); ``export_vtk`` then writes it in each
 format.  Reported: the median wall
-time per frame (the nodal stress of each frame included, as ``daetissue export-vtk``
-does) and without it (the writer alone), and the bytes per frame.
+time per frame over three passes after a warm-up, the formats interleaved (the nodal
+stress of each frame included, as ``daetissue export-vtk`` does, and without it: the
+writer alone), the bytes per frame, and both as ratios to the plain text.
 
     python studies/vtk_frames.py [--cells 10000] [--frames 5] [--simulate] [--out DIR]
                                  [--quick]
@@ -67,15 +68,23 @@ def simulated_run(path, cells, frames, seed=1):
     return scene.geometry.n_nodes, scene.geometry.n_bars
 
 
-def measure(run, out, fmt, frames, stress):
-    """Median seconds per frame of export_vtk and the mean bytes per .vtu."""
-    walls = []
-    for _ in range(2):                         # the first pass warms the caches
-        start = time.perf_counter()
-        vtk.export_vtk(run, out, stress=stress, fmt=fmt)
-        walls.append((time.perf_counter() - start) / frames)
-    size = np.mean([p.stat().st_size for p in out.glob("*.vtu")])
-    return float(np.median(walls[1:])), float(size)
+def measure(run, tmp, configs, frames, passes=4):
+    """Median seconds per frame of export_vtk for each (format, zlib level, stress)
+    configuration over ``passes - 1`` passes after a warm-up, the configurations
+    interleaved within each pass (so that a change of the machine's load hits all of
+    them alike), and the mean bytes per .vtu."""
+    walls = {c: [] for c in configs}
+    for _ in range(passes):
+        for fmt, level, stress in configs:
+            if level is not None:
+                vtk.LEVEL = level
+            out = tmp / f"{fmt}{level}{stress}"
+            start = time.perf_counter()
+            vtk.export_vtk(run, out, stress=stress, fmt=fmt)
+            walls[(fmt, level, stress)].append((time.perf_counter() - start) / frames)
+    sizes = {c: float(np.mean([p.stat().st_size for p in (tmp / f"{c[0]}{c[1]}{c[2]}")
+                               .glob("*.vtu")])) for c in configs}
+    return {c: float(np.median(w[1:])) for c, w in walls.items()}, sizes
 
 
 def main(argv=None):
@@ -96,19 +105,21 @@ def main(argv=None):
         run = Path(tmp) / "run"
         n_nodes, n_bars = (simulated_run if args.simulate else fake_run)(run, cells,
                                                                           frames)
-        for fmt, level in (("ascii", None), ("binary", 1), ("binary", 6)):
-            if level is not None:
-                vtk.LEVEL = level
-            for stress in (True, False):
-                wall, size = measure(run, Path(tmp) / f"{fmt}{level}{stress}", fmt,
-                                     frames, stress)
-                rows.append({"cells": n_nodes, "bars": n_bars,
-                             "fields": "simulated" if args.simulate else "random",
-                             "format": fmt,
-                             "zlib_level": level if level is not None else "",
-                             "stress": stress, "s_per_frame": f"{wall:.4g}",
-                             "MB_per_frame": f"{size / 1e6:.4g}"})
-                print(", ".join(f"{k} {v}" for k, v in rows[-1].items()), flush=True)
+        configs = [(fmt, level, stress) for fmt, level in
+                   (("ascii", None), ("binary", 1), ("binary", 6))
+                   for stress in (True, False)]
+        walls, sizes = measure(run, Path(tmp), configs, frames)
+        for fmt, level, stress in configs:
+            base = walls[("ascii", None, stress)]
+            wall, size = walls[(fmt, level, stress)], sizes[(fmt, level, stress)]
+            rows.append({"cells": n_nodes, "bars": n_bars,
+                         "fields": "simulated" if args.simulate else "random",
+                         "format": fmt, "zlib_level": "" if level is None else level,
+                         "stress": stress, "s_per_frame": f"{wall:.4g}",
+                         "MB_per_frame": f"{size / 1e6:.4g}",
+                         "time_vs_ascii": f"{wall / base:.3g}",
+                         "size_vs_ascii": f"{size / sizes[('ascii', None, stress)]:.3g}"})
+            print(", ".join(f"{k} {v}" for k, v in rows[-1].items()), flush=True)
     name = "vtk_frames" + ("_simulated" if args.simulate else "") + (
         "_quick" if args.quick else "") + ".csv"
     with open(out / name, "w", newline="") as fh:

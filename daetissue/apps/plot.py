@@ -306,7 +306,8 @@ def label_axes(ax, unit):
 
 def tissue_figure(run, k, field="tension", cells="barycentric", norm=None):
     """The tissue at output index k (see :func:`draw_tissue`); returns (Figure, note)."""
-    fig = Figure(figsize=(8, 7), layout="constrained")
+    # a 3D box is flat: a wide figure leaves no empty band above and below it
+    fig = Figure(figsize=(9, 5.5) if run.dim == 3 else (8, 7), layout="constrained")
     ax = fig.add_subplot(projection="3d" if run.dim == 3 else None)
     mappable, note = draw_tissue(ax, run, k, field, cells, norm)
     label_axes(ax, units_of(run.summary)["length"])
