@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from daetissue.results import vtk  # noqa: E402
+from daetissue.apps import vtk  # noqa: E402
 from daetissue.scene.points import points_geometry  # noqa: E402
 from daetissue.scene.synthetic import make_tissue  # noqa: E402
 

@@ -181,7 +181,7 @@ def test_vtk_files_are_binary_compressed_and_read_back(run_dir, tmp_path, capsys
 
 
 def test_vtk_blocks_split_large_arrays(tmp_path):
-    from daetissue.results.vtk import BLOCK, encode_binary
+    from daetissue.apps.vtk import BLOCK, encode_binary
     # more than two blocks of bytes, and an empty array
     values = np.arange(BLOCK // 4 + 7, dtype=float)
     element = ET.fromstring(f'<DataArray type="Float64" format="binary">'

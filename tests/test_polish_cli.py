@@ -212,3 +212,18 @@ def test_the_wheel_ships_the_scenes_license_and_every_subpackage(tmp_path):
     assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE")
                for n in names)
     assert "MIT License" in (ROOT / "LICENSE").read_text()
+
+
+@pytest.mark.xfail(strict=True, reason="needs the hook in solvers/reduced_ode.py: "
+                   "ReducedODE.solve counts no step on a segment with outputs (t_eval "
+                   "hides them); dense_output=True and steps += len(sol.sol.ts) - 1")
+def test_scipy_rows_of_bench_count_their_steps(write_scene):
+    from daetissue.apps.bench import scipy_point
+
+    scene = daetissue.scene_from_dict(bar_scene({"type": "active", "k": 1.0, "gamma": 0.5},
+                                                SHORT, {"every": 0.1}))
+    reference = daetissue.simulate(scene, rtol=1e-10, atol=1e-13)
+    loose, tight = (scipy_point(scene, reference, "LSODA", rtol, repeats=1)
+                    for rtol in (1e-4, 1e-8))
+    assert loose.status == tight.status == "ok"
+    assert 0 < loose.steps < tight.steps

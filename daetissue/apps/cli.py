@@ -284,7 +284,7 @@ def add_sweep_frequency(sub):
 
 
 def _sweep_frequency(args):
-    from ..analysis.linear_probe import frequency_sweep, write_sweep
+    from .frequency_sweep import frequency_sweep, write_sweep
 
     scene = _scene(args)
     if not args.fmin < args.fmax:
@@ -436,7 +436,7 @@ def add_export_vtk(sub):
 
 
 def _export_vtk(args):
-    from ..results.vtk import export_vtk
+    from .vtk import export_vtk
 
     pvd, count = export_vtk(Path(args.run), _out_dir(args.out) if args.out else None,
                             args.every, fmt=args.format)

@@ -111,7 +111,7 @@ def to_xarray(result_or_run, scene=None):
     Parameters
     ----------
     result_or_run : Result or path-like
-        A :class:`~daetissue.results.recorder.Result` of ``simulate``, or a run
+        A :class:`~daetissue.results.result.Result` of ``simulate``, or a run
         directory written by ``daetissue run``.
     scene : Scene, optional
         The scene of a Result, stored (as JSON) in the ``scene`` attribute.

@@ -25,8 +25,9 @@ import zlib
 
 import numpy as np
 
+from ..analysis.fields import stress as nodal_stress
 from ..errors import DaetissueError
-from .rundir import load_run
+from ..results.rundir import load_run
 
 VTK_LINE = 3
 BLOCK = 1 << 15           # uncompressed bytes per compressed block (VTK's default)
@@ -148,7 +149,7 @@ def export_vtk(path: Path, out: Path | None = None, every: int = 1, stress: bool
         u[:, :run.dim] = x - run.X
         point_data = {"displacement": u}
         if stress and "tension" in run.arrays:
-            sigma, bad = run.stress(k)
+            sigma, bad = nodal_stress(run, k)
             full = np.zeros((len(x), 3, 3))
             full[:, :run.dim, :run.dim] = np.where(bad[:, None, None], 0.0, sigma)
             point_data["stress"] = full.reshape(-1, 9)
