@@ -31,8 +31,8 @@ from ..results.rundir import load_run
 
 VTK_LINE = 3
 BLOCK = 1 << 15           # uncompressed bytes per compressed block (VTK's default)
-# zlib level: at 10,000 cells level 1 writes a frame in about half level 6's time for
-# 1% more bytes (studies/vtk_frames.py)
+# zlib level: at 10,000 cells level 1 wrote a frame in a quarter of level 6's time for
+# 1% more bytes (studies/vtk_frames.py --simulate)
 LEVEL = 1
 _TYPES = {"Float64": "<f8", "Int64": "<i8", "UInt8": "u1", "UInt64": "<u8"}
 
