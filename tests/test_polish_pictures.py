@@ -105,6 +105,13 @@ def test_zoom_panels_hold_three_cycles_of_the_samples_at_the_chosen_times(cycles
     assert 4 <= starts[0] < 4 + 2 / F and ends[-1] > t[-1] - 2 / F
 
 
+def test_a_zoom_outside_the_run_is_refused(cycles, capsys):
+    run = cycles[0]
+    assert main(["plot", str(run), "--zoom", "10", "500"]) == 2
+    assert capsys.readouterr().err == (f"daetissue: error: {run}: --zoom 500 lies "
+                                       f"outside the run [0, 204] s\n")
+
+
 def test_moduli_panels_show_the_file_and_mark_the_stretch(cycles):
     run, _, _, _, moduli = cycles
     fig = plot.moduli_figure(load_run(run))

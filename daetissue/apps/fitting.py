@@ -563,7 +563,9 @@ def fd_column(fun, x, f0, i, h, lo, hi, central=False):
     return None
 
 
-def fd_jacobian(fun, x, f0, steps, lo=None, hi=None, central=False):
+def fd_jacobian(fun, x: np.ndarray, f0: np.ndarray, steps: np.ndarray,
+                lo: np.ndarray | None = None, hi: np.ndarray | None = None,
+                central: bool = False) -> tuple[np.ndarray, list[int]]:
     """The finite-difference Jacobian of ``fun`` at x, one :func:`fd_column` per
     parameter with the steps ``steps`` (absolute, one per parameter).
 
@@ -601,13 +603,26 @@ def fd_jacobian(fun, x, f0, steps, lo=None, hi=None, central=False):
     return J, failed
 
 
-def uncertainty(J, r):
+def uncertainty(J: np.ndarray, r: np.ndarray):
     """Covariance, standard errors, 95% half-widths and notes of a least-squares
-    estimate from the Jacobian J (m, p) and the residual r at the optimum.
+    estimate.
 
     cov = s^2 (J^T J)^-1 from the SVD J = U S V^T, with s^2 = r.r / (m - p); the
     half-widths are Student's t(0.975, m - p) times the standard errors.  A
     rank-deficient J gives an infinite covariance and a note.
+
+    Parameters
+    ----------
+    J : (m, p) array
+        Jacobian of the (weighted) residuals at the optimum.
+    r : (m,) array
+        The residuals there.
+
+    Returns
+    -------
+    (cov, stderr, ci, notes)
+        Covariance (p, p), standard errors (p,), 95% half-widths (p,) (the interval of
+        parameter i is x_i -+ ci_i), and a list of notes.
     """
     from scipy.stats import t as student
 
@@ -642,36 +657,53 @@ def _curves(datas, ws, r, several):
     return curves, rms
 
 
-def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="forward",
-        diff_step=1e-5, rtol=1e-9, atol=1e-12, moduli=None, ftol=1e-10, xtol=1e-10,
-        gtol=1e-10, max_nfev=None, on_failure="penalty", verbose=0):
-    """Fit law ``parameters`` of ``scene`` to ``data`` by least squares.
+def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = None, *,
+        weights=None, jac: str = "forward", diff_step: float = 1e-5, rtol: float = 1e-9,
+        atol: float = 1e-12, moduli: dict | None = None, ftol: float = 1e-10,
+        xtol: float = 1e-10, gtol: float = 1e-10, max_nfev: int | None = None,
+        on_failure: str = "penalty", verbose: int = 0) -> "FitResult":
+    """Fit law ``parameters`` of ``scene`` to ``data`` by least squares (5.1).
 
-    scene       a Scene or a scene file, or a list of them fitted together (the thesis
-                fits its 5% and 10% stretches at once, 4.5.2) -- then ``data`` is a list
-                of the same length and ``weights`` apply to each data set
-    data        a CSV path (``t, force`` or ``t, G_storage, delta``), a Data, or a
-                mapping of arrays with those keys
-    parameters  names as the law names them (``Law.param_names``: ``k``, ``gamma0``;
-                for a generalized law ``k_spring``, ``0.k``, ``1.gamma``)
-    bounds      name -> (lower, upper); default from the law's rules ((0, inf) for
-                positive and nonnegative parameters)
-    x0          name -> start value; default the (first) scene's value
-    weights     None (unit for force, "scale" for moduli), "none", "scale" (each series
-                divided by the RMS of its data) or a dict per series
-    jac         "forward" (p runs per Jacobian) or "central" (2p runs) differences, in
-                steps ``diff_step`` relative to each parameter
-    rtol, atol  IDA tolerances of every model run
-    moduli      window options of the moduli (window_cycles, step_cycles, start, end,
-                drift); default: the scene's output.moduli_cycles (else 4) cycles moved
-                by one cycle over the whole oscillation
-    ftol, xtol, gtol, max_nfev, verbose   passed to scipy.optimize.least_squares
-    on_failure  "penalty": a trial point whose run fails (or whose parameters the law
-                refuses) gets a residual far above any real one, so the trust region
-                rejects the step and shrinks; "raise": stop with a FitError.  A failure
-                at x0 or in a Jacobian (after trying the other side) always raises.
+    Parameters
+    ----------
+    scene : Scene, path, or list of them
+        A list is fitted together (the thesis fits its 5% and 10% stretches at once,
+        4.5.2); ``data`` is then a list of the same length and ``weights`` apply to
+        each data set.
+    data : path, Data or dict
+        A CSV (``t, force`` or ``t, G_storage, delta``), a :class:`Data`, or a mapping
+        of arrays with those keys.
+    parameters : list of str
+        Names as the law names them (``Law.param_names``: ``k``, ``gamma0``; for a
+        generalized law ``k_spring``, ``0.k``, ``1.gamma``).
+    bounds : dict, optional
+        name -> (lower, upper); default from the law's rules ((0, inf) for positive
+        and nonnegative parameters).
+    x0 : dict, optional
+        name -> start value; default the (first) scene's value.
+    weights : None, "none", "scale" or dict
+        None: unit for force data, "scale" for moduli data; "scale" divides each series
+        by the RMS of its data; a dict gives the weights per series.
+    jac : {"forward", "central"}
+        Finite differences (p or 2p runs per Jacobian) in steps ``diff_step`` relative
+        to each parameter.
+    rtol, atol : float
+        IDA tolerances of every model run.
+    moduli : dict, optional
+        Window options of the moduli (:func:`moduli_options`).
+    ftol, xtol, gtol, max_nfev, verbose
+        Passed to ``scipy.optimize.least_squares``.
+    on_failure : {"penalty", "raise"}
+        "penalty": a trial point whose run fails (or whose parameters the law refuses)
+        gets a residual far above any real one, so the trust region rejects the step
+        and shrinks; "raise": stop with a FitError.  A failure at x0 or in a Jacobian
+        (after trying the other side) always raises.
 
-    Returns a :class:`FitResult`.  Bad input raises FitError (one line).
+    Returns
+    -------
+    FitResult
+        Estimates, standard errors, 95% intervals, curves and costs.  Bad input raises
+        FitError (one line).
     """
     from scipy.optimize import least_squares
 

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure
 from ..errors import DaetissueError
 from ..analysis import fields
 from ..results.dataset import read_moduli, units_of
-from ..results.rundir import load_run
+from ..results.rundir import Run, load_run
 
 CMAP = "viridis"
 MANY_TURNS = 200          # turning points of the strain making the force an envelope
@@ -53,16 +53,29 @@ def _turns(strain):
     return np.flatnonzero(np.diff(np.sign(np.diff(strain))) != 0) + 1
 
 
-def period_of(t, strain):
+def period_of(t: np.ndarray, strain: np.ndarray) -> float | None:
     """The oscillation's period, s: twice the median time between turning points of
     the applied strain (None with fewer than four)."""
     k = _turns(strain)
     return 2.0 * float(np.median(np.diff(t[k]))) if k.size >= 4 else None
 
 
-def envelope(t, force, bins=BINS):
-    """Running (min, mean, max) of ``force`` over ``bins`` consecutive bins of samples;
-    returns (bin centre times, lower, mean, upper)."""
+def envelope(t: np.ndarray, force: np.ndarray, bins: int = BINS):
+    """Running minimum, mean and maximum of ``force`` over ``bins`` bins of consecutive
+    samples.
+
+    Parameters
+    ----------
+    t, force : (n,) arrays
+        Output times (s) and the force there.
+    bins : int
+        Number of bins (at most n).
+
+    Returns
+    -------
+    (centre, lower, mean, upper) : arrays of the bins
+        Mid time of each bin (s), and the smallest, mean and largest force in it.
+    """
     edges = np.unique(np.linspace(0, len(t), min(bins, len(t)) + 1).round().astype(int))
     lo, hi = edges[:-1], edges[1:]
     centre = 0.5 * (t[lo] + t[hi - 1])
@@ -72,7 +85,7 @@ def envelope(t, force, bins=BINS):
     return centre, lower, mean, upper
 
 
-def default_zoom(t, strain):
+def default_zoom(t: np.ndarray, strain: np.ndarray) -> list[float]:
     """Zoom times: the start, the middle and the end of the oscillation (its first
     and last turning points a half period from the next: centred ZOOM_CYCLES / 2
     periods inside them)."""
@@ -96,7 +109,7 @@ def _stretch_spans(t, strain):
             zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1))]
 
 
-def series_figure(run, zoom=None):
+def series_figure(run: Run, zoom: list[float] | None = None) -> Figure:
     """Force and applied strain against time.
 
     Through more than ``MANY_TURNS / 2`` cycles of an oscillation the force is drawn
@@ -123,6 +136,10 @@ def series_figure(run, zoom=None):
     units = units_of(run.summary)
     many = _turns(strain).size > MANY_TURNS
     zoom = (default_zoom(t, strain) if zoom is None else list(zoom)) if many else []
+    outside = [z for z in zoom if not t[0] <= z <= t[-1]]
+    if outside:
+        raise DaetissueError(f"{run.path}: --zoom {outside[0]:g} lies outside the run "
+                             f"[{t[0]:g}, {t[-1]:g}] s")
     fig = Figure(figsize=(9, 7.5 if zoom else 5.5), layout="constrained")
     rows = (2.2, 1.4, 1) if zoom else (2, 1)
     grid = fig.add_gridspec(len(rows), max(len(zoom), 1), height_ratios=rows)
@@ -164,9 +181,22 @@ MODULI_PANELS = (("G_storage", "G' storage"), ("G_loss", "G'' loss"),
                  ("delta", "delta (rad)"), ("G_storage_n", "G'_n = G'/G'(0)"))
 
 
-def moduli_figure(run, moduli=None):
+def moduli_figure(run: Run, moduli: dict | None = None) -> Figure:
     """G', G'', delta and G'_n against time, one panel each, with the stretch (where
-    |strain| is at least half its peak) shaded and the applied strain below."""
+    |strain| is at least half its peak) shaded and the applied strain below.
+
+    Parameters
+    ----------
+    run : Run
+        A run directory read by :func:`~daetissue.results.rundir.load_run`.
+    moduli : dict, optional
+        Columns ``t``, ``G_storage``, ``G_loss`` (force units), ``delta`` (rad),
+        ``G_storage_n`` (1); default the run's ``moduli.csv``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     m = read_moduli(run.path) if moduli is None else moduli
     if m is None:
         raise DaetissueError(f"{run.path}: no moduli.csv to plot")
@@ -303,8 +333,29 @@ def label_axes(ax, unit):
         ax.zaxis.set_major_formatter("{x:.3g}")
 
 
-def tissue_figure(run, k, field="tension", cells="barycentric", norm=None):
-    """The tissue at output index k (see :func:`draw_tissue`); returns (Figure, note)."""
+def tissue_figure(run: Run, k: int, field: str = "tension", cells: str = "barycentric",
+                  norm: Normalize | None = None) -> tuple[Figure, str]:
+    """The tissue at output index ``k`` (see :func:`draw_tissue`), axes in the scene's
+    length unit.
+
+    Parameters
+    ----------
+    run : Run
+        A run directory read by :func:`~daetissue.results.rundir.load_run`.
+    k : int
+        Output index.
+    field : str
+        Bar field or node field coloured.
+    cells : {"voronoi", "barycentric", "none"}
+        Cell boundaries (2D).
+    norm : matplotlib.colors.Normalize, optional
+        Colour limits (default: the field's range at ``k``).
+
+    Returns
+    -------
+    (Figure, str)
+        The picture and a note on what could not be drawn ("" if nothing).
+    """
     # a 3D box is flat: a wide figure leaves no empty band above and below it
     fig = Figure(figsize=(9, 5.5) if run.dim == 3 else (8, 7), layout="constrained")
     ax = fig.add_subplot(projection="3d" if run.dim == 3 else None)
@@ -321,7 +372,8 @@ def tissue_figure(run, k, field="tension", cells="barycentric", norm=None):
     return fig, note
 
 
-def write_gif(run, path, field="tension", cells="barycentric", frames=40, fps=8, dpi=80):
+def write_gif(run: Run, path: Path, field: str = "tension", cells: str = "barycentric",
+              frames: int = 40, fps: int = 8, dpi: int = 80) -> int:
     """An animated GIF of the tissue over the run (``frames`` output times, evenly
     spread), colour scale fixed over those times.  Returns the number of frames."""
     from matplotlib.animation import PillowWriter
@@ -360,8 +412,10 @@ def default_times(run):
     return np.unique(k)
 
 
-def plot_run(path, times=None, field="tension", cells=None, gif=False, frames=40,
-             out=None, zoom=None):
+def plot_run(path: Path, times: list[float] | None = None, field: str = "tension",
+             cells: str | None = None, gif: bool = False, frames: int = 40,
+             out: Path | None = None, zoom: list[float] | None = None
+             ) -> tuple[list[Path], list[str]]:
     """Write the pictures of a run directory; returns (written paths, notes).
 
     Parameters

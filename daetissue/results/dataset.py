@@ -105,7 +105,7 @@ def _from_result(result, scene=None) -> dict:
             "summary": result.summary(), "scene": text, "source": "<result>"}
 
 
-def to_xarray(result_or_run, scene=None):
+def to_xarray(result_or_run, scene=None) -> "xarray.Dataset":
     """The run as an :class:`xarray.Dataset` (see the module's description).
 
     Parameters
@@ -168,9 +168,22 @@ def to_xarray(result_or_run, scene=None):
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
-def write_netcdf(ds, path: Path) -> Path:
-    """Write ``ds`` to the netCDF-3 file ``path`` with xarray's scipy engine (no netCDF4
-    library needed); returns the path."""
+def write_netcdf(ds: "xarray.Dataset", path: Path) -> Path:
+    """Write ``ds`` to a netCDF-3 file with xarray's scipy engine (no netCDF4 library
+    needed).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        What :func:`to_xarray` gives.
+    path : Path
+        The file; its directory is created.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     ds.to_netcdf(path, engine="scipy")
