@@ -212,6 +212,20 @@ def test_the_wheel_ships_the_scenes_license_and_every_subpackage(tmp_path):
     assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE")
                for n in names)
     assert "MIT License" in (ROOT / "LICENSE").read_text()
+    # installed from the wheel, away from the source tree, the scenes are found there
+    target = tmp_path / "site"
+    done = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q",
+                           "--target", str(target), str(wheel)], capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+    env = dict(os.environ, PYTHONPATH=str(target))
+    done = subprocess.run([sys.executable, "-c", "import daetissue.apps.examples as e; "
+                           "print(e.examples_dir()); print(len(e.list_examples()))"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    where, count = done.stdout.split()
+    assert Path(where) == target / "daetissue" / "examples"
+    assert int(count) == len(list((ROOT / "models").glob("*.toml")))
 
 
 @pytest.mark.xfail(strict=True, reason="needs the hook in solvers/reduced_ode.py: "
