@@ -15,7 +15,8 @@ Attributes: ``units`` of length, force and time (``summary.json``'s ``units`` wh
 scene declared them, else "length units" / "force units" / "s"), ``scene`` (the
 resolved scene: ``RUN/scene.toml``'s text when there is one, else the scene's table as
 JSON, with ``scene_format`` saying which), the run's ``summary`` (JSON) and the package
-``versions``.  netCDF-3 names must start with a letter: a branch's ``0_L`` is stored as
+``versions`` (``summary.json``'s ``versions`` when the run wrote them, else this
+environment's).  netCDF-3 names must start with a letter: a branch's ``0_L`` is stored as
 ``branch0_L`` with its own name in the variable's ``name`` attribute.
 """
 
@@ -29,7 +30,8 @@ import numpy as np
 from ..errors import DaetissueError
 from .rundir import load_run
 
-PACKAGES = ("numpy", "scipy", "casadi", "scikit-sundae", "xarray", "matplotlib")
+PACKAGES = ("daetissue", "numpy", "scipy", "casadi", "scikit-sundae", "xarray",
+            "matplotlib")
 
 
 def units_of(summary: dict) -> dict:
@@ -45,10 +47,11 @@ def units_of(summary: dict) -> dict:
 
 
 def package_versions() -> dict:
-    """Python's, daetissue's and its dependencies' versions ("absent" if not installed)."""
-    from .. import __version__
-
-    out = {"python": sys.version.split()[0], "daetissue": __version__}
+    """Python's and the installed distributions' versions of daetissue and its
+    dependencies ("absent" if not installed).  Read from the installed metadata, which
+    ``pyproject.toml`` makes from ``daetissue.__version__`` (this layer does not import
+    the package's top)."""
+    out = {"python": sys.version.split()[0]}
     for name in PACKAGES:
         try:
             out[name] = metadata.version(name)
@@ -156,7 +159,8 @@ def to_xarray(result_or_run, scene=None) -> "xarray.Dataset":
                           ("delta", "rad"), ("G_storage_n", "1")):
             if key in m:
                 data[key] = ("moduli_time", np.asarray(m[key], float), {"units": unit})
-    versions = package_versions()
+    # the versions the run wrote, else those of this environment
+    versions = d["summary"].get("versions") or package_versions()
     attrs = {"title": f"daetissue run {d['source']}",
              "units_length": units["length"], "units_force": units["force"],
              "units_time": units["time"],
