@@ -29,8 +29,10 @@ for a bare ``daetissue`` (the usage on stderr), 130 when interrupted.
 import argparse
 import os
 from pathlib import Path
+import shutil
 import signal
 import sys
+import textwrap
 
 import numpy as np
 
@@ -488,8 +490,10 @@ def _examples(args):
     else:
         names = list_examples()
         width = max(len(n) for n in names)
+        room = max(30, shutil.get_terminal_size().columns - width - 3)
         for n in names:
-            print(f"{n:<{width}}  {describe(n)}")
+            text = textwrap.shorten(describe(n), room, placeholder=" ...")
+            print(f"{n:<{width}}  {text}")
     return 0
 
 
