@@ -145,11 +145,10 @@ def _solver_options(parser, names=tuple(_SOLVER), defaults=None):
 
 def _refuse_foreign(args, method):
     """A solver option of the other integrator is refused, in one line naming it."""
-    own, other, name = ((IDA_OPTIONS, THETA_OPTIONS, "IDA") if method == "ida" else
-                        (THETA_OPTIONS, IDA_OPTIONS, "the theta-scheme"))
+    other, name, owner = ((THETA_OPTIONS, "IDA", "the theta-scheme") if method == "ida"
+                          else (IDA_OPTIONS, "the theta-scheme", "IDA"))
     for key in other:
         if getattr(args, key, None) is not None:
-            owner = "the theta-scheme" if method == "ida" else "IDA"
             raise DaetissueError(f"--{key.replace('_', '-')} applies to {owner} only; "
                                  f"this run uses {name} (--method {method})")
 
@@ -163,7 +162,7 @@ def _out_dir(path, option="--out"):
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise DaetissueError(f"{path}: {option} names a file, not a directory")
-    _writable_parent(path, option)
+    _writable_parent(path, path, option)
     return path
 
 
@@ -172,12 +171,13 @@ def _out_file(path, option="--out"):
     path = Path(path)
     if path.is_dir():
         raise DaetissueError(f"{path}: {option} names a directory, not a file")
-    _writable_parent(path.parent if str(path.parent) else Path("."), option)
+    _writable_parent(path, path.parent, option)
     return path
 
 
-def _writable_parent(path, option):
-    base = path
+def _writable_parent(path, start, option):
+    """The nearest existing directory at or above ``start`` must be writable."""
+    base = start
     while not base.exists() and base != base.parent:
         base = base.parent
     if not base.is_dir():
