@@ -1,7 +1,7 @@
 site_name: daetissue
 site_description: Tissue rheology as one index-1 DAE
 docs_dir: docs
-site_dir: site
+site_dir: build/site
 nav:
   - Home: index.md
   - Command line: cli.md
