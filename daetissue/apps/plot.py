@@ -178,7 +178,7 @@ def series_figure(run: Run, zoom: list[float] | None = None) -> Figure:
 
 
 MODULI_PANELS = (("G_storage", "G' storage"), ("G_loss", "G'' loss"),
-                 ("delta", "delta (rad)"), ("G_storage_n", "G'_n = G'/G'(0)"))
+                 ("delta", "delta (rad)"), ("G_storage_n", "G'_n (G' / G' at rest)"))
 
 
 def moduli_figure(run: Run, moduli: dict | None = None) -> Figure:
