@@ -74,14 +74,17 @@ def measure(run, tmp, configs, frames, passes=4):
     interleaved within each pass (so that a change of the machine's load hits all of
     them alike), and the mean bytes per .vtu."""
     walls = {c: [] for c in configs}
-    for _ in range(passes):
-        for fmt, level, stress in configs:
-            if level is not None:
-                vtk.LEVEL = level
-            out = tmp / f"{fmt}{level}{stress}"
-            start = time.perf_counter()
-            vtk.export_vtk(run, out, stress=stress, fmt=fmt)
-            walls[(fmt, level, stress)].append((time.perf_counter() - start) / frames)
+    default = vtk.LEVEL
+    try:
+        for _ in range(passes):
+            for fmt, level, stress in configs:
+                vtk.LEVEL = default if level is None else level
+                out = tmp / f"{fmt}{level}{stress}"
+                start = time.perf_counter()
+                vtk.export_vtk(run, out, stress=stress, fmt=fmt)
+                walls[(fmt, level, stress)].append((time.perf_counter() - start) / frames)
+    finally:
+        vtk.LEVEL = default
     sizes = {c: float(np.mean([p.stat().st_size for p in (tmp / f"{c[0]}{c[1]}{c[2]}")
                                .glob("*.vtu")])) for c in configs}
     return {c: float(np.median(w[1:])) for c, w in walls.items()}, sizes

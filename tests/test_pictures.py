@@ -217,3 +217,23 @@ def test_3d_run_is_plotted_and_exported(tmp_path, capsys):
     assert int(piece.get("NumberOfPoints")) == 18
     assert np.array_equal(decode(piece.find("Points/DataArray")), x[2])
     assert x[0, :, 2].max() == 0.0625 and x[2, :, 2].max() != 0.0625   # it moves in z
+
+
+def test_the_vtk_frame_study_runs_in_its_quick_form(tmp_path):
+    import csv
+    import importlib
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    importlib.import_module("vtk_frames").main(["--quick", "--simulate", "--out",
+                                                str(tmp_path)])
+    rows = list(csv.DictReader(open(tmp_path / "vtk_frames_simulated_quick.csv")))
+    assert len(rows) == 6 and {r["cells"] for r in rows} == {"300"}
+    text = {r["stress"]: float(r["MB_per_frame"]) for r in rows if r["format"] == "ascii"}
+    for r in rows:
+        # exact float64 values in fewer bytes than nine-digit text
+        if r["format"] == "binary":
+            assert float(r["MB_per_frame"]) < text[r["stress"]]
+            assert float(r["size_vs_ascii"]) == pytest.approx(
+                float(r["MB_per_frame"]) / text[r["stress"]], rel=1e-2)
