@@ -39,6 +39,8 @@ import numpy as np
 from ..errors import DaetissueError
 from ..options import (CELLS, IDA_OPTIONS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
                        SOLVER_DEFAULTS, SWITCHING, THETA_OPTIONS)
+from .fitting import JACOBIANS, WEIGHTINGS
+from .vtk import FORMATS as VTK_FORMATS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -431,7 +433,7 @@ def add_export_vtk(sub):
     _out_option(p, "directory", "RUN_DIR/vtk")
     p.add_argument("--every", type=_count, default=1,
                    help="write every K-th output (default: 1, every output)")
-    p.add_argument("--format", choices=("binary", "ascii"), default="binary",
+    p.add_argument("--format", choices=VTK_FORMATS, default=VTK_FORMATS[0],
                    help="zlib-compressed binary arrays, or plain text to read by eye "
                         "(default: binary)")
     p.set_defaults(handler=_export_vtk)
@@ -510,10 +512,10 @@ def add_fit(sub):
                    help="bounds (default: the law's rules, e.g. 0:inf)")
     p.add_argument("--x0", nargs="+", metavar="NAME=V", type=_name_value,
                    help="start values (default: the scene's)")
-    p.add_argument("--weights", choices=("none", "scale"),
+    p.add_argument("--weights", choices=WEIGHTINGS,
                    help="residual weights per series: none, or scale = 1/RMS of the "
                         "series (default: none for force, scale for moduli)")
-    p.add_argument("--jac", choices=("forward", "central"), default="forward",
+    p.add_argument("--jac", choices=JACOBIANS, default=JACOBIANS[0],
                    help="finite differences of the Jacobian (default: forward)")
     p.add_argument("--diff-step", type=_positive, default=1e-5,
                    help="relative finite-difference step (default: 1e-05)")

@@ -37,6 +37,9 @@ import numpy as np
 from ..errors import DaetissueError, SceneError
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
+JACOBIANS = ("forward", "central")        # finite differences of the Jacobian
+WEIGHTINGS = ("none", "scale")            # named residual weights (or a dict)
+ON_FAILURE = ("penalty", "raise")
 BOUND_RULES = {"positive": (0.0, math.inf), "nonnegative": (0.0, math.inf),
                "finite": (-math.inf, math.inf)}
 
@@ -474,9 +477,9 @@ def _check_arguments(scene, data, jac, on_failure, diff_step):
         raise FitError(f"give one data set per scene ({len(scenes)} scenes, "
                        f"{len(datas)} data sets)")
     scenes = [load_scene(s) if isinstance(s, (str, Path)) else s for s in scenes]
-    if jac not in ("forward", "central"):
+    if jac not in JACOBIANS:
         raise FitError(f"jac = {jac!r}: must be 'forward' or 'central'")
-    if on_failure not in ("penalty", "raise"):
+    if on_failure not in ON_FAILURE:
         raise FitError(f"on_failure = {on_failure!r}: must be 'penalty' or 'raise'")
     if not (0 < diff_step < 0.1):
         raise FitError(f"diff_step = {diff_step}: must lie in (0, 0.1)")

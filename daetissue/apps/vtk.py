@@ -30,6 +30,7 @@ from ..errors import DaetissueError
 from ..results.rundir import load_run
 
 VTK_LINE = 3
+FORMATS = ("binary", "ascii")
 BLOCK = 1 << 15           # uncompressed bytes per compressed block (VTK's default)
 # zlib level: at 10,000 cells level 1 wrote a frame in a quarter of level 6's time for
 # 1% more bytes (studies/vtk_frames.py --simulate)
@@ -132,7 +133,7 @@ def export_vtk(path: Path, out: Path | None = None, every: int = 1, stress: bool
     (Path, int)
         The ``.pvd`` file and the number of ``.vtu`` files.
     """
-    if fmt not in ("binary", "ascii"):
+    if fmt not in FORMATS:
         raise DaetissueError(f"export-vtk: format {fmt!r}: must be 'binary' or 'ascii'")
     run = load_run(path)
     out = Path(out) if out is not None else run.path / "vtk"
