@@ -8,11 +8,17 @@ moduli computed at the end (daetissue.analysis).  The keyword options override t
 scene's ``[solver]`` table.
 """
 
+import sys
+
+import numpy as np
+
 from .analysis.linear_probe import ProbeTap, moduli_table
 from .dae.system import System
 from .errors import DaetissueError, SolverError
 from .options import IDA_OPTIONS, LINEAR_SOLVERS, METHODS, SWITCHING, THETA_OPTIONS
 from .results.recorder import Recorder
+from .results.rundir import read_checkpoint, read_summary
+from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
@@ -21,7 +27,7 @@ from .solvers.theta import Theta
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
-             profile=False, keep_state=False):
+             profile=False, keep_state=False, resume=False):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -50,6 +56,11 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         Measure the time spent in the residual, Jacobian and event callbacks.
     keep_state : bool
         Keep (y, ydot, drive) of the last output in ``result.final_state``.
+    resume : bool
+        Continue the run in ``out`` from its checkpoint (written every
+        ``[output] checkpoint_every`` wall seconds): the rows already written are kept.
+        Refused if the scene changed (the [solver] table may); without a checkpoint
+        the run starts from the beginning.
 
     Returns
     -------
@@ -59,13 +70,20 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         "failed" and a message saying when and why.
     """
     opts = dict(scene.solver)
-    for key, value in (("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt),
-                       ("theta", theta), ("max_steps", max_steps),
-                       ("switching", switching), ("linear_solver", linear_solver)):
-        if value is not None:
-            opts[key] = value
+    given = {key: value for key, value in (
+        ("method", method), ("rtol", rtol), ("atol", atol), ("dt", dt), ("theta", theta),
+        ("max_steps", max_steps), ("switching", switching),
+        ("linear_solver", linear_solver)) if value is not None}
+    opts.update(given)
     if opts["method"] not in METHODS:
         raise DaetissueError(f"method {opts['method']!r}: must be one of {', '.join(METHODS)}")
+    # an option of the other integrator would be silently ignored: refuse it
+    other = THETA_OPTIONS if opts["method"] == "ida" else IDA_OPTIONS
+    for key in given:
+        if key in other:
+            raise DaetissueError(f"{key} does not apply to method {opts['method']!r} "
+                                 f"(it is an option of "
+                                 f"{'the theta-scheme' if opts['method'] == 'ida' else 'IDA'})")
     for key in ("rtol", "atol", "dt"):
         if not float(opts[key]) > 0:
             raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
@@ -75,15 +93,24 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         if opts[key] not in allowed:
             raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
                                  f"{', '.join(map(repr, allowed))}")
+    _warn_coarse_sampling(scene)
     system = System(scene)
     if opts["method"] == "ida":
         _sundials.refuse_leaking_restarts(opts["linear_solver"], opts["switching"],
                                           system.nsw)
     shown = {k: opts[k] for k in (IDA_OPTIONS if opts["method"] == "ida" else
                                   THETA_OPTIONS)}
+    checkpoint = _checkpoint_to_resume(scene, out, opts["method"]) if resume else None
     tap = ProbeTap(system) if scene.protocol.probe == "linear" else None
     recorder = Recorder(system, opts["method"], out, shown, progress, keep_state,
-                        taps=[tap] if tap else [])
+                        taps=[tap] if tap else [], checkpoint_every=scene.checkpoint_every,
+                        resume=checkpoint)
+    if recorder.writer is not None:
+        recorder.writer.scene(toml_text(resolved(scene, {"method": opts["method"], **shown})))
+    from_checkpoint, steps_before = None, 0
+    if checkpoint is not None:
+        state, meta = checkpoint
+        from_checkpoint, steps_before = (meta["context"], meta["t"], state["y"]), meta["steps"]
 
     def moduli(result):
         try:
@@ -97,19 +124,19 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             stats = without_unknowns(system, recorder)
         else:
             integrator = _integrator(system, recorder, opts, profile)
-            stats = run_protocol(system, recorder, integrator)
+            stats = run_protocol(system, recorder, integrator, resume=from_checkpoint)
     except SolverError as exc:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
-        return recorder.finish("failed", str(exc), _counted(stats, recorder),
+        return recorder.finish("failed", str(exc), _counted(stats, recorder, steps_before),
                                t_failed=exc.t, moduli=moduli)
     except KeyboardInterrupt:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
         recorder.finish("interrupted", "interrupted by the user (or a signal) at "
-                        f"t = {recorder.last_time or 0:g}", _counted(stats, recorder))
+                        f"t = {recorder.last_time or 0:g}", _counted(stats, recorder, steps_before))
         raise
     timing = stats.pop("timing", None)
     return recorder.finish("ok", "the run reached the end of the protocol",
-                           _counted(stats, recorder), timing=timing, moduli=moduli)
+                           _counted(stats, recorder, steps_before), timing=timing, moduli=moduli)
 
 
 def _integrator(system, recorder, opts, profile):
@@ -122,6 +149,69 @@ def _integrator(system, recorder, opts, profile):
                  tol=opts["newton_tol"], maxiter=opts["newton_maxiter"])
 
 
-def _counted(stats, recorder):
-    """The integrator's counts with the number of events recorded."""
-    return {**stats, "events": len(recorder.events)}
+def _counted(stats, recorder, steps_before=0):
+    """The integrator's counts (with the steps before a resumed checkpoint) and the
+    number of events recorded."""
+    return {**stats, "steps": stats.get("steps", 0) + steps_before,
+            "events": len(recorder.events)}
+
+
+def _checkpoint_to_resume(scene, out, method):
+    """The checkpoint of the run in ``out`` to continue, or None (start afresh);
+    refused in one line when the scene or the method changed, or the run is complete."""
+    if out is None:
+        raise DaetissueError("resume needs the run directory (out)")
+    found = read_checkpoint(out)
+    if found is None:
+        summary = read_summary(out)
+        if summary.get("status") == "ok":
+            raise DaetissueError(f"{out}: the run there is complete; nothing to resume")
+        return None
+    state, meta = found
+    changed = changed_keys(meta["scene"], scene.raw, ignore=("solver",
+                                                            "output.checkpoint_every"))
+    if changed:
+        raise DaetissueError(f"{out}: the scene changed since the checkpoint "
+                             f"({', '.join(changed)}); resume refused")
+    if meta["method"] != method:
+        raise DaetissueError(f"{out}: the run was made with method {meta['method']!r}, "
+                             f"not {method!r}; resume refused")
+    return found
+
+
+def changed_keys(old, new, ignore=(), prefix=""):
+    """The dotted keys whose values differ between two scene dictionaries."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        dotted = f"{prefix}{key}"
+        if dotted in ignore:
+            continue
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += changed_keys(a, b, ignore, f"{dotted}.")
+        elif a != b:
+            out.append(dotted)
+    return out
+
+
+MODULI_SAMPLES = 8           # outputs per cycle the moduli from the signals need at least
+_warned = set()
+
+
+def _warn_coarse_sampling(scene):
+    """Say once (per scene name, on stderr) when the outputs sample an oscillation too
+    coarsely for the moduli from the signals."""
+    osc = scene.protocol.oscillation
+    if osc is None or scene.protocol.probe != "signal" or scene.name in _warned:
+        return
+    amplitude, frequency, start, end = osc
+    times = scene.output_times
+    inside = times[(times >= start) & (times <= end)]
+    spacing = float(np.max(np.diff(inside))) if inside.size > 1 else end - start
+    if spacing * frequency > 1.0 / MODULI_SAMPLES:
+        _warned.add(scene.name)
+        sys.stderr.write(
+            f"daetissue: warning: {scene.source}: the outputs are {spacing:g} s apart, "
+            f"{1 / (spacing * frequency):.2g} per cycle of the {frequency:g} Hz "
+            f"oscillation; the moduli need at least {MODULI_SAMPLES} (set [output] "
+            f"every <= {1 / (MODULI_SAMPLES * frequency):.3g}, or probe = \"linear\")\n")

@@ -4,6 +4,7 @@ other integrator refused, ``examples``, and the wheel that ships the scenes."""
 
 import argparse
 import os
+import re
 from pathlib import Path
 import subprocess
 import sys
@@ -60,7 +61,8 @@ def test_every_option_has_help_with_its_default():
             if action.default not in (None, False) and not action.required:
                 shown = (f"{action.default:g}" if isinstance(action.default, float)
                          else str(action.default))
-                assert f"(default: {shown}" in text, (name, action.option_strings, text)
+                assert re.search(rf"\(default:? {re.escape(shown)}", text), (
+                    name, action.option_strings, text)
 
 
 def test_choices_are_the_options_module_tuples():

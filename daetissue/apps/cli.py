@@ -2,6 +2,7 @@
 
     daetissue run SCENE [--out DIR] [--method ida|theta] [--rtol R] [--atol A]
                         [--dt DT] [--theta TH] [--every E] [--switching S] [--plot]
+                        [--resume]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
     daetissue sweep-frequency SCENE [--time T] [--fmin F] [--fmax F] [--points N]
     daetissue bench SCENE [--methods ida,theta,scipy] [--repeats N] [--out DIR]
@@ -15,6 +16,7 @@
     daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
                   [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
                   [--out DIR]
+    daetissue segment-to-scene IMAGE --pixel-size S --out SCENE.toml [--min-area A]
 
 Each command is registered by one small function ``add_<command>(sub)`` listed in
 :data:`COMMANDS`; a new command adds its function there.  Choices come from
@@ -212,6 +214,10 @@ def add_run(sub):
     p.add_argument("scene", help="scene file (TOML)")
     _out_option(p, "run directory", "runs/<scene name>")
     _solver_options(p)
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run in --out from its checkpoint "
+                        "(written every [output] checkpoint_every s, default 60; "
+                        "default: off)")
     p.add_argument("--plot", action="store_true",
                    help="draw the run's pictures at the end (daetissue plot; default: off)")
     p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
@@ -227,7 +233,8 @@ def _run(args):
     out = _out(args, scene)
     result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
                       dt=args.dt, theta=args.theta, switching=args.switching,
-                      linear_solver=args.linear_solver, out=out, progress=not args.quiet)
+                      linear_solver=args.linear_solver, out=out, progress=not args.quiet,
+                      resume=args.resume)
     if not result.success:
         sys.stderr.write(f"daetissue: {result.message} (output up to "
                          f"t = {result.t[-1]:g} kept in {out})\n")
@@ -550,8 +557,22 @@ def _fit(args):
     return 0 if result.success else 1
 
 
+def add_segment_to_scene(sub):
+    from .segment import add_segment         # the lab's command registers itself
+    add_segment(sub)
+
+
 COMMANDS = [add_run, add_compare, add_sweep_frequency, add_bench, add_make_tissue,
-            add_plot, add_export_vtk, add_export_netcdf, add_examples, add_fit]
+            add_plot, add_export_vtk, add_export_netcdf, add_examples, add_fit,
+            add_segment_to_scene]
+
+
+def _complete_help(parser):
+    """A required option says so in its help (whoever registered it)."""
+    for action in parser._actions:
+        if action.option_strings and action.required and "required" not in (
+                action.help or ""):
+            action.help = (action.help or "") + " (required)"
 
 
 def build_parser():
@@ -566,6 +587,8 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for add in COMMANDS:
         add(sub)
+    for command in sub.choices.values():
+        _complete_help(command)
     return parser
 
 

@@ -38,6 +38,7 @@ from .base import Advance, Integrator, measure
 STEP_END_SLACK = 1e-9       # a step that ends within this fraction of dt of a stop ends on it
 LOCATE_MAXITER = 60         # secant iterations locating a phase's end inside a step
 LOCATE_TOL = 1e-12          # ... on the condition, relative to its value at the step start
+LOCATE_SPAN = 1e-14         # ... or on the bracket, relative to the time
 STEP_INPUTS = ("y1", "y0", "drive1", "drive0", "mode", "p", "h", "theta")
 
 
@@ -58,8 +59,10 @@ class ThetaSystem:
         _, Xi0, Xj0, Z0 = s.gather(y0, drive0)
         l0 = ca.sqrt(ca.sum1((Xj0 - Xi0) ** 2))
         M = ca.reshape(mode, s.nsw, nb)
-        out = mapped(kern.function, nb, [7, 8, 9])(Xi1, Xj1, dm(L.L0[None, :]), Z1, Z0,
-                                                   l0, M, p, h, theta)
+        shared = [8, 9] if s.bar_params is not None else [7, 8, 9]   # p per bar or shared
+        p_bars = p if s.bar_params is None else s.bar_args[6]
+        out = mapped(kern.function, nb, shared)(Xi1, Xj1, dm(L.L0[None, :]), Z1, Z0,
+                                                l0, M, p_bars, h, theta)
         off = kern.offsets
         block = lambda name, rows: ca.vec(out[off[name]:off[name] + rows, :])
         F_x = s.equilibrium(out[off["g"]:off["g"] + dim, :], y1, drive1)
@@ -272,7 +275,7 @@ class Theta(Integrator):
             tc = b - gb * (b - a) / (gb - ga)
             yc = self.step(t, tc, y, yd)
             gc = self.condition(tc, yc)
-            if abs(gc) <= LOCATE_TOL * (1 + abs(g0)) or abs(b - a) <= 1e-14 * (1 + abs(t1)):
+            if abs(gc) <= LOCATE_TOL * (1 + abs(g0)) or abs(b - a) <= LOCATE_SPAN * (1 + abs(t1)):
                 break
             if gc > 0:
                 a, ga = tc, gc
