@@ -82,6 +82,14 @@ def test_units_and_scene_toml_come_from_the_run_directory(bar_run, tmp_path):
     ds = to_xarray(copy)
     assert ds["x"].attrs["units"] == "um" and ds["force"].attrs["units"] == "nN"
     assert ds["G_storage"].attrs["units"] == "nN per unit strain"
+    # a unit the scene did not state (None in summary.json) is named generically
+    summary["units"] = {"length": "um", "time": None, "stress": None, "force": None,
+                        "thickness": None}
+    (copy / "summary.json").write_text(json.dumps(summary))
+    partial = to_xarray(copy)
+    assert partial.attrs["units_length"] == "um"
+    assert partial["force"].attrs["units"] == "force units"
+    assert partial.attrs["units_time"] == "s"
     assert ds.attrs["scene"] == '[geometry]\ntype = "bar"\n'
     assert ds.attrs["scene_format"] == "toml"
 
@@ -116,3 +124,22 @@ def test_branch_states_get_netcdf_names(tmp_path):
         assert np.array_equal(ds[f"branch{k}"].values, result.states[k])
     assert main(["export-netcdf", str(tmp_path / "g")]) == 0
     assert (tmp_path / "g" / "run.nc").exists()
+
+
+def test_a_scene_with_units_gives_named_units_stress_and_its_toml(tmp_path):
+    from conftest import POROUS_TISSUE, grid_scene
+
+    data = grid_scene(POROUS_TISSUE, PROTOCOL, 3, 3, {"every": 0.05})
+    data["units"] = {"length": "um", "time": "s", "stress": "Pa", "thickness": 5.0}
+    scene = daetissue.scene_from_dict(data, tmp_path / "grid.toml", tmp_path)
+    assert daetissue.simulate(scene, out=tmp_path / "g").success
+    ds = to_xarray(tmp_path / "g")
+    assert ds.attrs["scene"] == (tmp_path / "g" / "scene.toml").read_text()
+    assert ds.attrs["scene_format"] == "toml"
+    assert ds["x"].attrs["units"] == "um" and ds.attrs["units_stress"] == "Pa"
+    series = np.loadtxt(tmp_path / "g" / "series.csv", delimiter=",", skiprows=1)
+    header = (tmp_path / "g" / "series.csv").read_text().splitlines()[0].split(",")
+    assert np.array_equal(ds["stress"].values, series[:, header.index("stress")])
+    assert ds["stress"].attrs["units"] == "Pa"
+    moduli = (tmp_path / "g" / "moduli.csv").read_text().splitlines()[0].split(",")
+    assert "E_storage" in moduli and ds["E_storage"].attrs["units"] == "Pa"

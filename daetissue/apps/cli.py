@@ -29,6 +29,7 @@ for a bare ``daetissue`` (the usage on stderr), 130 when interrupted.
 """
 
 import argparse
+import ast
 import os
 from pathlib import Path
 import shutil
@@ -41,6 +42,7 @@ import numpy as np
 from ..errors import DaetissueError
 from ..options import (CELLS, IDA_OPTIONS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
                        SOLVER_DEFAULTS, SWITCHING, THETA_OPTIONS)
+from . import arguments
 from .fitting import JACOBIANS, WEIGHTINGS
 from .vtk import FORMATS as VTK_FORMATS
 
@@ -51,59 +53,10 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-# -- argument types: one line naming the value ----------------------------------------
-
-def _number(text, test, rule):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not test(value):
-        raise argparse.ArgumentTypeError(f"{text} must be {rule}")
-    return value
-
-
-def _positive(text):
-    return _number(text, lambda v: v > 0 and np.isfinite(v), "> 0")
-
-
-def _nonnegative(text):
-    return _number(text, lambda v: 0 <= v < np.inf, ">= 0")
-
-
-def _unit(text):
-    return _number(text, lambda v: 0 <= v <= 1, "in [0, 1]")
-
-
-def _finite(text):
-    return _number(text, np.isfinite, "a finite number")
-
-
-def _count(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
-    return value
-
-
-def _name_value(text, bounds=False):
-    name, eq, value = text.partition("=")
-    form = "NAME=LO:HI" if bounds else "NAME=VALUE"
-    if not eq or not name:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {form}")
-    try:
-        if bounds:
-            lo, colon, hi = value.partition(":")
-            if not colon:
-                raise ValueError
-            return name, (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
-        return name, float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {form} with numbers "
-                                         f"(an empty LO or HI is unbounded)") from None
+# the argument types, under the names the commands' modules have used
+_positive, _nonnegative, _unit, _count, _name_value = (
+    arguments.positive, arguments.nonnegative, arguments.unit, arguments.count,
+    arguments.name_value)
 
 
 # -- shared options and checks ---------------------------------------------------------
@@ -577,12 +530,12 @@ def _complete_help(parser):
 
 def build_parser():
     """The parser of every command in :data:`COMMANDS`."""
-    from .. import __version__
 
     parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE: "
                      "cell-centre bar networks integrated by SUNDIALS IDA.",
                      epilog="daetissue COMMAND --help describes a command.")
-    parser.add_argument("--version", action="version", version=f"daetissue {__version__}",
+    parser.add_argument("--version", action="version",
+                        version=f"daetissue {daetissue_version()}",
                         help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for add in COMMANDS:
@@ -590,6 +543,18 @@ def build_parser():
     for command in sub.choices.values():
         _complete_help(command)
     return parser
+
+
+def daetissue_version() -> str:
+    """``__version__`` of ``daetissue/__init__.py``, read from the file as setuptools
+    reads it for ``pyproject.toml`` (importing the package's top from a layer below it
+    is refused by tests/test_layers.py): the version of the code that runs."""
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "__init__.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "__version__"
+                                                for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise DaetissueError("daetissue/__init__.py defines no __version__")
 
 
 def _terminate(signum, frame):

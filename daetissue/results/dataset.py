@@ -2,22 +2,26 @@
 
 Variables and dimensions (:func:`to_xarray`):
 
-* over ``time`` (s): ``strain`` (1), ``force`` and ``force_fixed`` (force units) and the
-  mean over the bars of every state (``mean_L``, ``mean_P``, ...), as in ``series.csv``;
+* over ``time`` (s): ``strain`` (1), ``force`` and ``force_fixed`` (force units),
+  ``stress`` (stress units, with ``[units]`` and a thickness) and the mean over the
+  bars of every state (``mean_L``, ``mean_P``, ...), as in ``series.csv``;
 * the fields, over ``time`` when they are recorded at the series' times (else over
-  their own ``field_time``): ``x`` over (time, ``node``, ``dim``) in length units, and
-  every per-bar array of ``fields.npz`` over (time, ``bar``); ``X`` (node, dim) is the
-  reference configuration and ``bars`` (bar, ``end``) the node pairs;
+  their own ``field_time``: ``[output] fields_every``): ``x`` over (time, ``node``,
+  ``dim``) in length units, and every per-bar array of ``fields.npz`` over (time,
+  ``bar``); ``X`` (node, dim) is the reference configuration and ``bars`` (bar,
+  ``end``) the node pairs;
 * the moduli of an oscillating protocol over ``moduli_time`` (s): ``G_storage``,
-  ``G_loss`` (force units per unit strain), ``delta`` (rad), ``G_storage_n`` (1).
+  ``G_loss`` (force units per unit strain), ``delta`` (rad), ``G_storage_n`` (1), and
+  ``E_storage``, ``E_loss`` (stress units) when ``moduli.csv`` has them.
 
-Attributes: ``units`` of length, force and time (``summary.json``'s ``units`` when the
-scene declared them, else "length units" / "force units" / "s"), ``scene`` (the
-resolved scene: ``RUN/scene.toml``'s text when there is one, else the scene's table as
-JSON, with ``scene_format`` saying which), the run's ``summary`` (JSON) and the package
-``versions`` (``summary.json``'s ``versions`` when the run wrote them, else this
-environment's).  netCDF-3 names must start with a letter: a branch's ``0_L`` is stored as
-``branch0_L`` with its own name in the variable's ``name`` attribute.
+Attributes: the ``units`` of length, force, stress and time (``summary.json``'s
+``units``, the scene's ``[units]``, where stated, else "length units" / "force units" /
+"stress units" / "s"), ``scene`` (the resolved scene: ``RUN/scene.toml``'s text when
+there is one, else the scene's table as JSON, with ``scene_format`` saying which), the
+run's ``summary`` (JSON) and the package ``versions`` (``summary.json``'s when the run
+wrote them, else this environment's; with Python's and xarray's).  netCDF-3 names must
+start with a letter: a branch's ``0_L`` is stored as ``branch0_L`` with its own name in
+the variable's ``name`` attribute.
 """
 
 from importlib import metadata
@@ -28,36 +32,34 @@ import sys
 import numpy as np
 
 from ..errors import DaetissueError
+from . import rundir
 from .rundir import load_run
 
-PACKAGES = ("daetissue", "numpy", "scipy", "casadi", "scikit-sundae", "xarray",
-            "matplotlib")
+UNNAMED = {"length": "length units", "force": "force units", "stress": "stress units",
+           "time": "s"}
 
 
 def units_of(summary: dict) -> dict:
-    """The units of length, force and time of a run (``summary.json``'s ``units``:
-    a table with ``length``, ``force``, ``time``, or one string for the length)."""
+    """The names of the units of length, force, stress and time of a run:
+    ``summary.json``'s ``units`` (the scene's ``[units]``; one string is the length's)
+    where stated, else "length units", "force units", "stress units", "s"."""
     given = summary.get("units") if isinstance(summary, dict) else None
     if isinstance(given, str):
         given = {"length": given}
     given = given if isinstance(given, dict) else {}
-    return {"length": str(given.get("length", "length units")),
-            "force": str(given.get("force", "force units")),
-            "time": str(given.get("time", "s"))}
+    return {k: str(given.get(k) or unnamed) for k, unnamed in UNNAMED.items()}
 
 
-def package_versions() -> dict:
-    """Python's and the installed distributions' versions of daetissue and its
-    dependencies ("absent" if not installed).  Read from the installed metadata, which
-    ``pyproject.toml`` makes from ``daetissue.__version__`` (this layer does not import
-    the package's top)."""
-    out = {"python": sys.version.split()[0]}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
+def package_versions(run_versions: dict | None = None) -> dict:
+    """The versions of a run's packages (``run_versions``, as ``summary.json`` keeps
+    them, else :func:`daetissue.results.rundir.package_versions` now), with Python's
+    and xarray's; "absent" for a package not installed."""
+    out = {"python": sys.version.split()[0], **(run_versions or rundir.package_versions())}
+    try:
+        out.setdefault("xarray", metadata.version("xarray"))
+    except metadata.PackageNotFoundError:
+        out.setdefault("xarray", None)
+    return {k: "absent" if v is None else str(v) for k, v in out.items()}
 
 
 def _name(key: str) -> str:
@@ -69,7 +71,7 @@ def _name(key: str) -> str:
 def read_moduli(path: Path) -> dict | None:
     """``moduli.csv`` of a run directory as a dict of columns (None if absent or
     empty)."""
-    csv = path / "moduli.csv"
+    csv = Path(path) / rundir.MODULI
     if not csv.exists():
         return None
     lines = csv.read_text().splitlines()
@@ -83,7 +85,7 @@ def _from_run(path: Path) -> dict:
     run = load_run(path)
     if not run.series:
         raise DaetissueError(f"{run.path}: no series.csv")
-    scene = run.path / "scene.toml"
+    scene = run.path / rundir.SCENE
     series = {k: v for k, v in run.series.items() if k != "t"}
     return {"t": run.series["t"], "series": series,
             "field_t": run.t, "x": run.x, "X": run.X, "bars": run.bars,
@@ -102,7 +104,7 @@ def _from_result(result, scene=None) -> dict:
     text = None
     if scene is not None:
         text = (json.dumps(scene.raw, default=str), "json")
-    return {"t": result.t, "series": series, "field_t": result.t, "x": result.x,
+    return {"t": result.t, "series": series, "field_t": result.fields_t, "x": result.x,
             "X": getattr(result, "X", None), "bars": result.bars,
             "per_bar": {**result.states, **result.fields}, "moduli": result.moduli,
             "summary": result.summary(), "scene": text, "source": "<result>"}
@@ -140,7 +142,7 @@ def to_xarray(result_or_run, scene=None) -> "xarray.Dataset":
     data = {}
     for key, v in d["series"].items():
         unit = ("1" if key == "strain" else units["force"] if key.startswith("force")
-                else "")
+                else units["stress"] if key == "stress" else "")
         data[_name(key)] = ("time", np.asarray(v, float), {"units": unit, "name": key})
     data["x"] = ((field_time, "node", "dim"), x,
                  {"units": units["length"], "long_name": "node positions"})
@@ -156,14 +158,13 @@ def to_xarray(result_or_run, scene=None) -> "xarray.Dataset":
         coords["moduli_time"] = ("moduli_time", np.asarray(m["t"], float), {"units": "s"})
         for key, unit in (("G_storage", f"{units['force']} per unit strain"),
                           ("G_loss", f"{units['force']} per unit strain"),
-                          ("delta", "rad"), ("G_storage_n", "1")):
+                          ("delta", "rad"), ("G_storage_n", "1"),
+                          ("E_storage", units["stress"]), ("E_loss", units["stress"])):
             if key in m:
                 data[key] = ("moduli_time", np.asarray(m[key], float), {"units": unit})
-    # the versions the run wrote, else those of this environment
-    versions = d["summary"].get("versions") or package_versions()
+    versions = package_versions(d["summary"].get("versions"))
     attrs = {"title": f"daetissue run {d['source']}",
-             "units_length": units["length"], "units_force": units["force"],
-             "units_time": units["time"],
+             **{f"units_{k}": v for k, v in units.items()},
              "summary": json.dumps(d["summary"], default=str),
              "versions": json.dumps(versions),
              **{f"version_{k.replace('-', '_')}": v for k, v in versions.items()}}
