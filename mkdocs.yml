@@ -7,6 +7,7 @@ nav:
   - Command line: cli.md
   - Pictures: pictures.md
   - Datasets and VTK: datasets.md
+  - Tutorial: tutorial.md
   - Scenes: scenes.md
   - Model: model.md
   - Laws: laws.md
@@ -16,6 +17,7 @@ nav:
   - Fitting: fitting.md
   - Performance: performance.md
   - Reproduction: reproduction.md
+  - Architecture: architecture.md
   - API reference: api.md
 plugins:
   - search
