@@ -187,7 +187,7 @@ def _run(args):
     result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
                       dt=args.dt, theta=args.theta, switching=args.switching,
                       linear_solver=args.linear_solver, out=out, progress=not args.quiet,
-                      resume=args.resume)
+                      resume=args.resume, keep_fields=False)   # the fields are on disk
     if not result.success:
         sys.stderr.write(f"daetissue: {result.message} (output up to "
                          f"t = {result.t[-1]:g} kept in {out})\n")
