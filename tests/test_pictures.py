@@ -237,3 +237,19 @@ def test_the_vtk_frame_study_runs_in_its_quick_form(tmp_path):
             assert float(r["MB_per_frame"]) < text[r["stress"]]
             assert float(r["size_vs_ascii"]) == pytest.approx(
                 float(r["MB_per_frame"]) / text[r["stress"]], rel=1e-2)
+
+
+def test_vtk_of_one_bar_has_no_stress_anywhere(tmp_path, capsys):
+    run = tmp_path / "bar"
+    run.mkdir()
+    t = np.array([0.0, 1.0])
+    x = np.array([[[0.0, 0.0], [1.0, 0.0]], [[0.0, 0.0], [1.1, 0.0]]])
+    np.savez(run / "fields.npz", t=t, x=x, X=x[0], bars=np.array([[0, 1]]),
+             tension=np.array([[0.0], [0.1]]), length=np.array([[1.0], [1.1]]))
+    assert main(["export-vtk", str(run)]) == 0
+    piece = check_structure(ET.parse(run / "vtk" / "bar_00001.vtu").getroot())
+    point_data = {a.get("Name"): decode(a) for a in piece.find("PointData")}
+    assert np.array_equal(point_data["stress_defined"], [0, 0])
+    assert not point_data["stress"].any()
+    cell_data = {a.get("Name"): decode(a) for a in piece.find("CellData")}
+    assert np.array_equal(cell_data["l_over_L0"], [1.1])

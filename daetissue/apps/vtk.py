@@ -26,6 +26,7 @@ import zlib
 import numpy as np
 
 from ..analysis.fields import stress as nodal_stress
+from ..analysis.tessellation import network_triangles
 from ..errors import DaetissueError
 from ..results.rundir import load_run
 
@@ -143,6 +144,9 @@ def export_vtk(path: Path, out: Path | None = None, every: int = 1, stress: bool
     if idx[-1] != len(run.t) - 1:
         idx.append(len(run.t) - 1)
     fields = run.bar_fields()
+    # a 2D network without a triangle (one bar, a chain) has no cell, so no node a
+    # stress (Appendix B): written as undefined everywhere
+    cellless = run.dim == 2 and not len(network_triangles(run.X, run.bars))
     entries = []
     for k in idx:
         x = run.x[k]
@@ -150,7 +154,8 @@ def export_vtk(path: Path, out: Path | None = None, every: int = 1, stress: bool
         u[:, :run.dim] = x - run.X
         point_data = {"displacement": u}
         if stress and "tension" in run.arrays:
-            sigma, bad = nodal_stress(run, k)
+            sigma, bad = ((np.zeros((len(x), run.dim, run.dim)), np.ones(len(x), bool))
+                          if cellless else nodal_stress(run, k))
             full = np.zeros((len(x), 3, 3))
             full[:, :run.dim, :run.dim] = np.where(bad[:, None, None], 0.0, sigma)
             point_data["stress"] = full.reshape(-1, 9)
