@@ -181,3 +181,15 @@ def test_run_plot_draws_the_pictures_at_the_end(write_scene, tmp_path, capsys):
     said = capsys.readouterr().out
     assert (out / "force.png").exists() and (out / "moduli.png").exists()
     assert f"wrote 2 files: {out / 'force.png'}, {out / 'moduli.png'}" in said
+
+
+def test_a_stress_picture_of_a_network_without_triangles_is_refused(tmp_path, capsys):
+    X = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    run = write_run(tmp_path / "chain", np.array([0.0, 1.0]), np.zeros(2), np.zeros(2),
+                    np.stack([X, 1.1 * X]), np.array([[0, 1], [1, 2]]))
+    assert main(["plot", str(run), "--field", "stress_mean"]) == 2
+    assert capsys.readouterr().err == (f"daetissue: error: {run}: stress_mean: the "
+                                       f"network has no triangle, so no node has a "
+                                       f"stress (Appendix B); draw a bar field\n")
+    assert main(["plot", str(run), "--field", "tension", "--times", "1"]) == 0
+    assert "no triangles in the network: no cells" in capsys.readouterr().out

@@ -458,6 +458,9 @@ def plot_run(path: Path, times: list[float] | None = None, field: str = "tension
     if len(run.bars) < 2:
         notes.append("a single bar: no tissue picture")
         return written, notes
+    if fields.is_nodal(field) and run.dim == 2 and not len(_triangles(run)):
+        raise DaetissueError(f"{run.path}: {field}: the network has no triangle, so no "
+                             f"node has a stress (Appendix B); draw a bar field")
     idx = default_times(run) if times is None else run.index_of(times)
     norm = Normalize(*field_range(run, field, idx))
     for k in idx:
