@@ -92,6 +92,8 @@ def default_zoom(t: np.ndarray, strain: np.ndarray) -> list[float]:
     k, period = _turns(strain), period_of(t, strain)
     half = np.diff(t[k])
     regular = np.flatnonzero(np.abs(half - 0.5 * period) <= 0.1 * period)
+    if not regular.size:                  # no steady swing: the turning points' span
+        regular = np.array([0, len(k) - 2])
     first, last = t[k[regular[0]]], t[k[regular[-1] + 1]]
     pad = 0.5 * ZOOM_CYCLES * period
     return [float(first + pad), float(0.5 * (first + last)), float(last - pad)]
