@@ -43,6 +43,7 @@ SECTIONS = {
 OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
 PHASE_KEYS = {"control", "value", "rate", "target", "duration", "until", "oscillation"}
 CONDITION_KEYS = {"force_below", "force_above", "strain_below", "strain_above"}
+MAX_OUTPUT_TIMES = 10**7           # rows of series.csv: about a gigabyte
 
 
 @dataclass
@@ -226,7 +227,7 @@ def _geometry(table, src, base=Path(".")):
                "points": {"type", "file", "filter", "columns", "scale", "isolated"},
                "labels": {"type", "file", "pixel_size", "connectivity", "filter",
                           "min_area", "isolated"}}
-    if kind not in allowed:
+    if not isinstance(kind, str) or kind not in allowed:     # [] or {} are unhashable
         raise SceneError(src, "geometry.type",
                          f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
                          if kind is not None else f"missing (one of {', '.join(allowed)})")
@@ -367,7 +368,8 @@ def _boundary(table, geometry, kind, src):
                                           f"{'s' if both.size > 1 else ''} "
                                           f"{', '.join(map(str, both[:5]))}")
     direction = table.get("direction", defaults[2])
-    if direction not in geo.AXES or geo.AXES[direction] >= geometry.dim:
+    if (not isinstance(direction, str) or direction not in geo.AXES    # [] is unhashable
+            or geo.AXES[direction] >= geometry.dim):
         raise SceneError(src, "boundary.direction",
                          f"= {direction!r}: must be one of "
                          f"{', '.join(list(geo.AXES)[:geometry.dim])}")
@@ -636,7 +638,11 @@ def _output_times(table, end, src):
                                                   f"[0, {end:g}]")
     else:
         every = _number(table, "every", src, "output", "positive", end / 100)
-        n = int(math.floor(end / every + 1e-9))
+        n = math.floor(end / every + 1e-9)
+        if n >= MAX_OUTPUT_TIMES:          # numpy could not even allocate some of them
+            raise SceneError(src, "output.every", f"= {every:g} gives {n + 1:.3g} output "
+                                                  f"times over [0, {end:g}] (at most "
+                                                  f"{MAX_OUTPUT_TIMES:.0e})")
         times = every * np.arange(n + 1)
     # a multiple of `every` that rounds to just past (or before) the end is the end
     times = times[np.abs(times - end) > 1e-9 * max(end, 1.0)]
