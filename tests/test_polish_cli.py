@@ -91,18 +91,17 @@ def test_an_option_of_the_other_integrator_is_refused(write_scene, tmp_path, cap
     argv = ["run", str(scene), "--out", str(tmp_path / "never"), option, value]
     argv += ["--method", method] if method else []
     assert main(argv) == 2
-    owner = "IDA" if method == "theta" else "the theta-scheme"
-    used = ("the theta-scheme (--method theta)" if method == "theta" else
-            "IDA (--method ida)")
-    assert capsys.readouterr().err == (f"daetissue: error: {option} applies to {owner} "
-                                       f"only; this run uses {used}\n")
+    key, owner = option[2:].replace("-", "_"), "IDA" if method else "the theta-scheme"
+    assert capsys.readouterr().err == (f"daetissue: error: {key} does not apply to method "
+                                       f"'{method or 'ida'}' (it is an option of "
+                                       f"{owner})\n")
     assert not (tmp_path / "never").exists()
 
 
 def test_the_scenes_method_decides_which_options_apply(write_scene, tmp_path, capsys):
     scene = write_scene(bar_scene(POROUS_BAR, SHORT, solver={"method": "theta"}))
     assert main(["run", str(scene), "--out", str(tmp_path), "--atol", "1e-9"]) == 2
-    assert "--atol applies to IDA only" in capsys.readouterr().err
+    assert "atol does not apply to method 'theta'" in capsys.readouterr().err
     assert main(["run", str(scene), "--out", str(tmp_path), "--dt", "0.05",
                  "--quiet"]) == 0
 

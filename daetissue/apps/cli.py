@@ -40,8 +40,8 @@ import textwrap
 import numpy as np
 
 from ..errors import DaetissueError
-from ..options import (CELLS, IDA_OPTIONS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
-                       SOLVER_DEFAULTS, SWITCHING, THETA_OPTIONS)
+from ..options import (CELLS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES, SOLVER_DEFAULTS,
+                       SWITCHING)
 from . import arguments
 from .fitting import JACOBIANS, WEIGHTINGS
 from .vtk import FORMATS as VTK_FORMATS
@@ -65,8 +65,8 @@ def _scene_default(key):
     return f"(default: the scene's [solver] {key}, else {SOLVER_DEFAULTS[key]:g})"
 
 
-# name -> (add_argument keywords, help); IDA_OPTIONS / THETA_OPTIONS say which
-# integrator each belongs to
+# name -> (add_argument keywords, help); which integrator each belongs to is
+# options.IDA_OPTIONS / THETA_OPTIONS, checked by api.solver_options
 _SOLVER = {
     "method": ({"choices": METHODS}, "integrator: adaptive SUNDIALS IDA or the thesis's "
                "fixed-step theta-scheme (default: the scene's [solver] method, else "
@@ -98,16 +98,6 @@ def _solver_options(parser, names=tuple(_SOLVER), defaults=None):
             text = text[:text.index("(default")] + f"(default: {default:g})"
         parser.add_argument("--" + name.replace("_", "-"), default=default, help=text,
                             **kwargs)
-
-
-def _refuse_foreign(args, method):
-    """A solver option of the other integrator is refused, in one line naming it."""
-    other, name, owner = ((THETA_OPTIONS, "IDA", "the theta-scheme") if method == "ida"
-                          else (IDA_OPTIONS, "the theta-scheme", "IDA"))
-    for key in other:
-        if getattr(args, key, None) is not None:
-            raise DaetissueError(f"--{key.replace('_', '-')} applies to {owner} only; "
-                                 f"this run uses {name} (--method {method})")
 
 
 def _out_option(parser, what, default, metavar="DIR"):
@@ -178,15 +168,14 @@ def add_run(sub):
 
 
 def _run(args):
-    from ..api import simulate
+    from ..api import simulate, solver_options
 
     scene = _scene(args)
-    method = args.method or scene.solver["method"]
-    _refuse_foreign(args, method)
-    out = _out(args, scene)
-    result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
-                      dt=args.dt, theta=args.theta, switching=args.switching,
-                      linear_solver=args.linear_solver, out=out, progress=not args.quiet,
+    options = {key: getattr(args, key) for key in
+               ("method", "rtol", "atol", "dt", "theta", "switching", "linear_solver")}
+    solver_options(scene, **options)     # an option of the other integrator: refused
+    out = _out(args, scene)              # before anything is written
+    result = simulate(scene, **options, out=out, progress=not args.quiet,
                       resume=args.resume, keep_fields=False)   # the fields are on disk
     if not result.success:
         # a run may stop before its first row (a phase condition met at t = 0)
