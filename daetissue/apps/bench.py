@@ -100,7 +100,7 @@ def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600
     except TimeoutError:
         return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, f"over {budget:g} s",
                      math.nan, {}, math.nan, [], 0, ode.calls, 0)
-    (solution, message, _) = out
+    (solution, message, steps) = out
     if solution is None or len(solution[1]) != len(times):
         return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "failed", math.nan, {},
                      wall, walls, 0, ode.calls, 0)
@@ -108,7 +108,7 @@ def scipy_point(scene, reference, method, rtol, repeats=3, atol=None, budget=600
     force = ode.force(times, X, Z)
     return Point(f"scipy {method}", f"rtol {rtol:g}", rtol, "ok",
                  force_error(force, reference), state_errors(ode.states(Z), reference),
-                 wall, walls, 0, ode.calls, 0)
+                 wall, walls, steps, ode.calls, 0)
 
 
 def time_at_error(points, target, reach=3.0):

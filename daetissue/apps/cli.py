@@ -1,33 +1,50 @@
-"""The ``daetissue`` command line (interface.md).
+"""The ``daetissue`` command line (interface.md); ``daetissue COMMAND --help`` for each.
 
     daetissue run SCENE [--out DIR] [--method ida|theta] [--rtol R] [--atol A]
-                        [--dt DT] [--theta TH] [--every E] [--switching S]
+                        [--dt DT] [--theta TH] [--every E] [--switching S] [--plot]
+                        [--resume]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
     daetissue sweep-frequency SCENE [--time T] [--fmin F] [--fmax F] [--points N]
     daetissue bench SCENE [--methods ida,theta,scipy] [--repeats N] [--out DIR]
     daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
                           [--seed S] [--jitter J] [--spacing A] [--aspect W/H]
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
-                           [--gif] [--frames N] [--out DIR]
+                           [--zoom T ...] [--gif] [--frames N] [--out DIR]
     daetissue export-vtk RUN_DIR [--out DIR] [--every K]
+    daetissue export-netcdf RUN_DIR [--out FILE]
+    daetissue examples [NAME] [--copy DIR]
     daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
                   [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
                   [--out DIR]
     daetissue segment-to-scene IMAGE --pixel-size S --out SCENE.toml [--min-area A]
 
+Each command is registered by one small function ``add_<command>(sub)`` listed in
+:data:`COMMANDS`; a new command adds its function there.  Choices come from
+:mod:`daetissue.options`; the options shared by the commands that integrate are added
+by :func:`_solver_options`.
+
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
-"failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
-130 when interrupted.
+"failed" in summary.json), 2 for bad input (one line on stderr, nothing written) and
+for a bare ``daetissue`` (the usage on stderr), 130 when interrupted.
 """
 
 import argparse
+import ast
+import os
+from pathlib import Path
+import shutil
 import signal
 import sys
-from pathlib import Path
+import textwrap
 
 import numpy as np
 
 from ..errors import DaetissueError
+from ..options import (CELLS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES, SOLVER_DEFAULTS,
+                       SWITCHING)
+from . import arguments
+from .fitting import JACOBIANS, WEIGHTINGS
+from .vtk import FORMATS as VTK_FORMATS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,57 +53,158 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _positive(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text} must be > 0")
-    return value
+# the argument types, under the names the commands' modules have used
+_positive, _nonnegative, _unit, _count, _name_value = (
+    arguments.positive, arguments.nonnegative, arguments.unit, arguments.count,
+    arguments.name_value)
 
 
-def _unit(text):
-    value = _positive(text) if text.strip() not in ("0", "0.0") else 0.0
-    if value > 1:
-        raise argparse.ArgumentTypeError(f"{text} must lie in [0, 1]")
-    return value
+# -- shared options and checks ---------------------------------------------------------
+
+def _scene_default(key):
+    return f"(default: the scene's [solver] {key}, else {SOLVER_DEFAULTS[key]:g})"
 
 
-def _scene_with_options(args):
+# name -> (add_argument keywords, help); which integrator each belongs to is
+# options.IDA_OPTIONS / THETA_OPTIONS, checked by api.solver_options
+_SOLVER = {
+    "method": ({"choices": METHODS}, "integrator: adaptive SUNDIALS IDA or the thesis's "
+               "fixed-step theta-scheme (default: the scene's [solver] method, else "
+               f"{SOLVER_DEFAULTS['method']})"),
+    "rtol": ({"type": _positive}, "IDA relative tolerance " + _scene_default("rtol")),
+    "atol": ({"type": _positive}, "IDA absolute tolerance, in the units of the unknowns "
+             + _scene_default("atol")),
+    "dt": ({"type": _positive}, "theta-scheme step, s " + _scene_default("dt")),
+    "theta": ({"type": _unit}, "theta-scheme weight in [0, 1]: 1 backward Euler, 0.5 "
+              "trapezoidal " + _scene_default("theta")),
+    "switching": ({"choices": SWITCHING}, "IDA's porosity switches: step over the kink, "
+                  "log every crossing, or restart at every crossing (default: the "
+                  f"scene's [solver] switching, else {SOLVER_DEFAULTS['switching']})"),
+    "linear_solver": ({"choices": LINEAR_SOLVERS}, "IDA's linear algebra (default: the "
+                      "scene's [solver] linear_solver, else "
+                      f"{SOLVER_DEFAULTS['linear_solver']}: chosen by size)"),
+    "every": ({"type": _positive}, "output interval, s (default: the scene's [output] "
+              "every or times)"),
+}
+
+
+def _solver_options(parser, names=tuple(_SOLVER), defaults=None):
+    """Add the solver options ``names`` (keys of ``_SOLVER``) to ``parser``, with
+    ``defaults`` (name -> value) replacing the scene's for a command that has its own."""
+    for name in names:
+        kwargs, text = _SOLVER[name]
+        default = (defaults or {}).get(name)
+        if default is not None:
+            text = text[:text.index("(default")] + f"(default: {default:g})"
+        parser.add_argument("--" + name.replace("_", "-"), default=default, help=text,
+                            **kwargs)
+
+
+def _out_option(parser, what, default, metavar="DIR"):
+    parser.add_argument("--out", metavar=metavar, help=f"{what} (default: {default})")
+
+
+def _out_dir(path, option="--out"):
+    """``path`` as a directory that can be written (it is not created here)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise DaetissueError(f"{path}: {option} names a file, not a directory")
+    _writable_parent(path, path, option)
+    return path
+
+
+def _out_file(path, option="--out"):
+    """``path`` as a file that can be written (its directory is not created here)."""
+    path = Path(path)
+    if path.is_dir():
+        raise DaetissueError(f"{path}: {option} names a directory, not a file")
+    _writable_parent(path, path.parent, option)
+    return path
+
+
+def _writable_parent(path, start, option):
+    """The nearest existing directory at or above ``start`` must be writable."""
+    base = start
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise DaetissueError(f"{path}: {option}: {base} is a file, not a directory")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise DaetissueError(f"{path}: {option}: {base} is not writable")
+
+
+def _scene(args):
+    """The scene of ``args.scene`` with ``--every`` applied."""
     from ..scene import load_scene
 
+    if Path(args.scene).is_dir():
+        raise DaetissueError(f"{args.scene}: is a directory, not a scene file (a run "
+                             f"directory's scene is RUN/scene.toml)")
     scene = load_scene(args.scene)
     if getattr(args, "every", None) is not None:
         scene = scene.updated({"output.every": args.every, "output.times": None})
     return scene
 
 
-def _run(args):
-    from ..api import simulate
+def _out(args, scene, suffix=""):
+    return _out_dir(args.out if args.out else Path("runs") / f"{scene.name}{suffix}")
 
-    scene = _scene_with_options(args)
-    out = Path(args.out) if args.out else Path("runs") / scene.name
-    result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
-                      dt=args.dt, theta=args.theta, switching=args.switching, out=out,
-                      progress=not args.quiet, resume=args.resume,
-                      keep_fields=False)
+
+# -- the commands: one function to register each, one to run it ---------------------
+
+def add_run(sub):
+    p = sub.add_parser("run", help="integrate a scene and write its run directory")
+    p.add_argument("scene", help="scene file (TOML)")
+    _out_option(p, "run directory", "runs/<scene name>")
+    _solver_options(p)
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run in --out from its checkpoint "
+                        "(written every [output] checkpoint_every s, default 60; "
+                        "default: off)")
+    p.add_argument("--plot", action="store_true",
+                   help="draw the run's pictures at the end (daetissue plot; default: off)")
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.set_defaults(handler=_run)
+
+
+def _run(args):
+    from ..api import simulate, solver_options
+
+    scene = _scene(args)
+    options = {key: getattr(args, key) for key in
+               ("method", "rtol", "atol", "dt", "theta", "switching", "linear_solver")}
+    solver_options(scene, **options)     # an option of the other integrator: refused
+    out = _out(args, scene)              # before anything is written
+    result = simulate(scene, **options, out=out, progress=not args.quiet,
+                      resume=args.resume, keep_fields=False)   # the fields are on disk
     if not result.success:
         # a run may stop before its first row (a phase condition met at t = 0)
         kept = f"output up to t = {result.t[-1]:g}" if result.t.size else "no output row"
         sys.stderr.write(f"daetissue: {result.message} ({kept} kept in {out})\n")
-        return 1
-    print(f"{scene.name}: {result.method} reached t = {result.t[-1]:g} s in "
-          f"{result.wall_time_s:.2f} s ({result.steps} steps, {result.residual_evals} "
-          f"residual and {result.jacobian_evals} Jacobian evaluations) -> {out}")
-    return 0
+    else:
+        print(f"{scene.name}: {result.method} reached t = {result.t[-1]:g} s in "
+              f"{result.wall_time_s:.2f} s ({result.steps} steps, {result.residual_evals} "
+              f"residual and {result.jacobian_evals} Jacobian evaluations) -> {out}")
+    if args.plot and len(result.t):
+        from .plot import plot_run
+        _said_plots(*plot_run(out))
+    return 0 if result.success else 1
+
+
+def add_compare(sub):
+    p = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
+    p.add_argument("scene", help="scene file (TOML)")
+    _out_option(p, "directory", "runs/<scene name>-compare")
+    _solver_options(p, ("rtol", "atol", "dt", "theta", "every"))
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.set_defaults(handler=_compare)
 
 
 def _compare(args):
     from .compare import compare
 
-    scene = _scene_with_options(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-compare"
+    scene = _scene(args)
+    out = _out(args, scene, "-compare")
     ida, fixed, diff = compare(scene, dt=args.dt, theta=args.theta, rtol=args.rtol,
                                atol=args.atol, out=out, progress=not args.quiet)
     for name, result in (("IDA", ida), ("theta", fixed)):
@@ -102,10 +220,109 @@ def _compare(args):
     return 0 if ida.success and fixed.success else 1
 
 
+def add_sweep_frequency(sub):
+    p = sub.add_parser("sweep-frequency",
+                       help="G'(f), G''(f) of the linearised tissue at a time of its run")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--time", type=_nonnegative, default=0.0,
+                   help="state at this time of the protocol, s, without its oscillation "
+                        "(default: 0)")
+    p.add_argument("--fmin", type=_positive, default=0.01,
+                   help="lowest frequency, Hz (default: 0.01)")
+    p.add_argument("--fmax", type=_positive, default=100.0,
+                   help="highest frequency, Hz (default: 100)")
+    p.add_argument("--points", type=_count, default=41,
+                   help="number of frequencies, log-spaced (default: 41)")
+    _out_option(p, "directory", "runs/<scene name>-sweep")
+    p.set_defaults(handler=_sweep_frequency)
+
+
+def _sweep_frequency(args):
+    from .frequency_sweep import frequency_sweep, write_sweep
+
+    scene = _scene(args)
+    if not args.fmin < args.fmax:
+        raise DaetissueError(f"sweep-frequency: need 0 < --fmin < --fmax (got "
+                             f"{args.fmin:g}, {args.fmax:g})")
+    if args.time > scene.protocol.end:
+        raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
+                             f"protocol [0, {scene.protocol.end:g}]")
+    out = _out(args, scene, "-sweep")
+    freqs = np.geomspace(args.fmin, args.fmax, args.points)
+    G1, G2, delta = frequency_sweep(scene, freqs, t=args.time)
+    write_sweep(out, freqs, G1, G2, delta, f"{scene.name}, t = {args.time:g} s")
+    print(f"{'f (Hz)':>10s}{'G_storage':>14s}{'G_loss':>14s}{'delta':>10s}")
+    for f, a, b, d in list(zip(freqs, G1, G2, delta))[::max(1, len(freqs) // 10)]:
+        print(f"{f:10.4g}{a:14.6g}{b:14.6g}{d:10.4f}")
+    print(f"-> {out / 'sweep.csv'}, {out / 'sweep.png'}")
+    return 0
+
+
+BENCH_METHODS = ("ida", "theta", "scipy")
+
+
+def add_bench(sub):
+    p = sub.add_parser("bench", help="work-precision diagram of a scene: IDA, the "
+                                     "theta-scheme and SciPy against a reference")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--methods", default=",".join(BENCH_METHODS),
+                   help=f"comma-separated families of {', '.join(BENCH_METHODS)} "
+                        f"(default: {','.join(BENCH_METHODS)})")
+    p.add_argument("--repeats", type=_count, default=3,
+                   help="timed runs per point, median after a warm-up (default: 3)")
+    _solver_options(p, ("every",))
+    _out_option(p, "directory", "runs/<scene name>-bench")
+    p.set_defaults(handler=_bench)
+
+
+def _bench(args):
+    from .bench import run_bench, write_bench
+
+    scene = _scene(args)
+    methods = tuple(m.strip() for m in args.methods.split(","))
+    unknown = set(methods) - set(BENCH_METHODS)
+    if unknown:
+        raise DaetissueError(f"bench: unknown method {sorted(unknown)[0]!r} "
+                             f"({', '.join(BENCH_METHODS)})")
+    out = _out(args, scene, "-bench")
+    reference, points = run_bench(scene, methods, repeats=args.repeats)
+    write_bench(out, scene, points)
+    print(f"reference: IDA at rtol 1e-11 ({reference.steps} steps)")
+    print(f"{'method':24s}{'setting':22s}{'status':>10s}{'error':>11s}{'wall s':>10s}"
+          f"{'steps':>9s}")
+    for p in points:
+        print(f"{p.method:24s}{p.setting:22s}{p.status:>10s}{p.error:11.2e}"
+              f"{p.wall_s:10.3f}{p.steps:9d}")
+    print(f"-> {out / 'bench.csv'}, {out / 'bench.png'}")
+    return 0
+
+
+def add_make_tissue(sub):
+    p = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
+                                           "monolayer (a points CSV)")
+    p.add_argument("--cells", type=_count, required=True, help="number of cells (required)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="CSV file to write (required)")
+    p.add_argument("--shape", choices=SHAPES, default="rect",
+                   help="outline of the tissue (default: rect)")
+    p.add_argument("--packing", choices=PACKINGS, default="random",
+                   help="hexagonal lattice or relaxed random packing (default: random)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--jitter", type=_nonnegative, default=0.1,
+                   help="random displacement of each centre, in spacings (default: 0.1)")
+    p.add_argument("--spacing", type=_positive, default=1.0,
+                   help="mean distance between neighbouring centres, in length units "
+                        "(default: 1)")
+    p.add_argument("--aspect", type=_positive, default=1.0,
+                   help="width / height of the rectangle (default: 1)")
+    p.set_defaults(handler=_make_tissue)
+
+
 def _make_tissue(args):
     from ..scene.points import DEFAULT_FILTER, points_geometry, write_points
     from ..scene.synthetic import make_tissue
 
+    out = _out_file(args.out)
     try:
         P = make_tissue(args.cells, args.shape, args.packing, args.seed, args.jitter,
                         args.spacing, args.aspect)
@@ -113,7 +330,7 @@ def _make_tissue(args):
         raise DaetissueError(f"make-tissue: {exc}") from None
     # the centres must make a valid points geometry before anything is written
     g = points_geometry(P, DEFAULT_FILTER, source=args.out, key="make-tissue")
-    write_points(args.out, P)
+    write_points(out, P)
     size = " x ".join(f"{v:.3g}" for v in np.ptp(P, axis=0))
     print(f"{args.out}: {len(P)} cell centres ({args.packing} packing, {args.shape} "
           f"{size}, seed {args.seed}); {g.n_bars} bars after the boundary filter "
@@ -121,40 +338,154 @@ def _make_tissue(args):
     return 0
 
 
-def _plot(args):
-    from .plot import plot_run
+def add_plot(sub):
+    p = sub.add_parser("plot", help="PNGs (and a GIF) of a run directory")
+    p.add_argument("run", help="run directory")
+    p.add_argument("--times", type=_nonnegative, nargs="+", metavar="T",
+                   help="output times of the tissue pictures, s, nearest recorded "
+                        "(default: 0, the largest strain, the end)")
+    p.add_argument("--field", default="tension",
+                   help="bar field (tension, P, L/L0, l/L0, effective_stiffness, ...) or "
+                        "node field (stress_xx, stress_yy, stress_xy, stress_mean) "
+                        "(default: tension)")
+    p.add_argument("--cells", choices=CELLS,
+                   help="cell boundaries (default: barycentric in 2D, none in 3D)")
+    p.add_argument("--zoom", type=_nonnegative, nargs="+", metavar="T",
+                   help="times, s, of the force plot's insets of a few cycles, for an "
+                        "oscillation of many cycles (default: its start, middle and end)")
+    p.add_argument("--gif", action="store_true",
+                   help="also an animated GIF over the run (default: off)")
+    p.add_argument("--frames", type=_count, default=40, help="GIF frames (default: 40)")
+    _out_option(p, "directory for the pictures", "RUN_DIR")
+    p.set_defaults(handler=_plot)
 
-    if args.field is None:
-        args.field = "tension"
-    written, notes = plot_run(Path(args.run), args.times, args.field, args.cells,
-                              args.gif, args.frames, Path(args.out) if args.out else None)
+
+def _said_plots(written, notes):
     for note in notes:
         print(f"note: {note}")
     print(f"wrote {len(written)} file{'s' if len(written) != 1 else ''}: "
           + ", ".join(str(w) for w in written))
+
+
+def _plot(args):
+    from .plot import plot_run
+
+    out = _out_dir(args.out) if args.out else None
+    _said_plots(*plot_run(Path(args.run), args.times, args.field, args.cells, args.gif,
+                          args.frames, out, zoom=args.zoom))
     return 0
+
+
+def add_export_vtk(sub):
+    p = sub.add_parser("export-vtk", help="a .vtu per output time and a .pvd collection "
+                                          "(ParaView)")
+    p.add_argument("run", help="run directory")
+    _out_option(p, "directory", "RUN_DIR/vtk")
+    p.add_argument("--every", type=_count, default=1,
+                   help="write every K-th output (default: 1, every output)")
+    p.add_argument("--format", choices=VTK_FORMATS, default=VTK_FORMATS[0],
+                   help="zlib-compressed binary arrays, or plain text to read by eye "
+                        "(default: binary)")
+    p.set_defaults(handler=_export_vtk)
 
 
 def _export_vtk(args):
     from .vtk import export_vtk
 
-    pvd, count = export_vtk(Path(args.run), Path(args.out) if args.out else None,
-                            args.every)
+    pvd, count = export_vtk(Path(args.run), _out_dir(args.out) if args.out else None,
+                            args.every, fmt=args.format)
     print(f"wrote {count} .vtu file{'s' if count != 1 else ''} and {pvd} (open it in "
           f"ParaView)")
     return 0
 
 
+def add_export_netcdf(sub):
+    p = sub.add_parser("export-netcdf", help="the run as one labelled xarray dataset in "
+                                             "a netCDF file")
+    p.add_argument("run", help="run directory")
+    _out_option(p, "netCDF file to write", "RUN_DIR/run.nc", "FILE")
+    p.set_defaults(handler=_export_netcdf)
+
+
+def _export_netcdf(args):
+    from ..results.dataset import to_xarray, write_netcdf
+
+    out = _out_file(args.out) if args.out else None
+    ds = to_xarray(Path(args.run))
+    path = write_netcdf(ds, out if out is not None else Path(args.run) / "run.nc")
+    sizes = ", ".join(f"{k} {v}" for k, v in ds.sizes.items())
+    print(f"wrote {path}: {len(ds.data_vars)} variables over {sizes}")
+    return 0
+
+
+def add_examples(sub):
+    p = sub.add_parser("examples", help="list, show or copy the scenes shipped with "
+                                        "daetissue")
+    p.add_argument("name", nargs="?", help="a scene (with or without .toml): print it, or "
+                                           "copy only it (default: list them all)")
+    p.add_argument("--copy", metavar="DIR",
+                   help="copy the scene (default: every scene) and the files it reads "
+                        "into DIR")
+    p.set_defaults(handler=_examples)
+
+
+def _examples(args):
+    from .examples import copy_examples, describe, example_path, list_examples
+
+    if args.copy:
+        names = [args.name] if args.name else None
+        copied = copy_examples(_out_dir(args.copy, "--copy"), names)
+        print(f"copied {len(copied)} file{'s' if len(copied) != 1 else ''} to "
+              f"{args.copy}: " + ", ".join(p.name for p in copied))
+    elif args.name:
+        sys.stdout.write(example_path(args.name).read_text())
+    else:
+        names = list_examples()
+        width = max(len(n) for n in names)
+        room = max(30, shutil.get_terminal_size().columns - width - 3)
+        for n in names:
+            text = textwrap.shorten(describe(n), room, placeholder=" ...")
+            print(f"{n:<{width}}  {text}")
+    return 0
+
+
+def add_fit(sub):
+    p = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
+                                   "moduli curve (CSV)")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
+    p.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
+                   help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
+                        "1.gamma) (required)")
+    p.add_argument("--bounds", nargs="+", metavar="NAME=LO:HI",
+                   type=lambda v: _name_value(v, bounds=True),
+                   help="bounds (default: the law's rules, e.g. 0:inf)")
+    p.add_argument("--x0", nargs="+", metavar="NAME=V", type=_name_value,
+                   help="start values (default: the scene's)")
+    p.add_argument("--weights", choices=WEIGHTINGS,
+                   help="residual weights per series: none, or scale = 1/RMS of the "
+                        "series (default: none for force, scale for moduli)")
+    p.add_argument("--jac", choices=JACOBIANS, default=JACOBIANS[0],
+                   help="finite differences of the Jacobian (default: forward)")
+    p.add_argument("--diff-step", type=_positive, default=1e-5,
+                   help="relative finite-difference step (default: 1e-05)")
+    _solver_options(p, ("rtol", "atol"), defaults={"rtol": 1e-9, "atol": 1e-12})
+    p.add_argument("--max-nfev", type=_count,
+                   help="most residual evaluations (default: least_squares', 100 per "
+                        "parameter)")
+    _out_option(p, "directory", "runs/<scene name>-fit")
+    p.set_defaults(handler=_fit)
+
+
 def _fit(args):
     from .fitting import fit, write_fit
-    from ..scene import load_scene
 
-    scene = load_scene(args.scene)
+    scene = _scene(args)
+    out = _out(args, scene, "-fit")
     result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
                  x0=dict(args.x0 or ()), weights=args.weights, jac=args.jac,
                  diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
                  max_nfev=args.max_nfev)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-fit"
     files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
     n = result.curve["t"].size
     print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
@@ -169,204 +500,51 @@ def _fit(args):
     return 0 if result.success else 1
 
 
-def _name_value(text, bounds=False):
-    name, eq, value = text.partition("=")
-    form = "NAME=LO:HI" if bounds else "NAME=VALUE"
-    if not eq or not name:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {form}")
-    try:
-        if bounds:
-            lo, colon, hi = value.partition(":")
-            if not colon:
-                raise ValueError
-            return name, (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
-        return name, float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {form} with numbers "
-                                         f"(an empty LO or HI is unbounded)") from None
+def add_segment_to_scene(sub):
+    from .segment import add_segment         # the lab's command registers itself
+    add_segment(sub)
 
 
-def _count(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
-    return value
+COMMANDS = [add_run, add_compare, add_sweep_frequency, add_bench, add_make_tissue,
+            add_plot, add_export_vtk, add_export_netcdf, add_examples, add_fit,
+            add_segment_to_scene]
 
 
-def _nonnegative(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 0")
-    return value
-
-
-def _sweep(args):
-    from .frequency_sweep import frequency_sweep, write_sweep
-
-    scene = _scene_with_options(args)
-    if not (0 < args.fmin < args.fmax):
-        raise DaetissueError(f"sweep-frequency: need 0 < --fmin < --fmax (got {args.fmin:g}, "
-                             f"{args.fmax:g})")
-    if args.time < 0 or args.time > scene.protocol.end:
-        raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
-                             f"protocol [0, {scene.protocol.end:g}]")
-    freqs = np.geomspace(args.fmin, args.fmax, args.points)
-    G1, G2, delta = frequency_sweep(scene, freqs, t=args.time)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-sweep"
-    write_sweep(out, freqs, G1, G2, delta, f"{scene.name}, t = {args.time:g} s")
-    print(f"{'f (Hz)':>10s}{'G_storage':>14s}{'G_loss':>14s}{'delta':>10s}")
-    for f, a, b, d in list(zip(freqs, G1, G2, delta))[::max(1, len(freqs) // 10)]:
-        print(f"{f:10.4g}{a:14.6g}{b:14.6g}{d:10.4f}")
-    print(f"-> {out / 'sweep.csv'}, {out / 'sweep.png'}")
-    return 0
-
-
-def _bench(args):
-    from .bench import run_bench, write_bench
-
-    scene = _scene_with_options(args)
-    methods = tuple(m.strip() for m in args.methods.split(","))
-    unknown = set(methods) - {"ida", "theta", "scipy"}
-    if unknown:
-        raise DaetissueError(f"bench: unknown method {sorted(unknown)[0]!r} "
-                             f"(ida, theta, scipy)")
-    reference, points = run_bench(scene, methods, repeats=args.repeats)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-bench"
-    write_bench(out, scene, points)
-    print(f"reference: IDA at rtol 1e-11 ({reference.steps} steps)")
-    print(f"{'method':24s}{'setting':22s}{'status':>10s}{'error':>11s}{'wall s':>10s}"
-          f"{'steps':>9s}")
-    for p in points:
-        print(f"{p.method:24s}{p.setting:22s}{p.status:>10s}{p.error:11.2e}"
-              f"{p.wall_s:10.3f}{p.steps:9d}")
-    print(f"-> {out / 'bench.csv'}, {out / 'bench.png'}")
-    return 0
+def _complete_help(parser):
+    """A required option says so in its help (whoever registered it)."""
+    for action in parser._actions:
+        if action.option_strings and action.required and "required" not in (
+                action.help or ""):
+            action.help = (action.help or "") + " (required)"
 
 
 def build_parser():
-    parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    """The parser of every command in :data:`COMMANDS`."""
 
-    run = sub.add_parser("run", help="integrate a scene and write its run directory")
-    run.add_argument("--resume", action="store_true",
-                     help="continue the interrupted run in --out from its checkpoint "
-                          "(written every [output] checkpoint_every s, default 60)")
-    run.add_argument("scene", help="scene file (TOML)")
-    run.add_argument("--out", help="run directory (default: runs/<scene name>)")
-    run.add_argument("--method", choices=("ida", "theta"))
-    run.add_argument("--rtol", type=_positive)
-    run.add_argument("--atol", type=_positive)
-    run.add_argument("--dt", type=_positive, help="theta-scheme step (s)")
-    run.add_argument("--theta", type=_unit, help="theta-scheme weight in [0, 1]")
-    run.add_argument("--every", type=_positive, help="output interval (s)")
-    run.add_argument("--switching", choices=("continuous", "recorded", "exact"),
-                     help="porosity switches: step over the kink, log every crossing, or "
-                          "restart at every crossing")
-    run.add_argument("--quiet", action="store_true", help="no progress line")
-    run.set_defaults(handler=_run)
-
-    cmp_ = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
-    cmp_.add_argument("scene", help="scene file (TOML)")
-    cmp_.add_argument("--out", help="directory (default: runs/<scene name>-compare)")
-    cmp_.add_argument("--rtol", type=_positive)
-    cmp_.add_argument("--atol", type=_positive)
-    cmp_.add_argument("--dt", type=_positive, help="theta-scheme step (s)")
-    cmp_.add_argument("--theta", type=_unit, help="theta-scheme weight in [0, 1]")
-    cmp_.add_argument("--every", type=_positive, help="output interval (s)")
-    cmp_.add_argument("--quiet", action="store_true", help="no progress line")
-    cmp_.set_defaults(handler=_compare)
-
-    sweep = sub.add_parser("sweep-frequency",
-                           help="G'(f), G''(f) of the linearised tissue at a time of its run")
-    sweep.add_argument("scene", help="scene file (TOML)")
-    sweep.add_argument("--time", type=float, default=0.0,
-                       help="state at this time of the protocol (without its oscillation)")
-    sweep.add_argument("--fmin", type=_positive, default=0.01, help="lowest frequency (Hz)")
-    sweep.add_argument("--fmax", type=_positive, default=100.0, help="highest frequency (Hz)")
-    sweep.add_argument("--points", type=int, default=41, help="frequencies, log-spaced")
-    sweep.add_argument("--out", help="directory (default: runs/<scene name>-sweep)")
-    sweep.set_defaults(handler=_sweep)
-
-    bench = sub.add_parser("bench", help="work-precision diagram of a scene: IDA, the "
-                                         "theta-scheme and SciPy against a reference")
-    bench.add_argument("scene", help="scene file (TOML)")
-    bench.add_argument("--methods", default="ida,theta,scipy")
-    bench.add_argument("--repeats", type=int, default=3, help="timed runs per point "
-                                                              "(median; after a warm-up)")
-    bench.add_argument("--out", help="directory (default: runs/<scene name>-bench)")
-    bench.set_defaults(handler=_bench)
-
-    mk = sub.add_parser("make-tissue", help="write the cell centres of a synthetic "
-                                            "monolayer (a points CSV)")
-    mk.add_argument("--cells", type=_count, required=True, help="number of cells")
-    mk.add_argument("--out", required=True, help="CSV file to write")
-    mk.add_argument("--shape", choices=("rect", "disc"), default="rect")
-    mk.add_argument("--packing", choices=("hex", "random"), default="random")
-    mk.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    mk.add_argument("--jitter", type=_nonnegative, default=0.1,
-                    help="random displacement of each centre, in spacings (default 0.1)")
-    mk.add_argument("--spacing", type=_positive, default=1.0,
-                    help="mean distance between neighbouring centres (default 1)")
-    mk.add_argument("--aspect", type=_positive, default=1.0,
-                    help="width / height of the rectangle (default 1)")
-    mk.set_defaults(handler=_make_tissue)
-
-    pl = sub.add_parser("plot", help="PNGs (and a GIF) of a run directory")
-    pl.add_argument("run", help="run directory")
-    pl.add_argument("--times", type=float, nargs="+",
-                    help="output times to draw (nearest recorded; default: 0, the "
-                         "largest strain, the end)")
-    pl.add_argument("--field", help="bar field (tension, P, L/L0, l/L0, "
-                                    "effective_stiffness, ...) or node field (stress_xx, "
-                                    "stress_yy, stress_xy, stress_mean); default tension")
-    pl.add_argument("--cells", choices=("voronoi", "barycentric", "none"),
-                    help="cell boundaries (2D only; default barycentric, none in 3D)")
-    pl.add_argument("--gif", action="store_true", help="also an animated GIF over the run")
-    pl.add_argument("--frames", type=_count, default=40, help="GIF frames (default 40)")
-    pl.add_argument("--out", help="directory for the pictures (default: RUN_DIR)")
-    pl.set_defaults(handler=_plot)
-
-    vt = sub.add_parser("export-vtk", help="a .vtu per output time and a .pvd collection "
-                                           "(ParaView)")
-    vt.add_argument("run", help="run directory")
-    vt.add_argument("--out", help="directory (default: RUN_DIR/vtk)")
-    vt.add_argument("--every", type=_count, default=1, help="write every K-th output")
-    vt.set_defaults(handler=_export_vtk)
-
-    ft = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
-                                    "moduli curve (CSV)")
-    ft.add_argument("scene", help="scene file (TOML)")
-    ft.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
-    ft.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
-                    help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
-                         "1.gamma)")
-    ft.add_argument("--bounds", nargs="+", metavar="NAME=LO:HI",
-                    type=lambda v: _name_value(v, bounds=True),
-                    help="bounds (default: the law's rules, e.g. 0:inf)")
-    ft.add_argument("--x0", nargs="+", metavar="NAME=V", type=_name_value,
-                    help="start values (default: the scene's)")
-    ft.add_argument("--weights", choices=("none", "scale"),
-                    help="residual weights per series: none, or scale = 1/RMS of the "
-                         "series (default: none for force, scale for moduli)")
-    ft.add_argument("--jac", choices=("forward", "central"), default="forward",
-                    help="finite differences of the Jacobian (default forward)")
-    ft.add_argument("--diff-step", type=_positive, default=1e-5,
-                    help="relative finite-difference step (default 1e-5)")
-    ft.add_argument("--rtol", type=_positive, default=1e-9, help="IDA rtol (default 1e-9)")
-    ft.add_argument("--atol", type=_positive, default=1e-12, help="IDA atol (default 1e-12)")
-    ft.add_argument("--max-nfev", type=_count, help="most residual evaluations")
-    ft.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
-    ft.set_defaults(handler=_fit)
-
-    from .segment import add_segment
-    add_segment(sub)
+    parser = _Parser(prog="daetissue", description="Tissue rheology as one index-1 DAE: "
+                     "cell-centre bar networks integrated by SUNDIALS IDA.",
+                     epilog="daetissue COMMAND --help describes a command.")
+    parser.add_argument("--version", action="version",
+                        version=f"daetissue {daetissue_version()}",
+                        help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for add in COMMANDS:
+        add(sub)
+    for command in sub.choices.values():
+        _complete_help(command)
     return parser
+
+
+def daetissue_version() -> str:
+    """``__version__`` of ``daetissue/__init__.py``, read from the file as setuptools
+    reads it for ``pyproject.toml`` (importing the package's top from a layer below it
+    is refused by tests/test_layers.py): the version of the code that runs."""
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "__init__.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "__version__"
+                                                for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise DaetissueError("daetissue/__init__.py defines no __version__")
 
 
 def _terminate(signum, frame):
@@ -374,12 +552,22 @@ def _terminate(signum, frame):
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); returns the exit
+    status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:                  # a bare ``daetissue``: the usage
+        parser.print_help(sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.handler(args)
     except DaetissueError as exc:
         sys.stderr.write(f"daetissue: error: {exc}\n")
+        return 2
+    except OSError as exc:                    # the file system refused: one line too
+        where = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(f"daetissue: error: {where}{exc.strerror or exc}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("daetissue: interrupted; the output so far is kept\n")
