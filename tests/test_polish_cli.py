@@ -229,9 +229,6 @@ def test_the_wheel_ships_the_scenes_license_and_every_subpackage(tmp_path):
     assert int(count) == len(list((ROOT / "models").glob("*.toml")))
 
 
-@pytest.mark.xfail(strict=True, reason="needs the hook in solvers/reduced_ode.py: "
-                   "ReducedODE.solve counts no step on a segment with outputs (t_eval "
-                   "hides them); dense_output=True and steps += len(sol.sol.ts) - 1")
 def test_scipy_rows_of_bench_count_their_steps(write_scene):
     from daetissue.apps.bench import scipy_point
 

@@ -134,7 +134,7 @@ def segment_to_scene(image_path: str | Path, pixel_size: float, out: str | Path,
 
 def add_segment(subparsers) -> None:
     """Register ``segment-to-scene`` on the command line's sub-parsers."""
-    from .cli import _nonnegative, _positive
+    from .arguments import nonnegative as _nonnegative, positive as _positive
 
     p = subparsers.add_parser("segment-to-scene",
                               help="a label image -> a cell-centre CSV and a scene to edit")

@@ -52,6 +52,12 @@ class Result:
         if self.fields_t is None:
             self.fields_t = self.t
 
+    def to_xarray(self, scene=None):
+        """The run as an xarray Dataset (daetissue.results.dataset.to_xarray): force,
+        strain and mean states over time, fields over (time, node/bar, dim), moduli."""
+        from .dataset import to_xarray
+        return to_xarray(self, scene)
+
     def summary(self):
         """The counts and status of ``summary.json``."""
         out = {"method": self.method, "status": self.status, "message": self.message,

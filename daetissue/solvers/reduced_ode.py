@@ -89,11 +89,13 @@ class ReducedODE:
                                & (times <= seg.t1 * (1 + SEGMENT_END_SLACK))]
                 if seg.t1 <= seg.t0:
                     continue
+                # dense output keeps the solver's own step times (sol.sol.ts)
                 sol = solve_ivp(self.rhs, (seg.t0, seg.t1), z, method=method, rtol=rtol,
-                                atol=atol, t_eval=inside if inside.size else None)
+                                atol=atol, t_eval=inside if inside.size else None,
+                                dense_output=bool(inside.size))
                 if not sol.success:
                     return None, sol.message, steps
-                steps += len(sol.t) if not inside.size else 0
+                steps += len(sol.sol.ts) - 1 if inside.size else len(sol.t) - 1
                 for k in range(len(sol.t)):
                     self.rhs(sol.t[k], sol.y[:, k])          # positions at the output
                     Z.append(sol.y[:, k].copy())
