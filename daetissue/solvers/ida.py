@@ -96,7 +96,8 @@ class IDA(Integrator):
                        "solve": 0.0} if profile else None
         self.counter = _Counter()
         self.run = None                       # the running segment
-        self.drive = None                     # its SegmentDrive (read by the callbacks)
+        self.drive = None                     # its SegmentDrive
+        self.fill = None                      # its fill(arr, t), read by the callbacks
         self.threshold = math.nan             # the current phase's condition, absolute
         self.condition_force = True
         self.advances = 0
@@ -138,7 +139,7 @@ class IDA(Integrator):
                 counter.t_last = t
             r_y[:] = y
             r_yd[:] = yp
-            this.drive.fill(r_drive, t)
+            this.fill(r_drive, t)
             r_trigger()
             # a sum, not a dot: BLAS's threaded dot costs 100x more on large vectors;
             # for a few unknowns Python's sum of a list is 4x cheaper than numpy's
@@ -159,7 +160,7 @@ class IDA(Integrator):
         def jacfn(t, y, yp, res, cj, JJ):
             j_y[:] = y
             j_yd[:] = yp
-            this.drive.fill(j_drive, t)
+            this.fill(j_drive, t)
             j_cj[0] = cj
             j_trigger()
             if dense:
@@ -183,7 +184,7 @@ class IDA(Integrator):
                     counter.steps += 1
             e_y[:] = y
             e_yd[:] = yp
-            this.drive.fill(e_drive, t)
+            this.fill(e_drive, t)
             e_trigger()
             ev[0] = e_out[0]
             if this.run.condition is None:
@@ -244,7 +245,7 @@ class IDA(Integrator):
 
     # -- the contract -----------------------------------------------------------------------
     def begin(self, t, y, yd, drive):
-        self.drive = drive
+        self.drive, self.fill = drive, drive.fill
         self.set_sides(t, y, yd)
 
     def advance(self, run, t, y, yd, targets):
@@ -253,7 +254,8 @@ class IDA(Integrator):
         if self.advances:
             self.stats["restarts"] += 1
         self.advances += 1
-        self.run, self.drive = run, run.drive
+        # the callbacks call self.fill: one attribute look-up per residual
+        self.run, self.drive, self.fill = run, run.drive, run.drive.fill
         cond = run.condition
         self.condition_force = cond is None or cond.quantity == "force"
         self.threshold = cond.threshold if cond is not None else math.nan
