@@ -1,5 +1,8 @@
 """What checkpoints cost (issue 19): the same run with checkpoints every 60 s (the
-default), every 5 s, and without, side by side; and what a resume gives back.
+default), every 5 s, and without, side by side.  On a shared machine the wall times of
+whole runs scatter more than the cost looked for, so the time spent inside the
+checkpoints themselves (``summary.json``'s ``checkpoint_s``) is reported too, as a
+fraction of the run's wall time.
 
 The run is the 2000-cell synthetic monolayer of docs/tissues.md through the Fig. 4.7
 stretch and 100 s of the oscillation (the full protocol takes minutes: the cost per
@@ -42,12 +45,13 @@ def scene_of(cells, end, folder):
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="300 cells, 20 s, 1 repeat")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per setting (default 3)")
     parser.add_argument("--out", default=None, help="directory for the table "
                                                     "(default: docs/figures)")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
-    cells, end, repeats = (300, 20.0, 1) if args.quick else (2000, 104.0, 3)
+    cells, end, repeats = (300, 20.0, 1) if args.quick else (2000, 104.0, args.repeats)
     settings = (0.0, 60.0, 5.0)
     walls = {s: [] for s in settings}
     counts = {}
@@ -65,7 +69,8 @@ def main(argv=None):
                 result = daetissue.simulate(scene, out=out)
                 walls[every].append(time.perf_counter() - start)
                 forces[every] = result.force
-                counts[every] = (result.steps, len(result.t))
+                counts[every] = (result.steps, len(result.t), result.stats.get("checkpoints", 0),
+                                 result.stats.get("checkpoint_s", 0.0) / result.wall_time_s)
     rows = []
     plain = statistics.median(walls[0.0])
     for every in settings:
@@ -73,6 +78,8 @@ def main(argv=None):
         rows.append({"cells": cells, "protocol_s": end, "checkpoint_every_s": every,
                      "wall_s": round(wall, 3), "overhead": round(wall / plain - 1, 4),
                      "steps": counts[every][0], "outputs": counts[every][1],
+                     "checkpoints": counts[every][2],
+                     "time_in_checkpoints": round(counts[every][3], 5),
                      "max_force_difference": float(np.abs(forces[every]
                                                           - forces[0.0]).max())})
         print(rows[-1], flush=True)

@@ -120,6 +120,7 @@ class Recorder:
         self.checkpoint_every = checkpoint_every if out_dir is not None and \
             checkpoint_every else None
         self.context = None                # the running phase, for checkpoints
+        self.checkpoints, self.checkpoint_seconds = 0, 0.0
         self._last_checkpoint = time.perf_counter()
         if out_dir is not None:
             cols = (["t", "strain", "force", "force_fixed"]
@@ -339,8 +340,11 @@ class Recorder:
             wall_time_s=time.perf_counter() - self.started, n_nodes=L.n_nodes,
             n_bars=L.n_bars_total, n_unknowns=L.n, t_failed=t_failed,
             timing=timing or {}, options=self.options,
-            stats={k: stats[k] for k in ("restarts", "switches", "max_newton_evals",
-                                         "linear_solver") if k in stats},
+            stats={**{k: stats[k] for k in ("restarts", "switches", "max_newton_evals",
+                                            "linear_solver") if k in stats},
+                   **({"checkpoints": self.checkpoints,
+                       "checkpoint_s": round(self.checkpoint_seconds, 6)}
+                      if self.checkpoints else {})},
             fields_t=field_t, units=s.scene.units)
 
     def _write_fields(self):
@@ -373,6 +377,7 @@ class Recorder:
         """Flush, write fields.npz, and save the state of the last taken output with
         what the driver needs to continue from it (rundir's checkpoint.npz)."""
         t, y, yd, drive, _ = last
+        start = time.perf_counter()
         self._flush()
         self.writer.flush()
         self._write_fields()
@@ -384,6 +389,8 @@ class Recorder:
                 "events": self.events, "steps": self.steps, "method": self.method,
                 "scene": self.system.scene.raw}
         self.writer.checkpoint(state, meta)
+        self.checkpoint_seconds += time.perf_counter() - start
+        self.checkpoints += 1
 
     def _restore(self, state, meta):
         """The rows, events and taps of a checkpoint (its fields from fields.npz)."""
