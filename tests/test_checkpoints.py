@@ -107,9 +107,12 @@ def test_a_run_killed_at_random_moments_resumes_to_the_uninterrupted_result(tmp_
     assert summary["status"] == "ok" and not (out / "checkpoint.npz").exists()
 
 
-def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypatch):
+@pytest.mark.parametrize("streamed", [False, True])
+def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypatch,
+                                                              streamed):
     # stop a run by an exception right after a checkpoint inside the oscillation phase,
-    # then resume it: the rows before are kept, none is repeated
+    # then resume it: the rows before are kept, none is repeated (fields kept in memory
+    # and written at each checkpoint, or streamed and reopened)
     scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=1e-6))
     reference = daetissue.simulate(scene)
     from daetissue.results import recorder as rec_module
@@ -125,12 +128,16 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
     monkeypatch.setattr(rec_module.Recorder, "_checkpoint", checkpoint_then_stop)
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
-        daetissue.simulate(scene, out=out)
+        daetissue.simulate(scene, out=out, keep_fields=not streamed)
     monkeypatch.setattr(rec_module.Recorder, "_checkpoint", original)
     state, meta = read_checkpoint(out)
     assert 20.0 < meta["t"] < 21.0 and meta["context"]["phase"] >= 2   # inside a segment
-    result = daetissue.simulate(scene, out=out, resume=True)
+    assert (meta["parts"] is not None) == streamed
+    result = daetissue.simulate(scene, out=out, resume=True, keep_fields=not streamed)
     assert result.success
+    run = load_run(out)
+    np.testing.assert_allclose(run.t, reference.t, rtol=0, atol=1e-12)
+    assert np.abs(run.arrays["P"] - reference.states["P"]).max() < 1e-5
     np.testing.assert_allclose(result.t, reference.t, rtol=0, atol=1e-12)
     scale = np.abs(reference.force).max()
     assert np.abs(result.force - reference.force).max() < 1e-5 * scale

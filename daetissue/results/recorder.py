@@ -13,7 +13,8 @@ import time
 import numpy as np
 
 from .result import Result
-from .rundir import OutputError, RunWriter, StreamedFields, load_series, read_fields
+from .rundir import (OutputError, RunWriter, StreamedFields, load_series, read_fields,
+                     read_parts)
 
 BATCH = 64            # output states whose observables are computed by one call
 BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than it saves
@@ -380,47 +381,72 @@ class Recorder:
         start = time.perf_counter()
         self._flush()
         self.writer.flush()
-        self._write_fields()
         state = {"y": y, "yd": yd, "first_y": self.first_state[0],
-                 "first_yd": self.first_state[1], "first_drive": self.first_state[2]}
+                 "first_yd": self.first_state[1], "first_drive": self.first_state[2],
+                 "field_t": np.array(self.field_t, float)}
         for k, tap in enumerate(self.taps):
             state[f"tap{k}"] = np.array(tap.rows, float).reshape(-1, 3)
         meta = {"context": self.context, "t": float(t), "rows": len(self.t),
                 "events": self.events, "steps": self.steps, "method": self.method,
-                "scene": self.system.scene.raw}
+                "scene": self.system.scene.raw, "parts": None}
+        if self.streamed is not None:
+            # the fields are on disk already: a checkpoint costs the same at any length
+            meta["parts"] = self.streamed.state()
+        else:
+            self._write_fields()
         self.writer.checkpoint(state, meta)
         self.checkpoint_seconds += time.perf_counter() - start
         self.checkpoints += 1
 
     def _restore(self, state, meta):
-        """The rows, events and taps of a checkpoint (its fields from fields.npz)."""
+        """The rows, events and taps of a checkpoint (its fields from the streamed
+        parts, or from fields.npz)."""
         n = meta["rows"]
-        L = self.system.layout
         series = load_series(self.writer.dir)
-        fields = read_fields(self.writer.dir)
         self.t = series["t"][:n].tolist()
         self.strain = series["strain"][:n].tolist()
         self.force = series["force"][:n].tolist()
         self.force_fixed = series["force_fixed"][:n].tolist()
-        m = int(np.searchsorted(fields["t"], meta["t"], side="right"))   # fields kept
-        self.field_t = fields["t"][:m].tolist()
-        self.x = list(fields["x"][:m])
-        Z = np.stack([fields[s][:m][:, L.bar_ids] for s in self.state_names], axis=2) \
-            if self.state_names else np.zeros((m, L.nb, 0))
-        self.z = list(Z)
-        P = np.stack([fields[f][:m][:, L.bar_ids] for f in self.field_names], axis=2)
-        self.per_bar = list(P)
-        if self.streamed is not None:                   # back into the streamed parts
-            self.streamed.append({"x": fields["x"][:m],
-                                **{n: fields[n][:m] for n in self.state_names},
-                                **{n: fields[n][:m] for n in self.field_names}})
-            self.x, self.z, self.per_bar = [], [], []
+        parts = meta.get("parts")
+        if parts is not None:                   # streamed: the rows are in the parts
+            rows, shapes, provisional = parts
+            self.field_t = state["field_t"].tolist()
+            self._tail = (meta["t"],) if provisional else None
+            if self.streamed is not None:
+                self.streamed = StreamedFields(self.writer.dir, resume=parts)
+                self.x, self.z, self.per_bar = [], [], []
+            else:
+                fields = read_parts(self.writer.dir, rows, shapes)
+                self._keep_restored(fields, rows - bool(provisional))
+                self._tail = None
+        else:
+            fields = read_fields(self.writer.dir)
+            m = int(np.searchsorted(fields["t"], meta["t"], side="right"))   # fields kept
+            self.field_t = fields["t"][:m].tolist()
+            if self.streamed is not None:               # back into the streamed parts
+                self.streamed.append({"x": fields["x"][:m],
+                                      **{n: fields[n][:m] for n in self.state_names},
+                                      **{n: fields[n][:m] for n in self.field_names}})
+            else:
+                self._keep_restored(fields, m)
         self.events = [tuple(e) for e in meta["events"]]
         self.steps = meta["steps"]
         self.first_state = (state["first_y"], state["first_yd"], state["first_drive"])
         for k, tap in enumerate(self.taps):
             tap.rows = [tuple(r) for r in state[f"tap{k}"]]
         self._npz_rows = n
+
+    def _keep_restored(self, fields, m):
+        """The first m rows of restored fields (name -> (rows, ...)) kept in memory."""
+        L = self.system.layout
+        self.x = list(np.array(fields["x"][:m]))
+        Z = np.stack([np.asarray(fields[s][:m])[:, L.bar_ids] for s in self.state_names],
+                     axis=2) if self.state_names else np.zeros((m, L.nb, 0))
+        self.z = list(Z)
+        P = np.stack([np.asarray(fields[f][:m])[:, L.bar_ids] for f in self.field_names],
+                     axis=2)
+        self.per_bar = list(P)
+        self.field_t = self.field_t[:m]
 
     def _finish(self, status, message, stats, t_failed, timing, moduli):
         self._flush()
@@ -438,8 +464,8 @@ class Recorder:
                 if status == "ok":
                     self.writer.drop_checkpoint()
                 self.writer.summary(result.summary())
-                if self.streamed is not None:          # fields.npz holds them now
-                    self.streamed.close()
+                if self.streamed is not None:   # fields.npz holds them now; a run that
+                    self.streamed.close(remove=status == "ok")   # may resume keeps them
             except OutputError as exc:          # a full disk: say so, keep the rest
                 result.status, result.success = "failed", False
                 result.message = f"{message}; then {exc}"

@@ -235,11 +235,24 @@ class StreamedFields:
     append.  Memory maps stay valid after the parts are removed (at the end of the run).
     """
 
-    def __init__(self, folder):
+    def __init__(self, folder, resume=None):
         self.dir = Path(folder) / "fields.parts"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.files, self.shapes, self.rows = {}, {}, 0
         self.provisional = False
+        if resume is not None:               # (rows, shapes, provisional) of a checkpoint
+            self.rows, shapes, self.provisional = resume
+            for name, shape in shapes.items():
+                self.shapes[name] = tuple(shape)
+                fh = self.files[name] = open(self.dir / f"{name}.bin", "r+b")
+                fh.truncate(self.rows * int(np.prod(shape)) * 8)
+                fh.seek(0, os.SEEK_END)
+
+    def state(self):
+        """(rows, shapes, provisional): what a checkpoint needs to reopen the parts."""
+        for fh in self.files.values():
+            fh.flush()
+        return self.rows, {k: list(v) for k, v in self.shapes.items()}, self.provisional
 
     def append(self, arrays, provisional=False):
         if self.provisional:                 # the last row was provisional: replace it
@@ -266,12 +279,14 @@ class StreamedFields:
                          else np.zeros(shape))
         return out
 
-    def close(self):
+    def close(self, remove=True):
+        """Close the parts; remove them (``remove``), or keep them for a resume."""
         for fh in self.files.values():
             fh.close()
-        for path in self.dir.glob("*.bin"):
-            path.unlink()
-        self.dir.rmdir()
+        if remove:
+            for path in self.dir.glob("*.bin"):
+                path.unlink()
+            self.dir.rmdir()
 
 
 def remove_run_files(folder):
@@ -342,6 +357,14 @@ def read_summary(path):
         return json.loads(file.read_text())
     except (OSError, ValueError):
         return {}
+
+
+def read_parts(path, rows, shapes):
+    """The first ``rows`` rows of a run's streamed field parts (memory maps)."""
+    folder = Path(path) / "fields.parts"
+    return {name: np.memmap(folder / f"{name}.bin", dtype=float, mode="r",
+                            shape=(rows,) + tuple(shape)) if rows else
+            np.zeros((0,) + tuple(shape)) for name, shape in shapes.items()}
 
 
 def read_fields(path):
