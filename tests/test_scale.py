@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("casadi", "sksundae", "matplotlib", "scipy.sparse")
@@ -42,3 +43,114 @@ def test_lazy_names_and_unknown_attribute():
     assert {"simulate", "Result", "scene"} <= set(dir(daetissue))
     with pytest.raises(AttributeError, match="has no attribute 'simulat'"):
         daetissue.simulat
+
+
+# -- the positions-only factorisation (daetissue.dae.condensation.PositionsFactor) ----------
+
+from daetissue.dae import condensation as C                             # noqa: E402
+from daetissue.dae.system import System                                 # noqa: E402
+from daetissue.scene import scene_from_dict                             # noqa: E402
+
+from conftest import POROUS_TISSUE, grid_scene                          # noqa: E402
+
+STRETCH = {"strain": [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]], "end": 8.0}
+FORCE = {"force": [[0.0, 0.0], [1.0, 0.3]], "end": 2.0}
+needs_cholespy = pytest.mark.skipif(C.cholespy is None, reason="cholespy not installed")
+
+
+def _solver(protocol, method):
+    system = System(scene_from_dict(grid_scene(POROUS_TISSUE, protocol, 7, 6)))
+    solver = C.CondensedSolver(system)
+    solver.factor = C.PositionsFactor(solver.condensation.rows,
+                                      solver.condensation.indptr, method)
+    return system, solver
+
+
+def _exact_twice(system, solver, drive):
+    """Two setups at different states (the second reuses the pattern's analysis): each
+    solve satisfies J d = r with J the full iteration matrix, to rounding."""
+    rng = np.random.default_rng(4)
+    for cj in (5.0, 40.0):
+        y = 0.01 * rng.standard_normal(system.n)
+        yd = 0.01 * rng.standard_normal(system.n)
+        solver.setup(y, yd, drive, cj)
+        r = rng.standard_normal(system.n)
+        d = solver.solve(r)
+        J = system.jacobian(y, yd, drive, cj)
+        assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
+
+
+@pytest.mark.parametrize("method", ["reuse", "superlu",
+                                    pytest.param("cholmod", marks=needs_cholespy)])
+def test_every_factorisation_is_exact_under_displacement_control(method):
+    system, solver = _solver(STRETCH, method)
+    _exact_twice(system, solver, np.array([0.2, 0.0, 0.0]))
+    expected = {"reuse": dict(superlu=1, reuse=1, cholmod=0, fallback=0),
+                "superlu": dict(superlu=2, reuse=0, cholmod=0, fallback=0),
+                "cholmod": dict(superlu=0, reuse=0, cholmod=2, fallback=0)}[method]
+    assert solver.factor.counts == expected
+
+
+@needs_cholespy
+def test_cholmod_only_where_the_force_control_matrix_is_symmetric():
+    # the driven row is the stiffness's own row under full force control (weight 1),
+    # a blend of it and the displacement constraint at weight 1/2: not symmetric
+    system, solver = _solver(FORCE, "cholmod")
+    assert system.force_control
+    _exact_twice(system, solver, np.array([0.0, 0.1, 1.0]))
+    assert solver.factor.counts == dict(superlu=0, reuse=0, cholmod=2, fallback=0)
+    system, solver = _solver(FORCE, "cholmod")
+    _exact_twice(system, solver, np.array([0.1, 0.1, 0.5]))
+    assert solver.factor.counts == dict(superlu=1, reuse=1, cholmod=0, fallback=0)
+
+
+@needs_cholespy
+def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
+    # the top of the 7 x 6 grid pushed down by 0.3 (6% compression): the compressed
+    # bars' negative geometric stiffness makes the condensed matrix indefinite
+    system, solver = _solver(STRETCH, "cholmod")
+    y, yd, drive = np.zeros(system.n), np.zeros(system.n), np.array([-0.3, 0.0, 0.0])
+    data = solver.bound(y=y, yd=yd, drive=drive, mode=system.modes, cj=5.0)[0]
+    K = solver.condensation.matrix(data.copy()).toarray()
+    assert np.linalg.eigvalsh(K)[0] < -0.05                  # indefinite, symmetric
+    solver.setup(y, yd, drive, 5.0)
+    r = np.random.default_rng(1).standard_normal(system.n)
+    d = solver.solve(r)
+    J = system.jacobian(y, yd, drive, 5.0)
+    assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
+    assert solver.factor.counts == dict(superlu=1, reuse=0, cholmod=0, fallback=1)
+    capfd.readouterr()                                       # CHOLMOD's own warning
+
+
+def test_reused_ordering_has_the_fill_of_a_fresh_one():
+    # the ordering depends on the pattern only: natural order on P^T K P with the first
+    # factorisation's P fills in exactly as minimum degree on K afresh
+    n = 30
+    lap = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(n, n))
+    K = (sp.kron(sp.eye(n), lap) + sp.kron(lap, sp.eye(n))).tocsc()
+    K.sort_indices()
+    factor = C.PositionsFactor(K.indices, K.indptr, "reuse")
+    b = np.arange(n * n, dtype=float)
+    first = factor(K.data.copy())
+    again = factor(1.5 * K.data)
+    fresh = C.Condensation.factorise(sp.csc_matrix(1.5 * K))
+    assert again.lu.L.nnz + again.lu.U.nnz == fresh.L.nnz + fresh.U.nnz
+    assert np.abs(1.5 * (K @ again.solve(b)) - b).max() < 1e-10 * b.max()
+    assert np.abs(K @ first.solve(b) - b).max() < 1e-10 * b.max()
+
+
+def test_singular_positions_matrix_is_reported():
+    K = sp.csc_matrix(np.array([[2.0, 1.0], [1.0, 2.0]]))
+    singular = np.ones(4)
+    fresh = C.PositionsFactor(K.indices, K.indptr, "reuse")
+    with pytest.raises(C.Singular, match="condensed tangent stiffness is singular"):
+        fresh(singular)                                     # the ordering factorisation
+    reused = C.PositionsFactor(K.indices, K.indptr, "reuse")
+    assert np.allclose(reused(K.data.copy()).solve(np.array([3.0, 3.0])), [1.0, 1.0])
+    with pytest.raises(C.Singular, match="condensed tangent stiffness is singular"):
+        reused(singular)                                    # natural order, reused
+
+
+def test_unknown_factorisation_is_refused():
+    with pytest.raises(ValueError, match="factorisation 'lu': one of reuse, superlu, cholmod"):
+        C.PositionsFactor(np.array([0]), np.array([0, 1]), "lu")

@@ -44,6 +44,18 @@ from .assembly import csc_assembler, dm
 # minimum degree on A^T + A: the matrix is (nearly) symmetric; half the fill and time
 # of COLAMD on a 100 x 100 grid (78 ms against 160 ms)
 SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+# the factorisation of IDA's preconditioner (PositionsFactor), measured side by side in
+# studies/scale.py: "reuse" orders once per pattern, "superlu" orders at every setup
+# (the code before issue 18), "cholmod" is cholespy's Cholesky where the matrix is
+# symmetric positive definite, SuperLU where it is not
+FACTORISATIONS = ("reuse", "superlu", "cholmod")
+FACTORISATION = "reuse"
+SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
+
+try:                        # optional: CHOLMOD from cholespy's wheels
+    import cholespy
+except ImportError:         # pragma: no cover - depends on the environment
+    cholespy = None
 
 
 class Singular(SolverError):
@@ -75,6 +87,126 @@ def eliminate(K, Gz, Rx, Rz, r_z):
     solved = np.linalg.solve(Rz, np.concatenate([Rx, r_z[:, :, None]], axis=2))
     Wx, v = solved[:, :, :dim], solved[:, :, dim]
     return K - np.einsum("bij,bjk->bik", Gz, Wx), Wx, v
+
+
+class _Cholesky:
+    """A CHOLMOD factor (cholespy) with SuperLU's ``solve`` signature."""
+
+    def __init__(self, K):
+        self.factor = cholespy.CholeskySolverD(
+            K.shape[0], K.indptr.astype(np.int32), K.indices.astype(np.int32),
+            np.ascontiguousarray(K.data), cholespy.MatrixType.CSC)
+
+    def solve(self, b):
+        x = np.empty_like(b)
+        self.factor.solve(np.ascontiguousarray(b), x)
+        return x
+
+
+class _Permuted:
+    """A factor of P^T K P (SuperLU, natural order) that solves K x = b."""
+
+    def __init__(self, lu, q):
+        self.lu, self.q = lu, q
+
+    def solve(self, b):
+        x = np.empty_like(b)
+        x[self.q] = self.lu.solve(b[self.q])
+        return x
+
+
+class PositionsFactor:
+    """Factorisations of one sparsity pattern: the positions-only matrix of every
+    preconditioner setup (IDA's), with the symbolic work done once per pattern.
+
+    SuperLU's minimum-degree ordering (on A^T + A) depends on the pattern only: it is
+    computed at the first factorisation, and every later one factorises the
+    symmetrically permuted matrix P^T K P in natural order -- the same fill as
+    ordering afresh (the ordering is a permutation of the same pattern), without
+    the ordering's cost.  The permuted data is one gather through an index map.
+
+    With ``method = "cholmod"`` and cholespy installed, a symmetric matrix is
+    factorised by CHOLMOD's supernodal Cholesky (cholespy cannot reuse its analysis:
+    its constructor orders and factorises); a matrix that is not symmetric (force
+    control's row) or not positive definite (compressed or softened bars, whose
+    geometric or tangent stiffness is negative) falls back to SuperLU.
+
+    Parameters
+    ----------
+    indices, indptr : arrays
+        The CSC pattern (n x n).
+    method : {"reuse", "superlu", "cholmod"}
+    """
+
+    def __init__(self, indices, indptr, method=None):
+        method = FACTORISATION if method is None else method
+        if method not in FACTORISATIONS:
+            raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
+        self.method = method if method != "cholmod" or cholespy is not None else "reuse"
+        self.indices, self.indptr = indices, indptr
+        self.n = len(indptr) - 1
+        self.q = None                   # the ordering, from the first factorisation
+        self.counts = dict(superlu=0, reuse=0, cholmod=0, fallback=0)
+        nnz = len(indices)
+        index = sp.csc_matrix((np.arange(1, nnz + 1, dtype=float), indices, indptr),
+                              shape=(self.n, self.n))
+        # entry k of K^T is entry transpose[k] of K (pattern symmetric: same layout)
+        T = index.T.tocsc()
+        T.sort_indices()
+        self.transpose = (T.data.astype(np.int64) - 1
+                          if _same_pattern(T, index) else None)
+        self._index = index
+
+    def symmetric(self, data):
+        """Whether K = K^T to SYMMETRY_TOL, relative to its largest entry."""
+        if self.transpose is None:
+            return False
+        scale = np.abs(data).max() if data.size else 0.0
+        return bool(np.abs(data - data[self.transpose]).max() <= SYMMETRY_TOL * scale)
+
+    def __call__(self, data):
+        """A factor of K (CSC data on the pattern) with ``solve(b)``; Singular if K is
+        singular."""
+        if self.method == "cholmod" and self.symmetric(data):
+            try:
+                factor = _Cholesky(self.matrix(data))
+                self.counts["cholmod"] += 1
+                return factor
+            except ValueError:          # not positive definite: SuperLU pivots
+                self.counts["fallback"] += 1
+        if self.method == "superlu" or self.q is None:
+            lu = Condensation.factorise(self.matrix(data))
+            if self.method != "superlu":
+                self._order(lu.perm_c)
+            self.counts["superlu"] += 1
+            return lu
+        P = sp.csc_matrix((data[self.gather], self.p_indices.copy(), self.p_indptr.copy()),
+                          shape=(self.n, self.n))       # SuperLU sorts them in place
+        try:
+            lu = spla.splu(P, permc_spec="NATURAL", options=dict(SymmetricMode=True))
+        except RuntimeError:
+            raise Singular("the condensed tangent stiffness is singular (the DAE is "
+                           "leaving index 1)") from None
+        self.counts["reuse"] += 1
+        return _Permuted(lu, self.q)
+
+    def matrix(self, data):
+        return sp.csc_matrix((data, self.indices.copy(), self.indptr.copy()),
+                             shape=(self.n, self.n))
+
+    def _order(self, perm_c):
+        # SuperLU factorises Pr K Pc with column j of K Pc = column q[j] of K
+        self.q = q = np.argsort(perm_c)
+        P = self._index[q][:, q].tocsc()
+        P.sort_indices()
+        self.gather = P.data.astype(np.int64) - 1
+        self.p_indices, self.p_indptr = P.indices, P.indptr
+        self._index = None
+
+
+def _same_pattern(A, B):
+    return (A.nnz == B.nnz and np.array_equal(A.indptr, B.indptr)
+            and np.array_equal(A.indices, B.indices))
 
 
 class Condensation:
@@ -164,6 +296,8 @@ class CondensedSolver:
         self.bound = BufferedFunction(s.function("condensed", [Kc, blocks], with_cj=True))
         self.bound.set(p=s.params)
         self.stride = stride
+        con = self.condensation
+        self.factor = PositionsFactor(con.rows, con.indptr)
         self.lu = None
         self.setups = 0
         self.solves = 0
@@ -182,8 +316,7 @@ class CondensedSolver:
         self.Wz = np.ascontiguousarray(W[:, dim:, :])
         self.u_scale = (drive[2] * s.sign) if s.force_control else 1.0
         if nx:
-            self.lu = self.condensation.factorise(
-                self.condensation.matrix(Kc_data.copy()))
+            self.lu = self.factor(Kc_data.copy())
         self.setups += 1
 
     def solve(self, r):
