@@ -50,6 +50,9 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # symmetric positive definite, SuperLU where it is not
 FACTORISATIONS = ("reuse", "superlu", "cholmod")
 FACTORISATION = "reuse"
+# SuperLU's diagonal pivot threshold in the reused order (SciPy's default 1.0: a row
+# swap whenever an off-diagonal entry is larger than the diagonal one)
+PIVOT_THRESHOLD = 1.0
 SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
 
 try:                        # optional: CHOLMOD from cholespy's wheels
@@ -183,7 +186,8 @@ class PositionsFactor:
         P = sp.csc_matrix((data[self.gather], self.p_indices.copy(), self.p_indptr.copy()),
                           shape=(self.n, self.n))       # SuperLU sorts them in place
         try:
-            lu = spla.splu(P, permc_spec="NATURAL", options=dict(SymmetricMode=True))
+            lu = spla.splu(P, permc_spec="NATURAL", diag_pivot_thresh=PIVOT_THRESHOLD,
+                           options=dict(SymmetricMode=True))
         except RuntimeError:
             raise Singular("the condensed tangent stiffness is singular (the DAE is "
                            "leaving index 1)") from None

@@ -1,0 +1,307 @@
+"""Issue 18's targets at scale, each lever side by side with the code before it.
+
+Four parts, each written to its own table under docs/figures (``scale_*.csv``):
+
+- ``help``: ``python -m daetissue --help`` and ``python -c "import daetissue.apps.cli"``,
+  medians of ``--repeats-help`` (5) fresh interpreters, on this tree and on ``--old``
+  (default /work/main: the eager ``daetissue/__init__.py``), alternately;
+- ``factor``: the positions-only matrix IDA's preconditioner factorises (the porous grid
+  of studies/scaling.py at n x n nodes, its top stretched by 10%, states at rest,
+  cj = 50 /s), factorised and solved by every candidate, alternately, medians of
+  ``--repeats`` (5): SuperLU ordering at every setup (the old path), SuperLU with the
+  ordering reused (pivot threshold 1 and 0.01), cholespy's CHOLMOD, and pyamg's smoothed
+  aggregation (setup; CG to a relative residual of 1e-8 per solve);
+- ``target``: the 100 x 100 grid (10,000 cells, 29,601 bars), the transient stretch
+  and 150 s of recovery at rtol 1e-6 (atol 1e-9), each factorisation in its own process
+  (peak memory its own), alternately, ``--repeats`` (3) each: wall time of ``simulate``
+  after a warm-up, steps, preconditioner setups, VmHWM, and the largest force difference
+  from the old path's first run, relative to its largest force;
+- ``big``: the same at 316 x 316 (99,856 cells, 298,305 bars) on the default path,
+  once, with its peak memory; and the exponent of wall time in bars over 10 x 10 to
+  316 x 316 (the default path, ``linear_solver = "auto"``: the whole-matrix sparse
+  solver at 100 cells, the condensed path above).
+
+The machine is shared: ``uptime``'s load is recorded at the start and end of each part.
+Ratios within one part are what to read.
+
+    python studies/scale.py [--quick] [--parts help,factor,target,big] [--repeats 3]
+"""
+
+import argparse
+import csv
+import json
+import os
+from pathlib import Path
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OLD = Path("/work/main")
+
+WORKER = r"""
+import json, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np
+import daetissue
+from daetissue.dae import condensation
+n, solver, factorisation, out = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
+condensation.FACTORISATION = factorisation
+grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
+scene = grid.updated({{"protocol.oscillation": None, "protocol.end": 154.0,
+                      "output.every": 7.7, "geometry.nx": n, "geometry.ny": n}})
+daetissue.simulate(scene.updated({{"protocol.end": 0.2, "protocol.strain": [[0.0, 0.0]]}}),
+                   linear_solver=solver)                    # compile the kernels first
+start = time.perf_counter()
+r = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, linear_solver=solver, profile=True)
+wall = time.perf_counter() - start
+np.save(out, r.force)
+status = open("/proc/self/status").read().split("\n")
+hwm = [line.split()[1] for line in status if line.startswith("VmHWM")][0]
+print(json.dumps({{"n": n, "cells": scene.geometry.n_nodes, "bars": scene.geometry.n_bars,
+                  "unknowns": r.n_unknowns, "linear_solver": r.options["linear_solver"],
+                  "factorisation": factorisation, "status": r.status, "wall_s": wall,
+                  "steps": r.steps, "setups": r.jacobian_evals,
+                  "residual_evals": r.residual_evals, "residual_s": r.timing["residual"],
+                  "setup_s": r.timing["jacobian"], "ida_s": r.timing["solve"],
+                  "peak_mb": int(hwm) / 1024}}))
+"""
+
+
+def load():
+    """The 1-minute load average (uptime)."""
+    return os.getloadavg()[0]
+
+
+def write(rows, path):
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"wrote {path}", flush=True)
+
+
+def median_time(argv, env, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        subprocess.run(argv, env=env, capture_output=True, check=True, cwd=ROOT)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def part_help(args, figures):
+    """Start-up time of the command line, this tree against the old one."""
+    rows, load0 = [], load()
+    trees = {"new": ROOT, "old": args.old}
+    commands = {"help": [sys.executable, "-m", "daetissue", "--help"],
+                "import_cli": [sys.executable, "-c", "import daetissue.apps.cli"]}
+    times = {(t, c): [] for t in trees for c in commands}
+    for k in range(args.repeats_help):                # alternately, one each per round
+        for tree in (("new", "old") if k % 2 == 0 else ("old", "new")):
+            env = dict(os.environ, PYTHONPATH=str(trees[tree]))
+            for c, argv in commands.items():
+                times[tree, c].append(median_time(argv, env, 1))
+    for (tree, c), ts in times.items():
+        rows.append(dict(tree=tree, path=str(trees[tree]), command=c,
+                         median_s=statistics.median(ts), load=load0))
+        print(f"start-up {tree:3s} {c:10s} median {statistics.median(ts):.3f} s", flush=True)
+    write(rows, figures / "scale_help.csv")
+
+
+def positions_matrix(n):
+    """The condensed positions-only matrix of the n x n porous grid, top stretched by
+    10%, states at rest, cj = 50 /s (CSC)."""
+    import daetissue
+    from daetissue.dae.condensation import CondensedSolver
+    from daetissue.dae.system import System
+    grid = daetissue.load_scene(str(ROOT / "models" / "fluidisation_grid.toml"))
+    system = System(grid.updated({"protocol.oscillation": None, "geometry.nx": n,
+                                  "geometry.ny": n}))
+    solver = CondensedSolver(system)
+    y = system.layout.initial_y()
+    drive = np.array([0.1 * (n - 1), 0.0, 0.0])
+    data = solver.bound(y=y, yd=np.zeros_like(y), drive=drive, mode=system.modes, cj=50.0)[0]
+    return solver.condensation.matrix(data.copy())
+
+
+def part_factor(args, figures):
+    """Every candidate factorisation of the same matrix, alternately."""
+    from daetissue.dae import condensation as C
+    rows = []
+    for n in args.factor_sizes:
+        load0 = load()
+        K = positions_matrix(n)
+        K.sort_indices()
+        b = np.random.default_rng(0).standard_normal(K.shape[0])
+        # the factor objects (their index maps) are made once, as CondensedSolver does
+        factors = {"superlu": C.PositionsFactor(K.indices, K.indptr, "superlu"),
+                   "reuse": C.PositionsFactor(K.indices, K.indptr, "reuse"),
+                   "reuse_pivot_0.01": C.PositionsFactor(K.indices, K.indptr, "reuse")}
+        factors["reuse"](K.data.copy())                       # the ordering, once
+        factors["reuse_pivot_0.01"](K.data.copy())
+        if C.cholespy is not None:
+            factors["cholmod"] = C.PositionsFactor(K.indices, K.indptr, "cholmod")
+        names = list(factors) + (["amg_cg"] if amg_available() else [])
+        times = {name: ([], []) for name in names}
+        residuals = {}
+        for k in range(args.repeats):
+            for name in (names if k % 2 == 0 else names[::-1]):
+                tf, ts = times[name]
+                C.PIVOT_THRESHOLD = 0.01 if name == "reuse_pivot_0.01" else 1.0
+                start = time.perf_counter()
+                solve = amg(K) if name == "amg_cg" else factors[name](K.data.copy()).solve
+                tf.append(time.perf_counter() - start)
+                start = time.perf_counter()
+                x = solve(b)
+                ts.append(time.perf_counter() - start)
+                residuals[name] = np.linalg.norm(K @ x - b) / np.linalg.norm(b)
+        C.PIVOT_THRESHOLD = 1.0
+        base = statistics.median(times["superlu"][0]), statistics.median(times["superlu"][1])
+        for name, (tf, ts) in times.items():
+            residual = residuals[name]
+            mf, ms = statistics.median(tf), statistics.median(ts)
+            rows.append(dict(n=n, unknowns=K.shape[0], nnz=K.nnz, method=name, factor_s=mf,
+                             solve_s=ms, factor_vs_superlu=mf / base[0],
+                             solve_vs_superlu=ms / base[1], residual=residual, load=load0))
+            print(f"factor n {n:3d} {name:17s} factor {mf * 1e3:8.1f} ms ({mf / base[0]:.2f}x) "
+                  f"solve {ms * 1e3:7.2f} ms ({ms / base[1]:.2f}x) residual {residual:.1e}",
+                  flush=True)
+    write(rows, figures / "scale_factor.csv")
+
+
+def amg_available():
+    try:
+        import pyamg  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def amg(K):
+    """pyamg smoothed aggregation (2 x 2 blocks, the rigid-body modes of the plane as
+    near null space) as CG's preconditioner: the setup, and a solve function."""
+    import pyamg
+    import scipy.sparse.linalg as spla
+    n = K.shape[0]
+    B = np.zeros((n, 3))
+    B[0::2, 0] = B[1::2, 1] = 1.0
+    B[0::2, 2], B[1::2, 2] = -np.arange(n // 2), np.arange(n // 2)      # a rotation-like mode
+    ml = pyamg.smoothed_aggregation_solver(K.tobsr(blocksize=(2, 2)), B=B)
+    M = ml.aspreconditioner()
+
+    def solve(b):
+        x, info = spla.cg(K, b, rtol=1e-8, M=M, maxiter=500)
+        return x
+    return solve
+
+
+def run(n, solver, factorisation, out):
+    code = WORKER.format(root=str(ROOT))
+    done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out],
+                          capture_output=True, text=True, timeout=7200, cwd=ROOT)
+    if done.returncode != 0:
+        raise RuntimeError(f"{n} {solver} {factorisation}: {done.stderr[-800:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def part_target(args, figures, tmp):
+    """The 10,000-cell target, each factorisation alternately in its own process."""
+    n = args.target_n
+    names = ["superlu", "reuse"] + (["cholmod"] if args.cholmod else [])
+    rows, forces, load0 = [], {}, load()
+    for k in range(args.repeats):
+        for name in (names if k % 2 == 0 else names[::-1]):
+            out = str(Path(tmp) / f"force_{name}_{k}.npy")
+            row = run(n, "condensed", name, out)
+            forces.setdefault(name, np.load(out))
+            F = np.load(out)
+            ref = forces["superlu"] if "superlu" in forces else F
+            row.update(repeat=k, force_diff=float(np.abs(F - ref).max() / np.abs(ref).max())
+                       if "superlu" in forces else float("nan"), load=load0)
+            rows.append(row)
+            print(f"target n {n} {name:8s} wall {row['wall_s']:6.2f} s steps {row['steps']} "
+                  f"setups {row['setups']} setup {row['setup_s']:.2f} s residual "
+                  f"{row['residual_s']:.2f} s peak {row['peak_mb']:.0f} MB", flush=True)
+    for r in rows:                  # runs before the first old one: compare afterwards
+        if r["force_diff"] != r["force_diff"]:
+            F = np.load(Path(tmp) / f"force_{r['factorisation']}_{r['repeat']}.npy")
+            ref = forces["superlu"]
+            r["force_diff"] = float(np.abs(F - ref).max() / np.abs(ref).max())
+    walls = {m: statistics.median(r["wall_s"] for r in rows if r["factorisation"] == m)
+             for m in names}
+    for m in names:
+        diff = max(r["force_diff"] for r in rows if r["factorisation"] == m)
+        print(f"target {m:8s} median wall {walls[m]:.2f} s ({walls[m] / walls['superlu']:.2f} "
+              f"of the old path), force differs from the old path by at most {diff:.1e}",
+              flush=True)
+    write(rows, figures / f"scale_target{'_quick' if args.quick else ''}.csv")
+    return rows
+
+
+def part_big(args, figures, tmp, target_rows):
+    """The 100,000-cell run and the exponent of wall time in bars on the default path."""
+    from daetissue.solvers.ida import SPARSE_LIMIT
+    rows = []
+    for n in args.exponent_sizes:
+        # a target run is on the default path if "auto" would take the condensed one
+        reuse = [r for r in target_rows if r["n"] == n and r["factorisation"] == "reuse"
+                 and r["unknowns"] > SPARSE_LIMIT]
+        if reuse:                                           # measured in "target" already
+            row = dict(reuse[0], wall_s=statistics.median(r["wall_s"] for r in reuse))
+        else:
+            load0 = load()
+            row = run(n, "auto", "reuse", str(Path(tmp) / f"force_big_{n}.npy"))
+            row.update(load=load0)
+        rows.append(row)
+        print(f"big n {n} cells {row['cells']} bars {row['bars']} {row['linear_solver']} "
+              f"wall {row['wall_s']:.2f} s steps {row['steps']} setups {row['setups']} "
+              f"peak {row['peak_mb']:.0f} MB load {row['load']:.1f}", flush=True)
+    bars = np.log([r["bars"] for r in rows])
+    walls = np.log([r["wall_s"] for r in rows])
+    if len(rows) >= 2:
+        slope = np.polyfit(bars, walls, 1)[0]
+        print(f"big: wall time ~ bars^{slope:.2f} over {rows[0]['cells']} to "
+              f"{rows[-1]['cells']} cells", flush=True)
+        for a, b in zip(rows, rows[1:]):
+            local = np.log(b["wall_s"] / a["wall_s"]) / np.log(b["bars"] / a["bars"])
+            print(f"big: bars^{local:.2f} from {a['cells']} to {b['cells']} cells")
+    write([{k: v for k, v in r.items() if k != "repeat"} for r in rows],
+          figures / f"scale_big{'_quick' if args.quick else ''}.csv")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="tables' directory (docs/figures)")
+    parser.add_argument("--quick", action="store_true", help="small sizes, one repeat")
+    parser.add_argument("--parts", default="help,factor,target,big")
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--repeats-help", type=int, default=5)
+    parser.add_argument("--old", type=Path, default=OLD)
+    parser.add_argument("--cholmod", action="store_true", help="also a cholmod target run")
+    args = parser.parse_args(argv)
+    args.repeats = args.repeats or (1 if args.quick else 3)
+    args.factor_sizes = [10, 20] if args.quick else [100, 316]
+    args.target_n = 12 if args.quick else 100
+    args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    parts = args.parts.split(",")
+    print(f"load at start {load():.1f}", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        if "help" in parts:
+            part_help(args, figures)
+        if "factor" in parts:
+            part_factor(args, figures)
+        target_rows = part_target(args, figures, tmp) if "target" in parts else []
+        if "big" in parts:
+            part_big(args, figures, tmp, target_rows)
+    print(f"load at end {load():.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
