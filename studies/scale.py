@@ -2,9 +2,11 @@
 
 Four parts, each written to its own table under docs/figures (``scale_*.csv``):
 
-- ``help``: ``python -m daetissue --help`` and ``python -c "import daetissue.apps.cli"``,
-  medians of ``--repeats-help`` (5) fresh interpreters, on this tree and on ``--old``
-  (default /work/main: the eager ``daetissue/__init__.py``), alternately;
+- ``help``: ``python -m daetissue --help`` and ``python -c "import daetissue.apps.cli"``
+  (and, for the floor, ``import numpy`` and an empty interpreter), medians of
+  ``--repeats-help`` (5) fresh interpreters, on this tree, on ``--old`` (default
+  /work/main: the eager ``daetissue/__init__.py``) and on any ``--trees NAME=PATH``,
+  alternately;
 - ``factor``: the positions-only matrix IDA's preconditioner factorises (the porous grid
   of studies/scaling.py at n x n nodes, its top stretched by 10%, states at rest,
   cj = 50 /s), factorised and solved by every candidate, alternately, medians of
@@ -98,11 +100,16 @@ def part_help(args, figures):
     """Start-up time of the command line, this tree against the old one."""
     rows, load0 = [], load()
     trees = {"new": ROOT, "old": args.old}
+    for item in args.trees or []:                  # more trees: NAME=PATH
+        name, path = item.split("=", 1)
+        trees[name] = Path(path)
     commands = {"help": [sys.executable, "-m", "daetissue", "--help"],
-                "import_cli": [sys.executable, "-c", "import daetissue.apps.cli"]}
+                "import_cli": [sys.executable, "-c", "import daetissue.apps.cli"],
+                "import_numpy": [sys.executable, "-c", "import numpy"],   # the floor
+                "python": [sys.executable, "-c", "pass"]}
     times = {(t, c): [] for t in trees for c in commands}
     for k in range(args.repeats_help):                # alternately, one each per round
-        for tree in (("new", "old") if k % 2 == 0 else ("old", "new")):
+        for tree in (list(trees) if k % 2 == 0 else list(trees)[::-1]):
             env = dict(os.environ, PYTHONPATH=str(trees[tree]))
             for c, argv in commands.items():
                 times[tree, c].append(median_time(argv, env, 1))
@@ -282,6 +289,7 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--repeats-help", type=int, default=5)
     parser.add_argument("--old", type=Path, default=OLD)
+    parser.add_argument("--trees", nargs="*", help="more trees for the start-up: NAME=PATH")
     parser.add_argument("--cholmod", action="store_true", help="also a cholmod target run")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)

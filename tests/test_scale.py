@@ -1,5 +1,6 @@
 """Issue 18: a cheap start-up, and the positions-only factorisation's two paths."""
 
+import csv
 import json
 import os
 from pathlib import Path
@@ -154,3 +155,18 @@ def test_singular_positions_matrix_is_reported():
 def test_unknown_factorisation_is_refused():
     with pytest.raises(ValueError, match="factorisation 'lu': one of reuse, superlu, cholmod"):
         C.PositionsFactor(np.array([0]), np.array([0, 1]), "lu")
+
+
+def test_scale_study_quick(tmp_path):
+    sys.path.insert(0, str(ROOT / "studies"))
+    import scale
+    scale.main(["--quick", "--out", str(tmp_path), "--parts", "factor,target"])
+    factor = list(csv.DictReader(open(tmp_path / "scale_factor.csv")))
+    assert {r["method"] for r in factor} >= {"superlu", "reuse", "reuse_pivot_0.01"}
+    for r in factor:                      # each candidate solves K x = b (CG: to 1e-8)
+        assert float(r["residual"]) < (1e-8 if r["method"] == "amg_cg" else 1e-12)
+    target = list(csv.DictReader(open(tmp_path / "scale_target_quick.csv")))
+    assert {r["factorisation"] for r in target} == {"superlu", "reuse"}
+    for r in target:                      # the new path: the old path's force to 1e-6
+        assert r["status"] == "ok" and float(r["force_diff"]) < 1e-6
+        assert int(r["setups"]) > 10 and float(r["peak_mb"]) > 0
