@@ -152,8 +152,20 @@ def test_singular_positions_matrix_is_reported():
         reused(singular)                                    # natural order, reused
 
 
+def test_auto_factorisation_by_size(monkeypatch):
+    pattern = (np.arange(4), np.arange(5))                  # a 4 x 4 diagonal
+    monkeypatch.setattr(C, "CHOLMOD_LIMIT", 4)
+    expected = "cholmod" if C.cholespy is not None else "reuse"
+    assert C.PositionsFactor(*pattern, "auto").method == expected
+    monkeypatch.setattr(C, "CHOLMOD_LIMIT", 3)
+    assert C.PositionsFactor(*pattern, "auto").method == "reuse"
+    monkeypatch.setattr(C, "cholespy", None)                # not installed: SuperLU
+    assert C.PositionsFactor(*pattern, "cholmod").method == "reuse"
+
+
 def test_unknown_factorisation_is_refused():
-    with pytest.raises(ValueError, match="factorisation 'lu': one of reuse, superlu, cholmod"):
+    with pytest.raises(ValueError, match="factorisation 'lu': one of auto, reuse, superlu, "
+                                         "cholmod"):
         C.PositionsFactor(np.array([0]), np.array([0, 1]), "lu")
 
 

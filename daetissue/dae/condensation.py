@@ -47,9 +47,11 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # the factorisation of IDA's preconditioner (PositionsFactor), measured side by side in
 # studies/scale.py: "reuse" orders once per pattern, "superlu" orders at every setup
 # (the code before issue 18), "cholmod" is cholespy's Cholesky where the matrix is
-# symmetric positive definite, SuperLU where it is not
-FACTORISATIONS = ("reuse", "superlu", "cholmod")
-FACTORISATION = "reuse"
+# symmetric positive definite, SuperLU where it is not; "auto" takes "cholmod" up to
+# CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
+FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod")
+FACTORISATION = "auto"
+CHOLMOD_LIMIT = 0
 # SuperLU's diagonal pivot threshold in the reused order (SciPy's default 1.0: a row
 # swap whenever an off-diagonal entry is larger than the diagonal one)
 PIVOT_THRESHOLD = 1.0
@@ -138,16 +140,19 @@ class PositionsFactor:
     ----------
     indices, indptr : arrays
         The CSC pattern (n x n).
-    method : {"reuse", "superlu", "cholmod"}
+    method : {"auto", "reuse", "superlu", "cholmod"}, optional
+        Default FACTORISATION.
     """
 
     def __init__(self, indices, indptr, method=None):
         method = FACTORISATION if method is None else method
         if method not in FACTORISATIONS:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
+        self.n = len(indptr) - 1
+        if method == "auto":
+            method = "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse"
         self.method = method if method != "cholmod" or cholespy is not None else "reuse"
         self.indices, self.indptr = indices, indptr
-        self.n = len(indptr) - 1
         self.q = None                   # the ordering, from the first factorisation
         self.counts = dict(superlu=0, reuse=0, cholmod=0, fallback=0)
         nnz = len(indices)
