@@ -87,11 +87,11 @@ def write(rows, path):
     print(f"wrote {path}", flush=True)
 
 
-def median_time(argv, env, repeats):
+def median_time(argv, env, repeats, cwd):
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        subprocess.run(argv, env=env, capture_output=True, check=True, cwd=ROOT)
+        subprocess.run(argv, env=env, capture_output=True, check=True, cwd=cwd)
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 
@@ -112,7 +112,8 @@ def part_help(args, figures):
         for tree in (list(trees) if k % 2 == 0 else list(trees)[::-1]):
             env = dict(os.environ, PYTHONPATH=str(trees[tree]))
             for c, argv in commands.items():
-                times[tree, c].append(median_time(argv, env, 1))
+                # in the tree itself: -c and -m put the working directory first
+                times[tree, c].append(median_time(argv, env, 1, trees[tree]))
     for (tree, c), ts in times.items():
         rows.append(dict(tree=tree, path=str(trees[tree]), command=c,
                          median_s=statistics.median(ts), load=load0))
