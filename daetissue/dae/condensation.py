@@ -17,7 +17,8 @@ v_b = Rz_b^-1 r_z,b and W_b = Rz_b^-1 Rx_b.
 :class:`Condensation` holds what all users share: the assembly of the per-bar
 condensed blocks Kc_b = K_b - Gz_b W_b into the positions-only matrix (with the
 force-control row), its factorisation, the reduced right-hand side and the
-back-substitution.  Its users differ only in where the per-bar blocks come from:
+back-substitution.  :class:`PositionsFactor` factorises one pattern many times (IDA's
+preconditioner setups) with the ordering computed once.  Its users differ only in where the per-bar blocks come from:
 
 * IDA's preconditioner (:class:`CondensedSolver`): Kc, Gz and [W, Rz^-1] from the law's
   compiled ``condensed`` kernel at IDA's cj; the matrix is factorised once per
@@ -51,6 +52,9 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
 FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod")
 FACTORISATION = "auto"
+# no size measured where CHOLMOD wins a run: its solves are 1.2-1.7x faster, its
+# factorisations 1.07x (19,600 positions) to 2.1x (198,448) slower, and a 10,000-cell
+# run takes the same time either way (docs/performance.md, "Scale")
 CHOLMOD_LIMIT = 0
 # SuperLU's diagonal pivot threshold in the reused order (SciPy's default 1.0: a row
 # swap whenever an off-diagonal entry is larger than the diagonal one)
