@@ -103,6 +103,8 @@ def part_help(args, figures):
     for item in args.trees or []:                  # more trees: NAME=PATH
         name, path = item.split("=", 1)
         trees[name] = Path(path)
+    for name in [t for t, path in trees.items() if not (path / "daetissue").is_dir()]:
+        print(f"start-up: no daetissue package in {trees.pop(name)}, skipped", flush=True)
     commands = {"help": [sys.executable, "-m", "daetissue", "--help"],
                 "import_cli": [sys.executable, "-c", "import daetissue.apps.cli"],
                 "import_numpy": [sys.executable, "-c", "import numpy"],   # the floor
