@@ -5,8 +5,10 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
 - ``help``: ``python -m daetissue --help`` and ``python -c "import daetissue.apps.cli"``
   (and, for the floor, ``import numpy`` and an empty interpreter), medians of
   ``--repeats-help`` (5) fresh interpreters, on this tree, on ``--old`` (default
-  /work/main: the eager ``daetissue/__init__.py``) and on any ``--trees NAME=PATH``,
-  alternately;
+  /work/main: the eager ``daetissue/__init__.py``), on any ``--trees NAME=PATH`` and,
+  with ``--hooked``, on a copy of this tree with the two start-up hooks of
+  docs/performance.md applied (a lazy ``daetissue/scene/__init__.py``, the ``labels``
+  import of ``apps/segment.py`` inside its function), alternately;
 - ``factor``: the positions-only matrix IDA's preconditioner factorises (the porous grid
   of studies/scaling.py at n x n nodes, its top stretched by 10%, states at rest,
   cj = 50 /s), factorised and solved by every candidate, alternately, medians of
@@ -96,10 +98,47 @@ def median_time(argv, env, repeats, cwd):
     return statistics.median(times)
 
 
-def part_help(args, figures):
+# the two hooks the start-up needs in files this branch does not own (docs/performance.md)
+LAZY_SCENE = '''"""Layer 2, scene input (lazy: the names are imported on first use)."""
+import importlib
+__all__ = ["Boundary", "Scene", "load_scene", "scene_from_dict"]
+
+
+def __getattr__(name):
+    if name in __all__:
+        return getattr(importlib.import_module(".reading", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+'''
+LABELS_IMPORT = "from ..scene.labels import labels_geometry, read_label_image\n"
+
+
+def hooked_tree(tmp):
+    """A copy of this tree's package with the two hooks applied, or None if the files
+    no longer have the lines the hooks replace."""
+    import shutil
+    dest = Path(tmp) / "hooked"
+    shutil.copytree(ROOT / "daetissue", dest / "daetissue")
+    segment = dest / "daetissue" / "apps" / "segment.py"
+    text = segment.read_text()
+    call = "    image = read_label_image("
+    if LABELS_IMPORT not in text or call not in text:
+        return None
+    segment.write_text(text.replace(LABELS_IMPORT, "").replace(
+        call, "    " + LABELS_IMPORT + call, 1))
+    (dest / "daetissue" / "scene" / "__init__.py").write_text(LAZY_SCENE)
+    return dest
+
+
+def part_help(args, figures, tmp):
     """Start-up time of the command line, this tree against the old one."""
     rows, load0 = [], load()
     trees = {"new": ROOT, "old": args.old}
+    if args.hooked:
+        hooked = hooked_tree(tmp)
+        if hooked is None:
+            print("start-up: the hooks no longer apply, skipped", flush=True)
+        else:
+            trees["hooked"] = hooked
     for item in args.trees or []:                  # more trees: NAME=PATH
         name, path = item.split("=", 1)
         trees[name] = Path(path)
@@ -293,6 +332,8 @@ def main(argv=None):
     parser.add_argument("--repeats-help", type=int, default=5)
     parser.add_argument("--old", type=Path, default=OLD)
     parser.add_argument("--trees", nargs="*", help="more trees for the start-up: NAME=PATH")
+    parser.add_argument("--hooked", action="store_true",
+                        help="also this tree with the start-up hooks applied (a copy)")
     parser.add_argument("--cholmod", action="store_true", help="also a cholmod target run")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
@@ -305,7 +346,7 @@ def main(argv=None):
     print(f"load at start {load():.1f}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         if "help" in parts:
-            part_help(args, figures)
+            part_help(args, figures, tmp)
         if "factor" in parts:
             part_factor(args, figures)
         target_rows = part_target(args, figures, tmp) if "target" in parts else []
