@@ -17,6 +17,9 @@ SHAPES = ("rect", "disc")                               # synthetic tissues
 PACKINGS = ("hex", "random")
 DIAGONALS = ("one", "both", "none")                     # grid bars across each square
 CELLS = ("voronoi", "barycentric", "none")              # cell pictures
+VTK_FORMATS = ("binary", "ascii")                       # VTK data arrays
+JACOBIANS = ("forward", "central")                      # fit: finite differences
+WEIGHTINGS = ("none", "scale")                          # fit: named residual weights
 
 # which [solver] options belong to which integrator (the others are refused)
 IDA_OPTIONS = ("rtol", "atol", "max_steps", "switching", "linear_solver")

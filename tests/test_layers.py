@@ -179,11 +179,11 @@ def test_no_import_cycle():
 
 
 def test_the_graph_sees_the_package():
-    # the checker reads real imports: the facade's module-level ones, and the
-    # function-local import through which simulate reaches the IDA solver
-    assert {"daetissue.api", "daetissue.scene", "daetissue.errors"} <= \
-        {t for t, _ in GRAPH["daetissue"]}
-    assert "daetissue.solvers.ida" in {t for t, _ in GRAPH["daetissue.api"]}
+    # the checker reads real imports: simulate's module-level ones (the package top
+    # imports its names lazily, by importlib, on first use), and a function-local one
+    assert {"daetissue.solvers.ida", "daetissue.dae.system", "daetissue.errors"} <= \
+        {t for t, _ in GRAPH["daetissue.api"]}
+    assert "daetissue.results.dataset" in {t for t, _ in GRAPH["daetissue.results.result"]}
 
 
 def test_parser_resolves_relative_absolute_and_local_imports():

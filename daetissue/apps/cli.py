@@ -40,11 +40,10 @@ import textwrap
 import numpy as np
 
 from ..errors import DaetissueError
-from ..options import (CELLS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES, SOLVER_DEFAULTS,
+from ..options import (CELLS, JACOBIANS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
+                       SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
                        SWITCHING)
 from . import arguments
-from .fitting import JACOBIANS, WEIGHTINGS
-from .vtk import FORMATS as VTK_FORMATS
 
 
 class _Parser(argparse.ArgumentParser):

@@ -35,10 +35,9 @@ import time
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
+from ..options import JACOBIANS
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
-JACOBIANS = ("forward", "central")        # finite differences of the Jacobian
-WEIGHTINGS = ("none", "scale")            # named residual weights (or a dict)
 ON_FAILURE = ("penalty", "raise")
 BOUND_RULES = {"positive": (0.0, math.inf), "nonnegative": (0.0, math.inf),
                "finite": (-math.inf, math.inf)}

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
-from ..scene.labels import labels_geometry, read_label_image
 from ..scene.units import LENGTH
 
 LAW = """[law]                       # placeholder: the thesis's tissue fit values (4.5.3)
@@ -99,6 +98,7 @@ def segment_to_scene(image_path: str | Path, pixel_size: float, out: str | Path,
         raise DaetissueError(f"segment-to-scene: --out {out}: is a directory")
     if not 0 < band < 0.5:
         raise DaetissueError(f"segment-to-scene: --band {band:g}: must lie in (0, 0.5)")
+    from ..scene.labels import labels_geometry, read_label_image
     image = read_label_image(image_path, str(image_path), "image")
     g = labels_geometry(image, pixel_size, "delaunay", filter, min_area, "drop",
                         str(image_path), "image")

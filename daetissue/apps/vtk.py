@@ -29,9 +29,10 @@ from ..analysis.fields import stress as nodal_stress
 from ..analysis.tessellation import network_triangles
 from ..errors import DaetissueError
 from ..results.rundir import load_run
+from ..options import VTK_FORMATS
 
 VTK_LINE = 3
-FORMATS = ("binary", "ascii")
+FORMATS = VTK_FORMATS
 BLOCK = 1 << 15           # uncompressed bytes per compressed block (VTK's default)
 # zlib level: at 10,000 cells level 1 wrote a frame in a quarter of level 6's time for
 # 1% more bytes (studies/vtk_frames.py --simulate)
