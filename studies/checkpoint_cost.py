@@ -2,7 +2,7 @@
 default), every 5 s, and without, side by side.  On a shared machine the wall times of
 whole runs scatter more than the cost looked for, so the time spent inside the
 checkpoints themselves (``summary.json``'s ``checkpoint_s``) is reported too, as a
-fraction of the run's wall time.
+fraction of the run's wall time.  The fields are streamed, as ``daetissue run`` does.
 
 The run is the 2000-cell synthetic monolayer of docs/tissues.md through the Fig. 4.7
 stretch and 100 s of the oscillation (the full protocol takes minutes: the cost per
@@ -66,7 +66,7 @@ def main(argv=None):
                 scene = base.updated({"output.checkpoint_every": every})
                 out = tmp / f"run_{every:g}"
                 start = time.perf_counter()
-                result = daetissue.simulate(scene, out=out)
+                result = daetissue.simulate(scene, out=out, keep_fields=False)  # as `run`
                 walls[every].append(time.perf_counter() - start)
                 forces[every] = result.force
                 counts[every] = (result.steps, len(result.t), result.stats.get("checkpoints", 0),

@@ -101,7 +101,7 @@ def test_a_run_killed_at_random_moments_resumes_to_the_uninterrupted_result(tmp_
     np.testing.assert_allclose(series["t"], reference.t, rtol=0, atol=1e-12)   # no duplicates
     scale = np.abs(reference.force).max()
     # a resume restarts IDA from an output state: equal within the tolerance (rtol 1e-6)
-    assert np.abs(series["force"] - reference.force).max() < 1e-5 * scale
+    assert np.abs(series["force"] - reference.force).max() < 3e-6 * scale     # 1.3e-7-2.9e-7 measured
     assert np.abs(series["mean_P"] - mean_P).max() < 1e-6
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "ok" and not (out / "checkpoint.npz").exists()
@@ -137,10 +137,10 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
     assert result.success
     run = load_run(out)
     np.testing.assert_allclose(run.t, reference.t, rtol=0, atol=1e-12)
-    assert np.abs(run.arrays["P"] - reference.states["P"]).max() < 1e-5
+    assert np.abs(run.arrays["P"] - reference.states["P"]).max() < 1e-7            # 3e-9-1.2e-8 measured
     np.testing.assert_allclose(result.t, reference.t, rtol=0, atol=1e-12)
     scale = np.abs(reference.force).max()
-    assert np.abs(result.force - reference.force).max() < 1e-5 * scale
+    assert np.abs(result.force - reference.force).max() < 3e-6 * scale      # 1.3e-7-2.9e-7 measured
     before = reference.t <= meta["t"]
     np.testing.assert_array_equal(result.force[before], reference.force[before])
 
