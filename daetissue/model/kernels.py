@@ -11,6 +11,8 @@ Local blocks of one bar (column-major ``vec``), evaluated at (xi, xj, z, zd):
 ``Gz = dg/dz``                (dim x nz)
 ``Rx = dr/dxj``               (nz x dim)    [dr/dxi = -Rx]
 ``Rz = dr/dz + cj dr/dzd``    (nz x nz)     (IDA's iteration matrix, cj from IDA)
+``Gp = dg/dp``, ``Rp = dr/dp`` (dim x n_params), (nz x n_params): the forward
+sensitivities' inhomogeneous terms (daetissue.dae.sensitivity)
 """
 
 from dataclasses import dataclass
@@ -37,6 +39,7 @@ class BarFunctions:
     monitor: ca.Function        # (xi, xj, L0, z, zd, mode, p) -> [margins..., switches...]
     observe_names: tuple
     bound_names: tuple
+    parameters: ca.Function = None  # (xi, xj, L0, z, zd, mode, p) -> vec[Gp, Rp]
 
     @property
     def block_size(self):
@@ -104,9 +107,14 @@ def bar_functions(law, dim):
     monitor = ca.Function("bar_monitor", args,
                           [ca.densify(ca.vertcat(l / L0 - LENGTH_FLOOR, ex.bounds,
                                                  ex.switch))])
+    # dg/dp and dr/dp of the one law definition (column-major, one column per parameter)
+    parameters = ca.Function("bar_parameters", args,
+                             [ca.densify(ca.vertcat(ca.vec(ca.jacobian(g, p)),
+                                                    ca.vec(ca.jacobian(r, p))))])
     return BarFunctions(dim, nz, nsw, len(law.param_names), residual, blocks, mask,
                         condensed, observe, monitor, names,
-                        (f"bar length l/L0 > {LENGTH_FLOOR:g}",) + tuple(ex.bound_names))
+                        (f"bar length l/L0 > {LENGTH_FLOOR:g}",) + tuple(ex.bound_names),
+                        parameters)
 
 
 @dataclass

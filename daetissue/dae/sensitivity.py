@@ -1,0 +1,193 @@
+"""Forward sensitivities of the DAE: the residual of s_k = dy/dp_k (issue 14).
+
+For F(t, y, ydot, p, drive(t, p)) = 0 (daetissue.dae.system), each parameter p_k has the
+linear sensitivity DAE
+
+    F_y s_k + F_ydot s_k' + F_p_k + F_drive d(drive)/dp_k = 0,
+
+whose iteration matrix F_y + cj F_ydot is the system's own.  F_p comes from the per-bar
+derivatives dg/dp, dr/dp of the one law definition (``BarFunctions.parameters``,
+daetissue.model.kernels), scattered by the equilibrium map of the residual
+(``Layout.equilibrium_scatter``); F_y s + F_ydot s' and F_drive d are forward
+derivatives (CasADi ``jtimes``) of the system's residual graph, all parameters at once.
+
+Parameters are named by the dotted scene keys ``fit`` accepts: ``law.k``,
+``law.branch[1].gamma`` (branch 1 of a generalized law), and ``protocol.amplitude``, a
+factor on the applied strain or force table (its derivative enters through the drive:
+d(drive)/d(amplitude) is the applied value itself).
+"""
+
+import casadi as ca
+import numpy as np
+
+from ..errors import DaetissueError
+from ..model.codegen import BufferedFunction, mapped
+from .assembly import dm
+from .drive import C_FORCE, SIZE
+from .layout import DRIVEN
+
+AMPLITUDE = "protocol.amplitude"
+
+
+def scene_key(name):
+    """The dotted scene key of a law parameter name: ``k`` -> ``law.k``, ``1.gamma``
+    (branch 1 of a generalized law) -> ``law.branch[1].gamma``."""
+    branch, dot, sub = name.partition(".")
+    return f"law.branch[{branch}].{sub}" if dot and branch.isdigit() else f"law.{name}"
+
+
+def has_amplitude(scene):
+    """Whether the scene's protocol is a table (``strain`` or ``force`` knots) whose
+    applied values ``protocol.amplitude`` scales."""
+    table = scene.raw.get("protocol", {})
+    return isinstance(table, dict) and ("strain" in table or "force" in table)
+
+
+def allowed_names(scene):
+    """The sensitivity names of a scene: its law's parameters as scene keys, and
+    ``protocol.amplitude`` for a table protocol."""
+    names = [scene_key(n) for n in scene.law.param_names]
+    return names + ([AMPLITUDE] if has_amplitude(scene) else [])
+
+
+def parameter_indices(scene, names):
+    """Indices into ``law.param_names`` of the sensitivity ``names`` (-1 for
+    ``protocol.amplitude``); refuses, in one line listing the allowed names, a name
+    that is not a numeric parameter of the scene's law, and a repeated one."""
+    names = list(names)
+    allowed = allowed_names(scene)
+    keys = [scene_key(n) for n in scene.law.param_names]
+    for name in names:
+        if name not in allowed:
+            raise DaetissueError(
+                f"sensitivity {name!r}: not a parameter of the {scene.law.kind} law of "
+                f"{scene.source} (allowed: {', '.join(allowed)})")
+        if names.count(name) > 1:
+            raise DaetissueError(f"sensitivity {name!r} is given twice")
+    if not names:
+        raise DaetissueError("sensitivities: give at least one parameter name "
+                             f"(allowed: {', '.join(allowed)})")
+    if scene.bar_params is not None:
+        raise DaetissueError(f"sensitivities: {scene.source} sets per-bar parameters "
+                             "(regions); sensitivities need the law's parameters shared "
+                             "by all bars")
+    return np.array([-1 if n == AMPLITUDE else keys.index(n) for n in names], np.int64)
+
+
+class SensitivityGraph:
+    """The sensitivity residual and its derivatives for one System and parameter list.
+
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    names : sequence of str
+        Sensitivity names (see :func:`parameter_indices`).
+
+    Every function takes the system's named inputs ``y, yd, drive, mode, p`` and
+    ``S, Sd`` (n x P: the sensitivities and their rates, column k for names[k]) and
+    ``dd`` (3 x P: d(drive)/dp at t).
+    """
+
+    def __init__(self, system, names):
+        s = self.system = system
+        self.names = tuple(names)
+        self.index = parameter_indices(s.scene, self.names)
+        L = s.layout
+        n, nb, dim, nz, P = s.n, s.nb, s.dim, s.nz, len(self.names)
+        self.P = P
+        sym = s.sym
+        S, Sd, dd = ca.MX.sym("S", n, P), ca.MX.sym("Sd", n, P), ca.MX.sym("dd", SIZE, P)
+        self.sym = {"S": S, "Sd": Sd, "dd": dd}
+        extra = [("S", S), ("Sd", Sd), ("dd", dd)]
+        y, yd, drive = sym["y"], sym["yd"], sym["drive"]
+        # the graphs CasADi differentiates: the uncompiled kernels
+        G, R = mapped(s.bar.residual, nb, s.broadcast, compiled=False)(*s.bar_args)
+        res = ca.vertcat(s.equilibrium(G), ca.vec(R))
+        force = s.reaction(G, DRIVEN)
+        Fp = self.parameter_columns(mapped(s.bar.parameters, nb, s.broadcast,
+                                           compiled=False)(*s.bar_args), drive)
+        Fp = ca.horzcat(*[Fp[:, k] if k >= 0 else ca.MX(n, 1) for k in self.index]) \
+            if P else ca.MX(n, 0)
+        seeds_in = ca.vertcat(y, yd, drive)
+        sens = ca.jtimes(res, seeds_in, ca.vertcat(S, Sd, dd)) + Fp
+        self.f_residual = s.function("sensitivity_residual", [ca.densify(sens)],
+                                     extra=extra)
+        # J_aug v for the augmented system [y, s_1..s_P] at IDA's cj: the residual's
+        # and the sensitivity residual's forward derivatives in direction (v, cj v)
+        v = ca.MX.sym("v", n * (P + 1))
+        vy, vS = v[:n], ca.reshape(v[n:], n, P)
+        cj = sym["cj"]
+        aug = ca.vertcat(res, ca.vec(sens))
+        unknowns = ca.vertcat(y, yd, ca.vec(S), ca.vec(Sd))
+        jv = ca.jtimes(aug, unknowns, ca.vertcat(vy, cj * vy, ca.vec(vS), cj * ca.vec(vS)))
+        self.f_jtimes = s.function("sensitivity_jtimes", [ca.densify(jv)], with_cj=True,
+                                   extra=extra + [("v", v)])
+        # the force's sensitivity, and its time derivative along (ydot, drive rate)
+        Gp = mapped(s.bar.parameters, nb, s.broadcast, compiled=False)(*s.bar_args)
+        fp = self.force_columns(Gp)
+        fp = ca.horzcat(*[fp[:, k] if k >= 0 else ca.MX(1, 1) for k in self.index]) \
+            if P else ca.MX(1, 0)
+        dforce = ca.jtimes(force, ca.vertcat(y, drive), ca.vertcat(S, dd)) + fp
+        self.f_force = s.function("sensitivity_force", [ca.densify(dforce)], extra=extra)
+        self.residual_eval = s.evaluator(self.f_residual)
+        self.jtimes_eval = s.evaluator(self.f_jtimes)
+        self.force_eval = s.evaluator(self.f_force)
+
+    def parameter_columns(self, per_bar, drive):
+        """MX: F_p (n x n_params) from the per-bar kernel outputs vec[Gp, Rp] (columns:
+        bars): the equilibrium rows by the residual's scatter map, the rate rows bar by
+        bar; under force control the driven boundary's row is c sign (its sum of g)."""
+        s = self.system
+        L = s.layout
+        dim, nz, npar = s.dim, s.nz, s.bar.n_params
+        cols = []
+        for k in range(npar):
+            gk = ca.vec(per_bar[dim * k:dim * (k + 1), :])
+            eq = ca.mtimes(dm(s.A_force), gk)
+            if s.force_control:
+                in_row = (np.arange(L.n_x) == L.u_index).astype(float)
+                eq = eq * (1 + (drive[C_FORCE] * s.sign - 1) * dm(in_row))
+            off = dim * npar + nz * k
+            cols.append(ca.vertcat(eq, ca.vec(per_bar[off:off + nz, :])))
+        return ca.horzcat(*cols) if cols else ca.MX(s.n, 0)
+
+    def force_columns(self, per_bar):
+        """MX: d(force)/dp at fixed state (1 x n_params) from vec[Gp, Rp] per bar."""
+        s = self.system
+        dim = s.dim
+        B = dm(s.layout.boundary_scatter(DRIVEN))
+        return ca.horzcat(*[s.sign * ca.mtimes(B, ca.vec(per_bar[dim * k:dim * (k + 1), :]))
+                            for k in range(s.bar.n_params)])
+
+    # -- evaluation ---------------------------------------------------------------------
+    def residual(self, y, yd, drive, S, Sd, dd):
+        """F_y S + F_ydot Sd + F_p + F_drive dd, shape (n, P)."""
+        out = self.residual_eval(y=y, yd=yd, drive=drive, S=S.T.ravel(), Sd=Sd.T.ravel(),
+                                 dd=dd.T.ravel())[0]
+        return out.reshape(self.P, self.system.n).T.copy()
+
+    def force(self, y, yd, drive, S, dd):
+        """d(force)/dp_k at fixed time, shape (P,)."""
+        return self.force_eval(y=y, yd=yd, drive=drive, S=S.T.ravel(),
+                               Sd=np.zeros(S.size), dd=dd.T.ravel())[0].copy()
+
+    def force_rate(self, y, yd, drive, drive_rate):
+        """d(force)/dt along the solution (ydot and the drive's rate): the same forward
+        derivative with the rates as directions (the parameter term dropped)."""
+        n = self.system.n
+        out = self.force_eval(y=y, yd=yd, drive=drive, S=np.tile(yd, self.P),
+                              Sd=np.zeros(n * self.P), dd=np.tile(drive_rate, self.P))[0]
+        return float(out[0] - self._force_parameter_term(y, yd, drive)[0])
+
+    def _force_parameter_term(self, y, yd, drive):
+        """The fixed-state term d(force)/dp of every name (zero directions)."""
+        return self.force_eval(y=y, yd=yd, drive=drive, S=np.zeros(self.system.n * self.P),
+                               Sd=np.zeros(self.system.n * self.P),
+                               dd=np.zeros(SIZE * self.P))[0].copy()
+
+    def means(self, S):
+        """d(mean state)/dp over the bars in the system, shape (nz, P)."""
+        s = self.system
+        if not s.nb:
+            return np.zeros((s.nz, self.P))
+        return S[s.n_x:].reshape(s.nb, s.nz, self.P).mean(axis=0)
