@@ -22,12 +22,14 @@ from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
+from .solvers.sensitivity import SensitivityIDA
 from .solvers.theta import Theta
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
-             profile=False, keep_state=False, resume=False):
+             profile=False, keep_state=False, resume=False, sensitivities=None,
+             sensitivity_error_test=False):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -61,6 +63,13 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         ``[output] checkpoint_every`` wall seconds): the rows already written are kept.
         Refused if the scene changed (the [solver] table may); without a checkpoint
         the run starts from the beginning.
+    sensitivities : sequence of str, optional
+        Dotted scene keys (``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``)
+        whose forward sensitivities IDA integrates with the run (docs/sensitivities.md):
+        ``result.sensitivities[name]`` holds ``"force"`` and ``"mean_<state>"`` arrays
+        over ``result.t``; with ``out``, also sensitivities.csv.
+    sensitivity_error_test : bool
+        Include the sensitivities in IDA's error test (IDAS's errconS; default off).
 
     Returns
     -------
@@ -93,6 +102,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         if opts[key] not in allowed:
             raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
                                  f"{', '.join(map(repr, allowed))}")
+    if sensitivities is not None:
+        _refuse_sensitivities(opts["method"], resume)
     _warn_coarse_sampling(scene)
     system = System(scene)
     if opts["method"] == "ida":
@@ -123,24 +134,58 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         if system.n == 0:
             stats = without_unknowns(system, recorder)
         else:
-            integrator = _integrator(system, recorder, opts, profile)
+            integrator = _integrator(system, recorder, opts, profile, sensitivities,
+                                     sensitivity_error_test)
             stats = run_protocol(system, recorder, integrator, resume=from_checkpoint)
     except SolverError as exc:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
-        return recorder.finish("failed", str(exc), _counted(stats, recorder, steps_before),
-                               t_failed=exc.t, moduli=moduli)
+        return _with_sensitivities(recorder.finish(
+            "failed", str(exc), _counted(stats, recorder, steps_before), t_failed=exc.t,
+            moduli=moduli), integrator, recorder)
     except KeyboardInterrupt:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
         recorder.finish("interrupted", "interrupted by the user (or a signal) at "
                         f"t = {recorder.last_time or 0:g}", _counted(stats, recorder, steps_before))
         raise
     timing = stats.pop("timing", None)
-    return recorder.finish("ok", "the run reached the end of the protocol",
-                           _counted(stats, recorder, steps_before), timing=timing, moduli=moduli)
+    if sensitivities is not None:
+        stats["sensitivity_phase_ends"] = integrator.phase_ends
+    return _with_sensitivities(recorder.finish(
+        "ok", "the run reached the end of the protocol",
+        _counted(stats, recorder, steps_before), timing=timing, moduli=moduli),
+        integrator, recorder)
 
 
-def _integrator(system, recorder, opts, profile):
+def _refuse_sensitivities(method, resume):
+    """Sensitivities are integrated by IDA, from the start of the run."""
+    if method != "ida":
+        raise DaetissueError(f"sensitivities need method 'ida' (not {method!r}): the "
+                             "theta-scheme's sensitivities are not implemented")
+    if resume:
+        raise DaetissueError("sensitivities cannot be resumed from a checkpoint "
+                             "(the checkpoint holds no sensitivities): run afresh")
+
+
+def _with_sensitivities(result, integrator, recorder):
+    """``result`` with the sensitivities of a SensitivityIDA run over result.t (and
+    sensitivities.csv in the run directory)."""
+    if isinstance(integrator, SensitivityIDA):
+        result.sensitivities = integrator.table(result.t)
+        if recorder.writer is not None:
+            recorder.writer.sensitivities(result.t, result.sensitivities)
+    return result
+
+
+def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=False):
     """The integrator of ``opts["method"]`` with its options."""
+    if sensitivities is not None:
+        if system.n == 0:
+            raise DaetissueError("sensitivities: the scene has no unknowns to "
+                                 "differentiate")
+        return SensitivityIDA(system, recorder, sensitivities, error_test,
+                              rtol=opts["rtol"], atol=opts["atol"],
+                              max_steps=opts["max_steps"], switching=opts["switching"],
+                              profile=profile)
     if opts["method"] == "ida":
         return IDA(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                    max_steps=opts["max_steps"], switching=opts["switching"],

@@ -47,6 +47,9 @@ class Result:
     moduli: dict | None = None
     fields_t: np.ndarray | None = None   # the times of x, states, fields (default: t)
     units: dict | None = None          # [units] of the scene (names; None: not stated)
+    #: forward sensitivities (simulate(sensitivities=[...])): name -> {"force": array,
+    #: "mean_<state>": array} over ``t``; None without them
+    sensitivities: dict | None = None
 
     def __post_init__(self):
         if self.fields_t is None:

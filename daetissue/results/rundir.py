@@ -217,6 +217,17 @@ class RunWriter:
             tmp, np.column_stack([table[k] for k in names]), delimiter=",",
             header=",".join(names), comments="", fmt="%.17g"))
 
+    def sensitivities(self, times, table):
+        """sensitivities.csv: columns ``t``, then ``d(force)/d(<name>)`` for every name
+        of ``table`` (name -> {"force": array over times, ...}), one row per output."""
+        if not table:
+            return
+        names = list(table)
+        header = ",".join(["t"] + [f"d(force)/d({name})" for name in names])
+        self._atomic(SENSITIVITIES, lambda tmp: np.savetxt(
+            tmp, np.column_stack([times] + [table[k]["force"] for k in names]),
+            delimiter=",", header=header, comments="", fmt="%.17g"))
+
     def checkpoint(self, state, meta):
         """checkpoint.npz: the arrays of ``state`` and the JSON of ``meta``."""
         self._atomic(CHECKPOINT, lambda tmp: np.savez(

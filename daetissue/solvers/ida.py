@@ -203,6 +203,7 @@ class IDA(Integrator):
         # directions once, at its first initialisation)
         eventsfn.terminal = [True, True] + [False] * n_roots
         eventsfn.direction = [-1, 0] + [0] * n_roots
+        resfn, eventsfn = self.wrap_callbacks(resfn, eventsfn)
         if self.timing is not None:
             resfn = _timed(resfn, self.timing, "residual")
             jacfn = _timed(jacfn, self.timing, "jacobian")
@@ -219,9 +220,19 @@ class IDA(Integrator):
             options.update(linsolver="dense", jacfn=jacfn)
         else:
             options.update(linsolver="sparse", sparsity=s.sparsity(), jacfn=jacfn)
-        solver = _sundials.make_ida(resfn, **options)
+        solver = _sundials.make_ida(resfn, **self.solver_options(options))
         self.solvers.append((solver, jac_calls))
         return solver
+
+    def wrap_callbacks(self, resfn, eventsfn):
+        """Hook for a subclass that integrates a larger system (the sensitivities,
+        daetissue.solvers.sensitivity): the residual and event callbacks as IDA gets
+        them; here unchanged."""
+        return resfn, eventsfn
+
+    def solver_options(self, options):
+        """Hook: the options ``sksundae.ida.IDA`` is made with; here unchanged."""
+        return options
 
     def _condensed_preconditioner(self, setups):
         """IDA's GMRES, preconditioned by the exact condensed solve."""

@@ -1,0 +1,323 @@
+"""IDA on the DAE augmented by its forward sensitivities (issue 14, docs/sensitivities.md).
+
+scikit-sundae exposes IDA, not IDAS, so the sensitivities are integrated as part of one
+larger DAE, y_aug = [y, s_1, ..., s_P], with residual rows
+
+    F(t, y, ydot)  and  F_y s_k + F_ydot s_k' + F_p_k + F_drive d(drive)/dp_k
+
+(daetissue.dae.sensitivity).  The linear algebra is IDA's GMRES with the exact
+J_aug v (CasADi's forward derivatives of the augmented residual) and a block-diagonal
+preconditioner whose every block is the system's own condensed solve
+(daetissue.dae.condensation.CondensedSolver): a parameter costs solves with the
+factorisation already set up, never a factorisation of its own.  The sensitivities are
+left out of IDA's error test (absolute tolerance HUGE: their weights vanish), as IDAS
+does with errconS = False; ``error_test=True`` includes them with IDAS's scaling,
+atol / |p_k|.
+
+At every segment start (t = 0, a phase boundary) the sensitivities are made consistent:
+the states' sensitivities carry over, with the event-time term (zdot- - zdot+) dt0/dp
+when the segment's start time depends on the parameters (a phase that ended on a
+condition, located at a root); the positions' from the differentiated equilibrium, the
+rates from the differentiated rate laws.  The drive's own dependence on the parameters
+(a phase continuing from the value its predecessor left at a parameter-dependent time,
+a relative threshold, ``protocol.amplitude``) enters as d(drive)/dp.
+"""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import scipy.sparse.linalg as spla
+from sksundae.ida import IDAJacTimes
+
+from ..dae.condensation import CondensedSolver
+from ..dae.drive import F_TARGET, SIZE, U_APPLIED
+from ..dae.sensitivity import AMPLITUDE, SensitivityGraph
+from ..errors import DaetissueError
+from . import _sundials
+from .base import Advance
+from .ida import IDA
+
+HUGE = 1e20                 # the absolute tolerance that excludes a component from the error test
+KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
+
+
+class SensitivityIDA(IDA):
+    """:class:`~daetissue.solvers.ida.IDA` with the forward sensitivities of ``names``.
+
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    recorder : the run's recorder
+    names : sequence of str
+        Dotted scene keys: ``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``.
+    error_test : bool
+        Include the sensitivities in IDA's local error test (IDAS's errconS).
+    **options
+        IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
+        always the condensed GMRES path.
+    """
+
+    def __init__(self, system, recorder, names, error_test=False, **options):
+        if options.get("switching") == "exact" and system.nsw:
+            raise DaetissueError("sensitivities with switching 'exact' are not supported "
+                                 "yet: use 'continuous' or 'recorded'")
+        options.pop("linear_solver", None)
+        self.graph = SensitivityGraph(system, names)
+        self.names, self.P = tuple(names), self.graph.P
+        self.amplitude = np.array([n == AMPLITUDE for n in self.names])
+        self.error_test = bool(error_test)
+        self.outputs = {}            # t -> [d force/dp (P), d mean states/dp (nz x P)]
+        self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
+        self.prev = None             # the last segment's end, for the next start
+        self.coef = np.zeros((4, self.P))   # the drive's sensitivity in the running segment
+        self.segment = None
+        super().__init__(system, recorder, linear_solver="condensed", **options)
+        self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test)
+
+    # -- the augmented callbacks --------------------------------------------------------
+    def wrap_callbacks(self, resfn, eventsfn):
+        n, graph, this = self.system.n, self.graph, self
+        R = graph.residual_eval
+        r_y, r_yd, r_drive = R.input("y"), R.input("yd"), R.input("drive")
+        r_S, r_Sd, r_dd = R.input("S"), R.input("Sd"), R.input("dd")
+        r_out, r_trigger = R.outputs[0], R.trigger
+
+        def augmented(t, y, yp, res):
+            resfn(t, y[:n], yp[:n], res[:n])
+            r_y[:] = y[:n]
+            r_yd[:] = yp[:n]
+            this.drive.fill(r_drive, t)
+            r_S[:] = y[n:]
+            r_Sd[:] = yp[n:]
+            r_dd[:] = this.drive_sensitivity(t).T.ravel()
+            r_trigger()
+            res[n:] = r_out
+
+        def events(t, y, yp, ev):
+            eventsfn(t, y[:n], yp[:n], ev)
+
+        events.terminal, events.direction = eventsfn.terminal, eventsfn.direction
+        return augmented, events
+
+    def solver_options(self, options):
+        s, n = self.system, self.system.n
+        rtol, atol = self.tolerances
+        if self.error_test:    # IDAS's default scaling: s_k p_k is of the size of y
+            scale = np.array([1.0 if k < 0 else abs(s.params[k]) or 1.0
+                              for k in self.graph.index])
+            atol_s = np.repeat(atol / scale, n)
+        else:
+            atol_s = np.full(n * self.P, HUGE)
+        J = self.graph.jtimes_eval
+        j_y, j_yd, j_drive, j_cj = J.input("y"), J.input("yd"), J.input("drive"), J.input("cj")
+        j_S, j_Sd, j_dd, j_v = J.input("S"), J.input("Sd"), J.input("dd"), J.input("v")
+        j_out, j_trigger = J.outputs[0], J.trigger
+        this = self
+
+        def jtimes(t, y, yp, res, v, Jv, cj):
+            j_y[:] = y[:n]
+            j_yd[:] = yp[:n]
+            this.drive.fill(j_drive, t)
+            j_S[:] = y[n:]
+            j_Sd[:] = yp[n:]
+            j_dd[:] = this.drive_sensitivity(t).T.ravel()
+            j_v[:] = v
+            j_cj[0] = cj
+            j_trigger()
+            Jv[:] = j_out
+
+        return {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
+                "krylov_dim": KRYLOV_DIM, "jactimes": IDAJacTimes(None, jtimes),
+                "algebraic_idx": None}
+
+    def _condensed_preconditioner(self, setups):
+        """Block diagonal: the system's condensed solve for y and for every s_k."""
+        solver = self.condensed = CondensedSolver(self.system)
+        drive, n, blocks = np.zeros(SIZE), self.system.n, self.P + 1
+
+        def psetup(t, y, yp, res, cj):
+            self.drive.fill(drive, t)
+            solver.setup(y[:n], yp[:n], drive, cj)
+            setups[0] += 1
+
+        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+            for k in range(blocks):
+                zvec[k * n:(k + 1) * n] = solver.solve(rvec[k * n:(k + 1) * n])
+
+        return _sundials.preconditioner(psetup, psolve)
+
+    # -- the drive's dependence on the parameters ------------------------------------------
+    def drive_sensitivity(self, t):
+        """d(drive)/dp at t in the running segment, (3, P)."""
+        seg, c = self.segment, self.coef
+        out = np.zeros((SIZE, self.P))
+        if seg is None:
+            return out
+        phase = seg.omega * (t - seg.phase_t0)
+        value = c[0] + c[1] * (t - seg.t0) + c[2] * math.cos(phase) + c[3] * math.sin(phase)
+        out[F_TARGET if self.drive.force else U_APPLIED] = self.drive.scale * value
+        return out
+
+    def set_segment(self, run, dt0, dv0):
+        """The coefficients of d(value)/dp = c0 + c1 (t - t0) + c2 cos + c3 sin in a
+        segment started at a time t0 with d(t0)/dp = dt0, at a value with
+        d(value0)/dp = dv0 (value(t) = value0 + rate (t - t0) + a sin(w (t - t_phase)))."""
+        seg = self.segment = run.segment
+        phase = self.system.scene.protocol.phases[seg.index]
+        c = np.zeros((4, self.P))
+        duration = phase.duration if phase.target is not None else None
+        dphase = dt0 if phase.oscillation_t0 is None else 0.0
+        c[0] = dv0 - seg.rate * dt0
+        c[1] = -dv0 / duration if duration else 0.0
+        c[2] = -seg.amplitude * seg.omega * dphase
+        # protocol.amplitude scales the table's values: d(value)/da = value
+        amp = self.amplitude
+        c[:, amp] = np.array([[seg.value0], [seg.rate], [0.0], [seg.amplitude]])
+        self.coef = c
+
+    def quantity(self, kind, t, y, yd, S):
+        """The controlled or conditioned quantity's sensitivity at fixed t and its time
+        derivative: (d q/dp (P,), dq/dt) for q = "force" or "strain"."""
+        s, drive = self.system, self.drive
+        if kind == "force":
+            vector = drive.at(t)
+            return (self.graph.force(y, yd, vector, S, self.drive_sensitivity(t)),
+                    self.graph.force_rate(y, yd, vector, drive.rate(t)))
+        if drive.force:
+            u = s.layout.u_index
+            return s.sign * S[u] / s.H, s.sign * yd[u] / s.H
+        return (self.drive_sensitivity(t)[U_APPLIED] / drive.scale,
+                drive.segment.value_rate(t))
+
+    # -- consistent sensitivities ----------------------------------------------------------
+    def consistent(self, t, y, yd, Sz):
+        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz: the
+        positions' from the differentiated equilibrium, the states' rates from the
+        differentiated rate laws, the positions' rates from the time derivative of the
+        differentiated equilibrium (central differences along the solution)."""
+        s, g = self.system, self.graph
+        n, nx, P = s.n, s.n_x, self.P
+        vector, dd = self.drive.at(t), self.drive_sensitivity(t)
+        zero = np.zeros((n, P))
+        S = zero.copy()
+        S[nx:] = Sz
+        J0 = s.jacobian(y, yd, vector, 0.0).tocsc()
+        lu = spla.splu(J0[:nx, :nx].tocsc()) if nx else None
+        if nx:
+            S[:nx] = -lu.solve(g.residual(y, yd, vector, S, zero, dd)[:nx])
+        Sd = zero.copy()
+        if n > nx:
+            Jd = (s.jacobian(y, yd, vector, 1.0) - J0)[nx:, nx:].tocsc()
+            Sd[nx:] = -spla.splu(Jd).solve(g.residual(y, yd, vector, S, zero, dd)[nx:])
+        if nx:
+            h = 1e-6 * max(self.segment.t1 - self.segment.t0, 1e-3)
+            G = [g.residual(y + e * h * yd, yd, self.drive.at(t + e * h), S + e * h * Sd,
+                            zero, self.drive_sensitivity(t + e * h))[:nx] for e in (1, -1)]
+            Sd[:nx] = -lu.solve((G[0] - G[1]) / (2 * h))
+        return S, Sd
+
+    def begin(self, t, y, yd, drive):
+        super().begin(t, y, yd, drive)
+        self.segment = drive.segment
+        self.set_segment(SimpleNamespace(segment=drive.segment), np.zeros(self.P),
+                         np.zeros(self.P))
+        S, _ = self.consistent(t, y, yd, np.zeros((self.system.n - self.system.n_x, self.P)))
+        self.keep(t, y, yd, S)
+
+    def start(self, run, t, y, yd):
+        """Consistent (S, Sd) at the start of ``run``, and the drive's and the
+        condition's dependence on the parameters there."""
+        s, P, nx = self.system, self.P, self.system.n_x
+        prev = self.prev
+        self.drive = run.drive
+        phase = s.scene.protocol.phases[run.segment.index]
+        if prev is None:
+            dt0, dv0, Sz = np.zeros(P), np.zeros(P), np.zeros((s.n - nx, P))
+        else:
+            dt0 = prev["dt_end"]
+            # the states are continuous in time: z(t0(p), p) from both sides
+            Sz = prev["S"][nx:] + (prev["yd"][nx:] - yd[nx:])[:, None] * dt0[None, :]
+            dv0 = np.zeros(P)
+            if phase.value is None:      # continues from the value its predecessor left
+                dv0 = prev["q"][run.segment.control]
+        self.set_segment(run, dt0, dv0)
+        S, Sd = self.consistent(t, y, yd, Sz)
+        cond, self.dthreshold = run.segment.condition, np.zeros(P)
+        if cond is not None and cond.relative:
+            dq, rate = self.quantity(cond.quantity, t, y, yd, S)
+            self.dthreshold = cond.threshold * (dq + rate * dt0)
+        self.dt0 = dt0
+        return S, Sd
+
+    def end(self, run, t, y, yd, S, ended):
+        """What the next segment needs: d(t_end)/dp (the event-time term at a condition's
+        root), and both quantities' total derivatives there."""
+        seg, phase = run.segment, self.system.scene.protocol.phases[run.segment.index]
+        if ended:
+            cond = seg.condition
+            dq, rate = self.quantity(cond.quantity, t, y, yd, S)
+            dt_end = -(dq - self.dthreshold) / rate
+            self.phase_ends.append({"phase": seg.index, "t": t, **{
+                f"d(t)/d({name})": float(v) for name, v in zip(self.names, dt_end)}})
+        elif phase.duration is not None and seg.t0 + phase.duration < \
+                self.system.scene.protocol.end:
+            dt_end = self.dt0                 # t1 = t0 + duration
+        else:
+            dt_end = np.zeros(self.P)         # the protocol's end: a fixed time
+        q = {}
+        for kind in ("force", "strain"):
+            dq, rate = self.quantity(kind, t, y, yd, S)
+            q[kind] = dq + rate * dt_end
+        self.prev = {"S": S, "yd": yd, "dt_end": dt_end, "q": q}
+
+    # -- the contract -----------------------------------------------------------------------
+    def advance(self, run, t, y, yd, targets):
+        n, P = self.system.n, self.P
+        S, Sd = self.start(run, t, y, yd)
+        stop = super().advance(run, t, np.concatenate([y, S.T.ravel()]),
+                               np.concatenate([yd, Sd.T.ravel()]), targets)
+        y1, yd1 = stop.y[:n].copy(), stop.yd[:n].copy()
+        S1 = stop.y[n:].reshape(P, n).T.copy()
+        self.keep(stop.t, y1, yd1, S1)
+        self.end(run, stop.t, y1, yd1, S1, stop.ended)
+        return Advance(stop.t, y1, yd1, stop.ended)
+
+    def chunked(self, t, y, yd, targets, recorded):
+        # outputs one by one: every recorded state carries its sensitivities
+        return self.step_loop(t, y, yd, targets, recorded)
+
+    def record(self, t, y, yd):
+        n = self.system.n
+        self.keep(t, y[:n], yd[:n], y[n:].reshape(self.P, n).T)
+        super().record(t, y[:n], yd[:n])
+
+    def keep(self, t, y, yd, S):
+        """The output sensitivities at t: force, then the mean of every state."""
+        dforce = self.graph.force(y, yd, self.drive.at(t), S, self.drive_sensitivity(t))
+        self.outputs[float(t)] = np.concatenate([dforce, self.graph.means(S).ravel()])
+
+    def table(self, times):
+        """{name: {"force": array, "mean_<state>": array}} over ``times`` (NaN where
+        no sensitivity was kept)."""
+        P, states = self.P, self.system.law.states
+        rows = np.array([self.outputs.get(float(t), np.full(P * (1 + len(states)), np.nan))
+                         for t in times]).reshape(len(times), 1 + len(states), P)
+        return {name: {"force": rows[:, 0, k].copy(),
+                       **{f"mean_{st}": rows[:, 1 + j, k].copy()
+                          for j, st in enumerate(states)}}
+                for k, name in enumerate(self.names)}
+
+    # -- the base class's views of the state ------------------------------------------------
+    def smallest_margin(self, t, y, yd):
+        n = self.system.n
+        return super().smallest_margin(t, y[:n], yd[:n])
+
+    def domain_message(self, y, yd, t):
+        n = self.system.n
+        return super().domain_message(y[:n], yd[:n], t)
+
+    def failure_message(self, sol, t):
+        n = self.system.n
+        return super().failure_message(SimpleNamespace(
+            status=sol.status, message=sol.message, y=np.asarray(sol.y)[:n]), t)
