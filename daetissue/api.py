@@ -148,8 +148,6 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                         f"t = {recorder.last_time or 0:g}", _counted(stats, recorder, steps_before))
         raise
     timing = stats.pop("timing", None)
-    if sensitivities is not None:
-        stats["sensitivity_phase_ends"] = integrator.phase_ends
     return _with_sensitivities(recorder.finish(
         "ok", "the run reached the end of the protocol",
         _counted(stats, recorder, steps_before), timing=timing, moduli=moduli),
@@ -171,8 +169,12 @@ def _with_sensitivities(result, integrator, recorder):
     sensitivities.csv in the run directory)."""
     if isinstance(integrator, SensitivityIDA):
         result.sensitivities = integrator.table(result.t)
+        result.stats.update({k: integrator.stats[k] for k in (
+            "sensitivities", "sensitivity_error_test")},
+            sensitivity_phase_ends=integrator.phase_ends)
         if recorder.writer is not None:
             recorder.writer.sensitivities(result.t, result.sensitivities)
+            recorder.writer.summary(result.summary())
     return result
 
 

@@ -142,8 +142,7 @@ class SensitivityIDA(IDA):
             setups[0] += 1
 
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-            for k in range(blocks):
-                zvec[k * n:(k + 1) * n] = solver.solve(rvec[k * n:(k + 1) * n])
+            zvec[:] = solve_columns(solver, rvec.reshape(blocks, n).T).T.ravel()
 
         return _sundials.preconditioner(psetup, psolve)
 
@@ -321,3 +320,21 @@ class SensitivityIDA(IDA):
         n = self.system.n
         return super().failure_message(SimpleNamespace(
             status=sol.status, message=sol.message, y=np.asarray(sol.y)[:n]), t)
+
+
+def solve_columns(solver, R):
+    """CondensedSolver.solve for the columns of R (n, m) at once: the per-bar products
+    for all right-hand sides in one pass, one triangular solve with m columns (one
+    column at a time costs ~100 us of Python per column on a small system)."""
+    s = solver.system
+    L, nx, nb, nz, dim = s.layout, s.n_x, s.nb, s.nz, s.dim
+    m = R.shape[1]
+    r_z = R[nx:].reshape(nb, nz, m)
+    v = np.einsum("ijb,bjm->bim", solver.Wz, r_z)                    # Rz^-1 r_z
+    coupled = np.einsum("ijb,bjm->bim", solver.Gz, v).reshape(nb * dim, m)
+    rhs = solver.condensation.reduce(R[:nx], coupled, solver.u_scale)
+    dx = solver.lu.solve(rhs) if nx else np.zeros((0, m))
+    ext = np.vstack([dx, np.zeros((1, m))])      # index -1: a prescribed coordinate
+    moved = ext[L.gj] - ext[L.gi]                                     # (nb, dim, m)
+    dz = v - np.einsum("idb,bdm->bim", solver.Wx, moved)
+    return np.vstack([dx, dz.reshape(nb * nz, m)])
