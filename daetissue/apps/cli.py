@@ -69,7 +69,8 @@ def _run(args):
     out = Path(args.out) if args.out else Path("runs") / scene.name
     result = simulate(scene, method=args.method, rtol=args.rtol, atol=args.atol,
                       dt=args.dt, theta=args.theta, switching=args.switching, out=out,
-                      progress=not args.quiet, resume=args.resume)
+                      progress=not args.quiet, resume=args.resume,
+                      sensitivities=args.sensitivity)
     if not result.success:
         sys.stderr.write(f"daetissue: {result.message} (output up to "
                          f"t = {result.t[-1]:g} kept in {out})\n")
@@ -267,6 +268,10 @@ def build_parser():
                      help="porosity switches: step over the kink, log every crossing, or "
                           "restart at every crossing")
     run.add_argument("--quiet", action="store_true", help="no progress line")
+    run.add_argument("--sensitivity", action="append", metavar="NAME",
+                     help="also integrate d/d(NAME) (a law parameter as a scene key, "
+                          "law.k, law.branch[1].gamma, or protocol.amplitude) and write "
+                          "sensitivities.csv; repeat for more")
     run.set_defaults(handler=_run)
 
     cmp_ = sub.add_parser("compare", help="run IDA and the theta-scheme and compare them")
