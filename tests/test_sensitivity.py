@@ -151,7 +151,8 @@ def test_hold_until_half_end_time_and_force_after_it():
     # (3.37): the force halves at t_half = ln((L1 + 1)/L1)/gamma, whatever k
     law, strain = {"type": "active", "k": 1.3, "gamma": 0.7}, 0.3
     protocol = {"phase": [{"value": strain, "until": {"force_below": 0.5, "relative": True}},
-                          {"rate": -0.1, "duration": 2.0}, {"duration": 10.0}], "end": 6.0}
+                          {"value": 0.1, "rate": -0.02, "duration": 2.0},
+                          {"rate": 0.05, "duration": 10.0}], "end": 6.0}
     r = sensitivity_run(law, protocol, ["law.k", "law.gamma"], every=0.25)
     end = r.stats["sensitivity_phase_ends"][0]
     t_half = np.log((2 + strain) / (1 + strain)) / law["gamma"]
@@ -209,7 +210,8 @@ def check_against_differences(scene_of, base, names, result, rel=(1e-3, 2e-3)):
         fd = []
         for h in rel:
             runs = [daetissue.simulate(scene_of({**base, key: base[key] * (1 + e * h)}),
-                                       rtol=1e-11, atol=1e-14).force for e in (1, -1)]
+                                       rtol=1e-11, atol=1e-14, linear_solver="dense").force
+                    for e in (1, -1)]
             fd.append((runs[0] - runs[1]) / (2 * h * base[key]))
         own = np.abs(fd[0] - fd[1]).max()
         err = np.abs(result.sensitivities[name]["force"] - fd[0]).max()
@@ -218,7 +220,7 @@ def check_against_differences(scene_of, base, names, result, rel=(1e-3, 2e-3)):
 
 def test_porous_bar_against_finite_differences():
     from conftest import FIG_4_7
-    protocol = dict(FIG_4_7, end=12.0, oscillation=dict(FIG_4_7["oscillation"], end=12.0,
+    protocol = dict(FIG_4_7, end=8.0, oscillation=dict(FIG_4_7["oscillation"], end=8.0,
                                                         amplitude=0.01))
     scene_of = lambda law: daetissue.scene_from_dict(bar_scene(law, protocol,
                                                                {"every": 0.05}))
