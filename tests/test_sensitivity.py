@@ -112,10 +112,13 @@ def test_active_oscillation_sensitivities_and_the_derivatives_of_3_39():
         assert dG2 == pytest.approx(dG[1], rel=5e-3, abs=5e-3 * np.abs(dG).max())
 
 
-def test_maxwell_hold_sensitivities_are_the_derivatives_of_3_38():
+@pytest.mark.parametrize("error_test", [False, True])     # block / exact Newton matrix
+def test_maxwell_hold_sensitivities_are_the_derivatives_of_3_38(error_test):
     k, eta, eps0 = 1.3, 2.1, 0.3
     r = sensitivity_run({"type": "maxwell", "k": k, "eta": eta},
-                        {"strain": [[0.0, eps0]], "end": 10.0}, ["law.k", "law.eta"])
+                        {"strain": [[0.0, eps0]], "end": 10.0}, ["law.k", "law.eta"],
+                        sensitivity_error_test=error_test)
+    assert r.stats["sensitivity_error_test"] is error_test
     decay = np.exp(-k / eta * r.t)
     d_k = eps0 * decay * (1 - k * r.t / eta)                  # d/dk of eps0 k exp(-k t/eta)
     d_eta = eps0 * k * decay * k * r.t / eta**2

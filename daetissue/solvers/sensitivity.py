@@ -39,6 +39,7 @@ from .base import Advance
 from .ida import IDA
 
 HUGE = 1e20                 # the absolute tolerance that excludes a component from the error test
+NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
 KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
 
 
@@ -53,12 +54,18 @@ class SensitivityIDA(IDA):
         Dotted scene keys: ``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``.
     error_test : bool
         Include the sensitivities in IDA's local error test (IDAS's errconS).
+    newton : {"block", "exact"}, optional
+        Newton's matrix: block diagonal with the system's own iteration matrix in every
+        block (IDAS's simultaneous corrector; the default out of the error test), or
+        the exact augmented Jacobian (its products by CasADi's second derivatives; the
+        default in the error test).
     **options
         IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
         always the condensed GMRES path.
     """
 
-    def __init__(self, system, recorder, names, error_test=False, **options):
+    def __init__(self, system, recorder, names, error_test=False, newton=None,
+                 **options):
         if options.get("switching") == "exact" and system.nsw:
             raise DaetissueError("sensitivities with switching 'exact' are not supported "
                                  "yet: use 'continuous' or 'recorded'")
@@ -67,6 +74,13 @@ class SensitivityIDA(IDA):
         self.names, self.P = tuple(names), self.graph.P
         self.amplitude = np.array([n == AMPLITUDE for n in self.names])
         self.error_test = bool(error_test)
+        # in the error test the sensitivities are in Newton's convergence test too, which
+        # the block matrix (its coupling dropped) then fails (measured: convergence
+        # failures at every step on an 8 x 8 grid): the exact matrix by default there
+        newton = newton or ("exact" if self.error_test else "block")
+        if newton not in NEWTON:
+            raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
+        self.newton = newton
         self.outputs = {}            # t -> [d force/dp (P), d mean states/dp (nz x P)]
         self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
         self.prev = None             # the last segment's end, for the next start
@@ -109,6 +123,15 @@ class SensitivityIDA(IDA):
             atol_s = np.repeat(atol / scale, n)
         else:
             atol_s = np.full(n * self.P, HUGE)
+        return {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
+                "krylov_dim": KRYLOV_DIM, "algebraic_idx": None,
+                "jactimes": IDAJacTimes(None, self.exact_jtimes() if self.newton == "exact"
+                                        else self.block_jtimes(self._setup))}
+
+    def exact_jtimes(self):
+        """J_aug v, exactly: CasADi's forward derivatives of the augmented residual
+        (with the second derivatives of F in the coupling of s_k to y)."""
+        n = self.system.n
         J = self.graph.jtimes_eval
         j_y, j_yd, j_drive, j_cj = J.input("y"), J.input("yd"), J.input("drive"), J.input("cj")
         j_S, j_Sd, j_dd, j_v = J.input("S"), J.input("Sd"), J.input("dd"), J.input("v")
@@ -127,18 +150,34 @@ class SensitivityIDA(IDA):
             j_trigger()
             Jv[:] = j_out
 
-        return {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
-                "krylov_dim": KRYLOV_DIM, "jactimes": IDAJacTimes(None, jtimes),
-                "algebraic_idx": None}
+        return jtimes
+
+    def block_jtimes(self, setup):
+        """J_aug v with J_aug approximated by blockdiag(F_y + cj F_ydot) at the last
+        preconditioner setup (IDAS's simultaneous corrector drops the same coupling
+        terms): Newton's matrix is approximate, its residual exact, so the converged
+        solution is the same; GMRES then converges in one or two iterations."""
+        n, blocks = self.system.n, self.P + 1
+
+        def jtimes(t, y, yp, res, v, Jv, cj):
+            V = v.reshape(blocks, n).T
+            Jv[:] = (setup["J0"] @ V + cj * (setup["Jd"] @ V)).T.ravel()
+
+        return jtimes
 
     def _condensed_preconditioner(self, setups):
         """Block diagonal: the system's condensed solve for y and for every s_k."""
         solver = self.condensed = CondensedSolver(self.system)
         drive, n, blocks = np.zeros(SIZE), self.system.n, self.P + 1
+        setup = self._setup = {}            # this solver's matrices, for block_jtimes
+        s, block = self.system, self.newton == "block"
 
         def psetup(t, y, yp, res, cj):
             self.drive.fill(drive, t)
             solver.setup(y[:n], yp[:n], drive, cj)
+            if block:
+                setup["J0"] = s.jacobian(y[:n], yp[:n], drive, 0.0)
+                setup["Jd"] = s.jacobian(y[:n], yp[:n], drive, 1.0) - setup["J0"]
             setups[0] += 1
 
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):

@@ -1,0 +1,100 @@
+"""What forward sensitivities cost (issue 14): p sensitivities against one plain run.
+
+Two scenes: the Fig. 4.7 porous bar (models/fluidisation_single_bar.toml, the whole
+1004 s) and a 20 x 20 porous grid (models/fluidisation_grid.toml, the stretch and 20 s
+of the 1% oscillation at 0.75 Hz).  For each: the plain run with the linear solver
+"auto" picks (what a user gets) and with the condensed GMRES path (the linear algebra
+the sensitivities use), then the run with p = 1, 2 and 6 sensitivities (law.k,
+law.gamma0, then c1, c2_plus, c2_minus, c3), sensitivities out of the error test; and
+p = 2 with them in it (``sensitivity_error_test``: IDAS's errconS), whose effect is
+measured in steps, wall time and in the sensitivities' difference from a reference
+(p = 2 in the error test at rtol / 100).  Wall times are medians of ``--repeats`` runs
+after a warm-up; ratios are to the plain "auto" run.
+
+    python studies/sensitivity_cost.py [--quick] [--repeats 3] [--out DIR]
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import sys
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import daetissue  # noqa: E402
+from daetissue.apps import bench  # noqa: E402
+
+NAMES = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
+FIELDS = ["scene", "unknowns", "run", "p", "error_test", "status", "wall_s", "ratio",
+          "steps", "residual_evals", "sensitivity_error"]
+
+
+def scenes(quick):
+    bar = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml")
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    n, end = (8, 8.0) if quick else (20, 24.0)
+    grid = grid.updated({"geometry.nx": n, "geometry.ny": n, "protocol.end": end,
+                         "protocol.oscillation.end": end,
+                         "protocol.oscillation.amplitude": 0.01, "output.every": 0.25})
+    if quick:
+        bar = bar.updated({"protocol.end": 24.0, "protocol.oscillation.end": 24.0})
+    return {"Fig. 4.7 bar": bar, f"{n}x{n} grid": grid}
+
+
+def measure(name, scene, repeats):
+    """Rows for one scene."""
+    rtol, atol = scene.solver["rtol"], scene.solver["atol"]
+    short = scene.updated({"protocol.end": 0.5, "protocol.strain": [[0.0, 0.0]],
+                           "protocol.oscillation": None})
+    runs = [("plain auto", dict(), 0, False), ("plain condensed",
+                                               dict(linear_solver="condensed"), 0, False)]
+    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in (1, 2, 6)]
+    runs += [("p = 2, error test", dict(sensitivities=NAMES[:2],
+                                        sensitivity_error_test=True), 2, True)]
+    reference = daetissue.simulate(scene, rtol=rtol / 100, atol=atol / 100,
+                                   sensitivities=NAMES[:2], sensitivity_error_test=True)
+    ref = np.array([reference.sensitivities[k]["force"] for k in NAMES[:2]])
+    rows, base = [], None
+    for label, options, p, error_test in runs:
+        warm = {k: v for k, v in options.items()}
+        r, wall, _ = bench.timed(
+            lambda: daetissue.simulate(scene, rtol=rtol, atol=atol, **options), repeats,
+            warmup=lambda: daetissue.simulate(short, rtol=rtol, atol=atol, **warm))
+        base = wall if base is None else base
+        error = np.nan
+        if p >= 2 and r.success and len(r.t) == len(reference.t):
+            got = np.array([r.sensitivities[k]["force"] for k in NAMES[:2]])
+            error = float((np.abs(got - ref).max(axis=1) / np.abs(ref).max(axis=1)).max())
+        row = {"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
+               "error_test": error_test, "status": r.status, "wall_s": wall,
+               "ratio": wall / base, "steps": r.steps, "residual_evals": r.residual_evals,
+               "sensitivity_error": error}
+        rows.append(row)
+        print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                        for k, v in row.items()), flush=True)
+    return rows
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="shorter runs, an 8x8 grid")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name, scene in scenes(args.quick).items():
+        rows += measure(name, scene, 1 if args.quick else args.repeats)
+    path = figures / f"sensitivity_cost{'_quick' if args.quick else ''}.csv"
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"-> {path}")
+
+
+if __name__ == "__main__":
+    main()
