@@ -104,34 +104,43 @@ class SensitivityGraph:
         G, R = mapped(s.bar.residual, nb, s.broadcast, compiled=False)(*s.bar_args)
         res = ca.vertcat(s.equilibrium(G), ca.vec(R))
         force = s.reaction(G, DRIVEN)
-        Fp = self.parameter_columns(mapped(s.bar.parameters, nb, s.broadcast,
-                                           compiled=False)(*s.bar_args), drive)
+        Gp = mapped(s.bar.parameters, nb, s.broadcast, compiled=False)(*s.bar_args)
+        Fp = self.parameter_columns(Gp, drive)
         Fp = ca.horzcat(*[Fp[:, k] if k >= 0 else ca.MX(n, 1) for k in self.index]) \
             if P else ca.MX(n, 0)
         seeds_in = ca.vertcat(y, yd, drive)
         sens = ca.jtimes(res, seeds_in, ca.vertcat(S, Sd, dd)) + Fp
         self.f_residual = s.function("sensitivity_residual", [ca.densify(sens)],
                                      extra=extra)
-        # J_aug v for the augmented system [y, s_1..s_P] at IDA's cj: the residual's
-        # and the sensitivity residual's forward derivatives in direction (v, cj v)
-        v = ca.MX.sym("v", n * (P + 1))
-        vy, vS = v[:n], ca.reshape(v[n:], n, P)
-        cj = sym["cj"]
-        aug = ca.vertcat(res, ca.vec(sens))
-        unknowns = ca.vertcat(y, yd, ca.vec(S), ca.vec(Sd))
-        jv = ca.jtimes(aug, unknowns, ca.vertcat(vy, cj * vy, ca.vec(vS), cj * ca.vec(vS)))
-        self.f_jtimes = s.function("sensitivity_jtimes", [ca.densify(jv)], with_cj=True,
-                                   extra=extra + [("v", v)])
+        self._augmented = (ca.vertcat(res, ca.vec(sens)), extra)
+        self._jtimes_eval = None
         # the force's sensitivity, and its time derivative along (ydot, drive rate)
-        Gp = mapped(s.bar.parameters, nb, s.broadcast, compiled=False)(*s.bar_args)
         fp = self.force_columns(Gp)
         fp = ca.horzcat(*[fp[:, k] if k >= 0 else ca.MX(1, 1) for k in self.index]) \
             if P else ca.MX(1, 0)
         dforce = ca.jtimes(force, ca.vertcat(y, drive), ca.vertcat(S, dd)) + fp
         self.f_force = s.function("sensitivity_force", [ca.densify(dforce)], extra=extra)
         self.residual_eval = s.evaluator(self.f_residual)
-        self.jtimes_eval = s.evaluator(self.f_jtimes)
         self.force_eval = s.evaluator(self.f_force)
+
+    @property
+    def jtimes_eval(self):
+        """J_aug v for the augmented system [y, s_1..s_P] at IDA's cj: the forward
+        derivatives of the residual and of the sensitivity residual in direction
+        (v, cj v) -- second derivatives of F, built on first use (the exact Newton
+        matrix only)."""
+        if self._jtimes_eval is None:
+            s, (aug, extra) = self.system, self._augmented
+            n, P, sym = s.n, self.P, s.sym
+            S, Sd = self.sym["S"], self.sym["Sd"]
+            v = ca.MX.sym("v", n * (P + 1))
+            vy, vS, cj = v[:n], ca.vec(ca.reshape(v[n:], n, P)), sym["cj"]
+            unknowns = ca.vertcat(sym["y"], sym["yd"], ca.vec(S), ca.vec(Sd))
+            jv = ca.jtimes(aug, unknowns, ca.vertcat(vy, cj * vy, vS, cj * vS))
+            self.f_jtimes = s.function("sensitivity_jtimes", [ca.densify(jv)],
+                                       with_cj=True, extra=extra + [("v", v)])
+            self._jtimes_eval = s.evaluator(self.f_jtimes)
+        return self._jtimes_eval
 
     def parameter_columns(self, per_bar, drive):
         """MX: F_p (n x n_params) from the per-bar kernel outputs vec[Gp, Rp] (columns:
