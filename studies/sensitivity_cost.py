@@ -11,7 +11,8 @@ measured in steps, wall time and in the sensitivities' difference from a referen
 (p = 2 in the error test at rtol / 100).  Wall times are medians of ``--repeats`` runs
 after a warm-up; ratios are to the plain "auto" run.
 
-    python studies/sensitivity_cost.py [--quick] [--repeats 3] [--out DIR]
+    python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid]
+                                       [--no-reference] [--sizes 1,2,6] [--out DIR]
 """
 
 import argparse
@@ -43,19 +44,21 @@ def scenes(quick):
     return {"Fig. 4.7 bar": bar, f"{n}x{n} grid": grid}
 
 
-def measure(name, scene, repeats):
-    """Rows for one scene."""
+def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
+    """Rows for one scene (without ``reference``: no error test run, no errors)."""
     rtol, atol = scene.solver["rtol"], scene.solver["atol"]
     short = scene.updated({"protocol.end": 0.5, "protocol.strain": [[0.0, 0.0]],
                            "protocol.oscillation": None})
     runs = [("plain auto", dict(), 0, False), ("plain condensed",
                                                dict(linear_solver="condensed"), 0, False)]
-    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in (1, 2, 6)]
-    runs += [("p = 2, error test", dict(sensitivities=NAMES[:2],
-                                        sensitivity_error_test=True), 2, True)]
-    reference = daetissue.simulate(scene, rtol=rtol / 100, atol=atol / 100,
-                                   sensitivities=NAMES[:2], sensitivity_error_test=True)
-    ref = np.array([reference.sensitivities[k]["force"] for k in NAMES[:2]])
+    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
+    ref = None
+    if reference:
+        runs += [("p = 2, error test", dict(sensitivities=NAMES[:2],
+                                            sensitivity_error_test=True), 2, True)]
+        reference = daetissue.simulate(scene, rtol=rtol / 100, atol=atol / 100,
+                                       sensitivities=NAMES[:2], sensitivity_error_test=True)
+        ref = np.array([reference.sensitivities[k]["force"] for k in NAMES[:2]])
     rows, base = [], None
     for label, options, p, error_test in runs:
         warm = {k: v for k, v in options.items()}
@@ -64,7 +67,7 @@ def measure(name, scene, repeats):
             warmup=lambda: daetissue.simulate(short, rtol=rtol, atol=atol, **warm))
         base = wall if base is None else base
         error = np.nan
-        if p >= 2 and r.success and len(r.t) == len(reference.t):
+        if ref is not None and p >= 2 and r.success and len(r.t) == ref.shape[1]:
             got = np.array([r.sensitivities[k]["force"] for k in NAMES[:2]])
             error = float((np.abs(got - ref).max(axis=1) / np.abs(ref).max(axis=1)).max())
         row = {"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
@@ -82,13 +85,21 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="shorter runs, an 8x8 grid")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default=None)
+    parser.add_argument("--only", default=None, help="one scene: bar or grid")
+    parser.add_argument("--no-reference", action="store_true",
+                        help="skip the error-test run and the reference (the errors)")
+    parser.add_argument("--sizes", default="1,2,6", help="numbers of sensitivities")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     rows = []
     for name, scene in scenes(args.quick).items():
-        rows += measure(name, scene, 1 if args.quick else args.repeats)
-    path = figures / f"sensitivity_cost{'_quick' if args.quick else ''}.csv"
+        if args.only and args.only not in name:
+            continue
+        rows += measure(name, scene, 1 if args.quick else args.repeats,
+                        not args.no_reference, [int(v) for v in args.sizes.split(",")])
+    tag = ("_quick" if args.quick else "") + (f"_{args.only}" if args.only else "")
+    path = figures / f"sensitivity_cost{tag}.csv"
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, FIELDS)
         writer.writeheader()
