@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import DaetissueError
-from ..model.codegen import BufferedFunction, mapped
+from ..model.codegen import mapped
 from .assembly import dm
 from .drive import C_FORCE, SIZE
 from .layout import DRIVEN
@@ -92,8 +92,7 @@ class SensitivityGraph:
         s = self.system = system
         self.names = tuple(names)
         self.index = parameter_indices(s.scene, self.names)
-        L = s.layout
-        n, nb, dim, nz, P = s.n, s.nb, s.dim, s.nz, len(self.names)
+        n, nb, P = s.n, s.nb, len(self.names)
         self.P = P
         sym = s.sym
         S, Sd, dd = ca.MX.sym("S", n, P), ca.MX.sym("Sd", n, P), ca.MX.sym("dd", SIZE, P)
