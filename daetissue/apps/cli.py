@@ -163,6 +163,10 @@ def add_run(sub):
     p.add_argument("--plot", action="store_true",
                    help="draw the run's pictures at the end (daetissue plot; default: off)")
     p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.add_argument("--sensitivity", action="append", metavar="NAME",
+                   help="also integrate d/d(NAME) (a law parameter as a scene key, "
+                        "law.k, law.branch[1].gamma, or protocol.amplitude) and write "
+                        "sensitivities.csv; repeat for more (default: none)")
     p.set_defaults(handler=_run)
 
 
@@ -175,7 +179,8 @@ def _run(args):
     solver_options(scene, **options)     # an option of the other integrator: refused
     out = _out(args, scene)              # before anything is written
     result = simulate(scene, **options, out=out, progress=not args.quiet,
-                      resume=args.resume, keep_fields=False)   # the fields are on disk
+                      resume=args.resume, keep_fields=False,   # the fields are on disk
+                      sensitivities=args.sensitivity)
     if not result.success:
         # a run may stop before its first row (a phase condition met at t = 0)
         kept = f"output up to t = {result.t[-1]:g}" if result.t.size else "no output row"
