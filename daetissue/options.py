@@ -20,6 +20,8 @@ CELLS = ("voronoi", "barycentric", "none")              # cell pictures
 VTK_FORMATS = ("binary", "ascii")                       # VTK data arrays
 JACOBIANS = ("forward", "central")                      # fit: finite differences
 WEIGHTINGS = ("none", "scale")                          # fit: named residual weights
+SIGMAS = ("rescaled", "absolute")                       # fit: covariance from relative
+                                                        # weights or known errors
 
 # which [solver] options belong to which integrator (the others are refused)
 IDA_OPTIONS = ("rtol", "atol", "max_steps", "switching", "linear_solver")

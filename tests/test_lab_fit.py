@@ -1,6 +1,8 @@
 """Fitting to experimental data (issue 16, Build 2): mapped columns and units, a
 standard-deviation column, absolute against rescaled covariance."""
 
+import json
+
 import numpy as np
 import pytest
 from scipy.optimize import curve_fit
@@ -89,3 +91,59 @@ def test_a_weighted_fit_of_one_bar_has_the_closed_form_estimate_and_error(tmp_pa
     rescaled, _ = covariance(result.jacobian, r, absolute=False)
     # the rescaled error is the fit's own (s^2 (J^T J)^-1 of the same weighted residuals)
     assert np.sqrt(rescaled[0, 0]) == pytest.approx(result.stderr["k"], rel=1e-9)
+
+
+def test_fit_with_known_errors_takes_them_from_the_data(tmp_path):
+    """fit(sigma="absolute") on data with a standard-deviation column weights by 1/sigma
+    itself and gives the absolute standard error 1/sqrt(sum(e^2/s^2)) and the normal
+    quantile's interval; the default rescales by the residuals' variance."""
+    scene = daetissue.scene_from_dict({
+        "geometry": {"type": "bar"}, "law": {"type": "elastic", "k": 1.0},
+        "protocol": {"strain": [[0.0, 0.0], [4.0, 0.1]], "end": 4.0}})
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.5, 4.0, 15)
+    e = 0.1 * t / 4.0
+    sigma = 0.002 + 0.01 * e
+    force = 1.3 * e + sigma * rng.standard_normal(t.size)
+    np.savetxt(tmp_path / "f.csv", np.column_stack([t, force, sigma]), delimiter=",",
+               header="time,F,sd", comments="", fmt="%.17g")
+    data = read_measured(tmp_path / "f.csv", {"t": "time", "force": "F", "sigma": "sd"})
+    absolute = fit(scene, data, ["k"], sigma="absolute")
+    w = 1 / sigma**2
+    assert absolute.parameters["k"] == pytest.approx(np.sum(w * e * force)
+                                                    / np.sum(w * e**2), rel=1e-7)
+    se = 1 / np.sqrt(np.sum(w * e**2))
+    assert absolute.stderr["k"] == pytest.approx(se, rel=1e-5)
+    lo, hi = absolute.ci95["k"]
+    assert (hi - lo) / 2 == pytest.approx(1.959963984540054 * se, rel=1e-5)
+    assert absolute.options["sigma"] == "absolute"
+    rescaled = fit(scene, data, ["k"])
+    s2 = np.sum(w * (force - rescaled.parameters["k"] * e) ** 2) / (t.size - 1)
+    assert rescaled.stderr["k"] == pytest.approx(np.sqrt(s2) * se, rel=1e-5)
+    with pytest.raises(FitError, match="^sigma = 'known': must be one of 'rescaled', "
+                                       "'absolute'$"):
+        fit(scene, data, ["k"], sigma="known")
+
+
+def test_fit_command_reads_mapped_columns_with_known_errors(tmp_path, capsys):
+    from daetissue.apps.cli import main
+
+    scene = tmp_path / "bar.toml"
+    scene.write_text('[geometry]\ntype = "bar"\n[law]\ntype = "elastic"\nk = 1.0\n'
+                     '[protocol]\nstrain = [[0.0, 0.0], [4.0, 0.1]]\nend = 4.0\n')
+    t = np.linspace(0.5, 4.0, 15)
+    e = 0.1 * t / 4.0
+    sigma = 0.002 + 0.01 * e
+    force = 1.3 * e + sigma * np.random.default_rng(6).standard_normal(t.size)
+    np.savetxt(tmp_path / "f.csv", np.column_stack([t, force, sigma]), delimiter=",",
+               header="time,F,sd", comments="", fmt="%.17g")
+    code = main(["fit", str(scene), str(tmp_path / "f.csv"), "--parameters", "k",
+                 "--columns", "t=time,force=F,sigma=sd", "--sigma", "absolute",
+                 "--out", str(tmp_path / "fit")])
+    assert code == 0
+    w = 1 / sigma**2
+    k_hat = np.sum(w * e * force) / np.sum(w * e**2)
+    report = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    assert report["parameters"]["k"] == pytest.approx(k_hat, rel=1e-7)
+    assert report["stderr"]["k"] == pytest.approx(1 / np.sqrt(np.sum(w * e**2)), rel=1e-5)
+    assert report["options"]["sigma"] == "absolute"

@@ -41,7 +41,7 @@ import numpy as np
 
 from ..errors import DaetissueError
 from ..options import (CELLS, JACOBIANS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
-                       SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
+                       SIGMAS, SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
                        SWITCHING)
 from . import arguments
 
@@ -473,6 +473,14 @@ def add_fit(sub):
                    help="finite differences of the Jacobian (default: forward)")
     p.add_argument("--diff-step", type=_positive, default=1e-5,
                    help="relative finite-difference step (default: 1e-05)")
+    p.add_argument("--columns", type=_columns, metavar="NAME=COLUMN,...",
+                   help="read the data by header names, e.g. t=time_s,force=F,sigma=sd "
+                        "(a sigma column weights by 1/sigma; default: t and the series "
+                        "in this order)")
+    p.add_argument("--sigma", choices=SIGMAS, default=SIGMAS[0],
+                   help="covariance: rescaled by the residuals' variance, or absolute "
+                        "(the sigma column holds the data's known errors) (default: "
+                        "rescaled)")
     _solver_options(p, ("rtol", "atol"), defaults={"rtol": 1e-9, "atol": 1e-12})
     p.add_argument("--max-nfev", type=_count,
                    help="most residual evaluations (default: least_squares', 100 per "
@@ -481,14 +489,29 @@ def add_fit(sub):
     p.set_defaults(handler=_fit)
 
 
+def _columns(text):
+    """NAME=COLUMN,... of --columns as a dict."""
+    out = {}
+    for item in text.split(","):
+        name, eq, column = item.partition("=")
+        if not eq or not name.strip() or not column.strip():
+            raise argparse.ArgumentTypeError(f"{item!r}: give NAME=COLUMN")
+        out[name.strip()] = column.strip()
+    return out
+
+
 def _fit(args):
     from .fitting import fit, write_fit
 
     scene = _scene(args)
     out = _out(args, scene, "-fit")
-    result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
-                 x0=dict(args.x0 or ()), weights=args.weights, jac=args.jac,
-                 diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
+    data = args.data
+    if args.columns:
+        from .fit_data import read_measured
+        data = read_measured(args.data, args.columns)
+    result = fit(scene, data, args.parameters, bounds=dict(args.bounds or ()),
+                 x0=dict(args.x0 or ()), weights=args.weights, sigma=args.sigma,
+                 jac=args.jac, diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
                  max_nfev=args.max_nfev)
     files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
     n = result.curve["t"].size

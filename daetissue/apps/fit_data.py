@@ -28,7 +28,8 @@ import numpy as np
 
 from ..errors import SceneError
 from ..scene.points import read_csv
-from .fitting import FORCE, MODULI, Data, FitError, _check_series
+from .fitting import (FORCE, MODULI, Data, FitError, _check_series, interval_factor,  # noqa: F401 (sigma_weights: re-exported)
+                      sigma_weights, uncertainty)
 
 SIGMA = ("absolute", "rescaled")
 
@@ -139,27 +140,6 @@ def read_measured(path: str | Path, columns: dict, scale: dict | None = None
     return MeasuredData(kind, t, series, str(path), sigma)
 
 
-def sigma_weights(data: Data) -> dict:
-    """Weights for :func:`fitting.fit` (``weights=``) from the data's sigmas.
-
-    Parameters
-    ----------
-    data : MeasuredData
-        With a sigma for every series.
-
-    Returns
-    -------
-    dict
-        Series -> 1/sigma per data point: the residuals become (model - data)/sigma.
-    """
-    sigma = getattr(data, "sigma", {})
-    missing = [n for n in data.series if n not in sigma]
-    if missing:
-        raise FitError(f"{data.source}: no standard deviations for {', '.join(missing)} "
-                       f"(map a sigma_{missing[0]} column)")
-    return {n: 1.0 / sigma[n] for n in data.series}
-
-
 def covariance(J: np.ndarray, r: np.ndarray, absolute: bool) -> tuple[np.ndarray, float]:
     """The parameters' covariance and the 95% interval half-width factor.
 
@@ -172,7 +152,7 @@ def covariance(J: np.ndarray, r: np.ndarray, absolute: bool) -> tuple[np.ndarray
     absolute : bool
         True: the sigmas are the data's errors, cov = (J^T J)^-1, factor = the normal
         quantile 1.959964; False: cov = s^2 (J^T J)^-1, s^2 = r.r / (m - p), factor =
-        Student's t(0.975, m - p).
+        Student's t(0.975, m - p) (:func:`daetissue.apps.fitting.uncertainty`).
 
     Returns
     -------
@@ -181,15 +161,8 @@ def covariance(J: np.ndarray, r: np.ndarray, absolute: bool) -> tuple[np.ndarray
     factor : float
         Multiply the standard errors sqrt(diag(cov)) by it for the 95% intervals.
     """
-    from scipy.stats import norm, t as student
-
     J, r = np.asarray(J, float), np.asarray(r, float)
-    m, p = J.shape
-    _, S, Vt = np.linalg.svd(J, full_matrices=False)
-    rank = int(np.sum(S > S[0] * max(m, p) * np.finfo(float).eps)) if S[0] > 0 else 0
-    if rank < p:
-        return np.full((p, p), np.inf), math.nan
-    cov = (Vt.T / S**2) @ Vt
-    if absolute:
-        return cov, float(norm.ppf(0.975))
-    return float(r @ r) / (m - p) * cov, float(student.ppf(0.975, m - p))
+    cov, _, _, notes = uncertainty(J, r, absolute)
+    if notes:                                  # rank-deficient: no intervals
+        return cov, math.nan
+    return cov, interval_factor(absolute, J.shape[0] - J.shape[1])

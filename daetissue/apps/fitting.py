@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
-from ..options import JACOBIANS
+from ..options import JACOBIANS, SIGMAS
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
 ON_FAILURE = ("penalty", "raise")
@@ -605,13 +605,16 @@ def fd_jacobian(fun, x: np.ndarray, f0: np.ndarray, steps: np.ndarray,
     return J, failed
 
 
-def uncertainty(J: np.ndarray, r: np.ndarray):
+def uncertainty(J: np.ndarray, r: np.ndarray, absolute: bool = False):
     """Covariance, standard errors, 95% half-widths and notes of a least-squares
     estimate.
 
     cov = s^2 (J^T J)^-1 from the SVD J = U S V^T, with s^2 = r.r / (m - p); the
-    half-widths are Student's t(0.975, m - p) times the standard errors.  A
-    rank-deficient J gives an infinite covariance and a note.
+    half-widths are Student's t(0.975, m - p) times the standard errors.  With
+    ``absolute`` the residuals are weighted by the data's known errors (r = (model -
+    data)/sigma): cov = (J^T J)^-1 and the half-widths are the normal quantile
+    1.959964 times the standard errors.  A rank-deficient J gives an infinite
+    covariance and a note.
 
     Parameters
     ----------
@@ -626,11 +629,9 @@ def uncertainty(J: np.ndarray, r: np.ndarray):
         Covariance (p, p), standard errors (p,), 95% half-widths (p,) (the interval of
         parameter i is x_i -+ ci_i), and a list of notes.
     """
-    from scipy.stats import t as student
-
     m, p = J.shape
     dof = m - p
-    s2 = float(r @ r) / dof
+    s2 = 1.0 if absolute else float(r @ r) / dof
     _, S, Vt = np.linalg.svd(J, full_matrices=False)
     notes = []
     rank = int(np.sum(S > S[0] * max(m, p) * np.finfo(float).eps)) if S[0] > 0 else 0
@@ -641,7 +642,7 @@ def uncertainty(J: np.ndarray, r: np.ndarray):
     else:
         cov = s2 * (Vt.T / S**2) @ Vt
     stderr = np.sqrt(np.diag(cov))
-    return cov, stderr, float(student.ppf(0.975, dof)) * stderr, notes
+    return cov, stderr, interval_factor(absolute, dof) * stderr, notes
 
 
 def _curves(datas, ws, r, several):
@@ -660,7 +661,7 @@ def _curves(datas, ws, r, several):
 
 
 def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = None, *,
-        weights=None, jac: str = "forward", diff_step: float = 1e-5, rtol: float = 1e-9,
+        weights=None, sigma: str = "rescaled", jac: str = "forward", diff_step: float = 1e-5, rtol: float = 1e-9,
         atol: float = 1e-12, moduli: dict | None = None, ftol: float = 1e-10,
         xtol: float = 1e-10, gtol: float = 1e-10, max_nfev: int | None = None,
         on_failure: str = "penalty", verbose: int = 0) -> "FitResult":
@@ -686,6 +687,12 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     weights : None, "none", "scale" or dict
         None: unit for force data, "scale" for moduli data; "scale" divides each series
         by the RMS of its data; a dict gives the weights per series.
+    sigma : {"rescaled", "absolute"}
+        How the covariance is scaled: "rescaled" by the residuals' variance (the
+        weights are relative), "absolute" taking the weighted residuals as divided by
+        the data's known standard deviations.  Data read with a standard-deviation
+        column (daetissue.apps.fit_data.read_measured) are weighted by 1/sigma when no
+        ``weights`` are given.
     jac : {"forward", "central"}
         Finite differences (p or 2p runs per Jacobian) in steps ``diff_step`` relative
         to each parameter.
@@ -718,7 +725,10 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     if m <= p:
         raise FitError(f"{datas[0].source}: {m} data values for {p} parameters: a fit "
                        f"with confidence intervals needs more values than parameters")
-    ws = [_weights(d, weights) for d in datas]
+    if sigma not in SIGMAS:
+        raise FitError(f"sigma = {sigma!r}: must be one of {', '.join(map(repr, SIGMAS))}")
+    ws = [_weights(d, sigma_weights(d) if weights is None and getattr(d, "sigma", None)
+                   else weights) for d in datas]
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
     residual = StackedResidual(models, datas, ws, names, on_failure)
     residual.start(start)
@@ -742,7 +752,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     x = res.x
     r = residual(x)
     J = jacobian(x, r)      # at the optimum (the cached runs make it free if known)
-    cov, stderr, half, notes = uncertainty(J, r)
+    cov, stderr, half, notes = uncertainty(J, r, absolute=sigma == "absolute")
     dof, ssr = m - p, float(r @ r)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(stderr, stderr)
@@ -773,9 +783,39 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
                  for w in ws],
         curves=curves, jacobian=J,
         options={"jac": jac, "diff_step": diff_step, "rtol": rtol, "atol": atol,
+                 "sigma": sigma,
                  "moduli": [getattr(mo, "moduli", None) for mo in models],
                  "scenes": [s.source for s in scenes], "data": [d.source for d in datas]},
         notes=notes)
+
+
+def sigma_weights(data) -> dict:
+    """Weights for :func:`fit` from the data's standard deviations.
+
+    Parameters
+    ----------
+    data : Data
+        With a ``sigma`` (series -> standard deviations) for every series
+        (daetissue.apps.fit_data.read_measured).
+
+    Returns
+    -------
+    dict
+        Series -> 1/sigma per data point: the residuals become (model - data)/sigma.
+    """
+    sigma = getattr(data, "sigma", {})
+    missing = [n for n in data.series if n not in sigma]
+    if missing:
+        raise FitError(f"{data.source}: no standard deviations for {', '.join(missing)} "
+                       f"(map a sigma_{missing[0]} column)")
+    return {n: 1.0 / sigma[n] for n in data.series}
+
+
+def interval_factor(absolute: bool, dof: int) -> float:
+    """The 95% half-width over the standard error: the normal quantile with known
+    errors (``absolute``), Student's t(0.975, dof) otherwise."""
+    from scipy.stats import norm, t as student
+    return float(norm.ppf(0.975) if absolute else student.ppf(0.975, dof))
 
 
 def _fmt(names, x):
