@@ -24,7 +24,7 @@ from .mechanism import check_held
 SECTIONS = {
     "name": None,
     "geometry": {"type", "length", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals",
-                 "file", "filter"},
+                 "file", "filter", "cells", "shape", "packing", "seed", "jitter", "aspect"},
     "law": None,                       # checked by the law itself
     "boundary": {"fixed", "driven", "direction", "tolerance"},
     "protocol": {"strain", "force", "end", "oscillation", "phase", "probe"},
@@ -166,7 +166,9 @@ def _geometry(table, src, base=Path(".")):
     kind = table.get("type")
     allowed = {"bar": {"type", "length"},
                "grid": {"type", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals"},
-               "points": {"type", "file", "filter"}}
+               "points": {"type", "file", "filter"},
+               "synthetic": {"type", "cells", "shape", "packing", "seed", "jitter",
+                             "spacing", "aspect", "filter"}}
     if kind not in allowed:
         raise SceneError(src, "geometry.type",
                          f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
@@ -188,6 +190,10 @@ def _geometry(table, src, base=Path(".")):
         tol = (_number(table, "filter", src, "geometry", "unit") if "filter" in table
                else None)
         g = points_geometry(P, tol, src, "geometry.file", lines, "geometry.filter")
+    elif kind == "synthetic":
+        from .synthetic import synthetic_geometry
+
+        g = synthetic_geometry(table, src)
     else:
         nx = _number(table, "nx", src, "geometry", "positive", integer=True)
         ny = _number(table, "ny", src, "geometry", "positive", integer=True)
@@ -254,11 +260,12 @@ def _node_set(value, geometry, src, key, tol=None):
 
 def _boundary(table, geometry, kind, src):
     defaults = {"bar": ([0], [1], "x"), "grid": ("bottom", "top", "y"),
-                "points": ("bottom", "top", "y")}[kind]
+                "points": ("bottom", "top", "y"), "synthetic": ("bottom", "top", "y")}[kind]
     # sides of an irregular tissue are bands half a mean bar length deep; a lattice's
     # sides are its exact outer rows
     tol = _number(table, "tolerance", src, "boundary", "positive",
-                  0.5 * geo.mean_bar_length(geometry) if kind == "points" else 0.0)
+                  0.5 * geo.mean_bar_length(geometry) if kind in ("points", "synthetic")
+                  else 0.0)
     tol = tol or None
     fixed = _node_set(table.get("fixed", defaults[0]), geometry, src, "boundary.fixed", tol)
     driven = _node_set(table.get("driven", defaults[1]), geometry, src, "boundary.driven",

@@ -20,7 +20,8 @@ hexagonal cells, n sqrt(3)/2 spacing^2.  Everything is drawn from one
 
 import numpy as np
 
-from ..options import PACKINGS, SHAPES
+from ..errors import SceneError
+from ..options import PACKINGS, SHAPES, choice, number
 
 CELL_AREA = np.sqrt(3) / 2          # area per cell of the triangular lattice, spacing 1
 
@@ -148,3 +149,49 @@ def make_tissue(n, shape="rect", packing="random", seed=0, jitter=0.1, spacing=1
         P = P + np.column_stack([r * np.cos(a), r * np.sin(a)])
     P = (P - P.min(axis=0)) * spacing
     return P[np.lexsort((P[:, 0], np.round(P[:, 1], 9)))]  # ids row by row from the bottom
+
+
+SYNTHETIC_DEFAULTS = {"shape": "rect", "packing": "random", "seed": 0, "jitter": 0.1,
+                      "spacing": 1.0, "aspect": 1.0}
+
+
+def synthetic_geometry(table, source="<scene>"):
+    """The geometry of a scene's ``type = "synthetic"`` table: :func:`make_tissue`'s
+    centres, then the points geometry's boundary filter (thesis 2.4, (2.5)-(2.7)).
+
+    Parameters
+    ----------
+    table : dict
+        ``cells`` (required, >= 3), ``shape``, ``packing``, ``seed`` (integer >= 0),
+        ``jitter`` (in spacings, [0, 0.5)), ``spacing`` (length unit of the scene),
+        ``aspect`` and ``filter`` (r/R tolerance, default 0.2); the other defaults are
+        those of ``daetissue make-tissue``.
+    source : str
+        The scene file, for the messages.
+
+    Returns
+    -------
+    Geometry
+        The same tissue as ``make-tissue`` with the same settings followed by a points
+        scene of its CSV (up to the CSV's six decimals).
+    """
+    from .points import points_geometry
+
+    t = {**SYNTHETIC_DEFAULTS, **table}
+    key = lambda k: f"geometry.{k}"
+    if "cells" not in table:
+        raise SceneError(source, key("cells"), "missing (the number of cells, >= 3)")
+    n = number(t["cells"], source, key("cells"), "positive", integer=True)
+    if n < 3:
+        raise SceneError(source, key("cells"), f"= {n}: a tissue needs at least 3 cells")
+    shape = choice(t["shape"], SHAPES, source, key("shape"))
+    packing = choice(t["packing"], PACKINGS, source, key("packing"))
+    seed = number(t["seed"], source, key("seed"), "nonnegative", integer=True)
+    jitter = number(t["jitter"], source, key("jitter"), "nonnegative")
+    if jitter >= 0.5:
+        raise SceneError(source, key("jitter"), f"= {jitter:g}: must lie in [0, 0.5)")
+    spacing = number(t["spacing"], source, key("spacing"), "positive")
+    aspect = number(t["aspect"], source, key("aspect"), "positive")
+    tol = number(t["filter"], source, key("filter"), "unit") if "filter" in t else None
+    P = make_tissue(n, shape, packing, seed, jitter, spacing, aspect)
+    return points_geometry(P, tol, source, "geometry", filter_key=key("filter"))
