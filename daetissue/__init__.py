@@ -16,7 +16,8 @@ from .errors import DaetissueError, SceneError, SolverError
 from .results.recorder import Result
 from .scene import Scene, load_scene, scene_from_dict
 from .api import simulate
+from .apps.sweep import sweep
 
 __version__ = "0.1.0"
-__all__ = ["load_scene", "scene_from_dict", "simulate", "Scene", "Result",
+__all__ = ["load_scene", "scene_from_dict", "simulate", "sweep", "Scene", "Result",
            "DaetissueError", "SceneError", "SolverError"]

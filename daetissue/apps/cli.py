@@ -357,6 +357,9 @@ def build_parser():
     ft.add_argument("--max-nfev", type=_count, help="most residual evaluations")
     ft.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
     ft.set_defaults(handler=_fit)
+
+    from .sweep import add_sweep
+    add_sweep(sub)
     return parser
 
 
