@@ -174,7 +174,15 @@ def scene_hash(scene):
     """A hash of the resolved scene: its table (after the changes) and the arrays that
     files bring in (positions, bars, a start state), so a changed points file or
     prestress file is not taken for the same scene."""
-    h = hashlib.sha256(json.dumps(scene.raw, sort_keys=True, default=repr).encode())
+    def canonical(v):         # 1 and 1.0 are the same scene value
+        if isinstance(v, dict):
+            return {k: canonical(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [canonical(x) for x in v]
+        return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+    h = hashlib.sha256(json.dumps(canonical(scene.raw), sort_keys=True,
+                                  default=repr).encode())
     for a in (scene.geometry.X, scene.geometry.bars):
         h.update(np.ascontiguousarray(a).tobytes())
     for name, v in sorted((scene.initial or {}).items()):
@@ -413,11 +421,12 @@ def _local(runs, out, jobs, rows, bar):
         try:
             lost = _drain(pool, todo, out, rows, bar, one_thread=True)
         except KeyboardInterrupt:
-            pool.shutdown(wait=False, cancel_futures=True)
             # stop the runs in progress now (their half-written directories stay under
             # .partial/, which the next sweep clears): the stdlib pool would wait for them
-            for p in list(getattr(pool, "_processes", {}).values()):
+            workers = list((getattr(pool, "_processes", None) or {}).values())
+            for p in workers:
                 p.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)
         started = {p.name.split(".")[0] for p in (Path(out) / PARTIAL).glob("run-*.*")}
