@@ -161,9 +161,10 @@ def test_an_interrupted_sweep_resumes_with_only_the_missing_runs(tmp_path):
     index = (out / "index.csv").read_text()
     assert index.count(",pending,") == 6 - len(done)
     before = {n: (out / n / "summary.json").stat().st_mtime_ns for n in done}
-    table = daetissue.sweep(RAMP_HOLD, {"law.k": [_v(v) for v in ks.split(",")],
-                                        "solver.method": ["theta"], "solver.dt": [0.002]},
-                            jobs=2, out=out)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+        table = daetissue.sweep(RAMP_HOLD, {"law.k": [_v(v) for v in ks.split(",")],
+                                            "solver.method": ["theta"],
+                                            "solver.dt": [0.002]}, out=out, executor=pool)
     assert table.attrs["ran"] == 6 - len(done) and table.attrs["resumed"] == len(done)
     assert set(table["status"]) == {"ok"}
     assert {n: (out / n / "summary.json").stat().st_mtime_ns for n in done} == before
@@ -186,3 +187,38 @@ def test_a_changed_scene_redoes_the_runs(tmp_path):
     assert (first.attrs["ran"], again.attrs["ran"], other.attrs["ran"]) == (2, 0, 2)
     assert other["force_final"].iloc[0] == pytest.approx(
         active_ramp_hold(1.0, 0.25, 0.3, 1.0, [10.0])[0], rel=1e-4)
+
+
+def test_the_local_pool_survives_a_killed_worker(tmp_path):
+    """A dead worker breaks the stdlib pool: a new one redoes the runs it lost."""
+    import threading
+
+    out = tmp_path / "killed"
+    killed = []
+
+    def kill_the_first_worker_that_starts_a_run():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not killed:
+            for record in (out / ".partial").glob("run-*/sweep.json"):
+                try:
+                    info = json.loads(record.read_text())
+                except (OSError, ValueError):
+                    continue
+                os.kill(info["pid"], signal.SIGKILL)
+                killed.append((info["run"], info["pid"]))
+                break
+            time.sleep(0.005)
+
+    killer = threading.Thread(target=kill_the_first_worker_that_starts_a_run)
+    killer.start()
+    table = daetissue.sweep(RAMP_HOLD, {"law.k": [0.5, 1.0, 1.5, 2.0],
+                                        "solver.method": ["theta"], "solver.dt": [0.002]},
+                            jobs=2, out=out)
+    killer.join()
+    run, pid = killed[0]
+    assert set(table["status"]) == {"ok"}
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == [
+        f"run-{i:04d}" for i in range(4)]
+    assert json.loads((out / run / "sweep.json").read_text())["pid"] != pid
+    forces = table["force_final"].to_numpy()
+    assert np.allclose(forces / forces[0], [1, 2, 3, 4], rtol=1e-10)   # linear in k

@@ -10,9 +10,11 @@
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
                            [--gif] [--frames N] [--out DIR]
     daetissue export-vtk RUN_DIR [--out DIR] [--every K]
-    daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
+    daetissue fit SCENE DATA [DATA ...] --parameters NAME ... [--bounds NAME=LO:HI ...]
                   [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
-                  [--out DIR]
+                  [--separately] [--starts N] [--jobs N | --scheduler ADDRESS] [--out DIR]
+    daetissue sweep SCENE --vary KEY=V1,V2,... [--vary KEY=START:STOP:N ...] [--zip]
+                    [--seeds N] [--jobs N | --scheduler ADDRESS] [--out DIR] [--quiet]
 
 Exit status: 0 on success, 1 when the solver failed (partial output kept, status
 "failed" in summary.json), 2 for bad input (one line on stderr, nothing written),
@@ -143,27 +145,27 @@ def _export_vtk(args):
 
 
 def _fit(args):
-    from .fitting import fit, write_fit
+    from .fitting import write_fit
+    from .parallel_fit import cli_fits
     from ..scene import load_scene
 
     scene = load_scene(args.scene)
-    result = fit(scene, args.data, args.parameters, bounds=dict(args.bounds or ()),
-                 x0=dict(args.x0 or ()), weights=args.weights, jac=args.jac,
-                 diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
-                 max_nfev=args.max_nfev)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-fit"
-    files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
-    n = result.curve["t"].size
-    print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
-          f"{args.data} ({result.kind} data, {result.dof} degrees of freedom)")
-    print(result.table())
-    by_series = ", ".join(f"{k} {v:.3g}" for k, v in result.residual_rms_by_series.items())
-    print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} Jacobians, "
-          f"{result.wall_time_s:.1f} s; {result.message}")
-    for note in result.notes:
-        print(f"note: {note}")
-    print(f"-> {files[0]}, {files[1]}")
-    return 0 if result.success else 1
+    status = 0
+    for data, result, out in cli_fits(scene, args):
+        files = write_fit(result, out, f"{scene.name}: fit to {data}")
+        n = sum(c["t"].size for c in result.curves)
+        print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
+              f"{data} ({result.kind} data, {result.dof} degrees of freedom)")
+        print(result.table())
+        by_series = ", ".join(f"{k} {v:.3g}" for k, v in
+                              result.residual_rms_by_series.items())
+        print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} "
+              f"Jacobians, {result.wall_time_s:.1f} s; {result.message}")
+        for note in result.notes:
+            print(f"note: {note}")
+        print(f"-> {files[0]}, {files[1]}")
+        status = max(status, 0 if result.success else 1)
+    return status
 
 
 def _name_value(text, bounds=False):
@@ -336,7 +338,8 @@ def build_parser():
     ft = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
                                     "moduli curve (CSV)")
     ft.add_argument("scene", help="scene file (TOML)")
-    ft.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
+    ft.add_argument("data", nargs="+", help="CSV of t,force or t,G_storage,delta (header "
+                                            "optional); several: fitted jointly")
     ft.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
                     help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
                          "1.gamma)")
@@ -357,6 +360,8 @@ def build_parser():
     ft.add_argument("--max-nfev", type=_count, help="most residual evaluations")
     ft.add_argument("--out", help="directory (default: runs/<scene name>-fit)")
     ft.set_defaults(handler=_fit)
+    from .parallel_fit import add_fit_options
+    add_fit_options(ft)
 
     from .sweep import add_sweep
     add_sweep(sub)

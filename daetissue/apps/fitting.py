@@ -454,7 +454,7 @@ def _weights(data, weights):
 
 def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="forward",
         diff_step=1e-5, rtol=1e-9, atol=1e-12, moduli=None, ftol=1e-10, xtol=1e-10,
-        gtol=1e-10, max_nfev=None, on_failure="penalty", verbose=0):
+        gtol=1e-10, max_nfev=None, on_failure="penalty", verbose=0, executor=None):
     """Fit law ``parameters`` of ``scene`` to ``data`` by least squares.
 
     scene       a Scene or a scene file, or a list of them fitted together (the thesis
@@ -476,6 +476,8 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
                 drift); default: the scene's output.moduli_cycles (else 4) cycles moved
                 by one cycle over the whole oscillation
     ftol, xtol, gtol, max_nfev, verbose   passed to scipy.optimize.least_squares
+    executor    a concurrent.futures.Executor: the runs of a finite-difference
+                Jacobian's columns go to it at once (daetissue.apps.parallel_fit)
     on_failure  "penalty": a trial point whose run fails (or whose parameters the law
                 refuses) gets a residual far above any real one, so the trust region
                 rejects the step and shrinks; "raise": stop with a FitError.  A failure
@@ -518,12 +520,20 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
     y = wvec * np.concatenate([d.series[k] for d in datas for k in d.series])
     cache = {}
 
-    def raw(x):
+    def raw(x, done=None):
+        """Weighted residuals at x; ``done``: the models' values computed elsewhere
+        (:func:`model_values` on a worker), counted here as their runs."""
         key = np.asarray(x, float).tobytes()
         if key not in cache:
             parts = []
-            for model, d in zip(models, datas):
-                values = model(x)
+            for j, (model, d) in enumerate(zip(models, datas)):
+                if done is None:
+                    values = model(x)
+                else:
+                    values, message = done[j]
+                    model.runs += 1
+                    if values is None:
+                        model._fail(message)
                 if values is None:
                     parts = None
                     break
@@ -551,15 +561,26 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
 
     typical = np.where(start != 0, np.abs(start), 1.0)
 
+    def step(x, i):
+        h = diff_step * max(abs(x[i]), 1e-3 * typical[i])
+        return h, ((1.0, -1.0) if x[i] + h <= hi[i] else (-1.0, 1.0))
+
     def jacobian(x, f0=None):
         """Finite differences in steps relative to each parameter (1e-3 of its start
         value near zero), away from a bound, the other side if a run fails."""
         x = np.asarray(x, float)
         f0 = residual(x) if f0 is None else f0
         J = np.empty((m, p))
+        if executor is not None:     # every column's first points at once, into the cache
+            points = [x + s * step(x, i)[0] * np.eye(p)[i] for i in range(p)
+                      for s in step(x, i)[1][:2 if jac == "central" else 1]]
+            points = [q for q in points if np.all((lo <= q) & (q <= hi))
+                      and q.tobytes() not in cache]
+            futures = [executor.submit(model_values, models, q) for q in points]
+            for q, future in zip(points, futures):
+                raw(q, future.result())
         for i in range(p):
-            h = diff_step * max(abs(x[i]), 1e-3 * typical[i])
-            sides = (1.0, -1.0) if x[i] + h <= hi[i] else (-1.0, 1.0)
+            h, sides = step(x, i)
             for sign in sides:
                 if not lo[i] <= x[i] + sign * h <= hi[i]:
                     continue
@@ -645,6 +666,17 @@ def fit(scene, data, parameters, bounds=None, x0=None, *, weights=None, jac="for
                  "moduli": [getattr(mo, "moduli", None) for mo in models],
                  "scenes": [s.source for s in scenes], "data": [d.source for d in datas]},
         notes=notes)
+
+
+def model_values(models, x):
+    """Every model's values at x, or None and the failure's message (for a worker)."""
+    out = []
+    for model in models:
+        values = model(x)
+        out.append((values, model.last_failure if values is None else ""))
+        if values is None:
+            break
+    return out
 
 
 def _fmt(names, x):

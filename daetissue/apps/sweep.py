@@ -383,12 +383,22 @@ def _failed(run, message):
             "wall_time_s": math.nan}
 
 
-def _drain(executor, runs, out, rows, bar, one_thread=False):
+def local_pool(jobs):
+    """A ``ProcessPoolExecutor`` of ``jobs`` spawned worker processes, all started now
+    under :func:`one_thread_env` (the pool starts them lazily otherwise, from whatever
+    thread submits)."""
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+    with one_thread_env():
+        for f in [pool.submit(os.getpid) for _ in range(jobs)]:
+            f.result()
+    return pool
+
+
+def _drain(executor, runs, out, rows, bar):
     """Submit ``runs`` to ``executor`` and collect their rows; returns the runs whose
     worker process died (a broken local pool), to be resubmitted."""
-    with one_thread_env() if one_thread else contextlib.nullcontext():
-        futures = {executor.submit(run_one, r.scene, r.run, r.changes, str(out), r.digest):
-                   r for r in runs}
+    futures = {executor.submit(run_one, r.scene, r.run, r.changes, str(out), r.digest): r
+               for r in runs}
     lost = []
     try:
         for f in as_completed(futures):
@@ -416,10 +426,9 @@ def _local(runs, out, jobs, rows, bar):
     deaths = {}
     todo = list(runs)
     while todo:
-        pool = ProcessPoolExecutor(min(jobs, len(todo)),
-                                   mp_context=multiprocessing.get_context("spawn"))
+        pool = local_pool(min(jobs, len(todo)))
         try:
-            lost = _drain(pool, todo, out, rows, bar, one_thread=True)
+            lost = _drain(pool, todo, out, rows, bar)
         except KeyboardInterrupt:
             # stop the runs in progress now (their half-written directories stay under
             # .partial/, which the next sweep clears): the stdlib pool would wait for them
