@@ -24,12 +24,16 @@ RTOL = 1e-9
 
 
 @pytest.fixture(scope="module")
-def client():
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def client(cluster):
     with distributed.Client(cluster) as c:
         yield c
-    cluster.close()
 
 
 def scene():
@@ -103,3 +107,31 @@ def test_a_sweep_survives_a_killed_worker(client, tmp_path):
         series = load_run(out / row["run"]).series
         exact = active_ramp_hold(row["law.k"], 0.5, 0.3, 1.0, series["t"])
         assert np.abs(series["force"] - exact).max() < row["law.k"] * 0.002**2
+
+
+def test_the_cli_submits_to_a_running_scheduler(cluster, tmp_path, capsys):
+    from daetissue.apps.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["sweep", str(RAMP_HOLD), "--vary", "law.k=1,2", "--scheduler",
+                 cluster.scheduler_address, "--out", str(out), "--quiet"]) == 0
+    assert capsys.readouterr().out == (
+        f"active_ramp_hold: 2 runs, 2 ok, 0 failed (2 run now, 0 already done) -> "
+        f"{out / 'index.csv'}, {out / 'index.nc'}\n")
+    f = [load_run(out / r).series["force"] for r in ("run-0000", "run-0001")]
+    assert np.allclose(f[1], 2 * f[0], rtol=1e-5, atol=1e-12)     # linear in k
+
+
+def test_a_fit_sends_its_jacobian_to_the_cluster(client):
+    from daetissue.apps.fitting import fit
+    from daetissue.apps.parallel_fit import fit_parallel
+
+    base = scene().updated({"output.every": 0.2, "protocol.end": 6.0})
+    truth = daetissue.simulate(base.updated({"law.k": 1.3, "law.gamma": 0.7}), rtol=1e-11,
+                               atol=1e-14)
+    d = {"t": truth.t, "force": truth.force}
+    x0 = {"k": 0.8, "gamma": 0.4}
+    [parallel] = fit_parallel(base, [d], ["k", "gamma"], x0=x0, client=client)
+    serial = fit(base, d, ["k", "gamma"], x0=x0)
+    assert parallel.parameters == serial.parameters and parallel.n_runs == serial.n_runs
+    assert parallel.parameters["gamma"] == pytest.approx(0.7, rel=1e-6)

@@ -550,7 +550,7 @@ def write_index(out, table, keys, zip=False, source=""):
 # -- the entry point -------------------------------------------------------------------
 
 def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=None,
-          executor=None, progress=False):
+          executor=None, scheduler=None, progress=False):
     """Run ``scene`` once per combination of ``vary``'s values, in parallel.
 
     Parameters
@@ -573,6 +573,9 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
         The sweep directory (default ``runs/<scene name>-batch``).
     executor : concurrent.futures.Executor, optional
         Any executor instead (it must be able to pickle a Scene).
+    scheduler : str, optional
+        The address of a running Dask scheduler (``tcp://HOST:PORT``), connected to
+        once the plan is validated and closed at the end.
     progress : bool
         A progress line on stderr.
 
@@ -595,6 +598,10 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
         raise SweepError(f"sweep: jobs = {jobs!r}: must be an integer >= 1")
     runs = plan(scene, vary, zip, seeds)
     keys = list(runs[0].changes)
+    if scheduler is not None and client is None and executor is None:
+        with _connect(scheduler) as c:
+            return sweep(scene, vary, zip=zip, seeds=seeds, client=c, out=out,
+                         progress=progress)
     out = Path(out) if out is not None else Path("runs") / f"{scene.name}-batch"
     out.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(out / PARTIAL, ignore_errors=True)     # left by a killed sweep
@@ -645,17 +652,9 @@ def _cli(args):
         if key in vary:
             raise SweepError(f"sweep: {key} is varied twice")
         vary[key] = values
-    client = None
-    if args.scheduler:
-        plan(scene, vary, args.zip, args.seeds)         # refuse bad input before connecting
-        client = _connect(args.scheduler)
     out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-batch"
-    try:
-        table = sweep(scene, vary, zip=args.zip, seeds=args.seeds, jobs=args.jobs,
-                      client=client, out=out, progress=not args.quiet)
-    finally:
-        if client is not None:
-            client.close()
+    table = sweep(scene, vary, zip=args.zip, seeds=args.seeds, jobs=args.jobs,
+                  scheduler=args.scheduler, out=out, progress=not args.quiet)
     ok = int((table["status"] == "ok").sum())
     print(f"{scene.name}: {len(table)} runs, {ok} ok, {len(table) - ok} failed "
           f"({table.attrs['ran']} run now, {table.attrs['resumed']} already done) "
