@@ -1,0 +1,164 @@
+"""Sweeps in parallel (issue 15): speed-up on 2 local workers, overhead per run, and the
+wall time of a 10,000-run ensemble on 64 workers estimated from the measured costs.
+
+1. A 16-run sweep of the 300-cell monolayer (models/fluidisation_monolayer.toml, law.k
+   over 16 values) with its protocol shortened to ``--end`` seconds (the stretch
+   0 -> 10% -> 0 over 4 s, then the 0.75 Hz oscillation up to --end; the full protocol
+   runs to 1004 s) on 1 and on 2 local worker processes: the median wall time of
+   ``daetissue.sweep`` over ``--repeats`` fresh sweeps (pool start, validation, the runs,
+   the index), and the speed-up.
+2. The overhead per run: N tiny runs (the single active bar, 5 s, 11 outputs) through
+   one local worker, and through one Dask worker when ``distributed`` is installed,
+   against the same runs written by ``simulate(out=...)`` in a loop here:
+   (sweep - loop - pool start) / N.
+3. On paper: a 10,000-run ensemble on 64 workers =
+   validation (serial, here) + start + ceil(10000 / 64) (t_run + overhead).
+
+The machine's load (1-minute average) is recorded before and after each measurement:
+the speed-up is only meaningful when the load leaves two cores free.
+
+    python studies/sweep_scaling.py [--quick] [--end 44] [--repeats 3] [--out DIR]
+"""
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import shutil
+import statistics
+import tempfile
+import time
+
+import numpy as np
+
+import daetissue
+from daetissue.apps.sweep import local_pool, plan
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load():
+    return round(os.getloadavg()[0], 2)
+
+
+def timed_sweep(scene, vary, repeats, **kw):
+    """Median wall (s) of fresh sweeps, their tables and the loads around them."""
+    walls, loads = [], [load()]
+    for _ in range(repeats):
+        out = Path(tempfile.mkdtemp(prefix="sweep-scaling-"))
+        start = time.perf_counter()
+        table = daetissue.sweep(scene, vary, out=out, **kw)
+        walls.append(time.perf_counter() - start)
+        assert set(table["status"]) == {"ok"}, table["message"].tolist()
+        shutil.rmtree(out)
+    loads.append(load())
+    return statistics.median(walls), walls, table, loads
+
+
+def overhead(n, executor_kw):
+    """Per-run cost of a sweep beyond the runs themselves, for n tiny runs (s)."""
+    base = daetissue.load_scene(ROOT / "models" / "active_ramp_hold.toml").updated(
+        {"protocol.end": 5.0, "output.every": 0.5})
+    ks = [float(k) for k in np.linspace(0.5, 2.0, n)]
+    tmp = Path(tempfile.mkdtemp(prefix="sweep-overhead-"))
+    daetissue.simulate(base)                                   # compile the kernels
+    start = time.perf_counter()
+    for i, k in enumerate(ks):
+        daetissue.simulate(base.updated({"law.k": k}), out=tmp / f"loop-{i}")
+    loop = time.perf_counter() - start
+    # a Dask worker stays up between sweeps (warm after the first), a local pool is
+    # started by each sweep: the second one-run sweep costs what the n-run one pays
+    # besides its n - 1 further runs
+    for _ in range(2):
+        start = time.perf_counter()
+        daetissue.sweep(base, {"law.k": ks[:1]}, out=tmp / f"warm-{_}", **executor_kw)
+        warm = time.perf_counter() - start
+    start = time.perf_counter()
+    daetissue.sweep(base, {"law.k": ks}, out=tmp / "sweep", **executor_kw)
+    wall = time.perf_counter() - start
+    shutil.rmtree(tmp)
+    return {"runs": n, "loop_s": loop, "sweep_s": wall, "start_and_one_run_s": warm,
+            "run_s": loop / n, "overhead_per_run_s": (wall - warm - loop * (n - 1) / n)
+            / (n - 1)}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=None, help="directory for sweep_scaling.json "
+                                                    "(default: docs/figures)")
+    parser.add_argument("--quick", action="store_true", help="4 runs, --end 8, 1 repeat")
+    parser.add_argument("--end", type=float, default=44.0, help="protocol end (s)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--tiny", type=int, default=64, help="tiny runs for the overhead")
+    args = parser.parse_args(argv)
+    runs, end, repeats, tiny = ((4, 8.0, 1, 8) if args.quick else
+                                (16, args.end, args.repeats, args.tiny))
+    out = Path(args.out) if args.out else ROOT / "docs" / "figures"
+    out.mkdir(parents=True, exist_ok=True)
+
+    mono = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml").updated(
+        {"protocol.end": end, "protocol.oscillation.end": end})
+    vary = {"law.k": [float(k) for k in np.linspace(0.90, 1.05, runs)]}
+    start = time.perf_counter()
+    plan(mono, vary)
+    validate = (time.perf_counter() - start) / runs
+    report = {"scene": "models/fluidisation_monolayer.toml", "protocol_end_s": end,
+              "runs": runs, "repeats": repeats, "cores": os.cpu_count(),
+              "validation_per_run_s": validate}
+    for jobs in (1, 2):
+        wall, walls, table, loads = timed_sweep(mono, vary, repeats, jobs=jobs)
+        report[f"jobs{jobs}"] = {"wall_s": wall, "walls_s": walls, "load_before_after":
+                                 loads, "run_wall_median_s":
+                                 float(table["wall_time_s"].median()),
+                                 "run_wall_sum_s": float(table["wall_time_s"].sum())}
+        print(f"{runs} runs of the monolayer (end {end:g} s) on {jobs} worker"
+              f"{'s' if jobs > 1 else ''}: {wall:.2f} s (median of {repeats}; load "
+              f"{loads[0]} -> {loads[1]}); per run {table['wall_time_s'].median():.2f} s")
+    report["speedup_2_vs_1"] = report["jobs1"]["wall_s"] / report["jobs2"]["wall_s"]
+    print(f"speed-up on 2 workers: {report['speedup_2_vs_1']:.2f}x")
+
+    start = time.perf_counter()
+    local_pool(1).shutdown()        # the start of one spawned worker, alone
+    report["local_worker_start_s"] = time.perf_counter() - start
+    report["overhead_local"] = overhead(tiny, {"jobs": 1})
+    report["overhead_local"]["load_after"] = load()
+    try:
+        import distributed
+    except ImportError:
+        distributed = None
+    if distributed is not None:
+        with distributed.LocalCluster(n_workers=1, threads_per_worker=1,
+                                      dashboard_address=None) as cluster, \
+                distributed.Client(cluster) as client:
+            report["overhead_dask"] = overhead(tiny, {"client": client})
+            report["overhead_dask"]["load_after"] = load()
+    for name in ("overhead_local", "overhead_dask"):
+        if name in report:
+            o = report[name]
+            print(f"{name}: {o['runs']} tiny runs, {1e3 * o['run_s']:.1f} ms each in a "
+                  f"loop; start + first run {o['start_and_one_run_s']:.2f} s; overhead "
+                  f"{1e3 * o['overhead_per_run_s']:.1f} ms per run")
+
+    # on paper: 10,000 runs on 64 workers from the per-run costs measured above
+    t_run = report["jobs1"]["run_wall_median_s"]
+    o = report.get("overhead_dask", report["overhead_local"])
+    waves = math.ceil(10000 / 64)
+    report["ensemble_10000_on_64"] = {
+        "run_s": t_run, "overhead_per_run_s": o["overhead_per_run_s"],
+        "validation_s": 10000 * validate, "waves": waves,
+        "runs_s": waves * (t_run + o["overhead_per_run_s"]),
+        "total_s": 10000 * validate + o["start_and_one_run_s"]
+                   + waves * (t_run + o["overhead_per_run_s"])}
+    e = report["ensemble_10000_on_64"]
+    print(f"10,000 runs (end {end:g} s, {t_run:.2f} s each) on 64 workers: validation "
+          f"{e['validation_s']:.0f} s + {waves} waves x {t_run + o['overhead_per_run_s']:.2f}"
+          f" s = {e['total_s'] / 60:.1f} min")
+    name = "sweep_scaling_quick.json" if args.quick else "sweep_scaling.json"
+    (out / name).write_text(json.dumps(report, indent=1) + "\n")
+    print(f"-> {out / name}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
