@@ -12,7 +12,9 @@ wall time of a 10,000-run ensemble on 64 workers estimated from the measured cos
    against the same runs written by ``simulate(out=...)`` in a loop here:
    (sweep - loop - pool start) / N.
 3. On paper: a 10,000-run ensemble on 64 workers =
-   validation (serial, here) + start + ceil(10000 / 64) (t_run + overhead).
+   validation (serial, here) + start + ceil(10000 / 64) (t_run + overhead), with t_run
+   the shortened protocol's median run and, without --quick, one measured run of the
+   full 1004 s protocol.
 
 The machine's load (1-minute average) is recorded before and after each measurement:
 the speed-up is only meaningful when the load leaves two cores free.
@@ -154,6 +156,21 @@ def main(argv=None):
     print(f"10,000 runs (end {end:g} s, {t_run:.2f} s each) on 64 workers: validation "
           f"{e['validation_s']:.0f} s + {waves} waves x {t_run + o['overhead_per_run_s']:.2f}"
           f" s = {e['total_s'] / 60:.1f} min")
+    if not args.quick:              # one run of the full 1004 s protocol, for the estimate
+        full = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
+        loads = [load()]
+        start = time.perf_counter()
+        r = daetissue.simulate(full)
+        t_full = time.perf_counter() - start
+        loads.append(load())
+        e = report["ensemble_10000_on_64_full_protocol"] = {
+            "run_s": t_full, "steps": r.steps, "status": r.status,
+            "load_before_after": loads,
+            "total_s": 10000 * validate + o["start_and_one_run_s"]
+                       + waves * (t_full + o["overhead_per_run_s"])}
+        print(f"the full protocol (1004 s): {t_full:.1f} s per run ({r.steps} steps, load "
+              f"{loads[0]} -> {loads[1]}); 10,000 runs on 64 workers: "
+              f"{e['total_s'] / 3600:.2f} h")
     name = "sweep_scaling_quick.json" if args.quick else "sweep_scaling.json"
     (out / name).write_text(json.dumps(report, indent=1) + "\n")
     print(f"-> {out / name}")
