@@ -99,7 +99,8 @@ def test_zip_runs_the_values_together_with_closed_form_results(tmp_path):
     import pandas as pd
     csv = pd.read_csv(out / "index.csv")
     assert list(csv.columns) == ["run", "status", "law.k", "law.gamma", "wall_time_s",
-                                 "steps", "force_final", "t_half_relaxation_s", "message"]
+                                 "cpu_time_s", "steps", "force_final",
+                                 "t_half_relaxation_s", "message"]
     assert np.allclose(csv["force_final"], table["force_final"], rtol=1e-15)
     import xarray as xr
     with xr.open_dataset(out / "index.nc", engine="scipy") as ds:

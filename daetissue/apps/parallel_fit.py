@@ -51,10 +51,18 @@ def start_points(scene, parameters, bounds=None, x0=None, starts=1, seed=0):
     return out
 
 
-def _one_fit(scenes, datas, parameters, x0, options):
+def _fit(scene, datas, parameters, x0, options):
+    """fit() of one data set (series named ``force``), or of several jointly (named
+    ``force[0]``, ``force[1]``, ...)."""
+    if len(datas) == 1:
+        return fit(scene, datas[0], parameters, x0=x0, **options)
+    return fit([scene] * len(datas), datas, parameters, x0=x0, **options)
+
+
+def _one_fit(scene, datas, parameters, x0, options):
     """A whole fit on a worker; a start whose model cannot run gives its message."""
     try:
-        return fit(scenes, datas, parameters, x0=x0, **options)
+        return _fit(scene, datas, parameters, x0, options)
     except FitError as exc:
         return str(exc)
 
@@ -118,11 +126,13 @@ def fit_parallel(scene, data, parameters, *, separately=False, starts=1, seed=0,
     points = start_points(scene, parameters, options.get("bounds"), x0, starts, seed)
     tasks = [(g, p) for g in groups for p in points]
     with _executor(jobs, client, executor, scheduler) as ex:
-        if len(tasks) == 1 or ex is None:
-            results = [_one_fit([scene] * len(g), g, parameters, p,
-                                {**options, "executor": ex}) for g, p in tasks]
+        if len(tasks) == 1:         # one fit: its Jacobians' runs go to the workers
+            [(g, p)] = tasks
+            results = [_fit(scene, g, parameters, p, {**options, "executor": ex})]
+        elif ex is None:
+            results = [_one_fit(scene, g, parameters, p, options) for g, p in tasks]
         else:
-            futures = [ex.submit(_one_fit, [scene] * len(g), g, parameters, p, options)
+            futures = [ex.submit(_one_fit, scene, g, parameters, p, options)
                        for g, p in tasks]
             results = [f.result() for f in futures]
     best = []

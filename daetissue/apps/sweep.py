@@ -58,12 +58,11 @@ class SweepError(DaetissueError):
 
 @dataclass
 class Run:
-    """One planned run: its directory name, the changes, the validated scene and the
-    hash of that scene (what resuming compares)."""
+    """One planned run: its directory name, the changes and the hash of its validated
+    scene (what resuming compares, and what the worker's rebuilt scene must match)."""
 
     run: str
     changes: dict
-    scene: object
     digest: str
 
 
@@ -152,9 +151,12 @@ def combinations(vary, zip=False, seeds=None):
         for key, values in builtins.zip(keys, lists):
             seen = set()
             for v in values:
-                if repr(v) in seen:
+                # 1 and 1.0 are one scene value (and one coordinate of index.nc)
+                same = (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
+                        else repr(v))
+                if same in seen:
                     raise SweepError(f"sweep: {key}: the value {v!r} is given twice")
-                seen.add(repr(v))
+                seen.add(same)
     rows = (builtins.zip(*lists) if zip and keys else itertools.product(*lists))
     combos = [dict(builtins.zip(keys, row)) for row in rows]
     if seeds is not None:
@@ -194,7 +196,8 @@ def scene_hash(scene):
 def plan(scene, vary, zip=False, seeds=None):
     """Every run of a sweep, each scene built by :meth:`Scene.updated` and validated
     before anything runs; the first refused combination raises one SweepError line
-    naming the run, its keys and values and the scene's reason.
+    naming the run, its keys and values and the scene's reason.  Only the hashes are
+    kept (a worker builds its scene again from the base scene and the changes).
 
     Returns
     -------
@@ -214,8 +217,7 @@ def plan(scene, vary, zip=False, seeds=None):
         except (AttributeError, TypeError):   # a dotted key through a value, not a table
             raise SweepError(f"sweep: run {i} ({_describe(changes)}): a key goes through "
                              f"a value that is not a table") from None
-        s.name = scene.name
-        runs.append(Run(f"run-{i:0{width}d}", changes, s, scene_hash(s)))
+        runs.append(Run(f"run-{i:0{width}d}", changes, scene_hash(s)))
     return runs
 
 
@@ -301,15 +303,18 @@ def _move_into_place(tmp, final):
     os.rename(tmp, final)
 
 
-def run_one(scene, run, changes, out, digest):
-    """Integrate one run of a sweep into ``out/.partial/`` and rename it to
-    ``out/<run>`` when it has finished (what a worker executes).
+def run_one(base, run, changes, out, digest):
+    """Integrate one run of a sweep, ``base.updated(changes)``, into ``out/.partial/``
+    and rename it to ``out/<run>`` when it has finished (what a worker executes).  A
+    scene that does not hash to ``digest`` here (other files at the scene's paths on
+    this worker) is not run: its status is failed.
 
     Returns
     -------
     dict
-        ``run``, ``status``, ``message``, ``steps``, ``wall_time_s`` (set-up and
-        integration, s) and the :func:`scalars`.
+        ``run``, ``status``, ``message``, ``steps``, ``wall_time_s`` and
+        ``cpu_time_s`` (set-up and integration, s; the CPU time of the worker process)
+        and the :func:`scalars`.
     """
     from ..api import simulate
 
@@ -319,8 +324,14 @@ def run_one(scene, run, changes, out, digest):
     record = {"run": run, "changes": changes, "scene_hash": digest, "pid": os.getpid(),
               "host": socket.gethostname(), "status": "running"}
     _write_json(tmp / RECORD, record)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     try:
+        scene = base.updated(changes)
+        scene.name = base.name
+        if scene_hash(scene) != digest:
+            raise DaetissueError(f"{run}: the scene built on {record['host']} differs "
+                                 f"from the validated one (do the workers see the "
+                                 f"scene's files at the same paths?)")
         result = simulate(scene, out=tmp)
         row = {"status": result.status, "message": result.message, "steps": result.steps,
                **scalars(result)}
@@ -329,6 +340,7 @@ def run_one(scene, run, changes, out, digest):
     except Exception as exc:          # noqa: BLE001 -- one broken run must not stop the rest
         row = {"status": "failed", "message": f"{type(exc).__name__}: {exc}", "steps": 0}
     row["wall_time_s"] = time.perf_counter() - started
+    row["cpu_time_s"] = time.process_time() - cpu
     record.update(row)
     _write_json(tmp / RECORD, record)
     _move_into_place(tmp, out / run)
@@ -347,7 +359,8 @@ def finished_row(out, run):
     if summary.get("status") != "ok" or record.get("scene_hash") != run.digest:
         return None
     return {"run": run.run, **{k: record.get(k) for k in
-                               ("status", "message", "steps", "wall_time_s", *SCALARS)
+                               ("status", "message", "steps", "wall_time_s",
+                                "cpu_time_s", *SCALARS)
                                if k in record}}
 
 
@@ -380,7 +393,7 @@ def default_jobs():
 
 def _failed(run, message):
     return {"run": run.run, "status": "failed", "message": message, "steps": 0,
-            "wall_time_s": math.nan}
+            "wall_time_s": math.nan, "cpu_time_s": math.nan}
 
 
 def local_pool(jobs):
@@ -394,10 +407,11 @@ def local_pool(jobs):
     return pool
 
 
-def _drain(executor, runs, out, rows, bar):
-    """Submit ``runs`` to ``executor`` and collect their rows; returns the runs whose
-    worker process died (a broken local pool), to be resubmitted."""
-    futures = {executor.submit(run_one, r.scene, r.run, r.changes, str(out), r.digest): r
+def _drain(executor, base, runs, out, rows, bar):
+    """Submit ``runs`` of the scene ``base`` to ``executor`` and collect their rows;
+    returns the runs whose worker process died (a broken local pool), to be
+    resubmitted."""
+    futures = {executor.submit(run_one, base, r.run, r.changes, str(out), r.digest): r
                for r in runs}
     lost = []
     try:
@@ -419,7 +433,7 @@ def _drain(executor, runs, out, rows, bar):
     return lost
 
 
-def _local(runs, out, jobs, rows, bar):
+def _local(base, runs, out, jobs, rows, bar):
     """``jobs`` spawned worker processes; a pool broken by a dead worker is replaced
     and its unfinished runs resubmitted (a run is given up after LOCAL_RETRIES deaths
     of a worker that had started it)."""
@@ -428,7 +442,7 @@ def _local(runs, out, jobs, rows, bar):
     while todo:
         pool = local_pool(min(jobs, len(todo)))
         try:
-            lost = _drain(pool, todo, out, rows, bar)
+            lost = _drain(pool, base, todo, out, rows, bar)
         except KeyboardInterrupt:
             # stop the runs in progress now (their half-written directories stay under
             # .partial/, which the next sweep clears): the stdlib pool would wait for them
@@ -507,15 +521,20 @@ class SweepProgress:
 
 def index_table(runs, rows):
     """The index as a pandas DataFrame: ``run``, ``status``, each varied key,
-    ``wall_time_s``, ``steps``, the scalar results that apply, ``message``."""
+    ``wall_time_s``, ``cpu_time_s``, ``steps``, the scalar results that apply,
+    ``message``."""
     import pandas as pd
 
     records = []
     for r in runs:
         row = rows.get(r.run) or {"status": "pending", "steps": 0,
                                   "message": "not run (the sweep was interrupted)"}
-        rec = {"run": r.run, "status": row["status"], **r.changes,
+        # a list or table value (a protocol, say) is one coordinate: its JSON text
+        values = {k: json.dumps(v) if isinstance(v, (list, dict)) else v
+                  for k, v in r.changes.items()}
+        rec = {"run": r.run, "status": row["status"], **values,
                "wall_time_s": row.get("wall_time_s", math.nan),
+               "cpu_time_s": row.get("cpu_time_s", math.nan),
                "steps": int(row.get("steps") or 0)}
         rec.update({k: row.get(k, math.nan) for k in SCALARS})
         rec["message"] = row.get("message", "")
@@ -603,7 +622,11 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
             return sweep(scene, vary, zip=zip, seeds=seeds, client=c, out=out,
                          progress=progress)
     out = Path(out) if out is not None else Path("runs") / f"{scene.name}-batch"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SweepError(f"sweep: {out}: cannot make the sweep directory "
+                         f"({exc.strerror or exc})") from None
     shutil.rmtree(out / PARTIAL, ignore_errors=True)     # left by a killed sweep
     rows = {r.run: finished_row(out, r) for r in runs}
     todo = [r for r in runs if rows[r.run] is None]
@@ -612,15 +635,21 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
     complete = False
     try:
         if todo and executor is not None:
-            for r in _drain(executor, todo, out, rows, bar):
+            for r in _drain(executor, scene, todo, out, rows, bar):
                 rows[r.run] = _failed(r, "its worker process died")
+                bar.update(False)
         elif todo and client is not None:
-            _drain(client.get_executor(pure=False), todo, out, rows, bar)
+            # the base scene goes to every worker once, not with each of the tasks
+            base = client.scatter(scene, broadcast=True)
+            _drain(client.get_executor(pure=False), base, todo, out, rows, bar)
         elif todo:
-            _local(todo, out, jobs or default_jobs(), rows, bar)
+            _local(scene, todo, out, jobs or default_jobs(), rows, bar)
         complete = True
     finally:
         bar.close()
+        if not complete:        # runs that finished while the sweep was being stopped
+            rows.update({r.run: row for r in runs if r.run not in rows
+                         for row in [finished_row(out, r)] if row is not None})
         table = index_table(runs, rows)
         write_index(out, table, keys, zip, scene.source)
         if complete:
