@@ -13,8 +13,8 @@ wall time of a 10,000-run ensemble on 64 workers estimated from the measured cos
    (sweep - loop - pool start) / N.
 3. On paper: a 10,000-run ensemble on 64 workers =
    validation (serial, here) + start + ceil(10000 / 64) (t_run + overhead), with t_run
-   the shortened protocol's median run and, without --quick, one measured run of the
-   full 1004 s protocol.
+   the CPU time of the shortened protocol's median run (what it takes on a core of its
+   own) and, without --quick, of one run of the full 1004 s protocol on a worker.
 
 The machine's load (1-minute average) is recorded before and after each measurement:
 the speed-up is only meaningful when the load leaves two cores free.
@@ -110,13 +110,18 @@ def main(argv=None):
               "validation_per_run_s": validate}
     for jobs in (1, 2):
         wall, walls, table, loads = timed_sweep(mono, vary, repeats, jobs=jobs)
+        cpu = float(table["cpu_time_s"].sum())
         report[f"jobs{jobs}"] = {"wall_s": wall, "walls_s": walls, "load_before_after":
                                  loads, "run_wall_median_s":
                                  float(table["wall_time_s"].median()),
-                                 "run_wall_sum_s": float(table["wall_time_s"].sum())}
+                                 "run_cpu_median_s": float(table["cpu_time_s"].median()),
+                                 "run_cpu_sum_s": cpu,
+                                 "cpu_share_of_workers": cpu / (walls[-1] * jobs)}
         print(f"{runs} runs of the monolayer (end {end:g} s) on {jobs} worker"
               f"{'s' if jobs > 1 else ''}: {wall:.2f} s (median of {repeats}; load "
-              f"{loads[0]} -> {loads[1]}); per run {table['wall_time_s'].median():.2f} s")
+              f"{loads[0]} -> {loads[1]}); per run {table['wall_time_s'].median():.2f} s "
+              f"wall, {table['cpu_time_s'].median():.2f} s CPU; the workers got "
+              f"{100 * cpu / (walls[-1] * jobs):.0f}% of their cores")
     report["speedup_2_vs_1"] = report["jobs1"]["wall_s"] / report["jobs2"]["wall_s"]
     print(f"speed-up on 2 workers: {report['speedup_2_vs_1']:.2f}x")
 
@@ -142,8 +147,10 @@ def main(argv=None):
                   f"loop; start + first run {o['start_and_one_run_s']:.2f} s; overhead "
                   f"{1e3 * o['overhead_per_run_s']:.1f} ms per run")
 
-    # on paper: 10,000 runs on 64 workers from the per-run costs measured above
-    t_run = report["jobs1"]["run_wall_median_s"]
+    # on paper: 10,000 runs on 64 workers from the per-run costs measured above: the CPU
+    # time of a run is what it costs on a core of its own (the wall time here includes
+    # the waits of a shared machine)
+    t_run = report["jobs1"]["run_cpu_median_s"]
     o = report.get("overhead_dask", report["overhead_local"])
     waves = math.ceil(10000 / 64)
     report["ensemble_10000_on_64"] = {
@@ -153,22 +160,25 @@ def main(argv=None):
         "total_s": 10000 * validate + o["start_and_one_run_s"]
                    + waves * (t_run + o["overhead_per_run_s"])}
     e = report["ensemble_10000_on_64"]
-    print(f"10,000 runs (end {end:g} s, {t_run:.2f} s each) on 64 workers: validation "
+    print(f"10,000 runs (end {end:g} s, {t_run:.2f} s CPU each) on 64 workers: validation "
           f"{e['validation_s']:.0f} s + {waves} waves x {t_run + o['overhead_per_run_s']:.2f}"
           f" s = {e['total_s'] / 60:.1f} min")
     if not args.quick:              # one run of the full 1004 s protocol, for the estimate
         full = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
         loads = [load()]
-        start = time.perf_counter()
-        r = daetissue.simulate(full)
-        t_full = time.perf_counter() - start
+        tmp = Path(tempfile.mkdtemp(prefix="sweep-full-"))
+        row = daetissue.sweep(full, {"law.k": [0.97]}, jobs=1, out=tmp).iloc[0]
+        shutil.rmtree(tmp)
+        t_full = float(row["cpu_time_s"])
         loads.append(load())
         e = report["ensemble_10000_on_64_full_protocol"] = {
-            "run_s": t_full, "steps": r.steps, "status": r.status,
+            "run_s": t_full, "run_wall_s": float(row["wall_time_s"]),
+            "steps": int(row["steps"]), "status": row["status"],
             "load_before_after": loads,
             "total_s": 10000 * validate + o["start_and_one_run_s"]
                        + waves * (t_full + o["overhead_per_run_s"])}
-        print(f"the full protocol (1004 s): {t_full:.1f} s per run ({r.steps} steps, load "
+        print(f"the full protocol (1004 s): {t_full:.1f} s CPU per run "
+              f"({row['wall_time_s']:.1f} s wall, {row['steps']} steps, load "
               f"{loads[0]} -> {loads[1]}); 10,000 runs on 64 workers: "
               f"{e['total_s'] / 3600:.2f} h")
     name = "sweep_scaling_quick.json" if args.quick else "sweep_scaling.json"

@@ -223,3 +223,22 @@ def test_the_local_pool_survives_a_killed_worker(tmp_path):
     assert json.loads((out / run / "sweep.json").read_text())["pid"] != pid
     forces = table["force_final"].to_numpy()
     assert np.allclose(forces / forces[0], [1, 2, 3, 4], rtol=1e-10)   # linear in k
+
+
+def test_a_failed_run_is_listed_redone_on_resume_and_progress_is_shown(tmp_path, capsys):
+    out = tmp_path / "failing"
+    vary = {"solver.max_steps": [3, 100000]}        # 3 IDA steps cannot reach t = 10
+    fork = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(2, mp_context=fork) as pool:
+        first = daetissue.sweep(RAMP_HOLD, vary, out=out, executor=pool, progress=True)
+        err = capsys.readouterr().err
+        again = daetissue.sweep(RAMP_HOLD, vary, out=out, executor=pool)
+    assert list(first["status"]) == ["failed", "ok"] and first.attrs["failed"] == 1
+    assert "more than max_steps = 3 steps" in first["message"].iloc[0]    # the solver's
+    assert json.loads((out / "run-0000" / "summary.json").read_text())["status"] == "failed"
+    # the last progress line: runs done of the total, the failures, the time left
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("daetissue sweep: 2/2 runs done, 1 failed, ")
+    assert last.endswith(" s elapsed, about 0 s left")
+    assert (again.attrs["ran"], again.attrs["resumed"]) == (1, 1)        # only the failed
+    assert capsys.readouterr().err == ""                                # quiet by default
