@@ -242,3 +242,24 @@ def test_a_failed_run_is_listed_redone_on_resume_and_progress_is_shown(tmp_path,
     assert last.endswith(" s elapsed, about 0 s left")
     assert (again.attrs["ran"], again.attrs["resumed"]) == (1, 1)        # only the failed
     assert capsys.readouterr().err == ""                                # quiet by default
+
+
+def test_a_large_plan_is_validated_on_the_workers(tmp_path, monkeypatch):
+    from daetissue.apps import sweep as module
+
+    monkeypatch.setattr(module, "PARALLEL_PLAN", 4)          # "large" from 4 runs on
+    monkeypatch.setattr(module, "PLAN_CHUNK", 2)
+    out = tmp_path / "large"
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+        with pytest.raises(module.SweepError) as err:
+            daetissue.sweep(RAMP_HOLD, {"law.k": [1, 2, 3, -4, 5, -6]}, out=out,
+                            executor=pool)
+        assert str(err.value) == (f"sweep: run 3 (law.k = -4): {RAMP_HOLD}: law.k: = -4: "
+                                  f"must be > 0")            # the first refused, in order
+        assert not out.exists()
+        vary = {"law.k": [1.0, 2.0, 3.0, 4.0, 5.0]}
+        table = daetissue.sweep(RAMP_HOLD, vary, out=out, executor=pool)
+    serial = module.plan(daetissue.load_scene(RAMP_HOLD), vary)   # hashed here
+    assert [json.loads((out / r / "sweep.json").read_text())["scene_hash"]
+            for r in table["run"]] == [r.digest for r in serial]
+    assert set(table["status"]) == {"ok"}

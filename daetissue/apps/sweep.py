@@ -50,6 +50,8 @@ THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 SCALARS = ("force_final", "G_storage_min", "G_storage_final", "t_half_relaxation_s")
 LOCAL_RETRIES = 3             # a run whose worker died this often is marked failed
+PARALLEL_PLAN = 256           # from this many runs on, the workers validate the plan
+PLAN_CHUNK = 64               # combinations per validation task
 
 
 class SweepError(DaetissueError):
@@ -193,32 +195,70 @@ def scene_hash(scene):
     return h.hexdigest()[:20]
 
 
-def plan(scene, vary, zip=False, seeds=None):
+def _combinations(scene, vary, zip, seeds):
+    if seeds is not None and scene.raw["geometry"].get("type") != "synthetic":
+        raise SweepError(f"sweep: --seeds needs a geometry of type 'synthetic' "
+                         f"({scene.source} has type {scene.raw['geometry'].get('type')!r})")
+    return combinations(vary, zip, seeds)
+
+
+def _resolve(scene, i, changes):
+    """The hash of combination ``i``'s validated scene, or a SweepError naming it."""
+    try:
+        s = scene.updated(changes)
+    except SceneError as exc:
+        raise SweepError(f"sweep: run {i} ({_describe(changes)}): {exc}") from None
+    except (AttributeError, TypeError):   # a dotted key through a value, not a table
+        raise SweepError(f"sweep: run {i} ({_describe(changes)}): a key goes through "
+                         f"a value that is not a table") from None
+    return scene_hash(s)
+
+
+def _resolve_chunk(scene, start, chunk):
+    """Hashes of combinations start, start + 1, ... or the message of the first one
+    refused (what a worker computes when the plan is validated in parallel)."""
+    out = []
+    for i, changes in enumerate(chunk, start):
+        try:
+            out.append(_resolve(scene, i, changes))
+        except SweepError as exc:
+            return str(exc)
+    return out
+
+
+def plan(scene, vary, zip=False, seeds=None, executor=None):
     """Every run of a sweep, each scene built by :meth:`Scene.updated` and validated
     before anything runs; the first refused combination raises one SweepError line
     naming the run, its keys and values and the scene's reason.  Only the hashes are
     kept (a worker builds its scene again from the base scene and the changes).
 
+    Parameters
+    ----------
+    executor : concurrent.futures.Executor, optional
+        Validate on it, PLAN_CHUNK combinations per task (for large sweeps: a scene of
+        the 300-cell monolayer takes tens of ms to validate).
+
     Returns
     -------
     list of Run
     """
-    if seeds is not None and scene.raw["geometry"].get("type") != "synthetic":
-        raise SweepError(f"sweep: --seeds needs a geometry of type 'synthetic' "
-                         f"({scene.source} has type {scene.raw['geometry'].get('type')!r})")
-    combos = combinations(vary, zip, seeds)
+    combos = _combinations(scene, vary, zip, seeds)
+    if executor is None:
+        digests = [_resolve(scene, i, c) for i, c in enumerate(combos)]
+    else:
+        futures = [executor.submit(_resolve_chunk, scene, i, combos[i:i + PLAN_CHUNK])
+                   for i in range(0, len(combos), PLAN_CHUNK)]
+        digests = []
+        for f in futures:               # in order: the first refused one is named
+            part = f.result()
+            if isinstance(part, str):
+                for g in futures:
+                    g.cancel()
+                raise SweepError(part)
+            digests += part
     width = max(4, len(str(len(combos) - 1)))
-    runs = []
-    for i, changes in enumerate(combos):
-        try:
-            s = scene.updated(changes)
-        except SceneError as exc:
-            raise SweepError(f"sweep: run {i} ({_describe(changes)}): {exc}") from None
-        except (AttributeError, TypeError):   # a dotted key through a value, not a table
-            raise SweepError(f"sweep: run {i} ({_describe(changes)}): a key goes through "
-                             f"a value that is not a table") from None
-        runs.append(Run(f"run-{i:0{width}d}", changes, scene_hash(s)))
-    return runs
+    return [Run(f"run-{i:0{width}d}", c, d) for i, (c, d) in enumerate(builtins.zip(
+        combos, digests))]
 
 
 # -- one run (in a worker) -------------------------------------------------------------
@@ -433,14 +473,14 @@ def _drain(executor, base, runs, out, rows, bar):
     return lost
 
 
-def _local(base, runs, out, jobs, rows, bar):
-    """``jobs`` spawned worker processes; a pool broken by a dead worker is replaced
-    and its unfinished runs resubmitted (a run is given up after LOCAL_RETRIES deaths
-    of a worker that had started it)."""
+def _local(base, runs, out, jobs, rows, bar, pool=None):
+    """``jobs`` spawned worker processes (``pool`` first, if given); a pool broken by
+    a dead worker is replaced and its unfinished runs resubmitted (a run is given up
+    after LOCAL_RETRIES deaths of a worker that had started it)."""
     deaths = {}
     todo = list(runs)
     while todo:
-        pool = local_pool(min(jobs, len(todo)))
+        pool = pool or local_pool(min(jobs, len(todo)))
         try:
             lost = _drain(pool, base, todo, out, rows, bar)
         except KeyboardInterrupt:
@@ -452,7 +492,11 @@ def _local(base, runs, out, jobs, rows, bar):
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)
-        started = {p.name.split(".")[0] for p in (Path(out) / PARTIAL).glob("run-*.*")}
+        pool = None
+        started = set()
+        for p in (Path(out) / PARTIAL).glob("run-*.*"):     # the dead runs' directories
+            started.add(p.name.split(".")[0])
+            shutil.rmtree(p, ignore_errors=True)
         todo = []
         for r in lost:
             deaths[r.run] = deaths.get(r.run, 0) + (r.run in started)
@@ -615,12 +659,28 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int)
                              or jobs < 1):
         raise SweepError(f"sweep: jobs = {jobs!r}: must be an integer >= 1")
-    runs = plan(scene, vary, zip, seeds)
-    keys = list(runs[0].changes)
+    big = len(_combinations(scene, vary, zip, seeds)) >= PARALLEL_PLAN
     if scheduler is not None and client is None and executor is None:
+        if not big:
+            plan(scene, vary, zip, seeds)      # bad input refused before connecting
         with _connect(scheduler) as c:
             return sweep(scene, vary, zip=zip, seeds=seeds, client=c, out=out,
                          progress=progress)
+    pool = None
+    if big and executor is None and client is None:
+        pool = local_pool(jobs or default_jobs())
+    try:
+        runs = plan(scene, vary, zip, seeds, executor=None if not big else (
+            executor or pool or client.get_executor(pure=False)))
+        return _execute(scene, runs, zip, jobs, client, executor, pool, out, progress)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _execute(scene, runs, zip, jobs, client, executor, pool, out, progress):
+    """The runs of a validated plan that are not done yet, and the index."""
+    keys = list(runs[0].changes)
     out = Path(out) if out is not None else Path("runs") / f"{scene.name}-batch"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -643,7 +703,7 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
             base = client.scatter(scene, broadcast=True)
             _drain(client.get_executor(pure=False), base, todo, out, rows, bar)
         elif todo:
-            _local(scene, todo, out, jobs or default_jobs(), rows, bar)
+            _local(scene, todo, out, jobs or default_jobs(), rows, bar, pool)
         complete = True
     finally:
         bar.close()
