@@ -12,7 +12,8 @@ wall time of a 10,000-run ensemble on 64 workers estimated from the measured cos
    against the same runs written by ``simulate(out=...)`` in a loop here:
    (sweep - loop - pool start) / N.
 3. On paper: a 10,000-run ensemble on 64 workers =
-   validation (serial, here) + start + ceil(10000 / 64) (t_run + overhead), with t_run
+   validation (on the workers: 10000 v / 64, v the validation of one combination
+   measured here) + start + ceil(10000 / 64) (t_run + overhead), with t_run
    the CPU time of the shortened protocol's median run (what it takes on a core of its
    own) and, without --quick, of one run of the full 1004 s protocol on a worker.
 
@@ -155,9 +156,9 @@ def main(argv=None):
     waves = math.ceil(10000 / 64)
     report["ensemble_10000_on_64"] = {
         "run_s": t_run, "overhead_per_run_s": o["overhead_per_run_s"],
-        "validation_s": 10000 * validate, "waves": waves,
+        "validation_s": 10000 * validate / 64, "waves": waves,
         "runs_s": waves * (t_run + o["overhead_per_run_s"]),
-        "total_s": 10000 * validate + o["start_and_one_run_s"]
+        "total_s": 10000 * validate / 64 + o["start_and_one_run_s"]
                    + waves * (t_run + o["overhead_per_run_s"])}
     e = report["ensemble_10000_on_64"]
     print(f"10,000 runs (end {end:g} s, {t_run:.2f} s CPU each) on 64 workers: validation "
@@ -175,7 +176,7 @@ def main(argv=None):
             "run_s": t_full, "run_wall_s": float(row["wall_time_s"]),
             "steps": int(row["steps"]), "status": row["status"],
             "load_before_after": loads,
-            "total_s": 10000 * validate + o["start_and_one_run_s"]
+            "total_s": 10000 * validate / 64 + o["start_and_one_run_s"]
                        + waves * (t_full + o["overhead_per_run_s"])}
         print(f"the full protocol (1004 s): {t_full:.1f} s CPU per run "
               f"({row['wall_time_s']:.1f} s wall, {row['steps']} steps, load "
