@@ -157,7 +157,7 @@ def fit_parallel(scene, data, parameters, *, separately=False, starts=1, seed=0,
 def add_fit_options(parser):
     """``--separately``, ``--starts``, ``--seed``, ``--jobs`` | ``--scheduler`` on the
     ``fit`` command's parser."""
-    from .sweep import _count
+    from .cli import _count
 
     parser.add_argument("--separately", action="store_true",
                         help="with several DATA files: one fit each (default: one joint "

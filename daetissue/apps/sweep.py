@@ -20,7 +20,6 @@ that loses a worker is replaced and the lost runs are resubmitted), a Dask
 ``concurrent.futures.Executor``.
 """
 
-import argparse
 import builtins
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -721,16 +720,6 @@ def _execute(scene, runs, zip, jobs, client, executor, pool, out, progress):
 
 # -- the command line ------------------------------------------------------------------
 
-def _count(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
-    return value
-
-
 def _cli(args):
     from ..scene import load_scene
 
@@ -753,6 +742,8 @@ def _cli(args):
 
 def add_sweep(subparsers):
     """Register ``daetissue sweep`` on the command line's subparsers."""
+    from .cli import _count
+
     p = subparsers.add_parser("sweep", help="one run per combination of scene values "
                                             "(sweeps, ensembles), in parallel")
     p.add_argument("scene", help="scene file (TOML)")
