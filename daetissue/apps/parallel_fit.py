@@ -92,7 +92,7 @@ def fit_parallel(scene, data, parameters, *, separately=False, starts=1, seed=0,
 
     Parameters
     ----------
-    scene : Scene
+    scene : Scene or str or Path
     data : list
         Data sets (CSV paths, Data, or mappings of arrays; see :func:`fitting.fit`).
     parameters : list of str
@@ -116,6 +116,10 @@ def fit_parallel(scene, data, parameters, *, separately=False, starts=1, seed=0,
     list of FitResult
         One (joint) or one per data set (``separately``), in the order of ``data``.
     """
+    from ..scene import load_scene
+
+    if isinstance(scene, (str, Path)):
+        scene = load_scene(scene)
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise FitError(f"starts = {starts!r}: must be an integer >= 1")
     datas = [as_data(d) for d in data]                  # bad files refused here
