@@ -4,9 +4,10 @@ wall time of a 10,000-run ensemble on 64 workers estimated from the measured cos
 1. A 16-run sweep of the 300-cell monolayer (models/fluidisation_monolayer.toml, law.k
    over 16 values) with its protocol shortened to ``--end`` seconds (the stretch
    0 -> 10% -> 0 over 4 s, then the 0.75 Hz oscillation up to --end; the full protocol
-   runs to 1004 s) on 1 and on 2 local worker processes: the median wall time of
-   ``daetissue.sweep`` over ``--repeats`` fresh sweeps (pool start, validation, the runs,
-   the index), and the speed-up.
+   runs to 1004 s) on 1 and on 2 local worker processes, alternating, ``--repeats``
+   fresh sweeps each (the wall time of ``daetissue.sweep``: pool start, validation, the
+   runs, the index); the speed-up is the median ratio of neighbouring 1- and 2-worker
+   sweeps, which see about the same load of a shared machine.
 2. The overhead per run: N tiny runs (the single active bar, 5 s, 11 outputs) through
    one local worker, and through one Dask worker when ``distributed`` is installed,
    against the same runs written by ``simulate(out=...)`` in a loop here:
@@ -20,7 +21,8 @@ wall time of a 10,000-run ensemble on 64 workers estimated from the measured cos
 The machine's load (1-minute average) is recorded before and after each measurement:
 the speed-up is only meaningful when the load leaves two cores free.
 
-    python studies/sweep_scaling.py [--quick] [--end 44] [--repeats 3] [--out DIR]
+    python studies/sweep_scaling.py [--quick] [--end 44] [--repeats 3] [--speedup-only]
+                                    [--out DIR]
 """
 
 import argparse
@@ -45,18 +47,16 @@ def load():
     return round(os.getloadavg()[0], 2)
 
 
-def timed_sweep(scene, vary, repeats, **kw):
-    """Median wall (s) of fresh sweeps, their tables and the loads around them."""
-    walls, loads = [], [load()]
-    for _ in range(repeats):
-        out = Path(tempfile.mkdtemp(prefix="sweep-scaling-"))
-        start = time.perf_counter()
-        table = daetissue.sweep(scene, vary, out=out, **kw)
-        walls.append(time.perf_counter() - start)
-        assert set(table["status"]) == {"ok"}, table["message"].tolist()
-        shutil.rmtree(out)
-    loads.append(load())
-    return statistics.median(walls), walls, table, loads
+def one_sweep(scene, vary, jobs):
+    """Wall (s) of a fresh sweep on ``jobs`` local workers, its table and the loads."""
+    out = Path(tempfile.mkdtemp(prefix="sweep-scaling-"))
+    before = load()
+    start = time.perf_counter()
+    table = daetissue.sweep(scene, vary, out=out, jobs=jobs)
+    wall = time.perf_counter() - start
+    assert set(table["status"]) == {"ok"}, table["message"].tolist()
+    shutil.rmtree(out)
+    return wall, table, [before, load()]
 
 
 def overhead(n, executor_kw):
@@ -93,6 +93,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="4 runs, --end 8, 1 repeat")
     parser.add_argument("--end", type=float, default=44.0, help="protocol end (s)")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--speedup-only", action="store_true",
+                        help="only part 1 (into sweep_scaling_speedup.json)")
     parser.add_argument("--tiny", type=int, default=64, help="tiny runs for the overhead")
     args = parser.parse_args(argv)
     runs, end, repeats, tiny = ((4, 8.0, 1, 8) if args.quick else
@@ -109,22 +111,36 @@ def main(argv=None):
     report = {"scene": "models/fluidisation_monolayer.toml", "protocol_end_s": end,
               "runs": runs, "repeats": repeats, "cores": os.cpu_count(),
               "validation_per_run_s": validate}
+    # 1 and 2 workers alternate, so that both see the same drift of a shared machine's
+    # load; the speed-up is the median of the ratios of neighbouring pairs
+    walls, tables, loads = {1: [], 2: []}, {}, {1: [], 2: []}
+    for _ in range(repeats):
+        for jobs in (1, 2):
+            wall, tables[jobs], load_ = one_sweep(mono, vary, jobs)
+            walls[jobs].append(wall)
+            loads[jobs].append(load_)
     for jobs in (1, 2):
-        wall, walls, table, loads = timed_sweep(mono, vary, repeats, jobs=jobs)
+        table, wall = tables[jobs], statistics.median(walls[jobs])
         cpu = float(table["cpu_time_s"].sum())
-        report[f"jobs{jobs}"] = {"wall_s": wall, "walls_s": walls, "load_before_after":
-                                 loads, "run_wall_median_s":
-                                 float(table["wall_time_s"].median()),
+        report[f"jobs{jobs}"] = {"wall_s": wall, "walls_s": walls[jobs],
+                                 "load_before_after": loads[jobs],
+                                 "run_wall_median_s": float(table["wall_time_s"].median()),
                                  "run_cpu_median_s": float(table["cpu_time_s"].median()),
                                  "run_cpu_sum_s": cpu,
-                                 "cpu_share_of_workers": cpu / (walls[-1] * jobs)}
+                                 "cpu_share_of_workers": cpu / (walls[jobs][-1] * jobs)}
         print(f"{runs} runs of the monolayer (end {end:g} s) on {jobs} worker"
-              f"{'s' if jobs > 1 else ''}: {wall:.2f} s (median of {repeats}; load "
-              f"{loads[0]} -> {loads[1]}); per run {table['wall_time_s'].median():.2f} s "
-              f"wall, {table['cpu_time_s'].median():.2f} s CPU; the workers got "
-              f"{100 * cpu / (walls[-1] * jobs):.0f}% of their cores")
-    report["speedup_2_vs_1"] = report["jobs1"]["wall_s"] / report["jobs2"]["wall_s"]
-    print(f"speed-up on 2 workers: {report['speedup_2_vs_1']:.2f}x")
+              f"{'s' if jobs > 1 else ''}: {wall:.2f} s (median of {repeats}: "
+              f"{', '.join(f'{w:.1f}' for w in walls[jobs])}; loads "
+              f"{', '.join(f'{a}->{b}' for a, b in loads[jobs])}); per run "
+              f"{table['wall_time_s'].median():.2f} s wall, "
+              f"{table['cpu_time_s'].median():.2f} s CPU")
+    ratios = [a / b for a, b in zip(walls[1], walls[2])]
+    report["speedup_2_vs_1"] = statistics.median(ratios)
+    report["speedup_pairs"] = ratios
+    print(f"speed-up on 2 workers: {report['speedup_2_vs_1']:.2f}x (median of the pairs "
+          f"{', '.join(f'{r:.2f}' for r in ratios)})")
+    if args.speedup_only:
+        return write(report, out / "sweep_scaling_speedup.json")
 
     start = time.perf_counter()
     local_pool(1).shutdown()        # the start of one spawned worker, alone
@@ -182,9 +198,13 @@ def main(argv=None):
               f"({row['wall_time_s']:.1f} s wall, {row['steps']} steps, load "
               f"{loads[0]} -> {loads[1]}); 10,000 runs on 64 workers: "
               f"{e['total_s'] / 3600:.2f} h")
-    name = "sweep_scaling_quick.json" if args.quick else "sweep_scaling.json"
-    (out / name).write_text(json.dumps(report, indent=1) + "\n")
-    print(f"-> {out / name}")
+    return write(report, out / ("sweep_scaling_quick.json" if args.quick else
+                                "sweep_scaling.json"))
+
+
+def write(report, path):
+    path.write_text(json.dumps(report, indent=1) + "\n")
+    print(f"-> {path}")
     return report
 
 
