@@ -139,12 +139,21 @@ def main(argv=None):
     report["speedup_pairs"] = ratios
     print(f"speed-up on 2 workers: {report['speedup_2_vs_1']:.2f}x (median of the pairs "
           f"{', '.join(f'{r:.2f}' for r in ratios)})")
-    if args.speedup_only:
-        return write(report, out / "sweep_scaling_speedup.json")
-
+    # what two free cores would give, from the measured CPU times: this machine's
+    # scheduler shares the CPU between sessions (autogroup), so that while other
+    # sessions are busy a sweep gets the same CPU on 2 workers as on 1 -- the measured
+    # ratio above then says nothing about the workers
     start = time.perf_counter()
     local_pool(1).shutdown()        # the start of one spawned worker, alone
     report["local_worker_start_s"] = time.perf_counter() - start
+    fixed = report["local_worker_start_s"] + runs * validate
+    report["speedup_if_cores_free"] = ((fixed + report["jobs1"]["run_cpu_sum_s"])
+                                       / (fixed + report["jobs2"]["run_cpu_sum_s"] / 2))
+    print(f"with two free cores (worker start + validation + the runs' CPU times, half "
+          f"of them on each worker): {report['speedup_if_cores_free']:.2f}x")
+    if args.speedup_only:
+        return write(report, out / "sweep_scaling_speedup.json")
+
     report["overhead_local"] = overhead(tiny, {"jobs": 1})
     report["overhead_local"]["load_after"] = load()
     try:

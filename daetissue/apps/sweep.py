@@ -435,15 +435,33 @@ def _failed(run, message):
             "wall_time_s": math.nan, "cpu_time_s": math.nan}
 
 
-def local_pool(jobs):
+def _warm():
+    """Import the integrators: what a new worker does before its first run."""
+    from .. import api                   # noqa: F401
+    from ..solvers import ida, theta     # noqa: F401
+    return os.getpid()
+
+
+def local_pool(jobs, wait=True):
     """A ``ProcessPoolExecutor`` of ``jobs`` spawned worker processes, all started now
-    under :func:`one_thread_env` (the pool starts them lazily otherwise, from whatever
-    thread submits)."""
+    under :func:`one_thread_env` (the pool would start them lazily, from whatever
+    thread submits), each importing the integrators; ``wait=False`` returns while they
+    import (a sweep validates its plan meanwhile)."""
     pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
-    with one_thread_env():
-        for f in [pool.submit(os.getpid) for _ in range(jobs)]:
+    with one_thread_env():               # a process is spawned by each submit here
+        futures = [pool.submit(_warm) for _ in range(jobs)]
+    if wait:
+        for f in futures:
             f.result()
     return pool
+
+
+def _stop(pool):
+    """Shut a local pool down now: terminate its workers (the stdlib pool would wait
+    for the tasks they are running)."""
+    for p in list((getattr(pool, "_processes", None) or {}).values()):
+        p.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _drain(executor, base, runs, out, rows, bar):
@@ -483,12 +501,9 @@ def _local(base, runs, out, jobs, rows, bar, pool=None):
         try:
             lost = _drain(pool, base, todo, out, rows, bar)
         except KeyboardInterrupt:
-            # stop the runs in progress now (their half-written directories stay under
-            # .partial/, which the next sweep clears): the stdlib pool would wait for them
-            workers = list((getattr(pool, "_processes", None) or {}).values())
-            for p in workers:
-                p.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
+            # stop the runs in progress now; their half-written directories stay under
+            # .partial/, which the next sweep clears
+            _stop(pool)
             raise
         pool.shutdown(wait=True)
         pool = None
@@ -658,7 +673,8 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int)
                              or jobs < 1):
         raise SweepError(f"sweep: jobs = {jobs!r}: must be an integer >= 1")
-    big = len(_combinations(scene, vary, zip, seeds)) >= PARALLEL_PLAN
+    count = len(_combinations(scene, vary, zip, seeds))
+    big = count >= PARALLEL_PLAN
     if scheduler is not None and client is None and executor is None:
         if not big:
             plan(scene, vary, zip, seeds)      # bad input refused before connecting
@@ -666,11 +682,17 @@ def sweep(scene, vary, *, zip=False, seeds=None, jobs=None, client=None, out=Non
             return sweep(scene, vary, zip=zip, seeds=seeds, client=c, out=out,
                          progress=progress)
     pool = None
-    if big and executor is None and client is None:
-        pool = local_pool(jobs or default_jobs())
+    if executor is None and client is None:
+        # the workers start and import while the plan is validated
+        pool = local_pool(min(jobs or default_jobs(), count), wait=False)
     try:
         runs = plan(scene, vary, zip, seeds, executor=None if not big else (
             executor or pool or client.get_executor(pure=False)))
+    except BaseException:
+        if pool is not None:
+            _stop(pool)
+        raise
+    try:
         return _execute(scene, runs, zip, jobs, client, executor, pool, out, progress)
     finally:
         if pool is not None:
