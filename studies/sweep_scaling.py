@@ -26,6 +26,7 @@ the speed-up is only meaningful when the load leaves two cores free.
 """
 
 import argparse
+from concurrent.futures import ProcessPoolExecutor
 import json
 import math
 import os
@@ -57,6 +58,26 @@ def one_sweep(scene, vary, jobs):
     assert set(table["status"]) == {"ok"}, table["message"].tolist()
     shutil.rmtree(out)
     return wall, table, [before, load()]
+
+
+def spin(n):
+    """A pure-Python loop of n additions (the control: no daetissue, no I/O)."""
+    x = 0
+    for i in range(n):
+        x += i
+    return x
+
+
+def control_ratio(n=30_000_000):
+    """Wall of two spin loops on 1 worker over their wall on 2 (stdlib pool): what this
+    machine gives two processes of one session right now (2.0 on two free cores)."""
+    walls = []
+    for jobs in (1, 2):
+        with ProcessPoolExecutor(jobs) as pool:
+            start = time.perf_counter()
+            list(pool.map(spin, [n, n]))
+            walls.append(time.perf_counter() - start)
+    return walls[0] / walls[1]
 
 
 def overhead(n, executor_kw):
@@ -144,13 +165,16 @@ def main(argv=None):
     # sessions are busy a sweep gets the same CPU on 2 workers as on 1 -- the measured
     # ratio above then says nothing about the workers
     start = time.perf_counter()
-    local_pool(1).shutdown()        # the start of one spawned worker, alone
+    local_pool(1).shutdown()        # one spawned worker: its start and imports
     report["local_worker_start_s"] = time.perf_counter() - start
     fixed = report["local_worker_start_s"] + runs * validate
     report["speedup_if_cores_free"] = ((fixed + report["jobs1"]["run_cpu_sum_s"])
                                        / (fixed + report["jobs2"]["run_cpu_sum_s"] / 2))
     print(f"with two free cores (worker start + validation + the runs' CPU times, half "
           f"of them on each worker): {report['speedup_if_cores_free']:.2f}x")
+    report["control_ratio_spin_loops"] = control_ratio()
+    print(f"control, two pure-Python loops on 2 workers against 1: "
+          f"{report['control_ratio_spin_loops']:.2f}x")
     if args.speedup_only:
         return write(report, out / "sweep_scaling_speedup.json")
 
