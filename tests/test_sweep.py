@@ -23,6 +23,16 @@ from daetissue.scene.synthetic import make_tissue
 from test_closed_forms import active_ramp_hold
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def worker_pool(n=2):
+    """A process pool for the tests, from a forkserver with daetissue preloaded: fast
+    to start, and safe after the Dask tests (a plain fork of this process copies their
+    threads' locks, possibly held: the children deadlocked once)."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["daetissue.api", "daetissue.apps.sweep",
+                                "daetissue.apps.fitting"])
+    return ProcessPoolExecutor(n, mp_context=ctx)
 RAMP_HOLD = ROOT / "models" / "active_ramp_hold.toml"     # c = 0.3 /s for 1 s, gamma 0.5
 
 
@@ -116,8 +126,7 @@ def test_seeds_run_each_combination_on_each_synthetic_tissue(tmp_path, write_sce
                         "protocol": {"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 2.0},
                         "output": {"every": 0.5}})
     out = tmp_path / "seeds"
-    fork = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(2, mp_context=fork) as pool:          # any Executor
+    with worker_pool() as pool:                                     # any Executor
         table = daetissue.sweep(path, {"law.k": [1.0, 2.0]}, seeds=2, out=out,
                                 executor=pool)
     assert list(zip(table["law.k"], table["geometry.seed"])) == [
@@ -162,7 +171,7 @@ def test_an_interrupted_sweep_resumes_with_only_the_missing_runs(tmp_path):
     index = (out / "index.csv").read_text()
     assert index.count(",pending,") == 6 - len(done)
     before = {n: (out / n / "summary.json").stat().st_mtime_ns for n in done}
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+    with worker_pool() as pool:
         table = daetissue.sweep(RAMP_HOLD, {"law.k": [_v(v) for v in ks.split(",")],
                                             "solver.method": ["theta"],
                                             "solver.dt": [0.002]}, out=out, executor=pool)
@@ -179,8 +188,7 @@ def _v(text):
 def test_a_changed_scene_redoes_the_runs(tmp_path):
     """Same run names, another resolved scene: nothing is taken for done."""
     out = tmp_path / "changed"
-    fork = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(2, mp_context=fork) as pool:
+    with worker_pool() as pool:
         first = daetissue.sweep(RAMP_HOLD, {"law.k": [1.0, 2.0]}, out=out, executor=pool)
         again = daetissue.sweep(RAMP_HOLD, {"law.k": [1.0, 2.0]}, out=out, executor=pool)
         other = daetissue.sweep(RAMP_HOLD, {"law.k": [1.0, 2.0], "law.gamma": [0.25]},
@@ -228,8 +236,7 @@ def test_the_local_pool_survives_a_killed_worker(tmp_path):
 def test_a_failed_run_is_listed_redone_on_resume_and_progress_is_shown(tmp_path, capsys):
     out = tmp_path / "failing"
     vary = {"solver.max_steps": [3, 100000]}        # 3 IDA steps cannot reach t = 10
-    fork = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(2, mp_context=fork) as pool:
+    with worker_pool() as pool:
         first = daetissue.sweep(RAMP_HOLD, vary, out=out, executor=pool, progress=True)
         err = capsys.readouterr().err
         again = daetissue.sweep(RAMP_HOLD, vary, out=out, executor=pool)
@@ -250,7 +257,7 @@ def test_a_large_plan_is_validated_on_the_workers(tmp_path, monkeypatch):
     monkeypatch.setattr(module, "PARALLEL_PLAN", 4)          # "large" from 4 runs on
     monkeypatch.setattr(module, "PLAN_CHUNK", 2)
     out = tmp_path / "large"
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+    with worker_pool() as pool:
         with pytest.raises(module.SweepError) as err:
             daetissue.sweep(RAMP_HOLD, {"law.k": [1, 2, 3, -4, 5, -6]}, out=out,
                             executor=pool)

@@ -2,8 +2,6 @@
 jointly or separately, multi-start fits."""
 
 import json
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -14,6 +12,7 @@ from daetissue.apps.fitting import fit, write_data
 from daetissue.apps.parallel_fit import fit_parallel, start_points
 
 from conftest import bar_scene, toml_text
+from test_sweep import worker_pool
 
 RAMP_HOLD = {"strain": [[0.0, 0.0], [1.0, 0.3]], "end": 6.0}          # 3.5.3
 
@@ -30,7 +29,7 @@ def data(k, gamma=0.5):
 
 @pytest.fixture(scope="module")
 def pool():
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as p:
+    with worker_pool() as p:
         yield p
 
 
