@@ -21,12 +21,12 @@ import importlib
 from .errors import DaetissueError, SceneError, SolverError
 
 __version__ = "0.1.0"
-__all__ = ["load_scene", "scene_from_dict", "simulate", "Scene", "Result",
+__all__ = ["load_scene", "scene_from_dict", "simulate", "sweep", "Scene", "Result",
            "DaetissueError", "SceneError", "SolverError"]
 
 # public name -> the module that defines it, imported when the name is first read
 _LAZY = {"load_scene": ".scene", "scene_from_dict": ".scene", "Scene": ".scene",
-         "simulate": ".api", "Result": ".results.result"}
+         "simulate": ".api", "Result": ".results.result", "sweep": ".apps.sweep"}
 # subpackages that ``import daetissue`` used to load eagerly: still reachable as
 # attributes (daetissue.scene.Scene) without an explicit import
 _SUBMODULES = {"api", "analysis", "apps", "dae", "model", "options", "results", "scene",

@@ -13,9 +13,12 @@
     daetissue export-vtk RUN_DIR [--out DIR] [--every K]
     daetissue export-netcdf RUN_DIR [--out FILE]
     daetissue examples [NAME] [--copy DIR]
-    daetissue fit SCENE DATA --parameters NAME ... [--bounds NAME=LO:HI ...]
+    daetissue fit SCENE DATA [DATA ...] --parameters NAME ... [--bounds NAME=LO:HI ...]
                   [--x0 NAME=V ...] [--weights none|scale] [--jac forward|central]
-                  [--out DIR]
+                  [--columns NAME=COLUMN,...] [--sigma rescaled|absolute]
+                  [--separately] [--starts N] [--jobs N | --scheduler ADDRESS] [--out DIR]
+    daetissue sweep SCENE --vary KEY=V1,V2,... [--vary KEY=START:STOP:N ...] [--zip]
+                    [--seeds N] [--jobs N | --scheduler ADDRESS] [--out DIR] [--quiet]
     daetissue segment-to-scene IMAGE --pixel-size S --out SCENE.toml [--min-area A]
 
 Each command is registered by one small function ``add_<command>(sub)`` listed in
@@ -457,7 +460,8 @@ def add_fit(sub):
     p = sub.add_parser("fit", help="least-squares fit of law parameters to a force or "
                                    "moduli curve (CSV)")
     p.add_argument("scene", help="scene file (TOML)")
-    p.add_argument("data", help="CSV of t,force or t,G_storage,delta (header optional)")
+    p.add_argument("data", nargs="+", help="CSV of t,force or t,G_storage,delta (header "
+                                           "optional); several: fitted jointly")
     p.add_argument("--parameters", nargs="+", required=True, metavar="NAME",
                    help="law parameters to fit (k, gamma0; generalized: k_spring, 0.k, "
                         "1.gamma) (required)")
@@ -486,6 +490,8 @@ def add_fit(sub):
                    help="most residual evaluations (default: least_squares', 100 per "
                         "parameter)")
     _out_option(p, "directory", "runs/<scene name>-fit")
+    from .parallel_fit import add_fit_options
+    add_fit_options(p)
     p.set_defaults(handler=_fit)
 
 
@@ -501,30 +507,26 @@ def _columns(text):
 
 
 def _fit(args):
-    from .fitting import fit, write_fit
+    from .fitting import write_fit
+    from .parallel_fit import cli_fits
 
     scene = _scene(args)
-    out = _out(args, scene, "-fit")
-    data = args.data
-    if args.columns:
-        from .fit_data import read_measured
-        data = read_measured(args.data, args.columns)
-    result = fit(scene, data, args.parameters, bounds=dict(args.bounds or ()),
-                 x0=dict(args.x0 or ()), weights=args.weights, sigma=args.sigma,
-                 jac=args.jac, diff_step=args.diff_step, rtol=args.rtol, atol=args.atol,
-                 max_nfev=args.max_nfev)
-    files = write_fit(result, out, f"{scene.name}: fit to {Path(args.data).name}")
-    n = result.curve["t"].size
-    print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
-          f"{args.data} ({result.kind} data, {result.dof} degrees of freedom)")
-    print(result.table())
-    by_series = ", ".join(f"{k} {v:.3g}" for k, v in result.residual_rms_by_series.items())
-    print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} Jacobians, "
-          f"{result.wall_time_s:.1f} s; {result.message}")
-    for note in result.notes:
-        print(f"note: {note}")
-    print(f"-> {files[0]}, {files[1]}")
-    return 0 if result.success else 1
+    status = 0
+    for data, result, out in cli_fits(scene, args):
+        files = write_fit(result, out, f"{scene.name}: fit to {data}")
+        n = sum(c["t"].size for c in result.curves)
+        print(f"{scene.name}: {len(result.names)} parameters fitted to {n} times of "
+              f"{data} ({result.kind} data, {result.dof} degrees of freedom)")
+        print(result.table())
+        by_series = ", ".join(f"{k} {v:.3g}" for k, v in
+                              result.residual_rms_by_series.items())
+        print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} "
+              f"Jacobians, {result.wall_time_s:.1f} s; {result.message}")
+        for note in result.notes:
+            print(f"note: {note}")
+        print(f"-> {files[0]}, {files[1]}")
+        status = max(status, 0 if result.success else 1)
+    return status
 
 
 def add_segment_to_scene(sub):
@@ -532,9 +534,14 @@ def add_segment_to_scene(sub):
     add_segment(sub)
 
 
+def add_sweep(sub):
+    from .sweep import add_sweep as register
+    register(sub)
+
+
 COMMANDS = [add_run, add_compare, add_sweep_frequency, add_bench, add_make_tissue,
             add_plot, add_export_vtk, add_export_netcdf, add_examples, add_fit,
-            add_segment_to_scene]
+            add_segment_to_scene, add_sweep]
 
 
 def _complete_help(parser):

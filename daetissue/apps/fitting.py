@@ -502,13 +502,21 @@ class StackedResidual:
         self.m, self.cache, self.penalty = self.y.size, {}, None
         self._keep = 4 * (len(names) + 2)
 
-    def raw(self, x):
-        """The residual at x, or None if a model run failed."""
+    def raw(self, x, done=None):
+        """The residual at x, or None if a model run failed; ``done``: the models'
+        values computed elsewhere (:func:`model_values` on a worker), counted here as
+        their runs."""
         key = np.asarray(x, float).tobytes()
         if key not in self.cache:
             parts = []
-            for model, d in zip(self.models, self.datas):
-                values = model(x)
+            for j, (model, d) in enumerate(zip(self.models, self.datas)):
+                if done is None:
+                    values = model(x)
+                else:
+                    values, message = done[j] if j < len(done) else (None, "")
+                    model.runs += 1
+                    if values is None:
+                        model._fail(message)
                 if values is None:
                     parts = None
                     break
@@ -664,7 +672,8 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         weights=None, sigma: str = "rescaled", jac: str = "forward", diff_step: float = 1e-5, rtol: float = 1e-9,
         atol: float = 1e-12, moduli: dict | None = None, ftol: float = 1e-10,
         xtol: float = 1e-10, gtol: float = 1e-10, max_nfev: int | None = None,
-        on_failure: str = "penalty", verbose: int = 0) -> "FitResult":
+        on_failure: str = "penalty", verbose: int = 0,
+        executor=None) -> "FitResult":
     """Fit law ``parameters`` of ``scene`` to ``data`` by least squares (5.1).
 
     Parameters
@@ -702,6 +711,9 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         Window options of the moduli (:func:`moduli_options`).
     ftol, xtol, gtol, max_nfev, verbose
         Passed to ``scipy.optimize.least_squares``.
+    executor : concurrent.futures.Executor, optional
+        The runs of a finite-difference Jacobian's columns go to it at once
+        (daetissue.apps.parallel_fit: local processes or a Dask client).
     on_failure : {"penalty", "raise"}
         "penalty": a trial point whose run fails (or whose parameters the law refuses)
         gets a residual far above any real one, so the trust region rejects the step
@@ -735,10 +747,13 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     typical = np.where(start != 0, np.abs(start), 1.0)
 
     def jacobian(x, f0=None):
-        """Steps relative to each parameter (1e-3 of its start value near zero)."""
+        """Steps relative to each parameter (1e-3 of its start value near zero); with
+        an ``executor`` the first point of every column runs there at once."""
         x = np.asarray(x, float)
         f0 = residual(x) if f0 is None else f0
         steps = diff_step * np.maximum(np.abs(x), 1e-3 * typical)
+        if executor is not None:
+            prefetch(executor, models, residual, x, steps, lo, hi, jac == "central")
         J, failed = fd_jacobian(residual.raw, x, f0, steps, lo, hi, jac == "central")
         if failed:
             raise FitError(f"the Jacobian column of {names[failed[0]]} cannot be formed: "
@@ -787,6 +802,34 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
                  "moduli": [getattr(mo, "moduli", None) for mo in models],
                  "scenes": [s.source for s in scenes], "data": [d.source for d in datas]},
         notes=notes)
+
+
+def model_values(models, x):
+    """Every model's values at x, or None and the failure's message (for a worker)."""
+    out = []
+    for model in models:
+        values = model(x)
+        out.append((values, model.last_failure if values is None else ""))
+        if values is None:
+            break
+    return out
+
+
+def prefetch(executor, models, residual, x, steps, lo, hi, central):
+    """Run the first point of every Jacobian column (both, for central differences) on
+    ``executor`` at once, into the residual's cache."""
+    p = x.size
+    points = []
+    for i in range(p):
+        sides = (1.0, -1.0) if x[i] + steps[i] <= hi[i] else (-1.0, 1.0)
+        for sign in sides[:2 if central else 1]:
+            q = x.copy()
+            q[i] += sign * steps[i]
+            if lo[i] <= q[i] <= hi[i] and q.tobytes() not in residual.cache:
+                points.append(q)
+    futures = [executor.submit(model_values, models, q) for q in points]
+    for q, future in zip(points, futures):
+        residual.raw(q, future.result())
 
 
 def sigma_weights(data) -> dict:

@@ -29,7 +29,7 @@ SECTIONS = {
     "name": None,
     "geometry": {"type", "length", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals",
                  "file", "filter", "columns", "scale", "isolated", "min_area", "pixel_size",
-                 "connectivity"},
+                 "connectivity", "cells", "shape", "packing", "seed", "jitter", "aspect"},
     "law": None,                       # checked by the law itself
     "boundary": {"fixed", "driven", "direction", "tolerance"},
     "protocol": {"strain", "force", "end", "oscillation", "phase", "probe", "strain_file",
@@ -226,7 +226,9 @@ def _geometry(table, src, base=Path(".")):
                "grid": {"type", "nx", "ny", "nz", "spacing", "spacing_z", "diagonals"},
                "points": {"type", "file", "filter", "columns", "scale", "isolated"},
                "labels": {"type", "file", "pixel_size", "connectivity", "filter",
-                          "min_area", "isolated"}}
+                          "min_area", "isolated"},
+               "synthetic": {"type", "cells", "shape", "packing", "seed", "jitter",
+                             "spacing", "aspect", "filter"}}
     if not isinstance(kind, str) or kind not in allowed:     # [] or {} are unhashable
         raise SceneError(src, "geometry.type",
                          f"= {kind!r}: must be one of {', '.join(map(repr, allowed))}"
@@ -240,6 +242,10 @@ def _geometry(table, src, base=Path(".")):
         g = _points(table, src, base)
     elif kind == "labels":
         g = _labels(table, src, base)
+    elif kind == "synthetic":
+        from .synthetic import synthetic_geometry
+
+        g = synthetic_geometry(table, src)
     else:
         nx = _number(table, "nx", src, "geometry", "positive", integer=True)
         ny = _number(table, "ny", src, "geometry", "positive", integer=True)
@@ -353,7 +359,7 @@ def _node_set(value, geometry, src, key, tol=None):
 
 def _boundary(table, geometry, kind, src):
     defaults = {"bar": ([0], [1], "x")}.get(kind, ("bottom", "top", "y"))
-    irregular = kind in ("points", "labels")
+    irregular = kind in ("points", "labels", "synthetic")
     # sides of an irregular tissue are bands half a mean bar length deep; a lattice's
     # sides are its exact outer rows
     tol = _number(table, "tolerance", src, "boundary", "positive",
