@@ -169,13 +169,14 @@ def add_fit_options(parser):
     parser.add_argument("--starts", type=_count, default=1, metavar="N",
                         help="fits from N start vectors (the given one, then drawn); the "
                              "best is kept (default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn starts")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn starts (default 0)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=_count, metavar="N",
                        help="worker processes for the Jacobian's runs and the fits "
                             "(default: serial)")
     where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running Dask scheduler, tcp://HOST:PORT")
+                       help="a running Dask scheduler, tcp://HOST:PORT (default: "
+                            "none, the local processes)")
 
 
 def cli_fits(scene, args):

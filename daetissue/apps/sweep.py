@@ -770,17 +770,20 @@ def add_sweep(subparsers):
                                             "(sweeps, ensembles), in parallel")
     p.add_argument("scene", help="scene file (TOML)")
     p.add_argument("--vary", action="append", metavar="KEY=V1,V2,...|KEY=START:STOP:N",
-                   help="a dotted scene key and its values (repeatable)")
+                   help="a dotted scene key and its values (repeatable; required)")
     p.add_argument("--zip", action="store_true",
-                   help="take the values of the keys together, not every combination")
+                   help="take the values of the keys together, not every combination (default: "
+                             "every combination)")
     p.add_argument("--seeds", type=_count, metavar="N",
-                   help="repeat each combination on N synthetic tissues (seeds 0..N-1)")
+                   help="repeat each combination on N synthetic tissues (seeds 0..N-1; default: "
+                             "the scene's tissue only)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=_count, metavar="N",
                        help="local worker processes (default: the cores)")
     where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running Dask scheduler, tcp://HOST:PORT")
+                       help="a running Dask scheduler, tcp://HOST:PORT (default: none, "
+                             "the local processes)")
     p.add_argument("--out", help="sweep directory (default: runs/<scene name>-batch)")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
     p.set_defaults(handler=_cli)
     return p
