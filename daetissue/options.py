@@ -67,6 +67,15 @@ def number(value, source, key, rule="finite", integer=False, hint=""):
     return int(value) if integer else value
 
 
+def is_number(text):
+    """Whether a text (a CSV cell) reads as a number."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def choice(value, allowed, source, key):
     """``value`` if it is one of ``allowed``, else a SceneError listing them."""
     if value not in allowed:

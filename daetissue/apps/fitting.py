@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
-from ..options import JACOBIANS, SIGMAS
+from ..options import JACOBIANS, SIGMAS, is_number
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
 ON_FAILURE = ("penalty", "raise")
@@ -105,7 +105,7 @@ def read_data(path):
     line, first = rows[0]
     expected = "expected 't,force' (force data) or 't,G_storage,delta' (moduli data)"
     degrees = False
-    if not all(_is_number(c) for c in first):          # a header
+    if not all(is_number(c) for c in first):          # a header
         names = [c.lower() for c in first]
         if names == ["t", "force"]:
             columns = FORCE
@@ -126,7 +126,7 @@ def read_data(path):
             raise FitError(f"{path}: line {line}: {len(row)} columns, expected "
                            f"{len(columns)} ({', '.join(columns)})")
         for c, cell in enumerate(row):
-            if not _is_number(cell):
+            if not is_number(cell):
                 raise FitError(f"{path}: line {line}, column {columns[c]}: {cell!r} is "
                                f"not a number")
             values[r, c] = float(cell)
@@ -139,14 +139,6 @@ def read_data(path):
         series["delta"] = np.radians(series["delta"])
     _check_series(t, series, str(path), [line for line, _ in rows])
     return Data("force" if columns == FORCE else "moduli", t, series, str(path))
-
-
-def _is_number(text):
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def as_data(data):
@@ -213,7 +205,7 @@ def _parameters(scene, parameters, bounds, x0):
     try:
         start = np.array([float((x0 or {}).get(n, law.params[n])) for n in names])
     except (TypeError, ValueError):
-        bad = next(n for n in names if not _is_number(str((x0 or {}).get(n, 0))))
+        bad = next(n for n in names if not is_number(str((x0 or {}).get(n, 0))))
         raise FitError(f"x0 of {bad!r}: {x0[bad]!r} is not a number") from None
     lo, hi = np.empty(len(names)), np.empty(len(names))
     for i, name in enumerate(names):

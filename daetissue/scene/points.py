@@ -232,18 +232,24 @@ def warn_dropped(source: str, key: str, total: int, parts: list) -> None:
 _WARNED = set()
 
 
+def read_text(path, source, key):
+    """The text of a file the scene names, or a SceneError naming the file and key."""
+    path = Path(path)
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise SceneError(source, key, f"no such file {str(path)!r}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(source, key, f"cannot read {str(path)!r} ({exc})") from None
+
+
 def read_points(path, source="<points>", key="geometry.file"):
     """Cell centres from a CSV file: one ``x,y`` or ``x,y,z`` per line.
 
     Blank lines and lines starting with ``#`` are skipped; the first other line may be a
     header (if it is not numbers).  Returns (P, line numbers)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SceneError(source, key, f"no such file {str(path)!r}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SceneError(source, key, f"cannot read {str(path)!r} ({exc})") from None
+    text = read_text(path, source, key)
     rows, lines, width, first = [], [], None, True
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
@@ -362,12 +368,7 @@ def read_csv(path: str | Path, source: str, key: str) -> tuple[list | None, list
     """The header (list of names, or None if the first row is numeric) and the data rows
     ``(line number, cells)`` of a CSV file; blank and ``#`` lines skipped."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SceneError(source, key, f"no such file {str(path)!r}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SceneError(source, key, f"cannot read {str(path)!r} ({exc})") from None
+    text = read_text(path, source, key)
     rows = [(n, [c.strip() for c in row]) for n, row in
             enumerate(csv.reader(text.splitlines()), 1)
             if row and "".join(row).strip() and not row[0].lstrip().startswith("#")]

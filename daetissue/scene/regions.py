@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneError
+from ..options import is_number
 from ..model.laws import law_from_table
 from . import geometry as geo
 from .points import read_csv
@@ -166,7 +167,7 @@ def _from_file(value, law, params, geometry, source, base):
         try:
             table[r] = [float(c) for c in cells]
         except ValueError:
-            c = next(c for c, cell in enumerate(cells) if not _is_number(cell))
+            c = next(c for c, cell in enumerate(cells) if not is_number(cell))
             raise SceneError(source, key, f"{path.name}, line {line}: {header[c]} = "
                                           f"{cells[c]!r} is not a number") from None
     for c, name in enumerate(header):
@@ -179,14 +180,6 @@ def _from_file(value, law, params, geometry, source, base):
                                           f"{v[r]:g} breaks the law's rule ({rule})")
         params[:, names.index(name)] = v
     return params
-
-
-def _is_number(text):
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _rules(law):
