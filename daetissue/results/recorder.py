@@ -20,6 +20,9 @@ BATCH = 64            # output states whose observables are computed by one call
 BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than it saves
 FLUSH_EVERY = 1.0      # s of wall time between flushes of the pending states
 FIELDS_EVERY = 10.0    # s of wall time at least between rewrites of fields.npz
+# the integrators' counts that summary.json reports besides steps and evaluations
+STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
+         "preconditioner_setups", "preconditioner_solves")
 
 
 class Progress:
@@ -341,8 +344,7 @@ class Recorder:
             wall_time_s=time.perf_counter() - self.started, n_nodes=L.n_nodes,
             n_bars=L.n_bars_total, n_unknowns=L.n, t_failed=t_failed,
             timing=timing or {}, options=self.options,
-            stats={**{k: stats[k] for k in ("restarts", "switches", "max_newton_evals",
-                                            "linear_solver") if k in stats},
+            stats={**{k: stats[k] for k in STATS if k in stats},
                    **({"checkpoints": self.checkpoints,
                        "checkpoint_s": round(self.checkpoint_seconds, 6)}
                       if self.checkpoints else {})},

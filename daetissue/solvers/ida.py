@@ -470,6 +470,9 @@ class IDA(Integrator):
             _sundials.keep_alive(solver, self.dense or jac_calls[0] > 0)
         self.stats["steps"] = self.recorder.steps = self.counter.steps
         self.stats["linear_solver"] = self.linear_solver
+        if self.linear_solver == "condensed":
+            self.stats["preconditioner_setups"] = self.condensed.setups
+            self.stats["preconditioner_solves"] = self.condensed.solves
         if self.timing is not None:
             self.stats["timing"] = self.timing
 
