@@ -283,7 +283,7 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
     ({"": 1}, "'': unknown section (allowed: name, geometry, law, boundary, protocol, "
               "output, units, solver, initial)"),
     ({"geometry": {"type": []}}, "geometry.type: = []: must be one of 'bar', 'grid', "
-                                 "'points', 'labels'"),
+                                 "'points', 'labels', 'synthetic'"),
     ({"law": {"type": {}}}, "law.type: = {}: unknown law (one of elastic, active, porous, "
                             "maxwell, generalized)"),
     ({"boundary": {"direction": ["x"]}}, "boundary.direction: = ['x']: must be one of x, y"),
