@@ -34,13 +34,13 @@ import os
 from pathlib import Path
 import shutil
 import socket
-import sys
 import time
 import uuid
 
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
+from ..results.recorder import ProgressLine
 
 SEED_KEY = "geometry.seed"
 PARTIAL = ".partial"          # runs in progress, renamed into DIR when finished
@@ -534,16 +534,15 @@ def _connect(address):
                          f"({type(exc).__name__}: {exc})") from None
 
 
-class SweepProgress:
+class SweepProgress(ProgressLine):
     """A progress line on stderr: runs done / total, failures, estimated time left."""
 
+    WIDTH = 100
+
     def __init__(self, total, resumed, enabled=True, stream=None):
-        self.total, self.resumed, self.enabled = total, resumed, enabled
-        self.stream = stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        super().__init__(enabled, stream)
+        self.total, self.resumed = total, resumed
         self.done, self.failed = resumed, 0
-        self.start = self.last = time.perf_counter()
-        self.shown = False
 
     def line(self):
         elapsed = time.perf_counter() - self.start
@@ -564,15 +563,7 @@ class SweepProgress:
         if not self.tty and now - self.last < 10.0 and self.done < self.total:
             return
         self.last = now
-        text = self.line()
-        self.stream.write(("\r" + text.ljust(100)) if self.tty else text + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self):
-        if self.enabled and self.shown and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.show(self.line())
 
 
 # -- the index -------------------------------------------------------------------------

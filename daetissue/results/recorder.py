@@ -22,19 +22,40 @@ FLUSH_EVERY = 1.0      # s of wall time between flushes of the pending states
 FIELDS_EVERY = 10.0    # s of wall time at least between rewrites of fields.npz
 # the integrators' counts that summary.json reports besides steps and evaluations
 STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
-         "preconditioner_setups", "preconditioner_solves")
+         "preconditioner_setups", "preconditioner_solves", "sensitivities",
+         "sensitivity_error_test", "sensitivity_phase_ends")
 
 
-class Progress:
-    """A progress line on stderr for runs longer than a couple of seconds."""
+class ProgressLine:
+    """One progress line on stderr: rewritten in place on a terminal, one line per
+    update in a log file; a newline after the last one on a terminal."""
 
-    def __init__(self, t_end, enabled=True, stream=None):
-        self.t_end, self.enabled = t_end, enabled
+    WIDTH = 90
+
+    def __init__(self, enabled=True, stream=None):
+        self.enabled = enabled
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.start = time.perf_counter()
-        self.last = self.start
+        self.start = self.last = time.perf_counter()
         self.shown = False
+
+    def show(self, line):
+        self.stream.write(("\r" + line.ljust(self.WIDTH)) if self.tty else line + "\n")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self):
+        if self.enabled and self.shown and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class Progress(ProgressLine):
+    """A run's progress line, for runs longer than a couple of seconds."""
+
+    def __init__(self, t_end, enabled=True, stream=None):
+        super().__init__(enabled, stream)
+        self.t_end = t_end
 
     def update(self, t, steps):
         if not self.enabled:
@@ -46,16 +67,8 @@ class Progress:
         self.last = now
         frac = min(max(t / self.t_end, 1e-12), 1.0)
         left = elapsed * (1 - frac) / frac
-        line = (f"daetissue: t = {t:.4g} of {self.t_end:g} s ({100 * frac:.0f}%), "
-                f"{steps} steps, {elapsed:.1f} s elapsed, about {left:.0f} s left")
-        self.stream.write(("\r" + line.ljust(90)) if self.tty else line + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self):
-        if self.enabled and self.shown and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.show(f"daetissue: t = {t:.4g} of {self.t_end:g} s ({100 * frac:.0f}%), "
+                  f"{steps} steps, {elapsed:.1f} s elapsed, about {left:.0f} s left")
 
 
 class Recorder:
