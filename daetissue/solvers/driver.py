@@ -85,12 +85,11 @@ def _phases(system, recorder, integrator, resume=None):
         run = Running(segment, drive, condition if resumed else
                       start_condition(system, segment, drive, t, y, yd))
         recorder.phase(context_of(k, run))
-        if resumed:
+        if k == start_k:                   # the first segment this call runs
             integrator.begin(t, y, yd, drive)
-        elif k == 0:
-            integrator.begin(t, y, yd, drive)
-            recorder.record(0.0, y, yd, drive.at(t), drive.strain(t, y))
-            out_i = 1
+            if not resumed:
+                recorder.record(0.0, y, yd, drive.at(t), drive.strain(t, y))
+                out_i = 1
         targets = []
         while out_i < len(outputs) and outputs[out_i] <= segment.t1 * (1 + SEGMENT_END_SLACK):
             targets.append(float(outputs[out_i]))
