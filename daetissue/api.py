@@ -176,15 +176,12 @@ def _refuse_sensitivities(method, resume):
 
 def _with_sensitivities(result, integrator, recorder):
     """``result`` with the sensitivities of a SensitivityIDA run over result.t (and
-    sensitivities.csv in the run directory)."""
+    sensitivities.csv in the run directory; their names and phase ends are in the
+    summary already, through the integrator's stats)."""
     if isinstance(integrator, SensitivityIDA):
         result.sensitivities = integrator.table(result.t)
-        result.stats.update({k: integrator.stats[k] for k in (
-            "sensitivities", "sensitivity_error_test")},
-            sensitivity_phase_ends=integrator.phase_ends)
         if recorder.writer is not None:
             recorder.writer.sensitivities(result.t, result.sensitivities)
-            recorder.writer.summary(result.summary())
     return result
 
 

@@ -87,7 +87,8 @@ class SensitivityIDA(IDA):
         self.coef = np.zeros((4, self.P))   # the drive's sensitivity in the running segment
         self.segment = None
         super().__init__(system, recorder, linear_solver="condensed", **options)
-        self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test)
+        self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
+                          sensitivity_phase_ends=self.phase_ends)   # grows as it runs
 
     # -- the augmented callbacks --------------------------------------------------------
     def wrap_callbacks(self, resfn, eventsfn):
