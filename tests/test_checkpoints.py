@@ -101,10 +101,27 @@ def test_a_run_killed_at_random_moments_resumes_to_the_uninterrupted_result(tmp_
     np.testing.assert_allclose(series["t"], reference.t, rtol=0, atol=1e-12)   # no duplicates
     scale = np.abs(reference.force).max()
     # a resume restarts IDA from an output state: equal within the tolerance (rtol 1e-6)
-    assert np.abs(series["force"] - reference.force).max() < 3e-6 * scale     # 1.3e-7-2.9e-7 measured
+    assert np.abs(series["force"] - reference.force).max() < 3e-6 * scale   # 1.3e-7..2.9e-7 seen
     assert np.abs(series["mean_P"] - mean_P).max() < 1e-6
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "ok" and not (out / "checkpoint.npz").exists()
+
+
+def _stop_after_a_checkpoint(monkeypatch, scene, out, t_stop, **options):
+    """Run ``scene`` into ``out`` and stop it (as Ctrl-C does) right after the first
+    checkpoint past ``t_stop``."""
+    from daetissue.results.recorder import Recorder
+
+    original = Recorder._checkpoint
+
+    def checkpoint_then_stop(self, last):
+        original(self, last)
+        if last[0] > t_stop:
+            raise KeyboardInterrupt
+    monkeypatch.setattr(Recorder, "_checkpoint", checkpoint_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        daetissue.simulate(scene, out=out, **options)
+    monkeypatch.setattr(Recorder, "_checkpoint", original)
 
 
 @pytest.mark.parametrize("streamed", [False, True])
@@ -115,21 +132,8 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
     # and written at each checkpoint, or streamed and reopened)
     scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=1e-6))
     reference = daetissue.simulate(scene)
-    from daetissue.results import recorder as rec_module
-
-    original = rec_module.Recorder._checkpoint
-    taken = []
-
-    def checkpoint_then_stop(self, last):
-        original(self, last)
-        taken.append(last[0])
-        if last[0] > 20.0:
-            raise KeyboardInterrupt
-    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", checkpoint_then_stop)
     out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
-        daetissue.simulate(scene, out=out, keep_fields=not streamed)
-    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", original)
+    _stop_after_a_checkpoint(monkeypatch, scene, out, 20.0, keep_fields=not streamed)
     state, meta = read_checkpoint(out)
     assert 20.0 < meta["t"] < 21.0 and meta["context"]["phase"] >= 2   # inside a segment
     assert (meta["parts"] is not None) == streamed
@@ -137,10 +141,11 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
     assert result.success
     run = load_run(out)
     np.testing.assert_allclose(run.t, reference.t, rtol=0, atol=1e-12)
-    assert np.abs(run.arrays["P"] - reference.states["P"]).max() < 1e-7            # 3e-9-1.2e-8 measured
+    # measured: P within 3e-9..1.2e-8, the force within 1.3e-7..2.9e-7 (rtol 1e-6)
+    assert np.abs(run.arrays["P"] - reference.states["P"]).max() < 1e-7
     np.testing.assert_allclose(result.t, reference.t, rtol=0, atol=1e-12)
     scale = np.abs(reference.force).max()
-    assert np.abs(result.force - reference.force).max() < 3e-6 * scale      # 1.3e-7-2.9e-7 measured
+    assert np.abs(result.force - reference.force).max() < 3e-6 * scale
     before = reference.t <= meta["t"]
     np.testing.assert_array_equal(result.force[before], reference.force[before])
 
@@ -149,18 +154,7 @@ def test_resume_against_a_changed_scene_is_refused_naming_what_changed(tmp_path,
                                                                        monkeypatch):
     path = _scene_file(tmp_path, checkpoint_every=1e-6)
     scene = daetissue.load_scene(path)
-    from daetissue.results import recorder as rec_module
-
-    original = rec_module.Recorder._checkpoint
-
-    def stop(self, last):
-        original(self, last)
-        if last[0] > 10.0:
-            raise KeyboardInterrupt
-    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", stop)
-    with pytest.raises(KeyboardInterrupt):
-        daetissue.simulate(scene, out=tmp_path / "run")
-    monkeypatch.setattr(rec_module.Recorder, "_checkpoint", original)
+    _stop_after_a_checkpoint(monkeypatch, scene, tmp_path / "run", 10.0)
     changed = scene.updated({"law.k": 1.5, "protocol.oscillation.amplitude": 0.002})
     with pytest.raises(daetissue.DaetissueError, match=r"the scene changed since the "
                        r"checkpoint \(law\.k, protocol\.oscillation\.amplitude\); resume "

@@ -67,20 +67,27 @@ def test_covariance_matches_curve_fit_absolute_and_rescaled():
         assert factor == pytest.approx(1.959964 if absolute else 2.048407, abs=1e-6)
 
 
-def test_a_weighted_fit_of_one_bar_has_the_closed_form_estimate_and_error(tmp_path):
-    """An elastic bar's force is k times the strain: the weighted least-squares estimate
-    is sum(e d / s^2) / sum(e^2 / s^2), its absolute standard error 1 / sqrt(sum(e^2/s^2))."""
+def _measured_bar(tmp_path, seed):
+    """An elastic bar (k = 1) and a noisy measured force k e of it with k = 1.3 and a
+    standard-deviation column, written as f.csv with named columns and read back:
+    (scene, data, strain e, sigma, force)."""
     scene = daetissue.scene_from_dict({
         "geometry": {"type": "bar"}, "law": {"type": "elastic", "k": 1.0},
         "protocol": {"strain": [[0.0, 0.0], [4.0, 0.1]], "end": 4.0}})
-    rng = np.random.default_rng(4)
     t = np.linspace(0.5, 4.0, 15)
     e = 0.1 * t / 4.0
     sigma = 0.002 + 0.01 * e
-    force = 1.3 * e + sigma * rng.standard_normal(t.size)
+    force = 1.3 * e + sigma * np.random.default_rng(seed).standard_normal(t.size)
     np.savetxt(tmp_path / "f.csv", np.column_stack([t, force, sigma]), delimiter=",",
                header="time,F,sd", comments="", fmt="%.17g")
     data = read_measured(tmp_path / "f.csv", {"t": "time", "force": "F", "sigma": "sd"})
+    return scene, data, e, sigma, force
+
+
+def test_a_weighted_fit_of_one_bar_has_the_closed_form_estimate_and_error(tmp_path):
+    """An elastic bar's force is k times the strain: the weighted least-squares estimate
+    is sum(e d / s^2) / sum(e^2 / s^2), its absolute standard error 1 / sqrt(sum(e^2/s^2))."""
+    scene, data, e, sigma, force = _measured_bar(tmp_path, seed=4)
     result = fit(scene, data, ["k"], weights=sigma_weights(data))
     w = 1 / sigma**2
     k_hat = np.sum(w * e * force) / np.sum(w * e**2)
@@ -97,17 +104,7 @@ def test_fit_with_known_errors_takes_them_from_the_data(tmp_path):
     """fit(sigma="absolute") on data with a standard-deviation column weights by 1/sigma
     itself and gives the absolute standard error 1/sqrt(sum(e^2/s^2)) and the normal
     quantile's interval; the default rescales by the residuals' variance."""
-    scene = daetissue.scene_from_dict({
-        "geometry": {"type": "bar"}, "law": {"type": "elastic", "k": 1.0},
-        "protocol": {"strain": [[0.0, 0.0], [4.0, 0.1]], "end": 4.0}})
-    rng = np.random.default_rng(5)
-    t = np.linspace(0.5, 4.0, 15)
-    e = 0.1 * t / 4.0
-    sigma = 0.002 + 0.01 * e
-    force = 1.3 * e + sigma * rng.standard_normal(t.size)
-    np.savetxt(tmp_path / "f.csv", np.column_stack([t, force, sigma]), delimiter=",",
-               header="time,F,sd", comments="", fmt="%.17g")
-    data = read_measured(tmp_path / "f.csv", {"t": "time", "force": "F", "sigma": "sd"})
+    scene, data, e, sigma, force = _measured_bar(tmp_path, seed=5)
     absolute = fit(scene, data, ["k"], sigma="absolute")
     w = 1 / sigma**2
     assert absolute.parameters["k"] == pytest.approx(np.sum(w * e * force)
@@ -118,7 +115,7 @@ def test_fit_with_known_errors_takes_them_from_the_data(tmp_path):
     assert (hi - lo) / 2 == pytest.approx(1.959963984540054 * se, rel=1e-5)
     assert absolute.options["sigma"] == "absolute"
     rescaled = fit(scene, data, ["k"])
-    s2 = np.sum(w * (force - rescaled.parameters["k"] * e) ** 2) / (t.size - 1)
+    s2 = np.sum(w * (force - rescaled.parameters["k"] * e) ** 2) / (e.size - 1)
     assert rescaled.stderr["k"] == pytest.approx(np.sqrt(s2) * se, rel=1e-5)
     with pytest.raises(FitError, match="^sigma = 'known': must be one of 'rescaled', "
                                        "'absolute'$"):
@@ -131,12 +128,7 @@ def test_fit_command_reads_mapped_columns_with_known_errors(tmp_path, capsys):
     scene = tmp_path / "bar.toml"
     scene.write_text('[geometry]\ntype = "bar"\n[law]\ntype = "elastic"\nk = 1.0\n'
                      '[protocol]\nstrain = [[0.0, 0.0], [4.0, 0.1]]\nend = 4.0\n')
-    t = np.linspace(0.5, 4.0, 15)
-    e = 0.1 * t / 4.0
-    sigma = 0.002 + 0.01 * e
-    force = 1.3 * e + sigma * np.random.default_rng(6).standard_normal(t.size)
-    np.savetxt(tmp_path / "f.csv", np.column_stack([t, force, sigma]), delimiter=",",
-               header="time,F,sd", comments="", fmt="%.17g")
+    _, _, e, sigma, force = _measured_bar(tmp_path, seed=6)
     code = main(["fit", str(scene), str(tmp_path / "f.csv"), "--parameters", "k",
                  "--columns", "t=time,force=F,sigma=sd", "--sigma", "absolute",
                  "--out", str(tmp_path / "fit")])
