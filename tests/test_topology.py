@@ -190,3 +190,77 @@ def test_a_node_crossing_the_hull_and_back():
     assert s_out + 0.05 - s_in == pytest.approx(0.3, abs=1e-9)
     assert [0, 1, 4] in again.mesh.tolist()       # back inside, flat: removed by r/R
     assert [0, 1, 4] in again.removed.tolist() and [0, 1] not in again.bars.tolist()
+
+
+# -- the [remodelling] table ---------------------------------------------------------
+
+def monolayer(**remodelling):
+    from daetissue.scene.reading import load_scene
+
+    data = load_scene(MODELS / "fluidisation_monolayer.toml").raw
+    data["geometry"]["file"] = str(MODELS / "monolayer_cells.csv")
+    data["protocol"]["end"] = 4.0
+    data["protocol"].pop("oscillation")
+    if remodelling is not None:
+        data["remodelling"] = remodelling
+    return data
+
+
+def test_remodelling_table_read_and_written_back(tmp_path):
+    from daetissue.scene.reading import Remodelling, load_scene, scene_from_dict
+    from daetissue.scene.writing import resolved, toml_text
+
+    scene = scene_from_dict(monolayer(), "s.toml")
+    assert scene.remodelling == Remodelling(True, "tensor", 0.2)
+    data = monolayer(boundary=False)
+    data["geometry"]["filter"] = 0.15
+    scene = scene_from_dict(data, "s.toml")
+    assert scene.remodelling == Remodelling(False, "tensor", 0.15)
+    (tmp_path / "scene.toml").write_text(toml_text(resolved(scene)))
+    assert load_scene(tmp_path / "scene.toml").remodelling == scene.remodelling
+    plain = monolayer()
+    plain.pop("remodelling")
+    assert scene_from_dict(plain, "s.toml").remodelling is None
+
+
+def test_remodelling_refusals(tmp_path):
+    from daetissue.errors import SceneError
+    from daetissue.scene.reading import scene_from_dict
+
+    def refused(data):
+        with pytest.raises(SceneError) as info:
+            scene_from_dict(data, "s.toml")
+        return str(info.value)
+
+    assert refused(monolayer(boundary="yes")) == \
+        "s.toml: remodelling.boundary: = 'yes': must be true or false"
+    assert refused(monolayer(transfer="mean")) == \
+        ("s.toml: remodelling.transfer: = 'mean': must be 'tensor' (new bars' states "
+         "from nodal tensors (3.26)-(3.28), the only transfer now)")
+    assert refused(monolayer(every=1)) == \
+        "s.toml: remodelling.every: unknown key (allowed: boundary, transfer)"
+    bad = monolayer()
+    bad["remodelling"] = True
+    assert refused(bad) == "s.toml: remodelling: must be a table"
+    need = ("s.toml: remodelling: needs a 2D geometry of cell centres (type = 'points', "
+            "'synthetic', or 'labels' with connectivity = 'delaunay'); this scene's "
+            "geometry has ")
+    grid = monolayer()
+    grid["geometry"] = {"type": "grid", "nx": 4, "ny": 4}
+    assert refused(grid) == need + "type = 'grid'"
+    bar = monolayer()
+    bar["geometry"] = {"type": "bar"}
+    bar.pop("boundary")
+    assert refused(bar) == need + "type = 'bar'"
+    image = np.repeat(np.repeat(np.arange(9).reshape(3, 3) + 1, 4, 0), 4, 1)
+    np.save(tmp_path / "labels.npy", image)
+    labels = monolayer()
+    labels["geometry"] = {"type": "labels", "file": str(tmp_path / "labels.npy"),
+                          "connectivity": "contacts"}
+    assert refused(labels) == need + "connectivity = 'contacts'"
+    rng = np.random.default_rng(0)
+    np.savetxt(tmp_path / "cells3d.csv", rng.uniform(0, 3, (40, 3)), delimiter=",")
+    cube = monolayer()
+    cube["geometry"] = {"type": "points", "file": str(tmp_path / "cells3d.csv"),
+                        "isolated": "drop"}
+    assert refused(cube) == "s.toml: remodelling: is 2D only; this scene's cell centres are 3D"

@@ -22,7 +22,7 @@ from ..model.laws import law_from_table
 from . import protocol
 from .protocol import Protocol
 from .mechanism import check_held
-from .points import ISOLATED
+from .points import ISOLATED, default_filter
 from .units import read_units, stress_scale
 
 SECTIONS = {
@@ -39,7 +39,10 @@ SECTIONS = {
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
                "newton_maxiter", "switching", "linear_solver"},
     "initial": None,                   # a run's fields.npz to start from (prestress)
+    "remodelling": {"boundary", "transfer"},   # connectivity that follows the tissue
 }
+TRANSFERS = ("tensor",)            # [remodelling] transfer: how new bars get their states
+DELAUNAY_TYPES = ("points", "synthetic", "labels")   # geometries from filtered Delaunay
 OSCILLATION_KEYS = {"amplitude", "frequency", "start", "end"}
 PHASE_KEYS = {"control", "value", "rate", "target", "duration", "until", "oscillation"}
 CONDITION_KEYS = {"force_below", "force_above", "strain_below", "strain_above"}
@@ -53,6 +56,16 @@ class Boundary:
     axis: int                # stretch direction (0, 1, 2)
     H: float                 # reference distance fixed -> driven along the axis (> 0)
     sign: float              # +1 if the driven side lies at larger coordinate
+
+
+@dataclass(frozen=True)
+class Remodelling:
+    """``[remodelling]``: the bars follow the filtered Delaunay triangulation of the
+    current cell centres (docs/remodelling.md)."""
+
+    boundary: bool = True      # re-apply the r/R boundary filter (False: interior flips)
+    transfer: str = "tensor"   # new bars' states from nodal tensors (3.26)-(3.28)
+    tol: float = 0.2           # the r/R threshold (geometry.filter)
 
 
 @dataclass
@@ -82,6 +95,8 @@ class Scene:
     stress_scale: float | None = None
     #: ``[output] fields_every``: seconds between the fields kept, or None (every output)
     fields_every: float | None = None
+    #: ``[remodelling]``, or None: the bars of t = 0 for the whole run
+    remodelling: Remodelling | None = None
 
     def updated(self, changes):
         """A new scene with dotted keys replaced, e.g. ``{"law.k": 2.0, "protocol.end": 24}``;
@@ -201,6 +216,9 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     scene.bar_params, scene.units, scene.fields_every = bar_params, units, fields_every
     scene.stress_scale = stress_scale(units, geometry, boundary, src)
     scene._base = Path(base)
+    if "remodelling" in data:
+        scene.remodelling = _remodelling(data["remodelling"], data["geometry"], geometry,
+                                         src)
     if "initial" in data:
         scene.initial = _initial(data["initial"], geometry, law, Path(base), src)
     check_held(scene)
@@ -273,6 +291,34 @@ def _file(table, src, base, what):
         raise SceneError(src, "geometry.file", f"missing ({what})"
                          if name is None else f"= {name!r}: must be a file name")
     return Path(name) if Path(name).is_absolute() else Path(base) / name
+
+
+def _remodelling(table, geometry_table, geometry, src):
+    """``[remodelling]``: on 2D geometries made of a filtered Delaunay triangulation
+    (points, synthetic, labels with connectivity = "delaunay") only."""
+    kind = geometry_table["type"]
+    if kind not in DELAUNAY_TYPES or geometry_table.get("connectivity",
+                                                        "delaunay") != "delaunay":
+        what = (f"type = {kind!r}" if kind not in DELAUNAY_TYPES
+                else "connectivity = 'contacts'")
+        raise SceneError(src, "remodelling", f"needs a 2D geometry of cell centres "
+                                             f"(type = 'points', 'synthetic', or 'labels' "
+                                             f"with connectivity = 'delaunay'); this "
+                                             f"scene's geometry has {what}")
+    if geometry.dim != 2:
+        raise SceneError(src, "remodelling", f"is 2D only; this scene's cell centres "
+                                             f"are {geometry.dim}D")
+    boundary = table.get("boundary", True)
+    if not isinstance(boundary, bool):
+        raise SceneError(src, "remodelling.boundary", f"= {boundary!r}: must be true "
+                                                      f"or false")
+    transfer = table.get("transfer", "tensor")
+    if not isinstance(transfer, str) or transfer not in TRANSFERS:
+        raise SceneError(src, "remodelling.transfer",
+                         f"= {transfer!r}: must be 'tensor' (new bars' states from nodal "
+                         f"tensors (3.26)-(3.28), the only transfer now)")
+    tol = float(geometry_table.get("filter", default_filter(2)))
+    return Remodelling(boundary, transfer, tol)
 
 
 def _points(table, src, base):
