@@ -33,6 +33,43 @@ INPUTS = ("y", "yd", "drive", "mode", "p")
 BATCH = 64                  # states per call of evaluate_many
 
 
+def drive_kernel(bar):
+    """The per-bar forward derivative of the residual kernel seeded at the two ends,
+    (xi, xj, L0, z, zd, mode, p, di, dj) -> (dg, dr) = d(g, r)/dxi di + d(g, r)/dxj dj:
+    the kernel's ``forward(1)`` with the other seeds structurally zero (a map over the
+    bars of this 9-input function is built 4x faster than one of the 16-input
+    ``forward(1)`` itself).  Cached on ``bar``."""
+    cached = getattr(bar, "_drive_kernel", None)
+    if cached is not None:
+        return cached
+    f = bar.residual
+    forward = f.forward(1)
+    args = [ca.SX.sym(f.name_in(k), f.sparsity_in(k)) for k in range(f.n_in())]
+    di, dj = ca.SX.sym("di", bar.dim), ca.SX.sym("dj", bar.dim)
+    nominal = [ca.SX(*f.size_out(k)) for k in range(f.n_out())]     # structural zeros
+    seeds = [di, dj] + [ca.SX(*f.size_in(k)) for k in range(2, f.n_in())]
+    kernel = ca.Function("bar_residual_drive", args + [di, dj],
+                         forward(*args, *nominal, *seeds))
+    bar._drive_kernel = kernel
+    return kernel
+
+
+def cached_bar_functions(law, dim):
+    """:func:`~daetissue.model.kernels.bar_functions` of ``law``, built once per law
+    object and dimension (a System rebuilt for another list of bars reuses them)."""
+    key = (id(law), dim)
+    hit = _BARS.get(key)
+    if hit is None or hit[0] is not law:
+        if len(_BARS) >= MAX_CACHED_LAWS:
+            _BARS.pop(next(iter(_BARS)))
+        hit = _BARS[key] = (law, bar_functions(law, dim))
+    return hit[1]
+
+
+_BARS = {}
+MAX_CACHED_LAWS = 16
+
+
 class System:
     """The CasADi graph and bound evaluators of one scene's DAE.
 
@@ -53,7 +90,7 @@ class System:
                                                                           force_control)
         L = self.layout
         self.sign, self.H = scene.boundary.sign, scene.boundary.H
-        self.bar = bar_functions(self.law, L.dim)
+        self.bar = cached_bar_functions(self.law, L.dim)
         self.params = self.law.param_values
         #: per-bar parameters (n_params, bars of the whole tissue), or None: every bar
         #: has the law's values (scene.bar_params: [[law.region]], law.bar_parameters)
@@ -102,11 +139,8 @@ class System:
         self.A_force = L.equilibrium_scatter()
         res = ca.vertcat(self.equilibrium(G), ca.vec(R))
         self.f_residual = self.function("residual", [res])
-        # dF/d(drive), by differentiation: needs the uncompiled kernel (used at restarts)
-        G_ad, R_ad = mapped(self.bar.residual, nb, self.broadcast, compiled=False)(*self.bar_args)
-        res_ad = ca.vertcat(self.equilibrium(G_ad), ca.vec(R_ad))
         self.f_residual_drive = self.function("residual_drive",
-                                              [ca.densify(ca.jacobian(res_ad, drive))])
+                                              [self.drive_derivative(G)])
 
         m = self.bar.block_size
         offsets = {"K": 0, "Gz": dim * dim, "Rx": dim * dim + dim * nz,
@@ -142,6 +176,33 @@ class System:
         self.events_eval = self.evaluator(self.f_events)
         self.drive_eval = self.evaluator(self.f_residual_drive)
         self.blocks_eval = self.evaluator(self.f_blocks)
+
+    def drive_derivative(self, G):
+        """MX: dF/d(drive), (n x 3) dense, used at restarts.  The applied displacement
+        moves the prescribed coordinates by D (layout.D_flat): its column is every bar's
+        forward derivative (the kernel's ``forward(1)``, seeded with D at both ends),
+        scattered like the residual; the force-control row is differentiated by hand.
+        The same per-bar derivatives as differentiating the whole graph, without
+        building that graph's Jacobian (0.2 s at 6000 bars, at every rebuild)."""
+        L = self.layout
+        nb, dim, n_x = L.nb, L.dim, L.n_x
+        y, drive = self.sym["y"], self.sym["drive"]
+        D = L.D_flat
+        Di, Dj = (dm(D[c].reshape(nb, dim).T) for c in (L.i_coord, L.j_coord))
+        dG, dR = mapped(drive_kernel(self.bar), nb, self.broadcast,
+                        compiled=False)(*self.bar_args, Di, Dj)
+        dres_x = ca.mtimes(dm(self.A_force), ca.vec(dG))
+        du = ca.vertcat(dres_x, ca.vec(dR))
+        dF, dc = ca.MX(self.n, 1), ca.MX(self.n, 1)
+        if self.force_control:
+            u, c = L.u_index, drive[2]
+            res_x = ca.mtimes(dm(self.A_force), ca.vec(G))
+            row = lambda col, value: ca.vertcat(col[:u], value, col[u + 1:]) if u else \
+                ca.vertcat(value, col[1:])
+            du = row(du, c * (self.sign * dres_x[u]) + (1 - c) * -1)
+            dF = row(dF, -c)
+            dc = row(dc, (self.sign * res_x[u] - drive[1]) - (y[u] - drive[0]))
+        return ca.densify(ca.horzcat(du, dF, dc))
 
     def function(self, name, outputs, with_cj=False, extra=()):
         """A CasADi function of this system's named inputs (and ``cj``, and ``extra``
