@@ -12,12 +12,14 @@ import scipy.sparse as sp
 
 
 def dm(a):
-    """A CasADi DM; a sparse matrix through its CSC arrays (6x faster than DM(scipy))."""
+    """A CasADi DM; a sparse matrix through its CSC arrays as lists (6x faster than
+    DM(scipy))."""
     if sp.issparse(a):
         a = sp.csc_matrix(a)
         a.sum_duplicates()
+        # lists convert to CasADi's vectors several times faster than numpy arrays
         return ca.DM(ca.Sparsity(a.shape[0], a.shape[1], a.indptr.tolist(),
-                                 a.indices.tolist()), a.data)
+                                 a.indices.tolist()), a.data.tolist())
     return ca.DM(np.asarray(a, float))
 
 

@@ -153,7 +153,7 @@ class System:
         JJ = self.force_control_matrix(ca.mtimes(dm(assemble), ca.vec(B)), drive,
                                        self.pattern_rows, self.pattern_cols)
         self.f_jacobian = self.function("jacobian", [JJ], with_cj=True)
-        self.f_blocks = self.function("blocks", [ca.vec(B)], with_cj=True)  # per bar, raw
+        self._B = B                     # every bar's raw blocks: f_blocks, when asked for
 
         obs = mapped(self.bar.observe, nb, self.broadcast)(*self.bar_args)
         force = self.reaction(G, DRIVEN)
@@ -175,7 +175,20 @@ class System:
         self.monitor_eval = self.evaluator(self.f_monitor)
         self.events_eval = self.evaluator(self.f_events)
         self.drive_eval = self.evaluator(self.f_residual_drive)
-        self.blocks_eval = self.evaluator(self.f_blocks)
+
+    # built on first use: only the linear probe asks for every bar's raw blocks
+    @property
+    def f_blocks(self):
+        if "f_blocks" not in self.__dict__:
+            self.__dict__["f_blocks"] = self.function("blocks", [ca.vec(self._B)],
+                                                      with_cj=True)
+        return self.__dict__["f_blocks"]
+
+    @property
+    def blocks_eval(self):
+        if "blocks_eval" not in self.__dict__:
+            self.__dict__["blocks_eval"] = self.evaluator(self.f_blocks)
+        return self.__dict__["blocks_eval"]
 
     def drive_derivative(self, G):
         """MX: dF/d(drive), (n x 3) dense, used at restarts.  The applied displacement
