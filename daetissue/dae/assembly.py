@@ -20,7 +20,8 @@ def dm(a):
         # lists convert to CasADi's vectors several times faster than numpy arrays
         return ca.DM(ca.Sparsity(a.shape[0], a.shape[1], a.indptr.tolist(),
                                  a.indices.tolist()), a.data.tolist())
-    return ca.DM(np.asarray(a, float))
+    # a contiguous array converts ~20x faster than a strided view (a transpose)
+    return ca.DM(np.ascontiguousarray(a, float))
 
 
 def csc_assembler(rows, cols, src, sign, n, n_src):

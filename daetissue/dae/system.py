@@ -137,6 +137,7 @@ class System:
 
         G, R = mapped(self.bar.residual, nb, self.broadcast)(*self.bar_args)
         self.A_force = L.equilibrium_scatter()
+        self._A_force = dm(self.A_force)        # one CasADi copy for every use
         res = ca.vertcat(self.equilibrium(G), ca.vec(R))
         self.f_residual = self.function("residual", [res])
         self.f_residual_drive = self.function("residual_drive",
@@ -204,12 +205,12 @@ class System:
         Di, Dj = (dm(D[c].reshape(nb, dim).T) for c in (L.i_coord, L.j_coord))
         dG, dR = mapped(drive_kernel(self.bar), nb, self.broadcast,
                         compiled=False)(*self.bar_args, Di, Dj)
-        dres_x = ca.mtimes(dm(self.A_force), ca.vec(dG))
+        dres_x = ca.mtimes(self._A_force, ca.vec(dG))
         du = ca.vertcat(dres_x, ca.vec(dR))
         dF, dc = ca.MX(self.n, 1), ca.MX(self.n, 1)
         if self.force_control:
             u, c = L.u_index, drive[2]
-            res_x = ca.mtimes(dm(self.A_force), ca.vec(G))
+            res_x = ca.mtimes(self._A_force, ca.vec(G))
             row = lambda col, value: ca.vertcat(col[:u], value, col[u + 1:]) if u else \
                 ca.vertcat(value, col[1:])
             du = row(du, c * (self.sign * dres_x[u]) + (1 - c) * -1)
@@ -244,7 +245,7 @@ class System:
 
     def equilibrium(self, G, y=None, drive=None):
         """MX: the equilibrium rows (4.12) from the bars' end forces G (dim x nb)."""
-        return self.force_control_row(ca.mtimes(dm(self.A_force), ca.vec(G)),
+        return self.force_control_row(ca.mtimes(self._A_force, ca.vec(G)),
                                       self.sym["y"] if y is None else y,
                                       self.sym["drive"] if drive is None else drive)
 

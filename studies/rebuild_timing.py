@@ -1,0 +1,106 @@
+"""What rebuilding the System for another list of bars costs (issue 13, remodelling).
+
+A remodelling run rebuilds its System at every change of the bars:
+``System(scene, layout=layout.rebuilt(X, bars, L0, z))``.  This times that call on
+synthetic monolayers (``make_tissue``, random packing, the porous law of
+``models/fluidisation_monolayer.toml``) in two trees -- the code before this branch
+(``--old``, a checkout of main) and after (``--new``) -- each in its own subprocess with
+``PYTHONPATH=<tree>``, alternately, so that a drift of the shared machine favours
+neither.  Per run: the first System of the process (CasADi kernels built, compiled
+kernels loaded) and the median of ``--rebuilds`` rebuilds with the same bars.
+
+    python studies/rebuild_timing.py [--old /work/main] [--new .] [--cells 2000 10000]
+        [--repeats 3] [--rebuilds 5]  -> docs/figures/rebuild_timing.csv
+"""
+
+import argparse
+import csv
+import json
+import os
+from pathlib import Path
+import statistics
+import subprocess
+import sys
+
+ROOT = Path(__file__).resolve().parents[1]
+
+WORKER = r"""
+import json, sys, tempfile, time
+from pathlib import Path
+import numpy as np
+import daetissue
+tree = Path(sys.argv[1]).resolve()
+if tree not in Path(daetissue.__file__).resolve().parents:
+    sys.exit(f"imported {daetissue.__file__}, not the tree {tree}")
+from daetissue.dae.system import System
+from daetissue.scene.points import write_points
+from daetissue.scene.reading import load_scene, scene_from_dict
+from daetissue.scene.synthetic import make_tissue
+cells, rebuilds, models = int(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4])
+folder = Path(tempfile.mkdtemp())
+write_points(folder / "cells.csv", make_tissue(cells, seed=1))
+data = load_scene(models / "fluidisation_monolayer.toml").raw
+data["geometry"]["file"] = str(folder / "cells.csv")
+scene = scene_from_dict(data, "monolayer.toml")
+t = time.perf_counter()
+system = System(scene)
+first = time.perf_counter() - t
+L = system.layout
+times = []
+for _ in range(rebuilds):
+    t = time.perf_counter()
+    System(scene, layout=L.rebuilt(L.X_flat.reshape(-1, 2), L.bars_all, L.L0_all,
+                                   L.z_rest))
+    times.append(time.perf_counter() - t)
+print(json.dumps({"bars": int(L.n_bars_total), "first": first,
+                  "rebuild": float(np.median(times))}))
+"""
+
+
+def run(tree, cells, rebuilds):
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, "-c", WORKER, str(tree), str(cells),
+                          str(rebuilds), str(ROOT / "models")], env=env, cwd=tree,
+                         capture_output=True, text=True)       # cwd: "" on sys.path
+    if out.returncode:
+        sys.exit(f"{tree}: {out.stderr.strip().splitlines()[-1]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--old", default="/work/main", help="the tree before")
+    parser.add_argument("--new", default=str(ROOT), help="the tree after")
+    parser.add_argument("--cells", type=int, nargs="+", default=[2000, 10000])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rebuilds", type=int, default=5)
+    parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
+    args = parser.parse_args(argv)
+    rows = []
+    for cells in args.cells:
+        got = {"old": [], "new": []}
+        for k in range(args.repeats):
+            order = ("old", "new") if k % 2 == 0 else ("new", "old")
+            for which in order:
+                got[which].append(run(getattr(args, which), cells, args.rebuilds))
+        med = {w: {key: statistics.median(r[key] for r in got[w])
+                   for key in ("first", "rebuild")} for w in got}
+        row = {"cells": cells, "bars": got["new"][0]["bars"],
+               "first_old_s": round(med["old"]["first"], 4),
+               "first_new_s": round(med["new"]["first"], 4),
+               "rebuild_old_s": round(med["old"]["rebuild"], 4),
+               "rebuild_new_s": round(med["new"]["rebuild"], 4),
+               "rebuild_ratio_old_over_new": round(med["old"]["rebuild"]
+                                                   / med["new"]["rebuild"], 2)}
+        rows.append(row)
+        print(row, flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "rebuild_timing.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
