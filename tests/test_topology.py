@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daetissue.dae.topology import (HYSTERESIS, Topology, incircle_value, initial_topology,
+from daetissue.dae.topology import (HYSTERESIS, incircle_value, initial_topology,
                                     orientation, triangulate)
 from daetissue.scene.geometry import Geometry
 from daetissue.scene.points import points_geometry, read_points
@@ -195,10 +195,11 @@ def test_a_node_crossing_the_hull_and_back():
 # -- the [remodelling] table ---------------------------------------------------------
 
 def monolayer(**remodelling):
-    from daetissue.scene.reading import load_scene
+    """The monolayer scene's tables on a 40-cell synthetic tissue, with [remodelling]."""
+    import tomllib
 
-    data = load_scene(MODELS / "fluidisation_monolayer.toml").raw
-    data["geometry"]["file"] = str(MODELS / "monolayer_cells.csv")
+    data = tomllib.loads((MODELS / "fluidisation_monolayer.toml").read_text())
+    data["geometry"] = {"type": "synthetic", "cells": 40, "seed": 3}
     data["protocol"]["end"] = 4.0
     data["protocol"].pop("oscillation")
     if remodelling is not None:
