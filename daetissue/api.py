@@ -87,6 +87,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                           linear_solver=linear_solver)
     if sensitivities is not None:
         _refuse_sensitivities(opts["method"], resume)
+    _refuse_with_remodelling(scene, opts, resume, sensitivities)
     _warn_coarse_sampling(scene)
     system = System(scene)
     if opts["method"] == "ida":
@@ -172,6 +173,26 @@ def _refuse_sensitivities(method, resume):
     if resume:
         raise DaetissueError("sensitivities cannot be resumed from a checkpoint "
                              "(the checkpoint holds no sensitivities): run afresh")
+
+
+def _refuse_with_remodelling(scene, opts, resume, sensitivities):
+    """What a remodelling run does not support, refused in one line."""
+    if getattr(scene, "remodelling", None) is None:
+        return
+    where = f"{scene.source}: [remodelling]"
+    if sensitivities is not None:
+        raise DaetissueError(f"{where}: sensitivities are not supported with remodelling "
+                             "(the unknowns change at every change of the bars)")
+    if resume:
+        raise DaetissueError(f"{where}: a remodelling run cannot be resumed from a "
+                             "checkpoint (none is written); run afresh")
+    if opts["method"] == "ida" and opts["switching"] != "continuous" and scene.law.n_switch:
+        raise DaetissueError(f"{where}: switching {opts['switching']!r} is not supported "
+                             "with remodelling; use 'continuous'")
+    if scene.bar_params is not None:
+        raise DaetissueError(f"{where}: per-bar law parameters ([[law.region]], "
+                             "law.bar_parameters) are not supported with remodelling "
+                             "(a new bar would need its own)")
 
 
 def _with_sensitivities(result, integrator, recorder):

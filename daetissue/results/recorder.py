@@ -5,6 +5,13 @@ The integrators hand every output state to :class:`Recorder` (``record``,
 batches, keeps the arrays of the :class:`~daetissue.results.result.Result`, passes each
 state to its taps (the linear probe is one, handed in by ``simulate``), streams the
 series into the run directory (daetissue.results.rundir) and shows progress.
+
+With remodelling the bars change during the run (:meth:`Recorder.rebuilt`): every bar
+that ever existed has a global id (the initial bars 0..nb0-1, then each new one in
+order of creation; a bar removed and created again later gets a new id), the fields
+are kept over all of them with NaN where a bar did not exist, ``alive`` says which
+existed, and every change is logged (``bar_removed`` / ``bar_added`` events, and the
+force just before and after it in topology.csv).
 """
 
 import sys
@@ -12,6 +19,7 @@ import time
 
 import numpy as np
 
+from ..errors import SolverError
 from .result import Result
 from .rundir import (OutputError, RunWriter, StreamedFields, load_series, read_fields,
                      read_parts)
@@ -23,7 +31,8 @@ FIELDS_EVERY = 10.0    # s of wall time at least between rewrites of fields.npz
 # the integrators' counts that summary.json reports besides steps and evaluations
 STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
          "preconditioner_setups", "preconditioner_solves", "sensitivities",
-         "sensitivity_error_test", "sensitivity_phase_ends")
+         "sensitivity_error_test", "sensitivity_phase_ends", "topology_changes",
+         "bars_removed", "bars_added", "topology_stops")
 
 
 class ProgressLine:
@@ -129,13 +138,22 @@ class Recorder:
         self._rest_bar_values = self._rest_observables()
         self._rigid = np.setdiff1d(np.arange(system.layout.n_bars_total),
                                    system.layout.bar_ids)
+        # the global id of every bar of the current layout, and every bar that existed
+        self.remodelling = getattr(scene, "remodelling", None) is not None
+        self.ids = np.arange(system.layout.n_bars_total)
+        self.bars_ever = [tuple(b) for b in system.layout.bars_all.tolist()]
+        self._id_of = {b: k for k, b in enumerate(self.bars_ever)}
+        self.topology_rows = []          # (t, force before, force after, removed, added)
+        self._rows = []                  # remodelling, in memory: expanded rows per output
+        self.alive = None
         self.streamed = None             # StreamedFields, or fields in memory
         self._last_flush = self._last_npz = time.perf_counter()
         self._npz_rows = 1
         self.writer = None
         # 0 (or None) turns checkpoints off
+        # (none with remodelling: a run that remodels cannot be resumed)
         self.checkpoint_every = checkpoint_every if out_dir is not None and \
-            checkpoint_every else None
+            checkpoint_every and getattr(scene, "remodelling", None) is None else None
         self.context = None                # the running phase, for checkpoints
         self.checkpoints, self.checkpoint_seconds = 0, 0.0
         self._last_checkpoint = time.perf_counter()
@@ -265,6 +283,8 @@ class Recorder:
         """Keep the fields of the outputs at least ``fields_every`` apart (all without
         it); the latest output's are kept aside (provisionally), so that the end is
         always there.  Streamed to disk, or kept in memory."""
+        if self.remodelling:
+            return self._keep_remodelled(times, X, Z, per_bar)
         if self.fields_every is None:                   # every output
             self.field_t += list(times)
             if self.streamed is not None:
@@ -294,25 +314,105 @@ class Recorder:
                 self._tail = (tk, X[k], Z[k], per_bar[k])
 
     def _expand(self, Z, P):
-        """States and fields (name -> (k, bars of the tissue)) from the system's bars'
-        Z (k, nb, nz) and observables P (k, nb, fields); the bars outside the system
-        keep their rest values."""
+        """States and fields (name -> (k, bars)) from the system's bars' Z (k, nb, nz)
+        and observables P (k, nb, fields); the bars outside the system keep their rest
+        values.  Without remodelling the columns are the bars of the tissue; with it,
+        every bar that existed so far (by global id), NaN for those that do not exist
+        now."""
         L = self.system.layout
-        k, nbars = len(Z), L.n_bars_total
+        k = len(Z)
+        nbars = len(self.bars_ever) if self.remodelling else L.n_bars_total
+        ids = self.ids
         states, fields = {}, {}
         for c, name in enumerate(self.state_names):
-            a = np.empty((k, nbars))
-            a[:, :] = L.z_rest[:, c][None, :]
-            a[:, L.bar_ids] = Z[:, :, c]
+            a = np.full((k, nbars), np.nan)
+            a[:, ids] = L.z_rest[:, c][None, :]
+            a[:, ids[L.bar_ids]] = Z[:, :, c]
             states[name] = a
         rigid = self._rigid
         for c, name in enumerate(self.field_names):
-            a = np.empty((k, nbars))
-            a[:, L.bar_ids] = P[:, :, c]
+            a = np.full((k, nbars), np.nan)
+            a[:, ids[L.bar_ids]] = P[:, :, c]
             if rigid.size:
-                a[:, rigid] = self._rest_bar_values[:, c][None, :]
+                a[:, ids[rigid]] = self._rest_bar_values[:, c][None, :]
             fields[name] = a
         return states, fields
+
+    # -- remodelling -----------------------------------------------------------------
+    def rebuilt(self, system, removed, added, t):
+        """The bars changed at t (removed and added: (i, j) pairs): the states taken so
+        far are flushed with the old system, the new bars get global ids, the events
+        are logged, and the taps that can follow (``tap.rebuilt(system)``) are told."""
+        self._flush()
+        for b in removed:
+            self.event(t, "bar_removed", self._id_of.pop(b), f"{b[0]}-{b[1]}")
+        for b in added:
+            self._id_of[b] = len(self.bars_ever)
+            self.bars_ever.append(b)
+            self.event(t, "bar_added", self._id_of[b], f"{b[0]}-{b[1]}")
+        self.system = system
+        L = system.layout
+        self.ids = np.array([self._id_of[b] for b in map(tuple, L.bars_all.tolist())],
+                            np.int64)
+        self._rest_bar_values = self._rest_observables()
+        self._rigid = np.setdiff1d(np.arange(L.n_bars_total), L.bar_ids)
+        for tap in self.taps:
+            if not hasattr(tap, "rebuilt"):
+                raise SolverError(f"remodelling at t = {t:g}: {type(tap).__name__} "
+                                  f"cannot follow a change of the bars", t)
+            tap.rebuilt(system)
+
+    def topology_change(self, t, force_before, force_after, removed, added):
+        """The force just before and just after a change of the bars at t."""
+        self.topology_rows.append((float(t), float(force_before), float(force_after),
+                                   len(removed), len(added)))
+
+    def _keep_remodelled(self, times, X, Z, per_bar):
+        """_keep_fields with remodelling: rows over every bar so far, with ``alive``."""
+        states, fields = self._expand(Z, per_bar)
+        alive = np.zeros((len(times), len(self.bars_ever)))
+        alive[:, self.ids] = 1.0
+        rows = {"x": X, **states, **fields, "alive": alive}
+        for k, tk in enumerate(times):
+            kept = (self.fields_every is None or not self.field_t
+                    or tk >= self.field_t[-1] + self.fields_every * (1 - 1e-9))
+            if kept:
+                self.field_t.append(tk)
+            row = {name: a[k:k + 1] for name, a in rows.items()}
+            if self.streamed is not None:
+                self.streamed.append(row, provisional=not kept)
+                self._tail = None if kept else (tk,)
+            elif kept:
+                self._rows.append(row)
+                self._tail = None
+            else:
+                self._tail = (tk, row)
+
+    def _remodelled_arrays(self):
+        """arrays() with remodelling: every row padded to every bar that existed."""
+        L = self.system.layout
+        width = len(self.bars_ever)
+        if self.streamed is not None:
+            got = self.streamed.arrays(pad=np.nan)
+            rows = [got] if "x" in got else []
+        else:
+            rows = self._rows + ([self._tail[1]] if self._tail is not None else [])
+        names = self.state_names + tuple(self.field_names) + ("alive",)
+        out = {}
+        for name in names:
+            parts = [r[name] for r in rows if name in r]
+            n = sum(len(p) for p in parts)
+            a = np.full((n, width), np.nan)
+            at = 0
+            for p in parts:
+                a[at:at + len(p), :p.shape[1]] = p
+                at += len(p)
+            out[name] = a
+        self.alive = np.nan_to_num(out.pop("alive"), nan=0.0).astype(bool)
+        x = (np.concatenate([r["x"] for r in rows]) if rows
+             else np.zeros((0, L.n_nodes, L.dim)))
+        return ({n: out[n] for n in self.state_names},
+                {n: out[n] for n in self.field_names}, x)
 
     def event(self, t, kind, bar=-1, detail=""):
         self.events.append((float(t), kind, int(bar), str(detail)))
@@ -325,6 +425,8 @@ class Recorder:
         self._flush()
         L = self.system.layout
         field_t = list(self.field_t) + ([self._tail[0]] if self._tail is not None else [])
+        if self.remodelling:
+            return (*self._remodelled_arrays(), np.array(field_t))
         if self.streamed is not None:
             arrays = self.streamed.arrays()
             x = arrays.pop("x") if "x" in arrays else np.zeros((0, L.n_nodes, L.dim))
@@ -350,24 +452,34 @@ class Recorder:
         return Result(
             t=np.array(self.t), strain=np.array(self.strain), force=np.array(self.force),
             force_fixed=np.array(self.force_fixed), x=x, states=states, fields=fields,
-            bars=L.bars_all.copy(), success=success, status=status,
+            bars=self.bar_list(), success=success, status=status,
             message=message, method=self.method, steps=stats.get("steps", self.steps),
             residual_evals=stats.get("residual_evals", 0),
             jacobian_evals=stats.get("jacobian_evals", 0), events=list(self.events),
             wall_time_s=time.perf_counter() - self.started, n_nodes=L.n_nodes,
-            n_bars=L.n_bars_total, n_unknowns=L.n, t_failed=t_failed,
+            n_bars=len(self.bar_list()), n_unknowns=L.n, t_failed=t_failed,
             timing=timing or {}, options=self.options,
             stats={**{k: stats[k] for k in STATS if k in stats},
                    **({"checkpoints": self.checkpoints,
                        "checkpoint_s": round(self.checkpoint_seconds, 6)}
                       if self.checkpoints else {})},
-            fields_t=field_t, units=s.scene.units)
+            fields_t=field_t, units=s.scene.units,
+            alive=self.alive.copy() if self.remodelling else None)
+
+    def bar_list(self):
+        """The bars of fields.npz: the tissue's, or with remodelling every bar that
+        existed (by global id)."""
+        if self.remodelling:
+            return np.array(self.bars_ever, np.int64).reshape(-1, 2)
+        return self.system.layout.bars_all.copy()
 
     def _write_fields(self):
         states, fields, x, field_t = self.arrays()
         scene = self.system.scene
-        arrays = {"t": field_t, "x": x, "bars": self.system.layout.bars_all,
+        arrays = {"t": field_t, "x": x, "bars": self.bar_list(),
                   "X": scene.geometry.X}
+        if self.remodelling:
+            arrays["alive"] = self.alive
         if scene.geometry.labels is not None:
             arrays["labels"] = scene.geometry.labels
         arrays.update(fields)
@@ -476,6 +588,8 @@ class Recorder:
                 self._write_fields()
                 self.writer.moduli(result.moduli)
                 self.writer.events(self.events)
+                if self.remodelling:
+                    self.writer.topology(self.topology_rows)
                 if status == "ok":
                     self.writer.drop_checkpoint()
                 self.writer.summary(result.summary())

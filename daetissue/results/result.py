@@ -50,6 +50,9 @@ class Result:
     #: forward sensitivities (simulate(sensitivities=[...])): name -> {"force": array,
     #: "mean_<state>": array} over ``t``; None without them
     sensitivities: dict | None = None
+    #: remodelling: which of ``bars`` (every bar that existed) existed at each of
+    #: ``fields_t``, (times, bars) bool; None without remodelling (the bars never change)
+    alive: np.ndarray | None = None
 
     def __post_init__(self):
         if self.fields_t is None:

@@ -8,8 +8,14 @@
                   per state (times x bars), tension, length and the law's fields;
                   written at the end, and while the run goes whenever its data have
                   doubled (at most every 10 s), atomically: a killed run keeps the
-                  last copy, and all copies together write about twice the final size
-``events.csv``    time, kind, bar, detail of every located event (when there are any)
+                  last copy, and all copies together write about twice the final size;
+                  with remodelling ``bars`` is every bar that existed, ``alive``
+                  (times x bars, bool) which did at each output, NaN where one did not
+``events.csv``    time, kind, bar, detail of every located event (when there are any);
+                  with remodelling ``bar_removed`` / ``bar_added`` rows, ``bar`` the
+                  bar's row in fields.npz's ``bars``, ``detail`` its nodes ``i-j``
+``topology.csv``  remodelling only: t, force_before, force_after, removed, added of
+                  every change of the bars (the force jump of the rule)
 ``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
 ``scene.toml``    the scene as run, fully resolved (absolute file names, the solver
                   options used): ``daetissue run RUN/scene.toml`` repeats the run
@@ -45,7 +51,10 @@ from ..errors import DaetissueError, SolverError
 SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT, SCENE, SENSITIVITIES = (
     "series.csv", "summary.json", "fields.npz", "events.csv", "moduli.csv", "checkpoint.npz",
     "scene.toml", "sensitivities.csv")
-RUN_FILES = (SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT, SCENE, SENSITIVITIES)
+TOPOLOGY = "topology.csv"
+TOPOLOGY_COLUMNS = ("t", "force_before", "force_after", "removed", "added")
+RUN_FILES = (SERIES, SUMMARY, FIELDS, EVENTS, MODULI, CHECKPOINT, SCENE, SENSITIVITIES,
+             TOPOLOGY)
 # what the pictures and exports of an earlier run left (removed with its files)
 PICTURES = ("*.png", "*.gif", "*.vtu", "*.pvd", "*.nc")
 PACKAGES = ("daetissue", "numpy", "scipy", "casadi", "scikit-sundae", "matplotlib")
@@ -208,6 +217,13 @@ class RunWriter:
                                                for t, kind, bar, detail in events)
         self._atomic(EVENTS, lambda tmp: tmp.write_text(text))
 
+    def topology(self, rows):
+        """topology.csv: one row (t, force_before, force_after, removed, added) per
+        change of the bars (written, header only, even without a change)."""
+        text = ",".join(TOPOLOGY_COLUMNS) + "\n" + "".join(
+            f"{t:.17g},{fb:.17g},{fa:.17g},{r},{a}\n" for t, fb, fa, r, a in rows)
+        self._atomic(TOPOLOGY, lambda tmp: tmp.write_text(text))
+
     def moduli(self, table):
         """moduli.csv from the moduli table (nothing without rows)."""
         if table is None or not len(table["t"]):
@@ -244,6 +260,8 @@ class StreamedFields:
     ``append`` takes rows of every array (name -> (k, ...) array); a provisional row
     (the latest output, kept only until the next one is) is overwritten by the next
     append.  Memory maps stay valid after the parts are removed (at the end of the run).
+    An array whose rows change shape (remodelling: more bars) continues in a new part
+    file, ``name.<k>.bin``; ``arrays(pad=...)`` then joins the parts, padded.
     """
 
     def __init__(self, folder, resume=None):
@@ -251,6 +269,7 @@ class StreamedFields:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.files, self.shapes, self.rows = {}, {}, 0
         self.provisional = False
+        self.earlier = {}                    # name -> [(rows, shape, path)] of parts before
         if resume is not None:               # (rows, shapes, provisional) of a checkpoint
             self.rows, shapes, self.provisional = resume
             for name, shape in shapes.items():
@@ -265,35 +284,69 @@ class StreamedFields:
             fh.flush()
         return self.rows, {k: list(v) for k, v in self.shapes.items()}, self.provisional
 
+    def _rows_in_file(self, name):
+        """Rows of ``name`` in its current part file."""
+        return self.rows - sum(r for r, _, _ in self.earlier.get(name, []))
+
     def append(self, arrays, provisional=False):
         if self.provisional:                 # the last row was provisional: replace it
             self.rows -= 1
             for name, fh in self.files.items():
-                fh.seek(self.rows * int(np.prod(self.shapes[name])) * 8)
+                fh.seek(self._rows_in_file(name) * int(np.prod(self.shapes[name])) * 8)
                 fh.truncate()
         for name, rows in arrays.items():
             rows = np.ascontiguousarray(rows, dtype=float)
+            if name in self.files and rows.shape[1:] != self.shapes[name]:
+                # a new shape (more bars): close this part, continue in a new one
+                fh = self.files.pop(name)
+                fh.flush()
+                parts = self.earlier.setdefault(name, [])
+                parts.append((self._rows_in_file(name), self.shapes[name], fh))
             if name not in self.files:
-                self.files[name] = open(self.dir / f"{name}.bin", "w+b")
+                k = len(self.earlier.get(name, []))
+                file = self.dir / (f"{name}.bin" if k == 0 else f"{name}.{k}.bin")
+                self.files[name] = open(file, "w+b")
                 self.shapes[name] = rows.shape[1:]
             self.files[name].write(rows.tobytes())
         self.rows += len(next(iter(arrays.values())))
         self.provisional = provisional
 
-    def arrays(self):
-        """name -> memory map (rows, ...) of everything appended."""
+    def arrays(self, pad=None):
+        """name -> memory map (rows, ...) of everything appended; an array continued in
+        several parts (its rows grew, ``pad`` given) is joined in memory, each row
+        padded with ``pad`` to the last part's shape."""
         out = {}
         for name, fh in self.files.items():
             fh.flush()
-            shape = (self.rows,) + self.shapes[name]
-            out[name] = (np.memmap(fh, dtype=float, mode="r", shape=shape) if self.rows
-                         else np.zeros(shape))
+            rows = self._rows_in_file(name)
+            shape = (rows,) + self.shapes[name]
+            last = (np.memmap(fh, dtype=float, mode="r", shape=shape) if rows
+                    else np.zeros(shape))
+            earlier = self.earlier.get(name)
+            if not earlier:
+                out[name] = last
+                continue
+            if pad is None:
+                raise ValueError(f"{name}: rows of several shapes; arrays(pad=...) "
+                                 f"joins them")
+            joined = np.full((self.rows,) + self.shapes[name], pad)
+            at = 0
+            for n, part_shape, part in earlier:
+                data = (np.memmap(part, dtype=float, mode="r", shape=(n,) + part_shape)
+                        if n else np.zeros((n,) + part_shape))
+                joined[(slice(at, at + n),) + tuple(slice(0, d) for d in part_shape)] = data
+                at += n
+            joined[at:] = last
+            out[name] = joined
         return out
 
     def close(self, remove=True):
         """Close the parts; remove them (``remove``), or keep them for a resume."""
         for fh in self.files.values():
             fh.close()
+        for parts in self.earlier.values():
+            for _, _, fh in parts:
+                fh.close()
         if remove:
             for path in self.dir.glob("*.bin"):
                 path.unlink()

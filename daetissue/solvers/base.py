@@ -20,12 +20,21 @@ one smooth segment.  A new integrator implements :class:`Integrator`:
      located to the integrator's accuracy (``Advance.ended`` True; the driver logs
      the event and records the state there if that time is a target);
    * it never steps across ``run.t1``: the next segment may start with a kink;
-   * on failure it raises SolverError with the time; what it recorded stays.
+   * on failure it raises SolverError with the time; what it recorded stays;
+   * with remodelling (``scene.remodelling``), it stops where the bars of the rule may
+     have changed (``Advance.remodel`` True, the target there not recorded): IDA at a
+     root of ``remodeller.topology.roots``, the theta-scheme after the step at whose
+     end the filtered Delaunay triangulation differs (the thesis's staggered update).
+     The driver then rebuilds the system and calls ``rebuilt(system)``.
    Each call starts from the state it is given: nothing carries over between calls
    except the integrator's own counters (a restart is a new call).
 4. ``stats`` is a dict with at least ``steps``, ``residual_evals`` and
    ``jacobian_evals``, kept current while the run goes (a failed run reports them).
 5. ``finish()`` is called whatever happened, after the last call.
+6. With remodelling, the driver sets ``remodeller`` (daetissue.solvers.driver.Remodeller)
+   before ``begin`` and calls ``rebuilt(system)`` after every change of the bars (and
+   ``retopologised()`` after a stop at which they did not change): the integrator
+   continues with the new system, its counters carried over.
 """
 
 from dataclasses import dataclass
@@ -69,17 +78,20 @@ class Running:
 
 @dataclass
 class Advance:
-    """Where an integrator stopped: the state there, and whether the condition ended
-    the segment."""
+    """Where an integrator stopped: the state there, whether the condition ended the
+    segment, and whether the bars may have changed there (remodelling)."""
 
     t: float
     y: np.ndarray
     yd: np.ndarray
     ended: bool = False
+    remodel: bool = False
 
 
 class Integrator:
     """Base class of the integrators (see the module docstring for the contract)."""
+
+    remodeller = None        # set by the driver when the scene remodels
 
     def __init__(self, system, recorder):
         self.system, self.recorder = system, recorder
@@ -90,6 +102,13 @@ class Integrator:
 
     def advance(self, run, t, y, yd, targets):
         raise NotImplementedError
+
+    def rebuilt(self, system):
+        """Continue with ``system`` (the same nodes, other bars) from the next advance."""
+        self.system = system
+
+    def retopologised(self):
+        """The topology's root functions changed, the bars did not."""
 
     def finish(self):
         """Called after the last advance, whatever happened."""

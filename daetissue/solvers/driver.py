@@ -6,9 +6,16 @@ equilibrium and the consistent rates (daetissue.dae.consistent) and hands the se
 to the integrator (the contract in daetissue.solvers.base), which never steps across
 its end.  A phase that ends on a condition (force below a threshold, ...) ends where
 the integrator locates the condition; outputs after it belong to the next phase.
+
+With remodelling (``scene.remodelling``; thesis 2.2 and 3.3.2) the integrator also
+stops where the bars of the rule may have changed; :class:`Remodeller` then derives the
+rule's bars at that instant (cascades and simultaneous changes at once), rebuilds the
+layout and the System when they changed, re-equilibrates the positions and the driver
+continues the same segment with its remaining outputs and its resolved condition.
 """
 
 from dataclasses import asdict
+import time
 
 import numpy as np
 
@@ -20,6 +27,11 @@ from .base import Condition, ProtocolError, Running, measure
 
 SEGMENT_END_SLACK = 1e-14   # an output within this relative distance of a segment's end
                             # belongs to it (outputs are typed, ends are computed)
+CASCADE_LIMIT = 20          # rebuilds at one instant before the rule is said not to settle
+NUDGE = 1e-7                # at a stop the rule is taken at the positions moved this far
+                            # (x mean bar length) along their rates: at a root of an
+                            # in-circle test the four centres are cocircular to rounding,
+                            # and Qhull may still return the old diagonal there
 
 
 def run_protocol(system, recorder, integrator, resume=None):
@@ -30,11 +42,150 @@ def run_protocol(system, recorder, integrator, resume=None):
     SolverError when the run cannot go on; everything recorded so far stays in
     ``recorder``.  ``integrator.finish()`` is called whatever happens.
     """
+    if remodelling_of(system.scene) is not None:
+        integrator.remodeller = Remodeller(system, recorder, integrator)
     try:
         _phases(system, recorder, integrator, resume)
     finally:
         integrator.finish()
     return integrator.stats
+
+
+def remodelling_of(scene):
+    """The scene's ``[remodelling]`` (boundary, transfer, tol), or None (off)."""
+    return getattr(scene, "remodelling", None)
+
+
+class Remodeller:
+    """The connectivity that follows the tissue (thesis 2.2, 3.3.2): the topology in
+    force, the rebuild at a change, the count of what changed.
+
+    The rule (daetissue.dae.topology): the bars are the edges of the r/R-filtered
+    Delaunay triangulation of the current node positions.  New bars take the reference
+    stress-free length |X_j - X_i| and states transferred from the nodal tensors
+    (3.26)-(3.28) (daetissue.dae.transfer); kept bars keep their L0 and states exactly.
+    """
+
+    def __init__(self, system, recorder, integrator):
+        from ..dae.topology import initial_topology
+
+        self.boundary, self.transfer_kind, self.tol = remodelling_of(system.scene)
+        self.recorder, self.integrator = recorder, integrator
+        self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
+        self.stats = integrator.stats
+        self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
+                          topology_stops=0)
+        # seconds spent in each part of a change (studies/remodelling.py)
+        self.cost = {"triangulate": 0.0, "rebuild_system": 0.0, "new_solver": 0.0,
+                     "equilibrate": 0.0}
+
+    @staticmethod
+    def positions(system, y, drive_vector):
+        """Node positions (nodes, dim) from the unknowns and the drive vector."""
+        L = system.layout
+        return (L.X_flat + L.D_flat * drive_vector[0] + L.S @ y).reshape(L.n_nodes, L.dim)
+
+    def _triangulate(self, x):
+        from ..dae.topology import triangulate
+
+        start = time.perf_counter()
+        top = triangulate(x, self.tol, self.boundary, previous=self.topology)
+        self.cost["triangulate"] += time.perf_counter() - start
+        return top
+
+    def changed(self, system, t, y, drive):
+        """Whether the rule's bars at (t, y) differ from the system's (the staggered
+        check of the theta-scheme, after each step)."""
+        top = self._triangulate(self.positions(system, y, drive.at(t)))
+        return not np.array_equal(top.bars, system.layout.bars_all)
+
+    def just_after(self, system, t, y, yd, drive):
+        """Node positions a moment after t: x + dt xdot with dt such that the fastest
+        node moves NUDGE mean bar lengths (x itself if nothing moves)."""
+        L = system.layout
+        x = self.positions(system, y, drive.at(t))
+        xdot = (L.D_flat * drive.rate(t)[0] + L.S @ yd).reshape(x.shape)
+        speed = np.abs(xdot).max() if xdot.size else 0.0
+        if not speed > 0:
+            return x
+        return x + (NUDGE * float(np.mean(L.L0_all)) / speed) * xdot
+
+    def at_stop(self, system, t, y, yd, drive):
+        """The integrator stopped at t where the bars may change: the system and the
+        consistent (y, ydot) to continue with (the same system if nothing changed).
+        The rule is taken just after t (:meth:`just_after`), then, after each rebuild,
+        at the re-equilibrated positions, until the bars settle (cascades)."""
+        self.stats["topology_stops"] += 1
+        vector = drive.at(t)
+        force_before = measure(system, drive, t, y, yd)[0]
+        removed_all, added_all = [], []
+        x = self.just_after(system, t, y, yd, drive)
+        for _ in range(CASCADE_LIMIT):
+            top = self._triangulate(x)
+            old = system.layout.bars_all
+            if np.array_equal(top.bars, old):
+                self.topology = top
+                break
+            system, y, removed, added = self.rebuild(system, t, y, vector, top)
+            removed_all += removed
+            added_all += added
+            x = self.positions(system, y, vector)
+        else:
+            raise SolverError(f"remodelling at t = {t:.10g}: the rule's bars did not "
+                              f"settle after {CASCADE_LIMIT} rebuilds", t)
+        start = time.perf_counter()
+        y, yd = at_segment_start(system, y, drive, t)
+        self.cost["equilibrate"] += time.perf_counter() - start
+        if removed_all or added_all:
+            self.stats["topology_changes"] += 1
+            self.stats["bars_removed"] += len(removed_all)
+            self.stats["bars_added"] += len(added_all)
+            force_after = measure(system, drive, t, y, yd)[0]
+            self.recorder.topology_change(t, force_before, force_after, removed_all,
+                                          added_all)
+        else:
+            self.integrator.retopologised()
+        return system, y, yd
+
+    def rebuild(self, system, t, y, vector, top):
+        """The System of the bars ``top.bars`` at the state (t, y): kept bars keep L0
+        and states, new ones get |X_j - X_i| and transferred states; the states are the
+        new rest values (y's state part restarts at 0), the positions unchanged."""
+        from ..dae.system import System
+        from ..dae.transfer import transfer
+
+        start = time.perf_counter()
+        L = system.layout
+        x = self.positions(system, y, vector)
+        z = L.z_rest.copy()                                  # every bar's states now
+        z[L.bar_ids] = L.states_of(y)
+        bars_new = np.asarray(top.bars, np.int64)
+        X = L.X_flat.reshape(L.n_nodes, L.dim)
+        if L.nz:
+            z_new = transfer(x, L.bars_all, z, bars_new)
+        else:
+            z_new = np.zeros((len(bars_new), 0))
+        old_key = {tuple(b): k for k, b in enumerate(L.bars_all.tolist())}
+        L0_new = np.linalg.norm(X[bars_new[:, 1]] - X[bars_new[:, 0]], axis=1)
+        kept = np.array([old_key.get(tuple(b), -1) for b in bars_new.tolist()], np.int64)
+        L0_new[kept >= 0] = L.L0_all[kept[kept >= 0]]
+        new_key = {tuple(b) for b in bars_new.tolist()}
+        removed = [tuple(b) for b in L.bars_all.tolist() if tuple(b) not in new_key]
+        added = [tuple(b) for b in bars_new.tolist() if tuple(b) not in old_key]
+        layout = L.rebuilt(X, bars_new, L0_new, z_new)
+        y_new = np.zeros(layout.n)
+        y_new[:layout.n_x] = y[:L.n_x]               # the same nodes, the same unknowns
+        system = System(system.scene, layout=layout)
+        self.cost["rebuild_system"] += time.perf_counter() - start
+        self.recorder.rebuilt(system, removed, added, t)
+        start = time.perf_counter()
+        self.integrator.rebuilt(system)
+        self.cost["new_solver"] += time.perf_counter() - start
+        start = time.perf_counter()
+        y_new = equilibrate(system, y_new, vector, t=t)
+        self.cost["equilibrate"] += time.perf_counter() - start
+        self.topology = top
+        return system, y_new, removed, added
 
 
 def context_of(k, run):
@@ -96,6 +247,14 @@ def _phases(system, recorder, integrator, resume=None):
             out_i += 1
         t_start = t
         stop = integrator.advance(run, t, y, yd, targets)
+        while stop.remodel:                     # the bars may change at stop.t
+            t = stop.t
+            system, y, yd = integrator.remodeller.at_stop(system, t, stop.y, stop.yd,
+                                                          drive)
+            if t in targets:                    # not recorded by the integrator
+                recorder.record(t, y, yd, drive.at(t), drive.strain(t, y))
+            targets = [tk for tk in targets if tk > t]
+            stop = integrator.advance(run, t, y, yd, targets)
         t, y, yd = stop.t, stop.y, stop.yd
         if not stop.ended and t > t_start and t >= segment.t1:
             recorder.event(t, "phase", -1, f"phase {segment.index} ended: "
@@ -136,6 +295,9 @@ def without_unknowns(system, recorder):
     solution is the protocol itself, evaluated at the output times."""
     empty = np.zeros(0)
     protocol = system.scene.protocol
+    if remodelling_of(system.scene) is not None:
+        raise SolverError("remodelling needs a law with states or a free node (a scene "
+                          "without unknowns has no integrator to stop at a change)")
     segments = protocol.segments()
     if protocol.has_conditions or "force" in protocol.controls:
         raise SolverError("a scene without unknowns cannot end phases on conditions "

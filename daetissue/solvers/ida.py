@@ -24,6 +24,11 @@ How a segment is integrated, and why it has this shape (docs/integrators.md):
   with "root found at and very near t" when one is zero at two nearby times.
 * A NaN in the residual can make IDA spin without advancing, so non-finite residuals
   raise at once, naming the bar and the time.
+* Remodelling (``scene.remodelling``): the topology's root functions (in-circle
+  determinants, r/R margins; daetissue.dae.topology) follow the others, in a fixed
+  number of slots (TOPOLOGY_SLOTS per node, the unused ones at 1), so that a new
+  topology with the same bars only re-initialises IDA; a root ends the advance with
+  ``remodel`` and the driver rebuilds; ``rebuilt(system)`` makes a new IDA object.
 
 Every workaround for scikit-sundae's own behaviour lives in daetissue.solvers._sundials.
 """
@@ -47,6 +52,8 @@ SOLVE_CHUNK = 1000           # output times per solve() call without root functi
 CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 LIST_SUM_LIMIT = 64         # up to this many unknowns, Python's sum of a list checks NaNs
+TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
+                            # n points has at most 3n - 6 edges and 2n - 5 triangles
 
 
 class _Counter:
@@ -89,7 +96,10 @@ class IDA(Integrator):
         super().__init__(system, recorder)
         s = system
         self.switching = switching if s.nsw else "continuous"
-        self.linear_solver = choose_linear_solver(s, linear_solver, self.switching)
+        self.remodelling = getattr(s.scene, "remodelling", None) is not None
+        self.linear_choice = linear_solver
+        self.linear_solver = choose_linear_solver(s, linear_solver, self.switching,
+                                                  self.remodelling)
         self.max_steps = max_steps
         self.stats.update(restarts=0, switches=0)
         self.timing = {"residual": 0.0, "jacobian": 0.0, "events": 0.0,
@@ -109,7 +119,9 @@ class IDA(Integrator):
         # exact switching).  Otherwise the domain is checked at every output, an exit
         # is located afterwards by a watching solver, and steps are counted from the
         # residual's time sequence.
-        self.watching = (s.scene.protocol.has_conditions or self.n_switch_roots > 0)
+        self.n_topology_roots = TOPOLOGY_SLOTS * s.layout.n_nodes if self.remodelling else 0
+        self.watching = (s.scene.protocol.has_conditions or self.n_switch_roots > 0
+                         or self.remodelling)
         self.tolerances = (rtol, atol)
         self.solvers = []                     # (IDA object, its Jacobian call count)
         self.sundials = None                  # SUNDIALS' printed messages
@@ -176,6 +188,9 @@ class IDA(Integrator):
         n_roots = self.n_switch_roots
         side = self.side
         u_index, sign, H = s.layout.u_index, s.sign, s.H
+        n_topology, at = self.n_topology_roots, 2 + n_roots
+        L = s.layout
+        X_flat, D_flat, S, shape = L.X_flat, L.D_flat, L.S, (L.n_nodes, L.dim)
 
         def eventsfn(t, y, yp, ev):
             if t > counter.t_last:
@@ -196,14 +211,19 @@ class IDA(Integrator):
             else:
                 ev[1] = this.run.segment.value(t) - this.threshold
             if n_roots:
-                ev[2:] = e_out[2:] + SWITCH_OFFSET * side
+                ev[2:at] = e_out[2:] + SWITCH_OFFSET * side
+            if n_topology:
+                x = (X_flat + D_flat * e_drive[0] + S @ y).reshape(shape)
+                r = this.remodeller.topology.roots(x)
+                ev[at:at + r.size] = r
+                ev[at + r.size:] = 1.0
 
-        n_events = 2 + n_roots
+        n_events = 2 + n_roots + n_topology
         # the phase condition (root 1) is not met at its phase's start, so its first
         # crossing in either direction is the condition being met (IDA reads the
         # directions once, at its first initialisation)
-        eventsfn.terminal = [True, True] + [False] * n_roots
-        eventsfn.direction = [-1, 0] + [0] * n_roots
+        eventsfn.terminal = [True, True] + [False] * n_roots + [True] * n_topology
+        eventsfn.direction = [-1, 0] + [0] * n_roots + [0] * n_topology
         resfn, eventsfn = self.wrap_callbacks(resfn, eventsfn)
         if self.timing is not None:
             resfn = _timed(resfn, self.timing, "residual")
@@ -337,7 +357,9 @@ class IDA(Integrator):
                     raise SolverError(self.domain_message(y, yd, t_now), t_now)
                 if which[1]:
                     return Advance(t_now, y, yd, ended=True)
-                self.switch(t_now, y, yd, which[2:])
+                if which[2 + self.n_switch_roots:].any():
+                    return Advance(t_now, y, yd, remodel=True)
+                self.switch(t_now, y, yd, which[2:2 + self.n_switch_roots])
             if target in recorded:
                 self.record(t_now, y, yd)
         return Advance(t_now, y, yd)
@@ -423,7 +445,7 @@ class IDA(Integrator):
 
     def roots_found(self):
         found = _sundials.events_found(self.eventsfn)
-        out = np.zeros(2 + self.n_switch_roots, bool)
+        out = np.zeros(2 + self.n_switch_roots + self.n_topology_roots, bool)
         out[:found.size] = found
         return out
 
@@ -442,6 +464,31 @@ class IDA(Integrator):
             s.set_modes(self.side)
             self.init(t, y, yd)
             self.stats["restarts"] += 1
+
+    # -- remodelling ------------------------------------------------------------------------
+    def rebuilt(self, system):
+        """A new IDA object for the rebuilt ``system`` (its counters carry over).  The
+        old objects are dropped once they have factorised (scikit-sundae frees them
+        safely then; see _sundials.keep_alive), so that hundreds of rebuilds do not
+        keep hundreds of solvers."""
+        if self.ida is not None:
+            self.retire()
+        self.system = system
+        self.linear_solver = choose_linear_solver(system, self.linear_choice,
+                                                  self.switching, self.remodelling)
+        self.watch = None
+        self.ida = self._make_solver(*self.tolerances, roots=self.watching)
+
+    def retire(self):
+        """Release the IDA objects made so far (kept alive for ever if they never
+        factorised), keeping their Jacobian counts."""
+        kept = []
+        for solver, jac_calls in self.solvers:
+            if solver is not None:
+                _sundials.keep_alive(solver, self.dense or jac_calls[0] > 0)
+            kept.append((None, jac_calls))
+        self.solvers = kept
+        self.ida = None
 
     # -- messages ---------------------------------------------------------------------------
     def domain_message(self, y, yd, t):
@@ -467,7 +514,8 @@ class IDA(Integrator):
             self._output.__exit__(None, None, None)
             self._output = None
         for solver, jac_calls in self.solvers:
-            _sundials.keep_alive(solver, self.dense or jac_calls[0] > 0)
+            if solver is not None:
+                _sundials.keep_alive(solver, self.dense or jac_calls[0] > 0)
         self.stats["steps"] = self.recorder.steps = self.counter.steps
         self.stats["linear_solver"] = self.linear_solver
         if self.linear_solver == "condensed":
@@ -477,7 +525,7 @@ class IDA(Integrator):
             self.stats["timing"] = self.timing
 
 
-def choose_linear_solver(system, choice, switching="continuous"):
+def choose_linear_solver(system, choice, switching="continuous", remodelling=False):
     """The linear solver for a system: ``choice``, or by size for "auto".
 
     "auto" follows the measured crossover (docs/performance.md,
@@ -485,14 +533,15 @@ def choose_linear_solver(system, choice, switching="continuous"):
     the whole iteration matrix up to SPARSE_LIMIT, the condensed path (GMRES
     preconditioned by the exact solve through the positions) above.  Exact switching
     re-initialises IDA at every switch, which SuperLU_MT leaks memory on: it takes the
-    condensed path instead."""
+    condensed path instead, and so does remodelling, which re-initialises at every
+    topology root."""
     if choice not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver {choice!r}: one of {', '.join(LINEAR_SOLVERS)}")
     if choice != "auto":
         return choice
     if system.n <= DENSE_LIMIT:
         return "dense"
-    if system.n <= SPARSE_LIMIT and switching != "exact":
+    if system.n <= SPARSE_LIMIT and switching != "exact" and not remodelling:
         return "sparse"
     return "condensed"
 

@@ -12,6 +12,11 @@ kernel, so the global linear solve is on the positions only; the states follow b
 back-substitution, for all bars at once.  Without free positions (one bar between
 prescribed nodes) a step is a Newton iteration on the states alone.
 
+With remodelling, the thesis's staggered update (2.2): each step is the equilibrium
+with the connectivity of t_n; at t_{n+1} the filtered Delaunay triangulation is taken
+again, and if its bars differ the advance ends there (``remodel``) and the driver
+rebuilds (daetissue.solvers.driver.Remodeller).
+
 Steps land exactly on every protocol breakpoint and output time (the step is shortened
 to reach them); between them the step is the user's ``dt``.  Newton converges when both
 the residual (forces relative to the tissue's stiffness times its bar length, state
@@ -174,9 +179,19 @@ class Theta(Integrator):
         self.scales(y, yd, drive.at(t))
         self.switch_values = self.switches(t, y)
 
+    def rebuilt(self, system):
+        """Continue with the rebuilt ``system``: its theta-step equations; the switch
+        functions are taken again at the next advance."""
+        self.system = system
+        self.ts = ThetaSystem(system)
+        self.switch_values = None
+
     def advance(self, run, t, y, yd, targets):
         """Fixed steps from (t, y, yd) to every output time and the segment's end."""
         self.drive = run.drive
+        if self.switch_values is None:
+            self.switch_values = self.switches(t, y)
+        remodeller = self.remodeller
         self.condition = None if run.condition is None else self._condition(run.condition)
         stops = list(targets)
         recorded = set(stops)
@@ -196,6 +211,9 @@ class Theta(Integrator):
                 y, t = y1, t1
                 if ended:
                     return Advance(t, y, yd, ended=True)
+                if remodeller is not None and remodeller.changed(self.system, t, y,
+                                                                 self.drive):
+                    return Advance(t, y, yd, remodel=True)
             if stop in recorded:
                 self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
         return Advance(t, y, yd)
