@@ -114,12 +114,16 @@ class Remodeller:
         """The integrator stopped at t where the bars may change: the system and the
         consistent (y, ydot) to continue with (the same system if nothing changed).
         The rule is taken just after t (:meth:`just_after`), then, after each rebuild,
-        at the re-equilibrated positions, until the bars settle (cascades)."""
+        at the re-equilibrated positions moved as far, until the bars settle
+        (cascades)."""
         self.stats["topology_stops"] += 1
         vector = drive.at(t)
         force_before = measure(system, drive, t, y, yd)[0]
         removed_all, added_all = [], []
         x = self.just_after(system, t, y, yd, drive)
+        # the same small advance after every rebuild: at the re-equilibrated positions
+        # the centres that just flipped are still cocircular to rounding
+        ahead = x - self.positions(system, y, vector)
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
             old = system.layout.bars_all
@@ -129,7 +133,7 @@ class Remodeller:
             system, y, removed, added = self.rebuild(system, t, y, vector, top)
             removed_all += removed
             added_all += added
-            x = self.positions(system, y, vector)
+            x = self.positions(system, y, vector) + ahead
         else:
             raise SolverError(f"remodelling at t = {t:.10g}: the rule's bars did not "
                               f"settle after {CASCADE_LIMIT} rebuilds", t)

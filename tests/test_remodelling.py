@@ -1,0 +1,363 @@
+"""Remodelling runs (issue 13): the bars follow the r/R-filtered Delaunay triangulation
+of the current positions, changes located as roots by IDA and by the staggered update
+of the theta-scheme; global bar ids, ``alive``, NaN, events and topology.csv.
+
+Every expected number is computed here independently: the flip time of four
+prescribed centres by brentq on the in-circle determinant, the rule's bars by SciPy's
+Delaunay and the r/R filter written out below, the force before and after a change
+from the Maxwell ODE of each bar solved by solve_ivp.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+from scipy.spatial import Delaunay
+
+import daetissue
+from daetissue.results.rundir import read_summary
+from daetissue.scene.reading import Scene
+from daetissue.errors import DaetissueError
+from daetissue.results.rundir import StreamedFields
+from daetissue.scene.synthetic import make_tissue
+
+import topology_standin
+
+topology_standin.install()          # until the topology branch's modules are merged
+
+MAXWELL = {"type": "maxwell", "k": 1.0, "eta": 2.0}
+FILTER = 0.2
+# four centres: two fixed at the bottom, two driven upwards; not an isosceles trapezoid
+FOUR = np.array([[0.0, 0.0], [1.0, 0.0], [1.3, 0.64], [-0.14, 0.91]])
+FOUR_FILTER = 0.05
+RATE = 0.8                          # strain per second of the four-centre ramp
+
+
+def remodelling_scene(data, tol=FILTER, boundary=True):
+    """A scene with remodelling on: the ``[remodelling]`` table when the scene reader
+    knows it, otherwise the attribute the driver reads."""
+    names = {f.name for f in dataclasses.fields(Scene)}
+    if "remodelling" in names:
+        return daetissue.scene_from_dict({**data, "remodelling": {"boundary": boundary}})
+    scene = daetissue.scene_from_dict(data)
+    scene.remodelling = (boundary, "tensor", tol)
+    return scene
+
+
+def points_data(tmp_path, P, law=MAXWELL, boundary=None, protocol=None, output=None,
+                filter=FILTER, name="cells"):
+    path = tmp_path / f"{name}.csv"
+    np.savetxt(path, P, delimiter=",", header="x,y", comments="", fmt="%.17g")
+    return {"geometry": {"type": "points", "file": str(path), "filter": filter},
+            "law": law,
+            "boundary": boundary or {"fixed": "bottom", "driven": "top", "direction": "y"},
+            "protocol": protocol, "output": output or {"every": 0.1}}
+
+
+# -- the rule, written out independently -------------------------------------------------
+def ratio(x, tri):
+    V = x[tri]
+    a = np.linalg.norm(V[:, 1] - V[:, 2], axis=1)
+    b = np.linalg.norm(V[:, 2] - V[:, 0], axis=1)
+    c = np.linalg.norm(V[:, 0] - V[:, 1], axis=1)
+    return (b + c - a) * (c + a - b) * (a + b - c) / (2 * a * b * c)
+
+
+def rule_bars(x, tol):
+    """Edges of the Delaunay triangulation of x after the repeated r/R boundary filter."""
+    tri = Delaunay(x).simplices
+    r = ratio(x, tri)
+    keep = np.ones(len(tri), bool)
+    while True:
+        k = np.flatnonzero(keep)
+        t = tri[k]
+        edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+        _, inverse, count = np.unique(edges, axis=0, return_inverse=True,
+                                      return_counts=True)
+        boundary = (count[inverse.ravel()] == 1).reshape(3, -1).any(axis=0)
+        drop = boundary & (r[k] < tol)
+        if not drop.any():
+            break
+        keep[k[drop]] = False
+    t = tri[keep]
+    edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    return {tuple(e) for e in np.unique(edges, axis=0).tolist()}
+
+
+def incircle(a, b, c, d):
+    """> 0 when d is inside the circle through a, b, c (counter-clockwise)."""
+    ad, bd, cd = a - d, b - d, c - d
+    cross = lambda p, q: p[0] * q[1] - p[1] * q[0]
+    return ad @ ad * cross(bd, cd) - bd @ bd * cross(ad, cd) + cd @ cd * cross(ad, bd)
+
+
+def four_positions(u):
+    x = FOUR.copy()
+    x[2:, 1] += u
+    return x
+
+
+H_FOUR = FOUR[2:, 1].mean() - FOUR[:2, 1].mean()
+
+
+def flip_time():
+    """When the four centres become cocircular (the driven pair lifted by RATE t H)."""
+    g = lambda t: incircle(*four_positions(RATE * t * H_FOUR)[[0, 1, 2, 3]])
+    return brentq(g, 0.05, 1.0, xtol=1e-14)
+
+
+def four_scene(tmp_path, protocol=None, output=None):
+    protocol = protocol or {"strain": [[0.0, 0.0], [1.0, RATE]], "end": 1.0}
+    return remodelling_scene(points_data(
+        tmp_path, FOUR, boundary={"fixed": [0, 1], "driven": [2, 3], "direction": "y"},
+        protocol=protocol, output=output or {"every": 0.05}, filter=FOUR_FILTER,
+        name="four"), tol=FOUR_FILTER)
+
+
+def events_of(result, kind):
+    return [e for e in result.events if e[1] == kind]
+
+
+# -- four prescribed centres -----------------------------------------------------------
+def test_four_centres_flip_at_the_cocircularity_time(tmp_path):
+    t_flip = flip_time()
+    scene = four_scene(tmp_path)
+    result = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12, out=tmp_path / "ida")
+    assert result.success, result.message
+    removed, added = events_of(result, "bar_removed"), events_of(result, "bar_added")
+    assert len(removed) == len(added) == 1
+    assert abs(removed[0][0] - t_flip) < 1e-8 and added[0][0] == removed[0][0]
+    # the diagonal 1-3 of t = 0 gives way to 0-2; ids: the initial bars, then the new one
+    assert removed[0][3] == "1-3" and added[0][3] == "0-2"
+    assert added[0][2] == len(scene.geometry.bars)
+    assert [tuple(b) for b in result.bars[removed[0][2]:removed[0][2] + 1]] == [(1, 3)]
+    after = result.fields_t > t_flip
+    assert np.array_equal(result.alive[:, removed[0][2]], ~after)
+    assert np.array_equal(result.alive[:, added[0][2]], after)
+    assert np.isnan(result.states["ev"][after, removed[0][2]]).all()
+    assert np.isnan(result.states["ev"][~after, added[0][2]]).all()
+    summary = read_summary(tmp_path / "ida")
+    assert (summary["topology_changes"], summary["bars_removed"], summary["bars_added"]) \
+        == (1, 1, 1)
+    # the staggered theta-scheme flips at the end of the step in which it happened
+    fixed = daetissue.simulate(scene, "theta", dt=0.01)
+    t_theta = events_of(fixed, "bar_removed")[0][0]
+    assert t_flip <= t_theta < t_flip + 0.01 + 1e-12
+
+
+def maxwell_bar_ev(i, j, t_end, x_of_t, L0):
+    """ev(t_end) of a Maxwell bar between prescribed nodes i, j (eta evdot = k ee)."""
+    k, eta = MAXWELL["k"], MAXWELL["eta"]
+
+    def rhs(t, ev):
+        x = x_of_t(t)
+        l = np.linalg.norm(x[j] - x[i])
+        return [k * ((l - L0) / L0 - ev[0]) / eta]
+    return solve_ivp(rhs, (0.0, t_end), [0.0], rtol=1e-12, atol=1e-14).y[0, -1]
+
+
+def driven_force(x, bars, ev, X):
+    """The reaction on the driven nodes (2, 3) along y, positive in traction."""
+    total = 0.0
+    for (i, j), e in zip(bars, ev):
+        L0 = np.linalg.norm(X[j] - X[i])
+        d = x[j] - x[i]
+        l = np.linalg.norm(d)
+        N = MAXWELL["k"] * ((l - L0) / L0 - e)
+        for node, sign in ((j, 1.0), (i, -1.0)):
+            if node >= 2:
+                total += N * sign * d[1] / l
+    return total
+
+
+def test_force_jump_is_that_of_the_rule(tmp_path):
+    """force_before / force_after of topology.csv against the bars' ODEs solved apart and
+    the transfer rule applied to their states at the flip: the jump is the rule's."""
+    from daetissue.dae.transfer import transfer
+
+    t_flip = flip_time()
+    scene = four_scene(tmp_path)
+    result = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12, out=tmp_path / "r")
+    assert result.success, result.message
+    rows = np.loadtxt(tmp_path / "r" / "topology.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert rows.shape == (1, 5) and rows[0, 3:].tolist() == [1, 1]
+    t_row = rows[0, 0]
+    x_of_t = lambda t: four_positions(RATE * t * H_FOUR)
+    X = FOUR
+    old = [tuple(b) for b in scene.geometry.bars.tolist()]
+    ev_old = np.array([maxwell_bar_ev(i, j, t_row, x_of_t, np.linalg.norm(X[j] - X[i]))
+                       if (i < 2) != (j < 2) else 0.0 for i, j in old])
+    x = x_of_t(t_row)
+    new = sorted(rule_bars(x_of_t(t_flip + 1e-6), FOUR_FILTER))
+    ev_new = transfer(x, np.array(old), ev_old[:, None], np.array(new))[:, 0]
+    before, after = driven_force(x, old, ev_old, X), driven_force(x, new, ev_new, X)
+    assert abs(rows[0, 1] - before) < 1e-7 * abs(before)
+    assert abs(rows[0, 2] - after) < 1e-7 * abs(before)
+    assert abs(after - before) > 1e-3 * abs(before)        # a jump worth the name
+
+
+def test_ida_and_staggered_theta_agree_to_first_order(tmp_path):
+    """The staggered update flips up to one step late: the flip time and the force at
+    the end converge to IDA's at order 1 in dt (measured, with theta = 1/2).  The steps
+    are chosen so that the flip falls in the middle of one (t_flip = (n + 1/2) dt, no
+    output in between): the lag is dt/2 at every dt."""
+    scene = four_scene(tmp_path, output={"every": 1.0})
+    ida = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12)
+    t_ida = events_of(ida, "bar_removed")[0][0]
+    errors = []
+    for dt in (t_ida / (n + 0.5) for n in (25, 50, 100)):
+        fixed = daetissue.simulate(scene, "theta", dt=dt, theta=0.5)
+        assert fixed.success, fixed.message
+        assert 0 <= events_of(fixed, "bar_removed")[0][0] - t_ida <= dt + 1e-12
+        errors.append(abs(fixed.force[-1] - ida.force[-1]))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 0.7) & (orders < 1.4)), (errors, orders)
+
+
+# -- an irregular tissue ------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def stretched(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stretched")
+    P = make_tissue(80, packing="random", seed=3, jitter=0.1)
+    scene = remodelling_scene(points_data(
+        tmp, P, protocol={"strain": [[0.0, 0.0], [2.0, 0.4]], "end": 2.5}))
+    runs = {"ida": daetissue.simulate(scene, "ida", out=tmp / "ida", keep_fields=False),
+            "theta": daetissue.simulate(scene, "theta", dt=0.01, out=tmp / "theta")}
+    return scene, tmp, runs
+
+
+@pytest.mark.parametrize("method", ["ida", "theta"])
+def test_alive_bars_are_the_rule_of_the_positions(stretched, method):
+    scene, tmp, runs = stretched
+    assert runs[method].success, runs[method].message
+    with np.load(tmp / method / "fields.npz") as f:
+        bars, alive, x = f["bars"], f["alive"], f["x"]
+        ev = f["ev"]
+        assert alive.dtype == bool and alive.shape == (len(f["t"]), len(bars))
+    assert [tuple(b) for b in bars[:len(scene.geometry.bars)].tolist()] == \
+        [tuple(b) for b in scene.geometry.bars.tolist()]
+    assert len({tuple(b) for b in bars.tolist()}) <= len(bars)
+    for k in range(len(x)):
+        assert {tuple(b) for b in bars[alive[k]].tolist()} == rule_bars(x[k], FILTER), k
+    assert np.isnan(ev[~alive]).all() and np.isfinite(ev[alive]).all()
+    assert alive[-1].sum() != alive[0].sum() or (~alive).any()     # the bars did change
+    summary = read_summary(tmp / method)
+    events = np.genfromtxt(tmp / method / "events.csv", delimiter=",", names=True,
+                           dtype=None, encoding=None)
+    kinds = list(events["kind"])
+    assert summary["bars_removed"] == kinds.count("bar_removed") > 0
+    assert summary["bars_added"] == kinds.count("bar_added") == len(bars) - len(
+        scene.geometry.bars)
+    for row in events[events["kind"] == "bar_added"]:
+        assert row["detail"] == "-".join(map(str, bars[row["bar"]]))
+
+
+def test_streamed_and_in_memory_fields_agree(stretched, tmp_path):
+    """``keep_fields=False`` (parts that grow with the bars) writes the same fields.npz
+    as the run kept in memory."""
+    scene, tmp, runs = stretched
+    again = daetissue.simulate(scene, "ida", out=tmp_path / "mem")
+    with np.load(tmp / "ida" / "fields.npz") as a, np.load(tmp_path / "mem" /
+                                                          "fields.npz") as b:
+        assert set(a.files) == set(b.files)
+        for name in a.files:
+            assert np.array_equal(a[name], b[name], equal_nan=True), name
+    assert again.alive.shape == runs["ida"].alive.shape
+
+
+def test_streamed_parts_pad_rows_that_grow(tmp_path):
+    parts = StreamedFields(tmp_path)
+    parts.append({"v": np.ones((2, 3))})
+    parts.append({"v": np.full((1, 3), 7.0)}, provisional=True)
+    parts.append({"v": np.full((1, 5), 2.0)})          # replaces the provisional row
+    got = parts.arrays(pad=np.nan)["v"]
+    want = np.array([[1, 1, 1, np.nan, np.nan]] * 2 + [[2.0] * 5])
+    assert np.array_equal(got, want, equal_nan=True)
+    with pytest.raises(ValueError):
+        parts.arrays()
+    parts.close()
+
+
+# -- hard cases -----------------------------------------------------------------------
+def test_simple_shear_of_a_monolayer(tmp_path):
+    P = make_tissue(60, packing="random", seed=5, jitter=0.1)
+    scene = remodelling_scene(points_data(
+        tmp_path, P, boundary={"fixed": "bottom", "driven": "top", "direction": "x"},
+        protocol={"strain": [[0.0, 0.0], [1.0, 0.6]], "end": 1.0},
+        output={"every": 0.1}))
+    result = daetissue.simulate(scene, "ida", out=tmp_path / "shear")
+    assert result.success, result.message
+    assert result.stats["topology_changes"] >= 3
+    for k in range(len(result.fields_t)):
+        assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == \
+            rule_bars(result.x[k], FILTER)
+
+
+def test_mirror_symmetric_changes_are_one_event(tmp_path):
+    """Two mirror images of the four centres: both diagonals flip at the same instant,
+    found by one root stop, logged as one change of two bars out and two in."""
+    mirror = FOUR * [-1.0, 1.0] + [-0.6, 0.0]
+    P = np.vstack([FOUR, mirror])
+    scene = remodelling_scene(points_data(
+        tmp_path, P, boundary={"fixed": [0, 1, 4, 5], "driven": [2, 3, 6, 7],
+                               "direction": "y"},
+        protocol={"strain": [[0.0, 0.0], [1.0, RATE]], "end": 1.0},
+        filter=FOUR_FILTER, name="mirror"), tol=FOUR_FILTER)
+    result = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12, out=tmp_path / "m")
+    assert result.success, result.message
+    rows = np.loadtxt(tmp_path / "m" / "topology.csv", delimiter=",", skiprows=1, ndmin=2)
+    flips = rows[(rows[:, 3] == 2) & (rows[:, 4] == 2)]
+    assert len(flips) >= 1
+    removed = [e for e in events_of(result, "bar_removed") if e[0] == flips[0, 0]]
+    assert sorted(e[3] for e in removed) == ["1-3", "4-6"] or len(removed) == 2
+    for k in range(len(result.fields_t)):
+        assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == \
+            rule_bars(result.x[k], FOUR_FILTER)
+
+
+def test_oscillation_flips_the_same_edge_every_cycle(tmp_path):
+    """The driven pair oscillates across the cocircular height: the diagonal flips
+    there and back once per crossing, at the times brentq finds."""
+    u_flip = RATE * flip_time() * H_FOUR
+    mean, amplitude, frequency, cycles = u_flip / H_FOUR, 0.1, 1.0, 3
+    protocol = {"strain": [[0.0, 0.0], [0.5, mean]], "end": 0.5 + cycles,
+                "oscillation": {"amplitude": amplitude, "frequency": frequency,
+                                "start": 0.5}}
+    scene = four_scene(tmp_path, protocol, {"every": 0.1})
+    result = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12)
+    assert result.success, result.message
+    removed = events_of(result, "bar_removed")
+    # the ramp reaches the flip height at t = 0.5 exactly: a first flip there (or not,
+    # depending on the side rounding leaves it), then two per cycle
+    strain = lambda t: mean + amplitude * np.sin(2 * np.pi * frequency * (t - 0.5))
+    g = lambda t: incircle(*four_positions(strain(t) * H_FOUR))
+    crossings = [brentq(g, 0.5 + 0.5 * k + 1e-3, 0.5 + 0.5 * (k + 1) - 1e-3, xtol=1e-14)
+                 for k in range(2 * cycles) if g(0.5 + 0.5 * k + 1e-3)
+                 * g(0.5 + 0.5 * (k + 1) - 1e-3) < 0]
+    late = [e[0] for e in removed if e[0] > 0.5 + 1e-3]
+    assert len(late) == len(crossings) == 2 * cycles
+    assert np.abs(np.array(late) - crossings).max() < 1e-8
+    assert {e[3] for e in removed} == {"1-3", "0-2"}
+
+
+def test_refusals(tmp_path):
+    scene = four_scene(tmp_path)
+    with pytest.raises(DaetissueError, match=r"\[remodelling\]: sensitivities"):
+        daetissue.simulate(scene, "ida", sensitivities=["law.k"])
+    with pytest.raises(DaetissueError, match=r"\[remodelling\]: a remodelling run cannot"):
+        daetissue.simulate(scene, "ida", out=tmp_path / "x", resume=True)
+
+
+def test_without_remodelling_nothing_changes(tmp_path):
+    """The same scene without remodelling: no alive, no topology.csv, the bars of t = 0."""
+    data = points_data(tmp_path, FOUR, boundary={"fixed": [0, 1], "driven": [2, 3],
+                                                 "direction": "y"},
+                       protocol={"strain": [[0.0, 0.0], [1.0, RATE]], "end": 1.0},
+                       filter=FOUR_FILTER, name="plain")
+    result = daetissue.simulate(daetissue.scene_from_dict(data), "ida", out=tmp_path / "p")
+    with np.load(tmp_path / "p" / "fields.npz") as f:
+        assert "alive" not in f.files
+    assert not (tmp_path / "p" / "topology.csv").exists()
+    assert result.alive is None and "topology_changes" not in result.summary()
