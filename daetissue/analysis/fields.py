@@ -4,6 +4,11 @@ A :class:`~daetissue.results.rundir.Run` holds what ``fields.npz`` stores and th
 ratios ``L/L0``, ``l/L0``; pictures and VTK files also show the recovered nodal stress
 tensor (daetissue.analysis.stress) by component and its mean, computed here on first
 use for each output and kept in the run's cache.
+
+In a remodelling run (``run.alive``, issue 13) the network of each output is its alive
+bars: the nodal stress of output k is fitted to the bars alive at k only (the tension
+of a bar that does not exist is NaN and never enters), and the triangles of the cells
+are those of that network (:func:`triangles`).
 """
 
 import numpy as np
@@ -28,13 +33,42 @@ def is_nodal(name):
 
 
 def stress(run, k):
-    """Nodal stress at output k: (sigma (nodes, d, d), unresolved mask)."""
+    """Nodal stress at output k: (sigma (nodes, d, d), unresolved mask), from the bars
+    alive at k (every bar of a run without remodelling)."""
     key = ("stress", k)
     if key not in run.cache:
         if "tension" not in run.arrays:
             raise DaetissueError(f"{run.path}: fields.npz has no 'tension'")
-        run.cache[key] = nodal_stress(run.x[k], run.bars, run.arrays["tension"][k])
+        tension = run.arrays["tension"][k]
+        if run.alive is None:
+            run.cache[key] = nodal_stress(run.x[k], run.bars, tension)
+        else:
+            alive = run.alive[k]
+            run.cache[key] = nodal_stress(run.x[k], run.bars[alive], tension[alive])
     return run.cache[key]
+
+
+def triangles(run, k=0):
+    """(t, 3) ccw triangles of the network at output k, for the cells (2D).
+
+    Without remodelling the network never changes: the triangles of the reference
+    configuration (:func:`~daetissue.analysis.tessellation.network_triangles` of X and
+    the bars), the same at every output.  With remodelling, those of the positions at
+    k and the bars alive there (each output's filtered Delaunay triangulation)."""
+    from .tessellation import network_triangles
+    key = ("triangles", None if run.alive is None else k)
+    if key not in run.cache:
+        run.cache[key] = (network_triangles(run.X, run.bars) if run.alive is None else
+                          network_triangles(run.x[k], run.bars_at(k)))
+    return run.cache[key]
+
+
+def changes(run, k, since):
+    """Bars that appeared and disappeared between outputs ``since`` and ``k``:
+    (new, removed), two bool masks over ``run.bars`` (both empty of True without
+    remodelling)."""
+    now, before = run.alive_at(k), run.alive_at(since)
+    return now & ~before, before & ~now
 
 
 def nodal_field(run, name, k):

@@ -96,12 +96,22 @@ class LinearProbe:
 
 class ProbeTap:
     """The linear probe as a recorder tap: G* at every recorded state inside the
-    oscillation window (``probe = "linear"``)."""
+    oscillation window (``probe = "linear"``).
+
+    Remodelling rebuilds the System with another list of bars mid-run; the recorder
+    then calls :meth:`rebuilt` and the states that follow are probed with the new
+    system.  ``reference`` stays the probe of the system the run started with: the
+    state of G'_n's reference (``first_state``) is laid out in it."""
 
     def __init__(self, system):
-        self.probe = LinearProbe(system)
+        self.probe = self.reference = LinearProbe(system)
         amplitude, self.frequency, self.start, self.end = system.scene.protocol.oscillation
         self.rows = []                                 # (t, G', G'')
+
+    def rebuilt(self, system):
+        """Probe the states recorded from now on with ``system`` (the same scene with
+        another list of bars); the rows taken so far are kept."""
+        self.probe = LinearProbe(system)
 
     def take(self, t, y, yd, drive):
         if self.start <= t <= self.end:
@@ -134,7 +144,7 @@ def moduli_table(result, system, first_state, tap=None):
         rows = np.array(tap.rows) if tap.rows else np.zeros((0, 3))
         table = {"t": rows[:, 0], "G_storage": rows[:, 1], "G_loss": rows[:, 2]}
         table["delta"] = np.arctan2(table["G_loss"], table["G_storage"])
-        reference = tap.probe
+        reference = tap.reference
     else:
         end = min(end, result.t[-1]) if len(result.t) else start
         table = moduli_series(result.t, result.strain, result.force, frequency, start, end,

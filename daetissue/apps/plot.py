@@ -14,6 +14,12 @@
 
 Nodes whose bars do not span the plane (or space) have no stress (Appendix B): their
 cells are left blank and crossed, and the picture says how many there are.
+
+A remodelling run (``alive`` in ``fields.npz``, issue 13) is drawn with the bars alive
+at each picture's time and the cells of that network; the bars created since the
+previous picture (the first picture: since t = 0) are marked by a :data:`NEW_COLOUR`
+halo, and with ``removed`` the bars that existed then and no longer do are drawn
+dashed in :data:`REMOVED_COLOUR`.  The legend counts both.
 """
 
 from pathlib import Path
@@ -36,6 +42,9 @@ BINS = 400                # envelope bins across the run
 ZOOM_CYCLES = 3           # cycles in each zoom panel
 STRETCH = 0.5             # the stretch: where |strain| is at least this share of its peak
 MIN_DEPTH = 0.2           # thinnest side of a 3D picture's box, relative to its largest
+NEW_COLOUR = "magenta"    # halo of the bars created since the previous picture
+REMOVED_COLOUR = "0.45"   # dashed: the bars of the previous picture that were removed
+HALO = 3.2                # line width of the halo (the field's lines are 1.6)
 
 
 def _label(name):
@@ -244,24 +253,51 @@ def field_range(run, field, indices):
     return lo, hi
 
 
-def _triangles(run):
-    from ..analysis.tessellation import network_triangles
-    if not hasattr(run, "_tri"):
-        run._tri = network_triangles(run.X, run.bars)
-    return run._tri
+def _changed_bars(ax, run, k, since, removed, lines):
+    """Mark the bars created between outputs ``since`` and ``k`` (a halo under the
+    field's lines) and, with ``removed``, draw the bars removed then (dashed);
+    ``lines`` makes the collection (2D or 3D).  Returns the legend's handles."""
+    new, gone = fields.changes(run, k, since)
+    x, handles = run.x[k], []
+    if new.any():
+        halo = lines(x[run.bars[new]], color=NEW_COLOUR, lw=HALO, zorder=1,
+                     label=f"{new.sum()} new bar{'s' * (new.sum() > 1)} "
+                           f"(since t = {run.t[since]:.4g} s)")
+        handles.append(halo)
+    if removed and gone.any():
+        handles.append(lines(x[run.bars[gone]], color=REMOVED_COLOUR, lw=1.0,
+                             linestyle="--", zorder=1,
+                             label=f"{gone.sum()} removed bar{'s' * (gone.sum() > 1)}"))
+    for h in handles:
+        ax.add_collection3d(h) if run.dim == 3 else ax.add_collection(h)
+    if handles:
+        ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.8)
+    return handles
 
 
-def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
+def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None,
+                since=None, removed=False):
     """Draw the tissue at output k into ``ax``; returns the mappable for a colour bar
-    and a note (str) on what could not be shown."""
+    and a note (str) on what could not be shown.
+
+    A remodelling run draws the bars alive at k; ``since`` (an output index, default
+    0) is the time from which created bars are marked, and ``removed`` also draws the
+    bars that existed at ``since`` and no longer do (dashed)."""
     x = run.x[k]
     note = []
     values, bad = _field_values(run, field, k)
     nodal = fields.is_nodal(field)
     norm = norm or Normalize(*field_range(run, field, [k]))
+    bars = run.bars_at(k)
+    if not nodal and run.alive is not None:
+        values = values[run.alive[k]]
+
+    def mark(lines):
+        if run.alive is not None:
+            _changed_bars(ax, run, k, 0 if since is None else since, removed, lines)
     if run.dim == 3:
         from mpl_toolkits.mplot3d.art3d import Line3DCollection
-        lines = Line3DCollection(x[run.bars], cmap=CMAP, norm=norm, lw=1.2)
+        lines = Line3DCollection(x[bars], cmap=CMAP, norm=norm, lw=1.2)
         if nodal:
             lines.set_color("0.6")
             mappable = ax.scatter(*x.T, c=values, cmap=CMAP, norm=norm, s=12)
@@ -283,11 +319,12 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
             axis.set_pane_color((1.0, 1.0, 1.0, 0.0))
         if cells != "none":
             note.append("cell boundaries are drawn in 2D only")
+        mark(Line3DCollection)
     else:
         polys = []
         if cells != "none":
             from ..analysis.tessellation import cells as make_cells
-            tri = _triangles(run)
+            tri = fields.triangles(run, k)
             if len(tri):
                 polys = make_cells(x, tri, cells)
             else:
@@ -299,7 +336,8 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
                                 edgecolor="0.25", lw=0.6)
             pc.set_array(np.ma.masked_invalid(values[has] if polys else values[:0]))
             ax.add_collection(pc)
-            ax.add_collection(LineCollection(x[run.bars], color="0.55", lw=0.4))
+            mark(LineCollection)
+            ax.add_collection(LineCollection(x[bars], color="0.55", lw=0.4))
             mappable = pc
             if not polys:                       # no cells: colour the nodes
                 mappable = ax.scatter(*x.T, c=values, cmap=CMAP, norm=norm, s=14, zorder=3)
@@ -307,7 +345,8 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None):
             if polys:
                 ax.add_collection(PolyCollection([p for p in polys if len(p)],
                                                  facecolor="0.95", edgecolor="0.1", lw=1.0))
-            mappable = LineCollection(x[run.bars], cmap=CMAP, norm=norm, lw=1.6)
+            mark(LineCollection)           # under the field's lines: a halo
+            mappable = LineCollection(x[bars], cmap=CMAP, norm=norm, lw=1.6)
             mappable.set_array(values)
             ax.add_collection(mappable)
         ax.plot(*x.T, ".", color="k", ms=1.5)
@@ -336,7 +375,8 @@ def label_axes(ax, unit):
 
 
 def tissue_figure(run: Run, k: int, field: str = "tension", cells: str = "barycentric",
-                  norm: Normalize | None = None) -> tuple[Figure, str]:
+                  norm: Normalize | None = None, since: int | None = None,
+                  removed: bool = False) -> tuple[Figure, str]:
     """The tissue at output index ``k`` (see :func:`draw_tissue`), axes in the scene's
     length unit.
 
@@ -352,6 +392,10 @@ def tissue_figure(run: Run, k: int, field: str = "tension", cells: str = "baryce
         Cell boundaries (2D).
     norm : matplotlib.colors.Normalize, optional
         Colour limits (default: the field's range at ``k``).
+    since : int, optional
+        Remodelling: the output from which created bars are marked (default 0).
+    removed : bool
+        Remodelling: also draw the bars removed since ``since``, dashed.
 
     Returns
     -------
@@ -361,7 +405,7 @@ def tissue_figure(run: Run, k: int, field: str = "tension", cells: str = "baryce
     # a 3D box is flat: a wide figure leaves no empty band above and below it
     fig = Figure(figsize=(9, 5.5) if run.dim == 3 else (8, 7), layout="constrained")
     ax = fig.add_subplot(projection="3d" if run.dim == 3 else None)
-    mappable, note = draw_tissue(ax, run, k, field, cells, norm)
+    mappable, note = draw_tissue(ax, run, k, field, cells, norm, since, removed)
     label_axes(ax, units_of(run.summary)["length"])
     fig.colorbar(mappable, ax=ax, shrink=0.6 if run.dim == 3 else 0.8, label=_label(field))
     strain = run.series.get("strain")
@@ -375,9 +419,11 @@ def tissue_figure(run: Run, k: int, field: str = "tension", cells: str = "baryce
 
 
 def write_gif(run: Run, path: Path, field: str = "tension", cells: str = "barycentric",
-              frames: int = 40, fps: int = 8, dpi: int = 80) -> int:
+              frames: int = 40, fps: int = 8, dpi: int = 80, removed: bool = False) -> int:
     """An animated GIF of the tissue over the run (``frames`` output times, evenly
-    spread), colour scale fixed over those times.  Returns the number of frames."""
+    spread), colour scale fixed over those times.  Returns the number of frames.
+    A remodelling run marks in each frame the bars created since the previous frame
+    (and, with ``removed``, draws those removed since then dashed)."""
     from matplotlib.animation import PillowWriter
 
     idx = np.unique(np.linspace(0, len(run.t) - 1, min(frames, len(run.t))).round()
@@ -394,9 +440,9 @@ def write_gif(run: Run, path: Path, field: str = "tension", cells: str = "baryce
         limits = ((lo[0] - pad, hi[0] + pad), (lo[1] - pad, hi[1] + pad))
     writer = PillowWriter(fps=fps)
     with writer.saving(fig, str(path), dpi):
-        for k in idx:
+        for j, k in enumerate(idx):
             ax.clear()
-            draw_tissue(ax, run, k, field, cells, norm)
+            draw_tissue(ax, run, k, field, cells, norm, idx[max(j - 1, 0)], removed)
             if run.dim == 2:
                 ax.set_xlim(*limits[0]); ax.set_ylim(*limits[1])
             label_axes(ax, units_of(run.summary)["length"])
@@ -416,8 +462,8 @@ def default_times(run):
 
 def plot_run(path: Path, times: list[float] | None = None, field: str = "tension",
              cells: str | None = None, gif: bool = False, frames: int = 40,
-             out: Path | None = None, zoom: list[float] | None = None
-             ) -> tuple[list[Path], list[str]]:
+             out: Path | None = None, zoom: list[float] | None = None,
+             removed: bool = False) -> tuple[list[Path], list[str]]:
     """Write the pictures of a run directory; returns (written paths, notes).
 
     Parameters
@@ -436,6 +482,10 @@ def plot_run(path: Path, times: list[float] | None = None, field: str = "tension
         Directory of the pictures (default: the run directory).
     zoom : list of float, optional
         Times of the force plot's zoom panels (:func:`series_figure`).
+    removed : bool
+        Remodelling: draw the bars removed since the previous picture, dashed (the
+        bars created since then are always marked; the first picture's changes are
+        counted from t = 0).
 
     Returns
     -------
@@ -460,18 +510,19 @@ def plot_run(path: Path, times: list[float] | None = None, field: str = "tension
     if len(run.bars) < 2:
         notes.append("a single bar: no tissue picture")
         return written, notes
-    if fields.is_nodal(field) and run.dim == 2 and not len(_triangles(run)):
+    if fields.is_nodal(field) and run.dim == 2 and not len(fields.triangles(run, 0)):
         raise DaetissueError(f"{run.path}: {field}: the network has no triangle, so no "
                              f"node has a stress (Appendix B); draw a bar field")
     idx = default_times(run) if times is None else run.index_of(times)
     norm = Normalize(*field_range(run, field, idx))
-    for k in idx:
-        fig, note = tissue_figure(run, k, field, cells, norm)
+    for j, k in enumerate(idx):
+        fig, note = tissue_figure(run, k, field, cells, norm, idx[j - 1] if j else 0,
+                                  removed)
         written.append(out / f"tissue_{_slug(field)}_t{run.t[k]:g}.png")
         fig.savefig(written[-1], dpi=110)
         if note:
             notes.append(f"t = {run.t[k]:g}: {note}")
     if gif:
         written.append(out / f"tissue_{_slug(field)}.gif")
-        write_gif(run, written[-1], field, cells, frames)
+        write_gif(run, written[-1], field, cells, frames, removed=removed)
     return written, notes

@@ -8,6 +8,12 @@ and the nodal ``stress`` (9 components, 0 where undefined) with ``stress_defined
 length, tension, law fields) plus ``L_over_L0`` and ``l_over_L0`` (L/L0, l/L0) where
 available.
 
+A remodelling run (``alive`` in ``fields.npz``, issue 13) has its own connectivity in
+every frame: the cells of a ``.vtu`` are the bars alive at its time (so a frame's
+cell data hold no NaN of absent bars), the nodal stress is fitted to those bars, and
+the cell data ``bar`` (Int64) gives each cell's row in ``fields.npz``'s ``bars``, so
+that a bar can be followed from frame to frame (ParaView: threshold or select on it).
+
 Arrays are written inline in VTK's ``binary`` format, zlib-compressed
 (``compressor="vtkZLibDataCompressor"``, ``header_type="UInt64"``, little-endian): the
 raw bytes are cut into blocks of :data:`BLOCK` bytes, each block compressed, and the
@@ -25,8 +31,7 @@ import zlib
 
 import numpy as np
 
-from ..analysis.fields import stress as nodal_stress
-from ..analysis.tessellation import network_triangles
+from ..analysis.fields import stress as nodal_stress, triangles
 from ..errors import DaetissueError
 from ..results.rundir import load_run
 from ..options import VTK_FORMATS
@@ -78,7 +83,7 @@ def vtu_text(points: np.ndarray, bars: np.ndarray, point_data: dict, cell_data: 
         Node pairs, one VTK_LINE cell each.
     point_data, cell_data : dict of name -> array
         Per-node arrays (a 2D array is one tuple per node; ``uint8`` stays UInt8) and
-        per-bar arrays (one value per bar).
+        per-bar arrays (one value per bar; an integer array is written as Int64).
     fmt : {"binary", "ascii"}
         Compressed inline binary (the default) or plain text.
 
@@ -93,7 +98,8 @@ def vtu_text(points: np.ndarray, bars: np.ndarray, point_data: dict, cell_data: 
     pd = "\n".join(_array(k, v, 1 if np.ndim(v) == 1 else np.shape(v)[1],
                           "UInt8" if np.asarray(v).dtype == np.uint8 else "Float64", fmt)
                    for k, v in point_data.items())
-    cd = "\n".join(_array(k, v, fmt=fmt) for k, v in cell_data.items())
+    cd = "\n".join(_array(k, v, kind="Int64" if np.asarray(v).dtype.kind in "iu"
+                           else "Float64", fmt=fmt) for k, v in cell_data.items())
     compressor = ' compressor="vtkZLibDataCompressor"' if fmt == "binary" else ""
     return "\n".join([
         '<?xml version="1.0"?>',
@@ -145,12 +151,12 @@ def export_vtk(path: Path, out: Path | None = None, every: int = 1, stress: bool
     if idx[-1] != len(run.t) - 1:
         idx.append(len(run.t) - 1)
     fields = run.bar_fields()
-    # a 2D network without a triangle (one bar, a chain) has no cell, so no node a
-    # stress (Appendix B): written as undefined everywhere
-    cellless = run.dim == 2 and not len(network_triangles(run.X, run.bars))
     entries = []
     for k in idx:
         x = run.x[k]
+        # a 2D network without a triangle (one bar, a chain) has no cell, so no node a
+        # stress (Appendix B): written as undefined everywhere
+        cellless = run.dim == 2 and not len(triangles(run, k))
         u = np.zeros((len(x), 3))
         u[:, :run.dim] = x - run.X
         point_data = {"displacement": u}
@@ -162,8 +168,14 @@ def export_vtk(path: Path, out: Path | None = None, every: int = 1, stress: bool
             point_data["stress"] = full.reshape(-1, 9)
             point_data["stress_defined"] = (~bad).astype(np.uint8)
         cell_data = {f.replace("/", "_over_"): run.bar_field(f)[k] for f in fields}
+        bars = run.bars
+        if run.alive is not None:           # this frame's network: the alive bars
+            alive = run.alive[k]
+            cell_data = {f: v[alive] for f, v in cell_data.items()}
+            cell_data["bar"] = np.flatnonzero(alive)
+            bars = run.bars[alive]
         file = f"{name}_{k:05d}.vtu"
-        (out / file).write_text(vtu_text(x, run.bars, point_data, cell_data, fmt))
+        (out / file).write_text(vtu_text(x, bars, point_data, cell_data, fmt))
         entries.append(f'<DataSet timestep="{run.t[k]:.17g}" group="" part="0" '
                        f'file={quoteattr(file)}/>')
     pvd = out / f"{name}.pvd"

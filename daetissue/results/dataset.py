@@ -10,6 +10,11 @@ Variables and dimensions (:func:`to_xarray`):
   ``dim``) in length units, and every per-bar array of ``fields.npz`` over (time,
   ``bar``); ``X`` (node, dim) is the reference configuration and ``bars`` (bar,
   ``end``) the node pairs;
+* a remodelling run (issue 13) adds ``alive`` over (time, ``bar``) as bytes, 1 where
+  the bar exists at that time and 0 where not (netCDF-3 has no booleans: read it with
+  ``ds.alive.astype(bool)``); ``bar`` then runs over every bar that existed, and the
+  per-bar arrays are NaN where a bar did not exist.  A run without remodelling has
+  no ``alive``;
 * the moduli of an oscillating protocol over ``moduli_time`` (s): ``G_storage``,
   ``G_loss`` (force units per unit strain), ``delta`` (rad), ``G_storage_n`` (1), and
   ``E_storage``, ``E_loss`` (stress units) when ``moduli.csv`` has them.
@@ -89,7 +94,7 @@ def _from_run(path: Path) -> dict:
     series = {k: v for k, v in run.series.items() if k != "t"}
     return {"t": run.series["t"], "series": series,
             "field_t": run.t, "x": run.x, "X": run.X, "bars": run.bars,
-            "per_bar": run.arrays, "moduli": read_moduli(run.path),
+            "per_bar": run.arrays, "alive": run.alive, "moduli": read_moduli(run.path),
             "summary": run.summary,
             "scene": (scene.read_text(), "toml") if scene.exists() else None,
             "source": str(run.path)}
@@ -106,7 +111,8 @@ def _from_result(result, scene=None) -> dict:
         text = (json.dumps(scene.raw, default=str), "json")
     return {"t": result.t, "series": series, "field_t": result.fields_t, "x": result.x,
             "X": getattr(result, "X", None), "bars": result.bars,
-            "per_bar": {**result.states, **result.fields}, "moduli": result.moduli,
+            "per_bar": {**result.states, **result.fields},
+            "alive": getattr(result, "alive", None), "moduli": result.moduli,
             "summary": result.summary(), "scene": text, "source": "<result>"}
 
 
@@ -153,6 +159,11 @@ def to_xarray(result_or_run, scene=None) -> "xarray.Dataset":
                     {"long_name": "node ids of each bar"})
     for key, v in d["per_bar"].items():
         data[_name(key)] = ((field_time, "bar"), np.asarray(v, float), {"name": key})
+    if d["alive"] is not None:
+        data["alive"] = ((field_time, "bar"), np.asarray(d["alive"], bool).astype(np.int8),
+                         {"long_name": "whether the bar exists (remodelling)",
+                          "flag_values": np.array([0, 1], np.int8),
+                          "flag_meanings": "absent exists"})
     m = d["moduli"]
     if m is not None and len(m.get("t", ())):
         coords["moduli_time"] = ("moduli_time", np.asarray(m["t"], float), {"units": "s"})

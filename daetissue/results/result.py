@@ -17,6 +17,12 @@ class Result:
     holds t, G_storage, G_loss, delta, G_storage_n of an oscillating protocol (None
     without one).  ``success`` is False for a failed or interrupted run, whose arrays
     hold everything computed before ``t_failed``.
+
+    With remodelling (issue 13) ``bars`` lists every bar that existed during the run
+    (the initial ones first, then each new one in order of creation), ``alive``
+    (times, bars) bool over ``fields_t`` says which existed at each output, and the
+    per-bar arrays of ``states`` and ``fields`` are NaN where a bar did not exist;
+    ``alive`` is None for a run whose bars never change.
     """
 
     t: np.ndarray
@@ -50,6 +56,8 @@ class Result:
     #: forward sensitivities (simulate(sensitivities=[...])): name -> {"force": array,
     #: "mean_<state>": array} over ``t``; None without them
     sensitivities: dict | None = None
+    #: remodelling: (times of fields_t, bars) bool, which bars exist; None: all, always
+    alive: np.ndarray | None = None
 
     def __post_init__(self):
         if self.fields_t is None:

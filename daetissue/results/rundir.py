@@ -9,7 +9,9 @@
                   written at the end, and while the run goes whenever its data have
                   doubled (at most every 10 s), atomically: a killed run keeps the
                   last copy, and all copies together write about twice the final size
-``events.csv``    time, kind, bar, detail of every located event (when there are any)
+``events.csv``    time, kind, bar, detail of every located event (when there are any);
+                  remodelling: kind "bar_removed" / "bar_added", bar = its row in
+                  ``bars``, detail = its two node ids "i-j"
 ``moduli.csv``    t, G_storage, G_loss, delta, G_storage_n when the protocol oscillates
 ``scene.toml``    the scene as run, fully resolved (absolute file names, the solver
                   options used): ``daetissue run RUN/scene.toml`` repeats the run
@@ -30,6 +32,14 @@ agree (a reader drops a last line without its newline).
 configuration is the array ``X`` of ``fields.npz`` when it is there, otherwise the
 positions at the first output time, ``x[0]`` (the rest state of a run that starts from
 rest; not for a run started from another run's state); L0 = |X_j - X_i|.
+
+**Remodelling runs** (issue 13): ``bars`` lists every bar that existed during the run
+(the initial bars first, then each new one in order of creation) and ``alive`` (times x
+bars, bool) says which existed at each output time; every per-bar array is NaN where
+its bar did not exist.  :attr:`Run.alive` is that array (None for a run without
+remodelling, whose bars all live throughout), :meth:`Run.alive_at` and
+:meth:`Run.bars_at` give the mask and the node pairs of one output, and
+:func:`read_events` the topology events.
 """
 
 from dataclasses import dataclass, field
@@ -64,10 +74,24 @@ class Run:
     series: dict                      # column -> (rows,)
     summary: dict
     cache: dict = field(default_factory=dict, repr=False)   # derived fields, by output
+    alive: np.ndarray | None = None   # (times, bars) bool; None: every bar throughout
 
     @property
     def dim(self):
         return self.x.shape[2]
+
+    @property
+    def remodels(self):
+        """Whether the bars change during the run (``fields.npz`` has ``alive``)."""
+        return self.alive is not None
+
+    def alive_at(self, k):
+        """(bars,) bool: the bars that exist at output ``k`` (all without remodelling)."""
+        return np.ones(len(self.bars), bool) if self.alive is None else self.alive[k]
+
+    def bars_at(self, k):
+        """(alive bars, 2) node pairs at output ``k``: the network of that time."""
+        return self.bars if self.alive is None else self.bars[self.alive[k]]
 
     @property
     def L0(self):
@@ -384,6 +408,36 @@ def read_fields(path):
         return {k: data[k] for k in data.files}
 
 
+def check_alive(alive, n_times, n_bars, where):
+    """``alive`` of fields.npz as a (times, bars) bool array, or one DaetissueError line
+    naming ``where`` (the file) and what is wrong."""
+    alive = np.asarray(alive)
+    if alive.shape != (n_times, n_bars):
+        raise DaetissueError(f"{where}: alive has shape {alive.shape}; it must be (times, "
+                             f"bars) = ({n_times}, {n_bars})")
+    if alive.dtype != bool and not np.isin(alive, (0, 1)).all():
+        raise DaetissueError(f"{where}: alive must hold booleans (0 or 1)")
+    return alive.astype(bool)
+
+
+def read_events(path):
+    """The rows of a run directory's events.csv as a dict of columns ``t`` (s),
+    ``kind``, ``bar`` (int; -1 where the event names no bar) and ``detail`` (str);
+    empty columns when there is no file."""
+    file = Path(path) / EVENTS
+    out = {"t": np.zeros(0), "kind": [], "bar": np.zeros(0, np.int64), "detail": []}
+    if not file.exists():
+        return out
+    rows = [line.split(",", 3) for line in _series_lines(file)[1:] if line]
+    rows = [r + [""] * (4 - len(r)) for r in rows]
+    out["t"] = np.array([float(r[0]) for r in rows])
+    out["kind"] = [r[1] for r in rows]
+    out["bar"] = np.array([int(r[2]) if r[2].strip().lstrip("-").isdigit() else -1
+                           for r in rows], np.int64)
+    out["detail"] = [r[3] for r in rows]
+    return out
+
+
 def load_run(path):
     """Read a run directory written by ``daetissue run`` / ``simulate(out=...)``."""
     path = Path(path)
@@ -406,9 +460,12 @@ def load_run(path):
         raise DaetissueError(f"{npz}: no output time recorded")
     X = arrays.pop("X", None)
     X = x[0] if X is None or np.shape(X) != x.shape[1:] else X
+    alive = arrays.pop("alive", None)
+    if alive is not None:
+        alive = check_alive(alive, len(t), len(bars), npz)
     per_bar = {k: v for k, v in arrays.items() if v.shape == (len(t), len(bars))}
     series = load_series(path) if (path / SERIES).exists() else {}
     if series and not len(series["t"]):
         series = {}
     summary = read_summary(path)
-    return Run(path, t, x, bars, X, per_bar, series, summary)
+    return Run(path, t, x, bars, X, per_bar, series, summary, alive=alive)

@@ -202,7 +202,7 @@ def scene_from_dict(data, source="<scene>", base=Path(".")):
     scene.stress_scale = stress_scale(units, geometry, boundary, src)
     scene._base = Path(base)
     if "initial" in data:
-        scene.initial = _initial(data["initial"], geometry, law, Path(base), src)
+        scene.initial = _initial(data["initial"], geometry, law, Path(base), src, bar_params)
     check_held(scene)
     return scene
 
@@ -588,8 +588,14 @@ def _check_reachable(phase, src, key):
                          f"the target has the wrong sign for the control")
 
 
-def _initial(value, geometry, law, base, src):
-    """The last state of an earlier run (prestress, as for the thesis's Fig. 4.10)."""
+def _initial(value, geometry, law, base, src, bar_params=None):
+    """The last state of an earlier run (prestress, as for the thesis's Fig. 4.10).
+
+    From a remodelling run (its fields.npz has ``alive``, issue 13) the bars alive at
+    its last output become the start connectivity: ``geometry.bars`` is replaced by
+    them (in the order of the file's ``bars``) and ``geometry.simplices`` by the
+    triangles they make (:func:`_triangles_of`); their states are those of that output.
+    """
     if not isinstance(value, str):
         raise SceneError(src, "initial", "must be the path of a run's fields.npz")
     path = Path(value) if Path(value).is_absolute() else base / value
@@ -609,7 +615,9 @@ def _initial(value, geometry, law, base, src):
                                          f"{x.shape[2]}D; the geometry has "
                                          f"{geometry.n_nodes} nodes in {geometry.dim}D"
                          if x.ndim == 3 else f"{value!r}: x is not (times, nodes, dim)")
-    if bars.shape != geometry.bars.shape or np.any(bars != geometry.bars):
+    alive = _alive_at_end(arrays, value, src) if "alive" in arrays else None
+    if alive is None and (bars.shape != geometry.bars.shape or
+                          np.any(bars != geometry.bars)):
         raise SceneError(src, "initial", f"{value!r} has other bars than the geometry "
                                          f"({bars.shape[0]} against {geometry.n_bars})")
     out = {"x": x[-1].astype(float), "source": str(path)}
@@ -619,9 +627,56 @@ def _initial(value, geometry, law, base, src):
                                              f"{law.kind} law needs "
                                              f"{', '.join(law.states)})")
         out[name] = arrays[name][-1].astype(float)
+        if alive is not None:
+            out[name] = out[name][alive]
     if not all(np.all(np.isfinite(v)) for k, v in out.items() if k != "source"):
         raise SceneError(src, "initial", f"{value!r} holds non-finite values")
+    if alive is not None:
+        start = bars[alive].astype(np.int64)
+        if bar_params is not None and not np.array_equal(start, geometry.bars):
+            raise SceneError(src, "initial", f"{value!r} is a remodelling run whose "
+                                             f"bars changed: per-bar parameters "
+                                             f"([[law.region]], law.bar_parameters) "
+                                             f"cannot follow them")
+        geometry.bars = start
+        if geometry.simplices is not None:
+            geometry.simplices = _triangles_of(out["x"], start)
     return out
+
+
+def _alive_at_end(arrays, value, src):
+    """The bars alive at the last output of a remodelling run's fields.npz, checked:
+    ``alive`` (times x bars) of 0/1, and ``bars`` node pairs of the geometry's nodes."""
+    alive, bars, x = np.asarray(arrays["alive"]), arrays["bars"], arrays["x"]
+    if alive.shape != (x.shape[0], len(bars)) or not np.isin(alive, (0, 1)).all():
+        raise SceneError(src, "initial", f"{value!r}: alive must be (times, bars) = "
+                                         f"({x.shape[0]}, {len(bars)}) booleans, not "
+                                         f"{alive.dtype} {alive.shape}")
+    if bars.ndim != 2 or bars.shape[1] != 2 or not np.issubdtype(bars.dtype, np.integer) \
+            or (bars < 0).any() or (bars >= x.shape[1]).any():
+        raise SceneError(src, "initial", f"{value!r}: bars must be pairs of node ids "
+                                         f"0..{x.shape[1] - 1}")
+    last = alive[-1].astype(bool)
+    if not last.any():
+        raise SceneError(src, "initial", f"{value!r}: no bar is alive at its last output")
+    return last
+
+
+def _triangles_of(x, bars):
+    """(t, 3) triangles of the network ``bars`` at positions x: the Delaunay triangles
+    of x whose three edges are bars (each output of a remodelling run is its filtered
+    Delaunay triangulation, so these are its kept triangles)."""
+    from scipy.spatial import Delaunay, QhullError
+    n = len(x)
+    try:
+        tri = Delaunay(x).simplices
+    except (QhullError, ValueError):
+        return np.zeros((0, x.shape[1] + 1), np.int64)
+    key = lambda a, b: np.minimum(a, b) * n + np.maximum(a, b)
+    have = np.unique(key(bars[:, 0], bars[:, 1]))
+    edges = [(i, j) for i in range(tri.shape[1]) for j in range(i + 1, tri.shape[1])]
+    keep = np.all([np.isin(key(tri[:, i], tri[:, j]), have) for i, j in edges], axis=0)
+    return tri[keep].astype(np.int64)
 
 
 def _moduli_cycles(table, src):
