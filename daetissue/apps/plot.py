@@ -259,15 +259,13 @@ def _changed_bars(ax, run, k, since, removed, lines):
     ``lines`` makes the collection (2D or 3D).  Returns the legend's handles."""
     new, gone = fields.changes(run, k, since)
     x, handles = run.x[k], []
+    plural = lambda mask: f"{mask.sum()} " + ("bars" if mask.sum() > 1 else "bar")
     if new.any():
-        halo = lines(x[run.bars[new]], color=NEW_COLOUR, lw=HALO, zorder=1,
-                     label=f"{new.sum()} new bar{'s' * (new.sum() > 1)} "
-                           f"(since t = {run.t[since]:.4g} s)")
-        handles.append(halo)
+        handles.append(lines(x[run.bars[new]], color=NEW_COLOUR, lw=HALO,
+                             label=f"{plural(new)} new (since t = {run.t[since]:.4g} s)"))
     if removed and gone.any():
         handles.append(lines(x[run.bars[gone]], color=REMOVED_COLOUR, lw=1.0,
-                             linestyle="--", zorder=1,
-                             label=f"{gone.sum()} removed bar{'s' * (gone.sum() > 1)}"))
+                             linestyle="--", label=f"{plural(gone)} removed"))
     for h in handles:
         ax.add_collection3d(h) if run.dim == 3 else ax.add_collection(h)
     if handles:
