@@ -249,7 +249,7 @@ def test_picture_marks_new_bars_and_dashes_removed_ones(sheared):
 
 def test_plot_run_and_gif_of_a_remodelling_run(sheared, tmp_path):
     run, _ = sheared
-    written, notes = plot.plot_run(run.path, field="stress_mean", gif=True, frames=3,
+    written, notes = plot.plot_run(run.path, field="stress_mean", gif=True, frames=2,
                                    out=tmp_path, removed=True)
     names = {p.name for p in written}
     assert {"force.png", "tissue_stress_mean.gif", "tissue_stress_mean_t0.png",
@@ -333,3 +333,102 @@ def test_initial_with_a_wrong_alive_array_is_refused_in_one_line(tmp_path, shear
     assert str(err.value).endswith(
         f"initial: 'fields.npz': alive must be (times, bars) = ({len(run.t)}, "
         f"{len(run.bars)}) booleans, not bool ({len(run.t)}, 5)")
+
+
+# -- end to end: runs that remodel (the driver and recorder of the "remodel" branch) -----
+
+def remodelling_scene(base, X, protocol, every=0.25):
+    """A points scene with ``[remodelling]`` (until that table is read, the driver's
+    ``scene.remodelling`` set by hand; the rule from tests/topology_standin.py when
+    daetissue.dae.topology is missing)."""
+    import topology_standin
+    topology_standin.install()
+    data = {"geometry": {"type": "points", "file": "cells.csv"}, "law": dict(ACTIVE),
+            "protocol": protocol, "output": {"every": every}}
+    write_points(base / "cells.csv", X)
+    try:
+        return daetissue.scene_from_dict({**data, "remodelling": {}}, "tissue.toml", base)
+    except SceneError as exc:
+        if "remodelling" not in str(exc):
+            raise
+    scene = daetissue.scene_from_dict(data, "tissue.toml", base)
+    scene.remodelling = (True, "tensor", 0.2)
+    return scene
+
+
+STRETCH_40 = {"strain": [[0.0, 0.0], [2.0, 0.4]], "end": 3.0}
+
+
+@pytest.fixture(scope="module")
+def remodelled(tmp_path_factory):
+    """30 cells stretched by 40% in 2 s and held: a few flips near t = 0.8 s."""
+    base = tmp_path_factory.mktemp("remodelled")
+    scene = remodelling_scene(base, make_tissue(30, "rect", "random", seed=4), STRETCH_40)
+    result = daetissue.simulate(scene, out=base / "run")
+    assert result.success and result.alive is not None
+    run = load_run(base / "run")
+    assert (run.alive[0] & ~run.alive[-1]).sum() >= 2      # it did remodel
+    return run
+
+
+def test_vtk_of_a_remodelling_run_is_each_frames_filtered_delaunay(remodelled, tmp_path):
+    run = remodelled
+    pvd, count = export_vtk(run.path, tmp_path)
+    n = len(run.X)
+    for k, d in enumerate(ET.parse(pvd).getroot().find("Collection").findall("DataSet")):
+        piece = ET.parse(tmp_path / d.get("file")).getroot().find("UnstructuredGrid/Piece")
+        points = decode(piece.find("Points/DataArray"))[:, :2]
+        cells = decode(piece.find("Cells/DataArray")).reshape(-1, 2)
+        assert np.array_equal(cells, run.bars[run.alive[k]])
+        assert set(keys(cells, n)) == set(keys(points_geometry(points).bars, n))
+        data = {a.get("Name"): decode(a) for a in piece.find("CellData")}
+        assert np.isfinite(data["tension"]).all()
+
+
+def test_nodal_stress_of_a_remodelled_tissue_uses_its_alive_bars(remodelled):
+    run = remodelled
+    k = len(run.t) - 1
+    sigma, bad = fields.stress(run, k)
+    alive = run.alive[k]
+    expected = reference_stress(run.x[k], run.bars[alive], run.arrays["tension"][k][alive])
+    assert (~bad).sum() >= 0.8 * len(run.X)
+    assert np.allclose(sigma[~bad], expected[~bad], rtol=1e-9, atol=1e-12)
+
+
+def test_plot_of_a_remodelling_run_counts_its_new_bars(remodelled, tmp_path):
+    run = remodelled
+    written, _ = plot.plot_run(run.path, times=[0.0, 3.0], out=tmp_path, removed=True)
+    assert {p.name for p in written} >= {"tissue_tension_t0.png", "tissue_tension_t3.png"}
+    fig, _ = plot.tissue_figure(run, len(run.t) - 1, since=0, removed=True)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    new = (run.alive[-1] & ~run.alive[0]).sum()
+    gone = (run.alive[0] & ~run.alive[-1]).sum()
+    assert labels == [f"{new} bars new (since t = 0 s)", f"{gone} bars removed"]
+
+
+def test_linear_probe_across_rebuilds_and_a_restart_from_the_alive_bars(tmp_path):
+    """probe = "linear" through the flips: G* at the last output equals G* of a
+    restart (``initial`` = that run's fields.npz: its alive bars, positions, states)
+    at its start, computed by a new System."""
+    from daetissue.analysis.linear_probe import LinearProbe
+    from daetissue.dae.system import System
+
+    X = make_tissue(30, "rect", "random", seed=4)
+    osc = {**STRETCH_40, "end": 2.0, "probe": "linear",
+           "oscillation": {"amplitude": 1e-3, "frequency": 2.0, "start": 0.0, "end": 2.0}}
+    scene = remodelling_scene(tmp_path, X, osc, every=0.1)
+    result = daetissue.simulate(scene, out=tmp_path / "run")
+    assert result.success and result.stats["topology_changes"] >= 1
+    m = result.moduli
+    assert np.array_equal(m["t"], result.t) and np.isfinite(m["G_storage"]).all()
+    hold = {"strain": [[0.0, 0.0], [1.0, 0.0]], "end": 1.0}
+    write_points(tmp_path / "cells.csv", X)
+    restart = daetissue.scene_from_dict(
+        {"geometry": {"type": "points", "file": "cells.csv"}, "law": dict(ACTIVE),
+         "protocol": hold, "initial": "run/fields.npz"}, "restart.toml", tmp_path)
+    assert np.array_equal(restart.geometry.bars, result.bars[result.alive[-1]])
+    system = System(restart)
+    G = LinearProbe(system).modulus(system.layout.initial_y(), np.zeros(system.n),
+                                    np.zeros(3), 2.0)[0]
+    assert np.isclose(m["G_storage"][-1] + 1j * m["G_loss"][-1], G, rtol=1e-6)
+    assert np.isclose(m["G_storage_n"][0], 1.0, rtol=1e-9)

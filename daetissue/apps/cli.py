@@ -9,7 +9,7 @@
     daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
                           [--seed S] [--jitter J] [--spacing A] [--aspect W/H]
     daetissue plot RUN_DIR [--times T ...] [--field F] [--cells voronoi|barycentric|none]
-                           [--zoom T ...] [--gif] [--frames N] [--out DIR]
+                           [--zoom T ...] [--gif] [--frames N] [--removed] [--out DIR]
     daetissue export-vtk RUN_DIR [--out DIR] [--every K]
     daetissue export-netcdf RUN_DIR [--out FILE]
     daetissue examples [NAME] [--copy DIR]
@@ -363,6 +363,9 @@ def add_plot(sub):
     p.add_argument("--gif", action="store_true",
                    help="also an animated GIF over the run (default: off)")
     p.add_argument("--frames", type=_count, default=40, help="GIF frames (default: 40)")
+    p.add_argument("--removed", action="store_true",
+                   help="remodelling runs: also draw, dashed, the bars removed since the "
+                        "previous picture (new bars are always marked; default: off)")
     _out_option(p, "directory for the pictures", "RUN_DIR")
     p.set_defaults(handler=_plot)
 
@@ -379,7 +382,7 @@ def _plot(args):
 
     out = _out_dir(args.out) if args.out else None
     _said_plots(*plot_run(Path(args.run), args.times, args.field, args.cells, args.gif,
-                          args.frames, out, zoom=args.zoom))
+                          args.frames, out, zoom=args.zoom, removed=args.removed))
     return 0
 
 
