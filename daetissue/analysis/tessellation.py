@@ -22,6 +22,11 @@ cell is bounded; the offset nodes' own cells are discarded.
   of the area of its triangles.
 
 Cells are returned as a list of (k, 2) vertex arrays, counter-clockwise, one per node.
+
+A remodelling run has a network per output time: its cells at output k are built on
+the triangles of the bars alive then, in the positions then
+(:func:`daetissue.analysis.fields.triangles`); a node that belongs to no triangle of
+that network has an empty cell.
 """
 
 import numpy as np
