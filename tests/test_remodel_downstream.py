@@ -247,15 +247,13 @@ def test_picture_marks_new_bars_and_dashes_removed_ones(sheared):
     assert fig.axes[0].get_legend() is None
 
 
-def test_plot_run_and_gif_of_a_remodelling_run(sheared, tmp_path):
+def test_gif_of_a_remodelling_run(sheared, tmp_path):
+    from PIL import Image
     run, _ = sheared
-    written, notes = plot.plot_run(run.path, field="stress_mean", gif=True, frames=2,
-                                   out=tmp_path, removed=True)
-    names = {p.name for p in written}
-    assert {"force.png", "tissue_stress_mean.gif", "tissue_stress_mean_t0.png",
-            "tissue_stress_mean_t4.png"} <= names
-    assert all(p.stat().st_size > 0 for p in written)
-
+    assert plot.write_gif(run, tmp_path / "t.gif", "stress_mean", frames=3,
+                          removed=True) == 3
+    with Image.open(tmp_path / "t.gif") as gif:
+        assert gif.n_frames == 3
 
 ACTIVE = {"type": "active", "k": 1.0, "gamma": 0.5}
 OSCILLATION = {"strain": [[0.0, 0.0], [1.0, 0.0]], "end": 1.0, "probe": "linear",

@@ -266,8 +266,9 @@ def _changed_bars(ax, run, k, since, removed, lines):
     if removed and gone.any():
         handles.append(lines(x[run.bars[gone]], color=REMOVED_COLOUR, lw=1.0,
                              linestyle="--", label=f"{plural(gone)} removed"))
+    add = ax.add_collection3d if run.dim == 3 else ax.add_collection
     for h in handles:
-        ax.add_collection3d(h) if run.dim == 3 else ax.add_collection(h)
+        add(h)
     if handles:
         ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.8)
     return handles
@@ -290,7 +291,7 @@ def draw_tissue(ax, run, k, field="tension", cells="barycentric", norm=None,
     if not nodal and run.alive is not None:
         values = values[run.alive[k]]
 
-    def mark(lines):
+    def mark(lines):                      # remodelling: what changed since `since`
         if run.alive is not None:
             _changed_bars(ax, run, k, 0 if since is None else since, removed, lines)
     if run.dim == 3:
