@@ -18,6 +18,7 @@ PACKINGS = ("hex", "random")
 DIAGONALS = ("one", "both", "none")                     # grid bars across each square
 CELLS = ("voronoi", "barycentric", "none")              # cell pictures
 VTK_FORMATS = ("binary", "ascii")                       # VTK data arrays
+FIT_JACOBIANS = ("sensitivity", "finite-difference")    # fit: how J is formed
 JACOBIANS = ("forward", "central")                      # fit: finite differences
 WEIGHTINGS = ("none", "scale")                          # fit: named residual weights
 SIGMAS = ("rescaled", "absolute")                       # fit: covariance from relative

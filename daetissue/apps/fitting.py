@@ -28,6 +28,7 @@ weighting) and a model linear in the parameters over the interval (docs/fitting.
 import csv
 from dataclasses import dataclass, field
 import json
+import logging
 import math
 from pathlib import Path
 import time
@@ -35,10 +36,13 @@ import time
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
-from ..options import JACOBIANS, SIGMAS, is_number
+from ..options import FIT_JACOBIANS, JACOBIANS, SIGMAS, is_number
+from .identifiability import identifiability, profile as profile_likelihood
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
 ON_FAILURE = ("penalty", "raise")
+MODULI_STEP = 1e-6      # force step of the moduli's derivatives, relative to max |force|
+LOG = logging.getLogger("daetissue.fit")
 BOUND_RULES = {"positive": (0.0, math.inf), "nonnegative": (0.0, math.inf),
                "finite": (-math.inf, math.inf)}
 
@@ -312,35 +316,93 @@ class Model:
             spacing = np.diff(scene.output_times).max()
             self.scene = (scene if spacing <= period / 8 else
                           scene.updated({"output.every": period / 16, "output.times": None}))
-        self.runs = self.failed = 0
+        self.keys = [scene_key(n) for n in names]
+        self.runs = self.failed = self.sensitivity_runs = 0
+        self.wall = self.sensitivity_wall = 0.0     # s in the runs, plain and sensitivity
+        self.reference_wall = None                  # s of the first plain run (at x0)
         self.last_failure = ""
 
     def __call__(self, x):
         """Model values at the data, series by series; None if the run failed."""
+        result = self._run(x)
+        return None if result is None else self._values(result)
+
+    def derivatives(self, x):
+        """The model values' derivatives by the fitted parameters, series -> (n, p),
+        from one run with the forward sensitivities (docs/sensitivities.md); None if
+        the run failed."""
+        result = self._run(x, sensitive=True)
+        if result is None or self._values(result) is None:
+            return None
+        columns = [result.sensitivities[k]["force"] for k in self.keys]
+        if self.data.kind == "force":
+            idx = self._index(result.t)
+            return {"force": np.column_stack([c[idx] for c in columns])}
+        # moduli: the window fits are linear in the force, G' and delta smooth functions
+        # of the fitted coefficients; strain-controlled (checked), the strain does not
+        # depend on the parameters: central differences along each d(force)/dp, with a
+        # step of MODULI_STEP of the force's size (no runs, only window fits)
+        out = {k: np.empty((self.data.t.size, len(columns))) for k in ("G_storage", "delta")}
+        size = np.abs(result.force).max()
+        for j, c in enumerate(columns):
+            h = MODULI_STEP * size / max(np.abs(c).max(), 1e-300)
+            up = self._moduli(result.t, result.strain, result.force + h * c)
+            down = self._moduli(result.t, result.strain, result.force - h * c)
+            if up is None or down is None:
+                return self._fail("too few moduli windows in the run")
+            for k in out:
+                out[k][:, j] = (up[k] - down[k]) / (2 * h)
+        return out
+
+    def _run(self, x, sensitive=False):
+        """The run at x (timed), or None (counted as failed)."""
         from ..api import simulate
 
-        self.runs += 1
+        if sensitive:
+            self.sensitivity_runs += 1
+        else:
+            self.runs += 1
         try:
             scene = self.scene.updated({scene_key(n): float(v)
                                         for n, v in zip(self.names, x)})
         except SceneError as exc:              # a combination the law refuses
             return self._fail(str(exc))
-        result = simulate(scene, rtol=self.rtol, atol=self.atol)
+        started = time.perf_counter()
+        result = simulate(scene, rtol=self.rtol, atol=self.atol,
+                          sensitivities=self.keys if sensitive else None)
+        wall = time.perf_counter() - started
+        if sensitive:
+            self.sensitivity_wall += wall
+        else:
+            self.wall += wall
+            if self.reference_wall is None:
+                self.reference_wall = wall
         if not result.success:
             return self._fail(result.message)
+        return result
+
+    def _index(self, t):
+        return np.clip(np.searchsorted(t, self.data.t - 1e-9), 0, t.size - 1)
+
+    def _values(self, result):
         t = result.t
         if self.data.kind == "force":
-            idx = np.clip(np.searchsorted(t, self.data.t - 1e-9), 0, t.size - 1)
+            idx = self._index(t)
             if np.abs(t[idx] - self.data.t).max() > 1e-9 * max(1.0, t[-1]):
                 return self._fail("the run did not record the data times")
             return {"force": result.force[idx]}
+        m = self._moduli(t, result.strain, result.force)
+        return self._fail("too few moduli windows in the run") if m is None else m
+
+    def _moduli(self, t, strain, force):
+        """G' and delta at the data times from the signals, or None."""
         from ..analysis.moduli import moduli_series
 
         o = self.moduli
-        m = moduli_series(t, result.strain, result.force, self.frequency, o["start"],
-                          o["end"], o["window_cycles"], o["step_cycles"], drift=o["drift"])
+        m = moduli_series(t, strain, force, self.frequency, o["start"], o["end"],
+                          o["window_cycles"], o["step_cycles"], drift=o["drift"])
         if m["t"].size < 2:
-            return self._fail("too few moduli windows in the run")
+            return None
         return {k: np.interp(self.data.t, m["t"], m[k]) for k in ("G_storage", "delta")}
 
     def _fail(self, message):
@@ -363,7 +425,14 @@ class FitResult:
     ``curve``: t, and per series the data, the fitted model and the residual (the first
     data set; ``curves``: all of them);
     ``n_runs``: simulations used, ``nfev``/``njev``: least_squares' residual / Jacobian
-    evaluations; ``jacobian``: of the weighted residuals at the optimum.
+    evaluations; ``jacobian``: of the weighted residuals at the optimum;
+    ``jacobian_method``: "sensitivity" or "finite-difference" (``jacobian_reason``: why
+    not the sensitivities, if not asked for); ``cost``: ``runs``,
+    ``sensitivity_runs``, ``failed_runs``, ``model_wall_s`` (s in the model runs),
+    ``run_wall_s`` (s of the plain run at x0) and ``runs_equivalent`` (their ratio);
+    ``identifiability``: :func:`identifiability.identifiability` at the optimum;
+    ``profile``: the profile-likelihood intervals when asked for
+    (:func:`identifiability.profile`, with their ``cost``).
     """
 
     names: tuple
@@ -389,6 +458,11 @@ class FitResult:
     weights: list
     curves: list = field(repr=False)
     jacobian: np.ndarray = field(repr=False)
+    jacobian_method: str = "finite-difference"
+    jacobian_reason: str = ""
+    cost: dict = field(default_factory=dict)
+    identifiability: dict = field(default_factory=dict, repr=False)
+    profile: dict | None = field(default=None, repr=False)
     options: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
 
@@ -406,6 +480,35 @@ class FitResult:
                          f"   [{lo:.6g}, {hi:.6g}]")
         return "\n".join(lines)
 
+    def summary(self):
+        """The cost and identifiability lines of the printed summary."""
+        c, rep = self.cost, self.identifiability
+        lines = [f"cost: {c['runs']} runs + {c['sensitivity_runs']} sensitivity runs "
+                 f"= {c['runs_equivalent']:.1f} runs-equivalent ({c['model_wall_s']:.2f} s"
+                 f" in the model, one run {c['run_wall_s']:.3g} s); Jacobian: "
+                 f"{self.jacobian_method}"
+                 + (f" ({self.jacobian_reason})" if self.jacobian_reason else "")]
+        sv = ", ".join(f"{v:.3g}" for v in rep["fisher_singular_values"])
+        lines.append(f"identifiability: singular values of the scaled Fisher "
+                     f"information {sv} (condition {rep['condition']:.3g})")
+        for comb in rep["combinations"][:1]:
+            lines.append(f"least identifiable: {comb['text']} (relative stderr "
+                         f"{comb['relative_stderr']:.3g})")
+        p = len(self.names)
+        pairs = [(abs(rep["correlation"][i][j]), i, j) for i in range(p)
+                 for j in range(i + 1, p) if np.isfinite(rep["correlation"][i][j])]
+        if pairs:
+            _, i, j = max(pairs)
+            lines.append(f"largest correlation: {self.names[i]}-{self.names[j]} "
+                         f"{rep['correlation'][i][j]:.3f}")
+        if self.profile:
+            for n in self.names:
+                lo, hi = self.profile[n]["interval"]
+                lines.append(f"profile 95% interval of {n}: [{lo:.6g}, {hi:.6g}]")
+            lines.append(f"profiles: {self.profile['cost']['runs_equivalent']:.1f} "
+                         f"runs-equivalent")
+        return "\n".join(lines)
+
     def to_json(self):
         """Everything but the Jacobian, as JSON types (inf and nan as strings)."""
         def clean(v):
@@ -419,7 +522,8 @@ class FitResult:
         keys = ("names", "parameters", "stderr", "ci95", "covariance", "correlation",
                 "residual_rms", "residual_rms_by_series", "success", "message", "n_runs",
                 "n_failed_runs", "wall_time_s", "nfev", "njev", "kind", "x0", "bounds",
-                "dof", "s2", "weights", "options", "notes")
+                "dof", "s2", "weights", "jacobian_method", "jacobian_reason", "cost",
+                "identifiability", "profile", "options", "notes")
         out = {k: clean(getattr(self, k)) for k in keys}
         out["curve" if len(self.curves) == 1 else "curves"] = clean(
             self.curves[0] if len(self.curves) == 1 else self.curves)
@@ -491,7 +595,7 @@ class StackedResidual:
         self.w = np.concatenate([w[k] * np.ones(d.t.size) for d, w in zip(datas, ws)
                                  for k in d.series])
         self.y = self.w * np.concatenate([d.series[k] for d in datas for k in d.series])
-        self.m, self.cache, self.penalty = self.y.size, {}, None
+        self.m, self.cache, self.jcache, self.penalty = self.y.size, {}, {}, None
         self._keep = 4 * (len(names) + 2)
 
     def raw(self, x, done=None):
@@ -518,6 +622,22 @@ class StackedResidual:
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
                 self.cache.pop(next(iter(self.cache)))
         return self.cache[key]
+
+    def derivatives(self, x):
+        """The Jacobian of r at x from one sensitivity run per model (the last point's
+        kept), or None if a run failed."""
+        key = np.asarray(x, float).tobytes()
+        if key not in self.jcache:
+            parts = []
+            for model, d in zip(self.models, self.datas):
+                got = model.derivatives(x)
+                if got is None:
+                    parts = None
+                    break
+                parts += [got[k] for k in d.series]
+            self.jcache = {key: None if parts is None else
+                           np.vstack(parts) * self.w[:, None]}
+        return self.jcache[key]
 
     def failure(self):
         """The last failure of each model, joined."""
@@ -665,7 +785,8 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         atol: float = 1e-12, moduli: dict | None = None, ftol: float = 1e-10,
         xtol: float = 1e-10, gtol: float = 1e-10, max_nfev: int | None = None,
         on_failure: str = "penalty", verbose: int = 0,
-        executor=None) -> "FitResult":
+        executor=None, jacobian: str | None = None,
+        profile: bool = False) -> "FitResult":
     """Fit law ``parameters`` of ``scene`` to ``data`` by least squares (5.1).
 
     Parameters
@@ -694,6 +815,11 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         the data's known standard deviations.  Data read with a standard-deviation
         column (daetissue.apps.fit_data.read_measured) are weighted by 1/sigma when no
         ``weights`` are given.
+    jacobian : {"sensitivity", "finite-difference"}, optional
+        How the Jacobian is formed: from one run with the forward sensitivities of the
+        fitted parameters (docs/sensitivities.md), or by finite differences.  Default:
+        "sensitivity" where every scene supports them, else finite differences, with
+        one logged line saying why (the choice and the reason are in the result).
     jac : {"forward", "central"}
         Finite differences (p or 2p runs per Jacobian) in steps ``diff_step`` relative
         to each parameter.
@@ -706,6 +832,9 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     executor : concurrent.futures.Executor, optional
         The runs of a finite-difference Jacobian's columns go to it at once
         (daetissue.apps.parallel_fit: local processes or a Dask client).
+    profile : bool
+        Also compute profile-likelihood intervals (:func:`identifiability.profile`):
+        each parameter fixed on a grid around its estimate, the others re-optimised.
     on_failure : {"penalty", "raise"}
         "penalty": a trial point whose run fails (or whose parameters the law refuses)
         gets a residual far above any real one, so the trust region rejects the step
@@ -715,7 +844,9 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     Returns
     -------
     FitResult
-        Estimates, standard errors, 95% intervals, curves and costs.  Bad input raises
+        Estimates, standard errors, 95% intervals, curves, costs (``cost``: runs and
+        sensitivity runs, and their wall time in runs-equivalent, that is over the wall
+        time of the plain run at x0) and the identifiability report.  Bad input raises
         FitError (one line).
     """
     from scipy.optimize import least_squares
@@ -733,32 +864,44 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         raise FitError(f"sigma = {sigma!r}: must be one of {', '.join(map(repr, SIGMAS))}")
     ws = [_weights(d, sigma_weights(d) if weights is None and getattr(d, "sigma", None)
                    else weights) for d in datas]
+    method, reason = jacobian_method(scenes, datas, names, jacobian)
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
     residual = StackedResidual(models, datas, ws, names, on_failure)
     residual.start(start)
     typical = np.where(start != 0, np.abs(start), 1.0)
 
-    def jacobian(x, f0=None):
-        """Steps relative to each parameter (1e-3 of its start value near zero); with
-        an ``executor`` the first point of every column runs there at once."""
+    def jacobian_fn(x, f0=None, columns=None):
+        """From the sensitivity run at x, or finite differences in steps relative to
+        each parameter (1e-3 of its start value near zero; ``columns`` only); with an
+        ``executor`` the first point of every difference runs there at once."""
         x = np.asarray(x, float)
+        if method == "sensitivity":
+            J = residual.derivatives(x)
+            if J is not None:
+                return J if columns is None else J[:, columns]
+            raise FitError(f"the sensitivity run at {_fmt(names, x)} failed "
+                           f"({residual.failure()}); try jacobian='finite-difference'")
         f0 = residual(x) if f0 is None else f0
         steps = diff_step * np.maximum(np.abs(x), 1e-3 * typical)
+        cols = list(range(p)) if columns is None else list(columns)
         if executor is not None:
-            prefetch(executor, models, residual, x, steps, lo, hi, jac == "central")
-        J, failed = fd_jacobian(residual.raw, x, f0, steps, lo, hi, jac == "central")
-        if failed:
-            raise FitError(f"the Jacobian column of {names[failed[0]]} cannot be formed: "
-                           f"the runs on both sides of {_fmt(names, x)} failed "
-                           f"({residual.failure()})")
+            prefetch(executor, models, residual, x, steps, lo, hi, jac == "central", cols)
+        J = np.empty((f0.size, len(cols)))
+        for c, i in enumerate(cols):
+            column = fd_column(residual.raw, x, f0, i, steps[i], lo, hi, jac == "central")
+            if column is None:
+                raise FitError(f"the Jacobian column of {names[i]} cannot be formed: "
+                               f"the runs on both sides of {_fmt(names, x)} failed "
+                               f"({residual.failure()})")
+            J[:, c] = column
         return J
 
-    res = least_squares(residual, start, jac=jacobian, bounds=(lo, hi), method="trf",
+    res = least_squares(residual, start, jac=jacobian_fn, bounds=(lo, hi), method="trf",
                         x_scale="jac", ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev,
                         verbose=verbose)
     x = res.x
     r = residual(x)
-    J = jacobian(x, r)      # at the optimum (the cached runs make it free if known)
+    J = jacobian_fn(x, r)   # at the optimum (the cached runs make it free if known)
     cov, stderr, half, notes = uncertainty(J, r, absolute=sigma == "absolute")
     dof, ssr = m - p, float(r @ r)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -768,11 +911,49 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         if min(x[i] - lo[i], hi[i] - x[i]) <= near[i]:
             notes.append(f"{n} = {x[i]:g} is at its bound: its interval assumes an "
                          f"unconstrained optimum and does not hold")
-    runs, failed = sum(mo.runs for mo in models), sum(mo.failed for mo in models)
+    cost = fit_cost(models)
+    runs, failed = cost["runs"], cost["failed_runs"]
     if failed:
         notes.append(f"{failed} of {runs} model runs failed (the last: "
                      f"{residual.failure()})")
     curves, rms = _curves(datas, ws, r, several)
+    report = identifiability(J, x, names, 1.0 if sigma == "absolute" else ssr / dof,
+                             cov if np.all(np.isfinite(cov)) else None, typical)
+    profiles = None
+    if profile:
+        before = fit_cost(models)
+
+        def profile_ssr(i, value, at):
+            """SSR with parameter i at ``value``, the others re-optimised from ``at``."""
+            free = [j for j in range(p) if j != i]
+
+            def full(z):
+                q = np.array(at, float)
+                q[free], q[i] = z, value
+                return q
+            z = np.clip(np.asarray(at, float)[free], lo[free], hi[free])
+            if free:
+                z = least_squares(lambda z: residual(full(z)), z,
+                                  jac=lambda z: jacobian_fn(full(z), None, free),
+                                  bounds=(lo[free], hi[free]), method="trf",
+                                  x_scale="jac", ftol=ftol, xtol=xtol, gtol=gtol,
+                                  max_nfev=max_nfev).x
+            rq = residual.raw(full(z))
+            return None if rq is None else (float(rq @ rq), full(z))
+
+        profiles = profile_likelihood(
+            profile_ssr, x, ssr, lo, hi, names, 1.0 if sigma == "absolute" else ssr / dof,
+            half, interval_factor(sigma == "absolute", dof) ** 2)
+        after = fit_cost(models)
+        profiles["cost"] = {k: after[k] - before[k] for k in
+                            ("runs", "sensitivity_runs", "model_wall_s")}
+        profiles["cost"]["runs_equivalent"] = (profiles["cost"]["model_wall_s"]
+                                               / after["run_wall_s"])
+        for n in names:
+            lo_p, hi_p = profiles[n]["interval"]
+            if not (math.isfinite(lo_p) and math.isfinite(hi_p)):
+                notes.append(f"the profile of {n} stays below the 95% threshold up to "
+                             f"the end of its grid or a bound: its interval is open")
     return FitResult(
         names=names, parameters=dict(zip(names, map(float, x))),
         stderr=dict(zip(names, map(float, stderr))),
@@ -788,12 +969,70 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         dof=dof, s2=ssr / dof,
         weights=[{k: (float(v) if np.ndim(v) == 0 else "per point") for k, v in w.items()}
                  for w in ws],
-        curves=curves, jacobian=J,
-        options={"jac": jac, "diff_step": diff_step, "rtol": rtol, "atol": atol,
+        curves=curves, jacobian=J, jacobian_method=method, jacobian_reason=reason,
+        cost=cost, identifiability=report, profile=profiles,
+        options={"jacobian": method, "jac": jac, "diff_step": diff_step, "rtol": rtol, "atol": atol,
                  "sigma": sigma,
                  "moduli": [getattr(mo, "moduli", None) for mo in models],
                  "scenes": [s.source for s in scenes], "data": [d.source for d in datas]},
         notes=notes)
+
+
+def jacobian_method(scenes, datas, names, jacobian=None):
+    """The Jacobian a fit uses and why: ("sensitivity", "") where every scene supports
+    the sensitivities of ``names`` (or "finite-difference" is asked for); else
+    ("finite-difference", the reason), logged in one line when not asked for, and a
+    FitError when "sensitivity" is asked for."""
+    if jacobian is not None and jacobian not in FIT_JACOBIANS:
+        raise FitError(f"jacobian = {jacobian!r}: must be one of "
+                       f"{', '.join(map(repr, FIT_JACOBIANS))}")
+    if jacobian == "finite-difference":
+        return jacobian, ""
+    reason = next(filter(None, (sensitivity_refusal(s, d, names)
+                                for s, d in zip(scenes, datas))), "")
+    if not reason:
+        return "sensitivity", ""
+    if jacobian == "sensitivity":
+        raise FitError(f"jacobian 'sensitivity': {reason}")
+    LOG.warning("fit: finite-difference Jacobian: %s", reason)
+    return "finite-difference", reason
+
+
+def sensitivity_refusal(scene, data, names) -> str:
+    """Why the forward sensitivities cannot give the Jacobian of a fit of ``names`` of
+    ``scene`` to ``data`` ("" if they can): the theta-scheme, exact switching, per-bar
+    parameters (regions), moduli data under force control."""
+    from ..api import solver_options
+    from ..dae.sensitivity import parameter_indices
+
+    opts = solver_options(scene)
+    if opts["method"] != "ida":
+        return (f"{scene.source} runs method {opts['method']!r}, whose sensitivities "
+                f"are not implemented")
+    if opts["switching"] == "exact":
+        return (f"{scene.source} switches its porosities 'exact', whose sensitivities "
+                f"are not implemented")
+    if data.kind == "moduli" and scene.protocol.controls != {"strain"}:
+        return (f"{scene.source}: moduli data under force control (the strain's "
+                f"sensitivities are not recorded)")
+    try:
+        parameter_indices(scene, [scene_key(n) for n in names])
+    except DaetissueError as exc:
+        return str(exc)
+    return ""
+
+
+def fit_cost(models) -> dict:
+    """Runs, sensitivity runs and failed runs of the models, their wall time (s), the
+    wall time of one plain run at x0 (s, all data sets) and the ratio of the two: the
+    fit's cost in runs-equivalent."""
+    wall = sum(mo.wall + mo.sensitivity_wall for mo in models)
+    reference = sum(mo.reference_wall or 0.0 for mo in models)
+    return {"runs": sum(mo.runs for mo in models),
+            "sensitivity_runs": sum(mo.sensitivity_runs for mo in models),
+            "failed_runs": sum(mo.failed for mo in models),
+            "model_wall_s": wall, "run_wall_s": reference,
+            "runs_equivalent": wall / reference if reference > 0 else math.inf}
 
 
 def model_values(models, x):
@@ -807,12 +1046,11 @@ def model_values(models, x):
     return out
 
 
-def prefetch(executor, models, residual, x, steps, lo, hi, central):
-    """Run the first point of every Jacobian column (both, for central differences) on
-    ``executor`` at once, into the residual's cache."""
-    p = x.size
+def prefetch(executor, models, residual, x, steps, lo, hi, central, columns=None):
+    """Run the first point of every Jacobian column (both, for central differences;
+    ``columns`` only) on ``executor`` at once, into the residual's cache."""
     points = []
-    for i in range(p):
+    for i in range(x.size) if columns is None else columns:
         sides = (1.0, -1.0) if x[i] + steps[i] <= hi[i] else (-1.0, 1.0)
         for sign in sides[:2 if central else 1]:
             q = x.copy()
@@ -895,9 +1133,18 @@ def fit_figure(result, title=None):
 
 
 def write_fit(result, out, title=None):
-    """``fit.json`` and ``fit.png`` of a result into directory ``out``."""
+    """``fit.json``, ``fit.png``, ``identifiability.png`` and, with profiles,
+    ``profile.png`` of a result into directory ``out``; returns their paths."""
+    from .identifiability import identifiability_figure, profile_figure
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "fit.json").write_text(json.dumps(result.to_json(), indent=1) + "\n")
     plot_fit(result, out / "fit.png", title)
-    return out / "fit.json", out / "fit.png"
+    files = [out / "fit.json", out / "fit.png", out / "identifiability.png"]
+    identifiability_figure(result.identifiability).savefig(files[2], dpi=120)
+    if result.profile:
+        files.append(out / "profile.png")
+        profile_figure(result.profile, result.names, result.parameters).savefig(
+            files[3], dpi=120)
+    return tuple(files)
