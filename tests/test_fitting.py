@@ -37,7 +37,8 @@ def test_synthetic_fit_with_noise_recovers_its_parameters_within_the_95_ci():
     t, force = truth_curve(scene)
     noise = 0.01 * np.abs(force).max()                    # 1% of the peak force
     data = {"t": t, "force": force + noise * np.random.default_rng(3).standard_normal(t.size)}
-    r = fit(scene, data, ["k", "gamma"], x0={"k": 1.6, "gamma": 0.25})
+    r = fit(scene, data, ["k", "gamma"], x0={"k": 1.6, "gamma": 0.25},
+            jacobian="finite-difference")
     assert r.success and r.dof == t.size - 2 and not r.notes
     for name, true in ACTIVE.items():
         if name == "type":

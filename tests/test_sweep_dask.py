@@ -132,6 +132,6 @@ def test_a_fit_sends_its_jacobian_to_the_cluster(client):
     d = {"t": truth.t, "force": truth.force}
     x0 = {"k": 0.8, "gamma": 0.4}
     [parallel] = fit_parallel(base, [d], ["k", "gamma"], x0=x0, client=client)
-    serial = fit(base, d, ["k", "gamma"], x0=x0)
+    serial = fit(base, d, ["k", "gamma"], x0=x0, jacobian="finite-difference")
     assert parallel.parameters == serial.parameters and parallel.n_runs == serial.n_runs
     assert parallel.parameters["gamma"] == pytest.approx(0.7, rel=1e-6)

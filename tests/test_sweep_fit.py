@@ -37,7 +37,7 @@ def test_the_jacobian_on_workers_gives_the_serial_fit(pool):
     """The same trial points, the same runs: the parallel fit is the serial one."""
     d = data(1.3, 0.7)
     x0 = {"k": 0.8, "gamma": 0.4}
-    serial = fit(scene(), d, ["k", "gamma"], x0=x0)
+    serial = fit(scene(), d, ["k", "gamma"], x0=x0, jacobian="finite-difference")
     parallel = fit(scene(), d, ["k", "gamma"], x0=x0, executor=pool)
     assert parallel.parameters == serial.parameters
     assert parallel.n_runs == serial.n_runs and parallel.njev == serial.njev

@@ -43,8 +43,8 @@ import textwrap
 import numpy as np
 
 from ..errors import DaetissueError
-from ..options import (CELLS, JACOBIANS, LINEAR_SOLVERS, METHODS, PACKINGS, SHAPES,
-                       SIGMAS, SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
+from ..options import (CELLS, FIT_JACOBIANS, JACOBIANS, LINEAR_SOLVERS, METHODS,
+                       PACKINGS, SHAPES, SIGMAS, SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
                        SWITCHING)
 from . import arguments
 
@@ -473,8 +473,15 @@ def add_fit(sub):
     p.add_argument("--weights", choices=WEIGHTINGS,
                    help="residual weights per series: none, or scale = 1/RMS of the "
                         "series (default: none for force, scale for moduli)")
+    p.add_argument("--jacobian", choices=FIT_JACOBIANS,
+                   help="the Jacobian from the forward sensitivities or by finite "
+                        "differences (default: sensitivity where the scene supports "
+                        "it and no --jobs, else finite-difference)")
     p.add_argument("--jac", choices=JACOBIANS, default=JACOBIANS[0],
                    help="finite differences of the Jacobian (default: forward)")
+    p.add_argument("--profile", action="store_true",
+                   help="also profile-likelihood 95%% intervals (each parameter on a "
+                        "grid, the others re-optimised) and profile.png")
     p.add_argument("--diff-step", type=_positive, default=1e-5,
                    help="relative finite-difference step (default: 1e-05)")
     p.add_argument("--columns", type=_columns, metavar="NAME=COLUMN,...",
@@ -522,9 +529,10 @@ def _fit(args):
                               result.residual_rms_by_series.items())
         print(f"residual RMS {by_series}; {result.n_runs} runs, {result.njev} "
               f"Jacobians, {result.wall_time_s:.1f} s; {result.message}")
+        print(result.summary())
         for note in result.notes:
             print(f"note: {note}")
-        print(f"-> {files[0]}, {files[1]}")
+        print(f"-> {', '.join(map(str, files))}")
         status = max(status, 0 if result.success else 1)
     return status
 

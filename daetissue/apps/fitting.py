@@ -51,6 +51,10 @@ class FitError(DaetissueError):
     """A fit cannot start or cannot go on (bad data, parameters, bounds, failed runs)."""
 
 
+class NoSensitivities(FitError):
+    """The run gave no sensitivities (a scene without unknowns): finite differences."""
+
+
 # -- data ------------------------------------------------------------------------------
 
 @dataclass
@@ -334,6 +338,9 @@ class Model:
         result = self._run(x, sensitive=True)
         if result is None or self._values(result) is None:
             return None
+        if result.sensitivities is None:          # no unknowns: nothing integrated
+            raise NoSensitivities(f"{self.scene.source} has no unknowns whose "
+                                  f"sensitivities IDA would integrate")
         columns = [result.sensitivities[k]["force"] for k in self.keys]
         if self.data.kind == "force":
             idx = self._index(result.t)
@@ -819,7 +826,8 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         How the Jacobian is formed: from one run with the forward sensitivities of the
         fitted parameters (docs/sensitivities.md), or by finite differences.  Default:
         "sensitivity" where every scene supports them, else finite differences, with
-        one logged line saying why (the choice and the reason are in the result).
+        one logged line saying why (the choice and the reason are in the result); with
+        an ``executor``, finite differences (whose columns run on its workers).
     jac : {"forward", "central"}
         Finite differences (p or 2p runs per Jacobian) in steps ``diff_step`` relative
         to each parameter.
@@ -864,7 +872,10 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         raise FitError(f"sigma = {sigma!r}: must be one of {', '.join(map(repr, SIGMAS))}")
     ws = [_weights(d, sigma_weights(d) if weights is None and getattr(d, "sigma", None)
                    else weights) for d in datas]
-    method, reason = jacobian_method(scenes, datas, names, jacobian)
+    if executor is not None and jacobian is None:     # what the workers parallelise
+        method, reason = "finite-difference", "its columns run on the executor's workers"
+    else:
+        method, reason = jacobian_method(scenes, datas, names, jacobian)
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
     residual = StackedResidual(models, datas, ws, names, on_failure)
     residual.start(start)
@@ -874,9 +885,15 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         """From the sensitivity run at x, or finite differences in steps relative to
         each parameter (1e-3 of its start value near zero; ``columns`` only); with an
         ``executor`` the first point of every difference runs there at once."""
+        nonlocal method, reason
         x = np.asarray(x, float)
         if method == "sensitivity":
-            J = residual.derivatives(x)
+            try:
+                J = residual.derivatives(x)
+            except NoSensitivities as exc:
+                method, reason = "finite-difference", str(exc)
+                LOG.warning("fit: finite-difference Jacobian: %s", reason)
+                return jacobian_fn(x, f0, columns)
             if J is not None:
                 return J if columns is None else J[:, columns]
             raise FitError(f"the sensitivity run at {_fmt(names, x)} failed "

@@ -192,7 +192,8 @@ def cli_fits(scene, args):
         seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
         bounds=dict(args.bounds or ()), x0=dict(args.x0 or ()), weights=args.weights,
         sigma=getattr(args, "sigma", "rescaled"), jac=args.jac, diff_step=args.diff_step,
-        rtol=args.rtol, atol=args.atol, max_nfev=args.max_nfev)
+        rtol=args.rtol, atol=args.atol, max_nfev=args.max_nfev,
+        jacobian=getattr(args, "jacobian", None), profile=getattr(args, "profile", False))
     if args.separately and len(args.data) > 1:
         return [(d, r, out / Path(d).stem) for d, r in zip(args.data, results)]
     return [(", ".join(args.data), results[0], out)]
