@@ -374,9 +374,12 @@ class Model:
                                         for n, v in zip(self.names, x)})
         except SceneError as exc:              # a combination the law refuses
             return self._fail(str(exc))
+        # the theta-scheme has a step, not tolerances (simulate refuses them there)
+        tolerances = ({} if scene.solver["method"] == "theta" else
+                      {"rtol": self.rtol, "atol": self.atol})
         started = time.perf_counter()
-        result = simulate(scene, rtol=self.rtol, atol=self.atol,
-                          sensitivities=self.keys if sensitive else None)
+        result = simulate(scene, sensitivities=self.keys if sensitive else None,
+                          **tolerances)
         wall = time.perf_counter() - started
         if sensitive:
             self.sensitivity_wall += wall

@@ -1,0 +1,181 @@
+"""Fits on forward sensitivities (issue 14, point 5): what they cost against finite
+differences, a tissue fit, and the sensitivities' error test.
+
+1. porous: the six-parameter porous bar fit of studies/fitting.py (the Fig. 4.7 bar
+   shortened to 204 s, G' and delta of the 5% and the 10% stretch fitted together, all
+   six parameters of 4.5.2, start x1.2, 0.8, 1.25, 0.8, 0.9, 1.1), noise 0 and 1%,
+   with jacobian="sensitivity" and "finite-difference" (forward): wall time, runs,
+   runs-equivalent, the optimum of each                   -> fit_sensitivity_porous.csv
+2. monolayer: k and gamma0 of the 300-cell monolayer (models/fluidisation_monolayer.toml)
+   on a shortened protocol (the 10% stretch 0 -> 2 -> 4 s, then the 0.1% oscillation to
+   ``--end`` s, default 24), fitted to its force curve (every 0.25 s) with 1% noise
+   (data from a run at rtol 1e-8, the fits at the scene's 1e-6), from x1.2, x0.8: wall
+   time, the 95% intervals (Wald and, with the profile, profile likelihood)
+                                                         -> fit_sensitivity_monolayer.csv,
+                                                            fit_sensitivity_profile.png
+3. errortest: a 10 x 10 porous grid (models/fluidisation_grid.toml, 24 s, rtol 1e-6),
+   sensitivities of law.k and law.gamma0 out of and in IDA's error test (IDAS errconS):
+   steps, wall time, and their error against a reference (in the error test at rtol
+   1e-9)                                                 -> fit_sensitivity_errortest.csv
+
+    python studies/fit_sensitivity.py [--only porous,monolayer,errortest] [--quick]
+                                      [--end 24] [--out DIR]
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+import daetissue  # noqa: E402
+from daetissue.apps.fitting import fit  # noqa: E402
+from daetissue.apps.identifiability import profile_figure  # noqa: E402
+from fitting import porous_data  # noqa: E402  (studies/fitting.py)
+
+FIG = ROOT / "docs" / "figures"
+SIX = ("k", "gamma0", "c1", "c2_plus", "c2_minus", "c3")
+FACTORS = (1.2, 0.8, 1.25, 0.8, 0.9, 1.1)
+METHODS = ("sensitivity", "finite-difference")
+
+
+def write_csv(out, name, rows):
+    path = out / name
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"-> {path}", flush=True)
+
+
+def fit_row(case, level, method, res, truth, wall):
+    row = {"case": case, "noise": level, "jacobian": res.jacobian_method, "wall_s": wall,
+           "runs": res.cost["runs"], "sensitivity_runs": res.cost["sensitivity_runs"],
+           "runs_equivalent": res.cost["runs_equivalent"],
+           "one_run_s": res.cost["run_wall_s"], "nfev": res.nfev, "njev": res.njev,
+           "success": res.success, "residual_rms": res.residual_rms}
+    for n in res.names:
+        lo, hi = res.ci95[n]
+        row.update({n: res.parameters[n], f"{n}_stderr": res.stderr[n],
+                    f"{n}_truth_in_ci": bool(lo <= truth[n] <= hi)})
+    print(row, flush=True)
+    print(res.table() + "\n" + res.summary(), flush=True)
+    return row
+
+
+def porous_study(out, quick):
+    end = 104.0 if quick else 204.0
+    names = SIX[:3] if quick else SIX
+    base = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml").updated(
+        {"protocol.end": end, "protocol.oscillation.end": end})
+    scenes = [base.updated({"protocol.strain": [[0.0, 0.0], [2.0, a], [4.0, 0.0]]})
+              for a in (0.05, 0.1)]
+    truth = {n: base.law.params[n] for n in names}
+    x0 = {n: truth[n] * f for n, f in zip(names, FACTORS)}
+    rows = []
+    for level in (0.0,) if quick else (0.0, 0.01):
+        rng = np.random.default_rng(31)            # the noise of studies/fitting.py
+        data = [porous_data(s, end, level, rng) for s in scenes]
+        for method in METHODS:
+            started = time.perf_counter()
+            res = fit(scenes, data, names, x0=x0, jacobian=method)
+            rows.append(fit_row("porous bar, 5% and 10%", level, method, res, truth,
+                                time.perf_counter() - started))
+    write_csv(out, "fit_sensitivity_porous" + ("_quick" if quick else "") + ".csv", rows)
+
+
+def monolayer_scene(end):
+    s = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
+    return s.updated({"protocol.end": end, "protocol.oscillation.end": end,
+                      "output.every": 0.25, "output.fields_every": None})
+
+
+def monolayer_study(out, quick, end=24.0):
+    end = 8.0 if quick else end
+    s = monolayer_scene(end)
+    names = ("k", "gamma0")
+    truth = {n: s.law.params[n] for n in names}
+    x0 = {"k": 1.2 * truth["k"], "gamma0": 0.8 * truth["gamma0"]}
+    r = daetissue.simulate(s, rtol=1e-8, atol=1e-11, keep_fields=False)
+    assert r.success, r.message
+    rng = np.random.default_rng(17)
+    data = {"t": r.t, "force": r.force + 0.01 * np.abs(r.force).max()
+            * rng.standard_normal(r.t.size)}
+    rows, profiled = [], None
+    for method, profile in (("sensitivity", False), ("finite-difference", False),
+                            ("sensitivity", True)):
+        started = time.perf_counter()
+        res = fit(s, data, names, x0=x0, jacobian=method, rtol=1e-6, atol=1e-9,
+                  profile=profile)
+        row = fit_row(f"monolayer 300 cells, {end:g} s" + (", profile" if profile else ""),
+                      0.01, method, res, truth, time.perf_counter() - started)
+        if profile:
+            for n in names:
+                lo, hi = res.profile[n]["interval"]
+                row.update({f"{n}_profile_lo": lo, f"{n}_profile_hi": hi,
+                            f"{n}_truth_in_profile": bool(lo <= truth[n] <= hi)})
+            row["profile_runs_equivalent"] = res.profile["cost"]["runs_equivalent"]
+            profiled = res
+        rows.append(row)
+    tag = "_quick" if quick else ""
+    write_csv(out, f"fit_sensitivity_monolayer{tag}.csv", rows)
+    fig = profile_figure(profiled.profile, profiled.names, profiled.parameters)
+    fig.savefig(out / f"fit_sensitivity_profile{tag}.png", dpi=120)
+    print(f"-> {out / f'fit_sensitivity_profile{tag}.png'}", flush=True)
+
+
+def errortest_study(out, quick):
+    n, end = (5, 8.0) if quick else (10, 24.0)
+    s = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml").updated(
+        {"geometry.nx": n, "geometry.ny": n, "protocol.end": end,
+         "protocol.oscillation.end": end, "output.every": 0.25})
+    names = ["law.k", "law.gamma0"]
+    ref = daetissue.simulate(s, rtol=1e-9, atol=1e-12, sensitivities=names,
+                             sensitivity_error_test=True)
+    assert ref.success, ref.message
+    reference = np.array([ref.sensitivities[k]["force"] for k in names])
+    rows = []
+    for error_test in (False, True, False, True):      # twice each, interleaved
+        started = time.perf_counter()
+        r = daetissue.simulate(s, sensitivities=names, sensitivity_error_test=error_test)
+        wall = time.perf_counter() - started
+        got = np.array([r.sensitivities[k]["force"] for k in names])
+        errors = np.abs(got - reference).max(axis=1) / np.abs(reference).max(axis=1)
+        rows.append({"scene": f"{n}x{n} porous grid, {end:g} s", "rtol": s.solver["rtol"],
+                     "error_test": error_test, "wall_s": wall, "steps": r.steps,
+                     "residual_evals": r.residual_evals,
+                     **{f"error_{k}": float(e) for k, e in zip(names, errors)},
+                     "force_error": float(np.abs(r.force - ref.force).max()
+                                          / np.abs(ref.force).max())})
+        print(rows[-1], flush=True)
+    write_csv(out, "fit_sensitivity_errortest" + ("_quick" if quick else "") + ".csv", rows)
+
+
+STUDIES = {"porous": porous_study, "monolayer": monolayer_study,
+           "errortest": errortest_study}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--only", default=",".join(STUDIES))
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--end", type=float, default=24.0,
+                        help="end of the monolayer's shortened protocol (s)")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    out = Path(args.out) if args.out else FIG
+    out.mkdir(parents=True, exist_ok=True)
+    for name in args.only.split(","):
+        if name == "monolayer":
+            monolayer_study(out, args.quick, args.end)
+        else:
+            STUDIES[name](out, args.quick)
+
+
+if __name__ == "__main__":
+    main()
