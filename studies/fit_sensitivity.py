@@ -9,8 +9,9 @@ differences, a tissue fit, and the sensitivities' error test.
 2. monolayer: k and gamma0 of the 300-cell monolayer (models/fluidisation_monolayer.toml)
    on a shortened protocol (the 10% stretch 0 -> 2 -> 4 s, then the 0.1% oscillation to
    ``--end`` s, default 24), fitted to its force curve (every 0.25 s) with 1% noise
-   (data from a run at rtol 1e-8, the fits at the scene's 1e-6), from x1.2, x0.8: wall
-   time, the 95% intervals (Wald and, with the profile, profile likelihood)
+   (data from a run at rtol 1e-8, the fits at the scene's 1e-6 with the optimiser's
+   tolerances at 1e-6 too), from x1.2, x0.8: wall time, the 95% intervals (Wald and,
+   with the profile, profile likelihood)
                                                          -> fit_sensitivity_monolayer.csv,
                                                             fit_sensitivity_profile.png
 3. errortest: a 10 x 10 porous grid (models/fluidisation_grid.toml, 24 s, rtol 1e-6),
@@ -110,8 +111,11 @@ def monolayer_study(out, quick, end=24.0):
     for method, profile in (("sensitivity", False), ("finite-difference", False),
                             ("sensitivity", True)):
         started = time.perf_counter()
+        # optimiser tolerances at the integration's: below rtol the cost is IDA's
+        # noise, on which the trust region would only shrink (measured on a 5 x 5
+        # grid: 18 evaluations instead of 5 at 1e-10, for the same optimum to 4e-8)
         res = fit(s, data, names, x0=x0, jacobian=method, rtol=1e-6, atol=1e-9,
-                  profile=profile)
+                  ftol=1e-6, xtol=1e-6, gtol=1e-6, profile=profile)
         row = fit_row(f"monolayer 300 cells, {end:g} s" + (", profile" if profile else ""),
                       0.01, method, res, truth, time.perf_counter() - started)
         if profile:

@@ -323,7 +323,7 @@ class Model:
         self.keys = [scene_key(n) for n in names]
         self.runs = self.failed = self.sensitivity_runs = 0
         self.wall = self.sensitivity_wall = 0.0     # s in the runs, plain and sensitivity
-        self.reference_wall = None                  # s of the first plain run (at x0)
+        self.plain_walls = []                       # s of each plain run, the first at x0
         self.last_failure = ""
 
     def __call__(self, x):
@@ -385,8 +385,7 @@ class Model:
             self.sensitivity_wall += wall
         else:
             self.wall += wall
-            if self.reference_wall is None:
-                self.reference_wall = wall
+            self.plain_walls.append(wall)
         if not result.success:
             return self._fail(result.message)
         return result
@@ -439,7 +438,8 @@ class FitResult:
     ``jacobian_method``: "sensitivity" or "finite-difference" (``jacobian_reason``: why
     not the sensitivities, if not asked for); ``cost``: ``runs``,
     ``sensitivity_runs``, ``failed_runs``, ``model_wall_s`` (s in the model runs),
-    ``run_wall_s`` (s of the plain run at x0) and ``runs_equivalent`` (their ratio);
+    ``run_wall_s`` (s of one plain run: the median of the fit's), ``x0_run_wall_s``
+    (the first, at x0) and ``runs_equivalent`` (model_wall_s / run_wall_s);
     ``identifiability``: :func:`identifiability.identifiability` at the optimum;
     ``profile``: the profile-likelihood intervals when asked for
     (:func:`identifiability.profile`, with their ``cost``).
@@ -857,7 +857,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     FitResult
         Estimates, standard errors, 95% intervals, curves, costs (``cost``: runs and
         sensitivity runs, and their wall time in runs-equivalent, that is over the wall
-        time of the plain run at x0) and the identifiability report.  Bad input raises
+        time of one plain run, :func:`fit_cost`) and the identifiability report.  Bad input raises
         FitError (one line).
     """
     from scipy.optimize import least_squares
@@ -1044,14 +1044,17 @@ def sensitivity_refusal(scene, data, names) -> str:
 
 def fit_cost(models) -> dict:
     """Runs, sensitivity runs and failed runs of the models, their wall time (s), the
-    wall time of one plain run at x0 (s, all data sets) and the ratio of the two: the
-    fit's cost in runs-equivalent."""
+    wall time of one plain run (s, of all data sets: the median over the fit's plain
+    runs, the first of them at x0 -- one run's wall time on a shared machine is too
+    noisy a unit) and the ratio of the two: the fit's cost in runs-equivalent."""
     wall = sum(mo.wall + mo.sensitivity_wall for mo in models)
-    reference = sum(mo.reference_wall or 0.0 for mo in models)
+    reference = sum(float(np.median(mo.plain_walls)) if mo.plain_walls else 0.0
+                    for mo in models)
     return {"runs": sum(mo.runs for mo in models),
             "sensitivity_runs": sum(mo.sensitivity_runs for mo in models),
             "failed_runs": sum(mo.failed for mo in models),
             "model_wall_s": wall, "run_wall_s": reference,
+            "x0_run_wall_s": sum(mo.plain_walls[0] for mo in models if mo.plain_walls),
             "runs_equivalent": wall / reference if reference > 0 else math.inf}
 
 
