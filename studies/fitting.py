@@ -33,13 +33,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
-from daetissue.apps.fitting import fit, scene_key  # noqa: E402
+from daetissue.apps.fitting import fit as fit_with, scene_key  # noqa: E402
 from daetissue.analysis.moduli import moduli_series  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
 ACTIVE3 = ("k_spring", "0.k", "1.k", "0.gamma", "1.gamma")
 MAXWELL3 = ("k_spring", "0.k", "1.k", "0.eta", "1.eta")
 PERTURB = (1.3, 0.7, 1.4, 0.6, 1.5)          # start = truth x these factors
+
+
+def fit(*args, **kwargs):
+    """fit() on finite differences: the runs and seconds of docs/fitting.md are theirs
+    (the fits on sensitivities are studies/fit_sensitivity.py's)."""
+    return fit_with(*args, jacobian="finite-difference", **kwargs)
 
 
 def scene(name, **changes):

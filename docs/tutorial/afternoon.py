@@ -86,8 +86,10 @@ def afternoon(out, quick=False):
     data = read_measured(HERE / "force_measured.csv",
                          {"t": "time_s", "force": "force_nN", "sigma": "sd_nN"})
     stretch = scene.updated({"protocol.end": 10.0, "protocol.oscillation": None})
+    # finite differences (the runs the page quotes; jacobian="sensitivity", the
+    # default, gives the same estimates from fewer, costlier runs: docs/fitting.md)
     fitted = fit(stretch, data, ["k", "gamma0"], x0=X0, weights=sigma_weights(data),
-                 rtol=1e-7, atol=1e-10, diff_step=1e-4)
+                 rtol=1e-7, atol=1e-10, diff_step=1e-4, jacobian="finite-difference")
     # 6. uncertainty: the sigmas are the data's errors (absolute), or only their ratios
     r = fitted.curve["force"]["residual"] / data.sigma["force"]
     report = {"sigma": "absolute", "chi2": float(r @ r), "dof": fitted.dof,
