@@ -191,3 +191,33 @@ def test_cli_fit_reports_cost_identifiability_and_profiles(tmp_path, capsys):
         assert lo < {"k": K, "eta": ETA}[n] < hi
     for name in ("fit.png", "identifiability.png", "profile.png"):
         assert (out / name).stat().st_size > 10000
+
+
+def test_the_moduli_derivatives_are_central_differences_of_the_moduli():
+    """G' and delta of sliding windows (4.23) differentiated along d(force)/dp against
+    central differences of the model's moduli between two runs (steps 1e-3 relative:
+    their error, from steps 1e-3 and 1e-4, is 4e-7 of the column's scale)."""
+    from daetissue.apps.fitting import Model, as_data
+
+    scene = daetissue.scene_from_dict(bar_scene(
+        {"type": "active", "k": 1.3, "gamma": 0.7},
+        {"strain": [[0.0, 0.0], [1.0, 0.05], [2.0, 0.05]], "end": 10.0,
+         "oscillation": {"amplitude": 1e-2, "frequency": 0.75, "start": 2.0,
+                         "end": 10.0}}, {"every": 0.05}))
+    t = np.arange(5.0, 7.01, 0.5)
+    data = as_data({"t": t, "G_storage": np.ones(t.size), "delta": np.ones(t.size)})
+    model = Model(scene, data, ("k", "gamma"), 1e-11, 1e-14)
+    x = np.array([1.3, 0.7])
+    got = model.derivatives(x)
+    fd = {k: np.empty((t.size, 2)) for k in got}
+    for j in range(2):
+        h = 1e-3 * x[j]
+        up, down = model(x + h * np.eye(2)[j]), model(x - h * np.eye(2)[j])
+        for k in fd:
+            fd[k][:, j] = (up[k] - down[k]) / (2 * h)
+    # delta = atan(gamma / omega) does not depend on k (3.39): its column is ~0
+    assert np.abs(fd["delta"][:, 0]).max() < 1e-6 * np.abs(fd["delta"][:, 1]).max()
+    for k in fd:
+        scale = np.abs(fd[k]).max()
+        assert scale > 1e-2
+        np.testing.assert_allclose(got[k], fd[k], atol=2e-6 * scale)
