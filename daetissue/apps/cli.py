@@ -481,7 +481,8 @@ def add_fit(sub):
                    help="finite differences of the Jacobian (default: forward)")
     p.add_argument("--profile", action="store_true",
                    help="also profile-likelihood 95%% intervals (each parameter on a "
-                        "grid, the others re-optimised) and profile.png")
+                        "grid, the others re-optimised) and profile.png (default: "
+                        "off)")
     p.add_argument("--diff-step", type=_positive, default=1e-5,
                    help="relative finite-difference step (default: 1e-05)")
     p.add_argument("--columns", type=_columns, metavar="NAME=COLUMN,...",
