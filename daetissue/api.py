@@ -29,7 +29,7 @@ from .solvers.theta import Theta
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
              profile=False, keep_state=False, resume=False, keep_fields=True,
-             sensitivities=None, sensitivity_error_test=False):
+             sensitivities=None, sensitivity_error_test=None):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -72,8 +72,10 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         whose forward sensitivities IDA integrates with the run (docs/sensitivities.md):
         ``result.sensitivities[name]`` holds ``"force"`` and ``"mean_<state>"`` arrays
         over ``result.t``; with ``out``, also sensitivities.csv.
-    sensitivity_error_test : bool
-        Include the sensitivities in IDA's error test (IDAS's errconS; default off).
+    sensitivity_error_test : bool, optional
+        Include the sensitivities in IDA's error test (IDAS's errconS).  Default: on
+        for small systems (a bar: there it costs nothing, docs/sensitivities.md), off
+        for tissues.
 
     Returns
     -------
@@ -185,7 +187,7 @@ def _with_sensitivities(result, integrator, recorder):
     return result
 
 
-def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=False):
+def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=None):
     """The integrator of ``opts["method"]`` with its options."""
     if sensitivities is not None:
         if system.n == 0:

@@ -74,6 +74,20 @@ def parameter_indices(scene, names):
     return np.array([-1 if n == AMPLITUDE else keys.index(n) for n in names], np.int64)
 
 
+def bar_tangent(bar):
+    """The per-bar forward derivative of (g, r) (the residual kernel's outputs) along
+    seeds (dxi, dxj, dz, dzd, dp): an SX function, compilable as the residual is.
+
+    Inputs: (xi, xj, L0, z, zd, mode, p, dxi, dxj, dz, dzd, dp); output vec[dg; dr]."""
+    f = bar.residual
+    args = [ca.SX.sym(f"a{i}", f.sparsity_in(i)) for i in range(f.n_in())]
+    xi, xj, _, z, zd, _, p = args
+    seeds = [ca.SX.sym(f"d{i}", a.sparsity()) for i, a in enumerate((xi, xj, z, zd, p))]
+    g, r = f(*args)
+    out = ca.jtimes(ca.vertcat(g, r), ca.vertcat(xi, xj, z, zd, p), ca.vertcat(*seeds))
+    return ca.Function("bar_tangent", args + seeds, [ca.densify(out)])
+
+
 class SensitivityGraph:
     """The sensitivity residual and its derivatives for one System and parameter list.
 
@@ -109,10 +123,13 @@ class SensitivityGraph:
             if P else ca.MX(n, 0)
         seeds_in = ca.vertcat(y, yd, drive)
         sens = ca.jtimes(res, seeds_in, ca.vertcat(S, Sd, dd)) + Fp
-        self.f_residual = s.function("sensitivity_residual", [ca.densify(sens)],
-                                     extra=extra)
+        # the hot path: the same derivative through the compiled per-bar tangent kernel
+        self.f_residual = s.function("sensitivity_residual",
+                                     [ca.densify(self.tangent_residual())], extra=extra)
         self._augmented = (ca.vertcat(res, ca.vec(sens)), extra)
         self._jtimes_eval = None
+        self._augmented_jacobian_eval = None
+        self._force_many = None
         # the force's sensitivity, and its time derivative along (ydot, drive rate)
         fp = self.force_columns(Gp)
         fp = ca.horzcat(*[fp[:, k] if k >= 0 else ca.MX(1, 1) for k in self.index]) \
@@ -121,6 +138,12 @@ class SensitivityGraph:
         self.f_force = s.function("sensitivity_force", [ca.densify(dforce)], extra=extra)
         self.residual_eval = s.evaluator(self.f_residual)
         self.force_eval = s.evaluator(self.f_force)
+        # F_y and F_ydot (CSC data on the system's pattern) in one call: the block
+        # Newton matrix's products at every preconditioner setup
+        args = [sym[k] for k in ("y", "yd", "drive", "mode", "p")]
+        J0 = s.f_jacobian(*args, 0.0)
+        self.f_jacobian_parts = s.function("jacobian_parts", [J0, s.f_jacobian(*args, 1.0) - J0])
+        self.jacobian_parts_eval = s.evaluator(self.f_jacobian_parts)
 
     @property
     def jtimes_eval(self):
@@ -140,6 +163,81 @@ class SensitivityGraph:
                                        with_cj=True, extra=extra + [("v", v)])
             self._jtimes_eval = s.evaluator(self.f_jtimes)
         return self._jtimes_eval
+
+    def tangent_residual(self):
+        """MX: F_y S + F_ydot Sd + F_p + F_drive dd (n x P) through the per-bar tangent
+        kernel (:func:`bar_tangent`), mapped over bars x parameters and compiled like the
+        residual (daetissue.model.codegen.mapped): the P directions are P copies of the
+        bars, each with its seeds -- the gathered S, Sd, d(drive)/dp and the unit vector
+        of its parameter -- and the equilibrium rows are the forward derivative of the
+        (linear but for the force-control row) assembly, column by column."""
+        s, L, P = self.system, self.system.layout, self.P
+        n, nb, nz, dim, nx = s.n, s.nb, s.nz, s.dim, s.n_x
+        y, drive = s.sym["y"], s.sym["drive"]
+        S, Sd, dd = self.sym["S"], self.sym["Sd"], self.sym["dd"]
+        if P == 0:
+            return ca.MX(n, 0)
+        # the positions' directions: x_all = X + D u_applied + S_y y is affine in (y, drive)
+        dx_all = ca.mtimes(dm(L.D_flat[:, None]), dd[0, :]) + ca.mtimes(dm(L.S), S)
+        cols = nb * P                       # column k nb + b: bar b, parameter k
+        dXi = ca.reshape(dx_all[L.i_coord.tolist(), :], dim, cols)
+        dXj = ca.reshape(dx_all[L.j_coord.tolist(), :], dim, cols)
+        dZ = ca.reshape(S[nx:, :], nz, cols)
+        dZd = ca.reshape(Sd[nx:, :], nz, cols)
+        unit = np.zeros((s.bar.n_params, P))
+        for k, index in enumerate(self.index):
+            if index >= 0:
+                unit[index, k] = 1.0
+        dp = dm(np.repeat(unit, nb, axis=1))
+        base = [ca.repmat(a, 1, P) for a in s.bar_args[:6]] + [s.bar_args[6]]
+        out = mapped(bar_tangent(s.bar), cols, [6])(*base, dXi, dXj, dZ, dZd, dp)
+        G, _ = mapped(s.bar.residual, nb, s.broadcast)(*s.bar_args)
+        # the equilibrium rows' derivative, with G given: linear in (G, y, drive)
+        # but for the force-control row's c (sign sum g - F) + (1 - c)(u - u_applied)
+        Gs, dGs = ca.MX.sym("G", dim, nb), ca.MX.sym("dG", dim, nb)
+        dy, ddrive = ca.MX.sym("dy", n), ca.MX.sym("ddrive", SIZE)
+        eq = s.equilibrium(Gs, y, drive)
+        d_eq = ca.Function("equilibrium_tangent", [Gs, y, drive, dGs, dy, ddrive],
+                           [ca.jtimes(eq, ca.vertcat(ca.vec(Gs), y, drive),
+                                      ca.vertcat(ca.vec(dGs), dy, ddrive))])
+        rows_x = d_eq.map("equilibrium_tangent_map", "serial", P, [0, 1, 2], [])(G, y, drive, out[:dim, :], S, dd)
+        return ca.vertcat(rows_x, ca.reshape(out[dim:, :], nz * nb, P))
+
+    @property
+    def augmented_jacobian_eval(self):
+        """The exact iteration matrix of the augmented system [y, s_1..s_P] at IDA's
+        cj, dense and column-major (the dense path of small systems; built on first
+        use): d(F, sens)/d(y, S) + cj d(F, sens)/d(ydot, Sd), second derivatives of F
+        in the coupling of s_k to y."""
+        if self._augmented_jacobian_eval is None:
+            s, (aug, extra) = self.system, self._augmented
+            sym, S, Sd = s.sym, self.sym["S"], self.sym["Sd"]
+            J = (ca.jacobian(aug, ca.vertcat(sym["y"], ca.vec(S)))
+                 + sym["cj"] * ca.jacobian(aug, ca.vertcat(sym["yd"], ca.vec(Sd))))
+            fn = s.function("augmented_jacobian", [ca.densify(ca.vec(J))], with_cj=True,
+                            extra=extra)
+            self._augmented_jacobian_eval = s.evaluator(fn)
+        return self._augmented_jacobian_eval
+
+    def force_many(self, Y, YD, drives, S, dd, batch=64):
+        """d(force)/dp at many states: rows of Y, YD, drives (k, 3), S (k, n P) as
+        integrated (column k of S_t is S[t, k n:(k + 1) n]), dd (k, 3 P) likewise;
+        returns (k, P).  One CasADi map over ``batch`` states per call."""
+        if self._force_many is None:
+            fn = self.f_force
+            self._force_many = self.system.evaluator(
+                fn.map(f"{fn.name()}_many", "serial", batch, [3, 4], []))
+        bound, n, P = self._force_many, self.system.n, self.P
+        k = len(Y)
+        out = np.empty((k, P))
+        zero = np.zeros(n * P * batch)
+        for i in range(0, k, batch):
+            m = min(batch, k - i)
+            rows = np.r_[np.arange(i, i + m), np.full(batch - m, i + m - 1)]
+            res = bound(y=Y[rows].ravel(), yd=YD[rows].ravel(), drive=drives[rows].ravel(),
+                        S=S[rows].ravel(), Sd=zero, dd=dd[rows].ravel())[0]
+            out[i:i + m] = res.reshape(batch, P)[:m]
+        return out
 
     def parameter_columns(self, per_bar, drive):
         """MX: F_p (n x n_params) from the per-bar kernel outputs vec[Gp, Rp] (columns:

@@ -300,6 +300,15 @@ class IDA(Integrator):
     def record(self, t, y, yd):
         self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
 
+    def record_many(self, ts, Y, YD, drives):
+        """Record the states (rows of Y, YD) of a chunk at times ``ts``."""
+        self.recorder.record_many(ts, Y, YD, drives, self.drive.strain(ts, Y))
+
+    def system_part(self, Y):
+        """Hook: the system's unknowns in IDA's states (rows of Y); here all of them
+        (the sensitivity integrator's states are longer)."""
+        return Y
+
     def step_loop(self, t, y, yd, targets, recorded):
         """One ``step`` per output time, from (t, y, yd); roots handled on return."""
         ida, t1 = self.ida, self.run.t1
@@ -358,7 +367,7 @@ class IDA(Integrator):
         is checked at the chunk's outputs; if it fails there, or IDA fails, the chunk
         is replayed output by output (``step_loop``), which records every output
         before the failure and locates it."""
-        s, rec, drive = self.system, self.recorder, self.drive
+        s, drive = self.system, self.drive
         i = 0
         while len(targets) - i >= 2:
             chunk = targets[i:i + SOLVE_CHUNK]
@@ -377,12 +386,12 @@ class IDA(Integrator):
             if sol.status < 0 or len(ts) != len(chunk):
                 return self.step_loop(t, y, yd, targets[i:], recorded)
             drives = drive.many(ts)
-            if s.evaluate_many(s.f_events, Y, YD, drives)[:, 0].min() < 0:
+            if s.evaluate_many(s.f_events, self.system_part(Y), self.system_part(YD),
+                               drives)[:, 0].min() < 0:
                 return self.step_loop(t, y, yd, targets[i:], recorded)
             keep = np.array([tk in recorded for tk in chunk])
             if keep.any():
-                rec.record_many(ts[keep], Y[keep], YD[keep], drives[keep],
-                                drive.strain(ts[keep], Y[keep]))
+                self.record_many(ts[keep], Y[keep], YD[keep], drives[keep])
             t, y, yd = float(ts[-1]), Y[-1].copy(), YD[-1].copy()
             i += len(chunk)
         if i < len(targets):

@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 from sksundae.ida import IDAJacTimes
 
-from ..dae.condensation import CondensedSolver
+from ..dae.condensation import CondensedSolver, Singular
 from ..dae.drive import F_TARGET, SIZE, U_APPLIED
 from ..dae.sensitivity import AMPLITUDE, SensitivityGraph
 from ..errors import DaetissueError
@@ -39,6 +39,13 @@ from .base import Advance
 from .ida import IDA
 
 HUGE = 1e20                 # the absolute tolerance that excludes a component from the error test
+# up to this many augmented unknowns n (P + 1), the sensitivities are in the error test
+# by default and IDA's dense LU on the exact augmented matrix (filled at its setups)
+# replaces GMRES: no Python per Newton iteration but the residual (Fig. 4.7 bar, n = 2,
+# p = 6: 3.0 plain runs, against 7 for GMRES out of the error test, and 10x more
+# accurate; studies/sensitivity_cost.py)
+DENSE_AUGMENTED = 64
+SMALL_SYSTEM = 40           # up to this many unknowns, the block matrix is dense
 NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
 KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
 
@@ -52,8 +59,11 @@ class SensitivityIDA(IDA):
     recorder : the run's recorder
     names : sequence of str
         Dotted scene keys: ``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``.
-    error_test : bool
-        Include the sensitivities in IDA's local error test (IDAS's errconS).
+    error_test : bool or None
+        Include the sensitivities in IDA's local error test (IDAS's errconS).  None
+        (the default): on for small systems (n (P + 1) <= DENSE_AUGMENTED unknowns,
+        where IDA's dense LU on the exact augmented matrix makes it cost no more than
+        a run without it, measured on the Fig. 4.7 bar), off otherwise.
     newton : {"block", "exact"}, optional
         Newton's matrix: block diagonal with the system's own iteration matrix in every
         block (IDAS's simultaneous corrector; the default out of the error test), or
@@ -61,10 +71,11 @@ class SensitivityIDA(IDA):
         default in the error test).
     **options
         IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
-        always the condensed GMRES path.
+        the dense LU of the augmented matrix for small systems in the error test, GMRES
+        with a block preconditioner otherwise.
     """
 
-    def __init__(self, system, recorder, names, error_test=False, newton=None,
+    def __init__(self, system, recorder, names, error_test=None, newton=None,
                  **options):
         if options.get("switching") == "exact" and system.nsw:
             raise DaetissueError("sensitivities with switching 'exact' are not supported "
@@ -73,7 +84,8 @@ class SensitivityIDA(IDA):
         self.graph = SensitivityGraph(system, names)
         self.names, self.P = tuple(names), self.graph.P
         self.amplitude = np.array([n == AMPLITUDE for n in self.names])
-        self.error_test = bool(error_test)
+        small_augmented = system.n * (self.P + 1) <= DENSE_AUGMENTED
+        self.error_test = small_augmented if error_test is None else bool(error_test)
         # in the error test the sensitivities are in Newton's convergence test too, which
         # the block matrix (its coupling dropped) then fails (measured: convergence
         # failures at every step on an 8 x 8 grid): the exact matrix by default there
@@ -85,8 +97,19 @@ class SensitivityIDA(IDA):
         self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
         self.prev = None             # the last segment's end, for the next start
         self.coef = np.zeros((4, self.P))   # the drive's sensitivity in the running segment
+        self.coef_any = False
         self.segment = None
-        super().__init__(system, recorder, linear_solver="condensed", **options)
+        # the dense LU needs the exact matrix: with the block one, setups at a cj up to
+        # 40-67% off IDA's (its dense solve rescales instead) leave the sensitivities
+        # unconverged out of the error test (measured: 2e-5 relative on the porous bar
+        # at rtol 1e-9, against 5e-7 with GMRES, whose J v has the current cj)
+        self.dense_augmented = small_augmented and self.newton == "exact"
+        # the block Newton matrix of a small system as dense arrays (GMRES's J v and
+        # psolve: one small product each, instead of sparse and condensed solves)
+        self.small = system.n <= SMALL_SYSTEM and self.newton == "block"
+        self.zero_drive = np.zeros((SIZE, self.P))
+        super().__init__(system, recorder, linear_solver="dense" if self.dense_augmented
+                         else "condensed", **options)
         self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
                           sensitivity_phase_ends=self.phase_ends)   # grows as it runs
 
@@ -124,10 +147,47 @@ class SensitivityIDA(IDA):
             atol_s = np.repeat(atol / scale, n)
         else:
             atol_s = np.full(n * self.P, HUGE)
-        return {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
-                "krylov_dim": KRYLOV_DIM, "algebraic_idx": None,
+        options = {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
+                   "algebraic_idx": None}
+        if self.dense_augmented:
+            return {**options, "jacfn": self.dense_jacobian()}
+        return {**options, "krylov_dim": KRYLOV_DIM,
                 "jactimes": IDAJacTimes(None, self.exact_jtimes() if self.newton == "exact"
                                         else self.block_jtimes(self._setup))}
+
+    def dense_jacobian(self):
+        """IDA's dense Jacobian callback for the augmented system: the exact matrix
+        (``newton = "exact"``) or the system's own matrix in every diagonal block."""
+        s, n, blocks, this = self.system, self.system.n, self.P + 1, self
+        if self.newton == "exact":
+            J = self.graph.augmented_jacobian_eval
+            size = n * blocks
+        else:
+            J = s.jacobian_eval
+            rows = np.concatenate([s.pattern_rows + k * n for k in range(blocks)])
+            cols = np.concatenate([s.pattern_cols + k * n for k in range(blocks)])
+        j_y, j_yd, j_drive, j_cj = J.input("y"), J.input("yd"), J.input("drive"), J.input("cj")
+        j_out, j_trigger = J.outputs[0], J.trigger
+        exact = self.newton == "exact"
+        if exact:
+            j_S, j_Sd, j_dd = J.input("S"), J.input("Sd"), J.input("dd")
+
+        def jacfn(t, y, yp, res, cj, JJ):
+            j_y[:] = y[:n]
+            j_yd[:] = yp[:n]
+            this.drive.fill(j_drive, t)
+            j_cj[0] = cj
+            if exact:
+                j_S[:] = y[n:]
+                j_Sd[:] = yp[n:]
+                j_dd[:] = this.drive_sensitivity(t).T.ravel()
+                j_trigger()
+                JJ[:, :] = j_out.reshape(size, size).T
+            else:
+                j_trigger()
+                JJ[rows, cols] = np.tile(j_out, blocks)
+
+        return jacfn
 
     def exact_jtimes(self):
         """J_aug v, exactly: CasADi's forward derivatives of the augmented residual
@@ -159,6 +219,13 @@ class SensitivityIDA(IDA):
         terms): Newton's matrix is approximate, its residual exact, so the converged
         solution is the same; GMRES then converges in one or two iterations."""
         n, blocks = self.system.n, self.P + 1
+        if self.small:          # dense transposes: the columns as rows, no copies
+
+            def jtimes(t, y, yp, res, v, Jv, cj):
+                V = v.reshape(blocks, n)
+                Jv[:] = (V @ setup["J0"] + cj * (V @ setup["Jd"])).ravel()
+
+            return jtimes
 
         def jtimes(t, y, yp, res, v, Jv, cj):
             V = v.reshape(blocks, n).T
@@ -172,13 +239,33 @@ class SensitivityIDA(IDA):
         drive, n, blocks = np.zeros(SIZE), self.system.n, self.P + 1
         setup = self._setup = {}            # this solver's matrices, for block_jtimes
         s, block = self.system, self.newton == "block"
+        parts = self.graph.jacobian_parts_eval
+
+        if self.small:          # dense n x n: the inverse's product, transposed
+
+            def psetup(t, y, yp, res, cj):
+                self.drive.fill(drive, t)
+                J0, Jd = parts(y=y[:n], yd=yp[:n], drive=drive)
+                J0, Jd = s.matrix(J0.copy()).toarray(), s.matrix(Jd.copy()).toarray()
+                setup["J0"], setup["Jd"] = J0.T.copy(), Jd.T.copy()
+                try:
+                    setup["inverse"] = np.linalg.inv(J0 + cj * Jd).T.copy()
+                except np.linalg.LinAlgError:
+                    raise Singular("the iteration matrix is singular (the DAE is "
+                                   "leaving index 1)") from None
+                setups[0] += 1
+
+            def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+                zvec[:] = (rvec.reshape(blocks, n) @ setup["inverse"]).ravel()
+
+            return _sundials.preconditioner(psetup, psolve)
 
         def psetup(t, y, yp, res, cj):
             self.drive.fill(drive, t)
             solver.setup(y[:n], yp[:n], drive, cj)
             if block:
-                setup["J0"] = s.jacobian(y[:n], yp[:n], drive, 0.0)
-                setup["Jd"] = s.jacobian(y[:n], yp[:n], drive, 1.0) - setup["J0"]
+                J0, Jd = parts(y=y[:n], yd=yp[:n], drive=drive)
+                setup["J0"], setup["Jd"] = s.matrix(J0.copy()), s.matrix(Jd.copy())
             setups[0] += 1
 
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):
@@ -190,9 +277,9 @@ class SensitivityIDA(IDA):
     def drive_sensitivity(self, t):
         """d(drive)/dp at t in the running segment, (3, P)."""
         seg, c = self.segment, self.coef
+        if seg is None or not self.coef_any:
+            return self.zero_drive
         out = np.zeros((SIZE, self.P))
-        if seg is None:
-            return out
         phase = seg.omega * (t - seg.phase_t0)
         value = c[0] + c[1] * (t - seg.t0) + c[2] * math.cos(phase) + c[3] * math.sin(phase)
         out[F_TARGET if self.drive.force else U_APPLIED] = self.drive.scale * value
@@ -213,7 +300,7 @@ class SensitivityIDA(IDA):
         # protocol.amplitude scales the table's values: d(value)/da = value
         amp = self.amplitude
         c[:, amp] = np.array([[seg.value0], [seg.rate], [0.0], [seg.amplitude]])
-        self.coef = c
+        self.coef, self.coef_any = c, bool(c.any())
 
     def quantity(self, kind, t, y, yd, S):
         """The controlled or conditioned quantity's sensitivity at fixed t and its time
@@ -322,14 +409,28 @@ class SensitivityIDA(IDA):
         self.end(run, stop.t, y1, yd1, S1, stop.ended)
         return Advance(stop.t, y1, yd1, stop.ended)
 
-    def chunked(self, t, y, yd, targets, recorded):
-        # outputs one by one: every recorded state carries its sensitivities
-        return self.step_loop(t, y, yd, targets, recorded)
-
     def record(self, t, y, yd):
         n = self.system.n
         self.keep(t, y[:n], yd[:n], y[n:].reshape(self.P, n).T)
         super().record(t, y[:n], yd[:n])
+
+    def record_many(self, ts, Y, YD, drives):
+        """A chunk's outputs (``solve``'s C loop), their sensitivities by one batched
+        evaluation."""
+        s, n, P = self.system, self.system.n, self.P
+        dd = np.array([self.drive_sensitivity(t).T.ravel() for t in ts]) \
+            if self.coef.any() else np.zeros((len(ts), SIZE * P))
+        dforce = self.graph.force_many(Y[:, :n], YD[:, :n], drives, Y[:, n:], dd)
+        k = len(ts)
+        means = (Y[:, n:].reshape(k, P, n)[:, :, s.n_x:].reshape(k, P, s.nb, s.nz)
+                 .mean(axis=2).transpose(0, 2, 1).reshape(k, -1) if s.nb
+                 else np.zeros((k, s.nz * P)))
+        for t, row in zip(ts, np.hstack([dforce, means])):
+            self.outputs[float(t)] = row
+        super().record_many(ts, Y[:, :n], YD[:, :n], drives)
+
+    def system_part(self, Y):
+        return Y[:, :self.system.n]
 
     def keep(self, t, y, yd, S):
         """The output sensitivities at t: force, then the mean of every state."""
@@ -362,6 +463,16 @@ class SensitivityIDA(IDA):
             status=sol.status, message=sol.message, y=np.asarray(sol.y)[:n]), t)
 
 
+def per_bar_columns(M, V):
+    """M_b V_b for every bar b and column: M (rows, k, nb) bars last, V (k, nb, m);
+    returns (rows, nb, m).  A sum over the small inner size k (the states or the
+    dimension): 3-4x faster than einsum's generic loop on a 20 x 20 grid."""
+    out = M[:, 0, :, None] * V[0][None]
+    for j in range(1, M.shape[1]):
+        out += M[:, j, :, None] * V[j][None]
+    return out
+
+
 def solve_columns(solver, R):
     """CondensedSolver.solve for the columns of R (n, m) at once: the per-bar products
     for all right-hand sides in one pass, one triangular solve with m columns (one
@@ -369,12 +480,17 @@ def solve_columns(solver, R):
     s = solver.system
     L, nx, nb, nz, dim = s.layout, s.n_x, s.nb, s.nz, s.dim
     m = R.shape[1]
-    r_z = R[nx:].reshape(nb, nz, m)
-    v = np.einsum("ijb,bjm->bim", solver.Wz, r_z)                    # Rz^-1 r_z
-    coupled = np.einsum("ijb,bjm->bim", solver.Gz, v).reshape(nb * dim, m)
+    if nz == 0:
+        v = np.zeros((0, nb, m))
+        coupled = np.zeros((nb * dim, m))
+    else:
+        v = per_bar_columns(solver.Wz, R[nx:].reshape(nb, nz, m).transpose(1, 0, 2))
+        coupled = per_bar_columns(solver.Gz, v).transpose(1, 0, 2).reshape(nb * dim, m)
     rhs = solver.condensation.reduce(R[:nx], coupled, solver.u_scale)
     dx = solver.lu.solve(rhs) if nx else np.zeros((0, m))
+    if nz == 0:
+        return dx
     ext = np.vstack([dx, np.zeros((1, m))])      # index -1: a prescribed coordinate
-    moved = ext[L.gj] - ext[L.gi]                                     # (nb, dim, m)
-    dz = v - np.einsum("idb,bdm->bim", solver.Wx, moved)
-    return np.vstack([dx, dz.reshape(nb * nz, m)])
+    moved = (ext[L.gj] - ext[L.gi]).transpose(1, 0, 2)               # (dim, nb, m)
+    dz = v - per_bar_columns(solver.Wx, moved) if dim else v
+    return np.vstack([dx, dz.transpose(1, 0, 2).reshape(nb * nz, m)])
