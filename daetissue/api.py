@@ -22,7 +22,8 @@ from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
-from .solvers.sensitivity import SensitivityIDA
+from .solvers.sensitivity import SegmentSensitivities, SensitivityIDA
+from .solvers.theta_sensitivity import ThetaSensitivity
 from .solvers.theta import Theta
 
 
@@ -88,7 +89,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                           max_steps=max_steps, switching=switching,
                           linear_solver=linear_solver)
     if sensitivities is not None:
-        _refuse_sensitivities(opts["method"], resume)
+        _refuse_sensitivities(opts["method"], resume, sensitivity_error_test)
     _warn_coarse_sampling(scene)
     system = System(scene)
     if opts["method"] == "ida":
@@ -166,11 +167,11 @@ def solver_options(scene, **given):
     return opts
 
 
-def _refuse_sensitivities(method, resume):
-    """Sensitivities are integrated by IDA, from the start of the run."""
-    if method != "ida":
-        raise DaetissueError(f"sensitivities need method 'ida' (not {method!r}): the "
-                             "theta-scheme's sensitivities are not implemented")
+def _refuse_sensitivities(method, resume, error_test=None):
+    """Sensitivities are integrated from the start of the run; the error test is IDA's."""
+    if method != "ida" and error_test:
+        raise DaetissueError("sensitivity_error_test applies to method 'ida' only: the "
+                             "theta-scheme has no error test")
     if resume:
         raise DaetissueError("sensitivities cannot be resumed from a checkpoint "
                              "(the checkpoint holds no sensitivities): run afresh")
@@ -180,7 +181,7 @@ def _with_sensitivities(result, integrator, recorder):
     """``result`` with the sensitivities of a SensitivityIDA run over result.t (and
     sensitivities.csv in the run directory; their names and phase ends are in the
     summary already, through the integrator's stats)."""
-    if isinstance(integrator, SensitivityIDA):
+    if isinstance(integrator, SegmentSensitivities):
         result.sensitivities = integrator.table(result.t)
         if recorder.writer is not None:
             recorder.writer.sensitivities(result.t, result.sensitivities)
@@ -193,6 +194,10 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
         if system.n == 0:
             raise DaetissueError("sensitivities: the scene has no unknowns to "
                                  "differentiate")
+        if opts["method"] == "theta":
+            return ThetaSensitivity(system, recorder, sensitivities, dt=opts["dt"],
+                                    theta=opts["theta"], tol=opts["newton_tol"],
+                                    maxiter=opts["newton_maxiter"])
         return SensitivityIDA(system, recorder, sensitivities, error_test,
                               rtol=opts["rtol"], atol=opts["atol"],
                               max_steps=opts["max_steps"], switching=opts["switching"],

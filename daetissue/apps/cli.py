@@ -4,6 +4,7 @@
                         [--dt DT] [--theta TH] [--every E] [--switching S] [--plot]
                         [--resume]
     daetissue compare SCENE [--out DIR] [--rtol R] [--atol A] [--dt DT] [--theta TH]
+                            [--sensitivity NAME ...]
     daetissue sweep-frequency SCENE [--time T] [--fmin F] [--fmax F] [--points N]
     daetissue bench SCENE [--methods ida,theta,scipy] [--repeats N] [--out DIR]
     daetissue make-tissue --cells N --out FILE [--shape rect|disc] [--packing hex|random]
@@ -204,6 +205,9 @@ def add_compare(sub):
     _out_option(p, "directory", "runs/<scene name>-compare")
     _solver_options(p, ("rtol", "atol", "dt", "theta", "every"))
     p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.add_argument("--sensitivity", action="append", metavar="NAME",
+                   help="also compare both integrators' d(force)/d(NAME) (a scene key, "
+                        "as for run); repeat for more (default: none)")
     p.set_defaults(handler=_compare)
 
 
@@ -213,7 +217,8 @@ def _compare(args):
     scene = _scene(args)
     out = _out(args, scene, "-compare")
     ida, fixed, diff = compare(scene, dt=args.dt, theta=args.theta, rtol=args.rtol,
-                               atol=args.atol, out=out, progress=not args.quiet)
+                               atol=args.atol, out=out, progress=not args.quiet,
+                               sensitivities=args.sensitivity)
     for name, result in (("IDA", ida), ("theta", fixed)):
         status = "ok" if result.success else f"FAILED: {result.message}"
         print(f"{name:6s} {result.wall_time_s:8.2f} s  {result.steps:8d} steps  {status}")
@@ -223,6 +228,9 @@ def _compare(args):
         if isinstance(d, dict) and "max" in d:
             rel = f"  ({d['max'] / scale:.2e} of max |force|)" if key == "force" else ""
             print(f"{key:14s}{d['max']:20.4e}{d['rms']:14.4e}{rel}")
+    for name, d in diff.get("sensitivities", {}).items():
+        print(f"d(force)/d({name}): max {d['max']:.4e}, RMS {d['rms']:.4e} "
+              f"({d['max'] / (d['scale'] or 1.0):.2e} of its max |IDA|)")
     print(f"-> {out / 'compare.png'}")
     return 0 if ida.success and fixed.success else 1
 

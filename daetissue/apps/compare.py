@@ -27,22 +27,27 @@ def _stats(a, b):
     return {"max": float(np.abs(d).max()), "rms": float(np.sqrt(np.mean(d**2)))}
 
 
-def compare(scene, dt=None, theta=None, rtol=None, atol=None, out=None, progress=False):
+def compare(scene, dt=None, theta=None, rtol=None, atol=None, out=None, progress=False,
+            sensitivities=None):
     """Run IDA and the theta-scheme on ``scene``; returns (ida, theta, differences).
 
     With ``out``, each run writes its directory (``out/ida``, ``out/theta``) and the
-    comparison writes ``out/compare.json`` and ``out/compare.png``.
+    comparison writes ``out/compare.json`` and ``out/compare.png``.  With
+    ``sensitivities`` (names, as for simulate), both runs integrate them and
+    ``differences["sensitivities"][name]`` compares their d(force)/d(name).
     """
     out = Path(out) if out is not None else None
     ida = simulate(scene, "ida", rtol=rtol, atol=atol, progress=progress,
-                   out=out / "ida" if out else None)
+                   out=out / "ida" if out else None, sensitivities=sensitivities)
     fixed = simulate(scene, "theta", dt=dt, theta=theta, progress=progress,
-                     out=out / "theta" if out else None)
+                     out=out / "theta" if out else None, sensitivities=sensitivities)
     n = min(len(ida.t), len(fixed.t))
     if n == 0 or not np.allclose(ida.t[:n], fixed.t[:n]):
         raise ValueError("the two runs do not share output times")
     trim = lambda r: _Trimmed(r, n)
     diff = differences(trim(ida), trim(fixed))
+    if sensitivities:
+        diff["sensitivities"] = sensitivity_differences(ida, fixed, sensitivities, n)
     diff["ida"] = {k: ida.summary()[k] for k in ("status", "message", "wall_time_s",
                                                   "steps", "options")}
     diff["theta"] = {k: fixed.summary()[k] for k in ("status", "message", "wall_time_s",
@@ -51,6 +56,16 @@ def compare(scene, dt=None, theta=None, rtol=None, atol=None, out=None, progress
         (out / "compare.json").write_text(json.dumps(diff, indent=2) + "\n")
         plot(ida, fixed, out / "compare.png", scene.name)
     return ida, fixed, diff
+
+
+def sensitivity_differences(a, b, names, n):
+    """Max and RMS of (b - a) of d(force)/d(name) over the first n outputs, and its
+    scale max |a|, for every name."""
+    out = {}
+    for name in names:
+        fa, fb = a.sensitivities[name]["force"][:n], b.sensitivities[name]["force"][:n]
+        out[name] = {**_stats(fa, fb), "scale": float(np.abs(fa).max())}
+    return out
 
 
 class _Trimmed:

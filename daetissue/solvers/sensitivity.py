@@ -50,7 +50,168 @@ NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_
 KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
 
 
-class SensitivityIDA(IDA):
+class SegmentSensitivities:
+    """What every sensitivity integrator shares (IDA's augmented DAE, the theta-scheme's
+    differentiated steps): the names, the drive's dependence on the parameters in the
+    running segment, consistent sensitivities at every segment start, the event-time
+    terms at a condition's root, and the output table.  A subclass calls
+    :meth:`setup_sensitivities` first, :meth:`begin_sensitivities` at t = 0,
+    :meth:`start` / :meth:`end` around every segment and :meth:`keep` at every output."""
+
+    def setup_sensitivities(self, system, names):
+        self.graph = SensitivityGraph(system, names)
+        self.names, self.P = tuple(names), self.graph.P
+        self.amplitude = np.array([n == AMPLITUDE for n in self.names])
+        self.outputs = {}            # t -> [d force/dp (P), d mean states/dp (nz x P)]
+        self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
+        self.prev = None             # the last segment's end, for the next start
+        self.coef = np.zeros((4, self.P))   # the drive's sensitivity in the running segment
+        self.coef_any = False
+        self.segment = None
+        self.zero_drive = np.zeros((SIZE, self.P))
+
+    def begin_sensitivities(self, t, y, yd, drive):
+        """The sensitivities at t = 0 (zero for the states, the positions' consistent)."""
+        self.drive = drive
+        self.segment = drive.segment
+        self.set_segment(SimpleNamespace(segment=drive.segment), np.zeros(self.P),
+                         np.zeros(self.P))
+        S, _ = self.consistent(t, y, yd, np.zeros((self.system.n - self.system.n_x, self.P)))
+        self.keep(t, y, yd, S)
+
+    def drive_sensitivity(self, t):
+        """d(drive)/dp at t in the running segment, (3, P)."""
+        seg, c = self.segment, self.coef
+        if seg is None or not self.coef_any:
+            return self.zero_drive
+        out = np.zeros((SIZE, self.P))
+        phase = seg.omega * (t - seg.phase_t0)
+        value = c[0] + c[1] * (t - seg.t0) + c[2] * math.cos(phase) + c[3] * math.sin(phase)
+        out[F_TARGET if self.drive.force else U_APPLIED] = self.drive.scale * value
+        return out
+
+    def set_segment(self, run, dt0, dv0):
+        """The coefficients of d(value)/dp = c0 + c1 (t - t0) + c2 cos + c3 sin in a
+        segment started at a time t0 with d(t0)/dp = dt0, at a value with
+        d(value0)/dp = dv0 (value(t) = value0 + rate (t - t0) + a sin(w (t - t_phase)))."""
+        seg = self.segment = run.segment
+        phase = self.system.scene.protocol.phases[seg.index]
+        c = np.zeros((4, self.P))
+        duration = phase.duration if phase.target is not None else None
+        dphase = dt0 if phase.oscillation_t0 is None else 0.0
+        c[0] = dv0 - seg.rate * dt0
+        c[1] = -dv0 / duration if duration else 0.0
+        c[2] = -seg.amplitude * seg.omega * dphase
+        # protocol.amplitude scales the table's values: d(value)/da = value
+        amp = self.amplitude
+        c[:, amp] = np.array([[seg.value0], [seg.rate], [0.0], [seg.amplitude]])
+        self.coef, self.coef_any = c, bool(c.any())
+
+    def quantity(self, kind, t, y, yd, S):
+        """The controlled or conditioned quantity's sensitivity at fixed t and its time
+        derivative: (d q/dp (P,), dq/dt) for q = "force" or "strain"."""
+        s, drive = self.system, self.drive
+        if kind == "force":
+            vector = drive.at(t)
+            return (self.graph.force(y, yd, vector, S, self.drive_sensitivity(t)),
+                    self.graph.force_rate(y, yd, vector, drive.rate(t)))
+        if drive.force:
+            u = s.layout.u_index
+            return s.sign * S[u] / s.H, s.sign * yd[u] / s.H
+        return (self.drive_sensitivity(t)[U_APPLIED] / drive.scale,
+                drive.segment.value_rate(t))
+
+    # -- consistent sensitivities ----------------------------------------------------------
+    def consistent(self, t, y, yd, Sz):
+        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz: the
+        positions' from the differentiated equilibrium, the states' rates from the
+        differentiated rate laws, the positions' rates from the time derivative of the
+        differentiated equilibrium (central differences along the solution)."""
+        s, g = self.system, self.graph
+        n, nx, P = s.n, s.n_x, self.P
+        vector, dd = self.drive.at(t), self.drive_sensitivity(t)
+        zero = np.zeros((n, P))
+        S = zero.copy()
+        S[nx:] = Sz
+        J0 = s.jacobian(y, yd, vector, 0.0).tocsc()
+        lu = spla.splu(J0[:nx, :nx].tocsc()) if nx else None
+        if nx:
+            S[:nx] = -lu.solve(g.residual(y, yd, vector, S, zero, dd)[:nx])
+        Sd = zero.copy()
+        if n > nx:
+            Jd = (s.jacobian(y, yd, vector, 1.0) - J0)[nx:, nx:].tocsc()
+            Sd[nx:] = -spla.splu(Jd).solve(g.residual(y, yd, vector, S, zero, dd)[nx:])
+        if nx:
+            h = 1e-6 * max(self.segment.t1 - self.segment.t0, 1e-3)
+            G = [g.residual(y + e * h * yd, yd, self.drive.at(t + e * h), S + e * h * Sd,
+                            zero, self.drive_sensitivity(t + e * h))[:nx] for e in (1, -1)]
+            Sd[:nx] = -lu.solve((G[0] - G[1]) / (2 * h))
+        return S, Sd
+
+    def start(self, run, t, y, yd):
+        """Consistent (S, Sd) at the start of ``run``, and the drive's and the
+        condition's dependence on the parameters there."""
+        s, P, nx = self.system, self.P, self.system.n_x
+        prev = self.prev
+        self.drive = run.drive
+        phase = s.scene.protocol.phases[run.segment.index]
+        if prev is None:
+            dt0, dv0, Sz = np.zeros(P), np.zeros(P), np.zeros((s.n - nx, P))
+        else:
+            dt0 = prev["dt_end"]
+            # the states are continuous in time: z(t0(p), p) from both sides
+            Sz = prev["S"][nx:] + (prev["yd"][nx:] - yd[nx:])[:, None] * dt0[None, :]
+            dv0 = np.zeros(P)
+            if phase.value is None:      # continues from the value its predecessor left
+                dv0 = prev["q"][run.segment.control]
+        self.set_segment(run, dt0, dv0)
+        S, Sd = self.consistent(t, y, yd, Sz)
+        cond, self.dthreshold = run.segment.condition, np.zeros(P)
+        if cond is not None and cond.relative:
+            dq, rate = self.quantity(cond.quantity, t, y, yd, S)
+            self.dthreshold = cond.threshold * (dq + rate * dt0)
+        self.dt0 = dt0
+        return S, Sd
+
+    def end(self, run, t, y, yd, S, ended):
+        """What the next segment needs: d(t_end)/dp (the event-time term at a condition's
+        root), and both quantities' total derivatives there."""
+        seg, phase = run.segment, self.system.scene.protocol.phases[run.segment.index]
+        if ended:
+            cond = seg.condition
+            dq, rate = self.quantity(cond.quantity, t, y, yd, S)
+            dt_end = -(dq - self.dthreshold) / rate
+            self.phase_ends.append({"phase": seg.index, "t": t, **{
+                f"d(t)/d({name})": float(v) for name, v in zip(self.names, dt_end)}})
+        elif phase.duration is not None and seg.t0 + phase.duration < \
+                self.system.scene.protocol.end:
+            dt_end = self.dt0                 # t1 = t0 + duration
+        else:
+            dt_end = np.zeros(self.P)         # the protocol's end: a fixed time
+        q = {}
+        for kind in ("force", "strain"):
+            dq, rate = self.quantity(kind, t, y, yd, S)
+            q[kind] = dq + rate * dt_end
+        self.prev = {"S": S, "yd": yd, "dt_end": dt_end, "q": q}
+
+    def keep(self, t, y, yd, S):
+        """The output sensitivities at t: force, then the mean of every state."""
+        dforce = self.graph.force(y, yd, self.drive.at(t), S, self.drive_sensitivity(t))
+        self.outputs[float(t)] = np.concatenate([dforce, self.graph.means(S).ravel()])
+
+    def table(self, times):
+        """{name: {"force": array, "mean_<state>": array}} over ``times`` (NaN where
+        no sensitivity was kept)."""
+        P, states = self.P, self.system.law.states
+        rows = np.array([self.outputs.get(float(t), np.full(P * (1 + len(states)), np.nan))
+                         for t in times]).reshape(len(times), 1 + len(states), P)
+        return {name: {"force": rows[:, 0, k].copy(),
+                       **{f"mean_{st}": rows[:, 1 + j, k].copy()
+                          for j, st in enumerate(states)}}
+                for k, name in enumerate(self.names)}
+
+
+class SensitivityIDA(SegmentSensitivities, IDA):
     """:class:`~daetissue.solvers.ida.IDA` with the forward sensitivities of ``names``.
 
     Parameters
@@ -81,9 +242,7 @@ class SensitivityIDA(IDA):
             raise DaetissueError("sensitivities with switching 'exact' are not supported "
                                  "yet: use 'continuous' or 'recorded'")
         options.pop("linear_solver", None)
-        self.graph = SensitivityGraph(system, names)
-        self.names, self.P = tuple(names), self.graph.P
-        self.amplitude = np.array([n == AMPLITUDE for n in self.names])
+        self.setup_sensitivities(system, names)
         small_augmented = system.n * (self.P + 1) <= DENSE_AUGMENTED
         self.error_test = small_augmented if error_test is None else bool(error_test)
         # in the error test the sensitivities are in Newton's convergence test too, which
@@ -93,12 +252,6 @@ class SensitivityIDA(IDA):
         if newton not in NEWTON:
             raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
         self.newton = newton
-        self.outputs = {}            # t -> [d force/dp (P), d mean states/dp (nz x P)]
-        self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
-        self.prev = None             # the last segment's end, for the next start
-        self.coef = np.zeros((4, self.P))   # the drive's sensitivity in the running segment
-        self.coef_any = False
-        self.segment = None
         # the dense LU needs the exact matrix: with the block one, setups at a cj up to
         # 40-67% off IDA's (its dense solve rescales instead) leave the sensitivities
         # unconverged out of the error test (measured: 2e-5 relative on the porous bar
@@ -107,7 +260,6 @@ class SensitivityIDA(IDA):
         # the block Newton matrix of a small system as dense arrays (GMRES's J v and
         # psolve: one small product each, instead of sparse and condensed solves)
         self.small = system.n <= SMALL_SYSTEM and self.newton == "block"
-        self.zero_drive = np.zeros((SIZE, self.P))
         super().__init__(system, recorder, linear_solver="dense" if self.dense_augmented
                          else "condensed", **options)
         self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
@@ -273,129 +425,9 @@ class SensitivityIDA(IDA):
 
         return _sundials.preconditioner(psetup, psolve)
 
-    # -- the drive's dependence on the parameters ------------------------------------------
-    def drive_sensitivity(self, t):
-        """d(drive)/dp at t in the running segment, (3, P)."""
-        seg, c = self.segment, self.coef
-        if seg is None or not self.coef_any:
-            return self.zero_drive
-        out = np.zeros((SIZE, self.P))
-        phase = seg.omega * (t - seg.phase_t0)
-        value = c[0] + c[1] * (t - seg.t0) + c[2] * math.cos(phase) + c[3] * math.sin(phase)
-        out[F_TARGET if self.drive.force else U_APPLIED] = self.drive.scale * value
-        return out
-
-    def set_segment(self, run, dt0, dv0):
-        """The coefficients of d(value)/dp = c0 + c1 (t - t0) + c2 cos + c3 sin in a
-        segment started at a time t0 with d(t0)/dp = dt0, at a value with
-        d(value0)/dp = dv0 (value(t) = value0 + rate (t - t0) + a sin(w (t - t_phase)))."""
-        seg = self.segment = run.segment
-        phase = self.system.scene.protocol.phases[seg.index]
-        c = np.zeros((4, self.P))
-        duration = phase.duration if phase.target is not None else None
-        dphase = dt0 if phase.oscillation_t0 is None else 0.0
-        c[0] = dv0 - seg.rate * dt0
-        c[1] = -dv0 / duration if duration else 0.0
-        c[2] = -seg.amplitude * seg.omega * dphase
-        # protocol.amplitude scales the table's values: d(value)/da = value
-        amp = self.amplitude
-        c[:, amp] = np.array([[seg.value0], [seg.rate], [0.0], [seg.amplitude]])
-        self.coef, self.coef_any = c, bool(c.any())
-
-    def quantity(self, kind, t, y, yd, S):
-        """The controlled or conditioned quantity's sensitivity at fixed t and its time
-        derivative: (d q/dp (P,), dq/dt) for q = "force" or "strain"."""
-        s, drive = self.system, self.drive
-        if kind == "force":
-            vector = drive.at(t)
-            return (self.graph.force(y, yd, vector, S, self.drive_sensitivity(t)),
-                    self.graph.force_rate(y, yd, vector, drive.rate(t)))
-        if drive.force:
-            u = s.layout.u_index
-            return s.sign * S[u] / s.H, s.sign * yd[u] / s.H
-        return (self.drive_sensitivity(t)[U_APPLIED] / drive.scale,
-                drive.segment.value_rate(t))
-
-    # -- consistent sensitivities ----------------------------------------------------------
-    def consistent(self, t, y, yd, Sz):
-        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz: the
-        positions' from the differentiated equilibrium, the states' rates from the
-        differentiated rate laws, the positions' rates from the time derivative of the
-        differentiated equilibrium (central differences along the solution)."""
-        s, g = self.system, self.graph
-        n, nx, P = s.n, s.n_x, self.P
-        vector, dd = self.drive.at(t), self.drive_sensitivity(t)
-        zero = np.zeros((n, P))
-        S = zero.copy()
-        S[nx:] = Sz
-        J0 = s.jacobian(y, yd, vector, 0.0).tocsc()
-        lu = spla.splu(J0[:nx, :nx].tocsc()) if nx else None
-        if nx:
-            S[:nx] = -lu.solve(g.residual(y, yd, vector, S, zero, dd)[:nx])
-        Sd = zero.copy()
-        if n > nx:
-            Jd = (s.jacobian(y, yd, vector, 1.0) - J0)[nx:, nx:].tocsc()
-            Sd[nx:] = -spla.splu(Jd).solve(g.residual(y, yd, vector, S, zero, dd)[nx:])
-        if nx:
-            h = 1e-6 * max(self.segment.t1 - self.segment.t0, 1e-3)
-            G = [g.residual(y + e * h * yd, yd, self.drive.at(t + e * h), S + e * h * Sd,
-                            zero, self.drive_sensitivity(t + e * h))[:nx] for e in (1, -1)]
-            Sd[:nx] = -lu.solve((G[0] - G[1]) / (2 * h))
-        return S, Sd
-
     def begin(self, t, y, yd, drive):
         super().begin(t, y, yd, drive)
-        self.segment = drive.segment
-        self.set_segment(SimpleNamespace(segment=drive.segment), np.zeros(self.P),
-                         np.zeros(self.P))
-        S, _ = self.consistent(t, y, yd, np.zeros((self.system.n - self.system.n_x, self.P)))
-        self.keep(t, y, yd, S)
-
-    def start(self, run, t, y, yd):
-        """Consistent (S, Sd) at the start of ``run``, and the drive's and the
-        condition's dependence on the parameters there."""
-        s, P, nx = self.system, self.P, self.system.n_x
-        prev = self.prev
-        self.drive = run.drive
-        phase = s.scene.protocol.phases[run.segment.index]
-        if prev is None:
-            dt0, dv0, Sz = np.zeros(P), np.zeros(P), np.zeros((s.n - nx, P))
-        else:
-            dt0 = prev["dt_end"]
-            # the states are continuous in time: z(t0(p), p) from both sides
-            Sz = prev["S"][nx:] + (prev["yd"][nx:] - yd[nx:])[:, None] * dt0[None, :]
-            dv0 = np.zeros(P)
-            if phase.value is None:      # continues from the value its predecessor left
-                dv0 = prev["q"][run.segment.control]
-        self.set_segment(run, dt0, dv0)
-        S, Sd = self.consistent(t, y, yd, Sz)
-        cond, self.dthreshold = run.segment.condition, np.zeros(P)
-        if cond is not None and cond.relative:
-            dq, rate = self.quantity(cond.quantity, t, y, yd, S)
-            self.dthreshold = cond.threshold * (dq + rate * dt0)
-        self.dt0 = dt0
-        return S, Sd
-
-    def end(self, run, t, y, yd, S, ended):
-        """What the next segment needs: d(t_end)/dp (the event-time term at a condition's
-        root), and both quantities' total derivatives there."""
-        seg, phase = run.segment, self.system.scene.protocol.phases[run.segment.index]
-        if ended:
-            cond = seg.condition
-            dq, rate = self.quantity(cond.quantity, t, y, yd, S)
-            dt_end = -(dq - self.dthreshold) / rate
-            self.phase_ends.append({"phase": seg.index, "t": t, **{
-                f"d(t)/d({name})": float(v) for name, v in zip(self.names, dt_end)}})
-        elif phase.duration is not None and seg.t0 + phase.duration < \
-                self.system.scene.protocol.end:
-            dt_end = self.dt0                 # t1 = t0 + duration
-        else:
-            dt_end = np.zeros(self.P)         # the protocol's end: a fixed time
-        q = {}
-        for kind in ("force", "strain"):
-            dq, rate = self.quantity(kind, t, y, yd, S)
-            q[kind] = dq + rate * dt_end
-        self.prev = {"S": S, "yd": yd, "dt_end": dt_end, "q": q}
+        self.begin_sensitivities(t, y, yd, drive)
 
     # -- the contract -----------------------------------------------------------------------
     def advance(self, run, t, y, yd, targets):
@@ -431,22 +463,6 @@ class SensitivityIDA(IDA):
 
     def system_part(self, Y):
         return Y[:, :self.system.n]
-
-    def keep(self, t, y, yd, S):
-        """The output sensitivities at t: force, then the mean of every state."""
-        dforce = self.graph.force(y, yd, self.drive.at(t), S, self.drive_sensitivity(t))
-        self.outputs[float(t)] = np.concatenate([dforce, self.graph.means(S).ravel()])
-
-    def table(self, times):
-        """{name: {"force": array, "mean_<state>": array}} over ``times`` (NaN where
-        no sensitivity was kept)."""
-        P, states = self.P, self.system.law.states
-        rows = np.array([self.outputs.get(float(t), np.full(P * (1 + len(states)), np.nan))
-                         for t in times]).reshape(len(times), 1 + len(states), P)
-        return {name: {"force": rows[:, 0, k].copy(),
-                       **{f"mean_{st}": rows[:, 1 + j, k].copy()
-                          for j, st in enumerate(states)}}
-                for k, name in enumerate(self.names)}
 
     # -- the base class's views of the state ------------------------------------------------
     def smallest_margin(self, t, y, yd):

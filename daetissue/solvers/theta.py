@@ -197,8 +197,12 @@ class Theta(Integrator):
                 if ended:
                     return Advance(t, y, yd, ended=True)
             if stop in recorded:
-                self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
+                self.record(t, y, yd)
         return Advance(t, y, yd)
+
+    def record(self, t, y, yd):
+        """Record the state at an output time (a hook: the sensitivities' too)."""
+        self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
 
     def scales(self, y, yd, drive):
         """Scales of the Newton convergence test (see the module docstring)."""
