@@ -183,6 +183,8 @@ def _with_sensitivities(result, integrator, recorder):
     summary already, through the integrator's stats)."""
     if isinstance(integrator, SegmentSensitivities):
         result.sensitivities = integrator.table(result.t)
+        if result.final_state is not None and integrator.final is not None:
+            result.final_sensitivities = integrator.final
         if recorder.writer is not None:
             recorder.writer.sensitivities(result.t, result.sensitivities)
     return result

@@ -5,8 +5,11 @@ import numpy as np
 import pytest
 
 import daetissue
+from daetissue.dae.condensation import CondensedSolver
 from daetissue.dae.sensitivity import SensitivityGraph
 from daetissue.dae.system import System
+from daetissue.model.codegen import CHUNK
+from daetissue.solvers.sensitivity import solve_columns
 from daetissue.errors import DaetissueError
 
 from conftest import POROUS_BAR, POROUS_TISSUE, bar_scene, grid_scene
@@ -46,6 +49,57 @@ def test_parameter_columns_are_the_residuals_derivatives(force_control):
         # the differences' round-off is eps |F| / h ~ 1e-12 here (|F| ~ 1e-2)
         assert np.abs(Fp[:, k] - fd).max() < 1e-10, name
         assert np.abs(fd).max() > 1e-5, name             # the column is not trivially 0
+
+
+@pytest.mark.parametrize("force_control", [False, True])
+def test_compiled_sensitivity_residual_is_the_directional_derivative_of_the_residual(
+        force_control):
+    # 8 x 8 cells: bars x parameters >= codegen.CHUNK, the compiled tangent kernel
+    protocol = ({"phase": [{"control": "force", "value": 0.02, "duration": 1.0}]}
+                if force_control else {"strain": [[0, 0], [1, 0.05]], "end": 2.0})
+    scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, protocol, nx=8, ny=8))
+    system = System(scene)
+    names = ["law.k", "law.c1"]
+    graph = SensitivityGraph(system, names)
+    assert system.nb * len(names) >= CHUNK
+    rng = np.random.default_rng(1)
+    n = system.n
+    y, yd = 0.01 * rng.normal(size=n), 0.01 * rng.normal(size=n)
+    S, Sd = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+    dd = rng.normal(size=(3, 2))
+    drive = system.drive_of(scene.protocol.phases[0].start(0.0, 0.0, 2.0)).at(0.5)
+    got = graph.residual(y, yd, drive, S, Sd, dd)
+    p0, h = system.params.copy(), 1e-6
+    for k in range(2):
+        def F(e):       # the system's own (compiled) residual along the direction
+            system.params[:] = p0
+            system.params[graph.index[k]] += e * h
+            for bound in system._evaluators:
+                bound.input("p")[:] = system.params
+            return system.residual(y + e * h * S[:, k], yd + e * h * Sd[:, k],
+                                   drive + e * h * dd[:, k])
+        fd = (F(1) - F(-1)) / (2 * h)
+        F(0)
+        # central differences: h^2 |F'''| / 6 + eps |F| / h, ~1e-9 relative here
+        assert np.abs(got[:, k] - fd).max() < 1e-7 * np.abs(fd).max(), names[k]
+
+
+def test_multi_column_condensed_solve_is_the_columnwise_solve():
+    scene = daetissue.scene_from_dict(grid_scene(
+        POROUS_TISSUE, {"phase": [{"control": "force", "value": 0.02, "duration": 1.0}]},
+        nx=3, ny=3))
+    system = System(scene)
+    rng = np.random.default_rng(2)
+    y, yd = 0.01 * rng.normal(size=system.n), 0.01 * rng.normal(size=system.n)
+    drive = system.drive_of(scene.protocol.phases[0].start(0.0, 0.0, 2.0)).at(0.5)
+    solver = CondensedSolver(system)
+    solver.setup(y, yd, drive, 3.0)
+    R = rng.normal(size=(system.n, 4))
+    X = solve_columns(solver, R)
+    np.testing.assert_allclose(system.jacobian(y, yd, drive, 3.0) @ X, R, rtol=0,
+                               atol=1e-12 * np.abs(R).max())
+    np.testing.assert_allclose(X, np.column_stack([solver.solve(r) for r in R.T]),
+                               rtol=0, atol=1e-14 * np.abs(X).max())
 
 
 # -- closed forms ---------------------------------------------------------------------
@@ -264,10 +318,18 @@ def test_a_name_that_is_not_a_parameter_is_refused_listing_the_allowed():
     assert str(info.value) == (f"sensitivity 'law.gamma': not a parameter of the maxwell "
                                f"law of {scene.source} (allowed: law.k, law.eta, "
                                f"protocol.amplitude)")
-    with pytest.raises(DaetissueError, match="need method 'ida'"):
-        daetissue.simulate(scene, method="theta", sensitivities=["law.k"])
+    with pytest.raises(DaetissueError, match="applies to method 'ida' only"):
+        daetissue.simulate(scene, method="theta", sensitivities=["law.k"],
+                           sensitivity_error_test=True)
     with pytest.raises(DaetissueError, match="'law.k' is given twice"):
         daetissue.simulate(scene, sensitivities=["law.k", "law.k"])
+    porous = daetissue.scene_from_dict(bar_scene(POROUS_BAR, {"strain": [[0.0, 0.1]],
+                                                              "end": 1.0}))
+    with pytest.raises(DaetissueError) as info:       # P = P0 at rest
+        daetissue.simulate(porous, sensitivities=["law.k", "law.P0"])
+    assert str(info.value) == ("sensitivity 'law.P0': the porous law's rest state "
+                               "depends on it (the unknowns are offsets from that "
+                               "state), not supported yet")
 
 
 def test_cli_run_writes_sensitivities_csv(tmp_path, write_scene):

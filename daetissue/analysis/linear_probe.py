@@ -22,8 +22,10 @@ import math
 
 import casadi as ca
 import numpy as np
+import scipy.sparse.linalg as spla
 
 from ..dae.condensation import Condensation, eliminate, per_bar
+from ..dae.sensitivity import SensitivityGraph
 from ..dae.drive import C_FORCE, U_APPLIED
 from ..model.codegen import mapped
 from .moduli import moduli_series
@@ -46,6 +48,7 @@ class LinearProbe:
                                   [ca.densify(ca.jacobian(force, s.sym["y"])),
                                    ca.densify(ca.jacobian(force, s.sym["drive"]))])
         self.condensation = Condensation(s, d * d) if s.n_x else None
+        self._graphs, self._derivatives = {}, {}     # per names / P: dG*/dp, on demand
 
     def modulus(self, y, yd, drive, frequencies):
         """G* (complex, force per unit strain) at the state, for each frequency (Hz).
@@ -92,6 +95,132 @@ class LinearProbe:
             return dx
         dz = v.T - per_bar(Wx.transpose(1, 2, 0), s.layout.relative_motion(dx))
         return np.concatenate([dx, dz.T.ravel()])
+
+
+    # -- dG*/dp -------------------------------------------------------------------------
+    def modulus_sensitivities(self, y, yd, drive, frequencies, names, S=None, Sd=None,
+                              dd=None):
+        """G* and dG*/dp at the state, for each frequency (Hz) and parameter name.
+
+        Differentiates the complex solve of :meth:`modulus`: with A = dF/dy + i omega
+        dF/dydot, A dy = -F_u and G* = sign H (g_y dy + g_u),
+
+            dG*/dp = sign H (d(g_y v)/dp + g_y d(dy)/dp + dg_u/dp),
+            A d(dy)/dp = -(d(A v)/dp + dF_u/dp),          v = dy held fixed,
+
+        every d/dp the total derivative along the state's own sensitivity (S, Sd, and
+        the drive's dd): d/dp = del/del p + del/del y S + del/del ydot Sd + del/del drive dd,
+        taken by CasADi (second derivatives of the law's one definition) -- so dK/dp
+        and dC/dp are never written.  One complex condensed solve per parameter and
+        frequency, with the probe's own matrix.
+
+        Parameters
+        ----------
+        y, yd, drive : arrays
+            The state and its drive vector (strain control).
+        frequencies : float or array
+            Hz.
+        names : sequence of str
+            Sensitivity names (``law.k``, ...; daetissue.dae.sensitivity).
+        S, Sd : arrays (n, P), optional
+            d(y)/dp and d(ydot)/dp at the state, e.g. from a sensitivity run
+            (``Result.final_sensitivities``).  Default: the state held fixed in its
+            rate states (d z/dp = 0, right at rest), the positions following from the
+            differentiated equilibrium and the states' rates from the differentiated
+            rate laws.
+        dd : array (3, P), optional
+            d(drive)/dp (default 0).
+
+        Returns
+        -------
+        G : complex array (nf,)
+        dG : complex array (P, nf)
+            Real parts dG'/dp, imaginary parts dG''/dp (force per unit strain per unit
+            of the parameter).
+        """
+        s, names = self.system, tuple(names)
+        n, nx, P = s.n, s.n_x, len(names)
+        graph = self._graphs.get(names)
+        if graph is None:
+            graph = self._graphs[names] = SensitivityGraph(s, names)
+        dd = np.zeros((3, P)) if dd is None else np.asarray(dd, float)
+        if S is None or Sd is None:
+            S, Sd = state_sensitivities(s, graph, y, yd, drive, dd, S)
+        derivative = self._derivative_function(P)
+        unit = np.zeros((s.bar.n_params, P))
+        for k, index in enumerate(graph.index):
+            if index >= 0:
+                unit[index, k] = 1.0
+        G = self.modulus(y, yd, drive, frequencies)
+        dforce_dy = np.array(self.f_force(y, yd, drive, s.modes, s.params)[0]).ravel()
+        K, Gz, Rx, Rz0 = s.blocks(y, yd, drive, 0.0) if s.nb else (None,) * 4
+        Rzd = s.blocks(y, yd, drive, 1.0)[3] - Rz0 if s.nb else None
+        F_u = s.drive_jacobian(y, yd, drive)[:, U_APPLIED]
+        dG = np.zeros((P, G.size), complex)
+        for j, f in enumerate(np.atleast_1d(frequencies)):
+            omega = 2 * math.pi * f
+            Rz = Rz0 + 1j * omega * Rzd if s.nb else None
+            dy = self._solve(K, Gz, Rx, Rz, -F_u.astype(complex), drive[C_FORCE])
+            out = np.array(derivative(y, yd, drive, s.modes, s.params, dy.real, dy.imag,
+                                      omega, S, Sd, dd, unit))
+            dAv = out[:n] + 1j * out[n:2 * n]
+            dF_u, dgv, dg_u = out[2 * n:3 * n], out[3 * n] + 1j * out[3 * n + 1], out[3 * n + 2]
+            for k in range(P):
+                ddy = self._solve(K, Gz, Rx, Rz, -(dAv[:, k] + dF_u[:, k]), drive[C_FORCE])
+                dG[k, j] = (dgv[k] + dforce_dy @ ddy + dg_u[k]) * s.sign * s.H
+        return G, dG
+
+    def _derivative_function(self, P):
+        """CasADi: the directional derivatives (along S, Sd, dd, the unit vectors of the
+        parameters) of [Re A v, Im A v, F_u, g_y Re v, g_y Im v, g_u] at fixed v."""
+        fn = self._derivatives.get(P)
+        if fn is not None:
+            return fn
+        s, n = self.system, self.system.n
+        sym = s.sym
+        y, yd, drive, p = sym["y"], sym["yd"], sym["drive"], sym["p"]
+        G, R = mapped(s.bar.residual, s.nb, s.broadcast, compiled=False)(*s.bar_args)
+        res = ca.vertcat(s.equilibrium(G), ca.vec(R))
+        force = s.reaction(G)
+        vr, vi, omega = ca.MX.sym("vr", n), ca.MX.sym("vi", n), ca.MX.sym("omega")
+        F_y = lambda w: ca.jtimes(res, y, w)
+        F_yd = lambda w: ca.jtimes(res, yd, w)
+        e_u = ca.DM.zeros(3)
+        e_u[U_APPLIED] = 1.0
+        h = ca.vertcat(F_y(vr) - omega * F_yd(vi), F_y(vi) + omega * F_yd(vr),
+                       ca.jtimes(res, drive, e_u), ca.jtimes(force, y, vr),
+                       ca.jtimes(force, y, vi), ca.jtimes(force, drive, e_u))
+        S, Sd = ca.MX.sym("S", n, P), ca.MX.sym("Sd", n, P)
+        dd, unit = ca.MX.sym("dd", 3, P), ca.MX.sym("unit", s.bar.n_params, P)
+        dh = ca.jtimes(h, ca.vertcat(y, yd, drive, p), ca.vertcat(S, Sd, dd, unit))
+        fn = self._derivatives[P] = ca.Function(
+            "modulus_derivative", [y, yd, drive, sym["mode"], p, vr, vi, omega, S, Sd, dd,
+                                   unit], [ca.densify(dh)])
+        return fn
+
+
+def state_sensitivities(system, graph, y, yd, drive, dd, S=None):
+    """(S, Sd) consistent at a state: with ``S`` given, S and the states' rates' from
+    the differentiated rate laws; without, the rate states' sensitivities zero (as at
+    rest) and the positions' from the differentiated equilibrium.  The positions' rates
+    enter no Jacobian: their sensitivities are left zero."""
+    s = system
+    n, nx, P = s.n, s.n_x, graph.P
+    zero = np.zeros((n, P))
+    J0 = s.jacobian(y, yd, drive, 0.0).tocsc()
+    if S is not None:
+        S = np.asarray(S, float)
+    elif nx:
+        S = zero.copy()
+        S[:nx] = -spla.splu(J0[:nx, :nx].tocsc()).solve(
+            graph.residual(y, yd, drive, S, zero, dd)[:nx])
+    else:
+        S = zero.copy()
+    Sd = zero.copy()
+    if n > nx:
+        Jd = (s.jacobian(y, yd, drive, 1.0) - J0)[nx:, nx:].tocsc()
+        Sd[nx:] = -spla.splu(Jd).solve(graph.residual(y, yd, drive, S, zero, dd)[nx:])
+    return S, Sd
 
 
 class ProbeTap:

@@ -50,6 +50,46 @@ def frequency_sweep(scene, frequencies, t=0.0, rtol=1e-8):
     return G.real, G.imag, np.arctan2(G.imag, G.real)
 
 
+def frequency_sweep_sensitivities(scene, frequencies, names, t=0.0, rtol=1e-8):
+    """dG'/dp and dG''/dp of the linearised tissue at time ``t`` of its protocol, for a
+    moduli fit with exact gradients (:meth:`LinearProbe.modulus_sensitivities`: the
+    complex solve differentiated, with the state's own sensitivity from a sensitivity
+    run up to ``t``; at t = 0 the rest state).
+
+    Parameters
+    ----------
+    scene, frequencies, t, rtol
+        As :func:`frequency_sweep`.
+    names : sequence of str
+        Dotted scene keys (``law.k``, ``law.gamma0``, ...).
+
+    Returns
+    -------
+    (G_storage, G_loss, dG_storage, dG_loss): arrays (nf,), (nf,), (P, nf), (P, nf)
+    """
+    frequencies = np.asarray(frequencies, float)
+    base = scene.updated({"protocol.oscillation": None}) if \
+        "oscillation" in scene.raw.get("protocol", {}) else scene
+    system = System(base)
+    probe = LinearProbe(system)
+    S = Sd = dd = None
+    if t > 0:
+        run = base.updated({"protocol.end": t, "output.times": [t], "output.every": None})
+        result = simulate(run, rtol=rtol, atol=rtol * 1e-3, keep_state=True,
+                          sensitivities=names)
+        if not result.success:
+            raise RuntimeError(result.message)
+        y, yd, drive = result.final_state
+        S, Sd, dd = result.final_sensitivities
+    else:
+        segment = base.protocol.phases[0].start(0.0, 0.0, base.protocol.end)
+        seg_drive = system.drive_of(segment)
+        y, yd = at_segment_start(system, system.layout.initial_y(), seg_drive, 0.0)
+        drive = seg_drive.at(0.0)
+    G, dG = probe.modulus_sensitivities(y, yd, drive, frequencies, names, S, Sd, dd)
+    return G.real, G.imag, dG.real, dG.imag
+
+
 def write_sweep(out, frequencies, G_storage, G_loss, delta, title=""):
     """sweep.csv and sweep.png (moduli and phase angle against frequency) in ``out``."""
     out = Path(out)

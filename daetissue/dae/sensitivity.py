@@ -67,6 +67,11 @@ def parameter_indices(scene, names):
     if not names:
         raise DaetissueError("sensitivities: give at least one parameter name "
                              f"(allowed: {', '.join(allowed)})")
+    for name in names:
+        if name != AMPLITUDE and rest_state_depends_on(scene, name):
+            raise DaetissueError(
+                f"sensitivity {name!r}: the {scene.law.kind} law's rest state depends on "
+                f"it (the unknowns are offsets from that state), not supported yet")
     if scene.bar_params is not None:
         raise DaetissueError(f"sensitivities: {scene.source} sets per-bar parameters "
                              "(regions); sensitivities need the law's parameters shared "
@@ -86,6 +91,19 @@ def bar_tangent(bar):
     g, r = f(*args)
     out = ca.jtimes(ca.vertcat(g, r), ca.vertcat(xi, xj, z, zd, p), ca.vertcat(*seeds))
     return ca.Function("bar_tangent", args + seeds, [ca.densify(out)])
+
+
+def rest_state_depends_on(scene, name, rel=1e-3):
+    """Whether the law's states at rest change with the parameter ``name`` (a scene
+    key): the porous law's P starts at P0.  The unknowns are offsets from the rest
+    state, a constant of the residual graph, so its dependence is not in F_p."""
+    L0 = np.ones(1)
+    value = scene.law.param_values[[scene_key(n) for n in scene.law.param_names].index(name)]
+    try:
+        other = scene.updated({name: value * (1 + rel) if value else rel}).law
+    except DaetissueError:
+        return False
+    return not np.array_equal(scene.law.initial_state(L0), other.initial_state(L0))
 
 
 class SensitivityGraph:

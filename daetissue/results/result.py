@@ -50,6 +50,10 @@ class Result:
     #: forward sensitivities (simulate(sensitivities=[...])): name -> {"force": array,
     #: "mean_<state>": array} over ``t``; None without them
     sensitivities: dict | None = None
+    #: (S, Sd, dd) at the end of a sensitivity run: d(y)/dp, d(ydot)/dp (n x P; Sd None
+    #: for the theta-scheme) and d(drive)/dp (3 x P), with keep_state (the linear
+    #: probe's dG*/dp along a run, daetissue.analysis.linear_probe)
+    final_sensitivities: tuple | None = None
 
     def __post_init__(self):
         if self.fields_t is None:

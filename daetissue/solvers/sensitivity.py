@@ -69,6 +69,7 @@ class SegmentSensitivities:
         self.coef_any = False
         self.segment = None
         self.zero_drive = np.zeros((SIZE, self.P))
+        self.final = None            # (S, Sd, dd) where the last segment ended
 
     def begin_sensitivities(self, t, y, yd, drive):
         """The sensitivities at t = 0 (zero for the states, the positions' consistent)."""
@@ -437,6 +438,8 @@ class SensitivityIDA(SegmentSensitivities, IDA):
                                np.concatenate([yd, Sd.T.ravel()]), targets)
         y1, yd1 = stop.y[:n].copy(), stop.yd[:n].copy()
         S1 = stop.y[n:].reshape(P, n).T.copy()
+        self.final = (S1, stop.yd[n:].reshape(P, n).T.copy(),
+                      self.drive_sensitivity(stop.t).copy())
         self.keep(stop.t, y1, yd1, S1)
         self.end(run, stop.t, y1, yd1, S1, stop.ended)
         return Advance(stop.t, y1, yd1, stop.ended)

@@ -110,6 +110,7 @@ class ThetaSensitivity(SegmentSensitivities, Theta):
     def advance(self, run, t, y, yd, targets):
         self.S, _ = self.start(run, t, y, yd)
         stop = super().advance(run, t, y, yd, targets)
+        self.final = (self.S, None, self.drive_sensitivity(stop.t).copy())
         self.keep(stop.t, stop.y, stop.yd, self.S)
         self.end(run, stop.t, stop.y, stop.yd, self.S, stop.ended)
         return stop
