@@ -5,10 +5,11 @@ Two scenes: the Fig. 4.7 porous bar (models/fluidisation_single_bar.toml, the wh
 of the 1% oscillation at 0.75 Hz).  For each: the plain run with the linear solver
 "auto" picks (what a user gets) and with the condensed GMRES path (the linear algebra
 the sensitivities use), then the run with p = 1, 2 and 6 sensitivities (law.k,
-law.gamma0, then c1, c2_plus, c2_minus, c3), sensitivities out of the error test; and
-p = 2 with them in it (``sensitivity_error_test``: IDAS's errconS), whose effect is
-measured in steps, wall time and in the sensitivities' difference from a reference
-(p = 2 in the error test at rtol / 100).  Wall times are medians of ``--repeats`` runs
+law.gamma0, then c1, c2_plus, c2_minus, c3) with simulate's default error test (on
+for the bar, off for the grid: ``sensitivity_error_test``, IDAS's errconS); and p = 2
+(and p = 6 on the bar) with the other setting, whose effect is measured in steps,
+wall time and in the sensitivities' difference from a reference (p = 2 in the error
+test at rtol / 100).  Wall times are medians of ``--repeats`` runs
 after a warm-up; ratios are to the plain "auto" run.
 
     python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid]
@@ -44,6 +45,14 @@ def scenes(quick):
     return {"Fig. 4.7 bar": bar, f"{n}x{n} grid": grid}
 
 
+def scene_default_error_test(scene, sizes):
+    """{p: whether simulate puts p sensitivities in the error test by default}."""
+    from daetissue.dae.system import System
+    from daetissue.solvers.sensitivity import DENSE_AUGMENTED
+    n = System(scene).n
+    return {p: n * (p + 1) <= DENSE_AUGMENTED for p in set(sizes) | {2, 6}}
+
+
 def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
     """Rows for one scene (without ``reference``: no error test run, no errors)."""
     rtol, atol = scene.solver["rtol"], scene.solver["atol"]
@@ -51,11 +60,18 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
                            "protocol.oscillation": None})
     runs = [("plain auto", dict(), 0, False), ("plain condensed",
                                                dict(linear_solver="condensed"), 0, False)]
-    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
+    # the default error test: on where the augmented system is small (the bar), off on
+    # tissues (SensitivityIDA); the other setting is measured too where it differs
+    default = scene_default_error_test(scene, sizes)
+    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, default[p]) for p in sizes]
     ref = None
     if reference:
-        runs += [("p = 2, error test", dict(sensitivities=NAMES[:2],
-                                            sensitivity_error_test=True), 2, True)]
+        runs += [(f"p = 2, error test {'off' if default[2] else 'on'}",
+                  dict(sensitivities=NAMES[:2], sensitivity_error_test=not default[2]), 2,
+                  not default[2])]
+        if 6 in sizes and default[6]:
+            runs += [("p = 6, error test off", dict(sensitivities=NAMES[:6],
+                                                    sensitivity_error_test=False), 6, False)]
         reference = daetissue.simulate(scene, rtol=rtol / 100, atol=atol / 100,
                                        sensitivities=NAMES[:2], sensitivity_error_test=True)
         ref = np.array([reference.sensitivities[k]["force"] for k in NAMES[:2]])
