@@ -22,10 +22,9 @@ import math
 
 import casadi as ca
 import numpy as np
-import scipy.sparse.linalg as spla
 
 from ..dae.condensation import Condensation, eliminate, per_bar
-from ..dae.sensitivity import SensitivityGraph
+from ..dae.sensitivity import SensitivityGraph, consistent_sensitivities, state_rates
 from ..dae.drive import C_FORCE, U_APPLIED
 from ..model.codegen import mapped
 from .moduli import moduli_series
@@ -144,8 +143,11 @@ class LinearProbe:
         if graph is None:
             graph = self._graphs[names] = SensitivityGraph(s, names)
         dd = np.zeros((3, P)) if dd is None else np.asarray(dd, float)
-        if S is None or Sd is None:
-            S, Sd = state_sensitivities(s, graph, y, yd, drive, dd, S)
+        if S is None:       # the rate states held: d z/dp = 0
+            S, Sd, _ = consistent_sensitivities(s, graph, y, yd, drive, dd,
+                                                np.zeros((n - nx, P)))
+        elif Sd is None:
+            Sd = state_rates(s, graph, y, yd, drive, dd, np.asarray(S, float))
         derivative = self._derivative_function(P)
         unit = np.zeros((s.bar.n_params, P))
         for k, index in enumerate(graph.index):
@@ -197,30 +199,6 @@ class LinearProbe:
             "modulus_derivative", [y, yd, drive, sym["mode"], p, vr, vi, omega, S, Sd, dd,
                                    unit], [ca.densify(dh)])
         return fn
-
-
-def state_sensitivities(system, graph, y, yd, drive, dd, S=None):
-    """(S, Sd) consistent at a state: with ``S`` given, S and the states' rates' from
-    the differentiated rate laws; without, the rate states' sensitivities zero (as at
-    rest) and the positions' from the differentiated equilibrium.  The positions' rates
-    enter no Jacobian: their sensitivities are left zero."""
-    s = system
-    n, nx, P = s.n, s.n_x, graph.P
-    zero = np.zeros((n, P))
-    J0 = s.jacobian(y, yd, drive, 0.0).tocsc()
-    if S is not None:
-        S = np.asarray(S, float)
-    elif nx:
-        S = zero.copy()
-        S[:nx] = -spla.splu(J0[:nx, :nx].tocsc()).solve(
-            graph.residual(y, yd, drive, S, zero, dd)[:nx])
-    else:
-        S = zero.copy()
-    Sd = zero.copy()
-    if n > nx:
-        Jd = (s.jacobian(y, yd, drive, 1.0) - J0)[nx:, nx:].tocsc()
-        Sd[nx:] = -spla.splu(Jd).solve(graph.residual(y, yd, drive, S, zero, dd)[nx:])
-    return S, Sd
 
 
 class ProbeTap:

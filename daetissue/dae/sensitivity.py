@@ -19,6 +19,7 @@ d(drive)/d(amplitude) is the applied value itself).
 
 import casadi as ca
 import numpy as np
+import scipy.sparse.linalg as spla
 
 from ..errors import DaetissueError
 from ..model.codegen import mapped
@@ -91,6 +92,36 @@ def bar_tangent(bar):
     g, r = f(*args)
     out = ca.jtimes(ca.vertcat(g, r), ca.vertcat(xi, xj, z, zd, p), ca.vertcat(*seeds))
     return ca.Function("bar_tangent", args + seeds, [ca.densify(out)])
+
+
+def consistent_sensitivities(system, graph, y, yd, drive, dd, Sz):
+    """(S, Sd, lu) consistent at the state (y, ydot, drive) for the states'
+    sensitivities Sz ((n - n_x) x P): the positions' from the differentiated
+    equilibrium F_x S_x = -(F_z S_z + F_p + F_drive dd), the states' rates from the
+    differentiated rate laws (:func:`state_rates`); the positions' rates left zero (they
+    enter no residual).  ``lu`` is the factor of F_x (None without positions)."""
+    s = system
+    n, nx = s.n, s.n_x
+    S = np.zeros((n, graph.P))
+    S[nx:] = Sz
+    lu = None
+    if nx:
+        J0 = s.jacobian(y, yd, drive, 0.0).tocsc()
+        lu = spla.splu(J0[:nx, :nx].tocsc())
+        S[:nx] = -lu.solve(graph.residual(y, yd, drive, S, np.zeros_like(S), dd)[:nx])
+    return S, state_rates(system, graph, y, yd, drive, dd, S), lu
+
+
+def state_rates(system, graph, y, yd, drive, dd, S):
+    """Sd (n x P) with the states' rates from the differentiated rate laws,
+    F_z' S_z' = -(F_y S + F_p + F_drive dd) in the rate rows; the positions' zero."""
+    s = system
+    n, nx = s.n, s.n_x
+    Sd = np.zeros_like(S)
+    if n > nx:
+        Jd = (s.jacobian(y, yd, drive, 1.0) - s.jacobian(y, yd, drive, 0.0))[nx:, nx:]
+        Sd[nx:] = -spla.splu(Jd.tocsc()).solve(graph.residual(y, yd, drive, S, Sd, dd)[nx:])
+    return Sd
 
 
 def rest_state_depends_on(scene, name, rel=1e-3):

@@ -27,12 +27,11 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
-import scipy.sparse.linalg as spla
 from sksundae.ida import IDAJacTimes
 
 from ..dae.condensation import CondensedSolver, Singular
 from ..dae.drive import F_TARGET, SIZE, U_APPLIED
-from ..dae.sensitivity import AMPLITUDE, SensitivityGraph
+from ..dae.sensitivity import AMPLITUDE, SensitivityGraph, consistent_sensitivities
 from ..errors import DaetissueError
 from . import _sundials
 from .base import Advance
@@ -124,26 +123,16 @@ class SegmentSensitivities:
 
     # -- consistent sensitivities ----------------------------------------------------------
     def consistent(self, t, y, yd, Sz):
-        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz: the
-        positions' from the differentiated equilibrium, the states' rates from the
-        differentiated rate laws, the positions' rates from the time derivative of the
-        differentiated equilibrium (central differences along the solution)."""
-        s, g = self.system, self.graph
-        n, nx, P = s.n, s.n_x, self.P
-        vector, dd = self.drive.at(t), self.drive_sensitivity(t)
-        zero = np.zeros((n, P))
-        S = zero.copy()
-        S[nx:] = Sz
-        J0 = s.jacobian(y, yd, vector, 0.0).tocsc()
-        lu = spla.splu(J0[:nx, :nx].tocsc()) if nx else None
-        if nx:
-            S[:nx] = -lu.solve(g.residual(y, yd, vector, S, zero, dd)[:nx])
-        Sd = zero.copy()
-        if n > nx:
-            Jd = (s.jacobian(y, yd, vector, 1.0) - J0)[nx:, nx:].tocsc()
-            Sd[nx:] = -spla.splu(Jd).solve(g.residual(y, yd, vector, S, zero, dd)[nx:])
+        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz
+        (daetissue.dae.sensitivity.consistent_sensitivities), with the positions' rates
+        from the time derivative of the differentiated equilibrium (central differences
+        along the solution: they only start IDA's predictor)."""
+        g, nx = self.graph, self.system.n_x
+        S, Sd, lu = consistent_sensitivities(self.system, g, y, yd, self.drive.at(t),
+                                             self.drive_sensitivity(t), Sz)
         if nx:
             h = 1e-6 * max(self.segment.t1 - self.segment.t0, 1e-3)
+            zero = np.zeros_like(S)
             G = [g.residual(y + e * h * yd, yd, self.drive.at(t + e * h), S + e * h * Sd,
                             zero, self.drive_sensitivity(t + e * h))[:nx] for e in (1, -1)]
             Sd[:nx] = -lu.solve((G[0] - G[1]) / (2 * h))
