@@ -24,8 +24,8 @@ import casadi as ca
 import numpy as np
 
 from ..dae.condensation import Condensation, eliminate, per_bar
-from ..dae.sensitivity import SensitivityGraph, consistent_sensitivities, state_rates
 from ..dae.drive import C_FORCE, U_APPLIED
+from ..dae.sensitivity import SensitivityGraph, consistent_sensitivities, state_rates
 from ..model.codegen import mapped
 from .moduli import moduli_series
 
@@ -149,10 +149,7 @@ class LinearProbe:
         elif Sd is None:
             Sd = state_rates(s, graph, y, yd, drive, dd, np.asarray(S, float))
         derivative = self._derivative_function(P)
-        unit = np.zeros((s.bar.n_params, P))
-        for k, index in enumerate(graph.index):
-            if index >= 0:
-                unit[index, k] = 1.0
+        unit = graph.unit_directions()
         G = self.modulus(y, yd, drive, frequencies)
         dforce_dy = np.array(self.f_force(y, yd, drive, s.modes, s.params)[0]).ravel()
         K, Gz, Rx, Rz0 = s.blocks(y, yd, drive, 0.0) if s.nb else (None,) * 4

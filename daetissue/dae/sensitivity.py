@@ -213,6 +213,15 @@ class SensitivityGraph:
             self._jtimes_eval = s.evaluator(self.f_jtimes)
         return self._jtimes_eval
 
+    def unit_directions(self):
+        """(n_params, P): column k the unit vector of parameter names[k] among the
+        law's parameters (zero for ``protocol.amplitude``, which enters by the drive)."""
+        unit = np.zeros((self.system.bar.n_params, self.P))
+        for k, index in enumerate(self.index):
+            if index >= 0:
+                unit[index, k] = 1.0
+        return unit
+
     def tangent_residual(self):
         """MX: F_y S + F_ydot Sd + F_p + F_drive dd (n x P) through the per-bar tangent
         kernel (:func:`bar_tangent`), mapped over bars x parameters and compiled like the
@@ -233,11 +242,7 @@ class SensitivityGraph:
         dXj = ca.reshape(dx_all[L.j_coord.tolist(), :], dim, cols)
         dZ = ca.reshape(S[nx:, :], nz, cols)
         dZd = ca.reshape(Sd[nx:, :], nz, cols)
-        unit = np.zeros((s.bar.n_params, P))
-        for k, index in enumerate(self.index):
-            if index >= 0:
-                unit[index, k] = 1.0
-        dp = dm(np.repeat(unit, nb, axis=1))
+        dp = dm(np.repeat(self.unit_directions(), nb, axis=1))
         base = [ca.repmat(a, 1, P) for a in s.bar_args[:6]] + [s.bar_args[6]]
         out = mapped(bar_tangent(s.bar), cols, [6])(*base, dXi, dXj, dZ, dZd, dp)
         G, _ = mapped(s.bar.residual, nb, s.broadcast)(*s.bar_args)

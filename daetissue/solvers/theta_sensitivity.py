@@ -72,10 +72,7 @@ class ThetaSensitivity(SegmentSensitivities, Theta):
         off = kern.offsets
         F_x = s.equilibrium(out[off["g"]:off["g"] + dim, :], y1, drive1)
         F_z = ca.vec(out[off["fz"]:off["fz"] + nz, :])
-        unit = np.zeros((s.bar.n_params, P))
-        for k, index in enumerate(self.graph.index):
-            if index >= 0:
-                unit[index, k] = 1.0
+        unit = self.graph.unit_directions()
         rhs = ca.jtimes(ca.vertcat(F_x, F_z), ca.vertcat(y0, drive1, drive0, sym["p"]),
                         ca.vertcat(S0, dd1, dd0, dm(unit)))
         names = ["y1", "y0", "drive1", "drive0", "mode", "p", "h", "theta", "S0", "dd1",
