@@ -41,9 +41,10 @@ HUGE = 1e20                 # the absolute tolerance that excludes a component f
 # up to this many augmented unknowns n (P + 1), the sensitivities are in the error test
 # by default and IDA's dense LU on the exact augmented matrix (filled at its setups)
 # replaces GMRES: no Python per Newton iteration but the residual (Fig. 4.7 bar, n = 2,
-# p = 6: 3.0 plain runs, against 7 for GMRES out of the error test, and 10x more
-# accurate; studies/sensitivity_cost.py)
-DENSE_AUGMENTED = 64
+# p = 6: 2.3-3 plain runs, against 5-7 for GMRES out of the error test, and 10x more
+# accurate; studies/sensitivity_cost.py).  Not beyond: on a 3 x 3 grid (n = 30, p = 1)
+# the exact matrix's second derivatives make it 4.6 runs against GMRES's 2.2-3.0
+DENSE_AUGMENTED = 16
 SMALL_SYSTEM = 40           # up to this many unknowns, the block matrix is dense
 NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
 KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
