@@ -22,14 +22,15 @@ from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
-from .solvers.sensitivity import SensitivityIDA
+from .solvers.sensitivity import SegmentSensitivities, SensitivityIDA
+from .solvers.theta_sensitivity import ThetaSensitivity
 from .solvers.theta import Theta
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
              profile=False, keep_state=False, resume=False, keep_fields=True,
-             sensitivities=None, sensitivity_error_test=False):
+             sensitivities=None, sensitivity_error_test=None):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -72,8 +73,10 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         whose forward sensitivities IDA integrates with the run (docs/sensitivities.md):
         ``result.sensitivities[name]`` holds ``"force"`` and ``"mean_<state>"`` arrays
         over ``result.t``; with ``out``, also sensitivities.csv.
-    sensitivity_error_test : bool
-        Include the sensitivities in IDA's error test (IDAS's errconS; default off).
+    sensitivity_error_test : bool, optional
+        Include the sensitivities in IDA's error test (IDAS's errconS).  Default: on
+        for small systems (a bar: there it costs nothing, docs/sensitivities.md), off
+        for tissues.
 
     Returns
     -------
@@ -86,7 +89,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                           max_steps=max_steps, switching=switching,
                           linear_solver=linear_solver)
     if sensitivities is not None:
-        _refuse_sensitivities(opts["method"], resume)
+        _refuse_sensitivities(opts["method"], resume, sensitivity_error_test)
     _refuse_with_remodelling(scene, opts, resume, sensitivities)
     _warn_coarse_sampling(scene)
     system = System(scene)
@@ -165,11 +168,11 @@ def solver_options(scene, **given):
     return opts
 
 
-def _refuse_sensitivities(method, resume):
-    """Sensitivities are integrated by IDA, from the start of the run."""
-    if method != "ida":
-        raise DaetissueError(f"sensitivities need method 'ida' (not {method!r}): the "
-                             "theta-scheme's sensitivities are not implemented")
+def _refuse_sensitivities(method, resume, error_test=None):
+    """Sensitivities are integrated from the start of the run; the error test is IDA's."""
+    if method != "ida" and error_test:
+        raise DaetissueError("sensitivity_error_test applies to method 'ida' only: the "
+                             "theta-scheme has no error test")
     if resume:
         raise DaetissueError("sensitivities cannot be resumed from a checkpoint "
                              "(the checkpoint holds no sensitivities): run afresh")
@@ -199,19 +202,25 @@ def _with_sensitivities(result, integrator, recorder):
     """``result`` with the sensitivities of a SensitivityIDA run over result.t (and
     sensitivities.csv in the run directory; their names and phase ends are in the
     summary already, through the integrator's stats)."""
-    if isinstance(integrator, SensitivityIDA):
+    if isinstance(integrator, SegmentSensitivities):
         result.sensitivities = integrator.table(result.t)
+        if result.final_state is not None and integrator.final is not None:
+            result.final_sensitivities = integrator.final
         if recorder.writer is not None:
             recorder.writer.sensitivities(result.t, result.sensitivities)
     return result
 
 
-def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=False):
+def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=None):
     """The integrator of ``opts["method"]`` with its options."""
     if sensitivities is not None:
         if system.n == 0:
             raise DaetissueError("sensitivities: the scene has no unknowns to "
                                  "differentiate")
+        if opts["method"] == "theta":
+            return ThetaSensitivity(system, recorder, sensitivities, dt=opts["dt"],
+                                    theta=opts["theta"], tol=opts["newton_tol"],
+                                    maxiter=opts["newton_maxiter"])
         return SensitivityIDA(system, recorder, sensitivities, error_test,
                               rtol=opts["rtol"], atol=opts["atol"],
                               max_steps=opts["max_steps"], switching=opts["switching"],

@@ -59,6 +59,10 @@ class Result:
     #: remodelling: which of ``bars`` (every bar that existed) existed at each of
     #: ``fields_t``, (times, bars) bool; None without remodelling (the bars never change)
     alive: np.ndarray | None = None
+    #: (S, Sd, dd) at the end of a sensitivity run: d(y)/dp, d(ydot)/dp (n x P; Sd None
+    #: for the theta-scheme) and d(drive)/dp (3 x P), with keep_state (the linear
+    #: probe's dG*/dp along a run, daetissue.analysis.linear_probe)
+    final_sensitivities: tuple | None = None
 
     def __post_init__(self):
         if self.fields_t is None:

@@ -215,8 +215,12 @@ class Theta(Integrator):
                                                                  self.drive):
                     return Advance(t, y, yd, remodel=True)
             if stop in recorded:
-                self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
+                self.record(t, y, yd)
         return Advance(t, y, yd)
+
+    def record(self, t, y, yd):
+        """Record the state at an output time (a hook: the sensitivities' too)."""
+        self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))
 
     def scales(self, y, yd, drive):
         """Scales of the Newton convergence test (see the module docstring)."""
