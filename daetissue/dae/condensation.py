@@ -60,6 +60,13 @@ CHOLMOD_LIMIT = 0
 # swap whenever an off-diagonal entry is larger than the diagonal one)
 PIVOT_THRESHOLD = 1.0
 SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
+# IDA calls the preconditioner setup whenever cj moved by more than 25% (mostly its step
+# doublings after the stretch), where the condensed stiffness Kc has barely changed
+# (1e-8 to 1e-3 of its largest entry): a setup refactorises only when Kc moved by more
+# than REFACTOR_TOL of its largest entry since the factorisation in use, and otherwise
+# keeps that factor with the per-bar blocks at the new state and cj (measured in
+# studies/scale.py, part "reuse"; 0 refactorises at every setup, the code before)
+REFACTOR_TOL = 1e-2
 
 try:                        # optional: CHOLMOD from cholespy's wheels
     import cholespy
@@ -312,11 +319,18 @@ class CondensedSolver:
         con = self.condensation
         self.factor = PositionsFactor(con.rows, con.indptr)
         self.lu = None
+        self.factored = None            # the CSC data of the factor in use
         self.setups = 0
+        self.factorisations = 0
         self.solves = 0
 
     def setup(self, y, yd, drive, cj):
-        """Condense and factorise at (y, ydot, drive, cj)."""
+        """Condense at (y, ydot, drive, cj); factorise unless the condensed stiffness is
+        within REFACTOR_TOL (relative to its largest entry) of the one factorised.
+
+        The per-bar blocks (the elimination and back-substitution) are always those of
+        this setup; a kept factor makes the preconditioner inexact in Kc only, by less
+        than REFACTOR_TOL, which GMRES absorbs (its products are always current)."""
         s = self.system
         Kc_data, blocks = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)
         nb, nz, dim, nx = s.nb, s.nz, s.dim, s.n_x
@@ -328,9 +342,19 @@ class CondensedSolver:
         self.Wx = np.ascontiguousarray(W[:, :dim, :])
         self.Wz = np.ascontiguousarray(W[:, dim:, :])
         self.u_scale = (drive[2] * s.sign) if s.force_control else 1.0
-        if nx:
-            self.lu = self.factor(Kc_data.copy())
+        if nx and not self._close(Kc_data):
+            self.factored = Kc_data.copy()
+            self.lu = self.factor(self.factored.copy())
+            self.factorisations += 1
         self.setups += 1
+
+    def _close(self, data):
+        """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
+        old = self.factored
+        if old is None or REFACTOR_TOL <= 0:
+            return False
+        scale = np.abs(data).max()
+        return bool(np.abs(data - old).max() <= REFACTOR_TOL * scale)
 
     def solve(self, r):
         """The solution of J d = r with the matrix of the last setup."""

@@ -22,7 +22,8 @@ FLUSH_EVERY = 1.0      # s of wall time between flushes of the pending states
 FIELDS_EVERY = 10.0    # s of wall time at least between rewrites of fields.npz
 # the integrators' counts that summary.json reports besides steps and evaluations
 STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
-         "preconditioner_setups", "preconditioner_solves", "sensitivities",
+         "preconditioner_setups", "preconditioner_solves",
+         "preconditioner_factorisations", "sensitivities",
          "sensitivity_error_test", "sensitivity_phase_ends")
 
 

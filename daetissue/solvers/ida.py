@@ -473,6 +473,7 @@ class IDA(Integrator):
         if self.linear_solver == "condensed":
             self.stats["preconditioner_setups"] = self.condensed.setups
             self.stats["preconditioner_solves"] = self.condensed.solves
+            self.stats["preconditioner_factorisations"] = self.condensed.factorisations
         if self.timing is not None:
             self.stats["timing"] = self.timing
 
