@@ -23,7 +23,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from ..dae.condensation import Condensation, eliminate, per_bar
+from ..dae.condensation import Condensation, PositionsFactor, eliminate, per_bar
 from ..dae.drive import C_FORCE, U_APPLIED
 from ..model.codegen import mapped
 from .moduli import moduli_series
@@ -45,7 +45,11 @@ class LinearProbe:
         self.f_force = s.function("force_gradient",
                                   [ca.densify(ca.jacobian(force, s.sym["y"])),
                                    ca.densify(ca.jacobian(force, s.sym["drive"]))])
-        self.condensation = Condensation(s, d * d) if s.n_x else None
+        self.condensation = con = Condensation(s, d * d) if s.n_x else None
+        # every probe time and frequency factorises the same pattern: minimum degree on
+        # A^T + A (the complex condensed matrix is symmetric, not Hermitian), ordered
+        # once; COLAMD, used before, took 5x longer at 10,000 cells (studies/scale.py)
+        self.factor = PositionsFactor(con.rows, con.indptr, "reuse") if s.n_x else None
 
     def modulus(self, y, yd, drive, frequencies):
         """G* (complex, force per unit strain) at the state, for each frequency (Hz).
@@ -86,8 +90,8 @@ class LinearProbe:
             con = self.condensation
             coupled = np.einsum("bij,bj->bi", Gz, v).ravel() if nz else np.zeros(nb * s.dim)
             rhs = con.reduce(r_x, coupled, c_force * s.sign)
-            M = con.matrix(con.assemble(Kc, c_force).astype(complex))
-            dx = con.factorise(M, symmetric=False).solve(rhs.astype(complex))
+            dx = self.factor(con.assemble(Kc, c_force).astype(complex)).solve(
+                rhs.astype(complex))
         if not nz:
             return dx
         dz = v.T - per_bar(Wx.transpose(1, 2, 0), s.layout.relative_motion(dx))
