@@ -54,21 +54,27 @@ import numpy as np
 import daetissue
 from daetissue.dae import condensation
 n, solver, factorisation, out = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
+refactor_tol = float(sys.argv[5]) if len(sys.argv) > 5 else condensation.REFACTOR_TOL
+rtol = float(sys.argv[6]) if len(sys.argv) > 6 else 1e-6
 condensation.FACTORISATION = factorisation
+condensation.REFACTOR_TOL = refactor_tol
 grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
 scene = grid.updated({{"protocol.oscillation": None, "protocol.end": 154.0,
                       "output.every": 7.7, "geometry.nx": n, "geometry.ny": n}})
 daetissue.simulate(scene.updated({{"protocol.end": 0.2, "protocol.strain": [[0.0, 0.0]]}}),
                    linear_solver=solver)                    # compile the kernels first
 start = time.perf_counter()
-r = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, linear_solver=solver, profile=True)
+r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver, profile=True)
 wall = time.perf_counter() - start
 np.save(out, r.force)
 status = open("/proc/self/status").read().split("\n")
 hwm = [line.split()[1] for line in status if line.startswith("VmHWM")][0]
 print(json.dumps({{"n": n, "cells": scene.geometry.n_nodes, "bars": scene.geometry.n_bars,
                   "unknowns": r.n_unknowns, "linear_solver": r.options["linear_solver"],
-                  "factorisation": factorisation, "status": r.status, "wall_s": wall,
+                  "factorisation": factorisation, "refactor_tol": refactor_tol, "rtol": rtol,
+                  "status": r.status, "wall_s": wall,
+                  "factorisations": r.stats.get("preconditioner_factorisations"),
+                  "preconditioner_solves": r.stats.get("preconditioner_solves"),
                   "steps": r.steps, "setups": r.jacobian_evals,
                   "residual_evals": r.residual_evals, "residual_s": r.timing["residual"],
                   "setup_s": r.timing["jacobian"], "ida_s": r.timing["solve"],
@@ -249,13 +255,116 @@ def amg(K):
     return solve
 
 
-def run(n, solver, factorisation, out):
+def run(n, solver, factorisation, out, *more):
     code = WORKER.format(root=str(ROOT))
-    done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out],
+    done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out,
+                           *map(str, more)],
                           capture_output=True, text=True, timeout=7200, cwd=ROOT)
     if done.returncode != 0:
         raise RuntimeError(f"{n} {solver} {factorisation}: {done.stderr[-800:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def relative(F, ref):
+    return float(np.abs(F - ref).max() / np.abs(ref).max())
+
+
+def part_reuse(args, figures, tmp):
+    """Refactorising at every preconditioner setup (REFACTOR_TOL = 0, the code before)
+    against keeping the factor while Kc stays within REFACTOR_TOL, alternately, each run
+    in its own process; up to 10,000 cells also the force error of both against a run
+    at rtol 1e-9 (refactorising at every setup)."""
+    from daetissue.dae.condensation import REFACTOR_TOL
+    rows = []
+    for n in args.reuse_sizes:
+        ref = None
+        if n <= args.target_n:
+            out = str(Path(tmp) / f"force_ref_{n}.npy")
+            run(n, "condensed", "reuse", out, 0.0, 1e-9)
+            ref = np.load(out)
+        load0 = load()
+        forces = {}
+        for k in range(args.repeats if n <= args.target_n else 1):
+            for tol in ((0.0, REFACTOR_TOL) if k % 2 == 0 else (REFACTOR_TOL, 0.0)):
+                out = str(Path(tmp) / f"force_reuse_{n}_{tol}_{k}.npy")
+                row = run(n, "condensed", "reuse", out, tol)
+                F = forces.setdefault(tol, np.load(out))
+                row.update(repeat=k, load=load0,
+                           force_error=relative(F, ref) if ref is not None else float("nan"))
+                rows.append(row)
+                print(f"reuse n {n} tol {tol:g} wall {row['wall_s']:7.2f} s steps "
+                      f"{row['steps']} setups {row['setups']} factorisations "
+                      f"{row['factorisations']} solves {row['preconditioner_solves']} setup "
+                      f"{row['setup_s']:.2f} s error {row['force_error']:.1e} peak "
+                      f"{row['peak_mb']:.0f} MB load {load0:.1f}", flush=True)
+        old = statistics.median(r["wall_s"] for r in rows if r["n"] == n
+                                and r["refactor_tol"] == 0)
+        new = statistics.median(r["wall_s"] for r in rows if r["n"] == n
+                                and r["refactor_tol"] == REFACTOR_TOL)
+        print(f"reuse n {n}: median wall {old:.2f} s -> {new:.2f} s ({new / old:.2f}); "
+              f"forces differ by {relative(forces[REFACTOR_TOL], forces[0.0]):.1e}",
+              flush=True)
+    write(rows, figures / f"scale_reuse{'_quick' if args.quick else ''}.csv")
+
+
+PROBE_WORKER = r"""
+import json, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np
+import daetissue
+from daetissue.analysis import linear_probe
+from daetissue.dae.condensation import Condensation
+n, mode, out = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+if mode == "colamd":        # the code before: COLAMD, ordered at every probe time
+    class Colamd:
+        def __init__(self, condensation):
+            self.condensation = condensation
+        def __call__(self, data):
+            return Condensation.factorise(self.condensation.matrix(data), symmetric=False)
+    init = linear_probe.LinearProbe.__init__
+    def patched(self, system):
+        init(self, system)
+        self.factor = Colamd(self.condensation)
+    linear_probe.LinearProbe.__init__ = patched
+grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
+scene = grid.updated({{"geometry.nx": n, "geometry.ny": n, "protocol.probe": "linear",
+                      "output.every": 10.0}})
+daetissue.simulate(scene.updated({{"protocol.end": 5.0, "protocol.oscillation.end": 5.0}}))
+start = time.perf_counter()
+r = daetissue.simulate(scene)
+wall = time.perf_counter() - start
+m = r.moduli
+np.save(out, np.column_stack([np.asarray(m[k], float) for k in ("G_storage", "G_loss")]))
+print(json.dumps({{"n": n, "mode": mode, "wall_s": wall, "steps": r.steps,
+                  "outputs": len(r.t), "probes": len(m["t"]), "status": r.status}}))
+"""
+
+
+def part_probe(args, figures, tmp):
+    """The whole Fig. 4.7 protocol with ``probe = "linear"`` (moduli every 10 s), the
+    complex factorisation by COLAMD at every probe (the code before) against minimum
+    degree on A^T + A ordered once, alternately, each in its own process."""
+    rows, moduli = [], {}
+    n = args.target_n
+    for k in range(args.repeats_probe):
+        for mode in (("colamd", "reuse") if k % 2 == 0 else ("reuse", "colamd")):
+            load0 = load()
+            out = str(Path(tmp) / f"moduli_{mode}_{k}.npy")
+            code = PROBE_WORKER.format(root=str(ROOT))
+            done = subprocess.run([sys.executable, "-c", code, str(n), mode, out],
+                                  capture_output=True, text=True, timeout=7200, cwd=ROOT)
+            if done.returncode != 0:
+                raise RuntimeError(f"probe {n} {mode}: {done.stderr[-800:]}")
+            row = json.loads(done.stdout.strip().splitlines()[-1])
+            row.update(repeat=k, load=load0)
+            rows.append(row)
+            moduli.setdefault(mode, np.load(out))
+            print(f"probe n {n} {mode:6s} wall {row['wall_s']:7.2f} s probes {row['probes']} "
+                  f"steps {row['steps']} load {load0:.1f}", flush=True)
+    a, b = moduli["colamd"], moduli["reuse"]
+    print(f"probe: moduli differ by {relative(b, a):.1e} (relative to the largest)",
+          flush=True)
+    write(rows, figures / f"scale_probe{'_quick' if args.quick else ''}.csv")
 
 
 def part_target(args, figures, tmp):
@@ -335,11 +444,16 @@ def main(argv=None):
     parser.add_argument("--hooked", action="store_true",
                         help="also this tree with the start-up hooks applied (a copy)")
     parser.add_argument("--cholmod", action="store_true", help="also a cholmod target run")
+    parser.add_argument("--reuse-sizes", default=None,
+                        help="grid sizes n of the part 'reuse' (default 100; 316 too: slow)")
+    parser.add_argument("--repeats-probe", type=int, default=1)
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
     args.factor_sizes = [10, 20] if args.quick else [100, 316]
     args.target_n = 12 if args.quick else 100
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
+    args.reuse_sizes = ([int(v) for v in args.reuse_sizes.split(",")] if args.reuse_sizes
+                        else [args.target_n])
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     parts = args.parts.split(",")
@@ -352,6 +466,10 @@ def main(argv=None):
         target_rows = part_target(args, figures, tmp) if "target" in parts else []
         if "big" in parts:
             part_big(args, figures, tmp, target_rows)
+        if "reuse" in parts:
+            part_reuse(args, figures, tmp)
+        if "probe" in parts:
+            part_probe(args, figures, tmp)
     print(f"load at end {load():.1f}", flush=True)
 
 
