@@ -182,3 +182,84 @@ def test_scale_study_quick(tmp_path):
     for r in target:                      # the new path: the old path's force to 1e-6
         assert r["status"] == "ok" and float(r["force_diff"]) < 1e-6
         assert int(r["setups"]) > 10 and float(r["peak_mb"]) > 0
+
+
+# -- fewer factorisations: the factor kept while Kc stays within REFACTOR_TOL ---------------
+
+def _at_rest(system):
+    return system.layout.initial_y(), np.zeros(system.n), np.array([0.2, 0.0, 0.0])
+
+
+def test_setup_keeps_the_factor_while_the_condensed_stiffness_stays_close():
+    system, solver = _solver(STRETCH, "reuse")
+    y, yd, drive = _at_rest(system)
+    r = np.random.default_rng(2).standard_normal(system.n)
+
+    def change(cj):                 # max |Kc(cj) - Kc(factorised)| / max |Kc(cj)|
+        data = solver.bound(y=y, yd=yd, drive=drive, mode=system.modes, cj=cj)[0]
+        return np.abs(data - solver.factored).max() / np.abs(data).max()
+
+    def residual(cj):
+        J = system.jacobian(y, yd, drive, cj)
+        return np.abs(J @ solver.solve(r) - r).max() / np.abs(r).max()
+
+    solver.setup(y, yd, drive, 5.0)
+    assert change(1e3) > C.REFACTOR_TOL                      # a new factor: exact
+    solver.setup(y, yd, drive, 1e3)
+    assert solver.factorisations == 2 and residual(1e3) < 1e-12
+    assert change(2e3) < C.REFACTOR_TOL                      # kept: exact but for Kc,
+    solver.setup(y, yd, drive, 2e3)                          # which moved by < 1e-2
+    assert solver.factorisations == 2 and solver.setups == 3
+    assert 1e-12 < residual(2e3) < C.REFACTOR_TOL
+
+
+def test_refactor_tol_zero_factorises_at_every_setup(monkeypatch):
+    monkeypatch.setattr(C, "REFACTOR_TOL", 0.0)
+    system, solver = _solver(STRETCH, "reuse")
+    y, yd, drive = _at_rest(system)
+    for cj in (1e3, 2e3, 2e3):
+        solver.setup(y, yd, drive, cj)
+    assert solver.factorisations == solver.setups == 3
+
+
+def test_kept_factors_keep_the_force_accuracy(monkeypatch):
+    # a condensed run whose setups mostly keep the factor: its force error against a
+    # tight reference stays that of refactorising at every setup (both ~rtol)
+    import daetissue
+    scene = scene_from_dict(grid_scene(POROUS_TISSUE, dict(STRETCH, end=40.0), 6, 6,
+                                       output={"every": 2.0}))
+    ref = daetissue.simulate(scene, rtol=1e-10, atol=1e-13, linear_solver="condensed")
+    errors, counts = {}, {}
+    for tol in (0.0, C.REFACTOR_TOL):
+        monkeypatch.setattr(C, "REFACTOR_TOL", tol)
+        r = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, linear_solver="condensed")
+        errors[tol] = np.abs(r.force - ref.force).max() / np.abs(ref.force).max()
+        counts[tol] = (r.stats["preconditioner_factorisations"],
+                       r.stats["preconditioner_setups"])
+    assert counts[0.0][0] == counts[0.0][1]
+    assert counts[C.REFACTOR_TOL][0] < counts[C.REFACTOR_TOL][1] / 2
+    assert errors[C.REFACTOR_TOL] < 1e-5 and errors[0.0] < 1e-5
+
+
+# -- the linear probe's complex factorisation ----------------------------------------------
+
+def test_probe_modulus_is_the_dense_complex_solve_and_reuses_its_ordering():
+    from daetissue.analysis.linear_probe import LinearProbe
+    system = System(scene_from_dict(grid_scene(POROUS_TISSUE, STRETCH, 6, 5)))
+    y, yd, drive = _at_rest(system)
+    probe = LinearProbe(system)
+    J0 = system.jacobian(y, yd, drive, 0.0).toarray()
+    J1 = system.jacobian(y, yd, drive, 1.0).toarray() - J0
+    F_u = system.drive_jacobian(y, yd, drive)[:, 0]
+    for f in (0.75, 3.0):
+        dy = np.linalg.solve(J0 + 2j * np.pi * f * J1, -F_u)   # the whole system, dense
+        G = probe.modulus(y, yd, drive, f)[0]
+        # dforce = dforce/dy dy + dforce/du du, by a central difference of the force
+        h = 1e-6
+        force = lambda yy, u: system.observe(yy, yd, np.array([u, 0.0, 0.0]))[0]
+        df_dy = np.array([(force(y + h * e, 0.2) - force(y - h * e, 0.2)) / (2 * h)
+                          for e in np.eye(system.n)])
+        df_du = (force(y, 0.2 + h) - force(y, 0.2 - h)) / (2 * h)
+        expected = (df_dy @ dy + df_du) * system.sign * system.H
+        assert abs(G - expected) < 1e-7 * abs(expected)
+    assert probe.factor.counts["superlu"] == 1 and probe.factor.counts["reuse"] == 1
