@@ -345,9 +345,10 @@ def part_probe(args, figures, tmp):
     complex factorisation by COLAMD at every probe (the code before) against minimum
     degree on A^T + A ordered once, alternately, each in its own process."""
     rows, moduli = [], {}
-    n = args.target_n
+    n = args.probe_n or args.target_n
+    modes = args.probe_modes.split(",")
     for k in range(args.repeats_probe):
-        for mode in (("colamd", "reuse") if k % 2 == 0 else ("reuse", "colamd")):
+        for mode in (modes if k % 2 == 0 else modes[::-1]):
             load0 = load()
             out = str(Path(tmp) / f"moduli_{mode}_{k}.npy")
             code = PROBE_WORKER.format(root=str(ROOT))
@@ -361,10 +362,11 @@ def part_probe(args, figures, tmp):
             moduli.setdefault(mode, np.load(out))
             print(f"probe n {n} {mode:6s} wall {row['wall_s']:7.2f} s probes {row['probes']} "
                   f"steps {row['steps']} load {load0:.1f}", flush=True)
-    a, b = moduli["colamd"], moduli["reuse"]
-    print(f"probe: moduli differ by {relative(b, a):.1e} (relative to the largest)",
-          flush=True)
-    write(rows, figures / f"scale_probe{'_quick' if args.quick else ''}.csv")
+    if len(moduli) == 2:
+        a, b = moduli["colamd"], moduli["reuse"]
+        print(f"probe: moduli differ by {relative(b, a):.1e} (relative to the largest)",
+              flush=True)
+    write(rows, figures / f"scale_probe_{n}{'_quick' if args.quick else ''}.csv")
 
 
 def part_target(args, figures, tmp):
@@ -447,6 +449,9 @@ def main(argv=None):
     parser.add_argument("--reuse-sizes", default=None,
                         help="grid sizes n of the part 'reuse' (default 100; 316 too: slow)")
     parser.add_argument("--repeats-probe", type=int, default=1)
+    parser.add_argument("--probe-n", type=int, default=None, help="grid size of 'probe'")
+    parser.add_argument("--probe-modes", default="colamd,reuse",
+                        help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
     args.factor_sizes = [10, 20] if args.quick else [100, 316]
