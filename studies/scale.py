@@ -195,10 +195,11 @@ def part_factor(args, figures):
         b = np.random.default_rng(0).standard_normal(K.shape[0])
         # the factor objects (their index maps) are made once, as CondensedSolver does
         factors = {"superlu": C.PositionsFactor(K.indices, K.indptr, "superlu"),
-                   "reuse": C.PositionsFactor(K.indices, K.indptr, "reuse"),
-                   "reuse_pivot_0.01": C.PositionsFactor(K.indices, K.indptr, "reuse")}
-        factors["reuse"](K.data.copy())                       # the ordering, once
-        factors["reuse_pivot_0.01"](K.data.copy())
+                   "reuse_pivot_1": C.PositionsFactor(K.indices, K.indptr, "reuse", pivot=1.0),
+                   f"reuse_pivot_{C.PIVOT_THRESHOLD:g}": C.PositionsFactor(K.indices,
+                                                                        K.indptr, "reuse")}
+        for name in list(factors)[1:]:
+            factors[name](K.data.copy())                      # the ordering, once
         if C.cholespy is not None:
             factors["cholmod"] = C.PositionsFactor(K.indices, K.indptr, "cholmod")
         names = list(factors) + (["amg_cg"] if amg_available() else [])
@@ -207,7 +208,6 @@ def part_factor(args, figures):
         for k in range(args.repeats):
             for name in (names if k % 2 == 0 else names[::-1]):
                 tf, ts = times[name]
-                C.PIVOT_THRESHOLD = 0.01 if name == "reuse_pivot_0.01" else 1.0
                 start = time.perf_counter()
                 solve = amg(K) if name == "amg_cg" else factors[name](K.data.copy()).solve
                 tf.append(time.perf_counter() - start)
@@ -215,7 +215,6 @@ def part_factor(args, figures):
                 x = solve(b)
                 ts.append(time.perf_counter() - start)
                 residuals[name] = np.linalg.norm(K @ x - b) / np.linalg.norm(b)
-        C.PIVOT_THRESHOLD = 1.0
         base = statistics.median(times["superlu"][0]), statistics.median(times["superlu"][1])
         for name, (tf, ts) in times.items():
             residual = residuals[name]
@@ -305,6 +304,51 @@ def part_reuse(args, figures, tmp):
               f"forces differ by {relative(forces[REFACTOR_TOL], forces[0.0]):.1e}",
               flush=True)
     write(rows, figures / f"scale_reuse{'_quick' if args.quick else ''}.csv")
+
+
+def part_pivot(args, figures):
+    """SuperLU's diagonal pivot threshold, 1 (SciPy's) against PIVOT_THRESHOLD, on the
+    positions-only matrix of studies/factorisation_levers.py's "softened" grid (Maxwell
+    bars past their tension peak: Kc indefinite) and "stretched" porous grid (positive
+    definite), both at n x n nodes: the first factorisation (it orders) and a reused
+    one, alternately, medians of ``--repeats``."""
+    sys.path.insert(0, str(ROOT / "studies"))
+    import factorisation_levers as FL
+    from daetissue.dae import condensation as C
+    from daetissue.dae.system import System
+    rows, n = [], args.pivot_n
+    for case, law in (("softened", FL.SOFT_LAW), ("stretched", None)):
+        load0 = load()
+        system = System(FL.grid_scene(n, law))
+        y, drive = FL.affine(system, FL.STRETCH)
+        K = FL.condensed_stiffness(system, y, drive)[0]
+        b = np.ones(K.shape[0])
+        times = {p: ([], []) for p in (1.0, C.PIVOT_THRESHOLD)}
+        for k in range(args.repeats):
+            for pivot in (list(times) if k % 2 == 0 else list(times)[::-1]):
+                factor = C.PositionsFactor(K.indices, K.indptr, "reuse", pivot=pivot)
+                start = time.perf_counter()
+                first = factor(K.data.copy())
+                times[pivot][0].append(time.perf_counter() - start)
+                start = time.perf_counter()
+                again = factor(K.data.copy())
+                times[pivot][1].append(time.perf_counter() - start)
+        for pivot, (t_first, t_again) in times.items():
+            row = dict(case=case, n=n, positions=K.shape[0], pivot=pivot,
+                       first_s=statistics.median(t_first),
+                       reused_s=statistics.median(t_again), load=load0)
+            rows.append(row)
+        for pivot in times:
+            factor = C.PositionsFactor(K.indices, K.indptr, "reuse", pivot=pivot)
+            first, again = factor(K.data.copy()), factor(K.data.copy())
+            r = [r for r in rows if r["case"] == case and r["pivot"] == pivot][0]
+            r.update(fill_first=first.L.nnz + first.U.nnz,
+                     fill_reused=again.lu.L.nnz + again.lu.U.nnz,
+                     residual=float(np.abs(K @ again.solve(b) - b).max() / b.max()))
+            print(f"pivot {case:9s} n {n} threshold {pivot:g}: first {r['first_s']:.3f} s "
+                  f"(fill {r['fill_first']}), reused {r['reused_s']:.3f} s (fill "
+                  f"{r['fill_reused']}), residual {r['residual']:.1e}", flush=True)
+    write(rows, figures / f"scale_pivot{'_quick' if args.quick else ''}.csv")
 
 
 PROBE_WORKER = r"""
@@ -457,6 +501,7 @@ def main(argv=None):
     args.factor_sizes = [10, 20] if args.quick else [100, 316]
     args.target_n = 12 if args.quick else 100
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
+    args.pivot_n = 12 if args.quick else 50
     args.reuse_sizes = ([int(v) for v in args.reuse_sizes.split(",")] if args.reuse_sizes
                         else [args.target_n])
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
@@ -475,6 +520,8 @@ def main(argv=None):
             part_reuse(args, figures, tmp)
         if "probe" in parts:
             part_probe(args, figures, tmp)
+        if "pivot" in parts:
+            part_pivot(args, figures)
     print(f"load at end {load():.1f}", flush=True)
 
 

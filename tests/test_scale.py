@@ -174,7 +174,7 @@ def test_scale_study_quick(tmp_path):
     import scale
     scale.main(["--quick", "--out", str(tmp_path), "--parts", "factor,target"])
     factor = list(csv.DictReader(open(tmp_path / "scale_factor.csv")))
-    assert {r["method"] for r in factor} >= {"superlu", "reuse", "reuse_pivot_0.01"}
+    assert {r["method"] for r in factor} >= {"superlu", "reuse_pivot_1", "reuse_pivot_0.01"}
     for r in factor:                      # each candidate solves K x = b (CG: to 1e-8)
         assert float(r["residual"]) < (1e-8 if r["method"] == "amg_cg" else 1e-12)
     target = list(csv.DictReader(open(tmp_path / "scale_target_quick.csv")))
@@ -263,3 +263,32 @@ def test_probe_modulus_is_the_dense_complex_solve_and_reuses_its_ordering():
         expected = (df_dy @ dy + df_du) * system.sign * system.H
         assert abs(G - expected) < 1e-7 * abs(expected)
     assert probe.factor.counts["superlu"] == 1 and probe.factor.counts["reuse"] == 1
+
+
+def test_pivot_threshold_keeps_the_ordering_on_softened_bars():
+    # Maxwell bars stretched past their tension peak: Kc is indefinite; with SciPy's
+    # threshold 1 SuperLU pivots off the diagonal and fills in far beyond the ordering's
+    # symbolic fill (which a diagonally dominant matrix of the same pattern attains);
+    # with PIVOT_THRESHOLD a few pivots leave the diagonal (27,499 against 26,248 here; 83,373 at 1)
+    sys.path.insert(0, str(ROOT / "studies"))
+    import factorisation_levers as FL
+    system = System(FL.grid_scene(20, FL.SOFT_LAW))
+    y, drive = FL.affine(system, FL.STRETCH)
+    K = FL.condensed_stiffness(system, y, drive)[0]
+    assert np.linalg.eigvalsh(K.toarray())[0] < 0
+    dominant = abs(K) + sp.diags(abs(K).sum(axis=1).A1)
+    dominant = sp.csc_matrix((dominant.tocsc()[K.nonzero()].A1, K.nonzero()), K.shape)
+    dominant.sort_indices()
+    assert np.array_equal(dominant.indices, K.indices)
+
+    def fill(matrix, pivot):
+        factor = C.PositionsFactor(matrix.indices, matrix.indptr, "reuse", pivot=pivot)
+        factor(matrix.data.copy())
+        again = factor(matrix.data.copy())
+        return again, again.lu.L.nnz + again.lu.U.nnz
+
+    symbolic = fill(dominant, 1.0)[1]
+    kept, kept_fill = fill(K, C.PIVOT_THRESHOLD)
+    assert kept_fill < 1.1 * symbolic and fill(K, 1.0)[1] > 1.5 * symbolic
+    b = np.ones(K.shape[0])
+    assert np.abs(K @ kept.solve(b) - b).max() < 1e-10

@@ -48,8 +48,10 @@ class LinearProbe:
         self.condensation = con = Condensation(s, d * d) if s.n_x else None
         # every probe time and frequency factorises the same pattern: minimum degree on
         # A^T + A (the complex condensed matrix is symmetric, not Hermitian), ordered
-        # once; COLAMD, used before, took 5x longer at 10,000 cells (studies/scale.py)
-        self.factor = PositionsFactor(con.rows, con.indptr, "reuse") if s.n_x else None
+        # once (COLAMD, used before, took 5x longer at 10,000 cells: studies/scale.py);
+        # SciPy's pivot threshold 1.0, since the probe's solve is not corrected after
+        self.factor = (PositionsFactor(con.rows, con.indptr, "reuse", pivot=1.0)
+                       if s.n_x else None)
 
     def modulus(self, y, yd, drive, frequencies):
         """G* (complex, force per unit strain) at the state, for each frequency (Hz).

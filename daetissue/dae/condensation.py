@@ -56,9 +56,12 @@ FACTORISATION = "auto"
 # factorisations 1.07x (19,600 positions) to 2.1x (198,448) slower, and a 10,000-cell
 # run takes the same time either way (docs/performance.md, "Scale")
 CHOLMOD_LIMIT = 0
-# SuperLU's diagonal pivot threshold in the reused order (SciPy's default 1.0: a row
-# swap whenever an off-diagonal entry is larger than the diagonal one)
-PIVOT_THRESHOLD = 1.0
+# SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
+# rows whenever an off-diagonal entry is larger than the diagonal one): where softened
+# bars make Kc indefinite, 1.0 pivots off the diagonal and destroys the minimum-degree
+# ordering (13x the fill and 50x the time of 0.01 on a softened 50 x 50 grid); on the
+# positive definite matrices both give the same fill (studies/scale.py, part "pivot")
+PIVOT_THRESHOLD = 0.01
 SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
 # IDA calls the preconditioner setup whenever cj moved by more than 25% (mostly its step
 # doublings after the stretch), where the condensed stiffness Kc has barely changed
@@ -153,9 +156,13 @@ class PositionsFactor:
         The CSC pattern (n x n).
     method : {"auto", "reuse", "superlu", "cholmod"}, optional
         Default FACTORISATION.
+    pivot : float, optional
+        SuperLU's diagonal pivot threshold, default PIVOT_THRESHOLD (a preconditioner's
+        factor, which GMRES corrects); 1.0 for a factor whose solves must be exact.
     """
 
-    def __init__(self, indices, indptr, method=None):
+    def __init__(self, indices, indptr, method=None, pivot=None):
+        self.pivot = PIVOT_THRESHOLD if pivot is None else pivot
         method = FACTORISATION if method is None else method
         if method not in FACTORISATIONS:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
@@ -194,7 +201,9 @@ class PositionsFactor:
             except ValueError:          # not positive definite: SuperLU pivots
                 self.counts["fallback"] += 1
         if self.method == "superlu" or self.q is None:
-            lu = Condensation.factorise(self.matrix(data))
+            # "superlu" is the code before issue 18 as it was, SciPy's threshold included
+            lu = Condensation.factorise(self.matrix(data),
+                                        pivot=1.0 if self.method == "superlu" else self.pivot)
             if self.method != "superlu":
                 self._order(lu.perm_c)
             self.counts["superlu"] += 1
@@ -202,7 +211,7 @@ class PositionsFactor:
         P = sp.csc_matrix((data[self.gather], self.p_indices.copy(), self.p_indptr.copy()),
                           shape=(self.n, self.n))       # SuperLU sorts them in place
         try:
-            lu = spla.splu(P, permc_spec="NATURAL", diag_pivot_thresh=PIVOT_THRESHOLD,
+            lu = spla.splu(P, permc_spec="NATURAL", diag_pivot_thresh=self.pivot,
                            options=dict(SymmetricMode=True))
         except RuntimeError:
             raise Singular("the condensed tangent stiffness is singular (the DAE is "
@@ -273,11 +282,13 @@ class Condensation:
         return sp.csc_matrix((data, self.rows, self.indptr), shape=(self.n, self.n))
 
     @staticmethod
-    def factorise(K, symmetric=True):
+    def factorise(K, symmetric=True, pivot=1.0):
         """The sparse LU of the positions-only matrix (SuperLU; minimum degree on
-        A^T + A with ``symmetric``, COLAMD otherwise); Singular if it is singular."""
+        A^T + A with ``symmetric``, COLAMD otherwise; diagonal pivot threshold
+        ``pivot``); Singular if it is singular."""
         try:
-            return spla.splu(K, **SYMMETRIC_ORDERING) if symmetric else spla.splu(K)
+            return (spla.splu(K, diag_pivot_thresh=pivot, **SYMMETRIC_ORDERING) if symmetric
+                    else spla.splu(K, diag_pivot_thresh=pivot))
         except RuntimeError:
             raise Singular("the condensed tangent stiffness is singular (the DAE is "
                            "leaving index 1)") from None
