@@ -54,21 +54,27 @@ import numpy as np
 import daetissue
 from daetissue.dae import condensation
 n, solver, factorisation, out = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
+refactor_tol = float(sys.argv[5]) if len(sys.argv) > 5 else condensation.REFACTOR_TOL
+rtol = float(sys.argv[6]) if len(sys.argv) > 6 else 1e-6
 condensation.FACTORISATION = factorisation
+condensation.REFACTOR_TOL = refactor_tol
 grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
 scene = grid.updated({{"protocol.oscillation": None, "protocol.end": 154.0,
                       "output.every": 7.7, "geometry.nx": n, "geometry.ny": n}})
 daetissue.simulate(scene.updated({{"protocol.end": 0.2, "protocol.strain": [[0.0, 0.0]]}}),
                    linear_solver=solver)                    # compile the kernels first
 start = time.perf_counter()
-r = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, linear_solver=solver, profile=True)
+r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver, profile=True)
 wall = time.perf_counter() - start
 np.save(out, r.force)
 status = open("/proc/self/status").read().split("\n")
 hwm = [line.split()[1] for line in status if line.startswith("VmHWM")][0]
 print(json.dumps({{"n": n, "cells": scene.geometry.n_nodes, "bars": scene.geometry.n_bars,
                   "unknowns": r.n_unknowns, "linear_solver": r.options["linear_solver"],
-                  "factorisation": factorisation, "status": r.status, "wall_s": wall,
+                  "factorisation": factorisation, "refactor_tol": refactor_tol, "rtol": rtol,
+                  "status": r.status, "wall_s": wall,
+                  "factorisations": r.stats.get("preconditioner_factorisations"),
+                  "preconditioner_solves": r.stats.get("preconditioner_solves"),
                   "steps": r.steps, "setups": r.jacobian_evals,
                   "residual_evals": r.residual_evals, "residual_s": r.timing["residual"],
                   "setup_s": r.timing["jacobian"], "ida_s": r.timing["solve"],
@@ -189,10 +195,11 @@ def part_factor(args, figures):
         b = np.random.default_rng(0).standard_normal(K.shape[0])
         # the factor objects (their index maps) are made once, as CondensedSolver does
         factors = {"superlu": C.PositionsFactor(K.indices, K.indptr, "superlu"),
-                   "reuse": C.PositionsFactor(K.indices, K.indptr, "reuse"),
-                   "reuse_pivot_0.01": C.PositionsFactor(K.indices, K.indptr, "reuse")}
-        factors["reuse"](K.data.copy())                       # the ordering, once
-        factors["reuse_pivot_0.01"](K.data.copy())
+                   "reuse_pivot_1": C.PositionsFactor(K.indices, K.indptr, "reuse", pivot=1.0),
+                   f"reuse_pivot_{C.PIVOT_THRESHOLD:g}": C.PositionsFactor(K.indices,
+                                                                        K.indptr, "reuse")}
+        for name in list(factors)[1:]:
+            factors[name](K.data.copy())                      # the ordering, once
         if C.cholespy is not None:
             factors["cholmod"] = C.PositionsFactor(K.indices, K.indptr, "cholmod")
         names = list(factors) + (["amg_cg"] if amg_available() else [])
@@ -201,7 +208,6 @@ def part_factor(args, figures):
         for k in range(args.repeats):
             for name in (names if k % 2 == 0 else names[::-1]):
                 tf, ts = times[name]
-                C.PIVOT_THRESHOLD = 0.01 if name == "reuse_pivot_0.01" else 1.0
                 start = time.perf_counter()
                 solve = amg(K) if name == "amg_cg" else factors[name](K.data.copy()).solve
                 tf.append(time.perf_counter() - start)
@@ -209,7 +215,6 @@ def part_factor(args, figures):
                 x = solve(b)
                 ts.append(time.perf_counter() - start)
                 residuals[name] = np.linalg.norm(K @ x - b) / np.linalg.norm(b)
-        C.PIVOT_THRESHOLD = 1.0
         base = statistics.median(times["superlu"][0]), statistics.median(times["superlu"][1])
         for name, (tf, ts) in times.items():
             residual = residuals[name]
@@ -249,13 +254,163 @@ def amg(K):
     return solve
 
 
-def run(n, solver, factorisation, out):
+def run(n, solver, factorisation, out, *more):
     code = WORKER.format(root=str(ROOT))
-    done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out],
+    done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out,
+                           *map(str, more)],
                           capture_output=True, text=True, timeout=7200, cwd=ROOT)
     if done.returncode != 0:
         raise RuntimeError(f"{n} {solver} {factorisation}: {done.stderr[-800:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def relative(F, ref):
+    return float(np.abs(F - ref).max() / np.abs(ref).max())
+
+
+def part_reuse(args, figures, tmp):
+    """Refactorising at every preconditioner setup (REFACTOR_TOL = 0, the code before)
+    against keeping the factor while Kc stays within REFACTOR_TOL, alternately, each run
+    in its own process; up to 10,000 cells also the force error of both against a run
+    at rtol 1e-9 (refactorising at every setup)."""
+    from daetissue.dae.condensation import REFACTOR_TOL
+    rows = []
+    for n in args.reuse_sizes:
+        ref = None
+        if n <= args.target_n:
+            out = str(Path(tmp) / f"force_ref_{n}.npy")
+            run(n, "condensed", "reuse", out, 0.0, 1e-9)
+            ref = np.load(out)
+        load0 = load()
+        forces = {}
+        for k in range(args.repeats if n <= args.target_n else 1):
+            for tol in ((0.0, REFACTOR_TOL) if k % 2 == 0 else (REFACTOR_TOL, 0.0)):
+                out = str(Path(tmp) / f"force_reuse_{n}_{tol}_{k}.npy")
+                row = run(n, "condensed", "reuse", out, tol)
+                F = forces.setdefault(tol, np.load(out))
+                row.update(repeat=k, load=load0,
+                           force_error=relative(F, ref) if ref is not None else float("nan"))
+                rows.append(row)
+                print(f"reuse n {n} tol {tol:g} wall {row['wall_s']:7.2f} s steps "
+                      f"{row['steps']} setups {row['setups']} factorisations "
+                      f"{row['factorisations']} solves {row['preconditioner_solves']} setup "
+                      f"{row['setup_s']:.2f} s error {row['force_error']:.1e} peak "
+                      f"{row['peak_mb']:.0f} MB load {load0:.1f}", flush=True)
+        old = statistics.median(r["wall_s"] for r in rows if r["n"] == n
+                                and r["refactor_tol"] == 0)
+        new = statistics.median(r["wall_s"] for r in rows if r["n"] == n
+                                and r["refactor_tol"] == REFACTOR_TOL)
+        print(f"reuse n {n}: median wall {old:.2f} s -> {new:.2f} s ({new / old:.2f}); "
+              f"forces differ by {relative(forces[REFACTOR_TOL], forces[0.0]):.1e}",
+              flush=True)
+    write(rows, figures / f"scale_reuse{'_quick' if args.quick else ''}.csv")
+
+
+def part_pivot(args, figures):
+    """SuperLU's diagonal pivot threshold, 1 (SciPy's) against PIVOT_THRESHOLD, on the
+    positions-only matrix of studies/factorisation_levers.py's "softened" grid (Maxwell
+    bars past their tension peak: Kc indefinite) and "stretched" porous grid (positive
+    definite), both at n x n nodes: the first factorisation (it orders) and a reused
+    one, alternately, medians of ``--repeats``."""
+    sys.path.insert(0, str(ROOT / "studies"))
+    import factorisation_levers as FL
+    from daetissue.dae import condensation as C
+    from daetissue.dae.system import System
+    rows, n = [], args.pivot_n
+    for case, law in (("softened", FL.SOFT_LAW), ("stretched", None)):
+        load0 = load()
+        system = System(FL.grid_scene(n, law))
+        y, drive = FL.affine(system, FL.STRETCH)
+        K = FL.condensed_stiffness(system, y, drive)[0]
+        b = np.ones(K.shape[0])
+        times = {p: ([], []) for p in (1.0, C.PIVOT_THRESHOLD)}
+        for k in range(args.repeats):
+            for pivot in (list(times) if k % 2 == 0 else list(times)[::-1]):
+                factor = C.PositionsFactor(K.indices, K.indptr, "reuse", pivot=pivot)
+                start = time.perf_counter()
+                first = factor(K.data.copy())
+                times[pivot][0].append(time.perf_counter() - start)
+                start = time.perf_counter()
+                again = factor(K.data.copy())
+                times[pivot][1].append(time.perf_counter() - start)
+        for pivot, (t_first, t_again) in times.items():
+            row = dict(case=case, n=n, positions=K.shape[0], pivot=pivot,
+                       first_s=statistics.median(t_first),
+                       reused_s=statistics.median(t_again), load=load0)
+            rows.append(row)
+        for pivot in times:
+            factor = C.PositionsFactor(K.indices, K.indptr, "reuse", pivot=pivot)
+            first, again = factor(K.data.copy()), factor(K.data.copy())
+            r = [r for r in rows if r["case"] == case and r["pivot"] == pivot][0]
+            r.update(fill_first=first.L.nnz + first.U.nnz,
+                     fill_reused=again.lu.L.nnz + again.lu.U.nnz,
+                     residual=float(np.abs(K @ again.solve(b) - b).max() / b.max()))
+            print(f"pivot {case:9s} n {n} threshold {pivot:g}: first {r['first_s']:.3f} s "
+                  f"(fill {r['fill_first']}), reused {r['reused_s']:.3f} s (fill "
+                  f"{r['fill_reused']}), residual {r['residual']:.1e}", flush=True)
+    write(rows, figures / f"scale_pivot{'_quick' if args.quick else ''}.csv")
+
+
+PROBE_WORKER = r"""
+import json, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np
+import daetissue
+from daetissue.analysis import linear_probe
+from daetissue.dae.condensation import Condensation
+n, mode, out = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+if mode == "colamd":        # the code before: COLAMD, ordered at every probe time
+    class Colamd:
+        def __init__(self, condensation):
+            self.condensation = condensation
+        def __call__(self, data):
+            return Condensation.factorise(self.condensation.matrix(data), symmetric=False)
+    init = linear_probe.LinearProbe.__init__
+    def patched(self, system):
+        init(self, system)
+        self.factor = Colamd(self.condensation)
+    linear_probe.LinearProbe.__init__ = patched
+grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
+scene = grid.updated({{"geometry.nx": n, "geometry.ny": n, "protocol.probe": "linear",
+                      "output.every": 10.0}})
+daetissue.simulate(scene.updated({{"protocol.end": 5.0, "protocol.oscillation.end": 5.0}}))
+start = time.perf_counter()
+r = daetissue.simulate(scene)
+wall = time.perf_counter() - start
+m = r.moduli
+np.save(out, np.column_stack([np.asarray(m[k], float) for k in ("G_storage", "G_loss")]))
+print(json.dumps({{"n": n, "mode": mode, "wall_s": wall, "steps": r.steps,
+                  "outputs": len(r.t), "probes": len(m["t"]), "status": r.status}}))
+"""
+
+
+def part_probe(args, figures, tmp):
+    """The whole Fig. 4.7 protocol with ``probe = "linear"`` (moduli every 10 s), the
+    complex factorisation by COLAMD at every probe (the code before) against minimum
+    degree on A^T + A ordered once, alternately, each in its own process."""
+    rows, moduli = [], {}
+    n = args.probe_n or args.target_n
+    modes = args.probe_modes.split(",")
+    for k in range(args.repeats_probe):
+        for mode in (modes if k % 2 == 0 else modes[::-1]):
+            load0 = load()
+            out = str(Path(tmp) / f"moduli_{mode}_{k}.npy")
+            code = PROBE_WORKER.format(root=str(ROOT))
+            done = subprocess.run([sys.executable, "-c", code, str(n), mode, out],
+                                  capture_output=True, text=True, timeout=7200, cwd=ROOT)
+            if done.returncode != 0:
+                raise RuntimeError(f"probe {n} {mode}: {done.stderr[-800:]}")
+            row = json.loads(done.stdout.strip().splitlines()[-1])
+            row.update(repeat=k, load=load0)
+            rows.append(row)
+            moduli.setdefault(mode, np.load(out))
+            print(f"probe n {n} {mode:6s} wall {row['wall_s']:7.2f} s probes {row['probes']} "
+                  f"steps {row['steps']} load {load0:.1f}", flush=True)
+    if len(moduli) == 2:
+        a, b = moduli["colamd"], moduli["reuse"]
+        print(f"probe: moduli differ by {relative(b, a):.1e} (relative to the largest)",
+              flush=True)
+    write(rows, figures / f"scale_probe_{n}{'_quick' if args.quick else ''}.csv")
 
 
 def part_target(args, figures, tmp):
@@ -335,11 +490,20 @@ def main(argv=None):
     parser.add_argument("--hooked", action="store_true",
                         help="also this tree with the start-up hooks applied (a copy)")
     parser.add_argument("--cholmod", action="store_true", help="also a cholmod target run")
+    parser.add_argument("--reuse-sizes", default=None,
+                        help="grid sizes n of the part 'reuse' (default 100; 316 too: slow)")
+    parser.add_argument("--repeats-probe", type=int, default=1)
+    parser.add_argument("--probe-n", type=int, default=None, help="grid size of 'probe'")
+    parser.add_argument("--probe-modes", default="colamd,reuse",
+                        help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
     args.factor_sizes = [10, 20] if args.quick else [100, 316]
     args.target_n = 12 if args.quick else 100
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
+    args.pivot_n = 12 if args.quick else 50
+    args.reuse_sizes = ([int(v) for v in args.reuse_sizes.split(",")] if args.reuse_sizes
+                        else [args.target_n])
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     parts = args.parts.split(",")
@@ -352,6 +516,12 @@ def main(argv=None):
         target_rows = part_target(args, figures, tmp) if "target" in parts else []
         if "big" in parts:
             part_big(args, figures, tmp, target_rows)
+        if "reuse" in parts:
+            part_reuse(args, figures, tmp)
+        if "probe" in parts:
+            part_probe(args, figures, tmp)
+        if "pivot" in parts:
+            part_pivot(args, figures)
     print(f"load at end {load():.1f}", flush=True)
 
 

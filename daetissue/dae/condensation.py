@@ -56,10 +56,20 @@ FACTORISATION = "auto"
 # factorisations 1.07x (19,600 positions) to 2.1x (198,448) slower, and a 10,000-cell
 # run takes the same time either way (docs/performance.md, "Scale")
 CHOLMOD_LIMIT = 0
-# SuperLU's diagonal pivot threshold in the reused order (SciPy's default 1.0: a row
-# swap whenever an off-diagonal entry is larger than the diagonal one)
-PIVOT_THRESHOLD = 1.0
+# SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
+# rows whenever an off-diagonal entry is larger than the diagonal one): where softened
+# bars make Kc indefinite, 1.0 pivots off the diagonal and destroys the minimum-degree
+# ordering (13x the fill and 50x the time of 0.01 on a softened 50 x 50 grid); on the
+# positive definite matrices both give the same fill (studies/scale.py, part "pivot")
+PIVOT_THRESHOLD = 0.01
 SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
+# IDA calls the preconditioner setup whenever cj moved by more than 25% (mostly its step
+# doublings after the stretch), where the condensed stiffness Kc has barely changed
+# (1e-8 to 1e-3 of its largest entry): a setup refactorises only when Kc moved by more
+# than REFACTOR_TOL of its largest entry since the factorisation in use, and otherwise
+# keeps that factor with the per-bar blocks at the new state and cj (measured in
+# studies/scale.py, part "reuse"; 0 refactorises at every setup, the code before)
+REFACTOR_TOL = 1e-2
 
 try:                        # optional: CHOLMOD from cholespy's wheels
     import cholespy
@@ -146,9 +156,13 @@ class PositionsFactor:
         The CSC pattern (n x n).
     method : {"auto", "reuse", "superlu", "cholmod"}, optional
         Default FACTORISATION.
+    pivot : float, optional
+        SuperLU's diagonal pivot threshold, default PIVOT_THRESHOLD (a preconditioner's
+        factor, which GMRES corrects); 1.0 for a factor whose solves must be exact.
     """
 
-    def __init__(self, indices, indptr, method=None):
+    def __init__(self, indices, indptr, method=None, pivot=None):
+        self.pivot = PIVOT_THRESHOLD if pivot is None else pivot
         method = FACTORISATION if method is None else method
         if method not in FACTORISATIONS:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
@@ -187,7 +201,9 @@ class PositionsFactor:
             except ValueError:          # not positive definite: SuperLU pivots
                 self.counts["fallback"] += 1
         if self.method == "superlu" or self.q is None:
-            lu = Condensation.factorise(self.matrix(data))
+            # "superlu" is the code before issue 18 as it was, SciPy's threshold included
+            lu = Condensation.factorise(self.matrix(data),
+                                        pivot=1.0 if self.method == "superlu" else self.pivot)
             if self.method != "superlu":
                 self._order(lu.perm_c)
             self.counts["superlu"] += 1
@@ -195,7 +211,7 @@ class PositionsFactor:
         P = sp.csc_matrix((data[self.gather], self.p_indices.copy(), self.p_indptr.copy()),
                           shape=(self.n, self.n))       # SuperLU sorts them in place
         try:
-            lu = spla.splu(P, permc_spec="NATURAL", diag_pivot_thresh=PIVOT_THRESHOLD,
+            lu = spla.splu(P, permc_spec="NATURAL", diag_pivot_thresh=self.pivot,
                            options=dict(SymmetricMode=True))
         except RuntimeError:
             raise Singular("the condensed tangent stiffness is singular (the DAE is "
@@ -266,11 +282,13 @@ class Condensation:
         return sp.csc_matrix((data, self.rows, self.indptr), shape=(self.n, self.n))
 
     @staticmethod
-    def factorise(K, symmetric=True):
+    def factorise(K, symmetric=True, pivot=1.0):
         """The sparse LU of the positions-only matrix (SuperLU; minimum degree on
-        A^T + A with ``symmetric``, COLAMD otherwise); Singular if it is singular."""
+        A^T + A with ``symmetric``, COLAMD otherwise; diagonal pivot threshold
+        ``pivot``); Singular if it is singular."""
         try:
-            return spla.splu(K, **SYMMETRIC_ORDERING) if symmetric else spla.splu(K)
+            return (spla.splu(K, diag_pivot_thresh=pivot, **SYMMETRIC_ORDERING) if symmetric
+                    else spla.splu(K, diag_pivot_thresh=pivot))
         except RuntimeError:
             raise Singular("the condensed tangent stiffness is singular (the DAE is "
                            "leaving index 1)") from None
@@ -312,11 +330,18 @@ class CondensedSolver:
         con = self.condensation
         self.factor = PositionsFactor(con.rows, con.indptr)
         self.lu = None
+        self.factored = None            # the CSC data of the factor in use
         self.setups = 0
+        self.factorisations = 0
         self.solves = 0
 
     def setup(self, y, yd, drive, cj):
-        """Condense and factorise at (y, ydot, drive, cj)."""
+        """Condense at (y, ydot, drive, cj); factorise unless the condensed stiffness is
+        within REFACTOR_TOL (relative to its largest entry) of the one factorised.
+
+        The per-bar blocks (the elimination and back-substitution) are always those of
+        this setup; a kept factor makes the preconditioner inexact in Kc only, by less
+        than REFACTOR_TOL, which GMRES absorbs (its products are always current)."""
         s = self.system
         Kc_data, blocks = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)
         nb, nz, dim, nx = s.nb, s.nz, s.dim, s.n_x
@@ -328,9 +353,19 @@ class CondensedSolver:
         self.Wx = np.ascontiguousarray(W[:, :dim, :])
         self.Wz = np.ascontiguousarray(W[:, dim:, :])
         self.u_scale = (drive[2] * s.sign) if s.force_control else 1.0
-        if nx:
-            self.lu = self.factor(Kc_data.copy())
+        if nx and not self._close(Kc_data):
+            self.factored = Kc_data.copy()
+            self.lu = self.factor(self.factored.copy())
+            self.factorisations += 1
         self.setups += 1
+
+    def _close(self, data):
+        """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
+        old = self.factored
+        if old is None or REFACTOR_TOL <= 0:
+            return False
+        scale = np.abs(data).max()
+        return bool(np.abs(data - old).max() <= REFACTOR_TOL * scale)
 
     def solve(self, r):
         """The solution of J d = r with the matrix of the last setup."""
