@@ -279,9 +279,9 @@ def test_mutated_scenes_run_or_are_refused_in_one_line(all_bases, tmp_path, data
     # found by the fuzz: a key with a newline made a two-line message, an empty one
     # none at all, and a list as a type or direction an unhashable-type traceback
     ({"\n": 1}, "'\\n': unknown section (allowed: name, geometry, law, boundary, "
-                "protocol, output, units, solver, initial)"),
+                "protocol, output, units, solver, initial, remodelling)"),
     ({"": 1}, "'': unknown section (allowed: name, geometry, law, boundary, protocol, "
-              "output, units, solver, initial)"),
+              "output, units, solver, initial, remodelling)"),
     ({"geometry": {"type": []}}, "geometry.type: = []: must be one of 'bar', 'grid', "
                                  "'points', 'labels', 'synthetic'"),
     ({"law": {"type": {}}}, "law.type: = {}: unknown law (one of elastic, active, porous, "

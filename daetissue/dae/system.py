@@ -199,7 +199,7 @@ class System:
         The same per-bar derivatives as differentiating the whole graph, without
         building that graph's Jacobian (0.2 s at 6000 bars, at every rebuild)."""
         L = self.layout
-        nb, dim, n_x = L.nb, L.dim, L.n_x
+        nb, dim = L.nb, L.dim
         y, drive = self.sym["y"], self.sym["drive"]
         D = L.D_flat
         Di, Dj = (dm(D[c].reshape(nb, dim).T) for c in (L.i_coord, L.j_coord))
