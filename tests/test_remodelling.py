@@ -295,11 +295,12 @@ def test_simple_shear_of_a_monolayer(tmp_path):
             rule_bars(result.x[k], FILTER)
 
 
-def test_mirror_symmetric_changes_are_one_event(tmp_path):
-    """Two mirror images of the four centres: both diagonals flip at the same instant,
-    found by one root stop, logged as one change of two bars out and two in."""
-    mirror = FOUR * [-1.0, 1.0] + [-0.6, 0.0]
-    P = np.vstack([FOUR, mirror])
+def test_simultaneous_changes_are_one_event(tmp_path):
+    """Two copies of the four centres side by side: both diagonals flip at the same
+    instant, found by one root stop, logged as one change of two bars out and two in.
+    (Not a mirror image: the quadrilateral across a mirror is an isosceles trapezoid,
+    cocircular at every height, whose in-circle root is identically zero.)"""
+    P = np.vstack([FOUR, FOUR + [2.6, 0.0]])
     scene = remodelling_scene(points_data(
         tmp_path, P, boundary={"fixed": [0, 1, 4, 5], "driven": [2, 3, 6, 7],
                                "direction": "y"},
@@ -311,7 +312,8 @@ def test_mirror_symmetric_changes_are_one_event(tmp_path):
     flips = rows[(rows[:, 3] == 2) & (rows[:, 4] == 2)]
     assert len(flips) >= 1
     removed = [e for e in events_of(result, "bar_removed") if e[0] == flips[0, 0]]
-    assert sorted(e[3] for e in removed) == ["1-3", "4-6"] or len(removed) == 2
+    assert sorted(e[3] for e in removed) == ["1-3", "5-7"]
+    assert abs(flips[0, 0] - flip_time()) < 1e-8
     for k in range(len(result.fields_t)):
         assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == \
             rule_bars(result.x[k], FOUR_FILTER)
@@ -319,27 +321,26 @@ def test_mirror_symmetric_changes_are_one_event(tmp_path):
 
 def test_oscillation_flips_the_same_edge_every_cycle(tmp_path):
     """The driven pair oscillates across the cocircular height: the diagonal flips
-    there and back once per crossing, at the times brentq finds."""
-    u_flip = RATE * flip_time() * H_FOUR
-    mean, amplitude, frequency, cycles = u_flip / H_FOUR, 0.1, 1.0, 3
+    there and back at every crossing, at the times brentq finds (two per cycle)."""
+    amplitude, frequency, cycles = 0.1, 1.0, 3
+    mean = RATE * flip_time() - 0.3 * amplitude           # below the flip, crossing it
     protocol = {"strain": [[0.0, 0.0], [0.5, mean]], "end": 0.5 + cycles,
                 "oscillation": {"amplitude": amplitude, "frequency": frequency,
                                 "start": 0.5}}
     scene = four_scene(tmp_path, protocol, {"every": 0.1})
     result = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12)
     assert result.success, result.message
-    removed = events_of(result, "bar_removed")
-    # the ramp reaches the flip height at t = 0.5 exactly: a first flip there (or not,
-    # depending on the side rounding leaves it), then two per cycle
     strain = lambda t: mean + amplitude * np.sin(2 * np.pi * frequency * (t - 0.5))
     g = lambda t: incircle(*four_positions(strain(t) * H_FOUR))
-    crossings = [brentq(g, 0.5 + 0.5 * k + 1e-3, 0.5 + 0.5 * (k + 1) - 1e-3, xtol=1e-14)
-                 for k in range(2 * cycles) if g(0.5 + 0.5 * k + 1e-3)
-                 * g(0.5 + 0.5 * (k + 1) - 1e-3) < 0]
-    late = [e[0] for e in removed if e[0] > 0.5 + 1e-3]
-    assert len(late) == len(crossings) == 2 * cycles
-    assert np.abs(np.array(late) - crossings).max() < 1e-8
-    assert {e[3] for e in removed} == {"1-3", "0-2"}
+    grid = np.linspace(0.5, 0.5 + cycles, 601)
+    values = np.array([g(t) for t in grid])
+    crossings = [brentq(g, grid[k], grid[k + 1], xtol=1e-14)
+                 for k in np.flatnonzero(values[:-1] * values[1:] < 0)]
+    removed = events_of(result, "bar_removed")
+    assert len(removed) == len(crossings) == 2 * cycles
+    assert np.abs(np.array([e[0] for e in removed]) - crossings).max() < 1e-8
+    assert [e[3] for e in removed] == ["1-3", "0-2"] * cycles
+    assert result.stats["topology_changes"] == 2 * cycles
 
 
 def test_refusals(tmp_path):

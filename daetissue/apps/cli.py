@@ -223,6 +223,11 @@ def _compare(args):
         if isinstance(d, dict) and "max" in d:
             rel = f"  ({d['max'] / scale:.2e} of max |force|)" if key == "force" else ""
             print(f"{key:14s}{d['max']:20.4e}{d['rms']:14.4e}{rel}")
+    for name, top in diff.get("topology", {}).items():
+        times = [c["t"] for c in top["changes"]]
+        print(f"{name:6s} {top['topology_changes']} topology changes "
+              f"({top['bars_removed']} bars removed, {top['bars_added']} added)"
+              + (f", from t = {times[0]:.6g} to {times[-1]:.6g}" if times else ""))
     print(f"-> {out / 'compare.png'}")
     return 0 if ida.success and fixed.success else 1
 

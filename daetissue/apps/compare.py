@@ -2,7 +2,9 @@
 
 :func:`compare` runs both integrators and reports the maximum and RMS differences of
 the force and of every state over the run (at the common output times), and draws the
-two force curves and their difference.
+two force curves and their difference.  On a remodelling scene the two runs may end
+with different bars: the states are compared through their mean over the bars alive
+at each output, and the report lists the topology events of both (``topology``).
 """
 
 import json
@@ -14,10 +16,16 @@ from ..api import simulate
 
 
 def differences(a, b):
-    """Max and RMS of (b - a) for the force and each state, and the force's scale."""
+    """Max and RMS of (b - a) for the force and each state (with remodelling: each
+    state's mean over the alive bars), and the force's scale."""
     out = {"force": _stats(a.force, b.force)}
+    remodelled = a.remodelled or b.remodelled
     for name in a.states:
-        out[name] = _stats(a.states[name], b.states[name])
+        if remodelled:
+            out[f"mean_{name}"] = _stats(np.nanmean(a.states[name], axis=1),
+                                         np.nanmean(b.states[name], axis=1))
+        else:
+            out[name] = _stats(a.states[name], b.states[name])
     out["force_scale"] = float(np.abs(a.force).max())
     return out
 
@@ -47,15 +55,33 @@ def compare(scene, dt=None, theta=None, rtol=None, atol=None, out=None, progress
                                                   "steps", "options")}
     diff["theta"] = {k: fixed.summary()[k] for k in ("status", "message", "wall_time_s",
                                                       "steps", "options")}
+    if ida.alive is not None or fixed.alive is not None:
+        diff["topology"] = {"ida": topology_events(ida), "theta": topology_events(fixed)}
     if out is not None:
         (out / "compare.json").write_text(json.dumps(diff, indent=2) + "\n")
         plot(ida, fixed, out / "compare.png", scene.name)
     return ida, fixed, diff
 
 
+def topology_events(result):
+    """The changes of the bars of a remodelling run: counts, and the times and bars
+    (``i-j``) removed and added."""
+    changes = {}
+    for t, kind, _, detail in result.events:
+        if kind in ("bar_removed", "bar_added"):
+            entry = changes.setdefault(t, {"t": t, "removed": [], "added": []})
+            entry["removed" if kind == "bar_removed" else "added"].append(detail)
+    return {"topology_changes": len(changes),
+            "bars_removed": sum(len(c["removed"]) for c in changes.values()),
+            "bars_added": sum(len(c["added"]) for c in changes.values()),
+            "changes": [changes[t] for t in sorted(changes)]}
+
+
 class _Trimmed:
     def __init__(self, result, n):
         self.force = result.force[:n]
+        self.remodelled = result.alive is not None
+        # with remodelling the fields are over fields_t; compared at the common outputs
         self.states = {k: v[:n] for k, v in result.states.items()}
 
 

@@ -29,6 +29,8 @@ How a segment is integrated, and why it has this shape (docs/integrators.md):
   number of slots (TOPOLOGY_SLOTS per node, the unused ones at 1), so that a new
   topology with the same bars only re-initialises IDA; a root ends the advance with
   ``remodel`` and the driver rebuilds; ``rebuilt(system)`` makes a new IDA object.
+  Like the switch roots they carry an offset (TOPOLOGY_OFFSET): right after a change
+  the new topology's root is zero to rounding, and would fire again at once.
 
 Every workaround for scikit-sundae's own behaviour lives in daetissue.solvers._sundials.
 """
@@ -52,6 +54,9 @@ SOLVE_CHUNK = 1000           # output times per solve() call without root functi
 CHUNK_UNKNOWNS = 200        # ... for systems this small (larger: the steps dominate)
 SWITCH_OFFSET = 1e-12       # hysteresis of the porosity-switch root functions (x P0)
 LIST_SUM_LIMIT = 64         # up to this many unknowns, Python's sum of a list checks NaNs
+TOPOLOGY_OFFSET = 1e-12     # the topology roots fire at -this: at a restart after a change
+                            # the new topology's roots are zero to rounding (the centres
+                            # are cocircular there), and must not fire again at once
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
 
@@ -215,7 +220,7 @@ class IDA(Integrator):
             if n_topology:
                 x = (X_flat + D_flat * e_drive[0] + S @ y).reshape(shape)
                 r = this.remodeller.topology.roots(x)
-                ev[at:at + r.size] = r
+                ev[at:at + r.size] = r + TOPOLOGY_OFFSET
                 ev[at + r.size:] = 1.0
 
         n_events = 2 + n_roots + n_topology

@@ -1,0 +1,217 @@
+"""Remodelling runs measured (issue 13): cost, number of changes, memory, and the
+residual stress a stretch-and-release leaves.
+
+Cases, each in its own process (peak memory is the process's):
+
+* ``hold``    a monolayer of CELLS cells (default 2000, porous tissue law of 4.5.3)
+              stretched 50% in 5 s and held to t = 105 s, with and without
+              remodelling: wall time ratio, changes, cost per change split into
+              triangulate / rebuild System / new IDA / re-equilibrate, peak memory and
+              the memory growth from the first change to the last;
+* ``shear``   500 cells, 100% simple shear in 10 s (driven top moved along x);
+* ``release`` 300 cells stretched 50% in 5 s, held 20 s, released in 5 s and held
+              20 s, with and without remodelling: the force left at the end (a
+              residual stress where the tissue without remodelling returns to ~0),
+              drawn with the tissue before and after, changed bars coloured.
+
+    python studies/remodelling.py [--cells 2000] [--quick]
+
+writes docs/figures/remodelling.json, remodelling_release.png and
+remodelling_tissue.png.  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURES = ROOT / "docs" / "figures"
+POROUS = {"type": "porous", "k": 0.97, "gamma0": 1.17, "c1": 2.13, "c2_plus": 0.012,
+          "c2_minus": 0.0012, "c3": 4.0, "P0": 1.0}
+FILTER = 0.2
+
+
+def _standin():
+    """The topology stand-in of the tests until the topology branch is merged."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import topology_standin
+    topology_standin.install()
+
+
+def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0):
+    import daetissue
+    from daetissue.scene.reading import Scene
+    from daetissue.scene.synthetic import make_tissue
+    import dataclasses
+
+    P = make_tissue(cells, "rect", "random", seed=seed, jitter=0.1)
+    folder = Path(tempfile.mkdtemp(prefix="remodelling-"))
+    np.savetxt(folder / "cells.csv", P, delimiter=",", header="x,y", comments="",
+               fmt="%.17g")
+    data = {"geometry": {"type": "points", "file": str(folder / "cells.csv"),
+                         "filter": FILTER},
+            "law": POROUS, "boundary": {"fixed": "bottom", "driven": "top",
+                                        "direction": direction},
+            "protocol": protocol, "output": {"every": every}}
+    known = {f.name for f in dataclasses.fields(Scene)}
+    if remodel and "remodelling" in known:
+        data["remodelling"] = {}
+    scene = daetissue.scene_from_dict(data)
+    if remodel and "remodelling" not in known:
+        scene.remodelling = (True, "tensor", FILTER)
+    return scene
+
+
+def rss_mb():
+    """The resident memory of this process now (MB)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def one(case, cells, remodel, out):
+    """Run one case in this process; returns its numbers."""
+    _standin()
+    import daetissue
+    from daetissue.results import recorder as recorder_module
+    from daetissue.solvers import driver
+
+    protocols = {
+        "hold": {"strain": [[0.0, 0.0], [5.0, 0.5]], "end": 105.0},
+        "shear": {"strain": [[0.0, 0.0], [10.0, 1.0]], "end": 10.0},
+        "release": {"strain": [[0.0, 0.0], [5.0, 0.5], [25.0, 0.5], [30.0, 0.0]],
+                    "end": 50.0}}
+    scene = scene_of(cells, protocols[case], "x" if case == "shear" else "y", remodel,
+                     every=0.5 if case == "release" else 1.0)
+    memory = []
+    remodellers = []
+    original_change = recorder_module.Recorder.topology_change
+    original_init = driver.Remodeller.__init__
+
+    def change(self, *args):
+        memory.append(rss_mb())
+        return original_change(self, *args)
+
+    def init(self, *args):
+        original_init(self, *args)
+        remodellers.append(self)
+
+    recorder_module.Recorder.topology_change = change
+    driver.Remodeller.__init__ = init
+    start = time.perf_counter()
+    result = daetissue.simulate(scene, "ida", out=out)
+    wall = time.perf_counter() - start
+    row = {"case": case, "cells": cells, "remodel": remodel, "status": result.status,
+           "message": result.message, "wall_s": round(wall, 3), "steps": result.steps,
+           "n_bars_start": int(len(scene.geometry.bars)),
+           "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+           "force_end": float(result.force[-1]), **{k: result.stats.get(k) for k in (
+               "topology_changes", "bars_removed", "bars_added", "topology_stops",
+               "linear_solver")}}
+    if remodellers:
+        cost = remodellers[0].cost
+        changes = max(result.stats.get("topology_changes") or 0, 1)
+        row["cost_s"] = {k: round(v, 4) for k, v in cost.items()}
+        row["cost_per_change_s"] = round(sum(cost.values()) / changes, 4)
+    if memory:
+        row["rss_first_change_mb"] = round(memory[0], 1)
+        row["rss_last_change_mb"] = round(memory[-1], 1)
+    return row
+
+
+def run_case(case, cells, remodel, out):
+    """``one`` in a fresh process (its own peak memory)."""
+    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+            f"import remodelling as r; "
+            f"print(json.dumps(r.one({case!r}, {cells}, {remodel}, {str(out)!r})))")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, cwd=ROOT)
+    if done.returncode:
+        raise RuntimeError(done.stderr[-2000:])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def pictures(release_dirs, path_curve, path_tissue):
+    """The force of the stretch-and-release with and without remodelling, and the
+    tissue before the stretch and at the end with the bars that changed coloured."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    from daetissue.results.rundir import load_series
+
+    fig = Figure(figsize=(7, 4), layout="constrained")
+    ax = fig.subplots()
+    for label, folder in release_dirs.items():
+        s = load_series(folder)
+        ax.plot(s["t"], s["force"], label=label)
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("force on the driven side")
+    ax.legend()
+    ax.set_title("50% stretch, hold, release, hold: the remodelled tissue keeps a stress")
+    fig.savefig(path_curve, dpi=120)
+
+    with np.load(Path(release_dirs["with remodelling"]) / "fields.npz") as f:
+        x, bars, alive = f["x"], f["bars"], f["alive"]
+    fig = Figure(figsize=(10, 5), layout="constrained")
+    axes = fig.subplots(1, 2)
+    n0 = int(alive[0].sum())
+    for ax, k, title in ((axes[0], 0, "t = 0"), (axes[1], -1, "end (after release)")):
+        kept = alive[k]
+        segments = x[k][bars[kept]]
+        new = np.flatnonzero(kept) >= n0
+        colours = np.where(new, "tab:red", "0.55")
+        ax.add_collection(LineCollection(segments, colors=colours,
+                                         linewidths=np.where(new, 1.6, 0.6)))
+        if k == -1:
+            gone = ~alive[-1][:n0]
+            ax.add_collection(LineCollection(x[k][bars[:n0][gone]], colors="tab:blue",
+                                             linewidths=1.0, linestyles=":"))
+        ax.autoscale()
+        ax.set_aspect("equal")
+        ax.set_title(title + ("" if k == 0 else ": new bars red, removed dotted blue"))
+        ax.set_axis_off()
+    fig.savefig(path_tissue, dpi=120)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cells", type=int, default=2000)
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args(argv)
+    sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
+        {"hold": args.cells, "shear": 500, "release": 300}
+    work = Path(tempfile.mkdtemp(prefix="remodelling-study-"))
+    rows = []
+    for case in ("hold", "shear", "release"):
+        for remodel in ((True, False) if case != "shear" else (True,)):
+            out = work / f"{case}-{'on' if remodel else 'off'}"
+            row = run_case(case, sizes[case], remodel, out)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    hold = {r["remodel"]: r for r in rows if r["case"] == "hold"}
+    summary = {"rows": rows,
+               "hold_wall_ratio": round(hold[True]["wall_s"] / hold[False]["wall_s"], 2),
+               "command": "python studies/remodelling.py" + (" --quick" if args.quick
+                                                             else "")}
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    name = "remodelling_quick" if args.quick else "remodelling"
+    (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
+    _standin()
+    pictures({"with remodelling": work / "release-on",
+              "without remodelling": work / "release-off"},
+             FIGURES / f"{name}_release.png", FIGURES / f"{name}_tissue.png")
+    print(f"hold: wall time with / without remodelling = {summary['hold_wall_ratio']}")
+    print(f"-> {FIGURES / f'{name}.json'}")
+
+
+if __name__ == "__main__":
+    main()
