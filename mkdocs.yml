@@ -14,6 +14,7 @@ nav:
   - Integrators: integrators.md
   - Rheometry: rheometry.md
   - Tissues: tissues.md
+  - Remodelling: remodelling.md
   - Fitting: fitting.md
   - Performance: performance.md
   - Reproduction: reproduction.md

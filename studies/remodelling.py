@@ -3,7 +3,7 @@ residual stress a stretch-and-release leaves.
 
 Cases, each in its own process (peak memory is the process's):
 
-* ``hold``    a monolayer of CELLS cells (default 2000, porous tissue law of 4.5.3)
+* ``hold``    a monolayer of CELLS cells (default 2000, Maxwell bars k = 1, eta = 10)
               stretched 50% in 5 s and held to t = 105 s, with and without
               remodelling: wall time ratio, changes, cost per change split into
               triangulate / rebuild System / new IDA / re-equilibrate, peak memory and
@@ -34,8 +34,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
-POROUS = {"type": "porous", "k": 0.97, "gamma0": 1.17, "c1": 2.13, "c2_plus": 0.012,
-          "c2_minus": 0.0012, "c3": 4.0, "P0": 1.0}
+# Maxwell bars (3.1-3.23): the porous tissue law of 4.5.3 leaves its admissible domain
+# (P > P0 (1 + c1)/c1) at about t = 44 s of a 50% hold, with or without remodelling
+LAW = {"type": "maxwell", "k": 1.0, "eta": 10.0}
 FILTER = 0.2
 
 
@@ -58,7 +59,7 @@ def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0):
                fmt="%.17g")
     data = {"geometry": {"type": "points", "file": str(folder / "cells.csv"),
                          "filter": FILTER},
-            "law": POROUS, "boundary": {"fixed": "bottom", "driven": "top",
+            "law": LAW, "boundary": {"fixed": "bottom", "driven": "top",
                                         "direction": direction},
             "protocol": protocol, "output": {"every": every}}
     known = {f.name for f in dataclasses.fields(Scene)}
@@ -90,6 +91,13 @@ def one(case, cells, remodel, out):
                     "end": 50.0}}
     scene = scene_of(cells, protocols[case], "x" if case == "shear" else "y", remodel,
                      every=0.5 if case == "release" else 1.0)
+    if case == "shear":
+        # the scene's strain is the displacement over H, the distance of the two sets'
+        # means along x (small): the strain that moves the top by 100% of the height
+        b, X = scene.boundary, scene.geometry.X
+        height = X[b.driven, 1].mean() - X[b.fixed, 1].mean()
+        protocols[case]["strain"][1][1] = height / abs(b.H)
+        scene = scene_of(cells, protocols[case], "x", remodel, every=1.0)
     memory = []
     remodellers = []
     original_change = recorder_module.Recorder.topology_change

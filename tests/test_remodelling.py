@@ -281,15 +281,34 @@ def test_streamed_parts_pad_rows_that_grow(tmp_path):
 
 
 # -- hard cases -----------------------------------------------------------------------
+def shear_strain(data, shear):
+    """The protocol strain that moves the top by ``shear`` x the height: the scene's
+    strain is the displacement over H, the distance of the two sets' means along the
+    stretch direction (here x, small), not the height."""
+    scene = daetissue.scene_from_dict(data)
+    b, X = scene.boundary, scene.geometry.X
+    height = X[b.driven, 1].mean() - X[b.fixed, 1].mean()
+    return shear * height / abs(b.H)
+
+
 def test_simple_shear_of_a_monolayer(tmp_path):
+    """50% simple shear (the top band moved along x by half the height): neighbours
+    exchange, and the bars are the rule's at every output."""
     P = make_tissue(60, packing="random", seed=5, jitter=0.1)
-    scene = remodelling_scene(points_data(
-        tmp_path, P, boundary={"fixed": "bottom", "driven": "top", "direction": "x"},
-        protocol={"strain": [[0.0, 0.0], [1.0, 0.6]], "end": 1.0},
-        output={"every": 0.1}))
+    data = points_data(tmp_path, P, boundary={"fixed": "bottom", "driven": "top",
+                                              "direction": "x"},
+                       protocol={"strain": [[0.0, 0.0], [1.0, 1.0]], "end": 1.0},
+                       output={"every": 0.1})
+    strain = shear_strain(data, 0.5)
+    data["protocol"] = {"strain": [[0.0, 0.0], [1.0, strain]], "end": 1.0}
+    scene = remodelling_scene(data)
     result = daetissue.simulate(scene, "ida", out=tmp_path / "shear")
     assert result.success, result.message
-    assert result.stats["topology_changes"] >= 3
+    top = scene.boundary.driven
+    moved = result.x[-1][top, 0] - scene.geometry.X[top, 0]
+    height = scene.geometry.X[top, 1].mean() - scene.geometry.X[scene.boundary.fixed, 1].mean()
+    assert abs(abs(moved.mean()) - 0.5 * height) < 1e-9 * height
+    assert result.stats["topology_changes"] >= 5
     for k in range(len(result.fields_t)):
         assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == \
             rule_bars(result.x[k], FILTER)
