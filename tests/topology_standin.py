@@ -42,11 +42,11 @@ class Topology:
             from daetissue.scene.points import on_boundary
             boundary = np.zeros(len(tri), bool)
             boundary[np.flatnonzero(keep)] = on_boundary(tri[keep])
-            kept_edge = set(map(tuple, np.sort(np.concatenate(
-                [tri[keep][:, [0, 1]], tri[keep][:, [1, 2]], tri[keep][:, [2, 0]]]), axis=1).tolist()))
-            near = np.array([not keep[i] and any(tuple(sorted(p)) in kept_edge for p in
-                             ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])))
-                             for i, t in enumerate(tri.tolist())], bool)
+            n = len(x)
+            code = lambda T: np.sort(np.stack([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]],
+                                              axis=1), axis=2) @ np.array([n, 1])
+            kept_codes = code(tri[keep]).ravel()
+            near = ~keep & np.isin(code(tri), kept_codes).any(axis=1)
             self.sign[boundary] = 1.0
             self.sign[near] = -1.0
         self.watched = np.flatnonzero(self.sign != 0)
