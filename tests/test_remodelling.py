@@ -362,6 +362,37 @@ def test_oscillation_flips_the_same_edge_every_cycle(tmp_path):
     assert result.stats["topology_changes"] == 2 * cycles
 
 
+def test_square_lattice(tmp_path):
+    """A square lattice: every square's four centres are cocircular, Delaunay is not
+    unique, and the in-circle roots are zero (to rounding) at t = 0 and stay so while
+    the squares stay rectangles.  The run neither stops on them nor fails; the bars
+    it keeps have the rule's count at every output, and any bar where it differs from
+    SciPy's choice is a diagonal of four centres cocircular to rounding."""
+    n = 5
+    P = np.array([[i, j] for j in range(n) for i in range(n)], float)
+    scene = remodelling_scene(points_data(
+        tmp_path, P, protocol={"strain": [[0.0, 0.0], [1.0, 0.2]], "end": 1.0},
+        output={"every": 0.25}, name="lattice"))
+    result = daetissue.simulate(scene, "ida")
+    assert result.success, result.message
+    for k in range(len(result.fields_t)):
+        x = result.x[k]
+        alive = {tuple(b) for b in result.bars[result.alive[k]].tolist()}
+        rule = rule_bars(x, FILTER)
+        assert len(alive) == len(rule)
+        for i, j in alive ^ rule:
+            # the other two corners of the square this diagonal crosses
+            others = [m for m in range(len(x)) if m not in (i, j)
+                      and abs(np.linalg.norm(x[m] - (x[i] + x[j]) / 2)
+                              - np.linalg.norm(x[i] - x[j]) / 2) < 1e-6]
+            assert len(others) == 2, (i, j)
+            a, c = sorted(others)
+            quad = x[[i, a, j, c]]
+            area = 0.5 * np.cross(quad[1] - quad[0], quad[2] - quad[0])
+            ccw = quad if area > 0 else quad[[0, 3, 2, 1]]
+            assert abs(incircle(*ccw)) < 1e-9
+
+
 def test_refusals(tmp_path):
     scene = four_scene(tmp_path)
     with pytest.raises(DaetissueError, match=r"\[remodelling\]: sensitivities"):
