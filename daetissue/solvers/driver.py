@@ -97,7 +97,7 @@ class Remodeller:
         """Whether the rule's bars at (t, y) differ from the system's (the staggered
         check of the theta-scheme, after each step)."""
         top = self._triangulate(self.positions(system, y, drive.at(t)))
-        return not np.array_equal(top.bars, system.layout.bars_all)
+        return not same_bars(top.bars, system.layout.bars_all)
 
     def just_after(self, system, t, y, yd, drive):
         """Node positions a moment after t: x + dt xdot with dt such that the fastest
@@ -126,8 +126,7 @@ class Remodeller:
         ahead = x - self.positions(system, y, vector)
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
-            old = system.layout.bars_all
-            if np.array_equal(top.bars, old):
+            if same_bars(top.bars, system.layout.bars_all):
                 self.topology = top
                 break
             system, y, removed, added = self.rebuild(system, t, y, vector, top)
@@ -164,13 +163,14 @@ class Remodeller:
         z = L.z_rest.copy()                                  # every bar's states now
         z[L.bar_ids] = L.states_of(y)
         bars_new = np.asarray(top.bars, np.int64)
-        X = L.X_flat.reshape(L.n_nodes, L.dim)
+        X = L.X_flat.reshape(L.n_nodes, L.dim)          # the start, kept as it is
+        X_ref = system.scene.geometry.X                  # new bars' stress-free lengths
         if L.nz:
             z_new = transfer(x, L.bars_all, z, bars_new)
         else:
             z_new = np.zeros((len(bars_new), 0))
         old_key = {tuple(b): k for k, b in enumerate(L.bars_all.tolist())}
-        L0_new = np.linalg.norm(X[bars_new[:, 1]] - X[bars_new[:, 0]], axis=1)
+        L0_new = np.linalg.norm(X_ref[bars_new[:, 1]] - X_ref[bars_new[:, 0]], axis=1)
         kept = np.array([old_key.get(tuple(b), -1) for b in bars_new.tolist()], np.int64)
         L0_new[kept >= 0] = L.L0_all[kept[kept >= 0]]
         new_key = {tuple(b) for b in bars_new.tolist()}
@@ -196,6 +196,14 @@ def context_of(k, run):
     """The running phase as a JSON-able dict (for checkpoints)."""
     return {"phase": k, "segment": asdict(run.segment),
             "condition": None if run.condition is None else asdict(run.condition)}
+
+
+def same_bars(a, b):
+    """Whether two (bars, 2) lists of node pairs hold the same bars (in any order)."""
+    a, b = np.sort(np.asarray(a), axis=1), np.sort(np.asarray(b), axis=1)
+    if a.shape != b.shape:
+        return False
+    return np.array_equal(a[np.lexsort(a.T[::-1])], b[np.lexsort(b.T[::-1])])
 
 
 def _restored(context):
