@@ -122,7 +122,7 @@ def one(case, cells, remodel, out):
            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
            "force_end": float(result.force[-1]), **{k: result.stats.get(k) for k in (
                "topology_changes", "bars_removed", "bars_added", "topology_stops",
-               "linear_solver")}}
+               "topology_unsettled", "linear_solver")}}
     if remodellers:
         cost = remodellers[0].cost
         changes = max(result.stats.get("topology_changes") or 0, 1)
@@ -205,6 +205,9 @@ def main(argv=None):
             row = run_case(case, sizes[case], remodel, out)
             rows.append(row)
             print(json.dumps(row), flush=True)
+            FIGURES.mkdir(parents=True, exist_ok=True)
+            (FIGURES / ("remodelling_quick_rows.json" if args.quick else
+                        "remodelling_rows.json")).write_text(json.dumps(rows, indent=2))
     hold = {r["remodel"]: r for r in rows if r["case"] == "hold"}
     summary = {"rows": rows,
                "hold_wall_ratio": round(hold[True]["wall_s"] / hold[False]["wall_s"], 2),

@@ -74,7 +74,7 @@ class Remodeller:
         self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
         self.stats = integrator.stats
         self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
-                          topology_stops=0)
+                          topology_stops=0, topology_unsettled=0)
         # seconds spent in each part of a change (studies/remodelling.py)
         self.cost = {"triangulate": 0.0, "rebuild_system": 0.0, "new_solver": 0.0,
                      "equilibrate": 0.0}
@@ -124,11 +124,21 @@ class Remodeller:
         # the same small advance after every rebuild: at the re-equilibrated positions
         # the centres that just flipped are still cocircular to rounding
         ahead = x - self.positions(system, y, vector)
+        seen = [_key(system.layout.bars_all)]
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
             if same_bars(top.bars, system.layout.bars_all):
                 self.topology = top
                 break
+            if _key(top.bars) in seen[:-1]:
+                # the rule cycles: a flip moves the equilibrium so that the rule flips
+                # it back.  No connectivity is consistent at this instant; the run goes
+                # on with the last bars, watching the roots of the rule's topology
+                # there, and the motion decides at the next root
+                self.stats["topology_unsettled"] += 1
+                self.topology = top
+                break
+            seen.append(_key(top.bars))
             system, y, removed, added = self.rebuild(system, t, y, vector, top)
             removed_all += removed
             added_all += added
@@ -196,6 +206,12 @@ def context_of(k, run):
     """The running phase as a JSON-able dict (for checkpoints)."""
     return {"phase": k, "segment": asdict(run.segment),
             "condition": None if run.condition is None else asdict(run.condition)}
+
+
+def _key(bars):
+    """A hashable key of a list of bars (in any order)."""
+    a = np.sort(np.asarray(bars, np.int64), axis=1)
+    return a[np.lexsort(a.T[::-1])].tobytes()
 
 
 def same_bars(a, b):
