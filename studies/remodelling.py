@@ -9,9 +9,8 @@ Cases, each in its own process (peak memory is the process's):
               triangulate / rebuild System / new IDA / re-equilibrate, peak memory and
               the memory growth from the first change to the last;
 * ``shear``   500 cells, 100% simple shear in 10 s (driven top moved along x);
-* ``release`` 300 cells stretched 50% in 5 s, held 20 s, released in 5 s and held
-              20 s, with and without remodelling: the force left at the end (a
-              residual stress where the tissue without remodelling returns to ~0),
+* ``release`` 300 cells stretched 50% in 5 s, held 20 s, released to 25% in 5 s and
+              held 20 s, with and without remodelling: the force left at the end,
               drawn with the tissue before and after, changed bars coloured.
 
     python studies/remodelling.py [--cells 2000] [--quick]
@@ -87,7 +86,10 @@ def one(case, cells, remodel, out):
     protocols = {
         "hold": {"strain": [[0.0, 0.0], [5.0, 0.5]], "end": 105.0},
         "shear": {"strain": [[0.0, 0.0], [10.0, 1.0]], "end": 10.0},
-        "release": {"strain": [[0.0, 0.0], [5.0, 0.5], [25.0, 0.5], [30.0, 0.0]],
+        # released to half the stretch: a full release puts the relaxed Maxwell bars
+        # in compression and the network buckles (singular equilibrium near t = 28 s,
+        # with or without remodelling)
+        "release": {"strain": [[0.0, 0.0], [5.0, 0.5], [25.0, 0.5], [30.0, 0.25]],
                     "end": 50.0}}
     scene = scene_of(cells, protocols[case], "x" if case == "shear" else "y", remodel,
                      every=0.5 if case == "release" else 1.0)
@@ -194,12 +196,13 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=2000)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--cases", nargs="+", default=["hold", "shear", "release"])
     args = parser.parse_args(argv)
     sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
         {"hold": args.cells, "shear": 500, "release": 300}
     work = Path(tempfile.mkdtemp(prefix="remodelling-study-"))
     rows = []
-    for case in ("hold", "shear", "release"):
+    for case in args.cases:
         for remodel in ((True, False) if case != "shear" else (True,)):
             out = work / f"{case}-{'on' if remodel else 'off'}"
             row = run_case(case, sizes[case], remodel, out)
@@ -210,17 +213,19 @@ def main(argv=None):
                         "remodelling_rows.json")).write_text(json.dumps(rows, indent=2))
     hold = {r["remodel"]: r for r in rows if r["case"] == "hold"}
     summary = {"rows": rows,
-               "hold_wall_ratio": round(hold[True]["wall_s"] / hold[False]["wall_s"], 2),
+               "hold_wall_ratio": round(hold[True]["wall_s"] / hold[False]["wall_s"], 2)
+               if len(hold) == 2 else None,
                "command": "python studies/remodelling.py" + (" --quick" if args.quick
                                                              else "")}
     FIGURES.mkdir(parents=True, exist_ok=True)
     name = "remodelling_quick" if args.quick else "remodelling"
     (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
     _standin()
+    if "release" not in args.cases:
+        return
     pictures({"with remodelling": work / "release-on",
               "without remodelling": work / "release-off"},
              FIGURES / f"{name}_release.png", FIGURES / f"{name}_tissue.png")
-    print(f"hold: wall time with / without remodelling = {summary['hold_wall_ratio']}")
     print(f"-> {FIGURES / f'{name}.json'}")
 
 
