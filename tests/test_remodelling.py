@@ -175,7 +175,7 @@ def driven_force(x, bars, ev, X):
 def test_force_jump_is_that_of_the_rule(tmp_path):
     """force_before / force_after of topology.csv against the bars' ODEs solved apart and
     the transfer rule applied to their states at the flip: the jump is the rule's."""
-    from daetissue.dae.transfer import transfer
+    from daetissue.dae.transfer import transfer_states
 
     t_flip = flip_time()
     scene = four_scene(tmp_path)
@@ -191,7 +191,7 @@ def test_force_jump_is_that_of_the_rule(tmp_path):
                        if (i < 2) != (j < 2) else 0.0 for i, j in old])
     x = x_of_t(t_row)
     new = sorted(rule_bars(x_of_t(t_flip + 1e-6), FOUR_FILTER))
-    ev_new = transfer(x, np.array(old), ev_old[:, None], np.array(new))[:, 0]
+    ev_new = transfer_states(x, np.array(old), ev_old[:, None], ("ev",), np.array(new))[:, 0]
     before, after = driven_force(x, old, ev_old, X), driven_force(x, new, ev_new, X)
     assert abs(rows[0, 1] - before) < 1e-7 * abs(before)
     assert abs(rows[0, 2] - after) < 1e-7 * abs(before)

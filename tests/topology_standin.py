@@ -118,6 +118,10 @@ def transfer(x, bars_old, values_old, bars_new):
     return out
 
 
+def transfer_states(x, bars_old, states_old, names, bars_new):
+    return transfer(x, bars_old, states_old, bars_new)
+
+
 def install():
     """Register the stand-in as daetissue.dae.topology / .transfer if they are missing."""
     try:
@@ -130,7 +134,7 @@ def install():
     topo.Topology, topo.triangulate, topo.initial_topology = Topology, triangulate, \
         initial_topology
     tr = types.ModuleType("daetissue.dae.transfer")
-    tr.transfer = transfer
+    tr.transfer, tr.transfer_states = transfer, transfer_states
     sys.modules["daetissue.dae.topology"] = topo
     sys.modules["daetissue.dae.transfer"] = tr
     import daetissue.dae as dae

@@ -69,7 +69,10 @@ class Remodeller:
     def __init__(self, system, recorder, integrator):
         from ..dae.topology import initial_topology
 
-        self.boundary, self.transfer_kind, self.tol = remodelling_of(system.scene)
+        table = remodelling_of(system.scene)
+        self.boundary, self.transfer_kind, self.tol = (
+            (table.boundary, table.transfer, table.tol) if hasattr(table, "tol")
+            else tuple(table))
         self.recorder, self.integrator = recorder, integrator
         self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
         self.stats = integrator.stats
@@ -165,7 +168,7 @@ class Remodeller:
         and states, new ones get |X_j - X_i| and transferred states; the states are the
         new rest values (y's state part restarts at 0), the positions unchanged."""
         from ..dae.system import System
-        from ..dae.transfer import transfer
+        from ..dae.transfer import transfer_states
 
         start = time.perf_counter()
         L = system.layout
@@ -176,7 +179,7 @@ class Remodeller:
         X = L.X_flat.reshape(L.n_nodes, L.dim)          # the start, kept as it is
         X_ref = system.scene.geometry.X                  # new bars' stress-free lengths
         if L.nz:
-            z_new = transfer(x, L.bars_all, z, bars_new)
+            z_new = transfer_states(x, L.bars_all, z, L.law.states, bars_new)
         else:
             z_new = np.zeros((len(bars_new), 0))
         old_key = {tuple(b): k for k, b in enumerate(L.bars_all.tolist())}
