@@ -39,18 +39,9 @@ LAW = {"type": "maxwell", "k": 1.0, "eta": 10.0}
 FILTER = 0.2
 
 
-def _standin():
-    """The topology stand-in of the tests until the topology branch is merged."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    import topology_standin
-    topology_standin.install()
-
-
 def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0):
     import daetissue
-    from daetissue.scene.reading import Scene
     from daetissue.scene.synthetic import make_tissue
-    import dataclasses
 
     P = make_tissue(cells, "rect", "random", seed=seed, jitter=0.1)
     folder = Path(tempfile.mkdtemp(prefix="remodelling-"))
@@ -61,13 +52,9 @@ def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0):
             "law": LAW, "boundary": {"fixed": "bottom", "driven": "top",
                                         "direction": direction},
             "protocol": protocol, "output": {"every": every}}
-    known = {f.name for f in dataclasses.fields(Scene)}
-    if remodel and "remodelling" in known:
+    if remodel:
         data["remodelling"] = {}
-    scene = daetissue.scene_from_dict(data)
-    if remodel and "remodelling" not in known:
-        scene.remodelling = (True, "tensor", FILTER)
-    return scene
+    return daetissue.scene_from_dict(data)
 
 
 def rss_mb():
@@ -78,7 +65,6 @@ def rss_mb():
 
 def one(case, cells, remodel, out):
     """Run one case in this process; returns its numbers."""
-    _standin()
     import daetissue
     from daetissue.results import recorder as recorder_module
     from daetissue.solvers import driver
@@ -220,7 +206,6 @@ def main(argv=None):
     FIGURES.mkdir(parents=True, exist_ok=True)
     name = "remodelling_quick" if args.quick else "remodelling"
     (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
-    _standin()
     if "release" not in args.cases:
         return
     pictures({"with remodelling": work / "release-on",

@@ -8,8 +8,6 @@ Delaunay and the r/R filter written out below, the force before and after a chan
 from the Maxwell ODE of each bar solved by solve_ivp.
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -18,14 +16,9 @@ from scipy.spatial import Delaunay
 
 import daetissue
 from daetissue.results.rundir import read_summary
-from daetissue.scene.reading import Scene
 from daetissue.errors import DaetissueError
 from daetissue.results.rundir import StreamedFields
 from daetissue.scene.synthetic import make_tissue
-
-import topology_standin
-
-topology_standin.install()          # until the topology branch's modules are merged
 
 MAXWELL = {"type": "maxwell", "k": 1.0, "eta": 2.0}
 FILTER = 0.2
@@ -36,13 +29,9 @@ RATE = 0.8                          # strain per second of the four-centre ramp
 
 
 def remodelling_scene(data, tol=FILTER, boundary=True):
-    """A scene with remodelling on: the ``[remodelling]`` table when the scene reader
-    knows it, otherwise the attribute the driver reads."""
-    names = {f.name for f in dataclasses.fields(Scene)}
-    if "remodelling" in names:
-        return daetissue.scene_from_dict({**data, "remodelling": {"boundary": boundary}})
-    scene = daetissue.scene_from_dict(data)
-    scene.remodelling = (boundary, "tensor", tol)
+    """A scene with ``[remodelling]`` (its r/R threshold is ``geometry.filter``)."""
+    scene = daetissue.scene_from_dict({**data, "remodelling": {"boundary": boundary}})
+    assert scene.remodelling.tol == tol
     return scene
 
 
