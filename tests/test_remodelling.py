@@ -8,8 +8,6 @@ Delaunay and the r/R filter written out below, the force before and after a chan
 from the Maxwell ODE of each bar solved by solve_ivp.
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -18,14 +16,9 @@ from scipy.spatial import Delaunay
 
 import daetissue
 from daetissue.results.rundir import read_summary
-from daetissue.scene.reading import Scene
 from daetissue.errors import DaetissueError
 from daetissue.results.rundir import StreamedFields
 from daetissue.scene.synthetic import make_tissue
-
-import topology_standin
-
-topology_standin.install()          # until the topology branch's modules are merged
 
 MAXWELL = {"type": "maxwell", "k": 1.0, "eta": 2.0}
 FILTER = 0.2
@@ -36,13 +29,9 @@ RATE = 0.8                          # strain per second of the four-centre ramp
 
 
 def remodelling_scene(data, tol=FILTER, boundary=True):
-    """A scene with remodelling on: the ``[remodelling]`` table when the scene reader
-    knows it, otherwise the attribute the driver reads."""
-    names = {f.name for f in dataclasses.fields(Scene)}
-    if "remodelling" in names:
-        return daetissue.scene_from_dict({**data, "remodelling": {"boundary": boundary}})
-    scene = daetissue.scene_from_dict(data)
-    scene.remodelling = (boundary, "tensor", tol)
+    """A scene with ``[remodelling]`` (its r/R threshold is ``geometry.filter``)."""
+    scene = daetissue.scene_from_dict({**data, "remodelling": {"boundary": boundary}})
+    assert scene.remodelling.tol == tol
     return scene
 
 
@@ -175,7 +164,7 @@ def driven_force(x, bars, ev, X):
 def test_force_jump_is_that_of_the_rule(tmp_path):
     """force_before / force_after of topology.csv against the bars' ODEs solved apart and
     the transfer rule applied to their states at the flip: the jump is the rule's."""
-    from daetissue.dae.transfer import transfer
+    from daetissue.dae.transfer import transfer_states
 
     t_flip = flip_time()
     scene = four_scene(tmp_path)
@@ -191,7 +180,7 @@ def test_force_jump_is_that_of_the_rule(tmp_path):
                        if (i < 2) != (j < 2) else 0.0 for i, j in old])
     x = x_of_t(t_row)
     new = sorted(rule_bars(x_of_t(t_flip + 1e-6), FOUR_FILTER))
-    ev_new = transfer(x, np.array(old), ev_old[:, None], np.array(new))[:, 0]
+    ev_new = transfer_states(x, np.array(old), ev_old[:, None], ("ev",), np.array(new))[:, 0]
     before, after = driven_force(x, old, ev_old, X), driven_force(x, new, ev_new, X)
     assert abs(rows[0, 1] - before) < 1e-7 * abs(before)
     assert abs(rows[0, 2] - after) < 1e-7 * abs(before)
@@ -281,25 +270,45 @@ def test_streamed_parts_pad_rows_that_grow(tmp_path):
 
 
 # -- hard cases -----------------------------------------------------------------------
+def shear_strain(data, shear):
+    """The protocol strain that moves the top by ``shear`` x the height: the scene's
+    strain is the displacement over H, the distance of the two sets' means along the
+    stretch direction (here x, small), not the height."""
+    scene = daetissue.scene_from_dict(data)
+    b, X = scene.boundary, scene.geometry.X
+    height = X[b.driven, 1].mean() - X[b.fixed, 1].mean()
+    return shear * height / abs(b.H)
+
+
 def test_simple_shear_of_a_monolayer(tmp_path):
+    """50% simple shear (the top band moved along x by half the height): neighbours
+    exchange, and the bars are the rule's at every output."""
     P = make_tissue(60, packing="random", seed=5, jitter=0.1)
-    scene = remodelling_scene(points_data(
-        tmp_path, P, boundary={"fixed": "bottom", "driven": "top", "direction": "x"},
-        protocol={"strain": [[0.0, 0.0], [1.0, 0.6]], "end": 1.0},
-        output={"every": 0.1}))
+    data = points_data(tmp_path, P, boundary={"fixed": "bottom", "driven": "top",
+                                              "direction": "x"},
+                       protocol={"strain": [[0.0, 0.0], [1.0, 1.0]], "end": 1.0},
+                       output={"every": 0.1})
+    strain = shear_strain(data, 0.5)
+    data["protocol"] = {"strain": [[0.0, 0.0], [1.0, strain]], "end": 1.0}
+    scene = remodelling_scene(data)
     result = daetissue.simulate(scene, "ida", out=tmp_path / "shear")
     assert result.success, result.message
-    assert result.stats["topology_changes"] >= 3
+    top = scene.boundary.driven
+    moved = result.x[-1][top, 0] - scene.geometry.X[top, 0]
+    height = scene.geometry.X[top, 1].mean() - scene.geometry.X[scene.boundary.fixed, 1].mean()
+    assert abs(abs(moved.mean()) - 0.5 * height) < 1e-9 * height
+    assert result.stats["topology_changes"] >= 5
     for k in range(len(result.fields_t)):
         assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == \
             rule_bars(result.x[k], FILTER)
 
 
-def test_mirror_symmetric_changes_are_one_event(tmp_path):
-    """Two mirror images of the four centres: both diagonals flip at the same instant,
-    found by one root stop, logged as one change of two bars out and two in."""
-    mirror = FOUR * [-1.0, 1.0] + [-0.6, 0.0]
-    P = np.vstack([FOUR, mirror])
+def test_simultaneous_changes_are_one_event(tmp_path):
+    """Two copies of the four centres side by side: both diagonals flip at the same
+    instant, found by one root stop, logged as one change of two bars out and two in.
+    (Not a mirror image: the quadrilateral across a mirror is an isosceles trapezoid,
+    cocircular at every height, whose in-circle root is identically zero.)"""
+    P = np.vstack([FOUR, FOUR + [2.6, 0.0]])
     scene = remodelling_scene(points_data(
         tmp_path, P, boundary={"fixed": [0, 1, 4, 5], "driven": [2, 3, 6, 7],
                                "direction": "y"},
@@ -311,7 +320,8 @@ def test_mirror_symmetric_changes_are_one_event(tmp_path):
     flips = rows[(rows[:, 3] == 2) & (rows[:, 4] == 2)]
     assert len(flips) >= 1
     removed = [e for e in events_of(result, "bar_removed") if e[0] == flips[0, 0]]
-    assert sorted(e[3] for e in removed) == ["1-3", "4-6"] or len(removed) == 2
+    assert sorted(e[3] for e in removed) == ["1-3", "5-7"]
+    assert abs(flips[0, 0] - flip_time()) < 1e-8
     for k in range(len(result.fields_t)):
         assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == \
             rule_bars(result.x[k], FOUR_FILTER)
@@ -319,27 +329,57 @@ def test_mirror_symmetric_changes_are_one_event(tmp_path):
 
 def test_oscillation_flips_the_same_edge_every_cycle(tmp_path):
     """The driven pair oscillates across the cocircular height: the diagonal flips
-    there and back once per crossing, at the times brentq finds."""
-    u_flip = RATE * flip_time() * H_FOUR
-    mean, amplitude, frequency, cycles = u_flip / H_FOUR, 0.1, 1.0, 3
+    there and back at every crossing, at the times brentq finds (two per cycle)."""
+    amplitude, frequency, cycles = 0.1, 1.0, 3
+    mean = RATE * flip_time() - 0.3 * amplitude           # below the flip, crossing it
     protocol = {"strain": [[0.0, 0.0], [0.5, mean]], "end": 0.5 + cycles,
                 "oscillation": {"amplitude": amplitude, "frequency": frequency,
                                 "start": 0.5}}
     scene = four_scene(tmp_path, protocol, {"every": 0.1})
     result = daetissue.simulate(scene, "ida", rtol=1e-10, atol=1e-12)
     assert result.success, result.message
-    removed = events_of(result, "bar_removed")
-    # the ramp reaches the flip height at t = 0.5 exactly: a first flip there (or not,
-    # depending on the side rounding leaves it), then two per cycle
     strain = lambda t: mean + amplitude * np.sin(2 * np.pi * frequency * (t - 0.5))
     g = lambda t: incircle(*four_positions(strain(t) * H_FOUR))
-    crossings = [brentq(g, 0.5 + 0.5 * k + 1e-3, 0.5 + 0.5 * (k + 1) - 1e-3, xtol=1e-14)
-                 for k in range(2 * cycles) if g(0.5 + 0.5 * k + 1e-3)
-                 * g(0.5 + 0.5 * (k + 1) - 1e-3) < 0]
-    late = [e[0] for e in removed if e[0] > 0.5 + 1e-3]
-    assert len(late) == len(crossings) == 2 * cycles
-    assert np.abs(np.array(late) - crossings).max() < 1e-8
-    assert {e[3] for e in removed} == {"1-3", "0-2"}
+    grid = np.linspace(0.5, 0.5 + cycles, 601)
+    values = np.array([g(t) for t in grid])
+    crossings = [brentq(g, grid[k], grid[k + 1], xtol=1e-14)
+                 for k in np.flatnonzero(values[:-1] * values[1:] < 0)]
+    removed = events_of(result, "bar_removed")
+    assert len(removed) == len(crossings) == 2 * cycles
+    assert np.abs(np.array([e[0] for e in removed]) - crossings).max() < 1e-8
+    assert [e[3] for e in removed] == ["1-3", "0-2"] * cycles
+    assert result.stats["topology_changes"] == 2 * cycles
+
+
+def test_square_lattice(tmp_path):
+    """A square lattice: every square's four centres are cocircular, Delaunay is not
+    unique, and the in-circle roots are zero (to rounding) at t = 0 and stay so while
+    the squares stay rectangles.  The run neither stops on them nor fails; the bars
+    it keeps have the rule's count at every output, and any bar where it differs from
+    SciPy's choice is a diagonal of four centres cocircular to rounding."""
+    n = 5
+    P = np.array([[i, j] for j in range(n) for i in range(n)], float)
+    scene = remodelling_scene(points_data(
+        tmp_path, P, protocol={"strain": [[0.0, 0.0], [1.0, 0.2]], "end": 1.0},
+        output={"every": 0.25}, name="lattice"))
+    result = daetissue.simulate(scene, "ida")
+    assert result.success, result.message
+    for k in range(len(result.fields_t)):
+        x = result.x[k]
+        alive = {tuple(b) for b in result.bars[result.alive[k]].tolist()}
+        rule = rule_bars(x, FILTER)
+        assert len(alive) == len(rule)
+        for i, j in alive ^ rule:
+            # the other two corners of the square this diagonal crosses
+            others = [m for m in range(len(x)) if m not in (i, j)
+                      and abs(np.linalg.norm(x[m] - (x[i] + x[j]) / 2)
+                              - np.linalg.norm(x[i] - x[j]) / 2) < 1e-6]
+            assert len(others) == 2, (i, j)
+            a, c = sorted(others)
+            quad = x[[i, a, j, c]]
+            area = 0.5 * np.cross(quad[1] - quad[0], quad[2] - quad[0])
+            ccw = quad if area > 0 else quad[[0, 3, 2, 1]]
+            assert abs(incircle(*ccw)) < 1e-9
 
 
 def test_refusals(tmp_path):

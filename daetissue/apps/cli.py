@@ -231,6 +231,11 @@ def _compare(args):
     for name, d in diff.get("sensitivities", {}).items():
         print(f"d(force)/d({name}): max {d['max']:.4e}, RMS {d['rms']:.4e} "
               f"({d['max'] / (d['scale'] or 1.0):.2e} of its max |IDA|)")
+    for name, top in diff.get("topology", {}).items():
+        times = [c["t"] for c in top["changes"]]
+        print(f"{name:6s} {top['topology_changes']} topology changes "
+              f"({top['bars_removed']} bars removed, {top['bars_added']} added)"
+              + (f", from t = {times[0]:.6g} to {times[-1]:.6g}" if times else ""))
     print(f"-> {out / 'compare.png'}")
     return 0 if ida.success and fixed.success else 1
 
