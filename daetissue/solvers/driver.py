@@ -74,7 +74,7 @@ class Remodeller:
         self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
         self.stats = integrator.stats
         self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
-                          topology_stops=0)
+                          topology_stops=0, topology_unsettled=0)
         # seconds spent in each part of a change (studies/remodelling.py)
         self.cost = {"triangulate": 0.0, "rebuild_system": 0.0, "new_solver": 0.0,
                      "equilibrate": 0.0}
@@ -97,7 +97,7 @@ class Remodeller:
         """Whether the rule's bars at (t, y) differ from the system's (the staggered
         check of the theta-scheme, after each step)."""
         top = self._triangulate(self.positions(system, y, drive.at(t)))
-        return not np.array_equal(top.bars, system.layout.bars_all)
+        return not same_bars(top.bars, system.layout.bars_all)
 
     def just_after(self, system, t, y, yd, drive):
         """Node positions a moment after t: x + dt xdot with dt such that the fastest
@@ -114,22 +114,35 @@ class Remodeller:
         """The integrator stopped at t where the bars may change: the system and the
         consistent (y, ydot) to continue with (the same system if nothing changed).
         The rule is taken just after t (:meth:`just_after`), then, after each rebuild,
-        at the re-equilibrated positions, until the bars settle (cascades)."""
+        at the re-equilibrated positions moved as far, until the bars settle
+        (cascades)."""
         self.stats["topology_stops"] += 1
         vector = drive.at(t)
         force_before = measure(system, drive, t, y, yd)[0]
         removed_all, added_all = [], []
         x = self.just_after(system, t, y, yd, drive)
+        # the same small advance after every rebuild: at the re-equilibrated positions
+        # the centres that just flipped are still cocircular to rounding
+        ahead = x - self.positions(system, y, vector)
+        seen = [_key(system.layout.bars_all)]
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
-            old = system.layout.bars_all
-            if np.array_equal(top.bars, old):
+            if same_bars(top.bars, system.layout.bars_all):
                 self.topology = top
                 break
+            if _key(top.bars) in seen[:-1]:
+                # the rule cycles: a flip moves the equilibrium so that the rule flips
+                # it back.  No connectivity is consistent at this instant; the run goes
+                # on with the last bars, watching the roots of the rule's topology
+                # there, and the motion decides at the next root
+                self.stats["topology_unsettled"] += 1
+                self.topology = top
+                break
+            seen.append(_key(top.bars))
             system, y, removed, added = self.rebuild(system, t, y, vector, top)
             removed_all += removed
             added_all += added
-            x = self.positions(system, y, vector)
+            x = self.positions(system, y, vector) + ahead
         else:
             raise SolverError(f"remodelling at t = {t:.10g}: the rule's bars did not "
                               f"settle after {CASCADE_LIMIT} rebuilds", t)
@@ -160,13 +173,14 @@ class Remodeller:
         z = L.z_rest.copy()                                  # every bar's states now
         z[L.bar_ids] = L.states_of(y)
         bars_new = np.asarray(top.bars, np.int64)
-        X = L.X_flat.reshape(L.n_nodes, L.dim)
+        X = L.X_flat.reshape(L.n_nodes, L.dim)          # the start, kept as it is
+        X_ref = system.scene.geometry.X                  # new bars' stress-free lengths
         if L.nz:
             z_new = transfer(x, L.bars_all, z, bars_new)
         else:
             z_new = np.zeros((len(bars_new), 0))
         old_key = {tuple(b): k for k, b in enumerate(L.bars_all.tolist())}
-        L0_new = np.linalg.norm(X[bars_new[:, 1]] - X[bars_new[:, 0]], axis=1)
+        L0_new = np.linalg.norm(X_ref[bars_new[:, 1]] - X_ref[bars_new[:, 0]], axis=1)
         kept = np.array([old_key.get(tuple(b), -1) for b in bars_new.tolist()], np.int64)
         L0_new[kept >= 0] = L.L0_all[kept[kept >= 0]]
         new_key = {tuple(b) for b in bars_new.tolist()}
@@ -192,6 +206,20 @@ def context_of(k, run):
     """The running phase as a JSON-able dict (for checkpoints)."""
     return {"phase": k, "segment": asdict(run.segment),
             "condition": None if run.condition is None else asdict(run.condition)}
+
+
+def _key(bars):
+    """A hashable key of a list of bars (in any order)."""
+    a = np.sort(np.asarray(bars, np.int64), axis=1)
+    return a[np.lexsort(a.T[::-1])].tobytes()
+
+
+def same_bars(a, b):
+    """Whether two (bars, 2) lists of node pairs hold the same bars (in any order)."""
+    a, b = np.sort(np.asarray(a), axis=1), np.sort(np.asarray(b), axis=1)
+    if a.shape != b.shape:
+        return False
+    return np.array_equal(a[np.lexsort(a.T[::-1])], b[np.lexsort(b.T[::-1])])
 
 
 def _restored(context):
