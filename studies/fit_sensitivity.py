@@ -11,16 +11,16 @@ differences, a tissue fit, and the sensitivities' error test.
    ``--end`` s, default 24), fitted to its force curve (every 0.25 s) with 1% noise
    (data from a run at rtol 1e-8, the fits at the scene's 1e-6 with the optimiser's
    tolerances at 1e-6 too), from x1.2, x0.8: wall time, the 95% intervals (Wald and,
-   with the profile, profile likelihood)
+   profile: the same fit with its profile-likelihood intervals (finite differences)
                                                          -> fit_sensitivity_monolayer.csv,
-                                                            fit_sensitivity_profile.png
+                                       fit_sensitivity_profile.csv, fit_sensitivity_profile.png
 3. errortest: a 10 x 10 porous grid (models/fluidisation_grid.toml, 24 s, rtol 1e-6),
    sensitivities of law.k and law.gamma0 out of and in IDA's error test (IDAS errconS):
    steps, wall time, and their error against a reference (in the error test at rtol
    1e-9)                                                 -> fit_sensitivity_errortest.csv
 
-    python studies/fit_sensitivity.py [--only porous,monolayer,errortest] [--quick]
-                                      [--end 24] [--out DIR]
+    python studies/fit_sensitivity.py [--only porous,monolayer,profile,errortest]
+                                      [--quick] [--end 24] [--noise 0,0.01] [--out DIR]
 """
 
 import argparse
@@ -69,7 +69,7 @@ def fit_row(case, level, method, res, truth, wall):
     return row
 
 
-def porous_study(out, quick):
+def porous_study(out, quick, levels=(0.0, 0.01)):
     end = 104.0 if quick else 204.0
     names = SIX[:3] if quick else SIX
     base = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml").updated(
@@ -79,7 +79,7 @@ def porous_study(out, quick):
     truth = {n: base.law.params[n] for n in names}
     x0 = {n: truth[n] * f for n, f in zip(names, FACTORS)}
     rows = []
-    for level in (0.0,) if quick else (0.0, 0.01):
+    for level in (0.0,) if quick else levels:
         rng = np.random.default_rng(31)            # the noise of studies/fitting.py
         data = [porous_data(s, end, level, rng) for s in scenes]
         for method in METHODS:
@@ -87,7 +87,8 @@ def porous_study(out, quick):
             res = fit(scenes, data, names, x0=x0, jacobian=method)
             rows.append(fit_row("porous bar, 5% and 10%", level, method, res, truth,
                                 time.perf_counter() - started))
-    write_csv(out, "fit_sensitivity_porous" + ("_quick" if quick else "") + ".csv", rows)
+    tag = ("_quick" if quick else "") + ("" if len(levels) > 1 else f"_{levels[0]:g}")
+    write_csv(out, f"fit_sensitivity_porous{tag}.csv", rows)
 
 
 def monolayer_scene(end):
@@ -96,9 +97,9 @@ def monolayer_scene(end):
                       "output.every": 0.25, "output.fields_every": None})
 
 
-def monolayer_study(out, quick, end=24.0):
-    end = 8.0 if quick else end
-    s = monolayer_scene(end)
+def monolayer_fit(end, quick):
+    """The monolayer scene, its noisy force curve, the truth and the start."""
+    s = monolayer_scene(8.0 if quick else end)
     names = ("k", "gamma0")
     truth = {n: s.law.params[n] for n in names}
     x0 = {"k": 1.2 * truth["k"], "gamma0": 0.8 * truth["gamma0"]}
@@ -107,28 +108,48 @@ def monolayer_study(out, quick, end=24.0):
     rng = np.random.default_rng(17)
     data = {"t": r.t, "force": r.force + 0.01 * np.abs(r.force).max()
             * rng.standard_normal(r.t.size)}
-    rows, profiled = [], None
-    for method, profile in (("sensitivity", False), ("finite-difference", False),
-                            ("sensitivity", True)):
+    return s, data, names, truth, x0
+
+
+def monolayer_once(s, data, names, x0, method, profile=False):
+    # optimiser tolerances at the integration's: below rtol the cost is IDA's
+    # noise, on which the trust region would only shrink (measured on a 5 x 5
+    # grid: 18 evaluations instead of 5 at 1e-10, for the same optimum to 4e-8)
+    return fit(s, data, names, x0=x0, jacobian=method, rtol=1e-6, atol=1e-9,
+               ftol=1e-6, xtol=1e-6, gtol=1e-6, profile=profile)
+
+
+def monolayer_study(out, quick, end=24.0):
+    s, data, names, truth, x0 = monolayer_fit(end, quick)
+    rows = []
+    for method in METHODS:
         started = time.perf_counter()
-        # optimiser tolerances at the integration's: below rtol the cost is IDA's
-        # noise, on which the trust region would only shrink (measured on a 5 x 5
-        # grid: 18 evaluations instead of 5 at 1e-10, for the same optimum to 4e-8)
-        res = fit(s, data, names, x0=x0, jacobian=method, rtol=1e-6, atol=1e-9,
-                  ftol=1e-6, xtol=1e-6, gtol=1e-6, profile=profile)
-        row = fit_row(f"monolayer 300 cells, {end:g} s" + (", profile" if profile else ""),
-                      0.01, method, res, truth, time.perf_counter() - started)
-        if profile:
-            for n in names:
-                lo, hi = res.profile[n]["interval"]
-                row.update({f"{n}_profile_lo": lo, f"{n}_profile_hi": hi,
-                            f"{n}_truth_in_profile": bool(lo <= truth[n] <= hi)})
-            row["profile_runs_equivalent"] = res.profile["cost"]["runs_equivalent"]
-            profiled = res
-        rows.append(row)
+        res = monolayer_once(s, data, names, x0, method)
+        rows.append(fit_row(f"monolayer 300 cells, {s.protocol.end:g} s", 0.01, method,
+                            res, truth, time.perf_counter() - started))
+    write_csv(out, "fit_sensitivity_monolayer" + ("_quick" if quick else "") + ".csv", rows)
+
+
+def profile_study(out, quick, end=24.0):
+    """The monolayer fit with its profiles (on finite differences: on this tissue a
+    sensitivity run of two parameters costs about five plain runs, a forward-difference
+    Jacobian two)."""
+    s, data, names, truth, x0 = monolayer_fit(end, quick)
+    started = time.perf_counter()
+    res = monolayer_once(s, data, names, x0, "finite-difference", profile=True)
+    row = fit_row(f"monolayer 300 cells, {s.protocol.end:g} s, profile", 0.01,
+                  "finite-difference", res, truth, time.perf_counter() - started)
+    for n in names:
+        lo, hi = res.profile[n]["interval"]
+        row.update({f"{n}_wald_lo": res.ci95[n][0], f"{n}_wald_hi": res.ci95[n][1],
+                    f"{n}_profile_lo": lo, f"{n}_profile_hi": hi,
+                    f"{n}_truth_in_profile": bool(lo <= truth[n] <= hi)})
+    row["profile_runs"] = res.profile["cost"]["runs"]
+    row["profile_runs_equivalent"] = res.profile["cost"]["runs_equivalent"]
+    print(row, flush=True)
     tag = "_quick" if quick else ""
-    write_csv(out, f"fit_sensitivity_monolayer{tag}.csv", rows)
-    fig = profile_figure(profiled.profile, profiled.names, profiled.parameters)
+    write_csv(out, f"fit_sensitivity_profile{tag}.csv", [row])
+    fig = profile_figure(res.profile, res.names, res.parameters)
     fig.savefig(out / f"fit_sensitivity_profile{tag}.png", dpi=120)
     print(f"-> {out / f'fit_sensitivity_profile{tag}.png'}", flush=True)
 
@@ -161,7 +182,7 @@ def errortest_study(out, quick):
 
 
 STUDIES = {"porous": porous_study, "monolayer": monolayer_study,
-           "errortest": errortest_study}
+           "profile": profile_study, "errortest": errortest_study}
 
 
 def main(argv=None):
@@ -170,13 +191,17 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--end", type=float, default=24.0,
                         help="end of the monolayer's shortened protocol (s)")
+    parser.add_argument("--noise", default="0,0.01",
+                        help="noise levels of the porous fits")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     out = Path(args.out) if args.out else FIG
     out.mkdir(parents=True, exist_ok=True)
     for name in args.only.split(","):
-        if name == "monolayer":
-            monolayer_study(out, args.quick, args.end)
+        if name in ("monolayer", "profile"):
+            STUDIES[name](out, args.quick, args.end)
+        elif name == "porous":
+            porous_study(out, args.quick, [float(v) for v in args.noise.split(",")])
         else:
             STUDIES[name](out, args.quick)
 

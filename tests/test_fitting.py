@@ -81,7 +81,9 @@ def test_moduli_fit_of_an_active_bar_recovers_k_and_gamma_from_3_39():
     t = np.arange(8.0, 12.01, 0.5)                  # the transient exp(-gamma t) has died
     data = {"t": t, "G_storage": np.full(t.size, k * w**2 / (w**2 + gamma**2)),
             "delta": np.full(t.size, math.atan(gamma / w))}
-    r = fit(scene, data, ["k", "gamma"])
+    # finite differences: the moduli's derivatives on sensitivities are
+    # test_fit_sensitivity.py's (a sensitivity run of one bar costs several plain ones)
+    r = fit(scene, data, ["k", "gamma"], jacobian="finite-difference")
     assert r.success and r.kind == "moduli"
     assert r.parameters["k"] == pytest.approx(k, rel=1e-4)
     assert r.parameters["gamma"] == pytest.approx(gamma, rel=1e-4)
@@ -95,7 +97,8 @@ def test_several_data_sets_are_fitted_together():
         ACTIVE, {"strain": [[0.0, 0.0], [1.0, eps]], "end": 6.0}, {"every": 0.1}))
         for eps in (0.1, 0.3)]
     data = [dict(zip(("t", "force"), truth_curve(s))) for s in scenes]
-    r = fit(scenes, data, ["k", "gamma"], x0={"k": 0.5, "gamma": 1.0})
+    r = fit(scenes, data, ["k", "gamma"], x0={"k": 0.5, "gamma": 1.0},
+            jacobian="finite-difference")
     assert r.success and len(r.curves) == 2 and r.dof == 2 * 61 - 2
     assert set(r.residual_rms_by_series) == {"force[0]", "force[1]"}
     assert r.parameters["k"] == pytest.approx(1.0, rel=1e-6)
@@ -178,8 +181,8 @@ def test_cli_fit_writes_fit_json_and_png(tmp_path, capsys):
                                        * rng.standard_normal(t[::4].size)})
     out = tmp_path / "fit"
     assert main(["fit", str(scene_path), str(tmp_path / "data.csv"), "--parameters", "k",
-                 "gamma", "--x0", "k=1.5", "--bounds", "gamma=0.01:5", "--out",
-                 str(out)]) == 0
+                 "gamma", "--x0", "k=1.5", "--bounds", "gamma=0.01:5",
+                 "--jacobian", "finite-difference", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "95% CI" in printed and f"-> {out / 'fit.json'}" in printed
     saved = json.loads((out / "fit.json").read_text())
