@@ -19,6 +19,7 @@ d(drive)/d(amplitude) is the applied value itself).
 
 import casadi as ca
 import numpy as np
+import scipy.sparse.linalg as spla
 
 from ..errors import DaetissueError
 from ..model.codegen import mapped
@@ -67,11 +68,73 @@ def parameter_indices(scene, names):
     if not names:
         raise DaetissueError("sensitivities: give at least one parameter name "
                              f"(allowed: {', '.join(allowed)})")
+    for name in names:
+        if name != AMPLITUDE and rest_state_depends_on(scene, name):
+            raise DaetissueError(
+                f"sensitivity {name!r}: the {scene.law.kind} law's rest state depends on "
+                f"it (the unknowns are offsets from that state), not supported yet")
     if scene.bar_params is not None:
         raise DaetissueError(f"sensitivities: {scene.source} sets per-bar parameters "
                              "(regions); sensitivities need the law's parameters shared "
                              "by all bars")
     return np.array([-1 if n == AMPLITUDE else keys.index(n) for n in names], np.int64)
+
+
+def bar_tangent(bar):
+    """The per-bar forward derivative of (g, r) (the residual kernel's outputs) along
+    seeds (dxi, dxj, dz, dzd, dp): an SX function, compilable as the residual is.
+
+    Inputs: (xi, xj, L0, z, zd, mode, p, dxi, dxj, dz, dzd, dp); output vec[dg; dr]."""
+    f = bar.residual
+    args = [ca.SX.sym(f"a{i}", f.sparsity_in(i)) for i in range(f.n_in())]
+    xi, xj, _, z, zd, _, p = args
+    seeds = [ca.SX.sym(f"d{i}", a.sparsity()) for i, a in enumerate((xi, xj, z, zd, p))]
+    g, r = f(*args)
+    out = ca.jtimes(ca.vertcat(g, r), ca.vertcat(xi, xj, z, zd, p), ca.vertcat(*seeds))
+    return ca.Function("bar_tangent", args + seeds, [ca.densify(out)])
+
+
+def consistent_sensitivities(system, graph, y, yd, drive, dd, Sz):
+    """(S, Sd, lu) consistent at the state (y, ydot, drive) for the states'
+    sensitivities Sz ((n - n_x) x P): the positions' from the differentiated
+    equilibrium F_x S_x = -(F_z S_z + F_p + F_drive dd), the states' rates from the
+    differentiated rate laws (:func:`state_rates`); the positions' rates left zero (they
+    enter no residual).  ``lu`` is the factor of F_x (None without positions)."""
+    s = system
+    n, nx = s.n, s.n_x
+    S = np.zeros((n, graph.P))
+    S[nx:] = Sz
+    lu = None
+    if nx:
+        J0 = s.jacobian(y, yd, drive, 0.0).tocsc()
+        lu = spla.splu(J0[:nx, :nx].tocsc())
+        S[:nx] = -lu.solve(graph.residual(y, yd, drive, S, np.zeros_like(S), dd)[:nx])
+    return S, state_rates(system, graph, y, yd, drive, dd, S), lu
+
+
+def state_rates(system, graph, y, yd, drive, dd, S):
+    """Sd (n x P) with the states' rates from the differentiated rate laws,
+    F_z' S_z' = -(F_y S + F_p + F_drive dd) in the rate rows; the positions' zero."""
+    s = system
+    n, nx = s.n, s.n_x
+    Sd = np.zeros_like(S)
+    if n > nx:
+        Jd = (s.jacobian(y, yd, drive, 1.0) - s.jacobian(y, yd, drive, 0.0))[nx:, nx:]
+        Sd[nx:] = -spla.splu(Jd.tocsc()).solve(graph.residual(y, yd, drive, S, Sd, dd)[nx:])
+    return Sd
+
+
+def rest_state_depends_on(scene, name, rel=1e-3):
+    """Whether the law's states at rest change with the parameter ``name`` (a scene
+    key): the porous law's P starts at P0.  The unknowns are offsets from the rest
+    state, a constant of the residual graph, so its dependence is not in F_p."""
+    L0 = np.ones(1)
+    value = scene.law.param_values[[scene_key(n) for n in scene.law.param_names].index(name)]
+    try:
+        other = scene.updated({name: value * (1 + rel) if value else rel}).law
+    except DaetissueError:
+        return False
+    return not np.array_equal(scene.law.initial_state(L0), other.initial_state(L0))
 
 
 class SensitivityGraph:
@@ -109,10 +172,13 @@ class SensitivityGraph:
             if P else ca.MX(n, 0)
         seeds_in = ca.vertcat(y, yd, drive)
         sens = ca.jtimes(res, seeds_in, ca.vertcat(S, Sd, dd)) + Fp
-        self.f_residual = s.function("sensitivity_residual", [ca.densify(sens)],
-                                     extra=extra)
+        # the hot path: the same derivative through the compiled per-bar tangent kernel
+        self.f_residual = s.function("sensitivity_residual",
+                                     [ca.densify(self.tangent_residual())], extra=extra)
         self._augmented = (ca.vertcat(res, ca.vec(sens)), extra)
         self._jtimes_eval = None
+        self._augmented_jacobian_eval = None
+        self._force_many = None
         # the force's sensitivity, and its time derivative along (ydot, drive rate)
         fp = self.force_columns(Gp)
         fp = ca.horzcat(*[fp[:, k] if k >= 0 else ca.MX(1, 1) for k in self.index]) \
@@ -121,6 +187,12 @@ class SensitivityGraph:
         self.f_force = s.function("sensitivity_force", [ca.densify(dforce)], extra=extra)
         self.residual_eval = s.evaluator(self.f_residual)
         self.force_eval = s.evaluator(self.f_force)
+        # F_y and F_ydot (CSC data on the system's pattern) in one call: the block
+        # Newton matrix's products at every preconditioner setup
+        args = [sym[k] for k in ("y", "yd", "drive", "mode", "p")]
+        J0 = s.f_jacobian(*args, 0.0)
+        self.f_jacobian_parts = s.function("jacobian_parts", [J0, s.f_jacobian(*args, 1.0) - J0])
+        self.jacobian_parts_eval = s.evaluator(self.f_jacobian_parts)
 
     @property
     def jtimes_eval(self):
@@ -140,6 +212,86 @@ class SensitivityGraph:
                                        with_cj=True, extra=extra + [("v", v)])
             self._jtimes_eval = s.evaluator(self.f_jtimes)
         return self._jtimes_eval
+
+    def unit_directions(self):
+        """(n_params, P): column k the unit vector of parameter names[k] among the
+        law's parameters (zero for ``protocol.amplitude``, which enters by the drive)."""
+        unit = np.zeros((self.system.bar.n_params, self.P))
+        for k, index in enumerate(self.index):
+            if index >= 0:
+                unit[index, k] = 1.0
+        return unit
+
+    def tangent_residual(self):
+        """MX: F_y S + F_ydot Sd + F_p + F_drive dd (n x P) through the per-bar tangent
+        kernel (:func:`bar_tangent`), mapped over bars x parameters and compiled like the
+        residual (daetissue.model.codegen.mapped): the P directions are P copies of the
+        bars, each with its seeds -- the gathered S, Sd, d(drive)/dp and the unit vector
+        of its parameter -- and the equilibrium rows are the forward derivative of the
+        (linear but for the force-control row) assembly, column by column."""
+        s, L, P = self.system, self.system.layout, self.P
+        n, nb, nz, dim, nx = s.n, s.nb, s.nz, s.dim, s.n_x
+        y, drive = s.sym["y"], s.sym["drive"]
+        S, Sd, dd = self.sym["S"], self.sym["Sd"], self.sym["dd"]
+        if P == 0:
+            return ca.MX(n, 0)
+        # the positions' directions: x_all = X + D u_applied + S_y y is affine in (y, drive)
+        dx_all = ca.mtimes(dm(L.D_flat[:, None]), dd[0, :]) + ca.mtimes(dm(L.S), S)
+        cols = nb * P                       # column k nb + b: bar b, parameter k
+        dXi = ca.reshape(dx_all[L.i_coord.tolist(), :], dim, cols)
+        dXj = ca.reshape(dx_all[L.j_coord.tolist(), :], dim, cols)
+        dZ = ca.reshape(S[nx:, :], nz, cols)
+        dZd = ca.reshape(Sd[nx:, :], nz, cols)
+        dp = dm(np.repeat(self.unit_directions(), nb, axis=1))
+        base = [ca.repmat(a, 1, P) for a in s.bar_args[:6]] + [s.bar_args[6]]
+        out = mapped(bar_tangent(s.bar), cols, [6])(*base, dXi, dXj, dZ, dZd, dp)
+        G, _ = mapped(s.bar.residual, nb, s.broadcast)(*s.bar_args)
+        # the equilibrium rows' derivative, with G given: linear in (G, y, drive)
+        # but for the force-control row's c (sign sum g - F) + (1 - c)(u - u_applied)
+        Gs, dGs = ca.MX.sym("G", dim, nb), ca.MX.sym("dG", dim, nb)
+        dy, ddrive = ca.MX.sym("dy", n), ca.MX.sym("ddrive", SIZE)
+        eq = s.equilibrium(Gs, y, drive)
+        d_eq = ca.Function("equilibrium_tangent", [Gs, y, drive, dGs, dy, ddrive],
+                           [ca.jtimes(eq, ca.vertcat(ca.vec(Gs), y, drive),
+                                      ca.vertcat(ca.vec(dGs), dy, ddrive))])
+        rows_x = d_eq.map("equilibrium_tangent_map", "serial", P, [0, 1, 2], [])(G, y, drive, out[:dim, :], S, dd)
+        return ca.vertcat(rows_x, ca.reshape(out[dim:, :], nz * nb, P))
+
+    @property
+    def augmented_jacobian_eval(self):
+        """The exact iteration matrix of the augmented system [y, s_1..s_P] at IDA's
+        cj, dense and column-major (the dense path of small systems; built on first
+        use): d(F, sens)/d(y, S) + cj d(F, sens)/d(ydot, Sd), second derivatives of F
+        in the coupling of s_k to y."""
+        if self._augmented_jacobian_eval is None:
+            s, (aug, extra) = self.system, self._augmented
+            sym, S, Sd = s.sym, self.sym["S"], self.sym["Sd"]
+            J = (ca.jacobian(aug, ca.vertcat(sym["y"], ca.vec(S)))
+                 + sym["cj"] * ca.jacobian(aug, ca.vertcat(sym["yd"], ca.vec(Sd))))
+            fn = s.function("augmented_jacobian", [ca.densify(ca.vec(J))], with_cj=True,
+                            extra=extra)
+            self._augmented_jacobian_eval = s.evaluator(fn)
+        return self._augmented_jacobian_eval
+
+    def force_many(self, Y, YD, drives, S, dd, batch=64):
+        """d(force)/dp at many states: rows of Y, YD, drives (k, 3), S (k, n P) as
+        integrated (column k of S_t is S[t, k n:(k + 1) n]), dd (k, 3 P) likewise;
+        returns (k, P).  One CasADi map over ``batch`` states per call."""
+        if self._force_many is None:
+            fn = self.f_force
+            self._force_many = self.system.evaluator(
+                fn.map(f"{fn.name()}_many", "serial", batch, [3, 4], []))
+        bound, n, P = self._force_many, self.system.n, self.P
+        k = len(Y)
+        out = np.empty((k, P))
+        zero = np.zeros(n * P * batch)
+        for i in range(0, k, batch):
+            m = min(batch, k - i)
+            rows = np.r_[np.arange(i, i + m), np.full(batch - m, i + m - 1)]
+            res = bound(y=Y[rows].ravel(), yd=YD[rows].ravel(), drive=drives[rows].ravel(),
+                        S=S[rows].ravel(), Sd=zero, dd=dd[rows].ravel())[0]
+            out[i:i + m] = res.reshape(batch, P)[:m]
+        return out
 
     def parameter_columns(self, per_bar, drive):
         """MX: F_p (n x n_params) from the per-bar kernel outputs vec[Gp, Rp] (columns:

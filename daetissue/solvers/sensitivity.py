@@ -27,172 +27,65 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
-import scipy.sparse.linalg as spla
 from sksundae.ida import IDAJacTimes
 
-from ..dae.condensation import CondensedSolver
+from ..dae.condensation import CondensedSolver, Singular
 from ..dae.drive import F_TARGET, SIZE, U_APPLIED
-from ..dae.sensitivity import AMPLITUDE, SensitivityGraph
+from ..dae.sensitivity import AMPLITUDE, SensitivityGraph, consistent_sensitivities
 from ..errors import DaetissueError
 from . import _sundials
 from .base import Advance
 from .ida import IDA
 
 HUGE = 1e20                 # the absolute tolerance that excludes a component from the error test
+# up to this many augmented unknowns n (P + 1), the sensitivities are in the error test
+# by default and IDA's dense LU on the exact augmented matrix (filled at its setups)
+# replaces GMRES: no Python per Newton iteration but the residual (Fig. 4.7 bar, n = 2,
+# p = 6: 2.3-3 plain runs, against 5-7 for GMRES out of the error test, and 10x more
+# accurate; studies/sensitivity_cost.py).  Not beyond: on a 3 x 3 grid (n = 30, p = 1)
+# the exact matrix's second derivatives make it 4.6 runs against GMRES's 2.2-3.0
+DENSE_AUGMENTED = 16
+SMALL_SYSTEM = 40           # up to this many unknowns, the block matrix is dense
 NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
 KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
 
 
-class SensitivityIDA(IDA):
-    """:class:`~daetissue.solvers.ida.IDA` with the forward sensitivities of ``names``.
+class SegmentSensitivities:
+    """What every sensitivity integrator shares (IDA's augmented DAE, the theta-scheme's
+    differentiated steps): the names, the drive's dependence on the parameters in the
+    running segment, consistent sensitivities at every segment start, the event-time
+    terms at a condition's root, and the output table.  A subclass calls
+    :meth:`setup_sensitivities` first, :meth:`begin_sensitivities` at t = 0,
+    :meth:`start` / :meth:`end` around every segment and :meth:`keep` at every output."""
 
-    Parameters
-    ----------
-    system : daetissue.dae.system.System
-    recorder : the run's recorder
-    names : sequence of str
-        Dotted scene keys: ``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``.
-    error_test : bool
-        Include the sensitivities in IDA's local error test (IDAS's errconS).
-    newton : {"block", "exact"}, optional
-        Newton's matrix: block diagonal with the system's own iteration matrix in every
-        block (IDAS's simultaneous corrector; the default out of the error test), or
-        the exact augmented Jacobian (its products by CasADi's second derivatives; the
-        default in the error test).
-    **options
-        IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
-        always the condensed GMRES path.
-    """
-
-    def __init__(self, system, recorder, names, error_test=False, newton=None,
-                 **options):
-        if options.get("switching") == "exact" and system.nsw:
-            raise DaetissueError("sensitivities with switching 'exact' are not supported "
-                                 "yet: use 'continuous' or 'recorded'")
-        options.pop("linear_solver", None)
+    def setup_sensitivities(self, system, names):
         self.graph = SensitivityGraph(system, names)
         self.names, self.P = tuple(names), self.graph.P
         self.amplitude = np.array([n == AMPLITUDE for n in self.names])
-        self.error_test = bool(error_test)
-        # in the error test the sensitivities are in Newton's convergence test too, which
-        # the block matrix (its coupling dropped) then fails (measured: convergence
-        # failures at every step on an 8 x 8 grid): the exact matrix by default there
-        newton = newton or ("exact" if self.error_test else "block")
-        if newton not in NEWTON:
-            raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
-        self.newton = newton
         self.outputs = {}            # t -> [d force/dp (P), d mean states/dp (nz x P)]
         self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
         self.prev = None             # the last segment's end, for the next start
         self.coef = np.zeros((4, self.P))   # the drive's sensitivity in the running segment
+        self.coef_any = False
         self.segment = None
-        super().__init__(system, recorder, linear_solver="condensed", **options)
-        self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
-                          sensitivity_phase_ends=self.phase_ends)   # grows as it runs
+        self.zero_drive = np.zeros((SIZE, self.P))
+        self.final = None            # (S, Sd, dd) where the last segment ended
 
-    # -- the augmented callbacks --------------------------------------------------------
-    def wrap_callbacks(self, resfn, eventsfn):
-        n, graph, this = self.system.n, self.graph, self
-        R = graph.residual_eval
-        r_y, r_yd, r_drive = R.input("y"), R.input("yd"), R.input("drive")
-        r_S, r_Sd, r_dd = R.input("S"), R.input("Sd"), R.input("dd")
-        r_out, r_trigger = R.outputs[0], R.trigger
+    def begin_sensitivities(self, t, y, yd, drive):
+        """The sensitivities at t = 0 (zero for the states, the positions' consistent)."""
+        self.drive = drive
+        self.segment = drive.segment
+        self.set_segment(SimpleNamespace(segment=drive.segment), np.zeros(self.P),
+                         np.zeros(self.P))
+        S, _ = self.consistent(t, y, yd, np.zeros((self.system.n - self.system.n_x, self.P)))
+        self.keep(t, y, yd, S)
 
-        def augmented(t, y, yp, res):
-            resfn(t, y[:n], yp[:n], res[:n])
-            r_y[:] = y[:n]
-            r_yd[:] = yp[:n]
-            this.drive.fill(r_drive, t)
-            r_S[:] = y[n:]
-            r_Sd[:] = yp[n:]
-            r_dd[:] = this.drive_sensitivity(t).T.ravel()
-            r_trigger()
-            res[n:] = r_out
-
-        def events(t, y, yp, ev):
-            eventsfn(t, y[:n], yp[:n], ev)
-
-        events.terminal, events.direction = eventsfn.terminal, eventsfn.direction
-        return augmented, events
-
-    def solver_options(self, options):
-        s, n = self.system, self.system.n
-        rtol, atol = self.tolerances
-        if self.error_test:    # IDAS's default scaling: s_k p_k is of the size of y
-            scale = np.array([1.0 if k < 0 else abs(s.params[k]) or 1.0
-                              for k in self.graph.index])
-            atol_s = np.repeat(atol / scale, n)
-        else:
-            atol_s = np.full(n * self.P, HUGE)
-        return {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
-                "krylov_dim": KRYLOV_DIM, "algebraic_idx": None,
-                "jactimes": IDAJacTimes(None, self.exact_jtimes() if self.newton == "exact"
-                                        else self.block_jtimes(self._setup))}
-
-    def exact_jtimes(self):
-        """J_aug v, exactly: CasADi's forward derivatives of the augmented residual
-        (with the second derivatives of F in the coupling of s_k to y)."""
-        n = self.system.n
-        J = self.graph.jtimes_eval
-        j_y, j_yd, j_drive, j_cj = J.input("y"), J.input("yd"), J.input("drive"), J.input("cj")
-        j_S, j_Sd, j_dd, j_v = J.input("S"), J.input("Sd"), J.input("dd"), J.input("v")
-        j_out, j_trigger = J.outputs[0], J.trigger
-        this = self
-
-        def jtimes(t, y, yp, res, v, Jv, cj):
-            j_y[:] = y[:n]
-            j_yd[:] = yp[:n]
-            this.drive.fill(j_drive, t)
-            j_S[:] = y[n:]
-            j_Sd[:] = yp[n:]
-            j_dd[:] = this.drive_sensitivity(t).T.ravel()
-            j_v[:] = v
-            j_cj[0] = cj
-            j_trigger()
-            Jv[:] = j_out
-
-        return jtimes
-
-    def block_jtimes(self, setup):
-        """J_aug v with J_aug approximated by blockdiag(F_y + cj F_ydot) at the last
-        preconditioner setup (IDAS's simultaneous corrector drops the same coupling
-        terms): Newton's matrix is approximate, its residual exact, so the converged
-        solution is the same; GMRES then converges in one or two iterations."""
-        n, blocks = self.system.n, self.P + 1
-
-        def jtimes(t, y, yp, res, v, Jv, cj):
-            V = v.reshape(blocks, n).T
-            Jv[:] = (setup["J0"] @ V + cj * (setup["Jd"] @ V)).T.ravel()
-
-        return jtimes
-
-    def _condensed_preconditioner(self, setups):
-        """Block diagonal: the system's condensed solve for y and for every s_k."""
-        solver = self.condensed = CondensedSolver(self.system)
-        drive, n, blocks = np.zeros(SIZE), self.system.n, self.P + 1
-        setup = self._setup = {}            # this solver's matrices, for block_jtimes
-        s, block = self.system, self.newton == "block"
-
-        def psetup(t, y, yp, res, cj):
-            self.drive.fill(drive, t)
-            solver.setup(y[:n], yp[:n], drive, cj)
-            if block:
-                setup["J0"] = s.jacobian(y[:n], yp[:n], drive, 0.0)
-                setup["Jd"] = s.jacobian(y[:n], yp[:n], drive, 1.0) - setup["J0"]
-            setups[0] += 1
-
-        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-            zvec[:] = solve_columns(solver, rvec.reshape(blocks, n).T).T.ravel()
-
-        return _sundials.preconditioner(psetup, psolve)
-
-    # -- the drive's dependence on the parameters ------------------------------------------
     def drive_sensitivity(self, t):
         """d(drive)/dp at t in the running segment, (3, P)."""
         seg, c = self.segment, self.coef
+        if seg is None or not self.coef_any:
+            return self.zero_drive
         out = np.zeros((SIZE, self.P))
-        if seg is None:
-            return out
         phase = seg.omega * (t - seg.phase_t0)
         value = c[0] + c[1] * (t - seg.t0) + c[2] * math.cos(phase) + c[3] * math.sin(phase)
         out[F_TARGET if self.drive.force else U_APPLIED] = self.drive.scale * value
@@ -213,7 +106,7 @@ class SensitivityIDA(IDA):
         # protocol.amplitude scales the table's values: d(value)/da = value
         amp = self.amplitude
         c[:, amp] = np.array([[seg.value0], [seg.rate], [0.0], [seg.amplitude]])
-        self.coef = c
+        self.coef, self.coef_any = c, bool(c.any())
 
     def quantity(self, kind, t, y, yd, S):
         """The controlled or conditioned quantity's sensitivity at fixed t and its time
@@ -231,38 +124,20 @@ class SensitivityIDA(IDA):
 
     # -- consistent sensitivities ----------------------------------------------------------
     def consistent(self, t, y, yd, Sz):
-        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz: the
-        positions' from the differentiated equilibrium, the states' rates from the
-        differentiated rate laws, the positions' rates from the time derivative of the
-        differentiated equilibrium (central differences along the solution)."""
-        s, g = self.system, self.graph
-        n, nx, P = s.n, s.n_x, self.P
-        vector, dd = self.drive.at(t), self.drive_sensitivity(t)
-        zero = np.zeros((n, P))
-        S = zero.copy()
-        S[nx:] = Sz
-        J0 = s.jacobian(y, yd, vector, 0.0).tocsc()
-        lu = spla.splu(J0[:nx, :nx].tocsc()) if nx else None
-        if nx:
-            S[:nx] = -lu.solve(g.residual(y, yd, vector, S, zero, dd)[:nx])
-        Sd = zero.copy()
-        if n > nx:
-            Jd = (s.jacobian(y, yd, vector, 1.0) - J0)[nx:, nx:].tocsc()
-            Sd[nx:] = -spla.splu(Jd).solve(g.residual(y, yd, vector, S, zero, dd)[nx:])
+        """(S, Sd) consistent at (t, y, ydot) for the states' sensitivities Sz
+        (daetissue.dae.sensitivity.consistent_sensitivities), with the positions' rates
+        from the time derivative of the differentiated equilibrium (central differences
+        along the solution: they only start IDA's predictor)."""
+        g, nx = self.graph, self.system.n_x
+        S, Sd, lu = consistent_sensitivities(self.system, g, y, yd, self.drive.at(t),
+                                             self.drive_sensitivity(t), Sz)
         if nx:
             h = 1e-6 * max(self.segment.t1 - self.segment.t0, 1e-3)
+            zero = np.zeros_like(S)
             G = [g.residual(y + e * h * yd, yd, self.drive.at(t + e * h), S + e * h * Sd,
                             zero, self.drive_sensitivity(t + e * h))[:nx] for e in (1, -1)]
             Sd[:nx] = -lu.solve((G[0] - G[1]) / (2 * h))
         return S, Sd
-
-    def begin(self, t, y, yd, drive):
-        super().begin(t, y, yd, drive)
-        self.segment = drive.segment
-        self.set_segment(SimpleNamespace(segment=drive.segment), np.zeros(self.P),
-                         np.zeros(self.P))
-        S, _ = self.consistent(t, y, yd, np.zeros((self.system.n - self.system.n_x, self.P)))
-        self.keep(t, y, yd, S)
 
     def start(self, run, t, y, yd):
         """Consistent (S, Sd) at the start of ``run``, and the drive's and the
@@ -310,27 +185,6 @@ class SensitivityIDA(IDA):
             q[kind] = dq + rate * dt_end
         self.prev = {"S": S, "yd": yd, "dt_end": dt_end, "q": q}
 
-    # -- the contract -----------------------------------------------------------------------
-    def advance(self, run, t, y, yd, targets):
-        n, P = self.system.n, self.P
-        S, Sd = self.start(run, t, y, yd)
-        stop = super().advance(run, t, np.concatenate([y, S.T.ravel()]),
-                               np.concatenate([yd, Sd.T.ravel()]), targets)
-        y1, yd1 = stop.y[:n].copy(), stop.yd[:n].copy()
-        S1 = stop.y[n:].reshape(P, n).T.copy()
-        self.keep(stop.t, y1, yd1, S1)
-        self.end(run, stop.t, y1, yd1, S1, stop.ended)
-        return Advance(stop.t, y1, yd1, stop.ended)
-
-    def chunked(self, t, y, yd, targets, recorded):
-        # outputs one by one: every recorded state carries its sensitivities
-        return self.step_loop(t, y, yd, targets, recorded)
-
-    def record(self, t, y, yd):
-        n = self.system.n
-        self.keep(t, y[:n], yd[:n], y[n:].reshape(self.P, n).T)
-        super().record(t, y[:n], yd[:n])
-
     def keep(self, t, y, yd, S):
         """The output sensitivities at t: force, then the mean of every state."""
         dforce = self.graph.force(y, yd, self.drive.at(t), S, self.drive_sensitivity(t))
@@ -347,6 +201,262 @@ class SensitivityIDA(IDA):
                           for j, st in enumerate(states)}}
                 for k, name in enumerate(self.names)}
 
+
+class SensitivityIDA(SegmentSensitivities, IDA):
+    """:class:`~daetissue.solvers.ida.IDA` with the forward sensitivities of ``names``.
+
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    recorder : the run's recorder
+    names : sequence of str
+        Dotted scene keys: ``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``.
+    error_test : bool or None
+        Include the sensitivities in IDA's local error test (IDAS's errconS).  None
+        (the default): on for small systems (n (P + 1) <= DENSE_AUGMENTED unknowns,
+        where IDA's dense LU on the exact augmented matrix makes it cost no more than
+        a run without it, measured on the Fig. 4.7 bar), off otherwise.
+    newton : {"block", "exact"}, optional
+        Newton's matrix: block diagonal with the system's own iteration matrix in every
+        block (IDAS's simultaneous corrector; the default out of the error test), or
+        the exact augmented Jacobian (its products by CasADi's second derivatives; the
+        default in the error test).
+    **options
+        IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
+        the dense LU of the augmented matrix for small systems in the error test, GMRES
+        with a block preconditioner otherwise.
+    """
+
+    def __init__(self, system, recorder, names, error_test=None, newton=None,
+                 **options):
+        if options.get("switching") == "exact" and system.nsw:
+            raise DaetissueError("sensitivities with switching 'exact' are not supported "
+                                 "yet: use 'continuous' or 'recorded'")
+        options.pop("linear_solver", None)
+        self.setup_sensitivities(system, names)
+        small_augmented = system.n * (self.P + 1) <= DENSE_AUGMENTED
+        self.error_test = small_augmented if error_test is None else bool(error_test)
+        # in the error test the sensitivities are in Newton's convergence test too, which
+        # the block matrix (its coupling dropped) then fails (measured: convergence
+        # failures at every step on an 8 x 8 grid): the exact matrix by default there
+        newton = newton or ("exact" if self.error_test else "block")
+        if newton not in NEWTON:
+            raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
+        self.newton = newton
+        # the dense LU needs the exact matrix: with the block one, setups at a cj up to
+        # 40-67% off IDA's (its dense solve rescales instead) leave the sensitivities
+        # unconverged out of the error test (measured: 2e-5 relative on the porous bar
+        # at rtol 1e-9, against 5e-7 with GMRES, whose J v has the current cj)
+        self.dense_augmented = small_augmented and self.newton == "exact"
+        # the block Newton matrix of a small system as dense arrays (GMRES's J v and
+        # psolve: one small product each, instead of sparse and condensed solves)
+        self.small = system.n <= SMALL_SYSTEM and self.newton == "block"
+        super().__init__(system, recorder, linear_solver="dense" if self.dense_augmented
+                         else "condensed", **options)
+        self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
+                          sensitivity_phase_ends=self.phase_ends)   # grows as it runs
+
+    # -- the augmented callbacks --------------------------------------------------------
+    def wrap_callbacks(self, resfn, eventsfn):
+        n, graph, this = self.system.n, self.graph, self
+        R = graph.residual_eval
+        r_y, r_yd, r_drive = R.input("y"), R.input("yd"), R.input("drive")
+        r_S, r_Sd, r_dd = R.input("S"), R.input("Sd"), R.input("dd")
+        r_out, r_trigger = R.outputs[0], R.trigger
+
+        def augmented(t, y, yp, res):
+            resfn(t, y[:n], yp[:n], res[:n])
+            r_y[:] = y[:n]
+            r_yd[:] = yp[:n]
+            this.drive.fill(r_drive, t)
+            r_S[:] = y[n:]
+            r_Sd[:] = yp[n:]
+            r_dd[:] = this.drive_sensitivity(t).T.ravel()
+            r_trigger()
+            res[n:] = r_out
+
+        def events(t, y, yp, ev):
+            eventsfn(t, y[:n], yp[:n], ev)
+
+        events.terminal, events.direction = eventsfn.terminal, eventsfn.direction
+        return augmented, events
+
+    def solver_options(self, options):
+        s, n = self.system, self.system.n
+        rtol, atol = self.tolerances
+        if self.error_test:    # IDAS's default scaling: s_k p_k is of the size of y
+            scale = np.array([1.0 if k < 0 else abs(s.params[k]) or 1.0
+                              for k in self.graph.index])
+            atol_s = np.repeat(atol / scale, n)
+        else:
+            atol_s = np.full(n * self.P, HUGE)
+        options = {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
+                   "algebraic_idx": None}
+        if self.dense_augmented:
+            return {**options, "jacfn": self.dense_jacobian()}
+        return {**options, "krylov_dim": KRYLOV_DIM,
+                "jactimes": IDAJacTimes(None, self.exact_jtimes() if self.newton == "exact"
+                                        else self.block_jtimes(self._setup))}
+
+    def dense_jacobian(self):
+        """IDA's dense Jacobian callback for the augmented system: the exact matrix
+        (``newton = "exact"``) or the system's own matrix in every diagonal block."""
+        s, n, blocks, this = self.system, self.system.n, self.P + 1, self
+        if self.newton == "exact":
+            J = self.graph.augmented_jacobian_eval
+            size = n * blocks
+        else:
+            J = s.jacobian_eval
+            rows = np.concatenate([s.pattern_rows + k * n for k in range(blocks)])
+            cols = np.concatenate([s.pattern_cols + k * n for k in range(blocks)])
+        j_y, j_yd, j_drive, j_cj = J.input("y"), J.input("yd"), J.input("drive"), J.input("cj")
+        j_out, j_trigger = J.outputs[0], J.trigger
+        exact = self.newton == "exact"
+        if exact:
+            j_S, j_Sd, j_dd = J.input("S"), J.input("Sd"), J.input("dd")
+
+        def jacfn(t, y, yp, res, cj, JJ):
+            j_y[:] = y[:n]
+            j_yd[:] = yp[:n]
+            this.drive.fill(j_drive, t)
+            j_cj[0] = cj
+            if exact:
+                j_S[:] = y[n:]
+                j_Sd[:] = yp[n:]
+                j_dd[:] = this.drive_sensitivity(t).T.ravel()
+                j_trigger()
+                JJ[:, :] = j_out.reshape(size, size).T
+            else:
+                j_trigger()
+                JJ[rows, cols] = np.tile(j_out, blocks)
+
+        return jacfn
+
+    def exact_jtimes(self):
+        """J_aug v, exactly: CasADi's forward derivatives of the augmented residual
+        (with the second derivatives of F in the coupling of s_k to y)."""
+        n = self.system.n
+        J = self.graph.jtimes_eval
+        j_y, j_yd, j_drive, j_cj = J.input("y"), J.input("yd"), J.input("drive"), J.input("cj")
+        j_S, j_Sd, j_dd, j_v = J.input("S"), J.input("Sd"), J.input("dd"), J.input("v")
+        j_out, j_trigger = J.outputs[0], J.trigger
+        this = self
+
+        def jtimes(t, y, yp, res, v, Jv, cj):
+            j_y[:] = y[:n]
+            j_yd[:] = yp[:n]
+            this.drive.fill(j_drive, t)
+            j_S[:] = y[n:]
+            j_Sd[:] = yp[n:]
+            j_dd[:] = this.drive_sensitivity(t).T.ravel()
+            j_v[:] = v
+            j_cj[0] = cj
+            j_trigger()
+            Jv[:] = j_out
+
+        return jtimes
+
+    def block_jtimes(self, setup):
+        """J_aug v with J_aug approximated by blockdiag(F_y + cj F_ydot) at the last
+        preconditioner setup (IDAS's simultaneous corrector drops the same coupling
+        terms): Newton's matrix is approximate, its residual exact, so the converged
+        solution is the same; GMRES then converges in one or two iterations."""
+        n, blocks = self.system.n, self.P + 1
+        if self.small:          # dense transposes: the columns as rows, no copies
+
+            def jtimes(t, y, yp, res, v, Jv, cj):
+                V = v.reshape(blocks, n)
+                Jv[:] = (V @ setup["J0"] + cj * (V @ setup["Jd"])).ravel()
+
+            return jtimes
+
+        def jtimes(t, y, yp, res, v, Jv, cj):
+            V = v.reshape(blocks, n).T
+            Jv[:] = (setup["J0"] @ V + cj * (setup["Jd"] @ V)).T.ravel()
+
+        return jtimes
+
+    def _condensed_preconditioner(self, setups):
+        """Block diagonal: the system's condensed solve for y and for every s_k."""
+        solver = self.condensed = CondensedSolver(self.system)
+        drive, n, blocks = np.zeros(SIZE), self.system.n, self.P + 1
+        setup = self._setup = {}            # this solver's matrices, for block_jtimes
+        s, block = self.system, self.newton == "block"
+        parts = self.graph.jacobian_parts_eval
+
+        if self.small:          # dense n x n: the inverse's product, transposed
+
+            def psetup(t, y, yp, res, cj):
+                self.drive.fill(drive, t)
+                J0, Jd = parts(y=y[:n], yd=yp[:n], drive=drive)
+                J0, Jd = s.matrix(J0.copy()).toarray(), s.matrix(Jd.copy()).toarray()
+                setup["J0"], setup["Jd"] = J0.T.copy(), Jd.T.copy()
+                try:
+                    setup["inverse"] = np.linalg.inv(J0 + cj * Jd).T.copy()
+                except np.linalg.LinAlgError:
+                    raise Singular("the iteration matrix is singular (the DAE is "
+                                   "leaving index 1)") from None
+                setups[0] += 1
+
+            def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+                zvec[:] = (rvec.reshape(blocks, n) @ setup["inverse"]).ravel()
+
+            return _sundials.preconditioner(psetup, psolve)
+
+        def psetup(t, y, yp, res, cj):
+            self.drive.fill(drive, t)
+            solver.setup(y[:n], yp[:n], drive, cj)
+            if block:
+                J0, Jd = parts(y=y[:n], yd=yp[:n], drive=drive)
+                setup["J0"], setup["Jd"] = s.matrix(J0.copy()), s.matrix(Jd.copy())
+            setups[0] += 1
+
+        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+            zvec[:] = solve_columns(solver, rvec.reshape(blocks, n).T).T.ravel()
+
+        return _sundials.preconditioner(psetup, psolve)
+
+    def begin(self, t, y, yd, drive):
+        super().begin(t, y, yd, drive)
+        self.begin_sensitivities(t, y, yd, drive)
+
+    # -- the contract -----------------------------------------------------------------------
+    def advance(self, run, t, y, yd, targets):
+        n, P = self.system.n, self.P
+        S, Sd = self.start(run, t, y, yd)
+        stop = super().advance(run, t, np.concatenate([y, S.T.ravel()]),
+                               np.concatenate([yd, Sd.T.ravel()]), targets)
+        y1, yd1 = stop.y[:n].copy(), stop.yd[:n].copy()
+        S1 = stop.y[n:].reshape(P, n).T.copy()
+        self.final = (S1, stop.yd[n:].reshape(P, n).T.copy(),
+                      self.drive_sensitivity(stop.t).copy())
+        self.keep(stop.t, y1, yd1, S1)
+        self.end(run, stop.t, y1, yd1, S1, stop.ended)
+        return Advance(stop.t, y1, yd1, stop.ended)
+
+    def record(self, t, y, yd):
+        n = self.system.n
+        self.keep(t, y[:n], yd[:n], y[n:].reshape(self.P, n).T)
+        super().record(t, y[:n], yd[:n])
+
+    def record_many(self, ts, Y, YD, drives):
+        """A chunk's outputs (``solve``'s C loop), their sensitivities by one batched
+        evaluation."""
+        s, n, P = self.system, self.system.n, self.P
+        dd = np.array([self.drive_sensitivity(t).T.ravel() for t in ts]) \
+            if self.coef.any() else np.zeros((len(ts), SIZE * P))
+        dforce = self.graph.force_many(Y[:, :n], YD[:, :n], drives, Y[:, n:], dd)
+        k = len(ts)
+        means = (Y[:, n:].reshape(k, P, n)[:, :, s.n_x:].reshape(k, P, s.nb, s.nz)
+                 .mean(axis=2).transpose(0, 2, 1).reshape(k, -1) if s.nb
+                 else np.zeros((k, s.nz * P)))
+        for t, row in zip(ts, np.hstack([dforce, means])):
+            self.outputs[float(t)] = row
+        super().record_many(ts, Y[:, :n], YD[:, :n], drives)
+
+    def system_part(self, Y):
+        return Y[:, :self.system.n]
+
     # -- the base class's views of the state ------------------------------------------------
     def smallest_margin(self, t, y, yd):
         n = self.system.n
@@ -362,6 +472,16 @@ class SensitivityIDA(IDA):
             status=sol.status, message=sol.message, y=np.asarray(sol.y)[:n]), t)
 
 
+def per_bar_columns(M, V):
+    """M_b V_b for every bar b and column: M (rows, k, nb) bars last, V (k, nb, m);
+    returns (rows, nb, m).  A sum over the small inner size k (the states or the
+    dimension): 3-4x faster than einsum's generic loop on a 20 x 20 grid."""
+    out = M[:, 0, :, None] * V[0][None]
+    for j in range(1, M.shape[1]):
+        out += M[:, j, :, None] * V[j][None]
+    return out
+
+
 def solve_columns(solver, R):
     """CondensedSolver.solve for the columns of R (n, m) at once: the per-bar products
     for all right-hand sides in one pass, one triangular solve with m columns (one
@@ -369,12 +489,17 @@ def solve_columns(solver, R):
     s = solver.system
     L, nx, nb, nz, dim = s.layout, s.n_x, s.nb, s.nz, s.dim
     m = R.shape[1]
-    r_z = R[nx:].reshape(nb, nz, m)
-    v = np.einsum("ijb,bjm->bim", solver.Wz, r_z)                    # Rz^-1 r_z
-    coupled = np.einsum("ijb,bjm->bim", solver.Gz, v).reshape(nb * dim, m)
+    if nz == 0:
+        v = np.zeros((0, nb, m))
+        coupled = np.zeros((nb * dim, m))
+    else:
+        v = per_bar_columns(solver.Wz, R[nx:].reshape(nb, nz, m).transpose(1, 0, 2))
+        coupled = per_bar_columns(solver.Gz, v).transpose(1, 0, 2).reshape(nb * dim, m)
     rhs = solver.condensation.reduce(R[:nx], coupled, solver.u_scale)
     dx = solver.lu.solve(rhs) if nx else np.zeros((0, m))
+    if nz == 0:
+        return dx
     ext = np.vstack([dx, np.zeros((1, m))])      # index -1: a prescribed coordinate
-    moved = ext[L.gj] - ext[L.gi]                                     # (nb, dim, m)
-    dz = v - np.einsum("idb,bdm->bim", solver.Wx, moved)
-    return np.vstack([dx, dz.reshape(nb * nz, m)])
+    moved = (ext[L.gj] - ext[L.gi]).transpose(1, 0, 2)               # (dim, nb, m)
+    dz = v - per_bar_columns(solver.Wx, moved) if dim else v
+    return np.vstack([dx, dz.transpose(1, 0, 2).reshape(nb * nz, m)])
