@@ -15,7 +15,7 @@ import daetissue
 from daetissue.apps.cli import main
 from daetissue.apps.fitting import FitError, fit, write_data
 
-from conftest import bar_scene, toml_text
+from conftest import POROUS_BAR, bar_scene, toml_text
 
 RAMP_HOLD = {"strain": [[0.0, 0.0], [1.0, 0.3]], "end": 6.0}            # 3.5.3
 ACTIVE = {"type": "active", "k": 1.0, "gamma": 0.5}
@@ -80,7 +80,7 @@ def test_identifiability_of_the_maxwell_hold_is_that_of_its_closed_form_jacobian
     report = r.identifiability
     np.testing.assert_allclose(report["fisher_singular_values"], fisher, rtol=1e-6)
     v = np.linalg.eigh(scaled.T @ scaled)[1][:, 0]                  # smallest
-    v *= np.sign(v[np.argmax(np.abs(v))])
+    v *= np.sign(v[np.argmax(np.abs(v) >= 0.1 * np.abs(v).max())])   # first term > 0
     got = report["combinations"][0]
     np.testing.assert_allclose([got["coefficients"]["k"], got["coefficients"]["eta"]], v,
                                atol=1e-6)
@@ -146,15 +146,16 @@ def test_the_profile_interval_of_a_linear_model_is_the_wald_interval(sigma):
 
 
 def test_a_scene_without_sensitivities_falls_back_with_one_logged_line(caplog):
-    scene = daetissue.scene_from_dict(bar_scene(ACTIVE, {"strain": [[0.0, 0.0],
-                                                                    [1.0, 0.3]],
-                                                         "end": 2.0}, {"every": 0.1},
-                                                {"method": "theta", "dt": 0.01}))
+    """Exact switching restarts at every porosity switch, whose sensitivity jumps are
+    not implemented: finite differences, said once."""
+    scene = daetissue.scene_from_dict(bar_scene(
+        POROUS_BAR, {"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 2.0}, {"every": 0.1},
+        {"switching": "exact"}))
     r0 = daetissue.simulate(scene)
     data = {"t": r0.t, "force": r0.force}
     with caplog.at_level(logging.WARNING, logger="daetissue.fit"):
-        r = fit(scene, data, ["k"], x0={"k": 1.2}, max_nfev=2)
-    reason = ("<scene> runs method 'theta', whose sensitivities are not implemented")
+        r = fit(scene, data, ["k"], x0={"k": 1.2 * POROUS_BAR["k"]}, max_nfev=2)
+    reason = "<scene> switches its porosities 'exact', whose sensitivities are not implemented"
     assert r.jacobian_method == "finite-difference" and r.jacobian_reason == reason
     assert [rec.getMessage() for rec in caplog.records] == [
         f"fit: finite-difference Jacobian: {reason}"]

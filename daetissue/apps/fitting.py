@@ -1020,16 +1020,15 @@ def jacobian_method(scenes, datas, names, jacobian=None):
 
 def sensitivity_refusal(scene, data, names) -> str:
     """Why the forward sensitivities cannot give the Jacobian of a fit of ``names`` of
-    ``scene`` to ``data`` ("" if they can): the theta-scheme, exact switching, per-bar
-    parameters (regions), moduli data under force control."""
+    ``scene`` to ``data`` ("" if they can): exact switching, per-bar parameters
+    (regions), a parameter the rest state depends on, moduli data under force
+    control (the refusals of daetissue.dae.sensitivity.parameter_indices and
+    SensitivityIDA, checked before any run)."""
     from ..api import solver_options
     from ..dae.sensitivity import parameter_indices
 
     opts = solver_options(scene)
-    if opts["method"] != "ida":
-        return (f"{scene.source} runs method {opts['method']!r}, whose sensitivities "
-                f"are not implemented")
-    if opts["switching"] == "exact":
+    if opts["method"] == "ida" and opts["switching"] == "exact":
         return (f"{scene.source} switches its porosities 'exact', whose sensitivities "
                 f"are not implemented")
     if data.kind == "moduli" and scene.protocol.controls != {"strain"}:

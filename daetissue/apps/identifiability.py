@@ -62,7 +62,7 @@ def identifiability(J: np.ndarray, x: np.ndarray, names, s2: float = 1.0,
         ``condition`` (largest / smallest), ``combinations`` (for the ``SMALLEST``
         smallest singular values: ``singular_value``, ``relative_stderr`` =
         1/sqrt(singular value), ``coefficients`` name -> v_i of sum v_i d(ln p_i),
-        the largest one positive, and ``text``), ``correlation`` (p x p),
+        the first of size >= TERM positive, and ``text``), ``correlation`` (p x p),
         ``names``.
     """
     J, x = np.asarray(J, float), np.asarray(x, float)
@@ -72,7 +72,7 @@ def identifiability(J: np.ndarray, x: np.ndarray, names, s2: float = 1.0,
     fisher = S**2
     combinations = []
     for k in range(len(S) - 1, max(len(S) - 1 - SMALLEST, -1), -1):
-        v = Vt[k] * np.sign(Vt[k][np.argmax(np.abs(Vt[k]))])
+        v = Vt[k] * leading_sign(Vt[k])
         combinations.append({
             "singular_value": float(fisher[k]),
             "relative_stderr": float(1 / math.sqrt(fisher[k])) if fisher[k] > 0
@@ -87,6 +87,13 @@ def identifiability(J: np.ndarray, x: np.ndarray, names, s2: float = 1.0,
     return {"names": names, "fisher_singular_values": [float(f) for f in fisher],
             "condition": float(fisher[0] / fisher[-1]) if fisher[-1] > 0 else math.inf,
             "combinations": combinations, "correlation": corr}
+
+
+def leading_sign(v: np.ndarray) -> float:
+    """The sign that makes the first coefficient of size >= TERM positive (a singular
+    vector's sign is arbitrary; ties in size, as two equal branches give, are common)."""
+    big = np.abs(v) >= TERM * np.abs(v).max()
+    return float(np.sign(v[np.argmax(big)])) or 1.0
 
 
 def _covariance(J, s2):
