@@ -444,7 +444,7 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         evaluation."""
         s, n, P = self.system, self.system.n, self.P
         dd = np.array([self.drive_sensitivity(t).T.ravel() for t in ts]) \
-            if self.coef.any() else np.zeros((len(ts), SIZE * P))
+            if self.coef_any else np.zeros((len(ts), SIZE * P))
         dforce = self.graph.force_many(Y[:, :n], YD[:, :n], drives, Y[:, n:], dd)
         k = len(ts)
         means = (Y[:, n:].reshape(k, P, n)[:, :, s.n_x:].reshape(k, P, s.nb, s.nz)
