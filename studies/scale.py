@@ -63,16 +63,16 @@ scene = grid.updated({{"protocol.oscillation": None, "protocol.end": 154.0,
                       "output.every": 7.7, "geometry.nx": n, "geometry.ny": n}})
 daetissue.simulate(scene.updated({{"protocol.end": 0.2, "protocol.strain": [[0.0, 0.0]]}}),
                    linear_solver=solver)                    # compile the kernels first
-start = time.perf_counter()
+start, cpu = time.perf_counter(), time.process_time()
 r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver, profile=True)
-wall = time.perf_counter() - start
+wall, cpu = time.perf_counter() - start, time.process_time() - cpu
 np.save(out, r.force)
 status = open("/proc/self/status").read().split("\n")
 hwm = [line.split()[1] for line in status if line.startswith("VmHWM")][0]
 print(json.dumps({{"n": n, "cells": scene.geometry.n_nodes, "bars": scene.geometry.n_bars,
                   "unknowns": r.n_unknowns, "linear_solver": r.options["linear_solver"],
                   "factorisation": factorisation, "refactor_tol": refactor_tol, "rtol": rtol,
-                  "status": r.status, "wall_s": wall,
+                  "status": r.status, "wall_s": wall, "cpu_s": cpu,
                   "factorisations": r.stats.get("preconditioner_factorisations"),
                   "preconditioner_solves": r.stats.get("preconditioner_solves"),
                   "steps": r.steps, "setups": r.jacobian_evals,
@@ -291,16 +291,19 @@ def part_reuse(args, figures, tmp):
                 row.update(repeat=k, load=load0,
                            force_error=relative(F, ref) if ref is not None else float("nan"))
                 rows.append(row)
-                print(f"reuse n {n} tol {tol:g} wall {row['wall_s']:7.2f} s steps "
+                print(f"reuse n {n} tol {tol:g} wall {row['wall_s']:7.2f} s cpu "
+                      f"{row['cpu_s']:7.2f} s steps "
                       f"{row['steps']} setups {row['setups']} factorisations "
                       f"{row['factorisations']} solves {row['preconditioner_solves']} setup "
                       f"{row['setup_s']:.2f} s error {row['force_error']:.1e} peak "
                       f"{row['peak_mb']:.0f} MB load {load0:.1f}", flush=True)
-        old = statistics.median(r["wall_s"] for r in rows if r["n"] == n
-                                and r["refactor_tol"] == 0)
-        new = statistics.median(r["wall_s"] for r in rows if r["n"] == n
-                                and r["refactor_tol"] == REFACTOR_TOL)
-        print(f"reuse n {n}: median wall {old:.2f} s -> {new:.2f} s ({new / old:.2f}); "
+        med = {(key, tol): statistics.median(r[key] for r in rows if r["n"] == n
+                                             and r["refactor_tol"] == tol)
+               for key in ("wall_s", "cpu_s") for tol in (0.0, REFACTOR_TOL)}
+        old, new = med["wall_s", 0.0], med["wall_s", REFACTOR_TOL]
+        print(f"reuse n {n}: median wall {old:.2f} s -> {new:.2f} s ({new / old:.2f}), cpu "
+              f"{med['cpu_s', 0.0]:.2f} s -> {med['cpu_s', REFACTOR_TOL]:.2f} s "
+              f"({med['cpu_s', REFACTOR_TOL] / med['cpu_s', 0.0]:.2f}); "
               f"forces differ by {relative(forces[REFACTOR_TOL], forces[0.0]):.1e}",
               flush=True)
     write(rows, figures / f"scale_reuse{'_quick' if args.quick else ''}.csv")
@@ -374,12 +377,12 @@ grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
 scene = grid.updated({{"geometry.nx": n, "geometry.ny": n, "protocol.probe": "linear",
                       "output.every": 10.0}})
 daetissue.simulate(scene.updated({{"protocol.end": 5.0, "protocol.oscillation.end": 5.0}}))
-start = time.perf_counter()
+start, cpu = time.perf_counter(), time.process_time()
 r = daetissue.simulate(scene)
-wall = time.perf_counter() - start
+wall, cpu = time.perf_counter() - start, time.process_time() - cpu
 m = r.moduli
 np.save(out, np.column_stack([np.asarray(m[k], float) for k in ("G_storage", "G_loss")]))
-print(json.dumps({{"n": n, "mode": mode, "wall_s": wall, "steps": r.steps,
+print(json.dumps({{"n": n, "mode": mode, "wall_s": wall, "cpu_s": cpu, "steps": r.steps,
                   "outputs": len(r.t), "probes": len(m["t"]), "status": r.status}}))
 """
 
@@ -404,7 +407,8 @@ def part_probe(args, figures, tmp):
             row.update(repeat=k, load=load0)
             rows.append(row)
             moduli.setdefault(mode, np.load(out))
-            print(f"probe n {n} {mode:6s} wall {row['wall_s']:7.2f} s probes {row['probes']} "
+            print(f"probe n {n} {mode:6s} wall {row['wall_s']:7.2f} s cpu {row['cpu_s']:7.2f} s "
+                  f"probes {row['probes']} "
                   f"steps {row['steps']} load {load0:.1f}", flush=True)
     if len(moduli) == 2:
         a, b = moduli["colamd"], moduli["reuse"]
