@@ -25,10 +25,24 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   316 x 316 (the default path, ``linear_solver = "auto"``: the whole-matrix sparse
   solver at 100 cells, the condensed path above).
 
+- ``reuse`` (by name): refactorising at every preconditioner setup (REFACTOR_TOL = 0,
+  the code before) against keeping the factor within REFACTOR_TOL, alternately, at
+  ``--reuse-sizes`` (100), with the force error against an rtol 1e-9 run;
+- ``probe`` (by name): the Fig. 4.7 protocol with ``probe = "linear"`` (moduli every
+  10 s) at ``--probe-n``, COLAMD at every probe (the code before) and/or the
+  ordered-once symmetric factorisation (``--probe-modes``);
+- ``pivot`` (by name): SuperLU's pivot threshold 1 against PIVOT_THRESHOLD on the
+  softened (indefinite) and stretched (positive definite) grids of
+  studies/factorisation_levers.py.
+
+Every run reports its process CPU time beside its wall time (``cpu_s``).
 The machine is shared: ``uptime``'s load is recorded at the start and end of each part.
 Ratios within one part are what to read.
 
     python studies/scale.py [--quick] [--parts help,factor,target,big] [--repeats 3]
+    python studies/scale.py --parts reuse [--reuse-sizes 100,316] [--repeats 2]
+    python studies/scale.py --parts probe [--probe-n 50] [--probe-modes colamd,reuse]
+    python studies/scale.py --parts pivot
 """
 
 import argparse
