@@ -59,7 +59,7 @@ CHOLMOD_LIMIT = 0
 # SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
 # rows whenever an off-diagonal entry is larger than the diagonal one): where softened
 # bars make Kc indefinite, 1.0 pivots off the diagonal and destroys the minimum-degree
-# ordering (13x the fill and 50x the time of 0.01 on a softened 50 x 50 grid); on the
+# ordering (13x the fill and 35x the time of 0.01 on a softened 50 x 50 grid); on the
 # positive definite matrices both give the same fill (studies/scale.py, part "pivot")
 PIVOT_THRESHOLD = 0.01
 SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
@@ -354,8 +354,9 @@ class CondensedSolver:
         self.Wz = np.ascontiguousarray(W[:, dim:, :])
         self.u_scale = (drive[2] * s.sign) if s.force_control else 1.0
         if nx and not self._close(Kc_data):
+            self.factored = None            # until the factorisation succeeds
+            self.lu = self.factor(Kc_data.copy())
             self.factored = Kc_data.copy()
-            self.lu = self.factor(self.factored.copy())
             self.factorisations += 1
         self.setups += 1
 
