@@ -22,7 +22,6 @@ from pathlib import Path
 import shutil
 import sys
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -32,7 +31,6 @@ import daetissue  # noqa: E402
 from daetissue.analysis import fields  # noqa: E402
 from daetissue.apps.plot import plot_run  # noqa: E402
 from daetissue.apps.vtk import export_vtk  # noqa: E402
-from daetissue.errors import SceneError  # noqa: E402
 from daetissue.results.rundir import load_run  # noqa: E402
 from daetissue.scene.points import write_points  # noqa: E402
 from daetissue.scene.synthetic import make_tissue  # noqa: E402
@@ -41,25 +39,13 @@ LAW = {"type": "active", "k": 1.0, "gamma": 0.5}
 
 
 def scene(base, cells, shear, seed=4):
-    """The sheared monolayer with ``[remodelling]`` (until the scene reader knows the
-    table, the driver's ``scene.remodelling`` is set by hand and the rule comes from
-    tests/topology_standin.py)."""
+    """The sheared monolayer with ``[remodelling]`` (the defaults)."""
     write_points(base / "cells.csv", make_tissue(cells, "rect", "random", seed=seed))
     data = {"geometry": {"type": "points", "file": "cells.csv"}, "law": dict(LAW),
             "boundary": {"fixed": "bottom", "driven": "top", "direction": "x"},
             "protocol": {"strain": [[0.0, 0.0], [2.0, shear]], "end": 3.0},
-            "output": {"every": 0.1}}
-    try:
-        return daetissue.scene_from_dict({**data, "remodelling": {}}, "shear.toml", base)
-    except SceneError as exc:
-        if "remodelling" not in str(exc):
-            raise
-    sys.path.insert(0, str(ROOT / "tests"))
-    import topology_standin
-    topology_standin.install()
-    s = daetissue.scene_from_dict(data, "shear.toml", base)
-    s.remodelling = (True, "tensor", 0.2)
-    return s
+            "output": {"every": 0.1}, "remodelling": {}}
+    return daetissue.scene_from_dict(data, "shear.toml", base)
 
 
 def main(argv=None):

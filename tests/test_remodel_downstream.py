@@ -336,22 +336,11 @@ def test_initial_with_a_wrong_alive_array_is_refused_in_one_line(tmp_path, shear
 # -- end to end: runs that remodel (the driver and recorder of the "remodel" branch) -----
 
 def remodelling_scene(base, X, protocol, every=0.25):
-    """A points scene with ``[remodelling]`` (until that table is read, the driver's
-    ``scene.remodelling`` set by hand; the rule from tests/topology_standin.py when
-    daetissue.dae.topology is missing)."""
-    import topology_standin
-    topology_standin.install()
+    """A points scene of centres X with ``[remodelling]`` (the defaults)."""
     data = {"geometry": {"type": "points", "file": "cells.csv"}, "law": dict(ACTIVE),
-            "protocol": protocol, "output": {"every": every}}
+            "protocol": protocol, "output": {"every": every}, "remodelling": {}}
     write_points(base / "cells.csv", X)
-    try:
-        return daetissue.scene_from_dict({**data, "remodelling": {}}, "tissue.toml", base)
-    except SceneError as exc:
-        if "remodelling" not in str(exc):
-            raise
-    scene = daetissue.scene_from_dict(data, "tissue.toml", base)
-    scene.remodelling = (True, "tensor", 0.2)
-    return scene
+    return daetissue.scene_from_dict(data, "tissue.toml", base)
 
 
 STRETCH_40 = {"strain": [[0.0, 0.0], [2.0, 0.4]], "end": 3.0}

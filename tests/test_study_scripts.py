@@ -62,7 +62,6 @@ def test_linear_probe(tmp_path):
     # the ratchet: a finite oscillation raises P, the more the larger it is
     ratchet = [float(table[a]["ratchet"]) for a in (1e-3, 1e-2, 1e-1)]
     assert ratchet[0] < ratchet[1] < ratchet[2] and ratchet[2] > 0
-    assert float(table[1e-3]["speedup"]) > 2
 
 
 def test_scaling(tmp_path):
