@@ -182,13 +182,12 @@ class Remodeller:
             z_new = transfer_states(x, L.bars_all, z, L.law.states, bars_new)
         else:
             z_new = np.zeros((len(bars_new), 0))
-        old_key = {tuple(b): k for k, b in enumerate(L.bars_all.tolist())}
         L0_new = np.linalg.norm(X_ref[bars_new[:, 1]] - X_ref[bars_new[:, 0]], axis=1)
-        kept = np.array([old_key.get(tuple(b), -1) for b in bars_new.tolist()], np.int64)
+        kept = matching_bars(L.bars_all, bars_new, L.n_nodes)
         L0_new[kept >= 0] = L.L0_all[kept[kept >= 0]]
-        new_key = {tuple(b) for b in bars_new.tolist()}
-        removed = [tuple(b) for b in L.bars_all.tolist() if tuple(b) not in new_key]
-        added = [tuple(b) for b in bars_new.tolist() if tuple(b) not in old_key]
+        gone = matching_bars(bars_new, L.bars_all, L.n_nodes) < 0
+        removed = list(map(tuple, L.bars_all[gone].tolist()))
+        added = list(map(tuple, bars_new[kept < 0].tolist()))
         layout = L.rebuilt(X, bars_new, L0_new, z_new)
         y_new = np.zeros(layout.n)
         y_new[:layout.n_x] = y[:L.n_x]               # the same nodes, the same unknowns
@@ -203,6 +202,18 @@ class Remodeller:
         self.cost["equilibrate"] += time.perf_counter() - start
         self.topology = top
         return system, y_new, removed, added
+
+
+def matching_bars(bars_old, bars_new, n_nodes):
+    """For each bar of ``bars_new`` (rows i < j), its row in ``bars_old``, or -1 if it
+    is new; vectorised through the keys i n + j."""
+    key_old = bars_old[:, 0] * n_nodes + bars_old[:, 1]
+    key_new = bars_new[:, 0] * n_nodes + bars_new[:, 1]
+    if not len(key_old):
+        return np.full(len(key_new), -1, np.int64)
+    order = np.argsort(key_old, kind="stable")
+    at = np.minimum(np.searchsorted(key_old[order], key_new), len(key_old) - 1)
+    return np.where(key_old[order][at] == key_new, order[at], -1).astype(np.int64)
 
 
 def context_of(k, run):
