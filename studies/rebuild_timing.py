@@ -14,13 +14,14 @@ kernels loaded) and the median of ``--rebuilds`` rebuilds with the same bars.
 """
 
 import argparse
-import csv
 import json
 import os
 from pathlib import Path
 import statistics
 import subprocess
 import sys
+
+from _figures import write_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -96,10 +97,7 @@ def main(argv=None):
         print(row, flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "rebuild_timing.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows(out / "rebuild_timing.csv", rows)
 
 
 if __name__ == "__main__":

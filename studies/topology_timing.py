@@ -10,11 +10,11 @@ step), with the number of root functions.
 """
 
 import argparse
-import csv
 from pathlib import Path
 import statistics
 import time
 
+from _figures import write_rows
 from daetissue.dae.topology import triangulate
 from daetissue.scene.synthetic import make_tissue
 
@@ -52,10 +52,7 @@ def main(argv=None):
         print(rows[-1], flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "topology_timing.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows(out / "topology_timing.csv", rows)
 
 
 if __name__ == "__main__":

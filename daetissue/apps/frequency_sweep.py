@@ -30,23 +30,8 @@ def frequency_sweep(scene, frequencies, t=0.0, rtol=1e-8):
     -------
     (G_storage, G_loss, delta) arrays (force per strain, force per strain, rad)
     """
-    frequencies = np.asarray(frequencies, float)
-    base = scene.updated({"protocol.oscillation": None}) if \
-        "oscillation" in scene.raw.get("protocol", {}) else scene
-    system = System(base)
-    probe = LinearProbe(system)
-    if t > 0:
-        run = base.updated({"protocol.end": t, "output.times": [t], "output.every": None})
-        result = simulate(run, rtol=rtol, atol=rtol * 1e-3, keep_state=True)
-        if not result.success:
-            raise RuntimeError(result.message)
-        y, yd, drive = result.final_state
-    else:
-        segment = base.protocol.phases[0].start(0.0, 0.0, base.protocol.end)
-        seg_drive = system.drive_of(segment)
-        y, yd = at_segment_start(system, system.layout.initial_y(), seg_drive, 0.0)
-        drive = seg_drive.at(0.0)
-    G = probe.modulus(y, yd, drive, frequencies)
+    probe, (y, yd, drive), _ = probed_state(scene, t, rtol)
+    G = probe.modulus(y, yd, drive, np.asarray(frequencies, float))
     return G.real, G.imag, np.arctan2(G.imag, G.real)
 
 
@@ -67,27 +52,38 @@ def frequency_sweep_sensitivities(scene, frequencies, names, t=0.0, rtol=1e-8):
     -------
     (G_storage, G_loss, dG_storage, dG_loss): arrays (nf,), (nf,), (P, nf), (P, nf)
     """
-    frequencies = np.asarray(frequencies, float)
+    probe, (y, yd, drive), (S, Sd, dd) = probed_state(scene, t, rtol, names)
+    G, dG = probe.modulus_sensitivities(y, yd, drive, np.asarray(frequencies, float),
+                                        names, S, Sd, dd)
+    return G.real, G.imag, dG.real, dG.imag
+
+
+def probed_state(scene, t, rtol, names=None):
+    """The linear probe of ``scene`` (its oscillation, if any, left out) and the state
+    it is taken at: the consistent rest state at t = 0, else the end of a run up to
+    ``t`` at ``rtol``; with ``names``, also that run's (S, Sd, dd) sensitivities
+    ((None, None, None) at the rest state).
+
+    Returns
+    -------
+    (probe, (y, ydot, drive), (S, Sd, dd))
+    """
     base = scene.updated({"protocol.oscillation": None}) if \
         "oscillation" in scene.raw.get("protocol", {}) else scene
     system = System(base)
     probe = LinearProbe(system)
-    S = Sd = dd = None
     if t > 0:
         run = base.updated({"protocol.end": t, "output.times": [t], "output.every": None})
         result = simulate(run, rtol=rtol, atol=rtol * 1e-3, keep_state=True,
                           sensitivities=names)
         if not result.success:
             raise RuntimeError(result.message)
-        y, yd, drive = result.final_state
-        S, Sd, dd = result.final_sensitivities
-    else:
-        segment = base.protocol.phases[0].start(0.0, 0.0, base.protocol.end)
-        seg_drive = system.drive_of(segment)
-        y, yd = at_segment_start(system, system.layout.initial_y(), seg_drive, 0.0)
-        drive = seg_drive.at(0.0)
-    G, dG = probe.modulus_sensitivities(y, yd, drive, frequencies, names, S, Sd, dd)
-    return G.real, G.imag, dG.real, dG.imag
+        return probe, result.final_state, (result.final_sensitivities if names
+                                           else (None, None, None))
+    segment = base.protocol.phases[0].start(0.0, 0.0, base.protocol.end)
+    drive = system.drive_of(segment)
+    y, yd = at_segment_start(system, system.layout.initial_y(), drive, 0.0)
+    return probe, (y, yd, drive.at(0.0)), (None, None, None)
 
 
 def write_sweep(out, frequencies, G_storage, G_loss, delta, title=""):
