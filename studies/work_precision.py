@@ -33,7 +33,10 @@ def scene_bar(quick):
 
 
 def scene_branches(quick):
-    return daetissue.load_scene(ROOT / "models" / "relaxation_three_branch_active.toml")
+    s = daetissue.load_scene(ROOT / "models" / "relaxation_three_branch_active.toml")
+    # quick: the 1 s ramp and 15 s of the hold (past the slow branch's 1/gamma = 12.5 s)
+    # instead of 150 s; the theta runs, which dominate, cost in proportion to the end
+    return s.updated({"protocol.end": 16.0}) if quick else s
 
 
 def scene_grid(quick):
