@@ -65,13 +65,16 @@ def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default=None, help="directory for the tables and figures "
                                                     "(default: docs/figures)")
-    parser.add_argument("--quick", action="store_true", help="104 s instead of 1004 s")
+    parser.add_argument("--quick", action="store_true", help="24 s instead of 1004 s")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     scene = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml")
     if args.quick:
-        scene = scene.updated({"protocol.end": 104.0, "protocol.oscillation.end": 104.0})
+        # the stretch and 15 oscillation cycles: every method's largest error is in the
+        # stretch (4 s), so the errors are those of the former 104 s form (the same to
+        # every digit printed), at a quarter of the cost
+        scene = scene.updated({"protocol.end": 24.0, "protocol.oscillation.end": 24.0})
     reference, _ = timed(scene, rtol=1e-11, atol=1e-14)
     F_ref = reference.force
     scale = np.abs(F_ref).max()
