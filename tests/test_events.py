@@ -80,11 +80,19 @@ def test_switch_times_match_a_brute_force_scan_of_s():
     assert np.abs(times[1:] - np.array(crossings[1:])).max() < 1e-7
 
 
-@pytest.mark.parametrize("switching", ["continuous", "recorded", "exact"])
-def test_fig_4_7_force_under_each_treatment(switching):
+@pytest.fixture(scope="module")
+def fig_4_7_reference():
+    """The Fig. 4.7 bar (1004 s) and its tight run, shared by the three treatments
+    below: the reference does not depend on the treatment under test, and it is the
+    most expensive of the runs (twice the steps of any)."""
     scene = daetissue.scene_from_dict(bar_scene(POROUS_BAR, oscillating(1004.0),
                                                 {"every": 0.1}))
-    reference = daetissue.simulate(scene, rtol=1e-11, atol=1e-14)
+    return scene, daetissue.simulate(scene, rtol=1e-11, atol=1e-14)
+
+
+@pytest.mark.parametrize("switching", ["continuous", "recorded", "exact"])
+def test_fig_4_7_force_under_each_treatment(switching, fig_4_7_reference):
+    scene, reference = fig_4_7_reference
     result = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, switching=switching)
     assert result.success, result.message
     scale = np.abs(reference.force).max()

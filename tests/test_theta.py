@@ -69,8 +69,11 @@ def test_condensed_and_full_newton_give_the_same_iterates():
 
 
 def test_theta_and_ida_answer_for_each_other_on_the_porous_grid():
+    # the stretch (0-4 s) and 3 oscillation cycles: the force's and L's largest errors
+    # are in the stretch (t = 2.9, 3.0 s), P's in the cycles that follow; to 24 s the
+    # ratios asserted below were the same to 1e-3, at 2.5 times the cost
     scene = daetissue.load_scene("models/fluidisation_grid.toml").updated(
-        {"protocol.end": 24.0, "protocol.oscillation.end": 24.0, "output.every": 0.1})
+        {"protocol.end": 8.0, "protocol.oscillation.end": 8.0, "output.every": 0.1})
     ida = daetissue.simulate(scene, rtol=1e-10, atol=1e-13)
     coarse = daetissue.simulate(scene, method="theta", dt=0.01, theta=0.5)
     fine = daetissue.simulate(scene, method="theta", dt=0.005, theta=0.5)
