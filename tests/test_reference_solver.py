@@ -28,19 +28,27 @@ GENERALIZED = {"type": "generalized", "k_spring": 0.27,
                                                 if k != "type"}}]}
 
 
-def compare(data, law, knots, end, tol=1e-8):
+def compare(data, law, knots, end, tol=1e-8, solved=None):
     """Run daetissue and the reference on one scene; check force and mean states.
 
     Force: max over the output times of |F - F_ref| / max |F_ref|.  States: the change
     of each state's mean over the bars from its value at rest, against the same change
     in the reference, relative to the largest such change (a porosity that moves by
-    1e-3 is checked on that 1e-3, not on P ~ 1)."""
+    1e-3 is checked on that 1e-3, not on P ~ 1).  ``solved``: a dict that keeps the
+    reference's (t, force, states) between calls on the same geometry, law and protocol
+    (the reference never sees daetissue's solver options, so it is the same run)."""
     data = dict(data, protocol={"strain": knots, "end": end}, output={"every": 0.25})
     scene = daetissue.scene_from_dict(data)
     result = daetissue.simulate(scene, rtol=1e-10, atol=1e-12)
     assert result.success, result.message
-    net, breaks = reference.from_scene(scene, law, knots)
-    force, states = net.solve(result.t, breaks)
+    if solved:
+        assert np.array_equal(solved["t"], result.t)
+        force, states = solved["force"], solved["states"]
+    else:
+        net, breaks = reference.from_scene(scene, law, knots)
+        force, states = net.solve(result.t, breaks)
+        if solved is not None:
+            solved.update(t=result.t, force=force, states=states)
     assert np.abs(result.force - force).max() < tol * np.abs(force).max()
     names = list(result.states)
     assert len(names) == states.shape[2]           # an elastic network has no states
@@ -73,15 +81,23 @@ def test_porous_3x3_grid_matches_the_reference():
     assert (result.states["P"][-1] > 1).any()
 
 
-@pytest.mark.parametrize("switching", ["continuous", "exact"])
-def test_porous_irregular_20_cell_tissue_matches_the_reference(tmp_path, switching):
-    cells = tmp_path / "cells.csv"
+@pytest.fixture(scope="module")
+def tissue_20(tmp_path_factory):
+    """The 20-cell tissue's file and a store for its reference run, which the two
+    switch treatments below share (half of each test's time was that run)."""
+    cells = tmp_path_factory.mktemp("tissue_20") / "cells.csv"
     np.savetxt(cells, make_tissue(20, packing="random", seed=3, jitter=0.1),
                delimiter=",", header="x,y", comments="")
+    return cells, {}
+
+
+@pytest.mark.parametrize("switching", ["continuous", "exact"])
+def test_porous_irregular_20_cell_tissue_matches_the_reference(tissue_20, switching):
+    cells, solved = tissue_20
     data = {"geometry": {"type": "points", "file": str(cells)}, "law": POROUS_TISSUE,
             "boundary": {"fixed": "bottom", "driven": "top", "direction": "y"},
             "solver": {"switching": switching}}
-    compare(data, POROUS_TISSUE, FIG_4_7_SHORT, 8.0)
+    compare(data, POROUS_TISSUE, FIG_4_7_SHORT, 8.0, solved=solved)
 
 
 def test_elastic_grid_with_both_diagonals_matches_the_reference():
