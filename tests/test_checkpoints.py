@@ -22,6 +22,14 @@ PROTOCOL = {"strain": [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]], "end": 40.0,
                             "end": 40.0}}
 
 
+# the in-process resumes below checkpoint at every output (checkpoint_every 1e-6 wall
+# seconds), each checkpoint rewriting fields.npz from the start: the cost grows as the
+# square of the run's length, so they run this 8 s form (the stretch and 3 cycles of
+# the oscillation) and stop in its oscillation, which is what they are about
+SHORT = {"protocol.end": 8.0, "protocol.oscillation": dict(PROTOCOL["oscillation"],
+                                                           end=8.0)}
+
+
 def _scene_file(tmp_path, checkpoint_every=0.02, **extra):
     # 9 x 9 nodes: more unknowns than the chunked solve() path takes, so that every
     # output goes through the recorder one by one and checkpoints fall inside segments
@@ -130,18 +138,19 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
     # stop a run by an exception right after a checkpoint inside the oscillation phase,
     # then resume it: the rows before are kept, none is repeated (fields kept in memory
     # and written at each checkpoint, or streamed and reopened)
-    scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=1e-6))
+    scene = daetissue.load_scene(_scene_file(tmp_path, checkpoint_every=1e-6, **SHORT))
     reference = daetissue.simulate(scene)
     out = tmp_path / "run"
-    _stop_after_a_checkpoint(monkeypatch, scene, out, 20.0, keep_fields=not streamed)
+    _stop_after_a_checkpoint(monkeypatch, scene, out, 6.0, keep_fields=not streamed)
     state, meta = read_checkpoint(out)
-    assert 20.0 < meta["t"] < 21.0 and meta["context"]["phase"] >= 2   # inside a segment
+    assert 6.0 < meta["t"] < 7.0 and meta["context"]["phase"] >= 2   # inside a segment
     assert (meta["parts"] is not None) == streamed
     result = daetissue.simulate(scene, out=out, resume=True, keep_fields=not streamed)
     assert result.success
     run = load_run(out)
     np.testing.assert_allclose(run.t, reference.t, rtol=0, atol=1e-12)
-    # measured: P within 3e-9..1.2e-8, the force within 1.3e-7..2.9e-7 (rtol 1e-6)
+    # measured: P within 7.6e-9, the force within 2.0e-7 (rtol 1e-6; to 40 s and stopped
+    # at 20 s, 3e-9..1.2e-8 and 1.3e-7..2.9e-7)
     assert np.abs(run.arrays["P"] - reference.states["P"]).max() < 1e-7
     np.testing.assert_allclose(result.t, reference.t, rtol=0, atol=1e-12)
     scale = np.abs(reference.force).max()
@@ -152,9 +161,9 @@ def test_resume_from_a_checkpoint_inside_a_segment_in_process(tmp_path, monkeypa
 
 def test_resume_against_a_changed_scene_is_refused_naming_what_changed(tmp_path,
                                                                        monkeypatch):
-    path = _scene_file(tmp_path, checkpoint_every=1e-6)
+    path = _scene_file(tmp_path, checkpoint_every=1e-6, **SHORT)
     scene = daetissue.load_scene(path)
-    _stop_after_a_checkpoint(monkeypatch, scene, tmp_path / "run", 10.0)
+    _stop_after_a_checkpoint(monkeypatch, scene, tmp_path / "run", 6.0)
     changed = scene.updated({"law.k": 1.5, "protocol.oscillation.amplitude": 0.002})
     with pytest.raises(daetissue.DaetissueError, match=r"the scene changed since the "
                        r"checkpoint \(law\.k, protocol\.oscillation\.amplitude\); resume "
@@ -162,7 +171,7 @@ def test_resume_against_a_changed_scene_is_refused_naming_what_changed(tmp_path,
         daetissue.simulate(changed, out=tmp_path / "run", resume=True)
     # the solver options may change (a restart can change what failed)
     result = daetissue.simulate(scene, out=tmp_path / "run", resume=True, rtol=1e-7)
-    assert result.success
+    assert result.success and result.t[-1] == 8.0
 
 
 def test_an_unwritable_directory_is_one_line_and_exit_2(tmp_path):
