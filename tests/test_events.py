@@ -82,10 +82,15 @@ def test_switch_times_match_a_brute_force_scan_of_s():
 
 @pytest.fixture(scope="module")
 def fig_4_7_reference():
-    """The Fig. 4.7 bar (1004 s) and its tight run, shared by the three treatments
-    below: the reference does not depend on the treatment under test, and it is the
-    most expensive of the runs (twice the steps of any)."""
-    scene = daetissue.scene_from_dict(bar_scene(POROUS_BAR, oscillating(1004.0),
+    """The Fig. 4.7 bar and its tight run, shared by the three treatments below: the
+    reference does not depend on the treatment under test, and it is the most expensive
+    of the runs (twice the steps of any).
+
+    The stretch and 200 s of the oscillation, not the figure's 1000 s: on 1004 s each
+    treatment's largest force error (1.35e-8) was at t = 4.9 s, and in no later 100 s
+    window above 5.6e-9 (no drift), so 204 s gives the same maxima at a fifth of the
+    cost, with about 300 switches."""
+    scene = daetissue.scene_from_dict(bar_scene(POROUS_BAR, oscillating(204.0),
                                                 {"every": 0.1}))
     return scene, daetissue.simulate(scene, rtol=1e-11, atol=1e-14)
 
