@@ -6,6 +6,7 @@ and quadratic elasticity (5.9), the theta-update (3.3), the two-element bar with
 internal node (3.4)-(3.22), and the active/Maxwell comparison of 3.5.3.
 """
 
+from functools import lru_cache
 import math
 from pathlib import Path
 
@@ -289,6 +290,7 @@ def test_contractile_bar_held_at_rest_reaches_the_homeostatic_tension():
 FIG_3_5 = {"strain": [[0.0, 0.0], [1.0, 0.1], [2.0, 0.0]], "end": 6.0}
 
 
+@lru_cache(maxsize=None)       # (4, 30) serves Fig. 3.5b and Fig. 3.6: one run, one check
 def exponential_maxwell(eta0, alpha, beta=None):
     law = {"type": "maxwell", "k": 1.0, "eta": eta0, "alpha": alpha}
     if beta is not None:
