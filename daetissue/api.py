@@ -74,9 +74,9 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         ``result.sensitivities[name]`` holds ``"force"`` and ``"mean_<state>"`` arrays
         over ``result.t``; with ``out``, also sensitivities.csv.
     sensitivity_error_test : bool, optional
-        Include the sensitivities in IDA's error test (IDAS's errconS).  Default: on
-        for small systems (a bar: there it costs nothing, docs/sensitivities.md), off
-        for tissues.
+        Include the sensitivities in IDA's error test (IDAS's errconS; default
+        False, as IDAS's: the steps are those of the run without sensitivities;
+        docs/sensitivities.md measures the difference).
 
     Returns
     -------

@@ -38,15 +38,17 @@ def test_the_sensitivity_jacobian_reaches_the_finite_difference_optimum_and_coun
     assert sens.jacobian_method == "sensitivity" and sens.jacobian_reason == ""
     assert fd.jacobian_method == "finite-difference"
     for n in ("k", "gamma"):
-        # the same least-squares problem (plain runs for the residuals), stopped at
+        # the same least-squares problem (the residuals of sensitivity runs at the
+        # rtol of the plain runs), stopped at
         # gtol 1e-10: the optima agree far below their standard errors (~3e-3)
         assert sens.parameters[n] == pytest.approx(fd.parameters[n], rel=1e-7)
         assert sens.stderr[n] == pytest.approx(fd.stderr[n], rel=1e-4)
-    # one plain run per residual evaluation, one sensitivity run per Jacobian (the
-    # one at the optimum is least_squares' last), none for finite differences
+    # one plain run at x0 (the unit of the cost), then one sensitivity run per point:
+    # x0's Jacobian and every later residual evaluation, whose Jacobian, when
+    # least_squares accepts the point, is the run's (none for finite differences)
     c = sens.cost
-    assert c["runs"] == sens.nfev == sens.n_runs
-    assert c["sensitivity_runs"] == sens.njev
+    assert c["runs"] == 1 and c["sensitivity_runs"] == sens.nfev
+    assert sens.n_runs == 1 + sens.nfev and sens.njev <= sens.nfev
     assert fd.cost["runs"] == fd.nfev + 2 * fd.njev and fd.cost["sensitivity_runs"] == 0
     for r in (sens, fd):
         assert r.cost["runs_equivalent"] == pytest.approx(

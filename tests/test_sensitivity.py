@@ -166,7 +166,7 @@ def test_active_oscillation_sensitivities_and_the_derivatives_of_3_39():
         assert dG2 == pytest.approx(dG[1], rel=5e-3, abs=5e-3 * np.abs(dG).max())
 
 
-@pytest.mark.parametrize("error_test", [False, True])     # block / exact Newton matrix
+@pytest.mark.parametrize("error_test", [False, True])     # out of / in the error test
 def test_maxwell_hold_sensitivities_are_the_derivatives_of_3_38(error_test):
     k, eta, eps0 = 1.3, 2.1, 0.3
     r = sensitivity_run({"type": "maxwell", "k": k, "eta": eta},
@@ -282,7 +282,10 @@ def test_porous_bar_against_finite_differences():
     scene_of = lambda law: daetissue.scene_from_dict(bar_scene(law, protocol,
                                                                {"every": 0.05}))
     names = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
-    r = daetissue.simulate(scene_of(POROUS_BAR), rtol=1e-9, atol=1e-12, sensitivities=names)
+    # in the error test (IDAS's errconS): out of it (the default) the sensitivities'
+    # own error is not controlled -- 2e-5 relative on c2_plus here (docs/sensitivities.md)
+    r = daetissue.simulate(scene_of(POROUS_BAR), rtol=1e-9, atol=1e-12, sensitivities=names,
+                           sensitivity_error_test=True)
     assert r.success, r.message
     check_against_differences(scene_of, POROUS_BAR, names, r)
 

@@ -51,6 +51,9 @@ class FitError(DaetissueError):
     """A fit cannot start or cannot go on (bad data, parameters, bounds, failed runs)."""
 
 
+JACOBIANS_KEPT = 4   # sensitivity Jacobians kept by point: the trial points since the last accepted one
+
+
 class NoSensitivities(FitError):
     """The run gave no sensitivities (a scene without unknowns): finite differences."""
 
@@ -335,8 +338,18 @@ class Model:
         """The model values' derivatives by the fitted parameters, series -> (n, p),
         from one run with the forward sensitivities (docs/sensitivities.md); None if
         the run failed."""
+        both = self.values_and_derivatives(x)
+        return None if both is None else both[1]
+
+    def values_and_derivatives(self, x):
+        """(values, derivatives) at x from one sensitivity run, or None if it failed:
+        what a sensitivity fit evaluates at every point (the Jacobian at an accepted
+        point then costs nothing more)."""
         result = self._run(x, sensitive=True)
-        if result is None or self._values(result) is None:
+        if result is None:
+            return None
+        values = self._values(result)
+        if values is None:
             return None
         if result.sensitivities is None:          # no unknowns: nothing integrated
             raise NoSensitivities(f"{self.scene.source} has no unknowns whose "
@@ -344,7 +357,7 @@ class Model:
         columns = [result.sensitivities[k]["force"] for k in self.keys]
         if self.data.kind == "force":
             idx = self._index(result.t)
-            return {"force": np.column_stack([c[idx] for c in columns])}
+            return values, {"force": np.column_stack([c[idx] for c in columns])}
         # moduli: the window fits are linear in the force, G' and delta smooth functions
         # of the fitted coefficients; strain-controlled (checked), the strain does not
         # depend on the parameters: central differences along each d(force)/dp, with a
@@ -359,7 +372,7 @@ class Model:
                 return self._fail("too few moduli windows in the run")
             for k in out:
                 out[k][:, j] = (up[k] - down[k]) / (2 * h)
-        return out
+        return values, out
 
     def _run(self, x, sensitive=False):
         """The run at x (timed), or None (counted as failed)."""
@@ -433,7 +446,7 @@ class FitResult:
     the i-th of several data sets are named ``force[i]``, ``delta[i]``);
     ``curve``: t, and per series the data, the fitted model and the residual (the first
     data set; ``curves``: all of them);
-    ``n_runs``: simulations used, ``nfev``/``njev``: least_squares' residual / Jacobian
+    ``n_runs``: simulations used (plain and sensitivity runs), ``nfev``/``njev``: least_squares' residual / Jacobian
     evaluations; ``jacobian``: of the weighted residuals at the optimum;
     ``jacobian_method``: "sensitivity" or "finite-difference" (``jacobian_reason``: why
     not the sensitivities, if not asked for); ``cost``: ``runs``,
@@ -607,6 +620,11 @@ class StackedResidual:
         self.y = self.w * np.concatenate([d.series[k] for d in datas for k in d.series])
         self.m, self.cache, self.jcache, self.penalty = self.y.size, {}, {}, None
         self._keep = 4 * (len(names) + 2)
+        # with sensitivity Jacobians every point is evaluated by a sensitivity run
+        # (set by fit after the plain run at x0): least_squares asks for the Jacobian
+        # at each accepted point, which is then known -- one sensitivity run per
+        # point instead of a plain run and, if accepted, a sensitivity run
+        self.sensitive = False
 
     def raw(self, x, done=None):
         """The residual at x, or None if a model run failed; ``done``: the models'
@@ -614,9 +632,14 @@ class StackedResidual:
         their runs."""
         key = np.asarray(x, float).tobytes()
         if key not in self.cache:
-            parts = []
+            parts, jparts = [], []
             for j, (model, d) in enumerate(zip(self.models, self.datas)):
-                if done is None:
+                if done is None and self.sensitive:
+                    got = model.values_and_derivatives(x)
+                    values = None if got is None else got[0]
+                    if got is not None:
+                        jparts += [got[1][k] for k in d.series]
+                elif done is None:
                     values = model(x)
                 else:
                     values, message = done[j] if j < len(done) else (None, "")
@@ -629,6 +652,8 @@ class StackedResidual:
                 parts += [values[k] for k in d.series]
             self.cache[key] = (None if parts is None else
                                np.concatenate(parts) * self.w - self.y)
+            if parts is not None and self.sensitive and done is None:
+                self._keep_jacobian(key, np.vstack(jparts) * self.w[:, None])
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
                 self.cache.pop(next(iter(self.cache)))
         return self.cache[key]
@@ -645,9 +670,15 @@ class StackedResidual:
                     parts = None
                     break
                 parts += [got[k] for k in d.series]
-            self.jcache = {key: None if parts is None else
-                           np.vstack(parts) * self.w[:, None]}
+            self._keep_jacobian(key, None if parts is None else
+                                np.vstack(parts) * self.w[:, None])
         return self.jcache[key]
+
+    def _keep_jacobian(self, key, J):
+        """Keep the Jacobian at the point ``key`` (the last JACOBIANS_KEPT points)."""
+        self.jcache[key] = J
+        while len(self.jcache) > JACOBIANS_KEPT:
+            self.jcache.pop(next(iter(self.jcache)))
 
     def failure(self):
         """The last failure of each model, joined."""
@@ -881,7 +912,8 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         method, reason = jacobian_method(scenes, datas, names, jacobian)
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
     residual = StackedResidual(models, datas, ws, names, on_failure)
-    residual.start(start)
+    residual.start(start)       # a plain run: the unit of the fit's cost
+    residual.sensitive = method == "sensitivity"
     typical = np.where(start != 0, np.abs(start), 1.0)
 
     def jacobian_fn(x, f0=None, columns=None):
@@ -895,6 +927,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
                 J = residual.derivatives(x)
             except NoSensitivities as exc:
                 method, reason = "finite-difference", str(exc)
+                residual.sensitive = False
                 LOG.warning("fit: finite-difference Jacobian: %s", reason)
                 return jacobian_fn(x, f0, columns)
             if J is not None:
@@ -932,7 +965,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
             notes.append(f"{n} = {x[i]:g} is at its bound: its interval assumes an "
                          f"unconstrained optimum and does not hold")
     cost = fit_cost(models)
-    runs, failed = cost["runs"], cost["failed_runs"]
+    runs, failed = cost["runs"] + cost["sensitivity_runs"], cost["failed_runs"]
     if failed:
         notes.append(f"{failed} of {runs} model runs failed (the last: "
                      f"{residual.failure()})")

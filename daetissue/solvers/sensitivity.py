@@ -38,12 +38,12 @@ from .base import Advance
 from .ida import IDA
 
 HUGE = 1e20                 # the absolute tolerance that excludes a component from the error test
-# up to this many augmented unknowns n (P + 1), the sensitivities are in the error test
-# by default and IDA's dense LU on the exact augmented matrix (filled at its setups)
-# replaces GMRES: no Python per Newton iteration but the residual (Fig. 4.7 bar, n = 2,
-# p = 6: 2.3-3 plain runs, against 5-7 for GMRES out of the error test, and 10x more
-# accurate; studies/sensitivity_cost.py).  Not beyond: on a 3 x 3 grid (n = 30, p = 1)
-# the exact matrix's second derivatives make it 4.6 runs against GMRES's 2.2-3.0
+# up to this many augmented unknowns n (P + 1), IDA's dense LU on the exact augmented
+# matrix (filled at its setups) replaces GMRES: no Python per Newton iteration but the
+# residual (Fig. 4.7 bar, n = 2, p = 6: about 2 plain runs, in or out of the error
+# test, against 3.4 for GMRES; studies/sensitivity_cost.py).  Not beyond: on a 3 x 3
+# grid (n = 30, p = 1) the exact matrix's second derivatives make it 4.6 runs against
+# GMRES's 2.2-3.0
 DENSE_AUGMENTED = 16
 SMALL_SYSTEM = 40           # up to this many unknowns, the block matrix is dense
 NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
@@ -211,16 +211,15 @@ class SensitivityIDA(SegmentSensitivities, IDA):
     recorder : the run's recorder
     names : sequence of str
         Dotted scene keys: ``law.k``, ``law.branch[1].gamma``, ``protocol.amplitude``.
-    error_test : bool or None
-        Include the sensitivities in IDA's local error test (IDAS's errconS).  None
-        (the default): on for small systems (n (P + 1) <= DENSE_AUGMENTED unknowns,
-        where IDA's dense LU on the exact augmented matrix makes it cost no more than
-        a run without it, measured on the Fig. 4.7 bar), off otherwise.
+    error_test : bool, optional
+        Include the sensitivities in IDA's local error test (IDAS's errconS); default
+        False (IDAS's default too): IDA's steps are those of the run without them.
     newton : {"block", "exact"}, optional
         Newton's matrix: block diagonal with the system's own iteration matrix in every
-        block (IDAS's simultaneous corrector; the default out of the error test), or
-        the exact augmented Jacobian (its products by CasADi's second derivatives; the
-        default in the error test).
+        block (IDAS's simultaneous corrector; the default out of the error test on
+        tissues), or the exact augmented Jacobian (its products by CasADi's second
+        derivatives; the default in the error test and on small systems,
+        n (P + 1) <= DENSE_AUGMENTED, where IDA's dense LU factorises it).
     **options
         IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
         the dense LU of the augmented matrix for small systems in the error test, GMRES
@@ -235,11 +234,12 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         options.pop("linear_solver", None)
         self.setup_sensitivities(system, names)
         small_augmented = system.n * (self.P + 1) <= DENSE_AUGMENTED
-        self.error_test = small_augmented if error_test is None else bool(error_test)
+        self.error_test = bool(error_test)
         # in the error test the sensitivities are in Newton's convergence test too, which
         # the block matrix (its coupling dropped) then fails (measured: convergence
-        # failures at every step on an 8 x 8 grid): the exact matrix by default there
-        newton = newton or ("exact" if self.error_test else "block")
+        # failures at every step on an 8 x 8 grid): the exact matrix by default there,
+        # and on small systems, whose dense LU of it costs less than GMRES's Python
+        newton = newton or ("exact" if self.error_test or small_augmented else "block")
         if newton not in NEWTON:
             raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
         self.newton = newton
