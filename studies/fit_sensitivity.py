@@ -54,8 +54,9 @@ def write_csv(out, name, rows):
     print(f"-> {path}", flush=True)
 
 
-def fit_row(case, level, method, res, truth, wall):
+def fit_row(case, level, method, res, truth, wall, cpu=float("nan")):
     row = {"case": case, "noise": level, "jacobian": res.jacobian_method, "wall_s": wall,
+           "cpu_s": cpu,
            "runs": res.cost["runs"], "sensitivity_runs": res.cost["sensitivity_runs"],
            "runs_equivalent": res.cost["runs_equivalent"],
            "one_run_s": res.cost["run_wall_s"], "nfev": res.nfev, "njev": res.njev,
@@ -83,10 +84,11 @@ def porous_study(out, quick, levels=(0.0, 0.01)):
         rng = np.random.default_rng(31)            # the noise of studies/fitting.py
         data = [porous_data(s, end, level, rng) for s in scenes]
         for method in METHODS:
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.process_time()
             res = fit(scenes, data, names, x0=x0, jacobian=method)
             rows.append(fit_row("porous bar, 5% and 10%", level, method, res, truth,
-                                time.perf_counter() - started))
+                                time.perf_counter() - started,
+                                time.process_time() - cpu))
     tag = ("_quick" if quick else "") + ("" if len(levels) > 1 else f"_{levels[0]:g}")
     write_csv(out, f"fit_sensitivity_porous{tag}.csv", rows)
 
@@ -123,10 +125,11 @@ def monolayer_study(out, quick, end=24.0):
     s, data, names, truth, x0 = monolayer_fit(end, quick)
     rows = []
     for method in METHODS:
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         res = monolayer_once(s, data, names, x0, method)
         rows.append(fit_row(f"monolayer 300 cells, {s.protocol.end:g} s", 0.01, method,
-                            res, truth, time.perf_counter() - started))
+                            res, truth, time.perf_counter() - started,
+                            time.process_time() - cpu))
     write_csv(out, "fit_sensitivity_monolayer" + ("_quick" if quick else "") + ".csv", rows)
 
 
