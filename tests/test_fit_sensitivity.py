@@ -45,7 +45,8 @@ def test_the_sensitivity_jacobian_reaches_the_finite_difference_optimum_and_coun
         assert sens.stderr[n] == pytest.approx(fd.stderr[n], rel=1e-4)
     # one plain run at x0 (the unit of the cost), then one sensitivity run per point:
     # x0's Jacobian and every later residual evaluation, whose Jacobian, when
-    # least_squares accepts the point, is the run's (none for finite differences)
+    # least_squares accepts the point, is the run's (every point is accepted in this
+    # fit, so every one is evaluated so; none for finite differences)
     c = sens.cost
     assert c["runs"] == 1 and c["sensitivity_runs"] == sens.nfev
     assert sens.n_runs == 1 + sens.nfev and sens.njev <= sens.nfev
@@ -54,6 +55,16 @@ def test_the_sensitivity_jacobian_reaches_the_finite_difference_optimum_and_coun
         assert r.cost["runs_equivalent"] == pytest.approx(
             r.cost["model_wall_s"] / r.cost["run_wall_s"], rel=1e-12)
         assert 0 < r.cost["run_wall_s"] < r.cost["model_wall_s"] < r.wall_time_s
+
+
+def test_a_point_is_evaluated_by_a_sensitivity_run_when_that_is_cheaper_on_average():
+    from daetissue.apps.fitting import eager_evaluation
+    # a sensitivity run of cost c per point, against a plain run and, for the accepted
+    # fraction a of the points, a sensitivity run: c < 1 + a c
+    assert eager_evaluation(0, 0, 50.0)               # nothing rejected yet: a = 1
+    assert eager_evaluation(1, 3, 1.9) and not eager_evaluation(1, 3, 2.1)   # a = 1/2
+    assert not eager_evaluation(0, 9, 1.2)            # a = 0.1: 1.2 > 1.12
+    assert eager_evaluation(0, 9, 1.1)                # 1.1 < 1.11
 
 
 def maxwell_hold(t_end=4.0, every=0.05):

@@ -52,6 +52,7 @@ class FitError(DaetissueError):
 
 
 JACOBIANS_KEPT = 4   # sensitivity Jacobians kept by point: the trial points since the last accepted one
+EAGER_COST = 2.0     # a sensitivity run in plain runs, before the fit has measured one
 
 
 class NoSensitivities(FitError):
@@ -620,11 +621,14 @@ class StackedResidual:
         self.y = self.w * np.concatenate([d.series[k] for d in datas for k in d.series])
         self.m, self.cache, self.jcache, self.penalty = self.y.size, {}, {}, None
         self._keep = 4 * (len(names) + 2)
-        # with sensitivity Jacobians every point is evaluated by a sensitivity run
-        # (set by fit after the plain run at x0): least_squares asks for the Jacobian
-        # at each accepted point, which is then known -- one sensitivity run per
-        # point instead of a plain run and, if accepted, a sensitivity run
+        # with sensitivity Jacobians (set by fit after the plain run at x0) a point can
+        # be evaluated by a sensitivity run: least_squares asks for the Jacobian at each
+        # point it accepts, which is then known -- one sensitivity run per accepted
+        # point instead of a plain run and then a sensitivity run; a rejected point
+        # costs a sensitivity run where a plain one would do (:meth:`eager`)
         self.sensitive = False
+        self.evaluated = self.accepted = 0     # points after x0; those then accepted
+        self.asked = set()                     # the points whose Jacobian was asked for
 
     def raw(self, x, done=None):
         """The residual at x, or None if a model run failed; ``done``: the models'
@@ -633,8 +637,11 @@ class StackedResidual:
         key = np.asarray(x, float).tobytes()
         if key not in self.cache:
             parts, jparts = [], []
+            eager = done is None and self.sensitive and self.eager()
+            if self.sensitive:
+                self.evaluated += 1
             for j, (model, d) in enumerate(zip(self.models, self.datas)):
-                if done is None and self.sensitive:
+                if eager:
                     got = model.values_and_derivatives(x)
                     values = None if got is None else got[0]
                     if got is not None:
@@ -652,7 +659,7 @@ class StackedResidual:
                 parts += [values[k] for k in d.series]
             self.cache[key] = (None if parts is None else
                                np.concatenate(parts) * self.w - self.y)
-            if parts is not None and self.sensitive and done is None:
+            if parts is not None and eager:
                 self._keep_jacobian(key, np.vstack(jparts) * self.w[:, None])
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
                 self.cache.pop(next(iter(self.cache)))
@@ -662,6 +669,9 @@ class StackedResidual:
         """The Jacobian of r at x from one sensitivity run per model (the last point's
         kept), or None if a run failed."""
         key = np.asarray(x, float).tobytes()
+        if self.sensitive and key in self.cache and key not in self.asked:
+            self.accepted += 1
+        self.asked.add(key)
         if key not in self.jcache:
             parts = []
             for model, d in zip(self.models, self.datas):
@@ -673,6 +683,19 @@ class StackedResidual:
             self._keep_jacobian(key, None if parts is None else
                                 np.vstack(parts) * self.w[:, None])
         return self.jcache[key]
+
+    def eager(self) -> bool:
+        """Whether to evaluate the next point by a sensitivity run: if its Jacobian is
+        likely enough to be asked for.  With a the fraction of the points accepted so
+        far (1 before any) and c the cost of a sensitivity run in plain runs (medians
+        of the fit's runs; 2 before the first), a sensitivity run per point costs c,
+        a plain run and then, if accepted, a sensitivity run 1 + a c: eager when
+        c < 1 + a c."""
+        walls = [(np.median(m.plain_walls), m.sensitivity_wall / m.sensitivity_runs)
+                 for m in self.models if m.plain_walls and m.sensitivity_runs]
+        plain = sum(w[0] for w in walls)
+        cost = sum(w[1] for w in walls) / plain if walls and plain > 0 else EAGER_COST
+        return eager_evaluation(self.accepted, self.evaluated, cost)
 
     def _keep_jacobian(self, key, J):
         """Keep the Jacobian at the point ``key`` (the last JACOBIANS_KEPT points)."""
@@ -700,6 +723,29 @@ class StackedResidual:
                                f"{self.failure()}")
             return np.full(self.m, self.penalty)
         return r
+
+
+def eager_evaluation(accepted: int, evaluated: int, cost: float) -> bool:
+    """Whether a sensitivity fit should evaluate its next point by a sensitivity run
+    (residual and Jacobian at once) rather than a plain run.
+
+    Parameters
+    ----------
+    accepted, evaluated : int
+        Points evaluated so far (after x0) and how many of them least_squares then
+        asked the Jacobian of (accepted); the fraction a = (accepted + 1) /
+        (evaluated + 1) is 1 before any.
+    cost : float
+        A sensitivity run's cost in plain runs, c.
+
+    Returns
+    -------
+    bool
+        c < 1 + a c: a sensitivity run per point costs c, a plain run and then, with
+        probability a, a sensitivity run costs 1 + a c.
+    """
+    a = (accepted + 1) / (evaluated + 1)
+    return cost < 1 + a * cost
 
 
 def fd_column(fun, x, f0, i, h, lo, hi, central=False):
