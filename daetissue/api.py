@@ -22,7 +22,8 @@ from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
-from .solvers.sensitivity import SegmentSensitivities, SensitivityIDA
+from .solvers.sensitivity import SegmentSensitivities
+from .solvers.staggered import sensitivity_integrator
 from .solvers.theta_sensitivity import ThetaSensitivity
 from .solvers.theta import Theta
 
@@ -221,10 +222,10 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
             return ThetaSensitivity(system, recorder, sensitivities, dt=opts["dt"],
                                     theta=opts["theta"], tol=opts["newton_tol"],
                                     maxiter=opts["newton_maxiter"])
-        return SensitivityIDA(system, recorder, sensitivities, error_test,
-                              rtol=opts["rtol"], atol=opts["atol"],
-                              max_steps=opts["max_steps"], switching=opts["switching"],
-                              profile=profile)
+        return sensitivity_integrator(system, recorder, sensitivities, error_test,
+                                      rtol=opts["rtol"], atol=opts["atol"],
+                                      max_steps=opts["max_steps"],
+                                      switching=opts["switching"], profile=profile)
     if opts["method"] == "ida":
         return IDA(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                    max_steps=opts["max_steps"], switching=opts["switching"],

@@ -308,7 +308,49 @@ def test_irregular_porous_tissue_against_finite_differences(tmp_path):
                            sensitivities=names)
     assert r.success, r.message
     assert r.n_bars > 12
+    # a tissue out of the error test without root functions: staggered on IDA's steps
+    assert r.stats["sensitivity_method"] == "staggered"
     check_against_differences(scene_of, POROUS_TISSUE, names, r)
+
+
+@pytest.mark.parametrize("kind", ["active", "maxwell"])
+def test_staggered_sensitivities_of_a_bar_are_the_closed_forms(kind, monkeypatch):
+    """The staggered BDF on IDA's steps (forced on a bar) against (3.36)-(3.37) and
+    (3.38): the same 1e-6 as the augmented DAE."""
+    from daetissue.solvers import staggered
+    monkeypatch.setattr(staggered, "STAGGERED_ABOVE", 0)
+    k, eps0 = 1.3, 0.3
+    if kind == "maxwell":
+        eta = 2.1
+        r = sensitivity_run({"type": "maxwell", "k": k, "eta": eta},
+                            {"strain": [[0.0, eps0]], "end": 10.0}, ["law.k", "law.eta"])
+        decay = np.exp(-k / eta * r.t)
+        exact = {"law.k": eps0 * decay * (1 - k * r.t / eta),
+                 "law.eta": eps0 * k * decay * k * r.t / eta**2}
+    else:           # a ramp, then a hold: two segments, the second from the first's end
+        from test_closed_forms import active_ramp_hold
+        c, t_ramp, law = 0.3, 1.0, {"type": "active", "k": k, "gamma": 0.7}
+        r = sensitivity_run(law, {"strain": [[0.0, 0.0], [t_ramp, c * t_ramp]],
+                                  "end": 6.0}, ["law.k", "law.gamma"])
+        exact = {f"law.{key}": complex_step(
+            lambda p: active_ramp_hold(p["k"], p["gamma"], c, t_ramp, r.t), law, key)
+            for key in ("k", "gamma")}
+    assert r.stats["sensitivity_method"] == "staggered"
+    for name, d in exact.items():
+        assert relative_error(r.sensitivities[name]["force"], d) < 1e-6, name
+
+
+def test_the_staggered_formula_differentiates_and_interpolates_polynomials_exactly():
+    from daetissue.solvers.staggered import derivative_weights, slope_weights, value_weights
+    nodes = np.array([1.0, 0.7, 0.55, 0.2, 0.1, 0.03])       # uneven, the new one first
+    for degree in range(nodes.size):
+        assert derivative_weights(nodes) @ nodes**degree == pytest.approx(
+            degree * 1.0**max(degree - 1, 0) if degree else 0.0, abs=1e-12)
+        t = 0.83
+        assert value_weights(nodes, t) @ nodes**degree == pytest.approx(t**degree, abs=1e-12)
+        assert slope_weights(nodes, t) @ nodes**degree == pytest.approx(
+            degree * t**max(degree - 1, 0) if degree else 0.0, abs=1e-12)
+    assert value_weights(nodes, 0.55) == pytest.approx([0, 0, 1, 0, 0, 0], abs=1e-15)
 
 
 # -- the contract -----------------------------------------------------------------------

@@ -32,7 +32,8 @@ FIELDS_EVERY = 10.0    # s of wall time at least between rewrites of fields.npz
 STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
          "preconditioner_setups", "preconditioner_solves",
          "preconditioner_factorisations", "sensitivities", "sensitivity_error_test",
-         "sensitivity_phase_ends", "topology_changes", "bars_removed", "bars_added",
+         "sensitivity_phase_ends", "sensitivity_method", "sensitivity_iterations",
+         "sensitivity_setups", "topology_changes", "bars_removed", "bars_added",
          "topology_stops", "topology_unsettled")
 
 

@@ -133,6 +133,7 @@ class IDA(Integrator):
         self._output = None
         self.ida = self._make_solver(rtol, atol, roots=self.watching)
         self.watch = None
+        self.one_step = False                 # follow every internal step (step_loop)
 
     # -- callbacks ----------------------------------------------------------------------
     def _make_solver(self, rtol, atol, roots):
@@ -275,6 +276,9 @@ class IDA(Integrator):
                 timing["jacobian"] += time.perf_counter() - start
 
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+            # the cj of IDA's last Newton iteration, alpha_s / h (read by the staggered
+            # sensitivities: it names IDA's order)
+            self.last_cj = cj
             zvec[:] = solver.solve(rvec)
 
         return _sundials.preconditioner(psetup, psolve)
@@ -306,7 +310,8 @@ class IDA(Integrator):
             self._output = _sundials.captured_output()
             self.sundials = self._output.__enter__()
         try:
-            if not self.watching and len(targets) >= 2 and self.system.n <= CHUNK_UNKNOWNS:
+            if (not self.watching and not self.one_step and len(targets) >= 2
+                    and self.system.n <= CHUNK_UNKNOWNS):
                 return self.chunked(t, y, yd, targets, recorded)
             return self.step_loop(t, y, yd, targets, recorded)
         finally:
@@ -335,36 +340,33 @@ class IDA(Integrator):
         return Y
 
     def step_loop(self, t, y, yd, targets, recorded):
-        """One ``step`` per output time, from (t, y, yd); roots handled on return."""
-        ida, t1 = self.ida, self.run.t1
+        """One ``step`` per output time, from (t, y, yd); roots handled on return.
+
+        With ``one_step`` (a subclass that follows every internal step), one ``step``
+        per internal step instead, each handed to :meth:`accepted`, and the outputs
+        interpolated by IDA within the last step."""
         self.init(t, y, yd)
         last = (t, y, yd)                       # the last state known to be admissible
+        mode = "onestep" if self.one_step else "normal"
+        t_step = t                              # the end of IDA's last internal step
         for target in targets:
             while True:
-                start = time.perf_counter()
-                try:
-                    sol = ida.step(target, "normal", tstop=t1)
-                except SolverError:
-                    if not self.watching:       # a NaN: did a bar leave its domain first?
-                        self.locate_exit(last, target)
-                    raise
-                except _sundials.WRAPPER_ERRORS as exc:
-                    raise SolverError(_sundials.wrapper_failure(exc, last[0]),
-                                      last[0]) from None
-                if self.timing is not None:
-                    self.timing["solve"] += time.perf_counter() - start
-                self.count(sol)
-                if sol.status < 0:
-                    t_fail = float(sol.t)
-                    if not self.watching:
-                        self.locate_exit(last, t_fail)
-                    raise SolverError(self.failure_message(sol, t_fail), t_fail)
+                inside = self.one_step and target <= t_step
+                sol = self.checked_step(target, "normal" if inside else mode, last)
                 t_now, y, yd = float(sol.t), sol.y.copy(), sol.yp.copy()
-                if not self.watching:
+                # the domain at the outputs (as without one_step: a margin per output)
+                if not self.watching and (inside or not self.one_step):
                     if self.smallest_margin(t_now, y, yd) < 0:
                         self.locate_exit(last, t_now)
                     last = (t_now, y, yd)
+                if inside:
+                    break
+                if self.one_step and t_now > t_step:
+                    t_step = t_now
+                    self.accepted(t_now, y, yd)
                 if sol.status != _sundials.ROOT_RETURN:
+                    if self.one_step:
+                        continue                # to the target, or interpolate there
                     break
                 which = self.roots_found()
                 if which[0]:
@@ -377,6 +379,32 @@ class IDA(Integrator):
             if target in recorded:
                 self.record(t_now, y, yd)
         return Advance(t_now, y, yd)
+
+    def accepted(self, t, y, yd):
+        """Hook: IDA accepted an internal step ending at t (``one_step`` only)."""
+
+    def checked_step(self, target, mode, last):
+        """``ida.step(target, mode, tstop=t1)``, its counts; raises SolverError (at the
+        domain exit located from ``last``, the last admissible (t, y, yd), if there is
+        one before the failure) where IDA fails."""
+        start = time.perf_counter()
+        try:
+            sol = self.ida.step(target, mode, tstop=self.run.t1)
+        except SolverError:
+            if not self.watching:       # a NaN: did a bar leave its domain first?
+                self.locate_exit(last, target)
+            raise
+        except _sundials.WRAPPER_ERRORS as exc:
+            raise SolverError(_sundials.wrapper_failure(exc, last[0]), last[0]) from None
+        if self.timing is not None:
+            self.timing["solve"] += time.perf_counter() - start
+        self.count(sol)
+        if sol.status < 0:
+            t_fail = float(sol.t)
+            if not self.watching:
+                self.locate_exit(last, t_fail)
+            raise SolverError(self.failure_message(sol, t_fail), t_fail)
+        return sol
 
     def count(self, sol):
         """Solver counts after a return of IDA (its counters restart at every init)."""

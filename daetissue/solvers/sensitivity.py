@@ -254,7 +254,8 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         super().__init__(system, recorder, linear_solver="dense" if self.dense_augmented
                          else "condensed", **options)
         self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
-                          sensitivity_phase_ends=self.phase_ends)   # grows as it runs
+                          sensitivity_phase_ends=self.phase_ends,   # grows as it runs
+                          sensitivity_method="augmented")
 
     # -- the augmented callbacks --------------------------------------------------------
     def wrap_callbacks(self, resfn, eventsfn):

@@ -1,0 +1,270 @@
+"""Forward sensitivities on IDA's own steps, staggered (issue 14, docs/sensitivities.md).
+
+IDA integrates the DAE alone -- the same integration as a run without sensitivities on
+the condensed path -- and after every internal step it accepts, the sensitivities are
+advanced to that step by the backward-differentiation formula on the steps taken so
+far (IDAS's staggered corrector, out of the error test):
+
+    F_y s_k + F_ydot s_k' + F_p_k + F_drive d(drive)/dp_k = 0  at t_n,
+    s_k'(t_n) = sum_j a_j s_k(t_{n-j})   (the derivative at t_n of the polynomial
+                                          through the last q + 1 nodes, j = 0..q)
+
+a linear system in s_k(t_n) with the matrix F_y + a_0 F_ydot: the system's own
+iteration matrix, solved by a few Newton iterations with IDA's own condensed solve
+(daetissue.dae.condensation.CondensedSolver, set up at IDA's cj) -- every parameter
+costs solves with the factorisation already set up, all parameters' columns in one
+pass (:func:`~daetissue.solvers.sensitivity.solve_columns`), and one residual of the
+sensitivities per step, against the augmented DAE's several per Newton iteration
+(daetissue.solvers.sensitivity.SensitivityIDA).  The order q rises to MAX_ORDER with
+the nodes (IDA's own BDF rises so from its first step); a large step ratio lowers it
+(variable-step BDF is zero-stable only for bounded ratios).  Outputs between two
+steps take the polynomial through the last nodes.
+
+Used for tissues out of the error test without root functions (no phase conditions,
+no recorded or exact switching): a root's return would need the sensitivities at the
+root before the step's end is known.  The rest (the error test, root functions, small
+systems) is the augmented DAE's.
+"""
+
+import numpy as np
+
+from ..errors import SolverError
+from .base import Advance
+from .ida import IDA
+from .sensitivity import DENSE_AUGMENTED, SegmentSensitivities, SensitivityIDA, solve_columns
+
+MAX_ORDER = 5               # IDA's own maximum BDF order
+NEWTON_ITERATIONS = 4       # Newton iterations per step before a new setup
+NEWTON_TOL = 0.33           # the sensitivities' corrector converged: estimated error of
+                            # at most this in IDAS's weighted norm (IDA's own epcon)
+ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
+STAGGERED_ABOVE = DENSE_AUGMENTED   # augmented unknowns n (P + 1) above which they are
+                                    # staggered (below: the dense augmented LU)
+
+
+def _products(nodes, t):
+    """(prod_{m != j} (t - nodes_m), prod_{m != j} (nodes_j - nodes_m)) for every j."""
+    n = np.asarray(nodes, float)
+    off = ~np.eye(n.size, dtype=bool)
+    num = np.where(off, t - n[None, :], 1.0).prod(axis=1)
+    den = np.where(off, n[:, None] - n[None, :], 1.0).prod(axis=1)
+    return num, den
+
+
+def derivative_weights(nodes):
+    """a_j with p'(nodes[0]) = sum_j a_j p(nodes[j]) for the polynomial p through the
+    nodes (distinct times, the new one first): a_0 = sum_{m > 0} 1 / (t_0 - t_m), and
+    for j > 0 l_j'(t_0) = prod_{m != 0, j} (t_0 - t_m) / prod_{m != j} (t_j - t_m)."""
+    t = np.asarray(nodes, float)
+    d = t[0] - t[1:]
+    _, den = _products(t, t[0])
+    return np.concatenate([[np.sum(1.0 / d)], np.prod(d) / d / den[1:]])
+
+
+def value_weights(nodes, t):
+    """w_j with p(t) = sum_j w_j p(nodes[j]) (Lagrange's basis at t)."""
+    num, den = _products(nodes, t)
+    return num / den
+
+
+def slope_weights(nodes, t):
+    """w_j with p'(t) = sum_j w_j p(nodes[j]): l_j'(t) = sum_{m != j}
+    prod_{k != j, m} (t - n_k) / prod_{m != j} (n_j - n_m)."""
+    n = np.asarray(nodes, float)
+    _, den = _products(n, t)
+    w = np.zeros(n.size)
+    for j in range(n.size):
+        others = np.delete(n, j)
+        for m in range(others.size):
+            w[j] += np.prod(t - np.delete(others, m))
+    return w / den
+
+
+class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
+    """IDA on the DAE, the forward sensitivities of ``names`` advanced after each of its
+    steps (see the module docstring).
+
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    recorder : the run's recorder
+    names : sequence of str
+        Dotted scene keys (as :class:`~daetissue.solvers.sensitivity.SensitivityIDA`).
+    **options
+        IDA's options (rtol, atol, max_steps, switching, profile); the linear solver
+        is the condensed path, whose solve the sensitivities share.
+    """
+
+    def __init__(self, system, recorder, names, **options):
+        options.pop("linear_solver", None)
+        self.setup_sensitivities(system, names)
+        super().__init__(system, recorder, linear_solver="condensed", **options)
+        if self.watching:
+            raise SolverError("staggered sensitivities need a run without root "
+                              "functions (use SensitivityIDA)", 0.0)
+        self.one_step = True
+        # the cj of the condensed solve's last setup (IDA's or this integrator's)
+        self.setup_cj, self.rate = np.inf, None
+        setup = self.condensed.setup
+
+        def recording_setup(y, yd, drive, cj):
+            self.setup_cj, self.rate = cj, None      # a new matrix: its rate unknown
+            return setup(y, yd, drive, cj)
+
+        self.condensed.setup = recording_setup
+        rtol, atol = self.tolerances
+        scale = np.array([1.0 if k < 0 else abs(system.params[k]) or 1.0
+                          for k in self.graph.index])
+        self.sens_atol = atol / scale                 # IDAS's scaling: s_k p_k ~ y
+        self.nodes, self.values = [], []              # newest first
+        self.stats.update(sensitivities=self.P, sensitivity_error_test=False,
+                          sensitivity_phase_ends=self.phase_ends,
+                          sensitivity_method="staggered", sensitivity_iterations=0,
+                          sensitivity_setups=0)
+
+    def begin(self, t, y, yd, drive):
+        super().begin(t, y, yd, drive)
+        self.begin_sensitivities(t, y, yd, drive)
+
+    # -- the contract -----------------------------------------------------------------------
+    def advance(self, run, t, y, yd, targets):
+        S, Sd = self.start(run, t, y, yd)
+        self.nodes, self.values = [float(t)], [S]
+        self.slope0 = Sd
+        stop = super().advance(run, t, y, yd, targets)
+        S1, Sd1 = self.at(stop.t)
+        self.final = (S1, Sd1, self.drive_sensitivity(stop.t).copy())
+        self.keep(stop.t, stop.y, stop.yd, S1)
+        self.end(run, stop.t, stop.y, stop.yd, S1, stop.ended)
+        return Advance(stop.t, stop.y, stop.yd, stop.ended)
+
+    def record(self, t, y, yd):
+        self.keep(t, y, yd, self.at(t)[0])
+        super().record(t, y, yd)
+
+    # -- the staggered step ---------------------------------------------------------------
+    def order(self, t):
+        """IDA's BDF order on its step to t: the q whose leading coefficient
+        sum_{j <= q} 1 / (t - t_{n-j}) on the nodes is nearest IDA's last cj (its
+        alpha_s / h, the same sum on its own steps; 1 at a segment's first step)."""
+        cj = getattr(self, "last_cj", None)
+        q_max = min(len(self.nodes), MAX_ORDER)
+        if cj is None or q_max == 1:
+            return 1
+        lead = np.cumsum(1.0 / (t - np.asarray(self.nodes[:q_max])))
+        return int(np.argmin(np.abs(lead - cj))) + 1
+
+    def accepted(self, t, y, yd):
+        """IDA accepted a step to t: the sensitivities there, by the BDF formula of
+        :meth:`order` and Newton's iterations with the condensed solve."""
+        if t <= self.nodes[0]:
+            return
+        q = self.order(t)
+        nodes = [t] + self.nodes[:q]
+        a = derivative_weights(nodes)
+        old = self.values[:q]
+        base = sum(a[j + 1] * old[j] for j in range(q))
+        # the predictor: the polynomial through the last nodes (one more than the order
+        # where there are, for a predictor of the corrector's order)
+        kept = self.nodes[:q + 1]
+        w = value_weights(kept, t)
+        S = sum(w[j] * self.values[j] for j in range(len(kept)))
+        S = self.correct(t, y, yd, S, a[0], base)
+        self.nodes.insert(0, float(t))
+        self.values.insert(0, S)
+        del self.nodes[MAX_ORDER + 2:], self.values[MAX_ORDER + 2:]
+
+    def correct(self, t, y, yd, S, a0, base):
+        """Newton's iterations on F_y S + F_ydot (a0 S + base) + F_p + F_drive dd = 0
+        from the predictor S, with the condensed solve of IDA's last setup (a new setup
+        at cj = a0 if they do not converge)."""
+        g, drive = self.graph, self.drive
+        vector, dd = drive.at(t), self.drive_sensitivity(t)
+        solver = self.condensed
+        for _ in range(2):
+            X, first = S.copy(), None
+            # IDA's scaling of a correction by a matrix set up at another cj (its
+            # stiff part is off by cj / a0): 2 / (1 + a0 / cj)
+            scale = 2.0 / (1.0 + a0 / self.setup_cj)
+            for m in range(NEWTON_ITERATIONS):
+                self.stats["sensitivity_iterations"] += 1
+                R = g.residual(y, yd, vector, X, a0 * X + base, dd)
+                delta = solve_columns(solver, R)
+                if scale != 1.0:
+                    delta *= scale
+                X -= delta
+                norm = self.norm(delta, X)
+                if m == 0:
+                    # before a second iteration: the rate measured since the matrix's
+                    # setup (its state has moved since), at least that of a matrix set
+                    # up at cj for a0 in the stiff limit, |1 - a0 / cj|; none measured
+                    # yet: iterate again
+                    first = norm
+                    ratio = a0 / self.setup_cj
+                    rate = (np.inf if self.rate is None else
+                            max(self.rate, abs((1.0 - ratio) / (1.0 + ratio))))
+                else:
+                    rate = self.rate = (norm / first) ** (1.0 / m) if first > 0 else 0.0
+                # IDA's test: the error left after converging at this rate is small
+                # (or a correction at rounding level, where the rate means nothing)
+                if norm <= ROUNDING * NEWTON_TOL or (
+                        rate < 1 and rate / (1 - rate) * norm <= NEWTON_TOL):
+                    return X
+                if m > 0 and rate > 0.9:
+                    break
+            # not converging with IDA's matrix: one of this step's own
+            solver.setup(y, yd, vector, a0)
+            self.stats["sensitivity_setups"] += 1
+        raise SolverError(f"the sensitivities' corrector did not converge at t = "
+                          f"{t:.10g}", t)
+
+    def norm(self, delta, S):
+        """IDAS's weighted RMS norm of a correction (n x P): rtol |S| + atol / |p_k|."""
+        rtol = self.tolerances[0]
+        weights = rtol * np.abs(S) + self.sens_atol[None, :]
+        return float(np.sqrt(np.mean((delta / weights) ** 2)))
+
+    def at(self, t):
+        """(S, Sd) at t within the nodes' span: the polynomial through the last
+        MAX_ORDER + 1 nodes (fewer after a segment start: the first one's slope is the
+        consistent Sd)."""
+        if len(self.nodes) == 1:
+            return self.values[0], self.slope0
+        nodes = self.nodes[:MAX_ORDER + 1]
+        w, v = value_weights(nodes, t), slope_weights(nodes, t)
+        vals = self.values[:len(nodes)]
+        return (sum(w[j] * vals[j] for j in range(len(nodes))),
+                sum(v[j] * vals[j] for j in range(len(nodes))))
+
+
+def staggered_applies(system, names, error_test=None, switching="continuous") -> bool:
+    """Whether the sensitivities of ``names`` are staggered on IDA's steps: out of the
+    error test, above STAGGERED_ABOVE augmented unknowns n (P + 1) (below, IDA's dense
+    LU on the exact augmented matrix costs less: a bar), and without root functions."""
+    s = system
+    roots = (s.scene.protocol.has_conditions
+             or (switching not in (None, "continuous") and s.nsw > 0)
+             or getattr(s.scene, "remodelling", None) is not None)
+    return (not error_test and not roots and s.n > 0
+            and s.n * (len(names) + 1) > STAGGERED_ABOVE)
+
+
+def sensitivity_integrator(system, recorder, names, error_test=None, **options):
+    """The IDA integrator of the sensitivities of ``names``: staggered on IDA's steps
+    (:class:`StaggeredSensitivityIDA`) where :func:`staggered_applies`, else the
+    augmented DAE (:class:`~daetissue.solvers.sensitivity.SensitivityIDA`).
+
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    recorder : the run's recorder
+    names : sequence of str
+        Dotted scene keys.
+    error_test : bool, optional
+        The sensitivities in IDA's error test (IDAS's errconS; default False).
+    **options
+        IDA's options (rtol, atol, max_steps, switching, profile).
+    """
+    if staggered_applies(system, names, error_test, options.get("switching")):
+        return StaggeredSensitivityIDA(system, recorder, names, **options)
+    return SensitivityIDA(system, recorder, names, error_test, **options)
