@@ -1,18 +1,20 @@
 """What forward sensitivities cost (issue 14): p sensitivities against one plain run.
 
-Two scenes: the Fig. 4.7 porous bar (models/fluidisation_single_bar.toml, the whole
-1004 s) and a 20 x 20 porous grid (models/fluidisation_grid.toml, the stretch and 20 s
-of the 1% oscillation at 0.75 Hz).  For each: the plain run with the linear solver
-"auto" picks (what a user gets) and with the condensed GMRES path (the linear algebra
-the sensitivities use), then the run with p = 1, 2 and 6 sensitivities (law.k,
-law.gamma0, then c1, c2_plus, c2_minus, c3) with simulate's default error test (on
-for the bar, off for the grid: ``sensitivity_error_test``, IDAS's errconS); and p = 2
-(and p = 6 on the bar) with the other setting, whose effect is measured in steps,
-wall time and in the sensitivities' difference from a reference (p = 2 in the error
-test at rtol / 100).  Wall times are medians of ``--repeats`` runs
-after a warm-up; ratios are to the plain "auto" run.
+Three scenes: the Fig. 4.7 porous bar (models/fluidisation_single_bar.toml, the whole
+1004 s), a 20 x 20 porous grid (models/fluidisation_grid.toml, the stretch and 20 s of
+the 1% oscillation at 0.75 Hz) and the 300-cell monolayer
+(models/fluidisation_monolayer.toml, its stretch and 20 s of its oscillation).  For
+each: the plain run with the linear solver "auto" picks (what a user gets) and with
+the condensed GMRES path (the linear algebra the tissues' sensitivities use), then the
+run with p = 1, 2 and 6 sensitivities (law.k, law.gamma0, then c1, c2_plus, c2_minus,
+c3) out of IDA's error test (the default; the method simulate takes -- "augmented" on
+the bar, "staggered" on the tissues -- is in the ``method`` column), and p = 2 in the
+error test (IDAS's errconS), with the sensitivities' difference from a reference (p = 2
+in the error test at rtol / 100).  Wall times are medians of ``--repeats`` runs after
+a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the plain
+"auto" run.
 
-    python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid]
+    python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid|monolayer]
                                        [--no-reference] [--sizes 1,2,6] [--out DIR]
 """
 
@@ -20,6 +22,7 @@ import argparse
 import csv
 from pathlib import Path
 import sys
+import time
 
 import numpy as np
 
@@ -29,8 +32,9 @@ import daetissue  # noqa: E402
 from daetissue.apps import bench  # noqa: E402
 
 NAMES = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
-FIELDS = ["scene", "unknowns", "run", "p", "error_test", "status", "wall_s", "ratio",
-          "steps", "residual_evals", "sensitivity_error"]
+FIELDS = ["scene", "unknowns", "run", "p", "error_test", "method", "status", "wall_s",
+          "cpu_s", "ratio", "steps", "residual_evals", "sensitivity_iterations",
+          "sensitivity_error"]
 
 
 def scenes(quick):
@@ -40,17 +44,13 @@ def scenes(quick):
     grid = grid.updated({"geometry.nx": n, "geometry.ny": n, "protocol.end": end,
                          "protocol.oscillation.end": end,
                          "protocol.oscillation.amplitude": 0.01, "output.every": 0.25})
+    monolayer = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
+    mend = 8.0 if quick else 24.0
+    monolayer = monolayer.updated({"protocol.end": mend, "protocol.oscillation.end": mend,
+                                   "output.every": 0.25, "output.fields_every": None})
     if quick:
         bar = bar.updated({"protocol.end": 24.0, "protocol.oscillation.end": 24.0})
-    return {"Fig. 4.7 bar": bar, f"{n}x{n} grid": grid}
-
-
-def scene_default_error_test(scene, sizes):
-    """{p: whether simulate puts p sensitivities in the error test by default}."""
-    from daetissue.dae.system import System
-    from daetissue.solvers.sensitivity import DENSE_AUGMENTED
-    n = System(scene).n
-    return {p: n * (p + 1) <= DENSE_AUGMENTED for p in set(sizes) | {2, 6}}
+    return {"Fig. 4.7 bar": bar, f"{n}x{n} grid": grid, "300-cell monolayer": monolayer}
 
 
 def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
@@ -60,35 +60,33 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
                            "protocol.oscillation": None})
     runs = [("plain auto", dict(), 0, False), ("plain condensed",
                                                dict(linear_solver="condensed"), 0, False)]
-    # the default error test: on where the augmented system is small (the bar), off on
-    # tissues (SensitivityIDA); the other setting is measured too where it differs
-    default = scene_default_error_test(scene, sizes)
-    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, default[p]) for p in sizes]
+    # the default: out of the error test (IDAS's errconS off); in it measured with p = 2
+    runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
     ref = None
     if reference:
-        runs += [(f"p = 2, error test {'off' if default[2] else 'on'}",
-                  dict(sensitivities=NAMES[:2], sensitivity_error_test=not default[2]), 2,
-                  not default[2])]
-        if 6 in sizes and default[6]:
-            runs += [("p = 6, error test off", dict(sensitivities=NAMES[:6],
-                                                    sensitivity_error_test=False), 6, False)]
+        runs += [("p = 2, error test on",
+                  dict(sensitivities=NAMES[:2], sensitivity_error_test=True), 2, True)]
         reference = daetissue.simulate(scene, rtol=rtol / 100, atol=atol / 100,
                                        sensitivities=NAMES[:2], sensitivity_error_test=True)
         ref = np.array([reference.sensitivities[k]["force"] for k in NAMES[:2]])
     rows, base = [], None
     for label, options, p, error_test in runs:
         warm = {k: v for k, v in options.items()}
+        cpu = time.process_time()
         r, wall, _ = bench.timed(
             lambda: daetissue.simulate(scene, rtol=rtol, atol=atol, **options), repeats,
             warmup=lambda: daetissue.simulate(short, rtol=rtol, atol=atol, **warm))
+        cpu = (time.process_time() - cpu) / (repeats + 1)   # the warm-up's is short
         base = wall if base is None else base
         error = np.nan
         if ref is not None and p >= 2 and r.success and len(r.t) == ref.shape[1]:
             got = np.array([r.sensitivities[k]["force"] for k in NAMES[:2]])
             error = float((np.abs(got - ref).max(axis=1) / np.abs(ref).max(axis=1)).max())
         row = {"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
-               "error_test": error_test, "status": r.status, "wall_s": wall,
+               "error_test": error_test, "method": r.stats.get("sensitivity_method", ""),
+               "status": r.status, "wall_s": wall, "cpu_s": cpu,
                "ratio": wall / base, "steps": r.steps, "residual_evals": r.residual_evals,
+               "sensitivity_iterations": r.stats.get("sensitivity_iterations", ""),
                "sensitivity_error": error}
         rows.append(row)
         print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
@@ -101,7 +99,7 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="shorter runs, an 8x8 grid")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default=None)
-    parser.add_argument("--only", default=None, help="one scene: bar or grid")
+    parser.add_argument("--only", default=None, help="one scene: bar, grid or monolayer")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the error-test run and the reference (the errors)")
     parser.add_argument("--sizes", default="1,2,6", help="numbers of sensitivities")

@@ -245,9 +245,13 @@ class SensitivityGraph:
         dp = dm(np.repeat(self.unit_directions(), nb, axis=1))
         base = [ca.repmat(a, 1, P) for a in s.bar_args[:6]] + [s.bar_args[6]]
         out = mapped(bar_tangent(s.bar), cols, [6])(*base, dXi, dXj, dZ, dZd, dp)
-        G, _ = mapped(s.bar.residual, nb, s.broadcast)(*s.bar_args)
         # the equilibrium rows' derivative, with G given: linear in (G, y, drive)
-        # but for the force-control row's c (sign sum g - F) + (1 - c)(u - u_applied)
+        # but for the force-control row's c (sign sum g - F) + (1 - c)(u - u_applied),
+        # whose G enters times the direction of c; without force control G's value
+        # drops out, and zeros stand for it (no second evaluation of the residual
+        # kernel: a third of this function's cost on a 20 x 20 grid)
+        G = (mapped(s.bar.residual, nb, s.broadcast)(*s.bar_args)[0] if s.force_control
+             else ca.MX.zeros(dim, nb))
         Gs, dGs = ca.MX.sym("G", dim, nb), ca.MX.sym("dG", dim, nb)
         dy, ddrive = ca.MX.sym("dy", n), ca.MX.sym("ddrive", SIZE)
         eq = s.equilibrium(Gs, y, drive)
