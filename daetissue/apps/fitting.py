@@ -328,6 +328,7 @@ class Model:
         self.runs = self.failed = self.sensitivity_runs = 0
         self.wall = self.sensitivity_wall = 0.0     # s in the runs, plain and sensitivity
         self.plain_walls = []                       # s of each plain run, the first at x0
+        self.unknowns = None                        # the system's, from the first run
         self.last_failure = ""
 
     def __call__(self, x):
@@ -391,9 +392,19 @@ class Model:
         # the theta-scheme has a step, not tolerances (simulate refuses them there)
         tolerances = ({} if scene.solver["method"] == "theta" else
                       {"rtol": self.rtol, "atol": self.atol})
+        if sensitive and tolerances:
+            from ..solvers.sensitivity import DENSE_AUGMENTED
+            # the sensitivities in IDA's error test where the augmented system is small
+            # (a bar: its dense LU makes that cheaper than leaving them out, and 10x more
+            # accurate, docs/sensitivities.md); elsewhere out of it (simulate's default)
+            tolerances["sensitivity_error_test"] = (
+                self.unknowns is not None
+                and self.unknowns * (len(self.keys) + 1) <= DENSE_AUGMENTED)
         started = time.perf_counter()
         result = simulate(scene, sensitivities=self.keys if sensitive else None,
                           **tolerances)
+        if self.unknowns is None:
+            self.unknowns = result.n_unknowns
         wall = time.perf_counter() - started
         if sensitive:
             self.sensitivity_wall += wall
