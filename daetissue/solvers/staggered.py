@@ -37,6 +37,14 @@ MAX_ORDER = 5               # IDA's own maximum BDF order
 NEWTON_ITERATIONS = 4       # Newton iterations per step before a new setup
 NEWTON_TOL = 0.33           # the sensitivities' corrector converged: estimated error of
                             # at most this in IDAS's weighted norm (IDA's own epcon)
+RATE_MAX = 0.9              # a slower contraction is a divergence (IDA's own)
+RATE_MIN = 0.01             # the smallest rate kept from one step to the next
+IDA_START_SS = 20.0         # rate / (1 - rate) assumed after a setup (IDA's own start)
+FRESH_SS = 0.05             # ... after a setup at the step's own state and cj: exact but
+                            # for the factor kept within REFACTOR_TOL = 1e-2 of Kc
+RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is slower
+                            # (rate 0.09: measured on a 20 x 20 grid, 1.13 iterations a
+                            # step against 2.15 with IDA's setups alone, 0.7x the time)
 ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
 STAGGERED_ABOVE = DENSE_AUGMENTED   # augmented unknowns n (P + 1) above which they are
                                     # staggered (below: the dense augmented LU)
@@ -104,11 +112,11 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
                               "functions (use SensitivityIDA)", 0.0)
         self.one_step = True
         # the cj of the condensed solve's last setup (IDA's or this integrator's)
-        self.setup_cj, self.rate = np.inf, None
+        self.setup_cj, self.ss = np.inf, IDA_START_SS
         setup = self.condensed.setup
 
         def recording_setup(y, yd, drive, cj):
-            self.setup_cj, self.rate = cj, None      # a new matrix: its rate unknown
+            self.setup_cj, self.ss = cj, IDA_START_SS   # a new matrix: its rate unknown
             return setup(y, yd, drive, cj)
 
         self.condensed.setup = recording_setup
@@ -176,11 +184,19 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
 
     def correct(self, t, y, yd, S, a0, base):
         """Newton's iterations on F_y S + F_ydot (a0 S + base) + F_p + F_drive dd = 0
-        from the predictor S, with the condensed solve of IDA's last setup (a new setup
-        at cj = a0 if they do not converge)."""
+        from the predictor S, with the condensed solve of IDA's last setup, or one of
+        this step's own where that converges slowly (RESETUP_RATE) or not at all.
+
+        The convergence test is IDA's: ss ||delta|| <= NEWTON_TOL with ss = rate /
+        (1 - rate) measured from the iterations and kept from step to step until the
+        matrix changes; after IDA's setups ss = 20 (IDA's own start), after this
+        integrator's -- at this state and cj = a0, exact but for the factor kept within
+        REFACTOR_TOL -- ss = FRESH_SS."""
         g, drive = self.graph, self.drive
         vector, dd = drive.at(t), self.drive_sensitivity(t)
         solver = self.condensed
+        if self.ss > RESETUP_SS:
+            self.own_setup(y, yd, vector, a0)
         for _ in range(2):
             X, first = S.copy(), None
             # IDA's scaling of a correction by a matrix set up at another cj (its
@@ -195,28 +211,30 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
                 X -= delta
                 norm = self.norm(delta, X)
                 if m == 0:
-                    # before a second iteration: the rate measured since the matrix's
-                    # setup (its state has moved since), at least that of a matrix set
-                    # up at cj for a0 in the stiff limit, |1 - a0 / cj|; none measured
-                    # yet: iterate again
                     first = norm
-                    ratio = a0 / self.setup_cj
-                    rate = (np.inf if self.rate is None else
-                            max(self.rate, abs((1.0 - ratio) / (1.0 + ratio))))
+                    if norm <= ROUNDING * NEWTON_TOL:   # at rounding: converged
+                        return X
                 else:
-                    rate = self.rate = (norm / first) ** (1.0 / m) if first > 0 else 0.0
-                # IDA's test: the error left after converging at this rate is small
-                # (or a correction at rounding level, where the rate means nothing)
-                if norm <= ROUNDING * NEWTON_TOL or (
-                        rate < 1 and rate / (1 - rate) * norm <= NEWTON_TOL):
+                    rate = (norm / first) ** (1.0 / m)
+                    if rate > RATE_MAX:
+                        break
+                    # a rate measured down to rounding means nothing: kept no lower
+                    # than RATE_MIN (the sensitivities have no error test to catch
+                    # a correction accepted on a rate too small)
+                    self.ss = max(rate, RATE_MIN) / (1.0 - max(rate, RATE_MIN))
+                if self.ss * norm <= NEWTON_TOL:
                     return X
-                if m > 0 and rate > 0.9:
-                    break
-            # not converging with IDA's matrix: one of this step's own
-            solver.setup(y, yd, vector, a0)
-            self.stats["sensitivity_setups"] += 1
+            # not converging with this matrix: one of this step's own
+            self.own_setup(y, yd, vector, a0)
         raise SolverError(f"the sensitivities' corrector did not converge at t = "
                           f"{t:.10g}", t)
+
+    def own_setup(self, y, yd, vector, a0):
+        """The condensed solve set up at this step's state and cj = a0 (IDA's next
+        preconditioner solves use it too: it is IDA's matrix at its current cj)."""
+        self.condensed.setup(y, yd, vector, a0)
+        self.ss = FRESH_SS
+        self.stats["sensitivity_setups"] += 1
 
     def norm(self, delta, S):
         """IDAS's weighted RMS norm of a correction (n x P): rtol |S| + atol / |p_k|."""
