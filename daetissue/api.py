@@ -22,7 +22,8 @@ from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.ida import IDA
-from .solvers.sensitivity import SegmentSensitivities, SensitivityIDA
+from .solvers.sensitivity import SegmentSensitivities
+from .solvers.staggered import sensitivity_integrator
 from .solvers.theta_sensitivity import ThetaSensitivity
 from .solvers.theta import Theta
 
@@ -74,9 +75,9 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         ``result.sensitivities[name]`` holds ``"force"`` and ``"mean_<state>"`` arrays
         over ``result.t``; with ``out``, also sensitivities.csv.
     sensitivity_error_test : bool, optional
-        Include the sensitivities in IDA's error test (IDAS's errconS).  Default: on
-        for small systems (a bar: there it costs nothing, docs/sensitivities.md), off
-        for tissues.
+        Include the sensitivities in IDA's error test (IDAS's errconS; default
+        False, as IDAS's: the steps are those of the run without sensitivities;
+        docs/sensitivities.md measures the difference).
 
     Returns
     -------
@@ -221,10 +222,10 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
             return ThetaSensitivity(system, recorder, sensitivities, dt=opts["dt"],
                                     theta=opts["theta"], tol=opts["newton_tol"],
                                     maxiter=opts["newton_maxiter"])
-        return SensitivityIDA(system, recorder, sensitivities, error_test,
-                              rtol=opts["rtol"], atol=opts["atol"],
-                              max_steps=opts["max_steps"], switching=opts["switching"],
-                              profile=profile)
+        return sensitivity_integrator(system, recorder, sensitivities, error_test,
+                                      rtol=opts["rtol"], atol=opts["atol"],
+                                      max_steps=opts["max_steps"],
+                                      switching=opts["switching"], profile=profile)
     if opts["method"] == "ida":
         return IDA(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                    max_steps=opts["max_steps"], switching=opts["switching"],

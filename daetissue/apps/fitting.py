@@ -51,6 +51,10 @@ class FitError(DaetissueError):
     """A fit cannot start or cannot go on (bad data, parameters, bounds, failed runs)."""
 
 
+JACOBIANS_KEPT = 4   # sensitivity Jacobians kept by point: the trial points since the last accepted one
+EAGER_COST = 2.0     # a sensitivity run in plain runs, before the fit has measured one
+
+
 class NoSensitivities(FitError):
     """The run gave no sensitivities (a scene without unknowns): finite differences."""
 
@@ -324,6 +328,7 @@ class Model:
         self.runs = self.failed = self.sensitivity_runs = 0
         self.wall = self.sensitivity_wall = 0.0     # s in the runs, plain and sensitivity
         self.plain_walls = []                       # s of each plain run, the first at x0
+        self.unknowns = None                        # the system's, from the first run
         self.last_failure = ""
 
     def __call__(self, x):
@@ -335,8 +340,18 @@ class Model:
         """The model values' derivatives by the fitted parameters, series -> (n, p),
         from one run with the forward sensitivities (docs/sensitivities.md); None if
         the run failed."""
+        both = self.values_and_derivatives(x)
+        return None if both is None else both[1]
+
+    def values_and_derivatives(self, x):
+        """(values, derivatives) at x from one sensitivity run, or None if it failed:
+        what a sensitivity fit evaluates at every point (the Jacobian at an accepted
+        point then costs nothing more)."""
         result = self._run(x, sensitive=True)
-        if result is None or self._values(result) is None:
+        if result is None:
+            return None
+        values = self._values(result)
+        if values is None:
             return None
         if result.sensitivities is None:          # no unknowns: nothing integrated
             raise NoSensitivities(f"{self.scene.source} has no unknowns whose "
@@ -344,7 +359,7 @@ class Model:
         columns = [result.sensitivities[k]["force"] for k in self.keys]
         if self.data.kind == "force":
             idx = self._index(result.t)
-            return {"force": np.column_stack([c[idx] for c in columns])}
+            return values, {"force": np.column_stack([c[idx] for c in columns])}
         # moduli: the window fits are linear in the force, G' and delta smooth functions
         # of the fitted coefficients; strain-controlled (checked), the strain does not
         # depend on the parameters: central differences along each d(force)/dp, with a
@@ -359,7 +374,7 @@ class Model:
                 return self._fail("too few moduli windows in the run")
             for k in out:
                 out[k][:, j] = (up[k] - down[k]) / (2 * h)
-        return out
+        return values, out
 
     def _run(self, x, sensitive=False):
         """The run at x (timed), or None (counted as failed)."""
@@ -377,9 +392,19 @@ class Model:
         # the theta-scheme has a step, not tolerances (simulate refuses them there)
         tolerances = ({} if scene.solver["method"] == "theta" else
                       {"rtol": self.rtol, "atol": self.atol})
+        if sensitive and tolerances:
+            from ..solvers.sensitivity import DENSE_AUGMENTED
+            # the sensitivities in IDA's error test where the augmented system is small
+            # (a bar: its dense LU makes that cheaper than leaving them out, and 10x more
+            # accurate, docs/sensitivities.md); elsewhere out of it (simulate's default)
+            tolerances["sensitivity_error_test"] = (
+                self.unknowns is not None
+                and self.unknowns * (len(self.keys) + 1) <= DENSE_AUGMENTED)
         started = time.perf_counter()
         result = simulate(scene, sensitivities=self.keys if sensitive else None,
                           **tolerances)
+        if self.unknowns is None:
+            self.unknowns = result.n_unknowns
         wall = time.perf_counter() - started
         if sensitive:
             self.sensitivity_wall += wall
@@ -433,7 +458,7 @@ class FitResult:
     the i-th of several data sets are named ``force[i]``, ``delta[i]``);
     ``curve``: t, and per series the data, the fitted model and the residual (the first
     data set; ``curves``: all of them);
-    ``n_runs``: simulations used, ``nfev``/``njev``: least_squares' residual / Jacobian
+    ``n_runs``: simulations used (plain and sensitivity runs), ``nfev``/``njev``: least_squares' residual / Jacobian
     evaluations; ``jacobian``: of the weighted residuals at the optimum;
     ``jacobian_method``: "sensitivity" or "finite-difference" (``jacobian_reason``: why
     not the sensitivities, if not asked for); ``cost``: ``runs``,
@@ -607,6 +632,14 @@ class StackedResidual:
         self.y = self.w * np.concatenate([d.series[k] for d in datas for k in d.series])
         self.m, self.cache, self.jcache, self.penalty = self.y.size, {}, {}, None
         self._keep = 4 * (len(names) + 2)
+        # with sensitivity Jacobians (set by fit after the plain run at x0) a point can
+        # be evaluated by a sensitivity run: least_squares asks for the Jacobian at each
+        # point it accepts, which is then known -- one sensitivity run per accepted
+        # point instead of a plain run and then a sensitivity run; a rejected point
+        # costs a sensitivity run where a plain one would do (:meth:`eager`)
+        self.sensitive = False
+        self.evaluated = self.accepted = 0     # points after x0; those then accepted
+        self.asked = set()                     # the points whose Jacobian was asked for
 
     def raw(self, x, done=None):
         """The residual at x, or None if a model run failed; ``done``: the models'
@@ -614,9 +647,17 @@ class StackedResidual:
         their runs."""
         key = np.asarray(x, float).tobytes()
         if key not in self.cache:
-            parts = []
+            parts, jparts = [], []
+            eager = done is None and self.sensitive and self.eager()
+            if self.sensitive:
+                self.evaluated += 1
             for j, (model, d) in enumerate(zip(self.models, self.datas)):
-                if done is None:
+                if eager:
+                    got = model.values_and_derivatives(x)
+                    values = None if got is None else got[0]
+                    if got is not None:
+                        jparts += [got[1][k] for k in d.series]
+                elif done is None:
                     values = model(x)
                 else:
                     values, message = done[j] if j < len(done) else (None, "")
@@ -629,6 +670,8 @@ class StackedResidual:
                 parts += [values[k] for k in d.series]
             self.cache[key] = (None if parts is None else
                                np.concatenate(parts) * self.w - self.y)
+            if parts is not None and eager:
+                self._keep_jacobian(key, np.vstack(jparts) * self.w[:, None])
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
                 self.cache.pop(next(iter(self.cache)))
         return self.cache[key]
@@ -637,6 +680,9 @@ class StackedResidual:
         """The Jacobian of r at x from one sensitivity run per model (the last point's
         kept), or None if a run failed."""
         key = np.asarray(x, float).tobytes()
+        if self.sensitive and key in self.cache and key not in self.asked:
+            self.accepted += 1
+        self.asked.add(key)
         if key not in self.jcache:
             parts = []
             for model, d in zip(self.models, self.datas):
@@ -645,9 +691,28 @@ class StackedResidual:
                     parts = None
                     break
                 parts += [got[k] for k in d.series]
-            self.jcache = {key: None if parts is None else
-                           np.vstack(parts) * self.w[:, None]}
+            self._keep_jacobian(key, None if parts is None else
+                                np.vstack(parts) * self.w[:, None])
         return self.jcache[key]
+
+    def eager(self) -> bool:
+        """Whether to evaluate the next point by a sensitivity run: if its Jacobian is
+        likely enough to be asked for.  With a the fraction of the points accepted so
+        far (1 before any) and c the cost of a sensitivity run in plain runs (medians
+        of the fit's runs; 2 before the first), a sensitivity run per point costs c,
+        a plain run and then, if accepted, a sensitivity run 1 + a c: eager when
+        c < 1 + a c."""
+        walls = [(np.median(m.plain_walls), m.sensitivity_wall / m.sensitivity_runs)
+                 for m in self.models if m.plain_walls and m.sensitivity_runs]
+        plain = sum(w[0] for w in walls)
+        cost = sum(w[1] for w in walls) / plain if walls and plain > 0 else EAGER_COST
+        return eager_evaluation(self.accepted, self.evaluated, cost)
+
+    def _keep_jacobian(self, key, J):
+        """Keep the Jacobian at the point ``key`` (the last JACOBIANS_KEPT points)."""
+        self.jcache[key] = J
+        while len(self.jcache) > JACOBIANS_KEPT:
+            self.jcache.pop(next(iter(self.jcache)))
 
     def failure(self):
         """The last failure of each model, joined."""
@@ -669,6 +734,29 @@ class StackedResidual:
                                f"{self.failure()}")
             return np.full(self.m, self.penalty)
         return r
+
+
+def eager_evaluation(accepted: int, evaluated: int, cost: float) -> bool:
+    """Whether a sensitivity fit should evaluate its next point by a sensitivity run
+    (residual and Jacobian at once) rather than a plain run.
+
+    Parameters
+    ----------
+    accepted, evaluated : int
+        Points evaluated so far (after x0) and how many of them least_squares then
+        asked the Jacobian of (accepted); the fraction a = (accepted + 1) /
+        (evaluated + 1) is 1 before any.
+    cost : float
+        A sensitivity run's cost in plain runs, c.
+
+    Returns
+    -------
+    bool
+        c < 1 + a c: a sensitivity run per point costs c, a plain run and then, with
+        probability a, a sensitivity run costs 1 + a c.
+    """
+    a = (accepted + 1) / (evaluated + 1)
+    return cost < 1 + a * cost
 
 
 def fd_column(fun, x, f0, i, h, lo, hi, central=False):
@@ -881,7 +969,8 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         method, reason = jacobian_method(scenes, datas, names, jacobian)
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
     residual = StackedResidual(models, datas, ws, names, on_failure)
-    residual.start(start)
+    residual.start(start)       # a plain run: the unit of the fit's cost
+    residual.sensitive = method == "sensitivity"
     typical = np.where(start != 0, np.abs(start), 1.0)
 
     def jacobian_fn(x, f0=None, columns=None):
@@ -895,6 +984,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
                 J = residual.derivatives(x)
             except NoSensitivities as exc:
                 method, reason = "finite-difference", str(exc)
+                residual.sensitive = False
                 LOG.warning("fit: finite-difference Jacobian: %s", reason)
                 return jacobian_fn(x, f0, columns)
             if J is not None:
@@ -932,7 +1022,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
             notes.append(f"{n} = {x[i]:g} is at its bound: its interval assumes an "
                          f"unconstrained optimum and does not hold")
     cost = fit_cost(models)
-    runs, failed = cost["runs"], cost["failed_runs"]
+    runs, failed = cost["runs"] + cost["sensitivity_runs"], cost["failed_runs"]
     if failed:
         notes.append(f"{failed} of {runs} model runs failed (the last: "
                      f"{residual.failure()})")
