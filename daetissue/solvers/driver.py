@@ -149,6 +149,11 @@ class Remodeller:
         else:
             raise SolverError(f"remodelling at t = {t:.10g}: the rule's bars did not "
                               f"settle after {CASCADE_LIMIT} rebuilds", t)
+        if not (removed_all or added_all):
+            # the same bars: an integrator that goes on from its own state (IDA, its
+            # history kept) needs no consistent restart
+            if self.integrator.retopologised():
+                return system, y, yd
         start = time.perf_counter()
         y, yd = at_segment_start(system, y, drive, t)
         self.cost["equilibrate"] += time.perf_counter() - start
@@ -159,8 +164,6 @@ class Remodeller:
             force_after = measure(system, drive, t, y, yd)[0]
             self.recorder.topology_change(t, force_before, force_after, removed_all,
                                           added_all)
-        else:
-            self.integrator.retopologised()
         return system, y, yd
 
     def rebuild(self, system, t, y, vector, top):

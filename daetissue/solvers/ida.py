@@ -57,6 +57,10 @@ LIST_SUM_LIMIT = 64         # up to this many unknowns, Python's sum of a list c
 TOPOLOGY_OFFSET = 1e-12     # the topology roots fire at -this: at a restart after a change
                             # the new topology's roots are zero to rounding (the centres
                             # are cocircular there), and must not fire again at once
+RESTART_STEP = 1.0          # after a change of the bars IDA restarts (order 1) with this
+                            # times the last step before the stop as its first step,
+                            # not from its own estimate (~1e-6 s), which it creeps up
+                            # from over ~20 steps (studies/remodelling.py)
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
 
@@ -70,12 +74,14 @@ class _Counter:
     re-evaluation after a root return).
     """
 
-    __slots__ = ("t_last", "steps", "excluded")
+    __slots__ = ("t_last", "steps", "excluded", "t_step", "h")
 
     def __init__(self):
         self.t_last = -math.inf
         self.steps = 0
         self.excluded = set()
+        self.t_step = -math.inf     # the end of the last counted step (or the init time)
+        self.h = 0.0                # the size of the last counted step (restart hint)
 
 
 class IDA(Integrator):
@@ -133,9 +139,10 @@ class IDA(Integrator):
         self._output = None
         self.ida = self._make_solver(rtol, atol, roots=self.watching)
         self.watch = None
+        self.carry_on = False                 # the next advance continues IDA's own state
 
     # -- callbacks ----------------------------------------------------------------------
-    def _make_solver(self, rtol, atol, roots):
+    def _make_solver(self, rtol, atol, roots, first_step=0.0):
         s = self.system
         this = self             # the callbacks read the running segment from here
         R = s.residual_eval
@@ -202,6 +209,8 @@ class IDA(Integrator):
                 counter.t_last = t
                 if t not in excluded:
                     counter.steps += 1
+                    counter.h = t - counter.t_step
+                    counter.t_step = t
             e_y[:] = y
             e_yd[:] = yp
             this.fill(e_drive, t)
@@ -235,7 +244,8 @@ class IDA(Integrator):
             jacfn = _timed(jacfn, self.timing, "jacobian")
             eventsfn = _timed(eventsfn, self.timing, "events", copy_from=eventsfn)
         options = dict(rtol=rtol, atol=atol, max_num_steps=int(self.max_steps),
-                       algebraic_idx=list(range(s.n_x)) or None)
+                       algebraic_idx=list(range(s.n_x)) or None,
+                       first_step=float(first_step))
         if roots:
             self.eventsfn = eventsfn
             options.update(eventsfn=eventsfn, num_events=n_events)
@@ -337,7 +347,13 @@ class IDA(Integrator):
     def step_loop(self, t, y, yd, targets, recorded):
         """One ``step`` per output time, from (t, y, yd); roots handled on return."""
         ida, t1 = self.ida, self.run.t1
-        self.init(t, y, yd)
+        if self.carry_on:
+            # a topology stop that changed no bar: the DAE is the same, IDA goes on from
+            # its own state and history (its root functions are re-evaluated at the
+            # stop, so the new topology's roots take over there)
+            self.carry_on = False
+        else:
+            self.init(t, y, yd)
         last = (t, y, yd)                       # the last state known to be admissible
         for target in targets:
             while True:
@@ -453,7 +469,7 @@ class IDA(Integrator):
             raise SolverError(self.domain_message(sol.y, sol.yp, t), t)
 
     def init(self, t, y, yd):
-        self.counter.t_last = t
+        self.counter.t_last = self.counter.t_step = t
         self.evals_before = (self.stats["residual_evals"], self.stats["jacobian_evals"])
         self.ida.init_step(t, y, yd)
 
@@ -491,7 +507,15 @@ class IDA(Integrator):
         self.linear_solver = choose_linear_solver(system, self.linear_choice,
                                                   self.switching, self.remodelling)
         self.watch = None
-        self.ida = self._make_solver(*self.tolerances, roots=self.watching)
+        self.carry_on = False
+        self.ida = self._make_solver(*self.tolerances, roots=self.watching,
+                                     first_step=RESTART_STEP * self.counter.h)
+
+    def retopologised(self):
+        """The bars did not change at the stop: the next advance continues IDA from
+        its own state (no re-initialisation, no restart at order 1); returns True."""
+        self.carry_on = True
+        return True
 
     def retire(self):
         """Release the IDA objects made so far (kept alive for ever if they never
