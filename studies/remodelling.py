@@ -63,7 +63,7 @@ def rss_mb():
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def one(case, cells, remodel, out):
+def one(case, cells, remodel, out, linear_solver=None):
     """Run one case in this process; returns its numbers."""
     import daetissue
     from daetissue.results import recorder as recorder_module
@@ -101,11 +101,12 @@ def one(case, cells, remodel, out):
 
     recorder_module.Recorder.topology_change = change
     driver.Remodeller.__init__ = init
-    start = time.perf_counter()
-    result = daetissue.simulate(scene, "ida", out=out)
-    wall = time.perf_counter() - start
+    start, cpu = time.perf_counter(), time.process_time()
+    result = daetissue.simulate(scene, "ida", out=out, linear_solver=linear_solver)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     row = {"case": case, "cells": cells, "remodel": remodel, "status": result.status,
-           "message": result.message, "wall_s": round(wall, 3), "steps": result.steps,
+           "message": result.message, "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+           "steps": result.steps,
            "n_bars_start": int(len(scene.geometry.bars)),
            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
            "force_end": float(result.force[-1]), **{k: result.stats.get(k) for k in (
@@ -114,8 +115,11 @@ def one(case, cells, remodel, out):
     if remodellers:
         cost = remodellers[0].cost
         changes = max(result.stats.get("topology_changes") or 0, 1)
+        cpu_cost = remodellers[0].cost_cpu
         row["cost_s"] = {k: round(v, 4) for k, v in cost.items()}
+        row["cost_cpu_s"] = {k: round(v, 4) for k, v in cpu_cost.items()}
         row["cost_per_change_s"] = round(sum(cost.values()) / changes, 4)
+        row["cost_cpu_per_change_s"] = round(sum(cpu_cost.values()) / changes, 4)
     if memory:
         row["rss_first_change_mb"] = round(memory[0], 1)
         row["rss_last_change_mb"] = round(memory[-1], 1)

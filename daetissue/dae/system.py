@@ -25,33 +25,14 @@ import scipy.sparse as sp
 
 from ..model.codegen import BufferedFunction, mapped
 from ..model.kernels import bar_functions
+from .assembled import AssembledCondensedSolver, Assembly, Evaluator, drive_kernel
 from .assembly import csc_assembler, dm
+from .condensation import CondensedSolver
 from .drive import SIZE, SegmentDrive
 from .layout import DRIVEN, FIXED, Layout
 
 INPUTS = ("y", "yd", "drive", "mode", "p")
 BATCH = 64                  # states per call of evaluate_many
-
-
-def drive_kernel(bar):
-    """The per-bar forward derivative of the residual kernel seeded at the two ends,
-    (xi, xj, L0, z, zd, mode, p, di, dj) -> (dg, dr) = d(g, r)/dxi di + d(g, r)/dxj dj:
-    the kernel's ``forward(1)`` with the other seeds structurally zero (a map over the
-    bars of this 9-input function is built 4x faster than one of the 16-input
-    ``forward(1)`` itself).  Cached on ``bar``."""
-    cached = getattr(bar, "_drive_kernel", None)
-    if cached is not None:
-        return cached
-    f = bar.residual
-    forward = f.forward(1)
-    args = [ca.SX.sym(f.name_in(k), f.sparsity_in(k)) for k in range(f.n_in())]
-    di, dj = ca.SX.sym("di", bar.dim), ca.SX.sym("dj", bar.dim)
-    nominal = [ca.SX(*f.size_out(k)) for k in range(f.n_out())]     # structural zeros
-    seeds = [di, dj] + [ca.SX(*f.size_in(k)) for k in range(2, f.n_in())]
-    kernel = ca.Function("bar_residual_drive", args + [di, dj],
-                         forward(*args, *nominal, *seeds))
-    bar._drive_kernel = kernel
-    return kernel
 
 
 def cached_bar_functions(law, dim):
@@ -82,9 +63,16 @@ class System:
     layout : daetissue.dae.layout.Layout, optional
         The unknowns' layout (default: the scene's at t = 0); a rebuilt layout gives
         the system of another list of bars.
+    assembled : bool, optional
+        Evaluate without a graph over the bars (daetissue.dae.assembled: numpy gathers
+        and scipy scatters around per-bar kernels kept per law and capacity, so that a
+        rebuild for another list of bars builds index arrays only); default: when the
+        scene remodels.  The graph (``sym``, ``bar_args``, ``function`` ...) is then
+        built on first use, for the users that build their own functions on it (the
+        theta-scheme, the linear probe).
     """
 
-    def __init__(self, scene, force_control=None, layout=None):
+    def __init__(self, scene, force_control=None, layout=None, assembled=None):
         self.scene, self.law = scene, scene.law
         self.layout = layout if layout is not None else Layout.from_scene(scene,
                                                                           force_control)
@@ -99,7 +87,26 @@ class System:
         self.modes = np.zeros(L.nb * L.nsw)
         self._evaluators = []
         self._many = {}
-        self._build()
+        if assembled is None:
+            assembled = getattr(scene, "remodelling", None) is not None
+        if assembled and self.bar_params is not None:
+            raise ValueError("an assembled System needs the law's parameters shared by "
+                             "all bars")
+        self.assembled = bool(assembled)
+        if self.assembled:
+            self._build_assembled()
+        else:
+            self._build()
+
+    #: built on first use by an assembled System (the graph over the bars)
+    GRAPH = frozenset(("sym", "bar_args", "_A_force", "_B"))
+
+    def __getattr__(self, name):
+        # only reached when the attribute is missing: an assembled System's graph
+        if name in System.GRAPH and self.__dict__.get("assembled"):
+            self._build(bind=False)
+            return self.__dict__[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     # the sizes every caller needs
     n = property(lambda self: self.layout.n)
@@ -114,8 +121,45 @@ class System:
         """The :class:`~daetissue.dae.drive.SegmentDrive` of a protocol segment."""
         return SegmentDrive(segment, self.sign, self.H, self.layout.u_index)
 
+    def _build_assembled(self):
+        """The evaluators of daetissue.dae.assembled: the pattern and scatter maps of
+        this layout, the kernels of its capacity (kept across rebuilds)."""
+        L = self.layout
+        self.broadcast = [6]
+        self.A_force = L.equilibrium_scatter()
+        m = self.bar.block_size
+        triplets = L.block_triplets(m, self.block_offsets(), self.bar.block_mask)
+        self.pattern_rows, self.pattern_cols, self.indptr, self._assemble = csc_assembler(
+            *triplets, L.n, L.nb * m)
+        self.nnz = self.pattern_rows.size
+        self.assembly = Assembly(self)
+        made = self.assembly.evaluators()
+        for bound in made.values():
+            bound.set(mode=self.modes, p=self.params)
+            self._evaluators.append(bound)
+        self.residual_eval = self.f_residual = made["residual"]
+        self.jacobian_eval = self.f_jacobian = made["jacobian"]
+        self.observe_eval = self.f_observe = made["observe"]
+        self.monitor_eval = self.f_monitor = made["monitor"]
+        self.events_eval = self.f_events = made["events"]
+        self.drive_eval = self.f_residual_drive = made["residual_drive"]
+        self.__dict__["blocks_eval"] = made["blocks"]
+
+    def block_offsets(self):
+        """Where K, Gz, Rx, Rz lie in a bar's block vector (column-major)."""
+        dim, nz = self.layout.dim, self.layout.nz
+        return {"K": 0, "Gz": dim * dim, "Rx": dim * dim + dim * nz,
+                "Rz": dim * dim + 2 * dim * nz}
+
+    def condensed_solver(self):
+        """IDA's preconditioner (daetissue.dae.condensation.CondensedSolver) for this
+        system; an assembled System's condenses without a graph."""
+        return (AssembledCondensedSolver if self.assembled else CondensedSolver)(self)
+
     # -- the graph -------------------------------------------------------------------
-    def _build(self):
+    def _build(self, bind=True):
+        """The CasADi graph over the bars; ``bind``: its evaluators become the
+        System's (an assembled System builds the graph for other users only)."""
         L = self.layout
         n, nb, nz, dim, nsw = L.n, L.nb, L.nz, L.dim, L.nsw
         sym = self.sym = {"y": ca.MX.sym("y", n), "yd": ca.MX.sym("yd", n),
@@ -144,9 +188,7 @@ class System:
                                               [self.drive_derivative(G)])
 
         m = self.bar.block_size
-        offsets = {"K": 0, "Gz": dim * dim, "Rx": dim * dim + dim * nz,
-                   "Rz": dim * dim + 2 * dim * nz}
-        triplets = L.block_triplets(m, offsets, self.bar.block_mask)
+        triplets = L.block_triplets(m, self.block_offsets(), self.bar.block_mask)
         self.pattern_rows, self.pattern_cols, self.indptr, assemble = csc_assembler(
             *triplets, n, nb * m)
         self.nnz = self.pattern_rows.size
@@ -169,7 +211,8 @@ class System:
         smallest = ca.mmin(mon[:n_margins, :]) if nb else ca.MX(1.0)
         self.f_events = self.function("events", [ca.vertcat(smallest, force,
                                                             ca.vec(mon[n_margins:, :]))])
-
+        if not bind:            # an assembled System keeps its own evaluators
+            return
         self.residual_eval = self.evaluator(self.f_residual)
         self.jacobian_eval = self.evaluator(self.f_jacobian)
         self.observe_eval = self.evaluator(self.f_observe)
@@ -331,6 +374,11 @@ class System:
         """Rows fn(y_k, yd_k, drive_k) of a whole-system function (f_observe,
         f_events, ...) for many states (rows of Y, YD, drives), by one CasADi map over
         ``batch`` states per call (the last call padded with the last state)."""
+        if isinstance(fn, Evaluator):          # an assembled System's: state by state
+            out = np.empty((len(Y), fn.outputs[0].size))
+            for k in range(len(Y)):
+                out[k] = fn(y=Y[k], yd=YD[k], drive=drives[k])[0]
+            return out
         bound = self._many.get((fn.name(), batch))
         if bound is None:
             bound = BufferedFunction(fn.map(f"{fn.name()}_many", "serial", batch,

@@ -28,6 +28,7 @@ from .base import Condition, ProtocolError, Running, measure
 SEGMENT_END_SLACK = 1e-14   # an output within this relative distance of a segment's end
                             # belongs to it (outputs are typed, ends are computed)
 CASCADE_LIMIT = 20          # rebuilds at one instant before the rule is said not to settle
+COST_PARTS = ("triangulate", "rebuild_system", "new_solver", "equilibrate")
 NUDGE = 1e-7                # at a stop the rule is taken at the positions moved this far
                             # (x mean bar length) along their rates: at a root of an
                             # in-circle test the four centres are cocircular to rounding,
@@ -78,9 +79,11 @@ class Remodeller:
         self.stats = integrator.stats
         self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
                           topology_stops=0, topology_unsettled=0)
-        # seconds spent in each part of a change (studies/remodelling.py)
-        self.cost = {"triangulate": 0.0, "rebuild_system": 0.0, "new_solver": 0.0,
-                     "equilibrate": 0.0}
+        # seconds spent in each part of a change (studies/remodelling.py): wall time
+        # and this process's CPU time
+        self.cost = dict.fromkeys(COST_PARTS, 0.0)
+        self.cost_cpu = dict.fromkeys(COST_PARTS, 0.0)
+        self._clock = {}
 
     @staticmethod
     def positions(system, y, drive_vector):
@@ -88,12 +91,20 @@ class Remodeller:
         L = system.layout
         return (L.X_flat + L.D_flat * drive_vector[0] + L.S @ y).reshape(L.n_nodes, L.dim)
 
+    def _start(self, part):
+        self._clock[part] = (time.perf_counter(), time.process_time())
+
+    def _stop(self, part):
+        wall, cpu = self._clock.pop(part)
+        self.cost[part] += time.perf_counter() - wall
+        self.cost_cpu[part] += time.process_time() - cpu
+
     def _triangulate(self, x):
         from ..dae.topology import triangulate
 
-        start = time.perf_counter()
+        self._start("triangulate")
         top = triangulate(x, self.tol, self.boundary, previous=self.topology)
-        self.cost["triangulate"] += time.perf_counter() - start
+        self._stop("triangulate")
         return top
 
     def changed(self, system, t, y, drive):
@@ -154,9 +165,9 @@ class Remodeller:
             # history kept) needs no consistent restart
             if self.integrator.retopologised():
                 return system, y, yd
-        start = time.perf_counter()
+        self._start("equilibrate")
         y, yd = at_segment_start(system, y, drive, t)
-        self.cost["equilibrate"] += time.perf_counter() - start
+        self._stop("equilibrate")
         if removed_all or added_all:
             self.stats["topology_changes"] += 1
             self.stats["bars_removed"] += len(removed_all)
@@ -173,7 +184,7 @@ class Remodeller:
         from ..dae.system import System
         from ..dae.transfer import transfer_states
 
-        start = time.perf_counter()
+        self._start("rebuild_system")
         L = system.layout
         x = self.positions(system, y, vector)
         z = L.z_rest.copy()                                  # every bar's states now
@@ -195,14 +206,14 @@ class Remodeller:
         y_new = np.zeros(layout.n)
         y_new[:layout.n_x] = y[:L.n_x]               # the same nodes, the same unknowns
         system = System(system.scene, layout=layout)
-        self.cost["rebuild_system"] += time.perf_counter() - start
+        self._stop("rebuild_system")
         self.recorder.rebuilt(system, removed, added, t)
-        start = time.perf_counter()
+        self._start("new_solver")
         self.integrator.rebuilt(system)
-        self.cost["new_solver"] += time.perf_counter() - start
-        start = time.perf_counter()
+        self._stop("new_solver")
+        self._start("equilibrate")
         y_new = equilibrate(system, y_new, vector, t=t)
-        self.cost["equilibrate"] += time.perf_counter() - start
+        self._stop("equilibrate")
         self.topology = top
         return system, y_new, removed, added
 

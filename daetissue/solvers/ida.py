@@ -41,7 +41,6 @@ import time
 
 import numpy as np
 
-from ..dae.condensation import CondensedSolver
 from ..dae.diagnosis import domain_exit, singular_equilibrium
 from ..errors import SolverError
 from ..options import LINEAR_SOLVERS
@@ -272,7 +271,7 @@ class IDA(Integrator):
 
     def _condensed_preconditioner(self, setups):
         """IDA's GMRES, preconditioned by the exact condensed solve."""
-        solver = self.condensed = CondensedSolver(self.system)
+        solver = self.condensed = self.system.condensed_solver()
         drive = np.zeros(3)
         timing = self.timing
 
