@@ -345,6 +345,9 @@ class IDA(Integrator):
 
     def step_loop(self, t, y, yd, targets, recorded):
         """One ``step`` per output time, from (t, y, yd); roots handled on return."""
+        if self.ida is None:            # the system was rebuilt: its solver, made now
+            self.ida = self._make_solver(*self.tolerances, roots=self.watching,
+                                         first_step=RESTART_STEP * self.counter.h)
         ida, t1 = self.ida, self.run.t1
         if self.carry_on:
             # a topology stop that changed no bar: the DAE is the same, IDA goes on from
@@ -496,10 +499,12 @@ class IDA(Integrator):
 
     # -- remodelling ------------------------------------------------------------------------
     def rebuilt(self, system):
-        """A new IDA object for the rebuilt ``system`` (its counters carry over).  The
+        """Continue with the rebuilt ``system``: a new IDA object, made at the next
+        advance (a cascade of rebuilds at one instant makes one; its counters carry
+        over), whose first step is the last step before the stop (RESTART_STEP).  The
         old objects are dropped once they have factorised (scikit-sundae frees them
         safely then; see _sundials.keep_alive), so that hundreds of rebuilds do not
-        keep hundreds of solvers."""
+        keep hundreds of solvers -- nor the Systems their callbacks hold."""
         if self.ida is not None:
             self.retire()
         self.system = system
@@ -507,8 +512,6 @@ class IDA(Integrator):
                                                   self.switching, self.remodelling)
         self.watch = None
         self.carry_on = False
-        self.ida = self._make_solver(*self.tolerances, roots=self.watching,
-                                     first_step=RESTART_STEP * self.counter.h)
 
     def retopologised(self):
         """The bars did not change at the stop: the next advance continues IDA from
