@@ -39,7 +39,7 @@ LAW = {"type": "maxwell", "k": 1.0, "eta": 10.0}
 FILTER = 0.2
 
 
-def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0):
+def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0, law=None):
     import daetissue
     from daetissue.scene.synthetic import make_tissue
 
@@ -49,7 +49,7 @@ def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0):
                fmt="%.17g")
     data = {"geometry": {"type": "points", "file": str(folder / "cells.csv"),
                          "filter": FILTER},
-            "law": LAW, "boundary": {"fixed": "bottom", "driven": "top",
+            "law": law or LAW, "boundary": {"fixed": "bottom", "driven": "top",
                                         "direction": direction},
             "protocol": protocol, "output": {"every": every}}
     if remodel:

@@ -401,3 +401,35 @@ def test_without_remodelling_nothing_changes(tmp_path):
         assert "alive" not in f.files
     assert not (tmp_path / "p" / "topology.csv").exists()
     assert result.alive is None and "topology_changes" not in result.summary()
+
+
+@pytest.mark.parametrize("method", ["ida", "theta"])
+def test_a_node_left_without_bars_is_detached(tmp_path, method):
+    """A 3 x 3 lattice with a free node (10) outside its left side, in one triangle
+    (3, 6, 10): stretched, the triangle flattens until the r/R filter removes it, which
+    leaves node 10 without a bar (no equation: the equilibrium would be singular).  The
+    node is detached (an event), held where it was, and the other bars stay the rule's."""
+    P = np.array([[x, y] for y in (0.0, 0.5, 1.0) for x in (0.0, 1.0, 2.0)]
+                 + [[2.5, 0.5], [-0.3, 0.75]], float)
+    P[4] += [0.05, 0.03]
+    data = points_data(tmp_path, P, boundary={"fixed": [0, 1, 2], "driven": [6, 7, 8],
+                                              "direction": "y"},
+                       protocol={"strain": [[0.0, 0.0], [0.45, 0.45]], "end": 0.45},
+                       output={"every": 0.05})
+    scene = remodelling_scene(data)
+    result = (daetissue.simulate(scene, "ida", out=tmp_path / method) if method == "ida"
+              else daetissue.simulate(scene, "theta", dt=0.005, out=tmp_path / method))
+    assert result.success, result.message
+    detached = [e for e in result.events if e[1] == "node_detached"]
+    assert [e[3] for e in detached] == ["node 10"]
+    t_off = detached[0][0]
+    gone = {e[3] for e in result.events if e[1] == "bar_removed" and e[0] == t_off}
+    assert gone == {"3-10", "6-10"}
+    # the rule, independently: node 10 has bars before the detachment and none after
+    for k, t in enumerate(result.fields_t):
+        bars = rule_bars(result.x[k], FILTER)
+        assert {tuple(b) for b in result.bars[result.alive[k]].tolist()} == bars, k
+        assert any(10 in b for b in bars) == (t < t_off), k
+    held = result.x[result.fields_t > t_off][:, 10]
+    assert len(held) >= 2 and np.array_equal(held, np.repeat(held[:1], len(held), 0))
+    assert read_summary(tmp_path / method)["nodes_detached"] == 1

@@ -31,6 +31,10 @@ import scipy.sparse as sp
 from ..model.kernels import bar_functions
 
 FREE, FIXED, DRIVEN = 0, 1, 2
+#: a free node that the remodelling rule left without any bar (the r/R filter removed
+#: every triangle it belonged to): no force acts on it, so it has no equation; it is
+#: held where it was, not an unknown, until a bar reaches it again
+DETACHED = 3
 REST_TOLERANCE = 1e-12      # a start state whose rate residual is below this is at rest
 
 
@@ -44,7 +48,7 @@ class Layout:
     bars : (bars, 2) int array
         Node ids of every bar of the tissue.
     node_kind : (nodes,) int array
-        FREE, FIXED or DRIVEN.
+        FREE, FIXED, DRIVEN or DETACHED.
     law : daetissue.model.laws.Law
         The bars' law (its states and switch functions).
     L0 : (bars,) array
@@ -133,11 +137,12 @@ class Layout:
             rigid &= at_rest(law, X, g.bars, L0, z, params)
         return cls(X, g.bars, kind, law, L0, z, force_control, b.axis, active=~rigid)
 
-    def rebuilt(self, X, bars, L0, z_rest):
+    def rebuilt(self, X, bars, L0, z_rest, node_kind=None):
         """The layout of the same nodes with another list of bars (remodelling): start
-        positions ``X``, and every bar's stress-free length and start states."""
-        return type(self)(X, bars, self.node_kind, self.law, L0, z_rest,
-                          self.force_control, self.axis)
+        positions ``X``, every bar's stress-free length and start states, and the
+        nodes' kinds (default: these; DETACHED for free nodes without a bar)."""
+        return type(self)(X, bars, self.node_kind if node_kind is None else node_kind,
+                          self.law, L0, z_rest, self.force_control, self.axis)
 
     # -- maps ----------------------------------------------------------------------
     def force_scatter(self, target_rows, n_rows):

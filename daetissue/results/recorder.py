@@ -33,7 +33,7 @@ STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
          "preconditioner_setups", "preconditioner_solves",
          "preconditioner_factorisations", "sensitivities", "sensitivity_error_test",
          "sensitivity_phase_ends", "topology_changes", "bars_removed", "bars_added",
-         "topology_stops", "topology_unsettled")
+         "topology_stops", "topology_unsettled", "nodes_detached")
 
 
 class ProgressLine:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..dae.consistent import at_segment_start, equilibrate
 from ..dae.diagnosis import domain_exit
+from ..dae.layout import DETACHED, FREE
 from ..errors import SolverError
 from ..scene import protocol
 from .base import Condition, ProtocolError, Running, measure
@@ -78,7 +79,7 @@ class Remodeller:
         self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
         self.stats = integrator.stats
         self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
-                          topology_stops=0, topology_unsettled=0)
+                          topology_stops=0, topology_unsettled=0, nodes_detached=0)
         # seconds spent in each part of a change (studies/remodelling.py): wall time
         # and this process's CPU time
         self.cost = dict.fromkeys(COST_PARTS, 0.0)
@@ -177,6 +178,24 @@ class Remodeller:
                                           added_all)
         return system, y, yd
 
+    def detach(self, L, bars, x, t):
+        """The nodes' kinds and start positions for the bars ``bars``: a free node of
+        the scene left without a bar is DETACHED where it is now (``x``), a detached
+        one that has bars again is free from where it was held; logged as events."""
+        kind = L.node_kind.copy()
+        X = L.X_flat.reshape(L.n_nodes, L.dim).copy()
+        has_bar = np.bincount(bars.ravel(), minlength=L.n_nodes) > 0
+        lost = (kind == FREE) & ~has_bar
+        back = (kind == DETACHED) & has_bar
+        kind[lost], kind[back] = DETACHED, FREE
+        X[lost] = x[lost]
+        for node in np.flatnonzero(lost):
+            self.recorder.event(t, "node_detached", -1, f"node {node}")
+        for node in np.flatnonzero(back):
+            self.recorder.event(t, "node_attached", -1, f"node {node}")
+        self.stats["nodes_detached"] += int(lost.sum())
+        return kind, X
+
     def rebuild(self, system, t, y, vector, top):
         """The System of the bars ``top.bars`` at the state (t, y): kept bars keep L0
         and states, new ones get |X_j - X_i| and transferred states; the states are the
@@ -190,7 +209,6 @@ class Remodeller:
         z = L.z_rest.copy()                                  # every bar's states now
         z[L.bar_ids] = L.states_of(y)
         bars_new = np.asarray(top.bars, np.int64)
-        X = L.X_flat.reshape(L.n_nodes, L.dim)          # the start, kept as it is
         X_ref = system.scene.geometry.X                  # new bars' stress-free lengths
         if L.nz:
             z_new = transfer_states(x, L.bars_all, z, L.law.states, bars_new)
@@ -202,9 +220,18 @@ class Remodeller:
         gone = matching_bars(bars_new, L.bars_all, L.n_nodes) < 0
         removed = list(map(tuple, L.bars_all[gone].tolist()))
         added = list(map(tuple, bars_new[kept < 0].tolist()))
-        layout = L.rebuilt(X, bars_new, L0_new, z_new)
+        kind, X = self.detach(L, bars_new, x, t)
+        layout = L.rebuilt(X, bars_new, L0_new, z_new, kind)
         y_new = np.zeros(layout.n)
-        y_new[:layout.n_x] = y[:L.n_x]               # the same nodes, the same unknowns
+        if np.array_equal(kind, L.node_kind):
+            y_new[:layout.n_x] = y[:L.n_x]          # the same nodes, the same unknowns
+        else:
+            # the same positions: each free coordinate's displacement from its start
+            # (a node attached again starts where it was held)
+            free = layout.dof >= 0
+            y_new[layout.dof[free]] = (x - X)[free]
+            if layout.force_control:
+                y_new[layout.u_index] = y[L.u_index]
         system = System(system.scene, layout=layout)
         self._stop("rebuild_system")
         self.recorder.rebuilt(system, removed, added, t)
