@@ -5,15 +5,23 @@ Cases, each in its own process (peak memory is the process's):
 
 * ``hold``    a monolayer of CELLS cells (default 2000, Maxwell bars k = 1, eta = 10)
               stretched 50% in 5 s and held to t = 105 s, with and without
-              remodelling: wall time ratio, changes, cost per change split into
-              triangulate / rebuild System / new IDA / re-equilibrate, peak memory and
-              the memory growth from the first change to the last;
-* ``shear``   500 cells, 100% simple shear in 10 s (driven top moved along x);
+              remodelling, REPEATS times alternately (with first, then without first):
+              the medians of the wall and CPU time ratios, changes, cost per change
+              split into triangulate / rebuild System / new IDA / re-equilibrate (wall
+              and CPU), peak memory and the memory growth from the first change to the
+              last;
+* ``shear``   500 cells, 100% simple shear in 10 s (driven top moved along x), Maxwell
+              bars with eta = 1 (with eta = 10 the network buckles near 30% shear,
+              with or without remodelling: IDA stops on a singular equilibrium
+              Jacobian); the alive bars are compared at every output with the filtered
+              Delaunay triangulation of the positions computed independently (SciPy,
+              tests/test_remodelling.py::rule_bars);
 * ``release`` 300 cells stretched 50% in 5 s, held 20 s, released to 25% in 5 s and
               held 20 s, with and without remodelling: the force left at the end,
               drawn with the tissue before and after, changed bars coloured.
 
-    python studies/remodelling.py [--cells 2000] [--quick]
+    python studies/remodelling.py [--cells 2000] [--repeats 3] [--quick]
+        [--cases hold shear release]
 
 writes docs/figures/remodelling.json, remodelling_release.png and
 remodelling_tissue.png.  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
@@ -36,6 +44,9 @@ FIGURES = ROOT / "docs" / "figures"
 # Maxwell bars (3.1-3.23): the porous tissue law of 4.5.3 leaves its admissible domain
 # (P > P0 (1 + c1)/c1) at about t = 44 s of a 50% hold, with or without remodelling
 LAW = {"type": "maxwell", "k": 1.0, "eta": 10.0}
+# the shear: relaxed quickly enough that the bars of the compressed diagonal do not
+# buckle the network (at eta = 10 it buckles near t = 3.2 s without remodelling)
+SHEAR_LAW = {"type": "maxwell", "k": 1.0, "eta": 1.0}
 FILTER = 0.2
 
 
@@ -77,15 +88,16 @@ def one(case, cells, remodel, out, linear_solver=None):
         # with or without remodelling)
         "release": {"strain": [[0.0, 0.0], [5.0, 0.5], [25.0, 0.5], [30.0, 0.25]],
                     "end": 50.0}}
+    law = SHEAR_LAW if case == "shear" else LAW
     scene = scene_of(cells, protocols[case], "x" if case == "shear" else "y", remodel,
-                     every=0.5 if case == "release" else 1.0)
+                     every=0.5 if case == "release" else 1.0, law=law)
     if case == "shear":
         # the scene's strain is the displacement over H, the distance of the two sets'
         # means along x (small): the strain that moves the top by 100% of the height
         b, X = scene.boundary, scene.geometry.X
         height = X[b.driven, 1].mean() - X[b.fixed, 1].mean()
         protocols[case]["strain"][1][1] = height / abs(b.H)
-        scene = scene_of(cells, protocols[case], "x", remodel, every=1.0)
+        scene = scene_of(cells, protocols[case], "x", remodel, every=0.5, law=law)
     memory = []
     remodellers = []
     original_change = recorder_module.Recorder.topology_change
@@ -123,7 +135,23 @@ def one(case, cells, remodel, out, linear_solver=None):
     if memory:
         row["rss_first_change_mb"] = round(memory[0], 1)
         row["rss_last_change_mb"] = round(memory[-1], 1)
+    if case == "shear" and result.alive is not None:
+        row.update(rule_check(result))
     return row
+
+
+def rule_check(result):
+    """At how many outputs the alive bars are the filtered Delaunay triangulation of
+    the positions, computed independently of the package (SciPy and the r/R filter of
+    tests/test_remodelling.py)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_remodelling import rule_bars
+
+    same = [{tuple(b) for b in result.bars[result.alive[k]].tolist()}
+            == rule_bars(result.x[k], FILTER) for k in range(len(result.fields_t))]
+    return {"outputs": len(same), "outputs_with_the_rule_bars": int(sum(same)),
+            "outputs_differing_at_t": [float(t) for t, ok in
+                                       zip(result.fields_t, same) if not ok]}
 
 
 def run_case(case, cells, remodel, out):
@@ -187,13 +215,17 @@ def main(argv=None):
     parser.add_argument("--cells", type=int, default=2000)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--cases", nargs="+", default=["hold", "shear", "release"])
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="runs of the hold case with and without, alternately")
     args = parser.parse_args(argv)
     sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
         {"hold": args.cells, "shear": 500, "release": 300}
     work = Path(tempfile.mkdtemp(prefix="remodelling-study-"))
     rows = []
     for case in args.cases:
-        for remodel in ((True, False) if case != "shear" else (True,)):
+        repeats = args.repeats if case == "hold" else 1
+        order = [(True, False) if k % 2 == 0 else (False, True) for k in range(repeats)]
+        for remodel in (sum(order, ()) if case != "shear" else (True,)):
             out = work / f"{case}-{'on' if remodel else 'off'}"
             row = run_case(case, sizes[case], remodel, out)
             rows.append(row)
@@ -201,12 +233,18 @@ def main(argv=None):
             FIGURES.mkdir(parents=True, exist_ok=True)
             (FIGURES / ("remodelling_quick_rows.json" if args.quick else
                         "remodelling_rows.json")).write_text(json.dumps(rows, indent=2))
-    hold = {r["remodel"]: r for r in rows if r["case"] == "hold"}
+    hold = {on: [r for r in rows if r["case"] == "hold" and r["remodel"] == on]
+            for on in (True, False)}
+    median = lambda on, key: float(np.median([r[key] for r in hold[on]]))
     summary = {"rows": rows,
-               "hold_wall_ratio": round(hold[True]["wall_s"] / hold[False]["wall_s"], 2)
-               if len(hold) == 2 else None,
                "command": "python studies/remodelling.py" + (" --quick" if args.quick
                                                              else "")}
+    if hold[True] and hold[False]:
+        for key in ("wall_s", "cpu_s"):
+            summary[f"hold_{key[:-2]}_ratio_median"] = round(
+                median(True, key) / median(False, key), 2)
+            summary[f"hold_{key}_median"] = {"with": median(True, key),
+                                             "without": median(False, key)}
     FIGURES.mkdir(parents=True, exist_ok=True)
     name = "remodelling_quick" if args.quick else "remodelling"
     (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
