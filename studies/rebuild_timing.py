@@ -7,7 +7,10 @@ synthetic monolayers (``make_tissue``, random packing, the porous law of
 (``--old``, a checkout of main) and after (``--new``) -- each in its own subprocess with
 ``PYTHONPATH=<tree>``, alternately, so that a drift of the shared machine favours
 neither.  Per run: the first System of the process (CasADi kernels built, compiled
-kernels loaded) and the median of ``--rebuilds`` rebuilds with the same bars.
+kernels loaded) and the median of ``--rebuilds`` rebuilds with the same bars, in wall
+and CPU time; and, in a tree that has it, the rebuild of the assembled System a
+remodelling run uses (``System(..., assembled=True)`` and its condensed preconditioner,
+daetissue.dae.assembled: no graph over the bars).
 
     python studies/rebuild_timing.py [--old /work/main] [--new .] [--cells 2000 10000]
         [--repeats 3] [--rebuilds 5]  -> docs/figures/rebuild_timing.csv
@@ -47,14 +50,24 @@ t = time.perf_counter()
 system = System(scene)
 first = time.perf_counter() - t
 L = system.layout
-times = []
-for _ in range(rebuilds):
-    t = time.perf_counter()
-    System(scene, layout=L.rebuilt(L.X_flat.reshape(-1, 2), L.bars_all, L.L0_all,
-                                   L.z_rest))
-    times.append(time.perf_counter() - t)
-print(json.dumps({"bars": int(L.n_bars_total), "first": first,
-                  "rebuild": float(np.median(times))}))
+def timed(**options):
+    wall, cpu = [], []
+    for _ in range(rebuilds):
+        t, c = time.perf_counter(), time.process_time()
+        s = System(scene, layout=L.rebuilt(L.X_flat.reshape(-1, 2), L.bars_all,
+                                           L.L0_all, L.z_rest), **options)
+        if options:
+            s.condensed_solver()
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return float(np.median(wall)), float(np.median(cpu))
+row = {"bars": int(L.n_bars_total), "first": first}
+row["rebuild"], row["rebuild_cpu"] = timed()
+try:
+    row["assembled"], row["assembled_cpu"] = timed(assembled=True)
+except TypeError:                       # a tree without the assembled System
+    row["assembled"] = row["assembled_cpu"] = None
+print(json.dumps(row))
 """
 
 
@@ -84,15 +97,22 @@ def main(argv=None):
             order = ("old", "new") if k % 2 == 0 else ("new", "old")
             for which in order:
                 got[which].append(run(getattr(args, which), cells, args.rebuilds))
-        med = {w: {key: statistics.median(r[key] for r in got[w])
-                   for key in ("first", "rebuild")} for w in got}
+        med = {w: {key: (statistics.median(r[key] for r in got[w])
+                         if got[w][0].get(key) is not None else None)
+                   for key in ("first", "rebuild", "rebuild_cpu", "assembled",
+                               "assembled_cpu")} for w in got}
         row = {"cells": cells, "bars": got["new"][0]["bars"],
                "first_old_s": round(med["old"]["first"], 4),
                "first_new_s": round(med["new"]["first"], 4),
                "rebuild_old_s": round(med["old"]["rebuild"], 4),
                "rebuild_new_s": round(med["new"]["rebuild"], 4),
                "rebuild_ratio_old_over_new": round(med["old"]["rebuild"]
-                                                   / med["new"]["rebuild"], 2)}
+                                                   / med["new"]["rebuild"], 2),
+               "rebuild_cpu_new_s": round(med["new"]["rebuild_cpu"], 4),
+               "assembled_new_s": med["new"]["assembled"] and round(
+                   med["new"]["assembled"], 4),
+               "assembled_cpu_new_s": med["new"]["assembled_cpu"] and round(
+                   med["new"]["assembled_cpu"], 4)}
         rows.append(row)
         print(row, flush=True)
     out = Path(args.out)
