@@ -433,3 +433,45 @@ def test_a_node_left_without_bars_is_detached(tmp_path, method):
     held = result.x[result.fields_t > t_off][:, 10]
     assert len(held) >= 2 and np.array_equal(held, np.repeat(held[:1], len(held), 0))
     assert read_summary(tmp_path / method)["nodes_detached"] == 1
+
+
+@pytest.mark.parametrize("force_control", [False, True])
+def test_assembled_system_is_the_graph(tmp_path, force_control):
+    """A remodelling scene's System has no graph over its bars (daetissue.dae.assembled:
+    numpy gathers, per-bar kernels over bar slots, scipy scatters); every evaluator and
+    the condensed preconditioner's solve equal those of the CasADi graph of the same
+    layout (an independent assembly of the same kernels), with and without the
+    force-control row, on a tissue whose compiled kernels are padded (nb not a multiple
+    of 128)."""
+    from daetissue.dae.system import System
+
+    P = make_tissue(80, packing="random", seed=3, jitter=0.1)
+    data = points_data(tmp_path, P, protocol={"strain": [[0.0, 0.0], [2.0, 0.4]],
+                                              "end": 2.0})
+    if force_control:
+        data["protocol"] = {"phase": [{"control": "force", "value": 0.01,
+                                       "duration": 2.0}]}
+    scene = remodelling_scene(data)
+    graph = System(scene, assembled=False, force_control=force_control or None)
+    flat = System(scene, force_control=force_control or None)
+    assert flat.assembled and not graph.assembled and flat.nb % 128
+    rng = np.random.default_rng(1)
+    y, yd = rng.normal(size=graph.n) * 1e-2, rng.normal(size=graph.n) * 1e-2
+    drive = np.array([0.05, 0.01, 0.7 if force_control else 0.0])
+    close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-13,
+                                                    atol=1e-14 * np.abs(b).max())
+    for name in ("residual_eval", "observe_eval", "monitor_eval", "events_eval",
+                 "drive_eval"):
+        close(flat.evaluate(getattr(flat, name), y, yd, drive),
+              graph.evaluate(getattr(graph, name), y, yd, drive))
+    close(flat.blocks(y, yd, drive, 3.0)[0], graph.blocks(y, yd, drive, 3.0)[0])
+    close(flat.jacobian(y, yd, drive, 3.0).toarray(),
+          graph.jacobian(y, yd, drive, 3.0).toarray())
+    solvers = [s.condensed_solver() for s in (flat, graph)]
+    for s in solvers:
+        s.setup(y, yd, drive, 3.0)
+    r = rng.normal(size=graph.n)
+    close(solvers[0].solve(r), solvers[1].solve(r))
+    batch = [np.array([v, v]) for v in (y, yd, drive)]
+    close(flat.evaluate_many(flat.f_observe, *batch),
+          graph.evaluate_many(graph.f_observe, *batch))

@@ -27,8 +27,10 @@ How a segment is integrated, and why it has this shape (docs/integrators.md):
 * Remodelling (``scene.remodelling``): the topology's root functions (in-circle
   determinants, r/R margins; daetissue.dae.topology) follow the others, in a fixed
   number of slots (TOPOLOGY_SLOTS per node, the unused ones at 1), so that a new
-  topology with the same bars only re-initialises IDA; a root ends the advance with
-  ``remodel`` and the driver rebuilds; ``rebuilt(system)`` makes a new IDA object.
+  topology with the same bars keeps the IDA object, which goes on from its own state
+  (``retopologised``); a root ends the advance with ``remodel`` and the driver
+  rebuilds; after ``rebuilt(system)`` the next advance makes a new IDA object whose
+  first step is the last one before the stop (RESTART_STEP).
   Like the switch roots they carry an offset (TOPOLOGY_OFFSET): right after a change
   the new topology's root is zero to rounding, and would fire again at once.
 
