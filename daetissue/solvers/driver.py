@@ -21,6 +21,7 @@ import numpy as np
 
 from ..dae.consistent import at_segment_start, equilibrate
 from ..dae.diagnosis import domain_exit
+from ..dae.layout import DETACHED, FREE
 from ..errors import SolverError
 from ..scene import protocol
 from .base import Condition, ProtocolError, Running, measure
@@ -28,6 +29,7 @@ from .base import Condition, ProtocolError, Running, measure
 SEGMENT_END_SLACK = 1e-14   # an output within this relative distance of a segment's end
                             # belongs to it (outputs are typed, ends are computed)
 CASCADE_LIMIT = 20          # rebuilds at one instant before the rule is said not to settle
+COST_PARTS = ("triangulate", "rebuild_system", "new_solver", "equilibrate")
 NUDGE = 1e-7                # at a stop the rule is taken at the positions moved this far
                             # (x mean bar length) along their rates: at a root of an
                             # in-circle test the four centres are cocircular to rounding,
@@ -77,10 +79,12 @@ class Remodeller:
         self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
         self.stats = integrator.stats
         self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
-                          topology_stops=0, topology_unsettled=0)
-        # seconds spent in each part of a change (studies/remodelling.py)
-        self.cost = {"triangulate": 0.0, "rebuild_system": 0.0, "new_solver": 0.0,
-                     "equilibrate": 0.0}
+                          topology_stops=0, topology_unsettled=0, nodes_detached=0)
+        # seconds spent in each part of a change (studies/remodelling.py): wall time
+        # and this process's CPU time
+        self.cost = dict.fromkeys(COST_PARTS, 0.0)
+        self.cost_cpu = dict.fromkeys(COST_PARTS, 0.0)
+        self._clock = {}
 
     @staticmethod
     def positions(system, y, drive_vector):
@@ -88,12 +92,20 @@ class Remodeller:
         L = system.layout
         return (L.X_flat + L.D_flat * drive_vector[0] + L.S @ y).reshape(L.n_nodes, L.dim)
 
+    def _start(self, part):
+        self._clock[part] = (time.perf_counter(), time.process_time())
+
+    def _stop(self, part):
+        wall, cpu = self._clock.pop(part)
+        self.cost[part] += time.perf_counter() - wall
+        self.cost_cpu[part] += time.process_time() - cpu
+
     def _triangulate(self, x):
         from ..dae.topology import triangulate
 
-        start = time.perf_counter()
+        self._start("triangulate")
         top = triangulate(x, self.tol, self.boundary, previous=self.topology)
-        self.cost["triangulate"] += time.perf_counter() - start
+        self._stop("triangulate")
         return top
 
     def changed(self, system, t, y, drive):
@@ -149,9 +161,14 @@ class Remodeller:
         else:
             raise SolverError(f"remodelling at t = {t:.10g}: the rule's bars did not "
                               f"settle after {CASCADE_LIMIT} rebuilds", t)
-        start = time.perf_counter()
+        if not (removed_all or added_all):
+            # the same bars: an integrator that goes on from its own state (IDA, its
+            # history kept) needs no consistent restart
+            if self.integrator.retopologised():
+                return system, y, yd
+        self._start("equilibrate")
         y, yd = at_segment_start(system, y, drive, t)
-        self.cost["equilibrate"] += time.perf_counter() - start
+        self._stop("equilibrate")
         if removed_all or added_all:
             self.stats["topology_changes"] += 1
             self.stats["bars_removed"] += len(removed_all)
@@ -159,9 +176,25 @@ class Remodeller:
             force_after = measure(system, drive, t, y, yd)[0]
             self.recorder.topology_change(t, force_before, force_after, removed_all,
                                           added_all)
-        else:
-            self.integrator.retopologised()
         return system, y, yd
+
+    def detach(self, L, bars, x, t):
+        """The nodes' kinds and start positions for the bars ``bars``: a free node of
+        the scene left without a bar is DETACHED where it is now (``x``), a detached
+        one that has bars again is free from where it was held; logged as events."""
+        kind = L.node_kind.copy()
+        X = L.X_flat.reshape(L.n_nodes, L.dim).copy()
+        has_bar = np.bincount(bars.ravel(), minlength=L.n_nodes) > 0
+        lost = (kind == FREE) & ~has_bar
+        back = (kind == DETACHED) & has_bar
+        kind[lost], kind[back] = DETACHED, FREE
+        X[lost] = x[lost]
+        for node in np.flatnonzero(lost):
+            self.recorder.event(t, "node_detached", -1, f"node {node}")
+        for node in np.flatnonzero(back):
+            self.recorder.event(t, "node_attached", -1, f"node {node}")
+        self.stats["nodes_detached"] += int(lost.sum())
+        return kind, X
 
     def rebuild(self, system, t, y, vector, top):
         """The System of the bars ``top.bars`` at the state (t, y): kept bars keep L0
@@ -170,13 +203,12 @@ class Remodeller:
         from ..dae.system import System
         from ..dae.transfer import transfer_states
 
-        start = time.perf_counter()
+        self._start("rebuild_system")
         L = system.layout
         x = self.positions(system, y, vector)
         z = L.z_rest.copy()                                  # every bar's states now
         z[L.bar_ids] = L.states_of(y)
         bars_new = np.asarray(top.bars, np.int64)
-        X = L.X_flat.reshape(L.n_nodes, L.dim)          # the start, kept as it is
         X_ref = system.scene.geometry.X                  # new bars' stress-free lengths
         if L.nz:
             z_new = transfer_states(x, L.bars_all, z, L.law.states, bars_new)
@@ -188,18 +220,27 @@ class Remodeller:
         gone = matching_bars(bars_new, L.bars_all, L.n_nodes) < 0
         removed = list(map(tuple, L.bars_all[gone].tolist()))
         added = list(map(tuple, bars_new[kept < 0].tolist()))
-        layout = L.rebuilt(X, bars_new, L0_new, z_new)
+        kind, X = self.detach(L, bars_new, x, t)
+        layout = L.rebuilt(X, bars_new, L0_new, z_new, kind)
         y_new = np.zeros(layout.n)
-        y_new[:layout.n_x] = y[:L.n_x]               # the same nodes, the same unknowns
+        if np.array_equal(kind, L.node_kind):
+            y_new[:layout.n_x] = y[:L.n_x]          # the same nodes, the same unknowns
+        else:
+            # the same positions: each free coordinate's displacement from its start
+            # (a node attached again starts where it was held)
+            free = layout.dof >= 0
+            y_new[layout.dof[free]] = (x - X)[free]
+            if layout.force_control:
+                y_new[layout.u_index] = y[L.u_index]
         system = System(system.scene, layout=layout)
-        self.cost["rebuild_system"] += time.perf_counter() - start
+        self._stop("rebuild_system")
         self.recorder.rebuilt(system, removed, added, t)
-        start = time.perf_counter()
+        self._start("new_solver")
         self.integrator.rebuilt(system)
-        self.cost["new_solver"] += time.perf_counter() - start
-        start = time.perf_counter()
+        self._stop("new_solver")
+        self._start("equilibrate")
         y_new = equilibrate(system, y_new, vector, t=t)
-        self.cost["equilibrate"] += time.perf_counter() - start
+        self._stop("equilibrate")
         self.topology = top
         return system, y_new, removed, added
 

@@ -27,8 +27,10 @@ How a segment is integrated, and why it has this shape (docs/integrators.md):
 * Remodelling (``scene.remodelling``): the topology's root functions (in-circle
   determinants, r/R margins; daetissue.dae.topology) follow the others, in a fixed
   number of slots (TOPOLOGY_SLOTS per node, the unused ones at 1), so that a new
-  topology with the same bars only re-initialises IDA; a root ends the advance with
-  ``remodel`` and the driver rebuilds; ``rebuilt(system)`` makes a new IDA object.
+  topology with the same bars keeps the IDA object, which goes on from its own state
+  (``retopologised``); a root ends the advance with ``remodel`` and the driver
+  rebuilds; after ``rebuilt(system)`` the next advance makes a new IDA object whose
+  first step is the last one before the stop (RESTART_STEP).
   Like the switch roots they carry an offset (TOPOLOGY_OFFSET): right after a change
   the new topology's root is zero to rounding, and would fire again at once.
 
@@ -41,7 +43,6 @@ import time
 
 import numpy as np
 
-from ..dae.condensation import CondensedSolver
 from ..dae.diagnosis import domain_exit, singular_equilibrium
 from ..errors import SolverError
 from ..options import LINEAR_SOLVERS
@@ -57,6 +58,10 @@ LIST_SUM_LIMIT = 64         # up to this many unknowns, Python's sum of a list c
 TOPOLOGY_OFFSET = 1e-12     # the topology roots fire at -this: at a restart after a change
                             # the new topology's roots are zero to rounding (the centres
                             # are cocircular there), and must not fire again at once
+RESTART_STEP = 1.0          # after a change of the bars IDA restarts (order 1) with this
+                            # times the last step before the stop as its first step,
+                            # not from its own estimate (~1e-6 s), which it creeps up
+                            # from over ~20 steps (studies/remodelling.py)
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
 
@@ -70,12 +75,14 @@ class _Counter:
     re-evaluation after a root return).
     """
 
-    __slots__ = ("t_last", "steps", "excluded")
+    __slots__ = ("t_last", "steps", "excluded", "t_step", "h")
 
     def __init__(self):
         self.t_last = -math.inf
         self.steps = 0
         self.excluded = set()
+        self.t_step = -math.inf     # the end of the last counted step (or the init time)
+        self.h = 0.0                # the size of the last counted step (restart hint)
 
 
 class IDA(Integrator):
@@ -134,9 +141,10 @@ class IDA(Integrator):
         self.ida = self._make_solver(rtol, atol, roots=self.watching)
         self.watch = None
         self.one_step = False                 # follow every internal step (step_loop)
+        self.carry_on = False                 # the next advance continues IDA's own state
 
     # -- callbacks ----------------------------------------------------------------------
-    def _make_solver(self, rtol, atol, roots):
+    def _make_solver(self, rtol, atol, roots, first_step=0.0):
         s = self.system
         this = self             # the callbacks read the running segment from here
         R = s.residual_eval
@@ -203,6 +211,8 @@ class IDA(Integrator):
                 counter.t_last = t
                 if t not in excluded:
                     counter.steps += 1
+                    counter.h = t - counter.t_step
+                    counter.t_step = t
             e_y[:] = y
             e_yd[:] = yp
             this.fill(e_drive, t)
@@ -236,7 +246,8 @@ class IDA(Integrator):
             jacfn = _timed(jacfn, self.timing, "jacobian")
             eventsfn = _timed(eventsfn, self.timing, "events", copy_from=eventsfn)
         options = dict(rtol=rtol, atol=atol, max_num_steps=int(self.max_steps),
-                       algebraic_idx=list(range(s.n_x)) or None)
+                       algebraic_idx=list(range(s.n_x)) or None,
+                       first_step=float(first_step))
         if roots:
             self.eventsfn = eventsfn
             options.update(eventsfn=eventsfn, num_events=n_events)
@@ -263,7 +274,7 @@ class IDA(Integrator):
 
     def _condensed_preconditioner(self, setups):
         """IDA's GMRES, preconditioned by the exact condensed solve."""
-        solver = self.condensed = CondensedSolver(self.system)
+        solver = self.condensed = self.system.condensed_solver()
         drive = np.zeros(3)
         timing = self.timing
 
@@ -345,7 +356,16 @@ class IDA(Integrator):
         With ``one_step`` (a subclass that follows every internal step), one ``step``
         per internal step instead, each handed to :meth:`accepted`, and the outputs
         interpolated by IDA within the last step."""
-        self.init(t, y, yd)
+        if self.ida is None:            # the system was rebuilt: its solver, made now
+            self.ida = self._make_solver(*self.tolerances, roots=self.watching,
+                                         first_step=RESTART_STEP * self.counter.h)
+        if self.carry_on:
+            # a topology stop that changed no bar: the DAE is the same, IDA goes on from
+            # its own state and history (its root functions are re-evaluated at the
+            # stop, so the new topology's roots take over there)
+            self.carry_on = False
+        else:
+            self.init(t, y, yd)
         last = (t, y, yd)                       # the last state known to be admissible
         mode = "onestep" if self.one_step else "normal"
         t_step = t                              # the end of IDA's last internal step
@@ -481,7 +501,7 @@ class IDA(Integrator):
             raise SolverError(self.domain_message(sol.y, sol.yp, t), t)
 
     def init(self, t, y, yd):
-        self.counter.t_last = t
+        self.counter.t_last = self.counter.t_step = t
         self.evals_before = (self.stats["residual_evals"], self.stats["jacobian_evals"])
         self.ida.init_step(t, y, yd)
 
@@ -509,17 +529,25 @@ class IDA(Integrator):
 
     # -- remodelling ------------------------------------------------------------------------
     def rebuilt(self, system):
-        """A new IDA object for the rebuilt ``system`` (its counters carry over).  The
+        """Continue with the rebuilt ``system``: a new IDA object, made at the next
+        advance (a cascade of rebuilds at one instant makes one; its counters carry
+        over), whose first step is the last step before the stop (RESTART_STEP).  The
         old objects are dropped once they have factorised (scikit-sundae frees them
         safely then; see _sundials.keep_alive), so that hundreds of rebuilds do not
-        keep hundreds of solvers."""
+        keep hundreds of solvers -- nor the Systems their callbacks hold."""
         if self.ida is not None:
             self.retire()
         self.system = system
         self.linear_solver = choose_linear_solver(system, self.linear_choice,
                                                   self.switching, self.remodelling)
         self.watch = None
-        self.ida = self._make_solver(*self.tolerances, roots=self.watching)
+        self.carry_on = False
+
+    def retopologised(self):
+        """The bars did not change at the stop: the next advance continues IDA from
+        its own state (no re-initialisation, no restart at order 1); returns True."""
+        self.carry_on = True
+        return True
 
     def retire(self):
         """Release the IDA objects made so far (kept alive for ever if they never
