@@ -190,6 +190,18 @@ class SegmentSensitivities:
         dforce = self.graph.force(y, yd, self.drive.at(t), S, self.drive_sensitivity(t))
         self.outputs[float(t)] = np.concatenate([dforce, self.graph.means(S).ravel()])
 
+    def keep_many(self, ts, Y, YD, drives, S, dd):
+        """The output sensitivities at many times by one batched evaluation: rows of
+        Y, YD, drives (k, 3), S (k, n P: column k's n entries after each other, as
+        integrated) and dd (k, 3 P)."""
+        s, P, k = self.system, self.P, len(ts)
+        dforce = self.graph.force_many(Y, YD, drives, S, dd)
+        means = (S.reshape(k, P, s.n)[:, :, s.n_x:].reshape(k, P, s.nb, s.nz)
+                 .mean(axis=2).transpose(0, 2, 1).reshape(k, -1) if s.nb
+                 else np.zeros((k, s.nz * P)))
+        for t, row in zip(ts, np.hstack([dforce, means])):
+            self.outputs[float(t)] = row
+
     def table(self, times):
         """{name: {"force": array, "mean_<state>": array}} over ``times`` (NaN where
         no sensitivity was kept)."""
@@ -443,16 +455,10 @@ class SensitivityIDA(SegmentSensitivities, IDA):
     def record_many(self, ts, Y, YD, drives):
         """A chunk's outputs (``solve``'s C loop), their sensitivities by one batched
         evaluation."""
-        s, n, P = self.system, self.system.n, self.P
+        n, P = self.system.n, self.P
         dd = np.array([self.drive_sensitivity(t).T.ravel() for t in ts]) \
             if self.coef_any else np.zeros((len(ts), SIZE * P))
-        dforce = self.graph.force_many(Y[:, :n], YD[:, :n], drives, Y[:, n:], dd)
-        k = len(ts)
-        means = (Y[:, n:].reshape(k, P, n)[:, :, s.n_x:].reshape(k, P, s.nb, s.nz)
-                 .mean(axis=2).transpose(0, 2, 1).reshape(k, -1) if s.nb
-                 else np.zeros((k, s.nz * P)))
-        for t, row in zip(ts, np.hstack([dforce, means])):
-            self.outputs[float(t)] = row
+        self.keep_many(ts, Y[:, :n], YD[:, :n], drives, Y[:, n:], dd)
         super().record_many(ts, Y[:, :n], YD[:, :n], drives)
 
     def system_part(self, Y):
