@@ -82,6 +82,12 @@ def test_compiled_sensitivity_residual_is_the_directional_derivative_of_the_resi
         F(0)
         # central differences: h^2 |F'''| / 6 + eps |F| / h, ~1e-9 relative here
         assert np.abs(got[:, k] - fd).max() < 1e-7 * np.abs(fd).max(), names[k]
+    # the outputs' d(force)/dp through the compiled tangent kernel, against CasADi's
+    # forward derivative of the force's graph (the rates held: Sd does not enter)
+    extra = dict(S=S.T.ravel(), Sd=Sd.T.ravel(), dd=dd.T.ravel())
+    compiled = system.evaluator(graph.f_force)(y=y, yd=yd, drive=drive, **extra)[0]
+    reference = system.evaluator(graph.f_force_graph)(y=y, yd=yd, drive=drive, **extra)[0]
+    assert np.abs(compiled - reference).max() < 1e-12 * np.abs(reference).max()
 
 
 def test_multi_column_condensed_solve_is_the_columnwise_solve():

@@ -184,7 +184,13 @@ class SensitivityGraph:
         fp = ca.horzcat(*[fp[:, k] if k >= 0 else ca.MX(1, 1) for k in self.index]) \
             if P else ca.MX(1, 0)
         dforce = ca.jtimes(force, ca.vertcat(y, drive), ca.vertcat(S, dd)) + fp
-        self.f_force = s.function("sensitivity_force", [ca.densify(dforce)], extra=extra)
+        # the same through the compiled tangent kernel (the outputs' hot path: 0.2 ms
+        # a state against 1.4 ms for CasADi's virtual machine on the 300-cell
+        # monolayer); the uncompiled one stays for tests
+        self.f_force_graph = s.function("sensitivity_force_graph", [ca.densify(dforce)],
+                                        extra=extra)
+        self.f_force = s.function("sensitivity_force", [ca.densify(self.tangent_force())],
+                                  extra=extra)
         self.residual_eval = s.evaluator(self.f_residual)
         self.force_eval = s.evaluator(self.f_force)
         # F_y and F_ydot (CSC data on the system's pattern) in one call: the block
@@ -222,19 +228,12 @@ class SensitivityGraph:
                 unit[index, k] = 1.0
         return unit
 
-    def tangent_residual(self):
-        """MX: F_y S + F_ydot Sd + F_p + F_drive dd (n x P) through the per-bar tangent
-        kernel (:func:`bar_tangent`), mapped over bars x parameters and compiled like the
-        residual (daetissue.model.codegen.mapped): the P directions are P copies of the
-        bars, each with its seeds -- the gathered S, Sd, d(drive)/dp and the unit vector
-        of its parameter -- and the equilibrium rows are the forward derivative of the
-        (linear but for the force-control row) assembly, column by column."""
+    def bar_tangents(self, S, Sd, dd):
+        """MX (dim + nz, nb P): every bar's forward derivative of (g, r) along the
+        gathered S, Sd, d(drive)/dp and the unit vector of each parameter, column
+        k nb + b for bar b and parameter k (the compiled tangent kernel, mapped)."""
         s, L, P = self.system, self.system.layout, self.P
-        n, nb, nz, dim, nx = s.n, s.nb, s.nz, s.dim, s.n_x
-        y, drive = s.sym["y"], s.sym["drive"]
-        S, Sd, dd = self.sym["S"], self.sym["Sd"], self.sym["dd"]
-        if P == 0:
-            return ca.MX(n, 0)
+        nb, nz, dim, nx = s.nb, s.nz, s.dim, s.n_x
         # the positions' directions: x_all = X + D u_applied + S_y y is affine in (y, drive)
         dx_all = ca.mtimes(dm(L.D_flat[:, None]), dd[0, :]) + ca.mtimes(dm(L.S), S)
         cols = nb * P                       # column k nb + b: bar b, parameter k
@@ -244,7 +243,35 @@ class SensitivityGraph:
         dZd = ca.reshape(Sd[nx:, :], nz, cols)
         dp = dm(np.repeat(self.unit_directions(), nb, axis=1))
         base = [ca.repmat(a, 1, P) for a in s.bar_args[:6]] + [s.bar_args[6]]
-        out = mapped(bar_tangent(s.bar), cols, [6])(*base, dXi, dXj, dZ, dZd, dp)
+        return mapped(bar_tangent(s.bar), cols, [6])(*base, dXi, dXj, dZ, dZd, dp)
+
+    def tangent_force(self):
+        """MX (1 x P): d(force)/dp at a fixed time -- along S and d(drive)/dp, the rates
+        held -- through the compiled tangent kernel: the force is sign B vec(G), linear
+        in the bars' end forces, so its derivative is sign B vec(dG)."""
+        s, P, nb, dim = self.system, self.P, self.system.nb, self.system.dim
+        if P == 0:
+            return ca.MX(1, 0)
+        S, dd = self.sym["S"], self.sym["dd"]
+        out = self.bar_tangents(S, ca.MX.zeros(S.shape), dd)
+        B = dm(s.layout.boundary_scatter(DRIVEN))
+        return ca.horzcat(*[s.sign * ca.mtimes(B, ca.vec(out[:dim, k * nb:(k + 1) * nb]))
+                            for k in range(P)])
+
+    def tangent_residual(self):
+        """MX: F_y S + F_ydot Sd + F_p + F_drive dd (n x P) through the per-bar tangent
+        kernel (:func:`bar_tangent`), mapped over bars x parameters and compiled like the
+        residual (daetissue.model.codegen.mapped): the P directions are P copies of the
+        bars, each with its seeds -- the gathered S, Sd, d(drive)/dp and the unit vector
+        of its parameter -- and the equilibrium rows are the forward derivative of the
+        (linear but for the force-control row) assembly, column by column."""
+        s, P = self.system, self.P
+        n, nb, nz, dim = s.n, s.nb, s.nz, s.dim
+        y, drive = s.sym["y"], s.sym["drive"]
+        S, Sd, dd = self.sym["S"], self.sym["Sd"], self.sym["dd"]
+        if P == 0:
+            return ca.MX(n, 0)
+        out = self.bar_tangents(S, Sd, dd)
         # the equilibrium rows' derivative, with G given: linear in (G, y, drive)
         # but for the force-control row's c (sign sum g - F) + (1 - c)(u - u_applied),
         # whose G enters times the direction of c; without force control G's value
