@@ -31,7 +31,7 @@ from .solvers.theta import Theta
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
              profile=False, keep_state=False, resume=False, keep_fields=True,
-             sensitivities=None, sensitivity_error_test=None):
+             sensitivities=None, sensitivity_error_test=None, sensitivity_method=None):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
@@ -78,6 +78,10 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         Include the sensitivities in IDA's error test (IDAS's errconS; default
         False, as IDAS's: the steps are those of the run without sensitivities;
         docs/sensitivities.md measures the difference).
+    sensitivity_method : {"staggered", "augmented"}, optional
+        How IDA integrates them: staggered on its own steps (the default on tissues
+        out of the error test without root functions) or as one augmented DAE (the
+        default otherwise); docs/sensitivities.md.
 
     Returns
     -------
@@ -90,7 +94,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
                           max_steps=max_steps, switching=switching,
                           linear_solver=linear_solver)
     if sensitivities is not None:
-        _refuse_sensitivities(opts["method"], resume, sensitivity_error_test)
+        _refuse_sensitivities(opts["method"], resume, sensitivity_error_test,
+                              sensitivity_method)
     _refuse_with_remodelling(scene, opts, resume, sensitivities)
     _warn_coarse_sampling(scene)
     system = System(scene)
@@ -123,7 +128,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
             stats = without_unknowns(system, recorder)
         else:
             integrator = _integrator(system, recorder, opts, profile, sensitivities,
-                                     sensitivity_error_test)
+                                     sensitivity_error_test, sensitivity_method)
             stats = run_protocol(system, recorder, integrator, resume=from_checkpoint)
     except SolverError as exc:
         stats = integrator.stats if integrator is not None else {"steps": recorder.steps}
@@ -169,11 +174,15 @@ def solver_options(scene, **given):
     return opts
 
 
-def _refuse_sensitivities(method, resume, error_test=None):
-    """Sensitivities are integrated from the start of the run; the error test is IDA's."""
+def _refuse_sensitivities(method, resume, error_test=None, sensitivity_method=None):
+    """Sensitivities are integrated from the start of the run; the error test and the
+    choice of method are IDA's."""
     if method != "ida" and error_test:
         raise DaetissueError("sensitivity_error_test applies to method 'ida' only: the "
                              "theta-scheme has no error test")
+    if method != "ida" and sensitivity_method is not None:
+        raise DaetissueError("sensitivity_method applies to method 'ida' only: the "
+                             "theta-scheme differentiates its own steps")
     if resume:
         raise DaetissueError("sensitivities cannot be resumed from a checkpoint "
                              "(the checkpoint holds no sensitivities): run afresh")
@@ -212,7 +221,8 @@ def _with_sensitivities(result, integrator, recorder):
     return result
 
 
-def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=None):
+def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=None,
+                sensitivity_method=None):
     """The integrator of ``opts["method"]`` with its options."""
     if sensitivities is not None:
         if system.n == 0:
@@ -223,7 +233,8 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
                                     theta=opts["theta"], tol=opts["newton_tol"],
                                     maxiter=opts["newton_maxiter"])
         return sensitivity_integrator(system, recorder, sensitivities, error_test,
-                                      rtol=opts["rtol"], atol=opts["atol"],
+                                      sensitivity_method, rtol=opts["rtol"],
+                                      atol=opts["atol"],
                                       max_steps=opts["max_steps"],
                                       switching=opts["switching"], profile=profile)
     if opts["method"] == "ida":

@@ -62,6 +62,11 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
                                                dict(linear_solver="condensed"), 0, False)]
     # the default: out of the error test (IDAS's errconS off); in it measured with p = 2
     runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
+    if scene.geometry.n_bars > 1:
+        # on tissues the default is staggered: the augmented DAE beside it
+        runs += [(f"p = {p}, augmented", dict(sensitivities=NAMES[:p],
+                                            sensitivity_method="augmented"), p, False)
+                 for p in (1, 2)]
     ref = None
     if reference:
         runs += [("p = 2, error test on",

@@ -346,6 +346,31 @@ def test_staggered_sensitivities_of_a_bar_are_the_closed_forms(kind, monkeypatch
         assert relative_error(r.sensitivities[name]["force"], d) < 1e-6, name
 
 
+def test_the_method_is_chosen_or_asked_for_and_refused_where_it_does_not_apply():
+    k, eta = 1.3, 2.1
+    law = {"type": "maxwell", "k": k, "eta": eta}
+    hold = {"strain": [[0.0, 0.3]], "end": 2.0}
+    bar = sensitivity_run(law, hold, ["law.k"])
+    assert bar.stats["sensitivity_method"] == "augmented"        # a bar: the dense LU
+    asked = sensitivity_run(law, hold, ["law.k"], sensitivity_method="staggered")
+    assert asked.stats["sensitivity_method"] == "staggered"
+    # the two methods, each to 1e-6 of (3.38), agree with each other
+    assert relative_error(asked.sensitivities["law.k"]["force"],
+                          bar.sensitivities["law.k"]["force"]) < 2e-6
+    scene = daetissue.scene_from_dict(bar_scene(law, hold, {"every": 0.1}))
+    with pytest.raises(DaetissueError, match="^sensitivity_method 'staggered' needs the "
+                       "sensitivities out of the error test"):
+        daetissue.simulate(scene, sensitivities=["law.k"], sensitivity_error_test=True,
+                           sensitivity_method="staggered")
+    with pytest.raises(DaetissueError, match="^sensitivity_method 'exact': one of "
+                       "'staggered', 'augmented'$"):
+        daetissue.simulate(scene, sensitivities=["law.k"], sensitivity_method="exact")
+    with pytest.raises(DaetissueError, match="^sensitivity_method applies to method "
+                       "'ida' only"):
+        daetissue.simulate(scene, method="theta", sensitivities=["law.k"],
+                           sensitivity_method="augmented")
+
+
 def test_the_staggered_formula_differentiates_and_interpolates_polynomials_exactly():
     from daetissue.solvers.staggered import derivative_weights, slope_weights, value_weights
     nodes = np.array([1.0, 0.7, 0.55, 0.2, 0.1, 0.03])       # uneven, the new one first

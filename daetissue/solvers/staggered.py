@@ -28,7 +28,7 @@ systems) is the augmented DAE's.
 
 import numpy as np
 
-from ..errors import SolverError
+from ..errors import DaetissueError, SolverError
 from .base import Advance
 from .ida import IDA
 from .sensitivity import DENSE_AUGMENTED, SegmentSensitivities, SensitivityIDA, solve_columns
@@ -269,22 +269,28 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
                 sum(v[j] * vals[j] for j in range(len(nodes))))
 
 
-def staggered_applies(system, names, error_test=None, switching="continuous") -> bool:
-    """Whether the sensitivities of ``names`` are staggered on IDA's steps: out of the
-    error test, above STAGGERED_ABOVE augmented unknowns n (P + 1) (below, IDA's dense
-    LU on the exact augmented matrix costs less: a bar), and without root functions."""
+def staggered_applies(system, names, error_test=None, switching="continuous",
+                      small=False) -> bool:
+    """Whether the sensitivities of ``names`` are staggered on IDA's steps by default:
+    out of the error test, without root functions, and (unless ``small``) above
+    STAGGERED_ABOVE augmented unknowns n (P + 1) (below, IDA's dense LU on the exact
+    augmented matrix costs less: a bar)."""
     s = system
     roots = (s.scene.protocol.has_conditions
              or (switching not in (None, "continuous") and s.nsw > 0)
              or getattr(s.scene, "remodelling", None) is not None)
     return (not error_test and not roots and s.n > 0
-            and s.n * (len(names) + 1) > STAGGERED_ABOVE)
+            and (small or s.n * (len(names) + 1) > STAGGERED_ABOVE))
 
 
-def sensitivity_integrator(system, recorder, names, error_test=None, **options):
+SENSITIVITY_METHODS = ("staggered", "augmented")
+
+
+def sensitivity_integrator(system, recorder, names, error_test=None, method=None,
+                           **options):
     """The IDA integrator of the sensitivities of ``names``: staggered on IDA's steps
-    (:class:`StaggeredSensitivityIDA`) where :func:`staggered_applies`, else the
-    augmented DAE (:class:`~daetissue.solvers.sensitivity.SensitivityIDA`).
+    (:class:`StaggeredSensitivityIDA`) or the augmented DAE
+    (:class:`~daetissue.solvers.sensitivity.SensitivityIDA`).
 
     Parameters
     ----------
@@ -294,9 +300,23 @@ def sensitivity_integrator(system, recorder, names, error_test=None, **options):
         Dotted scene keys.
     error_test : bool, optional
         The sensitivities in IDA's error test (IDAS's errconS; default False).
+    method : {"staggered", "augmented"}, optional
+        Default: staggered where :func:`staggered_applies`, else augmented.
+        "staggered" where it does not apply (the error test, root functions) is
+        refused in one line.
     **options
         IDA's options (rtol, atol, max_steps, switching, profile).
     """
-    if staggered_applies(system, names, error_test, options.get("switching")):
+    if method is not None and method not in SENSITIVITY_METHODS:
+        raise DaetissueError(f"sensitivity_method {method!r}: one of "
+                             f"{', '.join(map(repr, SENSITIVITY_METHODS))}")
+    if method == "staggered" and (error_test or not staggered_applies(
+            system, names, False, options.get("switching"), small=True)):
+        raise DaetissueError("sensitivity_method 'staggered' needs the sensitivities out "
+                             "of the error test and a run without root functions (no "
+                             "phase ended by a condition, switching 'continuous', no "
+                             "remodelling): use 'augmented'")
+    if method == "staggered" or (method is None and staggered_applies(
+            system, names, error_test, options.get("switching"))):
         return StaggeredSensitivityIDA(system, recorder, names, **options)
     return SensitivityIDA(system, recorder, names, error_test, **options)
