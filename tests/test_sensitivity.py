@@ -82,6 +82,12 @@ def test_compiled_sensitivity_residual_is_the_directional_derivative_of_the_resi
         F(0)
         # central differences: h^2 |F'''| / 6 + eps |F| / h, ~1e-9 relative here
         assert np.abs(got[:, k] - fd).max() < 1e-7 * np.abs(fd).max(), names[k]
+    # the outputs' d(force)/dp through the compiled tangent kernel, against CasADi's
+    # forward derivative of the force's graph (the rates held: Sd does not enter)
+    extra = dict(S=S.T.ravel(), Sd=Sd.T.ravel(), dd=dd.T.ravel())
+    compiled = system.evaluator(graph.f_force)(y=y, yd=yd, drive=drive, **extra)[0]
+    reference = system.evaluator(graph.f_force_graph)(y=y, yd=yd, drive=drive, **extra)[0]
+    assert np.abs(compiled - reference).max() < 1e-12 * np.abs(reference).max()
 
 
 def test_multi_column_condensed_solve_is_the_columnwise_solve():
@@ -338,6 +344,31 @@ def test_staggered_sensitivities_of_a_bar_are_the_closed_forms(kind, monkeypatch
     assert r.stats["sensitivity_method"] == "staggered"
     for name, d in exact.items():
         assert relative_error(r.sensitivities[name]["force"], d) < 1e-6, name
+
+
+def test_the_method_is_chosen_or_asked_for_and_refused_where_it_does_not_apply():
+    k, eta = 1.3, 2.1
+    law = {"type": "maxwell", "k": k, "eta": eta}
+    hold = {"strain": [[0.0, 0.3]], "end": 2.0}
+    bar = sensitivity_run(law, hold, ["law.k"])
+    assert bar.stats["sensitivity_method"] == "augmented"        # a bar: the dense LU
+    asked = sensitivity_run(law, hold, ["law.k"], sensitivity_method="staggered")
+    assert asked.stats["sensitivity_method"] == "staggered"
+    # the two methods, each to 1e-6 of (3.38), agree with each other
+    assert relative_error(asked.sensitivities["law.k"]["force"],
+                          bar.sensitivities["law.k"]["force"]) < 2e-6
+    scene = daetissue.scene_from_dict(bar_scene(law, hold, {"every": 0.1}))
+    with pytest.raises(DaetissueError, match="^sensitivity_method 'staggered' needs the "
+                       "sensitivities out of the error test"):
+        daetissue.simulate(scene, sensitivities=["law.k"], sensitivity_error_test=True,
+                           sensitivity_method="staggered")
+    with pytest.raises(DaetissueError, match="^sensitivity_method 'exact': one of "
+                       "'staggered', 'augmented'$"):
+        daetissue.simulate(scene, sensitivities=["law.k"], sensitivity_method="exact")
+    with pytest.raises(DaetissueError, match="^sensitivity_method applies to method "
+                       "'ida' only"):
+        daetissue.simulate(scene, method="theta", sensitivities=["law.k"],
+                           sensitivity_method="augmented")
 
 
 def test_the_staggered_formula_differentiates_and_interpolates_polynomials_exactly():
