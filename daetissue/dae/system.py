@@ -161,7 +161,7 @@ class System:
         """The CasADi graph over the bars; ``bind``: its evaluators become the
         System's (an assembled System builds the graph for other users only)."""
         L = self.layout
-        n, nb, nz, dim, nsw = L.n, L.nb, L.nz, L.dim, L.nsw
+        n, nb, nz, nsw = L.n, L.nb, L.nz, L.nsw
         sym = self.sym = {"y": ca.MX.sym("y", n), "yd": ca.MX.sym("yd", n),
                           "drive": ca.MX.sym("drive", SIZE),
                           "mode": ca.MX.sym("mode", nb * nsw),
