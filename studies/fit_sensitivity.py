@@ -15,9 +15,10 @@ differences, a tissue fit, and the sensitivities' error test.
                                                          -> fit_sensitivity_monolayer.csv,
                                        fit_sensitivity_profile.csv, fit_sensitivity_profile.png
 3. errortest: a 10 x 10 porous grid (models/fluidisation_grid.toml, 24 s, rtol 1e-6),
-   sensitivities of law.k and law.gamma0 out of and in IDA's error test (IDAS errconS):
-   steps, wall time, and their error against a reference (in the error test at rtol
-   1e-9)                                                 -> fit_sensitivity_errortest.csv
+   sensitivities of law.k and law.gamma0 out of IDA's error test (staggered, the
+   default, and the augmented DAE) and in it (IDAS errconS): steps, wall and CPU time,
+   and their error against a reference (in the error test at rtol 1e-9)
+                                                         -> fit_sensitivity_errortest.csv
 
     python studies/fit_sensitivity.py [--only porous,monolayer,profile,errortest]
                                       [--quick] [--end 24] [--noise 0,0.01] [--out DIR]
@@ -168,14 +169,19 @@ def errortest_study(out, quick):
     assert ref.success, ref.message
     reference = np.array([ref.sensitivities[k]["force"] for k in names])
     rows = []
-    for error_test in (False, True, False, True):      # twice each, interleaved
-        started = time.perf_counter()
-        r = daetissue.simulate(s, sensitivities=names, sensitivity_error_test=error_test)
-        wall = time.perf_counter() - started
+    # out of the error test staggered (the default) and augmented, in it; twice each,
+    # interleaved
+    settings = [(False, "staggered"), (False, "augmented"), (True, "augmented")]
+    for error_test, method in settings * 2:
+        started, cpu = time.perf_counter(), time.process_time()
+        r = daetissue.simulate(s, sensitivities=names, sensitivity_error_test=error_test,
+                               sensitivity_method=method)
+        wall, cpu = time.perf_counter() - started, time.process_time() - cpu
         got = np.array([r.sensitivities[k]["force"] for k in names])
         errors = np.abs(got - reference).max(axis=1) / np.abs(reference).max(axis=1)
         rows.append({"scene": f"{n}x{n} porous grid, {end:g} s", "rtol": s.solver["rtol"],
-                     "error_test": error_test, "wall_s": wall, "steps": r.steps,
+                     "error_test": error_test, "method": method, "wall_s": wall,
+                     "cpu_s": cpu, "steps": r.steps,
                      "residual_evals": r.residual_evals,
                      **{f"error_{k}": float(e) for k, e in zip(names, errors)},
                      "force_error": float(np.abs(r.force - ref.force).max()
