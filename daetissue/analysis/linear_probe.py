@@ -25,9 +25,18 @@ import numpy as np
 
 from ..dae.condensation import Condensation, PositionsFactor, eliminate, per_bar
 from ..dae.drive import C_FORCE, U_APPLIED
+from ..dae.layout import DRIVEN
 from ..dae.sensitivity import SensitivityGraph, consistent_sensitivities, state_rates
 from ..model.codegen import mapped
 from .moduli import moduli_series
+
+
+# a probe's complex condensed matrix within this (relative to its largest entry) of the
+# last one factorised is solved with that factor and refined to PROBE_TOL, in at most
+# PROBE_REFINEMENTS corrections (measured in studies/scale.py, part "probe")
+PROBE_REUSE_TOL = 0.05
+PROBE_TOL = 1e-13
+PROBE_REFINEMENTS = 8
 
 
 class LinearProbe:
@@ -40,20 +49,56 @@ class LinearProbe:
 
     def __init__(self, system):
         s = self.system = system
-        d = s.dim
-        G, _ = mapped(s.bar.residual, s.nb, s.broadcast, compiled=False)(*s.bar_args)
-        force = s.reaction(G)
-        self.f_force = s.function("force_gradient",
-                                  [ca.densify(ca.jacobian(force, s.sym["y"])),
-                                   ca.densify(ca.jacobian(force, s.sym["drive"]))])
-        self.condensation = con = Condensation(s, d * d) if s.n_x else None
+        L = s.layout
+        self.condensation = con = Condensation(s, s.dim * s.dim) if s.n_x else None
         # every probe time and frequency factorises the same pattern: minimum degree on
         # A^T + A (the complex condensed matrix is symmetric, not Hermitian), ordered
         # once (COLAMD, used before, took 5x longer at 10,000 cells: studies/scale.py);
         # SciPy's pivot threshold 1.0, since the probe's solve is not corrected after
         self.factor = (PositionsFactor(con.rows, con.indptr, "reuse", pivot=1.0)
                        if s.n_x else None)
+        self._kept = None                   # (matrix data, its factor) of the last probe
+        self.factorisations = self.refinements = 0
+        # the force on the driven side, sign * sum_b w_b . g_b: each bar's weight w_b
+        # (dim), only the bars that touch the driven boundary
+        weights = np.asarray(L.boundary_scatter(DRIVEN).todense()).reshape(s.nb, s.dim)
+        self._touching = np.flatnonzero(np.abs(weights).sum(axis=1))
+        self._weights = weights[self._touching]
         self._graphs, self._derivatives = {}, {}     # per names / P: dG*/dp, on demand
+
+    def force_gradient(self, K, Gz):
+        """d(force)/dy (n,) and d(force)/du_applied from the bars' blocks K = dg/dxj,
+        Gz = dg/dz (the force is the reaction on the driven side, System.reaction):
+        only the bars touching the driven boundary contribute, no CasADi Jacobian of
+        the whole tissue (62 ms per probe at 2,500 cells, against 0.3 ms here)."""
+        s = self.system
+        L, b, w = s.layout, self._touching, self._weights
+        dim, nz = s.dim, s.nz
+        wK = np.einsum("ba,bac->bc", w, K[b])                  # w_b . dg_b/dx_j
+        grad = np.zeros(L.n_nodes * dim)                        # over every coordinate
+        np.add.at(grad, L.j_coord.reshape(s.nb, dim)[b], wK)
+        np.add.at(grad, L.i_coord.reshape(s.nb, dim)[b], -wK)
+        dy = L.S.T @ grad
+        if nz:
+            rows = s.n_x + b[:, None] * nz + np.arange(nz)[None, :]
+            dy[rows] += np.einsum("ba,bak->bk", w, Gz[b])
+        return s.sign * dy, s.sign * float(grad @ L.D_flat)
+
+    def drive_column(self, K, Rx, c_force):
+        """dF/du_applied (n,) from the bars' blocks: the prescribed coordinates move by
+        D (layout.D_flat), each bar's end force by K (D_j - D_i), its rate residual by
+        Rx (D_j - D_i); under force control at weight c_force = 0 the driven row is
+        u - u_applied (System.force_control_row)."""
+        s = self.system
+        L, nb, dim = s.layout, s.nb, s.dim
+        moved = (L.D_flat[L.j_coord] - L.D_flat[L.i_coord]).reshape(nb, dim)
+        out = np.empty(s.n)
+        out[:s.n_x] = s.A_force @ np.einsum("bac,bc->ba", K, moved).ravel()
+        out[s.n_x:] = np.einsum("bkc,bc->bk", Rx, moved).ravel()
+        if s.force_control and s.n_x:
+            u = L.u_index
+            out[u] = c_force * s.sign * out[u] - (1 - c_force)
+        return out
 
     def modulus(self, y, yd, drive, frequencies):
         """G* (complex, force per unit strain) at the state, for each frequency (Hz).
@@ -65,13 +110,14 @@ class LinearProbe:
         s = self.system
         if s.force_control and drive[C_FORCE] != 0:
             raise ValueError("moduli are defined under strain control")
-        F_u = s.drive_jacobian(y, yd, drive)[:, U_APPLIED]
-        dforce_dy, dforce_du = self.f_force(y, yd, drive, s.modes, s.params)
-        dforce_dy = np.array(dforce_dy).ravel()
-        dforce_du = float(np.array(dforce_du).ravel()[U_APPLIED])
         if s.nb:
             K, Gz, Rx, Rz0 = s.blocks(y, yd, drive, 0.0)
             Rzd = s.blocks(y, yd, drive, 1.0)[3] - Rz0
+            F_u = self.drive_column(K, Rx, drive[C_FORCE])
+            dforce_dy, dforce_du = self.force_gradient(K, Gz)
+        else:
+            F_u = s.drive_jacobian(y, yd, drive)[:, U_APPLIED]
+            dforce_dy, dforce_du = np.zeros(s.n), 0.0
         out = []
         for f in np.atleast_1d(frequencies):
             omega = 2 * math.pi * f
@@ -94,13 +140,38 @@ class LinearProbe:
             con = self.condensation
             coupled = np.einsum("bij,bj->bi", Gz, v).ravel() if nz else np.zeros(nb * s.dim)
             rhs = con.reduce(r_x, coupled, c_force * s.sign)
-            dx = self.factor(con.assemble(Kc, c_force).astype(complex)).solve(
-                rhs.astype(complex))
+            dx = self._positions_solve(con.assemble(Kc, c_force).astype(complex),
+                                       rhs.astype(complex))
         if not nz:
             return dx
         dz = v.T - per_bar(Wx.transpose(1, 2, 0), s.layout.relative_motion(dx))
         return np.concatenate([dx, dz.T.ravel()])
 
+    def _positions_solve(self, data, rhs):
+        """K x = rhs for the complex condensed matrix with CSC data ``data``.
+
+        The probe's matrix moves little between probe times (the state relaxes over
+        10 s): while it stays within PROBE_REUSE_TOL of the one factorised last, the
+        solve is that factor's, refined (x += K_f^-1 (rhs - K x)) to a residual of
+        PROBE_TOL -- a few triangular solves and products instead of a complex
+        factorisation (studies/scale.py, part "probe"); otherwise, or if refinement
+        does not get there in PROBE_REFINEMENTS, it factorises."""
+        kept = self._kept
+        if kept is not None and np.abs(data - kept[0]).max() <= PROBE_REUSE_TOL * \
+                np.abs(data).max():
+            K = self.condensation.matrix(data)
+            scale = PROBE_TOL * np.linalg.norm(rhs)
+            x = kept[1].solve(rhs)
+            for _ in range(PROBE_REFINEMENTS):
+                r = rhs - K @ x
+                if np.linalg.norm(r) <= scale:
+                    self.refinements += 1
+                    return x
+                x = x + kept[1].solve(r)
+        factor = self.factor(data)
+        self._kept = (data, factor)
+        self.factorisations += 1
+        return factor.solve(rhs)
 
     # -- dG*/dp -------------------------------------------------------------------------
     def modulus_sensitivities(self, y, yd, drive, frequencies, names, S=None, Sd=None,
@@ -157,10 +228,11 @@ class LinearProbe:
         derivative = self._derivative_function(P)
         unit = graph.unit_directions()
         G = self.modulus(y, yd, drive, frequencies)
-        dforce_dy = np.array(self.f_force(y, yd, drive, s.modes, s.params)[0]).ravel()
         K, Gz, Rx, Rz0 = s.blocks(y, yd, drive, 0.0) if s.nb else (None,) * 4
         Rzd = s.blocks(y, yd, drive, 1.0)[3] - Rz0 if s.nb else None
-        F_u = s.drive_jacobian(y, yd, drive)[:, U_APPLIED]
+        F_u = (self.drive_column(K, Rx, drive[C_FORCE]) if s.nb
+               else s.drive_jacobian(y, yd, drive)[:, U_APPLIED])
+        dforce_dy = self.force_gradient(K, Gz)[0] if s.nb else np.zeros(n)
         dG = np.zeros((P, G.size), complex)
         for j, f in enumerate(np.atleast_1d(frequencies)):
             omega = 2 * math.pi * f

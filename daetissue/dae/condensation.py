@@ -334,6 +334,17 @@ class CondensedSolver:
         self.setups = 0
         self.factorisations = 0
         self.solves = 0
+        self.recognised = 0             # solves of a product of :meth:`product`
+        self._memo = None
+        # the solve's gathers and buffers, made once: at 10^4 bars the per-bar products
+        # through (rows, columns, bars) temporaries and strided copies cost a third of
+        # the triangular solves (studies/scale.py, part "solve")
+        L = s.layout
+        self._ends = (np.ascontiguousarray(L.gj.T), np.ascontiguousarray(L.gi.T))
+        self._ext = np.zeros(s.n_x + 1)             # index -1: a prescribed coordinate
+        self._work = np.empty((2, nb))             # a product, a sum
+        self._coupled = np.empty((nb, dim))
+        self._A_force = s.A_force.tocsr()           # row-wise: a gather, not a scatter
 
     def setup(self, y, yd, drive, cj):
         """Condense at (y, ydot, drive, cj); factorise unless the condensed stiffness is
@@ -357,8 +368,54 @@ class CondensedSolver:
             self.factored = None            # until the factorisation succeeds
             self.lu = self.factor(Kc_data.copy())
             self.factored = Kc_data.copy()
+            self._Kf = self.condensation.matrix(self.factored).tocsr()
             self.factorisations += 1
+        self._Rz = None                     # Rz = Wz^-1, when a product asks for it
+        self._memo = None
         self.setups += 1
+
+    def product(self, d, out):
+        """P d for the preconditioner P whose inverse :meth:`solve` applies (into
+        ``out``): the block matrix [[Kf + Kxz Wx, Kxz], [Rz Wx, Rz]] of this setup's
+        per-bar blocks and the factorised Kf, with force control's row weight.
+
+        With this product as IDA's Jacobian-vector product, GMRES's Krylov vector is
+        P^-1 P v1 = v1: :meth:`solve` recognises the product it made and returns its
+        argument without a triangular solve, and each Newton iteration costs one
+        solve, no difference-quotient residual (studies/scale.py, part "jv")."""
+        s = self.system
+        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
+        if self._Rz is None:
+            self._Rz = (np.ascontiguousarray(np.linalg.inv(self.Wz.transpose(2, 0, 1))
+                                             .transpose(1, 2, 0)) if nz else self.Wz)
+        prod, acc = self._work
+        w = np.ascontiguousarray(d[nx:].reshape(nb, nz).T)     # vz, (nz, nb)
+        if nx:
+            ext = self._ext
+            ext[:nx] = d[:nx]
+            gj, gi = self._ends
+            for a in range(dim):                # w = vz + Wx (dx_j - dx_i)
+                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                for i in range(nz):
+                    w[i] += np.multiply(self.Wx[i, a], moved, out=prod)
+            coupled = self._coupled
+            for a in range(dim):
+                acc[:] = 0.0
+                for j in range(nz):
+                    acc += np.multiply(self.Gz[a, j], w[j], out=prod)
+                coupled[:, a] = acc
+            forces = self._A_force @ coupled.reshape(-1)
+            if s.force_control:
+                forces[s.layout.u_index] *= self.u_scale
+            out[:nx] = self._Kf @ d[:nx] + forces
+        d_z = out[nx:].reshape(nb, nz)
+        for i in range(nz):
+            acc[:] = 0.0
+            for j in range(nz):
+                acc += np.multiply(self._Rz[i, j], w[j], out=prod)
+            d_z[:, i] = acc
+        self._memo = (out.copy(), d.copy())
+        return out
 
     def _close(self, data):
         """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
@@ -368,15 +425,52 @@ class CondensedSolver:
         scale = np.abs(data).max()
         return bool(np.abs(data - old).max() <= REFACTOR_TOL * scale)
 
-    def solve(self, r):
-        """The solution of J d = r with the matrix of the last setup."""
+    def solve(self, r, out=None):
+        """The solution d of J d = r with the matrix of the last setup (into ``out``).
+
+        The per-bar products run over the few states and coordinates of a bar, each one
+        contiguous product over all bars: no (rows, columns, bars) temporaries, no
+        strided copies."""
         s = self.system
-        nx = s.n_x
+        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
+        if out is None:
+            out = np.empty(nx + nb * nz)
+        memo = self._memo
+        if memo is not None and np.array_equal(r, memo[0]):
+            out[:] = memo[1]                # P^-1 (P d) = d: GMRES's Krylov vector
+            self.recognised += 1
+            return out
         self.solves += 1
-        r_x, r_z = r[:nx], r[nx:].reshape(s.nb, s.nz).T
-        v = per_bar(self.Wz, r_z)                               # Rz^-1 r_z
-        coupled = per_bar(self.Gz, v).T.ravel()                 # K_xz Rz^-1 r_z
-        rhs = self.condensation.reduce(r_x, coupled, self.u_scale)
-        dx = self.lu.solve(rhs) if nx else np.zeros(0)
-        dz = self.condensation.states(dx, v, self.Wx)
-        return np.concatenate([dx, dz.T.ravel()])
+        Wz, Gz, Wx = self.Wz, self.Gz, self.Wx
+        prod, acc = self._work
+        rz = np.ascontiguousarray(r[nx:].reshape(nb, nz).T)    # (nz, nb)
+        v = np.empty((nz, nb))
+        for i in range(nz):                                     # v = Rz^-1 r_z
+            np.multiply(Wz[i, 0], rz[0], out=v[i])
+            for j in range(1, nz):
+                v[i] += np.multiply(Wz[i, j], rz[j], out=prod)
+        if nx:
+            coupled = self._coupled                             # K_xz v, bar-major
+            for a in range(dim):
+                acc[:] = 0.0
+                for j in range(nz):
+                    acc += np.multiply(Gz[a, j], v[j], out=prod)
+                coupled[:, a] = acc
+            forces = self._A_force @ coupled.reshape(-1)
+            rhs = r[:nx] - forces
+            if s.force_control:
+                u = s.layout.u_index
+                rhs[u] = r[u] - self.u_scale * forces[u]
+            dx = out[:nx]
+            dx[:] = self.lu.solve(rhs)
+            ext = self._ext
+            ext[:nx] = dx
+            gj, gi = self._ends
+            for a in range(dim):                # dz = v - W (dx_j - dx_i)
+                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                for i in range(nz):
+                    v[i] -= np.multiply(Wx[i, a], moved, out=prod)
+        d_z = out[nx:].reshape(nb, nz)
+        for i in range(nz):             # state by state: 10x faster than d_z[:] = v.T
+            d_z[:, i] = v[i]
+        return out

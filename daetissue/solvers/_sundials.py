@@ -69,6 +69,11 @@ def preconditioner(setup, solve):
     return sun.ida.IDAPrecond(setup, solve)
 
 
+def jacobian_product(setup, solve):
+    """scikit-sundae's Jacobian-vector product object for (jvsetup, jvsolve)."""
+    return sun.ida.IDAJacTimes(setup, solve)
+
+
 def keep_alive(solver, factorised):
     """Keep a sparse IDA object alive for ever if it never factorised (see above).
 

@@ -57,6 +57,10 @@ LIST_SUM_LIMIT = 64         # up to this many unknowns, Python's sum of a list c
 TOPOLOGY_OFFSET = 1e-12     # the topology roots fire at -this: at a restart after a change
                             # the new topology's roots are zero to rounding (the centres
                             # are cocircular there), and must not fire again at once
+# the condensed path's Jacobian-vector product: "difference" is IDA's difference
+# quotient of the residual (a residual per GMRES iteration, the Jacobian always
+# current); "preconditioner" the product with the preconditioner's matrix
+JV_PRODUCT = "difference"
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
 
@@ -242,6 +246,10 @@ class IDA(Integrator):
         if self.linear_solver == "condensed":
             options.update(linsolver="gmres", krylov_dim=5,
                            precond=self._condensed_preconditioner(jac_calls))
+            # a subclass with hooked solver options (the sensitivities) brings its own
+            if JV_PRODUCT == "preconditioner" and type(self).solver_options is \
+                    IDA.solver_options:
+                options.update(jactimes=self._preconditioner_product())
         elif dense:
             options.update(linsolver="dense", jacfn=jacfn)
         else:
@@ -275,9 +283,21 @@ class IDA(Integrator):
                 timing["jacobian"] += time.perf_counter() - start
 
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-            zvec[:] = solver.solve(rvec)
+            solver.solve(rvec, zvec)
 
         return _sundials.preconditioner(psetup, psolve)
+
+    def _preconditioner_product(self):
+        """IDA's Jacobian-vector product as the preconditioner's own matrix (J of the
+        last setup, with the factorised Kc): GMRES then converges in one iteration
+        and each Newton iteration is a solve with that matrix, as with a direct
+        linear solver (see CondensedSolver.product)."""
+        solver = self.condensed
+
+        def jvsolve(t, y, yp, res, v, Jv, cj):
+            solver.product(v, Jv)
+
+        return _sundials.jacobian_product(None, jvsolve)
 
     # -- the contract -----------------------------------------------------------------------
     def begin(self, t, y, yd, drive):
