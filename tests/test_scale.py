@@ -120,6 +120,13 @@ def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
     J = system.jacobian(y, yd, drive, 5.0)
     assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
     assert solver.factor.counts == dict(superlu=1, reuse=0, cholmod=0, fallback=1)
+    # the fallback sticks: the next setup goes to SuperLU without a CHOLMOD attempt
+    solver.factored = None
+    solver.setup(y, yd, drive, 6.0)
+    d = solver.solve(r)
+    J = system.jacobian(y, yd, drive, 6.0)
+    assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
+    assert solver.factor.counts == dict(superlu=1, reuse=1, cholmod=0, fallback=1)
     capfd.readouterr()                                       # CHOLMOD's own warning
 
 

@@ -58,7 +58,7 @@ class LinearProbe:
         self.factor = (PositionsFactor(con.rows, con.indptr, "reuse", pivot=1.0)
                        if s.n_x else None)
         self._kept = None                   # (matrix data, its factor) of the last probe
-        self.factorisations = self.refinements = 0
+        self.factorisations = self.refinements = self.solves = 0   # counts
         # the force on the driven side, sign * sum_b w_b . g_b: each bar's weight w_b
         # (dim), only the bars that touch the driven boundary
         weights = np.asarray(L.boundary_scatter(DRIVEN).todense()).reshape(s.nb, s.dim)
@@ -134,17 +134,18 @@ class LinearProbe:
         s = self.system
         nx, nb, nz = s.n_x, s.nb, s.nz
         r_x, r_z = r[:nx], r[nx:].reshape(nb, nz)
-        Kc, Wx, v = eliminate(K, Gz, Rx, Rz, r_z)
+        Kc, Wx, v = eliminate(K, Gz, Rx, Rz, r_z)           # Wx, v bars last
         dx = np.zeros(0, complex)
         if nx:
             con = self.condensation
-            coupled = np.einsum("bij,bj->bi", Gz, v).ravel() if nz else np.zeros(nb * s.dim)
+            coupled = (per_bar(Gz.transpose(1, 2, 0), v).T.ravel() if nz
+                       else np.zeros(nb * s.dim))
             rhs = con.reduce(r_x, coupled, c_force * s.sign)
             dx = self._positions_solve(con.assemble(Kc, c_force).astype(complex),
                                        rhs.astype(complex))
         if not nz:
             return dx
-        dz = v.T - per_bar(Wx.transpose(1, 2, 0), s.layout.relative_motion(dx))
+        dz = v - per_bar(Wx, s.layout.relative_motion(dx))      # (nz, nb)
         return np.concatenate([dx, dz.T.ravel()])
 
     def _positions_solve(self, data, rhs):
@@ -155,22 +156,27 @@ class LinearProbe:
         solve is that factor's, refined (x += K_f^-1 (rhs - K x)) to a residual of
         PROBE_TOL -- a few triangular solves and products instead of a complex
         factorisation (studies/scale.py, part "probe"); otherwise, or if refinement
-        does not get there in PROBE_REFINEMENTS, it factorises."""
+        does not get there in PROBE_REFINEMENTS corrections, it factorises.  (SciPy's
+        GMRES with the kept factor as preconditioner took as many solves and missed
+        the tolerance more often.)"""
         kept = self._kept
         if kept is not None and np.abs(data - kept[0]).max() <= PROBE_REUSE_TOL * \
                 np.abs(data).max():
             K = self.condensation.matrix(data)
             scale = PROBE_TOL * np.linalg.norm(rhs)
             x = kept[1].solve(rhs)
+            self.solves += 1
             for _ in range(PROBE_REFINEMENTS):
                 r = rhs - K @ x
                 if np.linalg.norm(r) <= scale:
                     self.refinements += 1
                     return x
                 x = x + kept[1].solve(r)
+                self.solves += 1
         factor = self.factor(data)
         self._kept = (data, factor)
         self.factorisations += 1
+        self.solves += 1
         return factor.solve(rhs)
 
     # -- dG*/dp -------------------------------------------------------------------------

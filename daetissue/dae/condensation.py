@@ -52,10 +52,12 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
 FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod")
 FACTORISATION = "auto"
-# no size measured where CHOLMOD wins a run: its solves are 1.2-1.7x faster, its
-# factorisations 1.07x (19,600 positions) to 2.1x (198,448) slower, and a 10,000-cell
-# run takes the same time either way (docs/performance.md, "Scale")
-CHOLMOD_LIMIT = 0
+# since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15
+# factorisations for 924 solves at 10,000 cells), the solves dominate: CHOLMOD's are
+# 2.1-2.2x faster than SuperLU's at 19,600 and 198,448 positions, its factorisations
+# 1.1x and 1.7x slower; a 10,000-cell run takes 0.93x the CPU time (docs/performance.md,
+# "Scale", 21 Dec evening): "auto" takes it at every size when cholespy is installed
+CHOLMOD_LIMIT = 10**8
 # SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
 # rows whenever an off-diagonal entry is larger than the diagonal one): where softened
 # bars make Kc indefinite, 1.0 pivots off the diagonal and destroys the minimum-degree
@@ -87,7 +89,8 @@ def per_bar(M, v):
 
 
 def eliminate(K, Gz, Rx, Rz, r_z):
-    """The per-bar elimination, bars first and possibly complex.
+    """The per-bar elimination, possibly complex: blocks in bars first, the
+    back-substitution's blocks returned bars last (for :func:`per_bar`).
 
     Parameters
     ----------
@@ -97,15 +100,43 @@ def eliminate(K, Gz, Rx, Rz, r_z):
     Returns
     -------
     Kc : (nb, dim, dim)   K - Gz Rz^-1 Rx
-    Wx : (nb, nz, dim)    Rz^-1 Rx
-    v : (nb, nz)          Rz^-1 r_z
+    Wx : (nz, dim, nb)    Rz^-1 Rx
+    v : (nz, nb)          Rz^-1 r_z
     """
-    nb, dim = K.shape[0], K.shape[1]
-    if Rz.shape[1] == 0:
-        return K, np.zeros((nb, 0, dim), K.dtype), np.zeros((nb, 0), K.dtype)
-    solved = np.linalg.solve(Rz, np.concatenate([Rx, r_z[:, :, None]], axis=2))
-    Wx, v = solved[:, :, :dim], solved[:, :, dim]
-    return K - np.einsum("bij,bjk->bik", Gz, Wx), Wx, v
+    nb, dim, nz = K.shape[0], K.shape[1], Rz.shape[1]
+    if nz == 0:
+        return K, np.zeros((0, dim, nb), K.dtype), np.zeros((0, nb), K.dtype)
+    # bars last: every product below is over contiguous vectors of all bars (numpy's
+    # batched solve and broadcasts over 2 x 3 blocks cost 4x more at 10^4 bars)
+    B = np.concatenate([Rx.transpose(1, 2, 0), r_z.T[:, None, :]], axis=1)
+    solved = small_solve(np.ascontiguousarray(Rz.transpose(1, 2, 0)), B)
+    Wx, v = solved[:, :dim], solved[:, dim]
+    Kc = np.array(K.transpose(1, 2, 0), dtype=solved.dtype)         # (dim, dim, nb)
+    Gt = Gz.transpose(1, 2, 0)
+    for j in range(nz):
+        Kc -= Gt[:, j, None, :] * Wx[None, j]
+    return Kc.transpose(2, 0, 1), Wx, v
+
+
+def small_solve(A, B):
+    """A_b^-1 B_b for every bar b, bars last: A (m, m, nb), B (m, k, nb), real or
+    complex.
+
+    For one or two states per bar the inverse is written out, vectorised over the bars
+    (numpy's batched solve costs a LAPACK call per bar); a singular block raises
+    numpy's LinAlgError, as its solve does."""
+    m = A.shape[0]
+    if m > 2:
+        return np.linalg.solve(A.transpose(2, 0, 1), B.transpose(2, 0, 1)).transpose(1, 2, 0)
+    det = A[0, 0] if m == 1 else A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse = 1.0 / det
+    if not np.all(np.isfinite(inverse)):
+        raise np.linalg.LinAlgError("Singular matrix")
+    if m == 1:
+        return B * inverse
+    return np.stack([(A[1, 1] * B[0] - A[0, 1] * B[1]) * inverse,
+                     (A[0, 0] * B[1] - A[1, 0] * B[0]) * inverse])
 
 
 class _Cholesky:
@@ -117,8 +148,8 @@ class _Cholesky:
             np.ascontiguousarray(K.data), cholespy.MatrixType.CSC)
 
     def solve(self, b):
-        x = np.empty_like(b)
-        self.factor.solve(np.ascontiguousarray(b), x)
+        x = np.empty(b.shape)           # C order, as cholespy requires (b: (n,) or (n, m))
+        self.factor.solve(np.ascontiguousarray(b, dtype=float), x)
         return x
 
 
@@ -200,6 +231,9 @@ class PositionsFactor:
                 return factor
             except ValueError:          # not positive definite: SuperLU pivots
                 self.counts["fallback"] += 1
+                # and keeps doing so: a refusal costs a whole factorisation, and a
+                # tissue that has softened or buckled stays so for a while
+                self.method = "reuse"
         if self.method == "superlu" or self.q is None:
             # "superlu" is the code before issue 18 as it was, SciPy's threshold included
             lu = Condensation.factorise(self.matrix(data),
