@@ -70,6 +70,9 @@ from daetissue.dae import condensation
 n, solver, factorisation, out = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
 refactor_tol = float(sys.argv[5]) if len(sys.argv) > 5 else condensation.REFACTOR_TOL
 rtol = float(sys.argv[6]) if len(sys.argv) > 6 else 1e-6
+if len(sys.argv) > 7:
+    from daetissue.solvers import ida
+    ida.JV_PRODUCT = sys.argv[7]
 condensation.FACTORISATION = factorisation
 condensation.REFACTOR_TOL = refactor_tol
 grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
@@ -268,13 +271,22 @@ def amg(K):
     return solve
 
 
-def run(n, solver, factorisation, out, *more):
-    code = WORKER.format(root=str(ROOT))
+def run(n, solver, factorisation, out, *more, root=ROOT):
+    code = WORKER.format(root=str(root))
     done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out,
                            *map(str, more)],
                           capture_output=True, text=True, timeout=7200, cwd=ROOT)
     if done.returncode != 0:
         raise RuntimeError(f"{n} {solver} {factorisation}: {done.stderr[-800:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def run_probe(n, mode, out, root=ROOT):
+    code = PROBE_WORKER.format(root=str(root))
+    done = subprocess.run([sys.executable, "-c", code, str(n), mode, out],
+                          capture_output=True, text=True, timeout=7200, cwd=root)
+    if done.returncode != 0:
+        raise RuntimeError(f"probe {n} {mode}: {done.stderr[-800:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -387,17 +399,26 @@ if mode == "colamd":        # the code before: COLAMD, ordered at every probe ti
         init(self, system)
         self.factor = Colamd(self.condensation)
     linear_probe.LinearProbe.__init__ = patched
+made = []                  # the probes of the timed run, for their counts
+made_init = linear_probe.LinearProbe.__init__
+def counted(self, system):
+    made_init(self, system)
+    made.append(self)
+linear_probe.LinearProbe.__init__ = counted
 grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
 scene = grid.updated({{"geometry.nx": n, "geometry.ny": n, "protocol.probe": "linear",
                       "output.every": 10.0}})
 daetissue.simulate(scene.updated({{"protocol.end": 5.0, "protocol.oscillation.end": 5.0}}))
+made.clear()
 start, cpu = time.perf_counter(), time.process_time()
 r = daetissue.simulate(scene)
 wall, cpu = time.perf_counter() - start, time.process_time() - cpu
 m = r.moduli
 np.save(out, np.column_stack([np.asarray(m[k], float) for k in ("G_storage", "G_loss")]))
 print(json.dumps({{"n": n, "mode": mode, "wall_s": wall, "cpu_s": cpu, "steps": r.steps,
-                  "outputs": len(r.t), "probes": len(m["t"]), "status": r.status}}))
+                  "outputs": len(r.t), "probes": len(m["t"]), "status": r.status,
+                  "probe_factorisations": sum(getattr(p, "factorisations", 0) for p in made),
+                  "probe_solves": sum(getattr(p, "solves", 0) for p in made)}}))
 """
 
 
@@ -496,6 +517,133 @@ def part_big(args, figures, tmp, target_rows):
           figures / f"scale_big{'_quick' if args.quick else ''}.csv")
 
 
+def part_versus(args, figures, tmp):
+    """This tree against ``--old`` (default /work/main), each run in its own process,
+    alternately, ``--repeats`` each: the 10,000-cell target (stretch + 150 s of
+    recovery, rtol 1e-6, each tree's default factorisation) and, ``--repeats-probe``
+    each, the whole Fig. 4.7 protocol with ``probe = "linear"`` at ``--probe-n``;
+    CPU and wall time, counts, and the force (moduli) against the old tree's."""
+    n, rows = args.target_n, []
+    trees = {"old": args.old, "new": ROOT}
+    forces, moduli = {}, {}
+    for k in range(args.repeats):
+        for tree in (("old", "new") if k % 2 == 0 else ("new", "old")):
+            load0 = load()
+            out = str(Path(tmp) / f"force_versus_{tree}_{k}.npy")
+            row = run(n, "condensed", "auto", out, root=trees[tree])
+            forces.setdefault(tree, np.load(out))
+            row.update(run="target", tree=tree, repeat=k, load=load0)
+            rows.append(row)
+            print(f"versus target {tree} wall {row['wall_s']:6.2f} s cpu {row['cpu_s']:6.2f} s "
+                  f"steps {row['steps']} setups {row['setups']} factorisations "
+                  f"{row['factorisations']} solves {row['preconditioner_solves']} "
+                  f"load {load0:.1f}", flush=True)
+    n_probe = args.probe_n or args.target_n
+    for k in range(args.repeats_probe):
+        for tree in (("old", "new") if k % 2 == 0 else ("new", "old")):
+            load0 = load()
+            out = str(Path(tmp) / f"moduli_versus_{tree}_{k}.npy")
+            row = run_probe(n_probe, "default", out, root=trees[tree])
+            moduli.setdefault(tree, np.load(out))
+            row.update(run="probe", tree=tree, repeat=k, load=load0)
+            rows.append(row)
+            print(f"versus probe {tree} n {n_probe} wall {row['wall_s']:7.2f} s cpu "
+                  f"{row['cpu_s']:7.2f} s probes {row['probes']} factorisations "
+                  f"{row['probe_factorisations']} solves {row['probe_solves']} "
+                  f"load {load0:.1f}", flush=True)
+    for what, values in (("target", forces), ("probe", moduli)):
+        if len(values) == 2:
+            diff = relative(values["new"], values["old"])
+            for r in rows:
+                if r["run"] == what:
+                    r["diff_vs_old"] = diff
+            med = {(key, tree): statistics.median(r[key] for r in rows
+                                                  if r["run"] == what and r["tree"] == tree)
+                   for key in ("wall_s", "cpu_s") for tree in trees}
+            print(f"versus {what}: median cpu {med['cpu_s', 'old']:.2f} -> "
+                  f"{med['cpu_s', 'new']:.2f} s ({med['cpu_s', 'new'] / med['cpu_s', 'old']:.2f}),"
+                  f" wall {med['wall_s', 'old']:.2f} -> {med['wall_s', 'new']:.2f} s "
+                  f"({med['wall_s', 'new'] / med['wall_s', 'old']:.2f}); "
+                  f"{'force' if what == 'target' else 'moduli'} differ by {diff:.1e}",
+                  flush=True)
+    write(rows, figures / f"scale_versus{'_quick' if args.quick else ''}.csv")
+
+
+def part_solve(args, figures):
+    """The condensed solve's per-bar products (CondensedSolver.solve without its
+    triangular solve), the code before (products through (rows, columns, bars)
+    temporaries, strided copies) against today's, at n x n = ``--target-n``; medians
+    of 5 x 50 calls, CPU time."""
+    from daetissue.dae.condensation import CondensedSolver, per_bar
+    from daetissue.dae.system import System
+    import daetissue
+    n = args.target_n
+    grid = daetissue.load_scene(str(ROOT / "models" / "fluidisation_grid.toml"))
+    s = System(grid.updated({"protocol.oscillation": None, "geometry.nx": n,
+                             "geometry.ny": n}))
+    solver = CondensedSolver(s)
+    y = s.layout.initial_y()
+    solver.setup(y, np.zeros_like(y), np.array([0.1 * (n - 1), 0.0, 0.0]), 50.0)
+
+    class Identity:                 # the triangular solve left out of both
+        @staticmethod
+        def solve(b):
+            return b.copy()
+
+    def before(r):
+        nx = s.n_x
+        r_x, r_z = r[:nx], r[nx:].reshape(s.nb, s.nz).T
+        v = per_bar(solver.Wz, r_z)
+        coupled = per_bar(solver.Gz, v).T.ravel()
+        rhs = solver.condensation.reduce(r_x, coupled, solver.u_scale)
+        dx = solver.lu.solve(rhs)
+        dz = solver.condensation.states(dx, v, solver.Wx)
+        return np.concatenate([dx, dz.T.ravel()])
+
+    r = np.random.default_rng(0).standard_normal(s.n)
+    exact = before(r)
+    diff = float(np.abs(solver.solve(r) - exact).max() / np.abs(exact).max())
+    solver.lu = Identity()
+    out = np.empty(s.n)
+    calls = {"before": lambda: before(r), "today": lambda: solver.solve(r, out)}
+    times = {name: [] for name in calls}
+    for k in range(5):
+        for name in (list(calls) if k % 2 == 0 else list(calls)[::-1]):
+            start = time.process_time()
+            for _ in range(50):
+                calls[name]()
+            times[name].append((time.process_time() - start) / 50)
+    rows = [dict(n=n, bars=s.nb, unknowns=s.n, code=name, cpu_ms=statistics.median(ts) * 1e3,
+                 difference=diff, load=load()) for name, ts in times.items()]
+    for row in rows:
+        print(f"solve n {n} {row['code']:6s} {row['cpu_ms']:.3f} ms per solve (without the "
+              f"triangular solve); results differ by {diff:.1e}", flush=True)
+    write(rows, figures / f"scale_solve{'_quick' if args.quick else ''}.csv")
+
+
+def part_jv(args, figures, tmp):
+    """IDA's Jacobian-vector product on the condensed path: the difference quotient
+    of the residual (today) against the preconditioner's own matrix (JV_PRODUCT =
+    "preconditioner": one solve per Newton iteration, the Jacobian of the last setup),
+    at ``--jv-n``, each in its own process, with REFACTOR_TOL and with 0."""
+    from daetissue.dae.condensation import REFACTOR_TOL
+    n, rows, forces = args.jv_n, [], {}
+    for tol in (REFACTOR_TOL, 0.0):
+        for jv in ("difference", "preconditioner"):
+            load0 = load()
+            out = str(Path(tmp) / f"force_jv_{jv}_{tol}.npy")
+            row = run(n, "condensed", "auto", out, tol, 1e-6, jv)
+            forces[jv, tol] = np.load(out)
+            row.update(jv=jv, load=load0,
+                       force_diff=relative(forces[jv, tol], forces["difference", REFACTOR_TOL]))
+            rows.append(row)
+            print(f"jv n {n} {jv:14s} refactor_tol {tol:g} cpu {row['cpu_s']:.2f} s steps "
+                  f"{row['steps']} Newton iterations {row['residual_evals']} solves "
+                  f"{row['preconditioner_solves']} force vs today {row['force_diff']:.1e}",
+                  flush=True)
+    write(rows, figures / f"scale_jv{'_quick' if args.quick else ''}.csv")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default=None, help="tables' directory (docs/figures)")
@@ -512,6 +660,7 @@ def main(argv=None):
                         help="grid sizes n of the part 'reuse' (default 100; 316 too: slow)")
     parser.add_argument("--repeats-probe", type=int, default=1)
     parser.add_argument("--probe-n", type=int, default=None, help="grid size of 'probe'")
+    parser.add_argument("--jv-n", type=int, default=None, help="grid size of 'jv' (30)")
     parser.add_argument("--probe-modes", default="colamd,reuse",
                         help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
@@ -520,6 +669,7 @@ def main(argv=None):
     args.target_n = 12 if args.quick else 100
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
     args.pivot_n = 12 if args.quick else 50
+    args.jv_n = args.jv_n or (8 if args.quick else 30)
     args.reuse_sizes = ([int(v) for v in args.reuse_sizes.split(",")] if args.reuse_sizes
                         else [args.target_n])
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
@@ -540,6 +690,12 @@ def main(argv=None):
             part_probe(args, figures, tmp)
         if "pivot" in parts:
             part_pivot(args, figures)
+        if "versus" in parts:
+            part_versus(args, figures, tmp)
+        if "solve" in parts:
+            part_solve(args, figures)
+        if "jv" in parts:
+            part_jv(args, figures, tmp)
     print(f"load at end {load():.1f}", flush=True)
 
 

@@ -108,3 +108,17 @@ def test_probe_factorises_when_refinement_does_not_converge(monkeypatch):
     assert (probe.factorisations, probe.refinements) == (2, 0)
     fresh = LP.LinearProbe(system).modulus(y, yd, drive, 30.0)[0]
     assert abs(G - fresh) < 1e-12 * abs(fresh)
+
+
+def test_scale_study_solve_part_quick(tmp_path):
+    # the study's "solve" part: today's products against the code before, which must
+    # give the same solve (to rounding) on the quick grid
+    import csv
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    import scale
+    scale.main(["--quick", "--out", str(tmp_path), "--parts", "solve"])
+    rows = list(csv.DictReader(open(tmp_path / "scale_solve_quick.csv")))
+    assert {r["code"] for r in rows} == {"before", "today"}
+    assert all(float(r["difference"]) < 1e-14 and float(r["cpu_ms"]) > 0 for r in rows)
