@@ -52,12 +52,13 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
 FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod")
 FACTORISATION = "auto"
-# since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15
-# factorisations for 924 solves at 10,000 cells), the solves dominate: CHOLMOD's are
-# 2.1-2.2x faster than SuperLU's at 19,600 and 198,448 positions, its factorisations
-# 1.1x and 1.7x slower; a 10,000-cell run takes 0.93x the CPU time (docs/performance.md,
-# "Scale", 21 Dec evening): "auto" takes it at every size when cholespy is installed
-CHOLMOD_LIMIT = 10**8
+# since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15-17
+# factorisations for about 925 solves at 10,000 cells), the solves dominate: a
+# 10,000-cell run (19,600 positions) takes 0.885x the CPU with CHOLMOD; at 198,448
+# positions its factorisation is 1.7-1.9x slower and its solve 0.45-0.84x SuperLU's,
+# undecided without a 100,000-cell run (docs/performance.md, "Scale", 21 Dec evening):
+# "auto" takes CHOLMOD, when cholespy is installed, up to this many positions
+CHOLMOD_LIMIT = 50000
 # SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
 # rows whenever an off-diagonal entry is larger than the diagonal one): where softened
 # bars make Kc indefinite, 1.0 pivots off the diagonal and destroys the minimum-degree
