@@ -33,7 +33,16 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   ordered-once symmetric factorisation (``--probe-modes``);
 - ``pivot`` (by name): SuperLU's pivot threshold 1 against PIVOT_THRESHOLD on the
   softened (indefinite) and stretched (positive definite) grids of
-  studies/factorisation_levers.py.
+  studies/factorisation_levers.py;
+- ``versus`` (by name): this tree against ``--old`` (default /work/main), alternately,
+  each run in its own process: the 10,000-cell target (``--repeats``) and the Fig. 4.7
+  protocol with ``probe = "linear"`` at ``--probe-n`` (``--repeats-probe``), CPU and
+  wall time, counts, force and moduli against the old tree's;
+- ``solve`` (by name): the condensed solve's per-bar products, the code before against
+  today's (the triangular solve left out), CPU per call;
+- ``jv`` (by name): IDA's Jacobian-vector product on the condensed path, the residual's
+  difference quotient against the preconditioner's own matrix (``ida.JV_PRODUCT``),
+  at ``--jv-n`` (30), with REFACTOR_TOL and with 0.
 
 Every run reports its process CPU time beside its wall time (``cpu_s``).
 The machine is shared: ``uptime``'s load is recorded at the start and end of each part.
@@ -43,6 +52,11 @@ Ratios within one part are what to read.
     python studies/scale.py --parts reuse [--reuse-sizes 100,316] [--repeats 2]
     python studies/scale.py --parts probe [--probe-n 50] [--probe-modes colamd,reuse]
     python studies/scale.py --parts pivot
+    python studies/scale.py --parts versus [--old /work/main] [--repeats 3] [--repeats-probe 1]
+    python studies/scale.py --parts solve,jv
+    python studies/scale.py --parts target --cholmod --repeats 3
+
+Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).
 """
 
 import argparse
