@@ -211,7 +211,7 @@ def positions_matrix(n):
     solver = CondensedSolver(system)
     y = system.layout.initial_y()
     drive = np.array([0.1 * (n - 1), 0.0, 0.0])
-    data = solver.bound(y=y, yd=np.zeros_like(y), drive=drive, mode=system.modes, cj=50.0)[0]
+    data = solver.condensed(y, np.zeros_like(y), drive, 50.0)[0]
     return solver.condensation.matrix(data.copy())
 
 

@@ -111,7 +111,7 @@ def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
     # bars' negative geometric stiffness makes the condensed matrix indefinite
     system, solver = _solver(STRETCH, "cholmod")
     y, yd, drive = np.zeros(system.n), np.zeros(system.n), np.array([-0.3, 0.0, 0.0])
-    data = solver.bound(y=y, yd=yd, drive=drive, mode=system.modes, cj=5.0)[0]
+    data = solver.condensed(y, yd, drive, 5.0)[0]
     K = solver.condensation.matrix(data.copy()).toarray()
     assert np.linalg.eigvalsh(K)[0] < -0.05                  # indefinite, symmetric
     solver.setup(y, yd, drive, 5.0)
@@ -203,7 +203,7 @@ def test_setup_keeps_the_factor_while_the_condensed_stiffness_stays_close():
     r = np.random.default_rng(2).standard_normal(system.n)
 
     def change(cj):                 # max |Kc(cj) - Kc(factorised)| / max |Kc(cj)|
-        data = solver.bound(y=y, yd=yd, drive=drive, mode=system.modes, cj=cj)[0]
+        data = solver.condensed(y, yd, drive, cj)[0]
         return np.abs(data - solver.factored).max() / np.abs(data).max()
 
     def residual(cj):

@@ -306,7 +306,12 @@ class Condensation:
     def assemble(self, Kc, c_force=0.0):
         """The CSC data from per-bar blocks Kc (nb, dim, dim), real or complex, with the
         force-control row for the drive weight ``c_force``."""
-        data = self.assembler @ Kc.transpose(0, 2, 1).reshape(-1)       # column-major
+        return self.with_force_row(self.assembler @ Kc.transpose(0, 2, 1).reshape(-1),
+                                   c_force)                            # column-major
+
+    def with_force_row(self, data, c_force):
+        """CSC data with the driven boundary's row under force control at the drive
+        weight ``c_force`` (System.force_control_matrix, in numpy); else ``data``."""
         if self._in_row is not None:
             data = (data * (1 + (c_force * self.system.sign - 1) * self._in_row)
                     + (1 - c_force) * self._uu)
@@ -357,9 +362,10 @@ class CondensedSolver:
         stride = dim * dim + dim * nz + nz * (dim + nz)
         out = mapped(s.bar.condensed, nb, s.broadcast)(*s.bar_args, s.sym["cj"])
         self.condensation = Condensation(s, stride)
-        Kc = self.condensation.graph(out, s.sym["drive"])
-        blocks = ca.vec(out[dim * dim:, :])
-        self.bound = BufferedFunction(s.function("condensed", [Kc, blocks], with_cj=True))
+        # the kernel's per-bar outputs only: Kc's CSC data is assembled in numpy, one
+        # sparse product per setup (in the graph, converting the assembler to CasADi
+        # took 0.43 s of every 10,000-cell system's construction)
+        self.bound = BufferedFunction(s.function("condensed", [ca.vec(out)], with_cj=True))
         self.bound.set(p=s.params)
         self.stride = stride
         con = self.condensation
@@ -389,9 +395,8 @@ class CondensedSolver:
         this setup; a kept factor makes the preconditioner inexact in Kc only, by less
         than REFACTOR_TOL, which GMRES absorbs (its products are always current)."""
         s = self.system
-        Kc_data, blocks = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)
+        Kc_data, per = self.condensed(y, yd, drive, cj)
         nb, nz, dim, nx = s.nb, s.nz, s.dim, s.n_x
-        per = blocks.reshape(nb, dim * nz + nz * (dim + nz))
         # column-major blocks: Gz (dim x nz), W (nz x (dim + nz)), kept bars last
         self.Gz = np.ascontiguousarray(per[:, :dim * nz].reshape(nb, nz, dim)
                                        .transpose(2, 1, 0))
@@ -408,6 +413,16 @@ class CondensedSolver:
         self._Rz = None                     # Rz = Wz^-1, when a product asks for it
         self._memo = None
         self.setups += 1
+
+    def condensed(self, y, yd, drive, cj):
+        """Kc's CSC data (with force control's row at the drive's weight) and every
+        bar's blocks [Gz, W] (nb, stride - dim^2; column-major, a view of the kernel's
+        buffer) at (y, ydot, drive, cj)."""
+        s = self.system
+        out = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)[0]
+        con = self.condensation
+        data = con.with_force_row(con.assembler @ out, drive[2])
+        return data, out.reshape(s.nb, self.stride)[:, s.dim * s.dim:]
 
     def product(self, d, out):
         """P d for the preconditioner P whose inverse :meth:`solve` applies (into
