@@ -40,6 +40,8 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   wall time, counts, force and moduli against the old tree's;
 - ``solve`` (by name): the condensed solve's per-bar products, the code before against
   today's (the triangular solve left out), CPU per call;
+- ``huge`` (by name): the 100,000-cell run once per ``--huge-factorisations``
+  ("auto,cholmod"), CPU, wall, counts, peak memory;
 - ``jv`` (by name): IDA's Jacobian-vector product on the condensed path, the residual's
   difference quotient against the preconditioner's own matrix (``ida.JV_PRODUCT``),
   at ``--jv-n`` (30), with REFACTOR_TOL and with 0.
@@ -54,6 +56,7 @@ Ratios within one part are what to read.
     python studies/scale.py --parts pivot
     python studies/scale.py --parts versus [--old /work/main] [--repeats 3] [--repeats-probe 1]
     python studies/scale.py --parts solve,jv
+    python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts target --cholmod --repeats 3
 
 Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).
@@ -658,6 +661,27 @@ def part_jv(args, figures, tmp):
     write(rows, figures / f"scale_jv{'_quick' if args.quick else ''}.csv")
 
 
+def part_huge(args, figures, tmp):
+    """The 100,000-cell run (316 x 316, stretch + 150 s of recovery, rtol 1e-6, the
+    default path) once per factorisation in ``--huge-factorisations`` (default
+    "auto,cholmod"), each in its own process: CPU and wall time, counts, peak memory,
+    and the force against the first run's."""
+    n, rows, first = args.huge_n, [], None
+    for name in args.huge_factorisations.split(","):
+        load0 = load()
+        out = str(Path(tmp) / f"force_huge_{name}.npy")
+        row = run(n, "auto", name, out)
+        F = np.load(out)
+        first = F if first is None else first
+        row.update(load=load0, force_diff=relative(F, first))
+        rows.append(row)
+        print(f"huge n {n} {name:8s} wall {row['wall_s']:7.1f} s cpu {row['cpu_s']:7.1f} s "
+              f"steps {row['steps']} factorisations {row['factorisations']} solves "
+              f"{row['preconditioner_solves']} peak {row['peak_mb']:.0f} MB force vs first "
+              f"{row['force_diff']:.1e} load {load0:.1f}", flush=True)
+    write(rows, figures / f"scale_huge{'_quick' if args.quick else ''}.csv")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default=None, help="tables' directory (docs/figures)")
@@ -675,6 +699,8 @@ def main(argv=None):
     parser.add_argument("--repeats-probe", type=int, default=1)
     parser.add_argument("--probe-n", type=int, default=None, help="grid size of 'probe'")
     parser.add_argument("--jv-n", type=int, default=None, help="grid size of 'jv' (30)")
+    parser.add_argument("--huge-factorisations", default="auto,cholmod",
+                        help="'huge': the factorisations of the 316 x 316 runs")
     parser.add_argument("--probe-modes", default="colamd,reuse",
                         help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
@@ -684,6 +710,7 @@ def main(argv=None):
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
     args.pivot_n = 12 if args.quick else 50
     args.jv_n = args.jv_n or (8 if args.quick else 30)
+    args.huge_n = 10 if args.quick else 316
     args.reuse_sizes = ([int(v) for v in args.reuse_sizes.split(",")] if args.reuse_sizes
                         else [args.target_n])
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
@@ -710,6 +737,8 @@ def main(argv=None):
             part_solve(args, figures)
         if "jv" in parts:
             part_jv(args, figures, tmp)
+        if "huge" in parts:
+            part_huge(args, figures, tmp)
     print(f"load at end {load():.1f}", flush=True)
 
 
