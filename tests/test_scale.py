@@ -111,7 +111,7 @@ def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
     # bars' negative geometric stiffness makes the condensed matrix indefinite
     system, solver = _solver(STRETCH, "cholmod")
     y, yd, drive = np.zeros(system.n), np.zeros(system.n), np.array([-0.3, 0.0, 0.0])
-    data = solver.bound(y=y, yd=yd, drive=drive, mode=system.modes, cj=5.0)[0]
+    data = solver.condensed(y, yd, drive, 5.0)[0]
     K = solver.condensation.matrix(data.copy()).toarray()
     assert np.linalg.eigvalsh(K)[0] < -0.05                  # indefinite, symmetric
     solver.setup(y, yd, drive, 5.0)
@@ -120,6 +120,13 @@ def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
     J = system.jacobian(y, yd, drive, 5.0)
     assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
     assert solver.factor.counts == dict(superlu=1, reuse=0, cholmod=0, fallback=1)
+    # the fallback sticks: the next setup goes to SuperLU without a CHOLMOD attempt
+    solver.factored = None
+    solver.setup(y, yd, drive, 6.0)
+    d = solver.solve(r)
+    J = system.jacobian(y, yd, drive, 6.0)
+    assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
+    assert solver.factor.counts == dict(superlu=1, reuse=1, cholmod=0, fallback=1)
     capfd.readouterr()                                       # CHOLMOD's own warning
 
 
@@ -196,7 +203,7 @@ def test_setup_keeps_the_factor_while_the_condensed_stiffness_stays_close():
     r = np.random.default_rng(2).standard_normal(system.n)
 
     def change(cj):                 # max |Kc(cj) - Kc(factorised)| / max |Kc(cj)|
-        data = solver.bound(y=y, yd=yd, drive=drive, mode=system.modes, cj=cj)[0]
+        data = solver.condensed(y, yd, drive, cj)[0]
         return np.abs(data - solver.factored).max() / np.abs(data).max()
 
     def residual(cj):

@@ -52,10 +52,13 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
 FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod")
 FACTORISATION = "auto"
-# no size measured where CHOLMOD wins a run: its solves are 1.2-1.7x faster, its
-# factorisations 1.07x (19,600 positions) to 2.1x (198,448) slower, and a 10,000-cell
-# run takes the same time either way (docs/performance.md, "Scale")
-CHOLMOD_LIMIT = 0
+# since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15-17
+# factorisations for about 925 solves at 10,000 cells), the solves dominate: a
+# 10,000-cell run (19,600 positions) takes 0.885x the CPU with CHOLMOD; at 198,448
+# positions its factorisation is 1.7-1.9x slower and its solve 0.45-0.84x SuperLU's,
+# undecided without a 100,000-cell run (docs/performance.md, "Scale", 21 Dec evening):
+# "auto" takes CHOLMOD, when cholespy is installed, up to this many positions
+CHOLMOD_LIMIT = 50000
 # SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
 # rows whenever an off-diagonal entry is larger than the diagonal one): where softened
 # bars make Kc indefinite, 1.0 pivots off the diagonal and destroys the minimum-degree
@@ -87,7 +90,8 @@ def per_bar(M, v):
 
 
 def eliminate(K, Gz, Rx, Rz, r_z):
-    """The per-bar elimination, bars first and possibly complex.
+    """The per-bar elimination, possibly complex: blocks in bars first, the
+    back-substitution's blocks returned bars last (for :func:`per_bar`).
 
     Parameters
     ----------
@@ -97,15 +101,43 @@ def eliminate(K, Gz, Rx, Rz, r_z):
     Returns
     -------
     Kc : (nb, dim, dim)   K - Gz Rz^-1 Rx
-    Wx : (nb, nz, dim)    Rz^-1 Rx
-    v : (nb, nz)          Rz^-1 r_z
+    Wx : (nz, dim, nb)    Rz^-1 Rx
+    v : (nz, nb)          Rz^-1 r_z
     """
-    nb, dim = K.shape[0], K.shape[1]
-    if Rz.shape[1] == 0:
-        return K, np.zeros((nb, 0, dim), K.dtype), np.zeros((nb, 0), K.dtype)
-    solved = np.linalg.solve(Rz, np.concatenate([Rx, r_z[:, :, None]], axis=2))
-    Wx, v = solved[:, :, :dim], solved[:, :, dim]
-    return K - np.einsum("bij,bjk->bik", Gz, Wx), Wx, v
+    nb, dim, nz = K.shape[0], K.shape[1], Rz.shape[1]
+    if nz == 0:
+        return K, np.zeros((0, dim, nb), K.dtype), np.zeros((0, nb), K.dtype)
+    # bars last: every product below is over contiguous vectors of all bars (numpy's
+    # batched solve and broadcasts over 2 x 3 blocks cost 4x more at 10^4 bars)
+    B = np.concatenate([Rx.transpose(1, 2, 0), r_z.T[:, None, :]], axis=1)
+    solved = small_solve(np.ascontiguousarray(Rz.transpose(1, 2, 0)), B)
+    Wx, v = solved[:, :dim], solved[:, dim]
+    Kc = np.array(K.transpose(1, 2, 0), dtype=solved.dtype)         # (dim, dim, nb)
+    Gt = Gz.transpose(1, 2, 0)
+    for j in range(nz):
+        Kc -= Gt[:, j, None, :] * Wx[None, j]
+    return Kc.transpose(2, 0, 1), Wx, v
+
+
+def small_solve(A, B):
+    """A_b^-1 B_b for every bar b, bars last: A (m, m, nb), B (m, k, nb), real or
+    complex.
+
+    For one or two states per bar the inverse is written out, vectorised over the bars
+    (numpy's batched solve costs a LAPACK call per bar); a singular block raises
+    numpy's LinAlgError, as its solve does."""
+    m = A.shape[0]
+    if m > 2:
+        return np.linalg.solve(A.transpose(2, 0, 1), B.transpose(2, 0, 1)).transpose(1, 2, 0)
+    det = A[0, 0] if m == 1 else A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse = 1.0 / det
+    if not np.all(np.isfinite(inverse)):
+        raise np.linalg.LinAlgError("Singular matrix")
+    if m == 1:
+        return B * inverse
+    return np.stack([(A[1, 1] * B[0] - A[0, 1] * B[1]) * inverse,
+                     (A[0, 0] * B[1] - A[1, 0] * B[0]) * inverse])
 
 
 class _Cholesky:
@@ -117,8 +149,8 @@ class _Cholesky:
             np.ascontiguousarray(K.data), cholespy.MatrixType.CSC)
 
     def solve(self, b):
-        x = np.empty_like(b)
-        self.factor.solve(np.ascontiguousarray(b), x)
+        x = np.empty(b.shape)           # C order, as cholespy requires (b: (n,) or (n, m))
+        self.factor.solve(np.ascontiguousarray(b, dtype=float), x)
         return x
 
 
@@ -200,6 +232,9 @@ class PositionsFactor:
                 return factor
             except ValueError:          # not positive definite: SuperLU pivots
                 self.counts["fallback"] += 1
+                # and keeps doing so: a refusal costs a whole factorisation, and a
+                # tissue that has softened or buckled stays so for a while
+                self.method = "reuse"
         if self.method == "superlu" or self.q is None:
             # "superlu" is the code before issue 18 as it was, SciPy's threshold included
             lu = Condensation.factorise(self.matrix(data),
@@ -271,7 +306,12 @@ class Condensation:
     def assemble(self, Kc, c_force=0.0):
         """The CSC data from per-bar blocks Kc (nb, dim, dim), real or complex, with the
         force-control row for the drive weight ``c_force``."""
-        data = self.assembler @ Kc.transpose(0, 2, 1).reshape(-1)       # column-major
+        return self.with_force_row(self.assembler @ Kc.transpose(0, 2, 1).reshape(-1),
+                                   c_force)                            # column-major
+
+    def with_force_row(self, data, c_force):
+        """CSC data with the driven boundary's row under force control at the drive
+        weight ``c_force`` (System.force_control_matrix, in numpy); else ``data``."""
         if self._in_row is not None:
             data = (data * (1 + (c_force * self.system.sign - 1) * self._in_row)
                     + (1 - c_force) * self._uu)
@@ -322,9 +362,10 @@ class CondensedSolver:
         stride = dim * dim + dim * nz + nz * (dim + nz)
         out = mapped(s.bar.condensed, nb, s.broadcast)(*s.bar_args, s.sym["cj"])
         self.condensation = Condensation(s, stride)
-        Kc = self.condensation.graph(out, s.sym["drive"])
-        blocks = ca.vec(out[dim * dim:, :])
-        self.bound = BufferedFunction(s.function("condensed", [Kc, blocks], with_cj=True))
+        # the kernel's per-bar outputs only: Kc's CSC data is assembled in numpy, one
+        # sparse product per setup (in the graph, converting the assembler to CasADi
+        # took 0.43 s of every 10,000-cell system's construction)
+        self.bound = BufferedFunction(s.function("condensed", [ca.vec(out)], with_cj=True))
         self.bound.set(p=s.params)
         self.stride = stride
         con = self.condensation
@@ -334,6 +375,17 @@ class CondensedSolver:
         self.setups = 0
         self.factorisations = 0
         self.solves = 0
+        self.recognised = 0             # solves of a product of :meth:`product`
+        self._memo = None
+        # the solve's gathers and buffers, made once: at 10^4 bars the per-bar products
+        # through (rows, columns, bars) temporaries and strided copies cost a third of
+        # the triangular solves (studies/scale.py, part "solve")
+        L = s.layout
+        self._ends = (np.ascontiguousarray(L.gj.T), np.ascontiguousarray(L.gi.T))
+        self._ext = np.zeros(s.n_x + 1)             # index -1: a prescribed coordinate
+        self._work = np.empty((2, nb))             # a product, a sum
+        self._coupled = np.empty((nb, dim))
+        self._A_force = s.A_force.tocsr()           # row-wise: a gather, not a scatter
 
     def setup(self, y, yd, drive, cj):
         """Condense at (y, ydot, drive, cj); factorise unless the condensed stiffness is
@@ -343,9 +395,8 @@ class CondensedSolver:
         this setup; a kept factor makes the preconditioner inexact in Kc only, by less
         than REFACTOR_TOL, which GMRES absorbs (its products are always current)."""
         s = self.system
-        Kc_data, blocks = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)
+        Kc_data, per = self.condensed(y, yd, drive, cj)
         nb, nz, dim, nx = s.nb, s.nz, s.dim, s.n_x
-        per = blocks.reshape(nb, dim * nz + nz * (dim + nz))
         # column-major blocks: Gz (dim x nz), W (nz x (dim + nz)), kept bars last
         self.Gz = np.ascontiguousarray(per[:, :dim * nz].reshape(nb, nz, dim)
                                        .transpose(2, 1, 0))
@@ -357,8 +408,64 @@ class CondensedSolver:
             self.factored = None            # until the factorisation succeeds
             self.lu = self.factor(Kc_data.copy())
             self.factored = Kc_data.copy()
+            self._Kf = self.condensation.matrix(self.factored).tocsr()
             self.factorisations += 1
+        self._Rz = None                     # Rz = Wz^-1, when a product asks for it
+        self._memo = None
         self.setups += 1
+
+    def condensed(self, y, yd, drive, cj):
+        """Kc's CSC data (with force control's row at the drive's weight) and every
+        bar's blocks [Gz, W] (nb, stride - dim^2; column-major, a view of the kernel's
+        buffer) at (y, ydot, drive, cj)."""
+        s = self.system
+        out = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)[0]
+        con = self.condensation
+        data = con.with_force_row(con.assembler @ out, drive[2])
+        return data, out.reshape(s.nb, self.stride)[:, s.dim * s.dim:]
+
+    def product(self, d, out):
+        """P d for the preconditioner P whose inverse :meth:`solve` applies (into
+        ``out``): the block matrix [[Kf + Kxz Wx, Kxz], [Rz Wx, Rz]] of this setup's
+        per-bar blocks and the factorised Kf, with force control's row weight.
+
+        With this product as IDA's Jacobian-vector product, GMRES's Krylov vector is
+        P^-1 P v1 = v1: :meth:`solve` recognises the product it made and returns its
+        argument without a triangular solve, and each Newton iteration costs one
+        solve, no difference-quotient residual (studies/scale.py, part "jv")."""
+        s = self.system
+        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
+        if self._Rz is None:
+            self._Rz = (np.ascontiguousarray(np.linalg.inv(self.Wz.transpose(2, 0, 1))
+                                             .transpose(1, 2, 0)) if nz else self.Wz)
+        prod, acc = self._work
+        w = np.ascontiguousarray(d[nx:].reshape(nb, nz).T)     # vz, (nz, nb)
+        if nx:
+            ext = self._ext
+            ext[:nx] = d[:nx]
+            gj, gi = self._ends
+            for a in range(dim):                # w = vz + Wx (dx_j - dx_i)
+                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                for i in range(nz):
+                    w[i] += np.multiply(self.Wx[i, a], moved, out=prod)
+            coupled = self._coupled
+            for a in range(dim):
+                acc[:] = 0.0
+                for j in range(nz):
+                    acc += np.multiply(self.Gz[a, j], w[j], out=prod)
+                coupled[:, a] = acc
+            forces = self._A_force @ coupled.reshape(-1)
+            if s.force_control:
+                forces[s.layout.u_index] *= self.u_scale
+            out[:nx] = self._Kf @ d[:nx] + forces
+        d_z = out[nx:].reshape(nb, nz)
+        for i in range(nz):
+            acc[:] = 0.0
+            for j in range(nz):
+                acc += np.multiply(self._Rz[i, j], w[j], out=prod)
+            d_z[:, i] = acc
+        self._memo = (out.copy(), d.copy())
+        return out
 
     def _close(self, data):
         """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
@@ -368,15 +475,52 @@ class CondensedSolver:
         scale = np.abs(data).max()
         return bool(np.abs(data - old).max() <= REFACTOR_TOL * scale)
 
-    def solve(self, r):
-        """The solution of J d = r with the matrix of the last setup."""
+    def solve(self, r, out=None):
+        """The solution d of J d = r with the matrix of the last setup (into ``out``).
+
+        The per-bar products run over the few states and coordinates of a bar, each one
+        contiguous product over all bars: no (rows, columns, bars) temporaries, no
+        strided copies."""
         s = self.system
-        nx = s.n_x
+        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
+        if out is None:
+            out = np.empty(nx + nb * nz)
+        memo = self._memo
+        if memo is not None and np.array_equal(r, memo[0]):
+            out[:] = memo[1]                # P^-1 (P d) = d: GMRES's Krylov vector
+            self.recognised += 1
+            return out
         self.solves += 1
-        r_x, r_z = r[:nx], r[nx:].reshape(s.nb, s.nz).T
-        v = per_bar(self.Wz, r_z)                               # Rz^-1 r_z
-        coupled = per_bar(self.Gz, v).T.ravel()                 # K_xz Rz^-1 r_z
-        rhs = self.condensation.reduce(r_x, coupled, self.u_scale)
-        dx = self.lu.solve(rhs) if nx else np.zeros(0)
-        dz = self.condensation.states(dx, v, self.Wx)
-        return np.concatenate([dx, dz.T.ravel()])
+        Wz, Gz, Wx = self.Wz, self.Gz, self.Wx
+        prod, acc = self._work
+        rz = np.ascontiguousarray(r[nx:].reshape(nb, nz).T)    # (nz, nb)
+        v = np.empty((nz, nb))
+        for i in range(nz):                                     # v = Rz^-1 r_z
+            np.multiply(Wz[i, 0], rz[0], out=v[i])
+            for j in range(1, nz):
+                v[i] += np.multiply(Wz[i, j], rz[j], out=prod)
+        if nx:
+            coupled = self._coupled                             # K_xz v, bar-major
+            for a in range(dim):
+                acc[:] = 0.0
+                for j in range(nz):
+                    acc += np.multiply(Gz[a, j], v[j], out=prod)
+                coupled[:, a] = acc
+            forces = self._A_force @ coupled.reshape(-1)
+            rhs = r[:nx] - forces
+            if s.force_control:
+                u = s.layout.u_index
+                rhs[u] = r[u] - self.u_scale * forces[u]
+            dx = out[:nx]
+            dx[:] = self.lu.solve(rhs)
+            ext = self._ext
+            ext[:nx] = dx
+            gj, gi = self._ends
+            for a in range(dim):                # dz = v - W (dx_j - dx_i)
+                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                for i in range(nz):
+                    v[i] -= np.multiply(Wx[i, a], moved, out=prod)
+        d_z = out[nx:].reshape(nb, nz)
+        for i in range(nz):             # state by state: 10x faster than d_z[:] = v.T
+            d_z[:, i] = v[i]
+        return out

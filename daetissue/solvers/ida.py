@@ -62,6 +62,10 @@ RESTART_STEP = 1.0          # after a change of the bars IDA restarts (order 1) 
                             # times the last step before the stop as its first step,
                             # not from its own estimate (~1e-6 s), which it creeps up
                             # from over ~20 steps (studies/remodelling.py)
+# the condensed path's Jacobian-vector product: "difference" is IDA's difference
+# quotient of the residual (a residual per GMRES iteration, the Jacobian always
+# current); "preconditioner" the product with the preconditioner's matrix
+JV_PRODUCT = "difference"
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
 
@@ -254,6 +258,10 @@ class IDA(Integrator):
         if self.linear_solver == "condensed":
             options.update(linsolver="gmres", krylov_dim=5,
                            precond=self._condensed_preconditioner(jac_calls))
+            # a subclass with hooked solver options (the sensitivities) brings its own
+            if JV_PRODUCT == "preconditioner" and type(self).solver_options is \
+                    IDA.solver_options:
+                options.update(jactimes=self._preconditioner_product())
         elif dense:
             options.update(linsolver="dense", jacfn=jacfn)
         else:
@@ -290,9 +298,21 @@ class IDA(Integrator):
             # the cj of IDA's last Newton iteration, alpha_s / h (read by the staggered
             # sensitivities: it names IDA's order)
             self.last_cj = cj
-            zvec[:] = solver.solve(rvec)
+            solver.solve(rvec, zvec)
 
         return _sundials.preconditioner(psetup, psolve)
+
+    def _preconditioner_product(self):
+        """IDA's Jacobian-vector product as the preconditioner's own matrix (J of the
+        last setup, with the factorised Kc): GMRES then converges in one iteration
+        and each Newton iteration is a solve with that matrix, as with a direct
+        linear solver (see CondensedSolver.product)."""
+        solver = self.condensed
+
+        def jvsolve(t, y, yp, res, v, Jv, cj):
+            solver.product(v, Jv)
+
+        return _sundials.jacobian_product(None, jvsolve)
 
     # -- the contract -----------------------------------------------------------------------
     def begin(self, t, y, yd, drive):
