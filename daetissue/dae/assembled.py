@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.codegen import CHUNK, BufferedFunction, mapped
-from .condensation import Condensation, CondensedSolver, PositionsFactor
+from .condensation import Condensation, CondensedSolver
 from .layout import DRIVEN, FIXED
 
 INPUTS = ("y", "yd", "drive", "mode", "p")
@@ -332,9 +332,11 @@ class AssembledCondensedSolver(CondensedSolver):
                                [len(con.rows), nb * (stride - dim * dim)], condensed)
         self.bound.set(p=s.params)
         self.stride = stride
-        self.factor = PositionsFactor(con.rows, con.indptr)
-        self.lu = None
-        self.factored = None
-        self.setups = 0
-        self.factorisations = 0
-        self.solves = 0
+        self._prepare()
+
+    def condensed(self, y, yd, drive, cj):
+        """Kc's CSC data and every bar's blocks [Gz, W] (nb, stride - dim^2) from the
+        slot kernels and scipy's assembly (the graph solver's :meth:`condensed`)."""
+        s = self.system
+        data, blocks = self.bound(y=y, yd=yd, drive=drive, mode=s.modes, cj=cj)
+        return data, blocks.reshape(s.nb, self.stride - s.dim * s.dim)

@@ -368,7 +368,13 @@ class CondensedSolver:
         self.bound = BufferedFunction(s.function("condensed", [ca.vec(out)], with_cj=True))
         self.bound.set(p=s.params)
         self.stride = stride
-        con = self.condensation
+        self._prepare()
+
+    def _prepare(self):
+        """The factor, the counts and the solve's gathers and buffers (shared by the
+        graph's and the assembled System's solver)."""
+        s, con = self.system, self.condensation
+        nb, dim = s.nb, s.dim
         self.factor = PositionsFactor(con.rows, con.indptr)
         self.lu = None
         self.factored = None            # the CSC data of the factor in use
