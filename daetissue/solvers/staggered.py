@@ -11,13 +11,15 @@ far (IDAS's staggered corrector, out of the error test):
 
 a linear system in s_k(t_n) with the matrix F_y + a_0 F_ydot: the system's own
 iteration matrix, solved by a few Newton iterations with IDA's own condensed solve
-(daetissue.dae.condensation.CondensedSolver, set up at IDA's cj) -- every parameter
-costs solves with the factorisation already set up, all parameters' columns in one
-pass (:func:`~daetissue.solvers.sensitivity.solve_columns`), and one residual of the
-sensitivities per step, against the augmented DAE's several per Newton iteration
-(daetissue.solvers.sensitivity.SensitivityIDA).  The order q rises to MAX_ORDER with
-the nodes (IDA's own BDF rises so from its first step); a large step ratio lowers it
-(variable-step BDF is zero-stable only for bounded ratios).  Outputs between two
+(daetissue.dae.condensation.CondensedSolver, set up at IDA's cj, or at the step's own
+state and a_0 when the kept matrix converges slowly) -- no parameter costs a
+factorisation of its own, and all parameters' columns are solved in one pass
+(:func:`~daetissue.solvers.sensitivity.solve_columns`), and a residual of the
+sensitivities per iteration, against the augmented DAE's residuals and block solves
+in every GMRES iteration (daetissue.solvers.sensitivity.SensitivityIDA).  The order q
+is IDA's own on that step, read off the cj of its last Newton iteration (its leading
+coefficient, sum_{j<=q} 1 / (t_n - t_{n-j}) on its steps), so that the formula is
+the one whose stability IDA's own order selection looks after.  Outputs between two
 steps take the polynomial through the last nodes.
 
 Used for tissues out of the error test without root functions (no phase conditions,
@@ -43,8 +45,9 @@ IDA_START_SS = 20.0         # rate / (1 - rate) assumed after a setup (IDA's own
 FRESH_SS = 0.05             # ... after a setup at the step's own state and cj: exact but
                             # for the factor kept within REFACTOR_TOL = 1e-2 of Kc
 RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is slower
-                            # (rate 0.09: measured on a 20 x 20 grid, 1.13 iterations a
-                            # step against 2.15 with IDA's setups alone, 0.7x the time)
+                            # (rate 0.09): a fresh matrix converges in one iteration where
+                            # a kept one at rate 0.2 needs three (iterations per step:
+                            # ``sensitivity_iterations`` in studies/sensitivity_cost.py)
 ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
 STAGGERED_ABOVE = DENSE_AUGMENTED   # augmented unknowns n (P + 1) above which they are
                                     # staggered (below: the dense augmented LU)
