@@ -202,7 +202,7 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
     def correct(self, t, y, yd, S, a0, base):
         """Newton's iterations on F_y S + F_ydot (a0 S + base) + F_p + F_drive dd = 0
         from the predictor S, with the condensed solve of IDA's last setup, or one of
-        this step's own where that converges slowly (RESETUP_RATE) or not at all.
+        this step's own where that converges slowly (RESETUP_SS) or not at all.
 
         The convergence test is IDA's: ss ||delta|| <= NEWTON_TOL with ss = rate /
         (1 - rate) measured from the iterations and kept from step to step until the
