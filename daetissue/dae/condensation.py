@@ -379,6 +379,7 @@ class CondensedSolver:
         self.lu = None
         self.factored = None            # the CSC data of the factor in use
         self.setups = 0
+        self.cj = np.inf                    # no setup yet
         self.factorisations = 0
         self.solves = 0
         self.recognised = 0             # solves of a product of :meth:`product`
@@ -418,6 +419,7 @@ class CondensedSolver:
             self.factorisations += 1
         self._Rz = None                     # Rz = Wz^-1, when a product asks for it
         self._memo = None
+        self.cj = cj                        # the setup's, read by its users
         self.setups += 1
 
     def condensed(self, y, yd, drive, cj):

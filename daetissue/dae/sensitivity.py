@@ -186,9 +186,8 @@ class SensitivityGraph:
         dforce = ca.jtimes(force, ca.vertcat(y, drive), ca.vertcat(S, dd)) + fp
         # the same through the compiled tangent kernel (the outputs' hot path: 0.2 ms
         # a state against 1.4 ms for CasADi's virtual machine on the 300-cell
-        # monolayer); the uncompiled one stays for tests
-        self.f_force_graph = s.function("sensitivity_force_graph", [ca.densify(dforce)],
-                                        extra=extra)
+        # monolayer); the graph's, the tests' reference, made when asked for
+        self._force_graph = (ca.densify(dforce), extra)
         self.f_force = s.function("sensitivity_force", [ca.densify(self.tangent_force())],
                                   extra=extra)
         self.residual_eval = s.evaluator(self.f_residual)
@@ -199,6 +198,13 @@ class SensitivityGraph:
         J0 = s.f_jacobian(*args, 0.0)
         self.f_jacobian_parts = s.function("jacobian_parts", [J0, s.f_jacobian(*args, 1.0) - J0])
         self.jacobian_parts_eval = s.evaluator(self.f_jacobian_parts)
+
+    @property
+    def f_force_graph(self):
+        """d(force)/dp at a fixed time as CasADi's forward derivative of the force's
+        graph (uncompiled: the reference :attr:`f_force` is tested against)."""
+        expr, extra = self._force_graph
+        return self.system.function("sensitivity_force_graph", [expr], extra=extra)
 
     @property
     def jtimes_eval(self):

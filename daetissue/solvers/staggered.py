@@ -114,15 +114,9 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
             raise SolverError("staggered sensitivities need a run without root "
                               "functions (use SensitivityIDA)", 0.0)
         self.one_step = True
-        # the cj of the condensed solve's last setup (IDA's or this integrator's)
-        self.setup_cj, self.ss = np.inf, IDA_START_SS
-        setup = self.condensed.setup
-
-        def recording_setup(y, yd, drive, cj):
-            self.setup_cj, self.ss = cj, IDA_START_SS   # a new matrix: its rate unknown
-            return setup(y, yd, drive, cj)
-
-        self.condensed.setup = recording_setup
+        # rate / (1 - rate) of the condensed solve's matrix, and the solver's setup
+        # count it belongs to (a setup of IDA's since: a new matrix, its rate unknown)
+        self.ss, self.ss_setup = IDA_START_SS, self.condensed.setups
         rtol, atol = self.tolerances
         scale = np.array([1.0 if k < 0 else abs(system.params[k]) or 1.0
                           for k in self.graph.index])
@@ -147,7 +141,7 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
             stop = super().advance(run, t, y, yd, targets)
         finally:                        # a failure keeps the outputs recorded before it
             self.keep_pending()
-        S1, Sd1 = self.at(stop.t)
+        S1, Sd1 = self.at(stop.t), self.slope_at(stop.t)
         self.final = (S1, Sd1, self.drive_sensitivity(stop.t).copy())
         self.keep(stop.t, stop.y, stop.yd, S1)
         self.end(run, stop.t, stop.y, stop.yd, S1, stop.ended)
@@ -155,7 +149,7 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
 
     def record(self, t, y, yd):
         self.pending.append((float(t), y, yd, self.drive.at(t).copy(),
-                             self.at(t)[0].T.ravel(), self.drive_sensitivity(t).T.ravel()))
+                             self.at(t).T.ravel(), self.drive_sensitivity(t).T.ravel()))
         super().record(t, y, yd)
 
     def keep_pending(self):
@@ -191,9 +185,7 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         base = sum(a[j + 1] * old[j] for j in range(q))
         # the predictor: the polynomial through the last nodes (one more than the order
         # where there are, for a predictor of the corrector's order)
-        kept = self.nodes[:q + 1]
-        w = value_weights(kept, t)
-        S = sum(w[j] * self.values[j] for j in range(len(kept)))
+        S = self.through(q + 1, t, value_weights)
         S = self.correct(t, y, yd, S, a[0], base)
         self.nodes.insert(0, float(t))
         self.values.insert(0, S)
@@ -212,13 +204,15 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         g, drive = self.graph, self.drive
         vector, dd = drive.at(t), self.drive_sensitivity(t)
         solver = self.condensed
+        if solver.setups != self.ss_setup:      # IDA set its matrix up since
+            self.ss, self.ss_setup = IDA_START_SS, solver.setups
         if self.ss > RESETUP_SS:
             self.own_setup(y, yd, vector, a0)
         for _ in range(2):
             X, first = S.copy(), None
             # IDA's scaling of a correction by a matrix set up at another cj (its
             # stiff part is off by cj / a0): 2 / (1 + a0 / cj)
-            scale = 2.0 / (1.0 + a0 / self.setup_cj)
+            scale = 2.0 / (1.0 + a0 / solver.cj)
             for m in range(NEWTON_ITERATIONS):
                 self.stats["sensitivity_iterations"] += 1
                 R = g.residual(y, yd, vector, X, a0 * X + base, dd)
@@ -250,7 +244,7 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         """The condensed solve set up at this step's state and cj = a0 (IDA's next
         preconditioner solves use it too: it is IDA's matrix at its current cj)."""
         self.condensed.setup(y, yd, vector, a0)
-        self.ss = FRESH_SS
+        self.ss, self.ss_setup = FRESH_SS, self.condensed.setups
         self.stats["sensitivity_setups"] += 1
 
     def norm(self, delta, S):
@@ -260,16 +254,22 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         return float(np.sqrt(np.mean((delta / weights) ** 2)))
 
     def at(self, t):
-        """(S, Sd) at t within the nodes' span: the polynomial through the last
-        MAX_ORDER + 1 nodes (fewer after a segment start: the first one's slope is the
-        consistent Sd)."""
+        """S at t within the nodes' span: the polynomial through the last MAX_ORDER + 1
+        nodes (the one node of a segment's start: its S)."""
+        return self.through(MAX_ORDER + 1, t, value_weights)
+
+    def slope_at(self, t):
+        """Sd at t, the same polynomial's slope (a segment's start: its consistent Sd)."""
         if len(self.nodes) == 1:
-            return self.values[0], self.slope0
-        nodes = self.nodes[:MAX_ORDER + 1]
-        w, v = value_weights(nodes, t), slope_weights(nodes, t)
-        vals = self.values[:len(nodes)]
-        return (sum(w[j] * vals[j] for j in range(len(nodes))),
-                sum(v[j] * vals[j] for j in range(len(nodes))))
+            return self.slope0
+        return self.through(MAX_ORDER + 1, t, slope_weights)
+
+    def through(self, count, t, weights):
+        """sum_j w_j S(nodes[j]) over the last ``count`` nodes, w = weights(nodes, t)
+        (:func:`value_weights` or :func:`slope_weights`)."""
+        nodes = self.nodes[:count]
+        w = weights(nodes, t)
+        return sum(w[j] * self.values[j] for j in range(len(nodes)))
 
 
 def staggered_applies(system, names, error_test=None, switching="continuous",
