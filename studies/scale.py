@@ -311,6 +311,16 @@ def relative(F, ref):
     return float(np.abs(F - ref).max() / np.abs(ref).max())
 
 
+def median_change(rows, side, before, after):
+    """"median cpu A -> B s (B/A), wall A -> B s (B/A)" over the rows whose ``side(row)``
+    is ``before`` and ``after``."""
+    med = {(key, which): statistics.median(r[key] for r in rows if side(r) == which)
+           for key in ("cpu_s", "wall_s") for which in (before, after)}
+    return ", ".join(f"{word} {med[key, before]:.2f} -> {med[key, after]:.2f} s "
+                     f"({med[key, after] / med[key, before]:.2f})"
+                     for word, key in (("median cpu", "cpu_s"), ("wall", "wall_s")))
+
+
 def part_reuse(args, figures, tmp):
     """Refactorising at every preconditioner setup (REFACTOR_TOL = 0, the code before)
     against keeping the factor while Kc stays within REFACTOR_TOL, alternately, each run
@@ -340,15 +350,10 @@ def part_reuse(args, figures, tmp):
                       f"{row['factorisations']} solves {row['preconditioner_solves']} setup "
                       f"{row['setup_s']:.2f} s error {row['force_error']:.1e} peak "
                       f"{row['peak_mb']:.0f} MB load {load0:.1f}", flush=True)
-        med = {(key, tol): statistics.median(r[key] for r in rows if r["n"] == n
-                                             and r["refactor_tol"] == tol)
-               for key in ("wall_s", "cpu_s") for tol in (0.0, REFACTOR_TOL)}
-        old, new = med["wall_s", 0.0], med["wall_s", REFACTOR_TOL]
-        print(f"reuse n {n}: median wall {old:.2f} s -> {new:.2f} s ({new / old:.2f}), cpu "
-              f"{med['cpu_s', 0.0]:.2f} s -> {med['cpu_s', REFACTOR_TOL]:.2f} s "
-              f"({med['cpu_s', REFACTOR_TOL] / med['cpu_s', 0.0]:.2f}); "
-              f"forces differ by {relative(forces[REFACTOR_TOL], forces[0.0]):.1e}",
-              flush=True)
+        change = median_change(rows, lambda r: r["refactor_tol"] if r["n"] == n else None,
+                               0.0, REFACTOR_TOL)
+        print(f"reuse n {n}: {change}; forces differ by "
+              f"{relative(forces[REFACTOR_TOL], forces[0.0]):.1e}", flush=True)
     write(rows, figures / f"scale_reuse{'_quick' if args.quick else ''}.csv")
 
 
@@ -574,13 +579,9 @@ def part_versus(args, figures, tmp):
             for r in rows:
                 if r["run"] == what:
                     r["diff_vs_old"] = diff
-            med = {(key, tree): statistics.median(r[key] for r in rows
-                                                  if r["run"] == what and r["tree"] == tree)
-                   for key in ("wall_s", "cpu_s") for tree in trees}
-            print(f"versus {what}: median cpu {med['cpu_s', 'old']:.2f} -> "
-                  f"{med['cpu_s', 'new']:.2f} s ({med['cpu_s', 'new'] / med['cpu_s', 'old']:.2f}),"
-                  f" wall {med['wall_s', 'old']:.2f} -> {med['wall_s', 'new']:.2f} s "
-                  f"({med['wall_s', 'new'] / med['wall_s', 'old']:.2f}); "
+            change = median_change(rows, lambda r: r["tree"] if r["run"] == what else None,
+                                   "old", "new")
+            print(f"versus {what}: {change}; "
                   f"{'force' if what == 'target' else 'moduli'} differ by {diff:.1e}",
                   flush=True)
     write(rows, figures / f"scale_versus{'_quick' if args.quick else ''}.csv")
