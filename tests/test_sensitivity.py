@@ -320,16 +320,16 @@ def test_irregular_porous_tissue_against_finite_differences(tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["active", "maxwell"])
-def test_staggered_sensitivities_of_a_bar_are_the_closed_forms(kind, monkeypatch):
-    """The staggered BDF on IDA's steps (forced on a bar) against (3.36)-(3.37) and
+def test_staggered_sensitivities_of_a_bar_are_the_closed_forms(kind):
+    """The staggered BDF on IDA's steps (asked for on a bar) against (3.36)-(3.37) and
     (3.38): the same 1e-6 as the augmented DAE."""
-    from daetissue.solvers import staggered
-    monkeypatch.setattr(staggered, "STAGGERED_ABOVE", 0)
+    staggered = {"sensitivity_method": "staggered"}
     k, eps0 = 1.3, 0.3
     if kind == "maxwell":
         eta = 2.1
         r = sensitivity_run({"type": "maxwell", "k": k, "eta": eta},
-                            {"strain": [[0.0, eps0]], "end": 10.0}, ["law.k", "law.eta"])
+                            {"strain": [[0.0, eps0]], "end": 10.0}, ["law.k", "law.eta"],
+                            **staggered)
         decay = np.exp(-k / eta * r.t)
         exact = {"law.k": eps0 * decay * (1 - k * r.t / eta),
                  "law.eta": eps0 * k * decay * k * r.t / eta**2}
@@ -337,7 +337,7 @@ def test_staggered_sensitivities_of_a_bar_are_the_closed_forms(kind, monkeypatch
         from test_closed_forms import active_ramp_hold
         c, t_ramp, law = 0.3, 1.0, {"type": "active", "k": k, "gamma": 0.7}
         r = sensitivity_run(law, {"strain": [[0.0, 0.0], [t_ramp, c * t_ramp]],
-                                  "end": 6.0}, ["law.k", "law.gamma"])
+                                  "end": 6.0}, ["law.k", "law.gamma"], **staggered)
         exact = {f"law.{key}": complex_step(
             lambda p: active_ramp_hold(p["k"], p["gamma"], c, t_ramp, r.t), law, key)
             for key in ("k", "gamma")}

@@ -385,21 +385,19 @@ class Model:
         else:
             self.runs += 1
         try:
-            scene = self.scene.updated({scene_key(n): float(v)
-                                        for n, v in zip(self.names, x)})
+            scene = self.scene.updated({k: float(v) for k, v in zip(self.keys, x)})
         except SceneError as exc:              # a combination the law refuses
             return self._fail(str(exc))
         # the theta-scheme has a step, not tolerances (simulate refuses them there)
         tolerances = ({} if scene.solver["method"] == "theta" else
                       {"rtol": self.rtol, "atol": self.atol})
         if sensitive and tolerances:
-            from ..solvers.sensitivity import DENSE_AUGMENTED
+            from ..solvers.sensitivity import small_augmented
             # the sensitivities in IDA's error test where the augmented system is small
             # (a bar: its dense LU makes that cheaper than leaving them out, and 10x more
             # accurate, docs/sensitivities.md); elsewhere out of it (simulate's default)
             tolerances["sensitivity_error_test"] = (
-                self.unknowns is not None
-                and self.unknowns * (len(self.keys) + 1) <= DENSE_AUGMENTED)
+                self.unknowns is not None and small_augmented(self.unknowns, len(self.keys)))
         started = time.perf_counter()
         result = simulate(scene, sensitivities=self.keys if sensitive else None,
                           **tolerances)

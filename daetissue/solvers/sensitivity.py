@@ -45,6 +45,14 @@ HUGE = 1e20                 # the absolute tolerance that excludes a component f
 # grid (n = 30, p = 1) the exact matrix's second derivatives make it 4.6 runs against
 # GMRES's 2.2-3.0
 DENSE_AUGMENTED = 16
+
+
+def small_augmented(n: int, P: int) -> bool:
+    """Whether the augmented system of n unknowns and P sensitivities is small enough,
+    n (P + 1) <= DENSE_AUGMENTED, for IDA's dense LU on its exact matrix (a bar)."""
+    return n * (P + 1) <= DENSE_AUGMENTED
+
+
 SMALL_SYSTEM = 40           # up to this many unknowns, the block matrix is dense
 NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
 KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
@@ -245,13 +253,13 @@ class SensitivityIDA(SegmentSensitivities, IDA):
                                  "yet: use 'continuous' or 'recorded'")
         options.pop("linear_solver", None)
         self.setup_sensitivities(system, names)
-        small_augmented = system.n * (self.P + 1) <= DENSE_AUGMENTED
+        small = small_augmented(system.n, self.P)
         self.error_test = bool(error_test)
         # in the error test the sensitivities are in Newton's convergence test too, which
         # the block matrix (its coupling dropped) then fails (measured: convergence
         # failures at every step on an 8 x 8 grid): the exact matrix by default there,
         # and on small systems, whose dense LU of it costs less than GMRES's Python
-        newton = newton or ("exact" if self.error_test or small_augmented else "block")
+        newton = newton or ("exact" if self.error_test or small else "block")
         if newton not in NEWTON:
             raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
         self.newton = newton
@@ -259,7 +267,7 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         # 40-67% off IDA's (its dense solve rescales instead) leave the sensitivities
         # unconverged out of the error test (measured: 2e-5 relative on the porous bar
         # at rtol 1e-9, against 5e-7 with GMRES, whose J v has the current cj)
-        self.dense_augmented = small_augmented and self.newton == "exact"
+        self.dense_augmented = small and self.newton == "exact"
         # the block Newton matrix of a small system as dense arrays (GMRES's J v and
         # psolve: one small product each, instead of sparse and condensed solves)
         self.small = system.n <= SMALL_SYSTEM and self.newton == "block"

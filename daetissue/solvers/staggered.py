@@ -33,7 +33,8 @@ import numpy as np
 from ..errors import DaetissueError, SolverError
 from .base import Advance
 from .ida import IDA
-from .sensitivity import DENSE_AUGMENTED, SegmentSensitivities, SensitivityIDA, solve_columns
+from .sensitivity import (SegmentSensitivities, SensitivityIDA, small_augmented,
+                          solve_columns)
 
 MAX_ORDER = 5               # IDA's own maximum BDF order
 NEWTON_ITERATIONS = 4       # Newton iterations per step before a new setup
@@ -49,8 +50,6 @@ RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is sl
                             # a kept one at rate 0.2 needs three (iterations per step:
                             # ``sensitivity_iterations`` in studies/sensitivity_cost.py)
 ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
-STAGGERED_ABOVE = DENSE_AUGMENTED   # augmented unknowns n (P + 1) above which they are
-                                    # staggered (below: the dense augmented LU)
 
 
 def _products(nodes, t):
@@ -275,15 +274,15 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
 def staggered_applies(system, names, error_test=None, switching="continuous",
                       small=False) -> bool:
     """Whether the sensitivities of ``names`` are staggered on IDA's steps by default:
-    out of the error test, without root functions, and (unless ``small``) above
-    STAGGERED_ABOVE augmented unknowns n (P + 1) (below, IDA's dense LU on the exact
-    augmented matrix costs less: a bar)."""
+    out of the error test, without root functions, and (unless ``small``) on a system
+    that is not :func:`~daetissue.solvers.sensitivity.small_augmented` (there IDA's
+    dense LU on the exact augmented matrix costs less: a bar)."""
     s = system
     roots = (s.scene.protocol.has_conditions
              or (switching not in (None, "continuous") and s.nsw > 0)
              or getattr(s.scene, "remodelling", None) is not None)
     return (not error_test and not roots and s.n > 0
-            and (small or s.n * (len(names) + 1) > STAGGERED_ABOVE))
+            and (small or not small_augmented(s.n, len(names))))
 
 
 SENSITIVITY_METHODS = ("staggered", "augmented")
