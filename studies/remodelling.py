@@ -141,17 +141,28 @@ def one(case, cells, remodel, out, linear_solver=None):
 
 
 def rule_check(result):
-    """At how many outputs the alive bars are the filtered Delaunay triangulation of
-    the positions, computed independently of the package (SciPy and the r/R filter of
-    tests/test_remodelling.py)."""
+    """At how many outputs the alive bars are the rule's, computed independently of
+    the package (SciPy and the r/R filter of tests/test_remodelling.py): exactly the
+    filtered Delaunay triangulation (``rule_bars``), and the rule as stated where it
+    cycles, up to held near-ties (``rule_bars_within``), with the largest in-circle
+    value of a held edge and the number of held flips and filter decisions."""
     sys.path.insert(0, str(ROOT / "tests"))
-    from test_remodelling import rule_bars
+    from test_remodelling import rule_bars, rule_bars_within
 
-    same = [{tuple(b) for b in result.bars[result.alive[k]].tolist()}
-            == rule_bars(result.x[k], FILTER) for k in range(len(result.fields_t))]
-    return {"outputs": len(same), "outputs_with_the_rule_bars": int(sum(same)),
+    exact, stated, worst, held = [], [], 0.0, []
+    for k in range(len(result.fields_t)):
+        alive = {tuple(b) for b in result.bars[result.alive[k]].tolist()}
+        bars, value, flips, decisions = rule_bars_within(result.x[k], FILTER, alive)
+        exact.append(alive == rule_bars(result.x[k], FILTER))
+        stated.append(alive == bars)
+        worst = max(worst, value)
+        held.append([flips, decisions])
+    return {"outputs": len(exact), "outputs_with_the_rule_bars": int(sum(exact)),
+            "outputs_with_the_stated_rule_bars": int(sum(stated)),
             "outputs_differing_at_t": [float(t) for t, ok in
-                                       zip(result.fields_t, same) if not ok]}
+                                       zip(result.fields_t, stated) if not ok],
+            "held_flips_and_filter_decisions": held,
+            "largest_held_incircle_value": round(float(worst), 4)}
 
 
 def run_case(case, cells, remodel, out):

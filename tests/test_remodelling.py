@@ -15,6 +15,7 @@ from scipy.optimize import brentq
 from scipy.spatial import Delaunay
 
 import daetissue
+from daetissue.dae.topology import HOLD_MARGIN, RATIO_MARGIN
 from daetissue.results.rundir import read_summary
 from daetissue.errors import DaetissueError
 from daetissue.results.rundir import StreamedFields
@@ -73,6 +74,77 @@ def rule_bars(x, tol):
     t = tri[keep]
     edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
     return {tuple(e) for e in np.unique(edges, axis=0).tolist()}
+
+
+def quads_of(tri):
+    """Interior edges of counterclockwise triangles as rows (a, b, c, d): triangles
+    (a, b, c) and (b, a, d), and the rows of those two triangles."""
+    side = {}
+    for k, t in enumerate(tri.tolist()):
+        for u, v, w in ((t[0], t[1], t[2]), (t[1], t[2], t[0]), (t[2], t[0], t[1])):
+            side[(u, v)] = (k, w)
+    rows = [(u, v, w, side[(v, u)][1], k, side[(v, u)][0])
+            for (u, v), (k, w) in side.items() if (v, u) in side and u < v]
+    rows = np.array(rows, np.int64).reshape(-1, 6)
+    return rows[:, :4], rows[:, 4:]
+
+
+def incircle_values(x, quads):
+    """-incircle(a, b, c, d) / (|ab|^2 |cd|^2) per row: > 0 while edge a-b is Delaunay."""
+    a, b, c, d = (x[quads[:, k]] for k in range(4))
+    ad, bd, cd = a - d, b - d, c - d
+    cross = lambda p, q: p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
+    sq = lambda p: (p * p).sum(axis=1)
+    det = sq(ad) * cross(bd, cd) - sq(bd) * cross(ad, cd) + sq(cd) * cross(ad, bd)
+    return -det / (sq(b - a) * sq(d - c))
+
+
+def rule_bars_within(x, tol, alive, margin=HOLD_MARGIN, ratio_margin=RATIO_MARGIN):
+    """The stated rule where it cycles (docs/remodelling.md, "Where the rule cycles"),
+    computed independently: the bars of the Delaunay triangulation of x with edges a-b
+    flipped to c-d where a-b's quadrilateral is within ``margin`` of cocircular
+    (0 <= value <= margin), then the repeated r/R filter, in which a triangle with r/R
+    within ``ratio_margin`` of ``tol`` may be kept or removed.  The choices are read
+    off ``alive`` (a set of bars): the bars it returns equal ``alive`` exactly when
+    ``alive`` is the rule's up to such near-ties.  Also returns the largest value of a
+    flipped edge and the number of flips and free filter decisions used."""
+    tri = Delaunay(x).simplices.astype(np.int64)
+    P = x[tri]
+    turn = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    tri[turn < 0] = tri[turn < 0][:, [1, 0, 2]]
+    worst, flips = 0.0, 0
+    while True:
+        quads, sides = quads_of(tri)
+        value = incircle_values(x, quads)
+        ab = [tuple(sorted(q)) not in alive for q in quads[:, :2].tolist()]
+        cd = [tuple(sorted(q)) in alive for q in quads[:, 2:].tolist()]
+        candidate = np.flatnonzero(np.array(ab) & np.array(cd) & (value <= margin))
+        if candidate.size == 0:
+            break
+        e = candidate[0]
+        a, b, c, d = quads[e]
+        tri[sides[e, 0]], tri[sides[e, 1]] = (a, d, c), (b, c, d)
+        worst, flips = max(worst, value[e]), flips + 1
+    r = ratio(x, tri)
+    edges_of = lambda t: np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]),
+                                 axis=1)
+    in_alive = np.array([tuple(e) in alive for e in edges_of(tri).tolist()]).reshape(3, -1)
+    # near tol, a triangle is removed (once exposed) if and only if a bar of it is not
+    # alive; elsewhere if and only if r/R < tol
+    near = np.abs(r - tol) <= ratio_margin
+    removable = np.where(near, ~in_alive.all(axis=0), r < tol)
+    keep = np.ones(len(tri), bool)
+    while True:
+        k = np.flatnonzero(keep)
+        _, inverse, count = np.unique(edges_of(tri[k]), axis=0, return_inverse=True,
+                                      return_counts=True)
+        exposed = (count[inverse.ravel()] == 1).reshape(3, -1).any(axis=0)
+        drop = exposed & removable[k]
+        if not drop.any():
+            break
+        keep[k[drop]] = False
+    bars = {tuple(e) for e in np.unique(edges_of(tri[keep]), axis=0).tolist()}
+    return bars, worst, flips, int((removable != (r < tol)).sum())
 
 
 def incircle(a, b, c, d):

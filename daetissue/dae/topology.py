@@ -31,6 +31,14 @@ lattice, where Delaunay is not unique) the diagonal is chosen by the tie rule: t
 ``TIE_DIRECTION`` = (cos 1, sin 1) -- a property of the positions, not of the node ids,
 so that renumbering the cells does not change the bars.  The root function of an edge
 is ``value + HYSTERESIS``.
+
+Held edges (the decision where the rule cycles): at a stop where a flip moves the
+equilibrium so that the rule would flip it back, the driver (daetissue.solvers.driver,
+``Remodeller.at_stop``) *holds* the edges it made there.  A held edge is flipped only
+when its in-circle value is below ``-HOLD_MARGIN`` (not ``-HYSTERESIS``), and its root
+function is ``value + HOLD_MARGIN``; it stays held until it is flipped or leaves the
+triangulation.  So the triangulation is Delaunay up to held edges, whose quadrilaterals
+are within HOLD_MARGIN of cocircular (``Topology.held``).
 """
 
 from dataclasses import dataclass, field
@@ -45,6 +53,17 @@ from ..scene.points import radius_ratio
 #: ~100), small enough that a flip happens within ~HYSTERESIS / (rate of the value) of
 #: exact cocircularity (1e-9 s at a strain rate of 0.1/s)
 HYSTERESIS = 1e-10
+#: how far past cocircular a held edge's quadrilateral may go before the edge is flipped
+#: back (normalised in-circle value, = sin(gamma + delta) |ca| |cb| |da| |db| / (|ab|^2
+#: |cd|^2) with gamma, delta the angles opposite the edge: 1/4 sin of the opposite angles'
+#: sum for a square, so 0.1 is an angle sum about 0.41 rad, 24 degrees, past pi there).
+#: Sized from the equilibrium's jumps at the cycling stops of the 500-cell 100% shear
+#: (studies/remodelling.py --cases shear: median 0.02, 99% below 0.09)
+HOLD_MARGIN = 0.1
+#: the same for a held decision of the r/R boundary filter: a triangle held removed is
+#: kept again only above tol + RATIO_MARGIN, one held kept removed only below
+#: tol - RATIO_MARGIN (r/R is 1/2 for the equilateral triangle)
+RATIO_MARGIN = 0.05
 #: the direction the tie rule prefers diagonals along (not a lattice direction)
 TIE_DIRECTION = np.array([np.cos(1.0), np.sin(1.0)])
 MAX_ROUNDS = 10_000         # rounds of flips / peels before the rule gives up
@@ -78,6 +97,12 @@ class Topology:
         crosses the hull).
     corners : (v, 3) int64
         Consecutive hull nodes (a, b, c) (b turning inwards: b leaves the hull).
+    held : (h,) int64
+        Held edges of ``mesh`` (module doc), as sorted keys i * nodes + j (i < j): each
+        is flipped only below -HOLD_MARGIN, and its root is ``value + HOLD_MARGIN``.
+    held_kept, held_removed : (k,) int64
+        Triangles of ``mesh`` whose filter decision is held (:func:`triangle_keys`):
+        kept down to r/R = tol - RATIO_MARGIN, removed up to tol + RATIO_MARGIN.
     """
 
     triangles: np.ndarray
@@ -90,6 +115,10 @@ class Topology:
     removed: np.ndarray = field(repr=False, default=None)
     peelable: np.ndarray = field(repr=False, default=None)
     corners: np.ndarray = field(repr=False, default=None)
+    held: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    held_kept: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    held_removed: np.ndarray = field(repr=False,
+                                     default_factory=lambda: np.zeros(0, np.int64))
     _plans: tuple | None = field(repr=False, default=None, compare=False)
 
     @property
@@ -100,20 +129,30 @@ class Topology:
 
     def roots(self, x: np.ndarray) -> np.ndarray:
         """Root-function values at positions ``x`` (nodes, 2), dimensionless, in the
-        order: in-circle values of the watched edges + HYSTERESIS; r/R - tol of the kept
-        boundary triangles; tol - r/R of the removed ones; orientation - HYSTERESIS of
-        the peelable hull triangles; orientation + HYSTERESIS of the hull corners.
+        order: in-circle values of the watched edges + HYSTERESIS (HOLD_MARGIN for the
+        held ones); r/R - tol of the kept boundary triangles; tol - r/R of the removed
+        ones (tol -+ RATIO_MARGIN for the held ones); orientation - HYSTERESIS of the
+        peelable hull triangles; orientation + HYSTERESIS of the hull corners.
         Every one is strictly positive while this topology is the rule's answer."""
         x = np.asarray(x, float)
         if self._plans is None:
             self._plans = tuple(_plan(a) for a in (self.quads, self.peelable,
                                                    self.corners))
-        quads, peelable, corners = self._plans
-        return np.concatenate([incircle_value(x, self.quads, quads) + HYSTERESIS,
-                               ratio(x, self.kept_edge) - self.tol,
-                               self.tol - ratio(x, self.removed),
+            n = len(x)
+            self._plans += (margins(self.quads, self.held, n),
+                            self.limits(self.kept_edge, n), self.limits(self.removed, n))
+        quads, peelable, corners, margin, kept_limit, removed_limit = self._plans
+        return np.concatenate([incircle_value(x, self.quads, quads) + margin,
+                               ratio(x, self.kept_edge) - kept_limit,
+                               removed_limit - ratio(x, self.removed),
                                orientation(x, self.peelable, peelable) - HYSTERESIS,
                                orientation(x, self.corners, corners) + HYSTERESIS])
+
+    def limits(self, triangles: np.ndarray, n: int) -> np.ndarray:
+        """The r/R below which the filter removes each of ``triangles`` (of ``mesh``):
+        tol, tol - RATIO_MARGIN where held kept, tol + RATIO_MARGIN where held
+        removed."""
+        return filter_limits(triangles, self.tol, self.held_kept, self.held_removed, n)
 
     def describe_root(self, k: int) -> str:
         """What root function ``k`` watches, in words (for events and messages)."""
@@ -190,6 +229,37 @@ def canonical(triangles: np.ndarray) -> np.ndarray:
     return t[np.arange(len(t))[:, None], (k[:, None] + np.arange(3)) % 3]
 
 
+def edge_keys(pairs: np.ndarray, n: int) -> np.ndarray:
+    """Undirected keys min * n + max of node pairs (rows), int64."""
+    p = np.asarray(pairs, np.int64).reshape(-1, 2)
+    return np.minimum(p[:, 0], p[:, 1]) * n + np.maximum(p[:, 0], p[:, 1])
+
+
+def triangle_keys(triangles: np.ndarray, n: int) -> np.ndarray:
+    """Keys of triangles whatever their vertex order: (a n + b) n + c, a < b < c."""
+    s = np.sort(np.asarray(triangles, np.int64).reshape(-1, 3), axis=1)
+    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+
+
+def filter_limits(triangles, tol, held_kept, held_removed, n):
+    """The r/R below which the boundary filter removes each triangle: ``tol``, moved by
+    RATIO_MARGIN for the held ones (keys ``held_kept`` down, ``held_removed`` up)."""
+    limit = np.full(len(triangles), float(tol))
+    if len(held_kept) or len(held_removed):
+        key = triangle_keys(triangles, n)
+        limit[np.isin(key, held_kept)] -= RATIO_MARGIN
+        limit[np.isin(key, held_removed)] += RATIO_MARGIN
+    return limit
+
+
+def margins(quads: np.ndarray, held: np.ndarray, n: int) -> np.ndarray:
+    """How far below zero each edge a-b of ``quads`` may go before it is flipped:
+    HOLD_MARGIN for the held edges (keys ``held``), HYSTERESIS for the others."""
+    if len(held) == 0:
+        return np.full(len(quads), HYSTERESIS)
+    return np.where(np.isin(edge_keys(quads[:, :2], n), held), HOLD_MARGIN, HYSTERESIS)
+
+
 # -- the triangulation's structure ------------------------------------------------------
 
 def _edges(tri, n):
@@ -224,24 +294,28 @@ def _closer_to_tie_direction(x, quads):
     return cos(2, 3) > cos(0, 1)
 
 
-def _lawson(x, tri, prefer=None):
-    """Lawson flips until no interior edge is below -HYSTERESIS and every tie has the
-    preferred diagonal (``prefer``: set of undirected keys of the previous topology's
-    edges, which win ties; else the tie direction).  Each round flips a set of edges
-    with no triangle in common, most negative first."""
+def _lawson(x, tri, prefer=None, held=()):
+    """Lawson flips until no interior edge is below -HYSTERESIS (a held edge, keys
+    ``held``: below -HOLD_MARGIN) and every tie has the preferred diagonal (``prefer``:
+    set of undirected keys of the previous topology's edges, which win ties; else the
+    tie direction; a held edge is kept).  Each round flips a set of edges with no
+    triangle in common, most negative first."""
     n = len(x)
     for _ in range(MAX_ROUNDS):
         quads, sides, _, _ = _interior(tri, n)
         value = incircle_value(x, quads)
-        flip = value < -HYSTERESIS
-        tie = np.abs(value) <= HYSTERESIS
+        margin = margins(quads, held, n)
+        # a held diagonal c-d missing (qhull's triangulation has a-b) is put back while
+        # its value -value(a-b) (bit for bit, canonical) is not below -HOLD_MARGIN
+        back = margins(quads[:, [2, 3, 1, 0]], held, n) == HOLD_MARGIN
+        flip = (value < -margin) | (back & (value <= HOLD_MARGIN))
+        tie = (np.abs(value) <= HYSTERESIS) & (margin == HYSTERESIS) & ~back
         if tie.any():
             q = quads[tie]
             other = _closer_to_tie_direction(x, q)
             if prefer is not None:
-                key = lambda i, j: np.minimum(q[:, i], q[:, j]) * n + np.maximum(q[:, i],
-                                                                                   q[:, j])
-                has_ab, has_cd = (np.isin(key(0, 1), prefer), np.isin(key(2, 3), prefer))
+                has_ab, has_cd = (np.isin(edge_keys(q[:, [0, 1]], n), prefer),
+                                  np.isin(edge_keys(q[:, [2, 3]], n), prefer))
                 other = np.where(has_ab != has_cd, has_cd, other)
             flip[tie] = other
         if not flip.any():
@@ -293,8 +367,9 @@ def _peel(x, tri):
 
 def _filter(x, tri, tol):
     """The repeated boundary filter of :func:`daetissue.scene.points.filter_boundary`
-    (every boundary triangle with r/R < tol removed at once, until none is), on integer
-    edge keys: the kept mask, and which kept triangles are on the kept set's boundary."""
+    (every boundary triangle with r/R < tol removed at once, until none is; ``tol`` one
+    number or one per triangle), on integer edge keys: the kept mask, and which kept
+    triangles are on the kept set's boundary."""
     n = len(x)
     r = ratio(x, tri)
     key = _edges(tri, n)[3].reshape(-1, 3)
@@ -311,10 +386,15 @@ def _filter(x, tri, tol):
     raise RuntimeError(f"the boundary filter did not settle in {MAX_ROUNDS} passes")
 
 
+def edge_set(tri: np.ndarray, n: int) -> np.ndarray:
+    """The sorted unique keys i * n + j (i < j) of the edges of triangles."""
+    return np.unique(_edges(tri, n)[3])
+
+
 def bars_of(tri: np.ndarray, n: int) -> np.ndarray:
     """The unique edges (i < j) of triangles, sorted lexicographically (as
     :func:`daetissue.scene.points.simplex_edges`)."""
-    key = np.unique(_edges(tri, n)[3])
+    key = edge_set(tri, n)
     return np.column_stack([key // n, key % n]).astype(np.int64)
 
 
@@ -335,13 +415,14 @@ def _delaunay(x):
     return tri
 
 
-def _settle(x, tri, prefer, hull):
-    """Peel (if ``hull``) and flip until neither changes anything."""
+def _settle(x, tri, prefer, hull, held=()):
+    """Peel (if ``hull``) and flip (``held`` edges only below -HOLD_MARGIN) until neither
+    changes anything."""
     for _ in range(MAX_ROUNDS):
         before = tri
         if hull:
             tri = _peel(x, tri)
-        tri = _lawson(x, tri, prefer)
+        tri = _lawson(x, tri, prefer, held)
         if len(tri) == len(before) and np.array_equal(tri, before):
             return canonical(tri)
     raise RuntimeError(f"peeling and flipping did not settle in {MAX_ROUNDS} rounds")
@@ -350,7 +431,8 @@ def _settle(x, tri, prefer, hull):
 # -- the rule ---------------------------------------------------------------------------
 
 def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
-                previous: Topology | None = None, prefer: np.ndarray | None = None
+                previous: Topology | None = None, prefer: np.ndarray | None = None,
+                hold: np.ndarray | None = None, hold_filter: np.ndarray | None = None
                 ) -> Topology:
     """The rule at positions ``x`` (nodes, 2): the r/R-filtered Delaunay triangulation.
 
@@ -370,6 +452,14 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
         The topology before; its edges win ties.
     prefer : (k, 2) int array, optional
         Edges that win ties when ``previous`` is not given (the scene's bars at t = 0).
+    hold : (h, 2) int array, optional
+        Edges to hold from now on, besides ``previous.held`` (module doc): each is
+        flipped only below -HOLD_MARGIN.  The result holds those still interior edges
+        of its triangulation.
+    hold_filter : (k, 3) int array, optional
+        Triangles whose filter decision in ``previous`` (kept or removed) is held from
+        now on, besides ``previous.held_kept`` / ``held_removed``; the result holds
+        those whose decision it keeps.
 
     Returns
     -------
@@ -388,21 +478,58 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
     elif prefer is not None:
         p = np.sort(np.asarray(prefer, np.int64).reshape(-1, 2), axis=1)
         keys = np.unique(p[:, 0] * n + p[:, 1])
+    held = np.zeros(0, np.int64) if previous is None else previous.held
+    if hold is not None:
+        held = np.union1d(held, edge_keys(hold, n))
     if not boundary:
         if previous is None:
             raise ValueError("boundary = False needs the previous topology")
-        mesh = _settle(x, previous.triangles, keys, hull=False)
+        mesh = _settle(x, previous.triangles, keys, hull=False, held=held)
         quads, _, _, _ = _interior(mesh, n)
         empty = np.zeros((0, 3), np.int64)
         return Topology(mesh, bars_of(mesh, n), False, float(tol), mesh, quads,
-                        empty, empty, empty, empty)
-    mesh = _settle(x, _delaunay(x), keys, hull=True)
-    keep, exposed = _filter(x, mesh, tol)
+                        empty, empty, empty, empty, still_held(quads, held, n))
+    held_kept, held_removed = ((np.zeros(0, np.int64),) * 2 if previous is None else
+                               (previous.held_kept, previous.held_removed))
+    if hold_filter is not None:
+        key = triangle_keys(hold_filter, n)
+        was_kept = np.isin(key, triangle_keys(previous.triangles, n))
+        held_kept = np.union1d(held_kept, key[was_kept])
+        held_removed = np.union1d(held_removed, key[~was_kept])
+    mesh = _settle(x, _delaunay(x), keys, hull=True, held=held)
+    keep, exposed = _filter(x, mesh, filter_limits(mesh, tol, held_kept, held_removed, n))
     kept = mesh[keep]
     quads, _, _, _ = _interior(mesh, n)
     peelable, corners = _hull(mesh, n)
     return Topology(kept, bars_of(kept, n), True, float(tol), mesh, quads,
-                    mesh[exposed], mesh[~keep], canonical(peelable), corners)
+                    mesh[exposed], mesh[~keep], canonical(peelable), corners,
+                    still_held(quads, held, n),
+                    np.intersect1d(held_kept, triangle_keys(kept, n)),
+                    np.intersect1d(held_removed, triangle_keys(mesh[~keep], n)))
+
+
+def still_held(quads: np.ndarray, held: np.ndarray, n: int) -> np.ndarray:
+    """The keys of ``held`` that are interior edges a-b of ``quads`` (a hold ends when
+    its edge is flipped or leaves the triangulation)."""
+    if len(held) == 0:
+        return np.zeros(0, np.int64)
+    return np.intersect1d(held, edge_keys(quads[:, :2], n))
+
+
+def undone(start: Topology, now: Topology, rule: Topology, n: int):
+    """What a stop changed (from ``start`` to ``now``) that ``rule`` would undo: the
+    edges of ``now``'s triangulation made at the stop and missing from ``rule``'s, as
+    (k, 2) pairs, and the triangles of ``now``'s whose filter decision (kept or
+    removed) the stop changed and ``rule`` changes back, (h, 3): what the driver holds
+    where the rule cycles."""
+    made = np.setdiff1d(edge_set(now.mesh, n), edge_set(start.mesh, n))
+    edges = np.setdiff1d(made, edge_set(rule.mesh, n))
+    key = triangle_keys(now.mesh, n)
+    kept = lambda t: np.isin(key, triangle_keys(t.triangles, n))
+    within = lambda t: np.isin(key, triangle_keys(t.mesh, n))
+    changed = within(start) & (kept(start) != kept(now))
+    back = changed & within(rule) & (kept(rule) != kept(now))
+    return np.column_stack([edges // n, edges % n]), now.mesh[back]
 
 
 def initial_topology(geometry, tol: float, boundary: bool) -> Topology:

@@ -100,11 +100,12 @@ class Remodeller:
         self.cost[part] += time.perf_counter() - wall
         self.cost_cpu[part] += time.process_time() - cpu
 
-    def _triangulate(self, x):
+    def _triangulate(self, x, hold=None, hold_filter=None):
         from ..dae.topology import triangulate
 
         self._start("triangulate")
-        top = triangulate(x, self.tol, self.boundary, previous=self.topology)
+        top = triangulate(x, self.tol, self.boundary, previous=self.topology, hold=hold,
+                          hold_filter=hold_filter)
         self._stop("triangulate")
         return top
 
@@ -130,7 +131,12 @@ class Remodeller:
         consistent (y, ydot) to continue with (the same system if nothing changed).
         The rule is taken just after t (:meth:`just_after`), then, after each rebuild,
         at the re-equilibrated positions moved as far, until the bars settle
-        (cascades)."""
+        (cascades).  Where the rule cycles (it would give bars it gave before at this
+        stop), the edges this stop made and the rule would undo are held
+        (daetissue.dae.topology.HOLD_MARGIN): a flip, once made, is kept while its
+        quadrilateral is within HOLD_MARGIN of cocircular, and the motion decides."""
+        from ..dae.topology import undone
+
         self.stats["topology_stops"] += 1
         vector = drive.at(t)
         force_before = measure(system, drive, t, y, yd)[0]
@@ -140,16 +146,27 @@ class Remodeller:
         # the centres that just flipped are still cocircular to rounding
         ahead = x - self.positions(system, y, vector)
         seen = [_key(system.layout.bars_all)]
+        start = self.topology
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
+            if _key(top.bars) in seen[:-1]:
+                # the rule cycles: a flip moves the equilibrium so that the rule flips
+                # it back (or the filter's r/R its decision).  What this stop changed
+                # and the rule undoes is held (a flip kept while within HOLD_MARGIN of
+                # cocircular, a filter decision within RATIO_MARGIN of tol)
+                edges, triangles = undone(start, self.topology, top, len(x))
+                if len(edges) or len(triangles):
+                    top = self._triangulate(x, edges, triangles)
             if same_bars(top.bars, system.layout.bars_all):
                 self.topology = top
                 break
             if _key(top.bars) in seen[:-1]:
-                # the rule cycles: a flip moves the equilibrium so that the rule flips
-                # it back.  No connectivity is consistent at this instant; the run goes
-                # on with the last bars, watching the roots of the rule's topology
-                # there, and the motion decides at the next root
+                # the rule cycles even so (the equilibrium moves a held quadrilateral
+                # past HOLD_MARGIN, or a held triangle's r/R past RATIO_MARGIN, or the
+                # cycle undoes nothing this stop made): no connectivity is
+                # consistent at this instant; the run goes on with the last bars,
+                # watching the roots of the rule's topology there, and the motion
+                # decides at the next root
                 self.stats["topology_unsettled"] += 1
                 self.topology = top
                 break
