@@ -134,7 +134,10 @@ class Remodeller:
         (cascades).  Where the rule cycles (it would give bars it gave before at this
         stop), the edges this stop made and the rule would undo are held
         (daetissue.dae.topology.HOLD_MARGIN): a flip, once made, is kept while its
-        quadrilateral is within HOLD_MARGIN of cocircular, and the motion decides."""
+        quadrilateral is within HOLD_MARGIN of cocircular, and the motion decides; if
+        the rule undoes it even so, the stop's changes are withdrawn and what they
+        undid is held instead (:meth:`withdrawn`).  The recorder and the integrator are
+        told of the rebuilds once the stop's bars are decided (:meth:`tell`)."""
         from ..dae.topology import undone
 
         self.stats["topology_stops"] += 1
@@ -146,9 +149,12 @@ class Remodeller:
         # the centres that just flipped are still cocircular to rounding
         ahead = x - self.positions(system, y, vector)
         seen = [_key(system.layout.bars_all)]
-        start = self.topology
+        start, first, told = self.topology, None, []
+        stopped = (system, y, x)
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
+            if first is None:
+                first = top
             if _key(top.bars) in seen[:-1]:
                 # the rule cycles: a flip moves the equilibrium so that the rule flips
                 # it back (or the filter's r/R its decision).  What this stop changed
@@ -161,23 +167,33 @@ class Remodeller:
                 self.topology = top
                 break
             if _key(top.bars) in seen[:-1]:
-                # the rule cycles even so (the equilibrium moves a held quadrilateral
-                # past HOLD_MARGIN, or a held triangle's r/R past RATIO_MARGIN, or the
-                # cycle undoes nothing this stop made): no connectivity is
-                # consistent at this instant; the run goes on with the last bars,
-                # watching the roots of the rule's topology there, and the motion
-                # decides at the next root
+                # the rule cycles even so: the equilibrium moves a held quadrilateral
+                # past HOLD_MARGIN (or a held triangle's r/R past RATIO_MARGIN).  The
+                # stop's changes are withdrawn and what they undid is held instead
+                # (the rule's bars just before the stop, within the margins there)
+                withdrawn = self.withdrawn(start, first, stopped[2])
+                if withdrawn is not None:
+                    self.topology = withdrawn
+                    system, y = stopped[:2]
+                    removed_all, added_all, told = [], [], []
+                    break
+                # no connectivity is consistent at this instant; the run goes on with
+                # the last bars, watching the roots of the rule's topology there, and
+                # the motion decides at the next root
                 self.stats["topology_unsettled"] += 1
                 self.topology = top
                 break
             seen.append(_key(top.bars))
-            system, y, removed, added = self.rebuild(system, t, y, vector, top)
+            system, y, removed, added, tell = self.rebuild(system, t, y, vector, top)
+            told.append(tell)
             removed_all += removed
             added_all += added
             x = self.positions(system, y, vector) + ahead
         else:
             raise SolverError(f"remodelling at t = {t:.10g}: the rule's bars did not "
                               f"settle after {CASCADE_LIMIT} rebuilds", t)
+        for tell in told:
+            self.tell(*tell)
         if not (removed_all or added_all):
             # the same bars: an integrator that goes on from its own state (IDA, its
             # history kept) needs no consistent restart
@@ -195,10 +211,22 @@ class Remodeller:
                                           added_all)
         return system, y, yd
 
+    def withdrawn(self, start, first, x):
+        """The topology ``start`` (before the stop) with what the stop's first rule
+        ``first`` changed held, taken at the stop's positions ``x``; None if even so
+        its bars are not ``start``'s (the held values are past the margins there)."""
+        from ..dae.topology import undone
+
+        edges, triangles = undone(first, start, first, len(x))
+        self.topology = start
+        top = self._triangulate(x, edges, triangles)
+        return top if same_bars(top.bars, start.bars) else None
+
     def detach(self, L, bars, x, t):
         """The nodes' kinds and start positions for the bars ``bars``: a free node of
         the scene left without a bar is DETACHED where it is now (``x``), a detached
-        one that has bars again is free from where it was held; logged as events."""
+        one that has bars again is free from where it was held (masks ``lost``,
+        ``back``: logged as events by :meth:`tell`)."""
         kind = L.node_kind.copy()
         X = L.X_flat.reshape(L.n_nodes, L.dim).copy()
         has_bar = np.bincount(bars.ravel(), minlength=L.n_nodes) > 0
@@ -206,17 +234,27 @@ class Remodeller:
         back = (kind == DETACHED) & has_bar
         kind[lost], kind[back] = DETACHED, FREE
         X[lost] = x[lost]
+        return kind, X, lost, back
+
+    def tell(self, t, system, removed, added, lost, back):
+        """Tell the recorder and the integrator of a rebuild at t (deferred until the
+        stop's bars are decided: a stop whose changes are all withdrawn tells
+        nobody): the detached and attached nodes, the bars, the new system."""
         for node in np.flatnonzero(lost):
             self.recorder.event(t, "node_detached", -1, f"node {node}")
         for node in np.flatnonzero(back):
             self.recorder.event(t, "node_attached", -1, f"node {node}")
         self.stats["nodes_detached"] += int(lost.sum())
-        return kind, X
+        self.recorder.rebuilt(system, removed, added, t)
+        self._start("new_solver")
+        self.integrator.rebuilt(system)
+        self._stop("new_solver")
 
     def rebuild(self, system, t, y, vector, top):
         """The System of the bars ``top.bars`` at the state (t, y): kept bars keep L0
         and states, new ones get |X_j - X_i| and transferred states; the states are the
-        new rest values (y's state part restarts at 0), the positions unchanged."""
+        new rest values (y's state part restarts at 0), the positions unchanged.  Also
+        returns the arguments of :meth:`tell`."""
         from ..dae.system import System
         from ..dae.transfer import transfer_states
 
@@ -237,7 +275,7 @@ class Remodeller:
         gone = matching_bars(bars_new, L.bars_all, L.n_nodes) < 0
         removed = list(map(tuple, L.bars_all[gone].tolist()))
         added = list(map(tuple, bars_new[kept < 0].tolist()))
-        kind, X = self.detach(L, bars_new, x, t)
+        kind, X, lost, back = self.detach(L, bars_new, x, t)
         layout = L.rebuilt(X, bars_new, L0_new, z_new, kind)
         y_new = np.zeros(layout.n)
         if np.array_equal(kind, L.node_kind):
@@ -251,15 +289,11 @@ class Remodeller:
                 y_new[layout.u_index] = y[L.u_index]
         system = System(system.scene, layout=layout)
         self._stop("rebuild_system")
-        self.recorder.rebuilt(system, removed, added, t)
-        self._start("new_solver")
-        self.integrator.rebuilt(system)
-        self._stop("new_solver")
         self._start("equilibrate")
         y_new = equilibrate(system, y_new, vector, t=t)
         self._stop("equilibrate")
         self.topology = top
-        return system, y_new, removed, added
+        return system, y_new, removed, added, (t, system, removed, added, lost, back)
 
 
 def matching_bars(bars_old, bars_new, n_nodes):
