@@ -23,8 +23,8 @@ Cases, each in its own process (peak memory is the process's):
     python studies/remodelling.py [--cells 2000] [--repeats 3] [--quick]
         [--cases hold shear release]
 
-writes docs/figures/remodelling.json, remodelling_release.png and
-remodelling_tissue.png.  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+writes docs/figures/remodelling.json (the rows of the cases not run are kept from its
+last version), remodelling_release.png and remodelling_tissue.png.  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
 """
 
 import argparse
@@ -132,6 +132,8 @@ def one(case, cells, remodel, out, linear_solver=None):
         row["cost_cpu_s"] = {k: round(v, 4) for k, v in cpu_cost.items()}
         row["cost_per_change_s"] = round(sum(cost.values()) / changes, 4)
         row["cost_cpu_per_change_s"] = round(sum(cpu_cost.values()) / changes, 4)
+        row["holding_stops"] = remodellers[0].holding_stops
+        row["withdrawn_stops"] = remodellers[0].withdrawals
     if memory:
         row["rss_first_change_mb"] = round(memory[0], 1)
         row["rss_last_change_mb"] = round(memory[-1], 1)
@@ -232,7 +234,11 @@ def main(argv=None):
     sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
         {"hold": args.cells, "shear": 500, "release": 300}
     work = Path(tempfile.mkdtemp(prefix="remodelling-study-"))
-    rows = []
+    name = "remodelling_quick" if args.quick else "remodelling"
+    # the rows of the cases not run now are kept from the last run of each
+    previous = FIGURES / f"{name}.json"
+    rows = [r for r in (json.loads(previous.read_text())["rows"] if previous.exists()
+                        else []) if r["case"] not in args.cases]
     for case in args.cases:
         repeats = args.repeats if case == "hold" else 1
         order = [(True, False) if k % 2 == 0 else (False, True) for k in range(repeats)]
@@ -249,7 +255,8 @@ def main(argv=None):
     median = lambda on, key: float(np.median([r[key] for r in hold[on]]))
     summary = {"rows": rows,
                "command": "python studies/remodelling.py" + (" --quick" if args.quick
-                                                             else "")}
+                                                             else ""),
+               "cases_last_run": args.cases}
     if hold[True] and hold[False]:
         for key in ("wall_s", "cpu_s"):
             summary[f"hold_{key[:-2]}_ratio_median"] = round(
@@ -257,7 +264,6 @@ def main(argv=None):
             summary[f"hold_{key}_median"] = {"with": median(True, key),
                                              "without": median(False, key)}
     FIGURES.mkdir(parents=True, exist_ok=True)
-    name = "remodelling_quick" if args.quick else "remodelling"
     (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
     if "release" not in args.cases:
         return

@@ -110,7 +110,8 @@ def rule_bars_within(x, tol, alive, margin=HOLD_MARGIN, ratio_margin=RATIO_MARGI
     flipped edge and the number of flips and free filter decisions used."""
     tri = Delaunay(x).simplices.astype(np.int64)
     P = x[tri]
-    turn = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    u, v = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    turn = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
     tri[turn < 0] = tri[turn < 0][:, [1, 0, 2]]
     worst, flips = 0.0, 0
     while True:

@@ -49,9 +49,12 @@ def test_a_held_flip_is_kept_within_the_margin_and_its_root_watches_it():
     assert OTHER in bars(triangulate(inside, KITE_TOL, previous=start))
     held = triangulate(inside, KITE_TOL, previous=start, hold=np.array([EDGE]))
     assert EDGE in bars(held) and held.held.tolist() == [EDGE[0] * 4 + EDGE[1]]
-    # its root: the in-circle value + HOLD_MARGIN, > 0 inside the margin
+    # its root: HOLD_MARGIN - |the in-circle value|, > 0 inside the band
     k = [tuple(sorted(q[:2])) for q in held.quads.tolist()].index(EDGE)
     assert held.roots(inside)[k] == pytest.approx(0.5 * HOLD_MARGIN, rel=1e-9)
+    # above the band the hold ends (the edge is Delaunay by more than the margin)
+    above = kite_at(1.5 * HOLD_MARGIN)
+    assert len(triangulate(above, KITE_TOL, previous=held).held) == 0
     # the hold is inherited, and qhull's (Delaunay) diagonal is flipped back to it
     again = triangulate(inside, KITE_TOL, previous=held)
     assert bars(again) == bars(held) and again.held.tolist() == held.held.tolist()
@@ -85,9 +88,11 @@ def test_a_held_filter_decision_is_kept_within_the_margin():
     assert bars(triangulate(x_in, tol, previous=start)) == set()
     held = triangulate(x_in, tol, previous=start, hold_filter=start.triangles)
     assert bars(held) == top and len(held.held_kept) == 1
-    # its root: r/R - (tol - RATIO_MARGIN), the kept boundary triangle's
+    # its root: RATIO_MARGIN - |r/R - tol|, the kept boundary triangle's
     k = len(held.quads)
     assert held.roots(x_in)[k] == pytest.approx(0.5 * RATIO_MARGIN, rel=1e-9)
+    h_above = brentq(lambda h: isosceles(h)[1] - (tol + 1.5 * RATIO_MARGIN), 0.05, 2.0)
+    assert len(triangulate(isosceles(h_above)[0], tol, previous=held).held_kept) == 0
     h_out = brentq(lambda h: isosceles(h)[1] - (tol - 1.5 * RATIO_MARGIN), 0.02, 1.0)
     out = triangulate(isosceles(h_out)[0], tol, previous=held)
     assert bars(out) == set() and len(out.held_kept) == 0 and len(out.held_removed) == 0

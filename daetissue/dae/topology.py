@@ -32,13 +32,17 @@ lattice, where Delaunay is not unique) the diagonal is chosen by the tie rule: t
 so that renumbering the cells does not change the bars.  The root function of an edge
 is ``value + HYSTERESIS``.
 
-Held edges (the decision where the rule cycles): at a stop where a flip moves the
+Holds (the decision where the rule cycles): at a stop where a flip moves the
 equilibrium so that the rule would flip it back, the driver (daetissue.solvers.driver,
 ``Remodeller.at_stop``) *holds* the edges it made there.  A held edge is flipped only
-when its in-circle value is below ``-HOLD_MARGIN`` (not ``-HYSTERESIS``), and its root
-function is ``value + HOLD_MARGIN``; it stays held until it is flipped or leaves the
-triangulation.  So the triangulation is Delaunay up to held edges, whose quadrilaterals
-are within HOLD_MARGIN of cocircular (``Topology.held``).
+when its in-circle value is below ``-HOLD_MARGIN`` (not ``-HYSTERESIS``); the hold
+lasts while the value is within the band ``|value| <= HOLD_MARGIN`` and the edge is
+there, and its root function is ``HOLD_MARGIN - |value|`` (both ends of the band).  So
+the triangulation is Delaunay up to held edges, whose quadrilaterals are within
+HOLD_MARGIN of cocircular (``Topology.held``).  A filter decision (kept or removed) is
+held in the same way within ``|r/R - tol| <= RATIO_MARGIN`` (``held_kept``,
+``held_removed``; a kept triangle inside the kept set is not watched, its hold is
+checked at the next stop).
 """
 
 from dataclasses import dataclass, field
@@ -99,7 +103,7 @@ class Topology:
         Consecutive hull nodes (a, b, c) (b turning inwards: b leaves the hull).
     held : (h,) int64
         Held edges of ``mesh`` (module doc), as sorted keys i * nodes + j (i < j): each
-        is flipped only below -HOLD_MARGIN, and its root is ``value + HOLD_MARGIN``.
+        is flipped only below -HOLD_MARGIN, and its root is ``HOLD_MARGIN - |value|``.
     held_kept, held_removed : (k,) int64
         Triangles of ``mesh`` whose filter decision is held (:func:`triangle_keys`):
         kept down to r/R = tol - RATIO_MARGIN, removed up to tol + RATIO_MARGIN.
@@ -129,30 +133,36 @@ class Topology:
 
     def roots(self, x: np.ndarray) -> np.ndarray:
         """Root-function values at positions ``x`` (nodes, 2), dimensionless, in the
-        order: in-circle values of the watched edges + HYSTERESIS (HOLD_MARGIN for the
-        held ones); r/R - tol of the kept boundary triangles; tol - r/R of the removed
-        ones (tol -+ RATIO_MARGIN for the held ones); orientation - HYSTERESIS of the
-        peelable hull triangles; orientation + HYSTERESIS of the hull corners.
+        order: in-circle values of the watched edges + HYSTERESIS (HOLD_MARGIN -
+        |value| for the held ones); r/R - tol of the kept boundary triangles; tol - r/R
+        of the removed ones (RATIO_MARGIN - |r/R - tol| for the held ones); orientation
+        - HYSTERESIS of the peelable hull triangles; orientation + HYSTERESIS of the
+        hull corners.
         Every one is strictly positive while this topology is the rule's answer."""
         x = np.asarray(x, float)
         if self._plans is None:
             self._plans = tuple(_plan(a) for a in (self.quads, self.peelable,
                                                    self.corners))
             n = len(x)
-            self._plans += (margins(self.quads, self.held, n),
-                            self.limits(self.kept_edge, n), self.limits(self.removed, n))
-        quads, peelable, corners, margin, kept_limit, removed_limit = self._plans
-        return np.concatenate([incircle_value(x, self.quads, quads) + margin,
-                               ratio(x, self.kept_edge) - kept_limit,
-                               removed_limit - ratio(x, self.removed),
-                               orientation(x, self.peelable, peelable) - HYSTERESIS,
-                               orientation(x, self.corners, corners) + HYSTERESIS])
+            self._plans += (margins(self.quads, self.held, n) == HOLD_MARGIN,
+                            self.holds(self.kept_edge, n), self.holds(self.removed, n))
+        quads, peelable, corners, held, held_kept, held_removed = self._plans
+        value = incircle_value(x, self.quads, quads)
+        kept, removed = ratio(x, self.kept_edge), ratio(x, self.removed)
+        # a held value is watched on both sides of its band: at -HOLD_MARGIN the edge
+        # flips, at +HOLD_MARGIN the hold ends (the same for r/R about tol)
+        return np.concatenate([
+            np.where(held, HOLD_MARGIN - np.abs(value), value + HYSTERESIS),
+            np.where(held_kept, RATIO_MARGIN - np.abs(kept - self.tol), kept - self.tol),
+            np.where(held_removed, RATIO_MARGIN - np.abs(removed - self.tol),
+                     self.tol - removed),
+            orientation(x, self.peelable, peelable) - HYSTERESIS,
+            orientation(x, self.corners, corners) + HYSTERESIS])
 
-    def limits(self, triangles: np.ndarray, n: int) -> np.ndarray:
-        """The r/R below which the filter removes each of ``triangles`` (of ``mesh``):
-        tol, tol - RATIO_MARGIN where held kept, tol + RATIO_MARGIN where held
-        removed."""
-        return filter_limits(triangles, self.tol, self.held_kept, self.held_removed, n)
+    def holds(self, triangles: np.ndarray, n: int) -> np.ndarray:
+        """Whether the filter decision of each of ``triangles`` (of ``mesh``) is held."""
+        key = triangle_keys(triangles, n)
+        return np.isin(key, self.held_kept) | np.isin(key, self.held_removed)
 
     def describe_root(self, k: int) -> str:
         """What root function ``k`` watches, in words (for events and messages)."""
@@ -488,7 +498,7 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
         quads, _, _, _ = _interior(mesh, n)
         empty = np.zeros((0, 3), np.int64)
         return Topology(mesh, bars_of(mesh, n), False, float(tol), mesh, quads,
-                        empty, empty, empty, empty, still_held(quads, held, n))
+                        empty, empty, empty, empty, still_held(x, quads, held, n))
     held_kept, held_removed = ((np.zeros(0, np.int64),) * 2 if previous is None else
                                (previous.held_kept, previous.held_removed))
     if hold_filter is not None:
@@ -501,19 +511,24 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
     kept = mesh[keep]
     quads, _, _, _ = _interior(mesh, n)
     peelable, corners = _hull(mesh, n)
+    # a filter decision stays held while it stands and r/R is within its band
+    band = np.abs(ratio(x, mesh) - tol) <= RATIO_MARGIN
     return Topology(kept, bars_of(kept, n), True, float(tol), mesh, quads,
                     mesh[exposed], mesh[~keep], canonical(peelable), corners,
-                    still_held(quads, held, n),
-                    np.intersect1d(held_kept, triangle_keys(kept, n)),
-                    np.intersect1d(held_removed, triangle_keys(mesh[~keep], n)))
+                    still_held(x, quads, held, n),
+                    np.intersect1d(held_kept, triangle_keys(mesh[keep & band], n)),
+                    np.intersect1d(held_removed, triangle_keys(mesh[~keep & band], n)))
 
 
-def still_held(quads: np.ndarray, held: np.ndarray, n: int) -> np.ndarray:
-    """The keys of ``held`` that are interior edges a-b of ``quads`` (a hold ends when
-    its edge is flipped or leaves the triangulation)."""
+def still_held(x: np.ndarray, quads: np.ndarray, held: np.ndarray, n: int) -> np.ndarray:
+    """The keys of ``held`` that are interior edges a-b of ``quads`` with in-circle
+    values within the band |value| <= HOLD_MARGIN at x (a hold ends when its edge is
+    flipped, leaves the triangulation or leaves the band)."""
     if len(held) == 0:
         return np.zeros(0, np.int64)
-    return np.intersect1d(held, edge_keys(quads[:, :2], n))
+    mine = np.isin(edge_keys(quads[:, :2], n), held)
+    inside = np.abs(incircle_value(x, quads[mine])) <= HOLD_MARGIN
+    return np.unique(edge_keys(quads[mine][inside][:, :2], n))
 
 
 def undone(start: Topology, now: Topology, rule: Topology, n: int):

@@ -85,6 +85,9 @@ class Remodeller:
         self.cost = dict.fromkeys(COST_PARTS, 0.0)
         self.cost_cpu = dict.fromkeys(COST_PARTS, 0.0)
         self._clock = {}
+        # stops at which a change was held rather than undone, and stops whose changes
+        # were withdrawn (at_stop; studies/remodelling.py)
+        self.holding_stops = self.withdrawals = 0
 
     @staticmethod
     def positions(system, y, drive_vector):
@@ -131,13 +134,13 @@ class Remodeller:
         consistent (y, ydot) to continue with (the same system if nothing changed).
         The rule is taken just after t (:meth:`just_after`), then, after each rebuild,
         at the re-equilibrated positions moved as far, until the bars settle
-        (cascades).  Where the rule cycles (it would give bars it gave before at this
-        stop), the edges this stop made and the rule would undo are held
-        (daetissue.dae.topology.HOLD_MARGIN): a flip, once made, is kept while its
-        quadrilateral is within HOLD_MARGIN of cocircular, and the motion decides; if
-        the rule undoes it even so, the stop's changes are withdrawn and what they
-        undid is held instead (:meth:`withdrawn`).  The recorder and the integrator are
-        told of the rebuilds once the stop's bars are decided (:meth:`tell`)."""
+        (cascades).  What the stop changed is not undone at the same stop: an edge it
+        made is held (daetissue.dae.topology.HOLD_MARGIN: kept while its quadrilateral
+        is within HOLD_MARGIN of cocircular, and the motion decides), and so is a filter
+        decision it changed (RATIO_MARGIN).  If the rule cycles even so, the stop's
+        changes are withdrawn and what they undid is held instead (:meth:`withdrawn`).
+        The recorder and the integrator are told of the rebuilds once the stop's bars
+        are decided (:meth:`tell`)."""
         from ..dae.topology import undone
 
         self.stats["topology_stops"] += 1
@@ -149,20 +152,20 @@ class Remodeller:
         # the centres that just flipped are still cocircular to rounding
         ahead = x - self.positions(system, y, vector)
         seen = [_key(system.layout.bars_all)]
-        start, first, told = self.topology, None, []
+        start, first, told, holding = self.topology, None, [], False
         stopped = (system, y, x)
         for _ in range(CASCADE_LIMIT):
             top = self._triangulate(x)
             if first is None:
                 first = top
-            if _key(top.bars) in seen[:-1]:
-                # the rule cycles: a flip moves the equilibrium so that the rule flips
-                # it back (or the filter's r/R its decision).  What this stop changed
-                # and the rule undoes is held (a flip kept while within HOLD_MARGIN of
-                # cocircular, a filter decision within RATIO_MARGIN of tol)
+            else:
+                # after a rebuild: a flip moves the equilibrium, and the rule may flip
+                # it back (or the filter's r/R its decision); what this stop changed is
+                # held instead, while within the margins
                 edges, triangles = undone(start, self.topology, top, len(x))
                 if len(edges) or len(triangles):
                     top = self._triangulate(x, edges, triangles)
+                    holding = True
             if same_bars(top.bars, system.layout.bars_all):
                 self.topology = top
                 break
@@ -173,6 +176,7 @@ class Remodeller:
                 # (the rule's bars just before the stop, within the margins there)
                 withdrawn = self.withdrawn(start, first, stopped[2])
                 if withdrawn is not None:
+                    self.withdrawals += 1
                     self.topology = withdrawn
                     system, y = stopped[:2]
                     removed_all, added_all, told = [], [], []
@@ -194,6 +198,7 @@ class Remodeller:
                               f"settle after {CASCADE_LIMIT} rebuilds", t)
         for tell in told:
             self.tell(*tell)
+        self.holding_stops += holding
         if not (removed_all or added_all):
             # the same bars: an integrator that goes on from its own state (IDA, its
             # history kept) needs no consistent restart
