@@ -123,7 +123,8 @@ def one(case, cells, remodel, out, linear_solver=None):
            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
            "force_end": float(result.force[-1]), **{k: result.stats.get(k) for k in (
                "topology_changes", "bars_removed", "bars_added", "topology_stops",
-               "topology_unsettled", "linear_solver")}}
+               "topology_unsettled", "topology_holding", "topology_withdrawn",
+               "linear_solver")}}
     if remodellers:
         cost = remodellers[0].cost
         changes = max(result.stats.get("topology_changes") or 0, 1)
@@ -132,8 +133,6 @@ def one(case, cells, remodel, out, linear_solver=None):
         row["cost_cpu_s"] = {k: round(v, 4) for k, v in cpu_cost.items()}
         row["cost_per_change_s"] = round(sum(cost.values()) / changes, 4)
         row["cost_cpu_per_change_s"] = round(sum(cpu_cost.values()) / changes, 4)
-        row["holding_stops"] = remodellers[0].holding_stops
-        row["withdrawn_stops"] = remodellers[0].withdrawals
     if memory:
         row["rss_first_change_mb"] = round(memory[0], 1)
         row["rss_last_change_mb"] = round(memory[-1], 1)

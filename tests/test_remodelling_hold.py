@@ -101,8 +101,8 @@ def test_a_held_filter_decision_is_kept_within_the_margin():
 @pytest.fixture(scope="module")
 def sheared(tmp_path_factory):
     """60 cells, 100% simple shear in 10 s, Maxwell bars relaxing in 1 s (the study's
-    shear, smaller): before the decision 22 of its 46 stops were unsettled and the
-    alive bars were the Delaunay ones at 6 of 11 outputs."""
+    shear, smaller): before the holds 22 of its 46 stops were unsettled (measured on
+    the parent commit)."""
     tmp = tmp_path_factory.mktemp("held")
     P = make_tissue(60, "rect", "random", seed=5, jitter=0.1)
     data = points_data(tmp, P, law={"type": "maxwell", "k": 1.0, "eta": 1.0},
@@ -117,6 +117,9 @@ def test_a_cycling_shear_settles_on_the_stated_rule(sheared):
     result = sheared
     assert result.success, result.message
     assert result.stats["topology_unsettled"] == 0
+    assert result.stats["topology_holding"] >= 1
+    # and at least one stop of this shear cycles even with its change held: withdrawn
+    assert result.stats["topology_withdrawn"] >= 1
     assert result.stats["topology_changes"] >= 10
     held_somewhere = False
     for k in range(len(result.fields_t)):

@@ -34,7 +34,8 @@ STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
          "preconditioner_factorisations", "sensitivities", "sensitivity_error_test",
          "sensitivity_phase_ends", "sensitivity_method", "sensitivity_iterations",
          "sensitivity_setups", "topology_changes", "bars_removed", "bars_added",
-         "topology_stops", "topology_unsettled", "nodes_detached")
+         "topology_stops", "topology_unsettled", "topology_holding",
+         "topology_withdrawn", "nodes_detached")
 
 
 class ProgressLine:

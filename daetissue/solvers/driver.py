@@ -79,15 +79,15 @@ class Remodeller:
         self.topology = initial_topology(system.scene.geometry, self.tol, self.boundary)
         self.stats = integrator.stats
         self.stats.update(topology_changes=0, bars_removed=0, bars_added=0,
-                          topology_stops=0, topology_unsettled=0, nodes_detached=0)
+                          topology_stops=0, topology_unsettled=0, nodes_detached=0,
+                          # stops that held a change rather than undo it, stops whose
+                          # changes were withdrawn (at_stop)
+                          topology_holding=0, topology_withdrawn=0)
         # seconds spent in each part of a change (studies/remodelling.py): wall time
         # and this process's CPU time
         self.cost = dict.fromkeys(COST_PARTS, 0.0)
         self.cost_cpu = dict.fromkeys(COST_PARTS, 0.0)
         self._clock = {}
-        # stops at which a change was held rather than undone, and stops whose changes
-        # were withdrawn (at_stop; studies/remodelling.py)
-        self.holding_stops = self.withdrawals = 0
 
     @staticmethod
     def positions(system, y, drive_vector):
@@ -176,7 +176,7 @@ class Remodeller:
                 # (the rule's bars just before the stop, within the margins there)
                 withdrawn = self.withdrawn(start, first, stopped[2])
                 if withdrawn is not None:
-                    self.withdrawals += 1
+                    self.stats["topology_withdrawn"] += 1
                     self.topology = withdrawn
                     system, y = stopped[:2]
                     removed_all, added_all, told = [], [], []
@@ -198,7 +198,7 @@ class Remodeller:
                               f"settle after {CASCADE_LIMIT} rebuilds", t)
         for tell in told:
             self.tell(*tell)
-        self.holding_stops += holding
+        self.stats["topology_holding"] += holding
         if not (removed_all or added_all):
             # the same bars: an integrator that goes on from its own state (IDA, its
             # history kept) needs no consistent restart
