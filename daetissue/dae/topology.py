@@ -425,6 +425,25 @@ def _delaunay(x):
     return tri
 
 
+def _reusable(x, previous):
+    """Where to start the flips at x: the previous topology's whole triangulation if it
+    is still one of x (every triangle counterclockwise, every hull corner convex, both
+    by more than HYSTERESIS, every node a vertex), else qhull's Delaunay triangulation.
+    Lawson's flips reach the Delaunay triangulation from any triangulation of the same
+    nodes, so the start changes the cost, not the answer (the tie rule decides ties)."""
+    if previous is None or not previous.boundary or previous.mesh is None:
+        return _delaunay(x)
+    mesh = previous.mesh
+    n = len(x)
+    if np.bincount(mesh.ravel(), minlength=n).min() == 0:
+        return _delaunay(x)
+    _, corners = _hull(mesh, n)
+    if orientation(x, mesh).min() > HYSTERESIS and (
+            len(corners) == 0 or orientation(x, corners).min() > HYSTERESIS):
+        return mesh
+    return _delaunay(x)
+
+
 def _settle(x, tri, prefer, hull, held=()):
     """Peel (if ``hull``) and flip (``held`` edges only below -HOLD_MARGIN) until neither
     changes anything."""
@@ -471,6 +490,9 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
         now on, besides ``previous.held_kept`` / ``held_removed``; the result holds
         those whose decision it keeps.
 
+    The flips start from ``previous.mesh`` where that is still a triangulation of x
+    (:func:`_reusable`), else from qhull's: the bars are the same, qhull's cost is saved.
+
     Returns
     -------
     Topology
@@ -506,7 +528,7 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
         was_kept = np.isin(key, triangle_keys(previous.triangles, n))
         held_kept = np.union1d(held_kept, key[was_kept])
         held_removed = np.union1d(held_removed, key[~was_kept])
-    mesh = _settle(x, _delaunay(x), keys, hull=True, held=held)
+    mesh = _settle(x, _reusable(x, previous), keys, hull=True, held=held)
     keep, exposed = _filter(x, mesh, filter_limits(mesh, tol, held_kept, held_removed, n))
     kept = mesh[keep]
     quads, _, _, _ = _interior(mesh, n)
