@@ -34,7 +34,7 @@ is ``value + HYSTERESIS``.
 
 Holds (the decision where the rule cycles): at a stop where a flip moves the
 equilibrium so that the rule would flip it back, the driver (daetissue.solvers.driver,
-``Remodeller.at_stop``) *holds* the edges it made there.  A held edge is flipped only
+``Remodeller.at_stop``) *holds* the edges it made there (and the filter decisions).  A held edge is flipped only
 when its in-circle value is below ``-HOLD_MARGIN`` (not ``-HYSTERESIS``); the hold
 lasts while the value is within the band ``|value| <= HOLD_MARGIN`` and the edge is
 there, and its root function is ``HOLD_MARGIN - |value|`` (both ends of the band).  So
@@ -61,8 +61,9 @@ HYSTERESIS = 1e-10
 #: back (normalised in-circle value, = sin(gamma + delta) |ca| |cb| |da| |db| / (|ab|^2
 #: |cd|^2) with gamma, delta the angles opposite the edge: 1/4 sin of the opposite angles'
 #: sum for a square, so 0.1 is an angle sum about 0.41 rad, 24 degrees, past pi there).
-#: Sized from the equilibrium's jumps at the cycling stops of the 500-cell 100% shear
-#: (studies/remodelling.py --cases shear: median 0.02, 99% below 0.09)
+#: Sized for the equilibrium's jumps after a flip on the 500-cell 100% shear
+#: (studies/remodelling.py --cases shear: held values up to 0.097, and 11 of its 316
+#: stops withdrawn, where a jump went past the margin)
 HOLD_MARGIN = 0.1
 #: the same for a held decision of the r/R boundary filter: a triangle held removed is
 #: kept again only above tol + RATIO_MARGIN, one held kept removed only below
@@ -558,7 +559,7 @@ def undone(start: Topology, now: Topology, rule: Topology, n: int):
     edges of ``now``'s triangulation made at the stop and missing from ``rule``'s, as
     (k, 2) pairs, and the triangles of ``now``'s whose filter decision (kept or
     removed) the stop changed and ``rule`` changes back, (h, 3): what the driver holds
-    where the rule cycles."""
+    (daetissue.solvers.driver, ``Remodeller.at_stop``)."""
     made = np.setdiff1d(edge_set(now.mesh, n), edge_set(start.mesh, n))
     edges = np.setdiff1d(made, edge_set(rule.mesh, n))
     key = triangle_keys(now.mesh, n)
