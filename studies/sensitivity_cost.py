@@ -16,6 +16,12 @@ a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the p
 
     python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid|monolayer]
                                        [--no-reference] [--sizes 1,2,6] [--out DIR]
+
+``--methods`` measures instead where the staggered method starts to pay
+(solvers/staggered.py, STAGGERED_FROM): porous grids of 5 x 5 to 20 x 20 cells and the
+monolayer, p = 1, 2 and 6 by each method, the CPU time over the plain "auto" run's
+(medians of ``--repeats``, the runs of a repeat alternated) ->
+``sensitivity_methods.csv``.
 """
 
 import argparse
@@ -99,6 +105,38 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
     return rows
 
 
+def methods_rows(quick, repeats):
+    """CPU ratios to the plain run of p sensitivities by each method, by size."""
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    end = 8.0 if quick else 24.0
+    cases = [(f"{n}x{n} grid", grid.updated(
+        {"geometry.nx": n, "geometry.ny": n, "protocol.end": end,
+         "protocol.oscillation.end": end, "protocol.oscillation.amplitude": 0.01,
+         "output.every": 0.25})) for n in ((3, 5, 8) if quick else (5, 8, 12, 20))]
+    if not quick:
+        cases.append(("300-cell monolayer", scenes(False)["300-cell monolayer"]))
+    runs = [("plain", 0, None)] + [(f"p = {p}, {m}", p, m) for p in (1, 2, 6)
+                                   for m in ("staggered", "augmented")]
+    rows = []
+    for name, scene in cases:
+        cpu = {label: [] for label, _, _ in runs}
+        for _ in range(repeats):
+            for label, p, method in runs:
+                options = (dict(sensitivities=NAMES[:p], sensitivity_method=method)
+                           if p else {})
+                start = time.process_time()
+                r = daetissue.simulate(scene, **options)
+                cpu[label].append(time.process_time() - start)
+        base = float(np.median(cpu["plain"]))
+        for label, p, method in runs:
+            rows.append({"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
+                         "method": method or "", "cpu_s": float(np.median(cpu[label])),
+                         "ratio": float(np.median(cpu[label])) / base})
+            print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                            for k, v in rows[-1].items()), flush=True)
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="shorter runs, an 8x8 grid")
@@ -108,9 +146,20 @@ def main(argv=None):
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the error-test run and the reference (the errors)")
     parser.add_argument("--sizes", default="1,2,6", help="numbers of sensitivities")
+    parser.add_argument("--methods", action="store_true",
+                        help="staggered against augmented by size instead")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
+    if args.methods:
+        rows = methods_rows(args.quick, 1 if args.quick else args.repeats)
+        path = figures / f"sensitivity_methods{'_quick' if args.quick else ''}.csv"
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        print(f"-> {path}")
+        return
     rows = []
     for name, scene in scenes(args.quick).items():
         if args.only and args.only not in name:

@@ -10,6 +10,7 @@ from daetissue.dae.sensitivity import SensitivityGraph
 from daetissue.dae.system import System
 from daetissue.model.codegen import CHUNK
 from daetissue.solvers.sensitivity import solve_columns
+from daetissue.solvers.staggered import STAGGERED_FROM, staggered_applies
 from daetissue.errors import DaetissueError
 
 from conftest import POROUS_BAR, POROUS_TISSUE, bar_scene, grid_scene
@@ -296,7 +297,8 @@ def test_porous_bar_against_finite_differences():
     check_against_differences(scene_of, POROUS_BAR, names, r)
 
 
-def test_irregular_porous_tissue_against_finite_differences(tmp_path):
+@pytest.mark.parametrize("method", [None, "staggered"])
+def test_irregular_porous_tissue_against_finite_differences(tmp_path, method):
     from daetissue.scene.synthetic import make_tissue
     np.savetxt(tmp_path / "cells.csv", make_tissue(12, "rect", "random", seed=3),
                delimiter=",", header="x,y", comments="")
@@ -311,12 +313,27 @@ def test_irregular_porous_tissue_against_finite_differences(tmp_path):
 
     names = ["law.k", "law.gamma0", "law.c2_plus"]
     r = daetissue.simulate(scene_of(POROUS_TISSUE), rtol=1e-9, atol=1e-12,
-                           sensitivities=names)
+                           sensitivities=names, sensitivity_method=method)
     assert r.success, r.message
     assert r.n_bars > 12
-    # a tissue out of the error test without root functions: staggered on IDA's steps
-    assert r.stats["sensitivity_method"] == "staggered"
+    # out of the error test without root functions, below STAGGERED_FROM unknowns the
+    # default is the augmented DAE; staggered on IDA's steps when asked for
+    assert r.n_unknowns < STAGGERED_FROM
+    assert r.stats["sensitivity_method"] == (method or "augmented")
     check_against_differences(scene_of, POROUS_TISSUE, names, r)
+
+
+def test_the_default_method_is_staggered_from_its_size_on():
+    """staggered_applies: out of the error test without roots, by the system's size."""
+    names = ["law.k"]
+    protocol = {"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 1.0}
+    below, above = (System(daetissue.scene_from_dict(
+        grid_scene(POROUS_TISSUE, protocol, nx=n, ny=n), "grid.toml")) for n in (18, 20))
+    assert below.n < STAGGERED_FROM <= above.n
+    assert not staggered_applies(below, names)
+    assert staggered_applies(above, names)
+    assert not staggered_applies(above, names, error_test=True)
+    assert staggered_applies(below, names, small=True)      # asked for: it applies
 
 
 @pytest.mark.parametrize("kind", ["active", "maxwell"])

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..model.codegen import BufferedFunction, mapped
+from ..model.codegen import CHUNK, BufferedFunction, mapped
 from ..model.kernels import bar_functions
 from .assembled import AssembledCondensedSolver, Assembly, Evaluator, drive_kernel
 from .assembly import csc_assembler, dm
@@ -49,6 +49,22 @@ def cached_bar_functions(law, dim):
 
 _BARS = {}
 MAX_CACHED_LAWS = 16
+
+
+def expanded(fn):
+    """``fn`` as a scalar (SX) graph, or ``fn`` itself where CasADi cannot expand it.
+
+    Below CHUNK bars (where the per-bar maps are not compiled C) the MX virtual
+    machine's cost per node dominates an evaluation; expanded, one costs 0.03-0.75x as
+    much (the residual, the sensitivities' residual and d(force)/dp of the Fig. 4.7 bar
+    and of 2 x 2 to 7 x 7 grids), for at most ~20 ms of expansion
+    (``python studies/callback_floor.py --expand``, docs/performance.md).  The
+    compiled maps of larger systems cannot be expanded (CasADi raises; the MX
+    function is kept)."""
+    try:
+        return fn.expand()
+    except RuntimeError:
+        return fn
 
 
 class System:
@@ -271,6 +287,8 @@ class System:
 
     def evaluator(self, fn):
         """A BufferedFunction of ``fn`` whose ``mode`` and ``p`` follow this system."""
+        if self.nb < CHUNK:        # below the compiled kernels' size (codegen.mapped)
+            fn = expanded(fn)
         bound = BufferedFunction(fn)
         bound.set(mode=self.modes, p=self.params)
         self._evaluators.append(bound)

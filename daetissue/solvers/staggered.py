@@ -33,8 +33,7 @@ import numpy as np
 from ..errors import DaetissueError, SolverError
 from .base import Advance
 from .ida import IDA
-from .sensitivity import (SegmentSensitivities, SensitivityIDA, small_augmented,
-                          solve_columns)
+from .sensitivity import SegmentSensitivities, SensitivityIDA, solve_columns
 
 MAX_ORDER = 5               # IDA's own maximum BDF order
 NEWTON_ITERATIONS = 4       # Newton iterations per step before a new setup
@@ -49,6 +48,11 @@ RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is sl
                             # (rate 0.09): a fresh matrix converges in one iteration where
                             # a kept one at rate 0.2 needs three (iterations per step:
                             # ``sensitivity_iterations`` in studies/sensitivity_cost.py)
+STAGGERED_FROM = 2500       # unknowns: below, the default is the augmented DAE, cheaper
+                            # there (studies/sensitivity_cost.py --methods: on grids of
+                            # 5 x 5 to 12 x 12 cells and the 300-cell monolayer, 2176
+                            # unknowns, at p <= 2; the 20 x 20 grid, 2886, is cheaper
+                            # staggered at every p)
 ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
 
 
@@ -275,14 +279,14 @@ def staggered_applies(system, names, error_test=None, switching="continuous",
                       small=False) -> bool:
     """Whether the sensitivities of ``names`` are staggered on IDA's steps by default:
     out of the error test, without root functions, and (unless ``small``) on a system
-    that is not :func:`~daetissue.solvers.sensitivity.small_augmented` (there IDA's
-    dense LU on the exact augmented matrix costs less: a bar)."""
+    of at least STAGGERED_FROM unknowns (below, the augmented DAE costs less: its
+    dense LU on a bar, the per-step Python of the one-step mode on small tissues)."""
     s = system
     roots = (s.scene.protocol.has_conditions
              or (switching not in (None, "continuous") and s.nsw > 0)
              or getattr(s.scene, "remodelling", None) is not None)
     return (not error_test and not roots and s.n > 0
-            and (small or not small_augmented(s.n, len(names))))
+            and (small or s.n >= STAGGERED_FROM))
 
 
 SENSITIVITY_METHODS = ("staggered", "augmented")
