@@ -169,8 +169,8 @@ def errortest_study(out, quick):
     assert ref.success, ref.message
     reference = np.array([ref.sensitivities[k]["force"] for k in names])
     rows = []
-    # out of the error test staggered (the default) and augmented, in it; twice each,
-    # interleaved
+    # out of the error test staggered and augmented (the default at this size), in it;
+    # twice each, interleaved
     settings = [(False, "staggered"), (False, "augmented"), (True, "augmented")]
     for error_test, method in settings * 2:
         started, cpu = time.perf_counter(), time.process_time()
