@@ -145,3 +145,37 @@ def test_auto_linear_solver_follows_the_measured_crossover():
     assert choose_linear_solver(SimpleNamespace(n=2), "sparse") == "sparse"
     with pytest.raises(ValueError, match="linear_solver 'lu': one of auto, dense"):
         choose_linear_solver(SimpleNamespace(n=2), "lu")
+
+
+def test_small_systems_evaluate_expanded_with_the_virtual_machine_s_answers():
+    """Below CHUNK bars the evaluators run CasADi's scalar expansion of each function
+    (dae.system.expanded): the same residual and sensitivity residual as the MX graph;
+    a graph CasADi cannot expand is kept."""
+    from daetissue.dae.sensitivity import SensitivityGraph
+    from daetissue.dae.system import expanded
+    from daetissue.model import codegen
+
+    small = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, PROTOCOL, 4, 4)))
+    assert small.nb < codegen.CHUNK
+    graph = SensitivityGraph(small, ["law.k", "law.gamma0"])
+    assert graph.residual_eval.fn.is_a("SXFunction")
+    assert small.residual_eval.fn.is_a("SXFunction")
+    rng = np.random.default_rng(5)
+    y, yd = (0.01 * rng.standard_normal(small.n) for _ in range(2))
+    S, Sd = (rng.standard_normal((small.n, 2)) for _ in range(2))
+    dd = rng.standard_normal((3, 2))
+    drive = np.array([0.3, 0.0, 0.0])
+    inputs = dict(y=y, yd=yd, drive=drive, S=S.T.ravel(), Sd=Sd.T.ravel(), dd=dd.T.ravel())
+    for function, bound in ((small.f_residual, small.residual_eval),
+                            (graph.f_residual, graph.residual_eval)):
+        machine = codegen.BufferedFunction(function)           # the MX graph itself
+        machine.set(mode=small.modes, p=small.params)
+        names = set(machine.names) - {"mode", "p"}
+        want = machine(**{k: inputs[k] for k in names})[0].copy()
+        got = bound(**{k: inputs[k] for k in names})[0]
+        assert np.abs(got - want).max() <= 1e-14 * np.abs(want).max()
+    # a graph CasADi cannot expand (a linear solver node) is kept as it is
+    import casadi as ca
+    A, b = ca.MX.sym("A", 3, 3), ca.MX.sym("b", 3)
+    solve = ca.Function("solve", [A, b], [ca.solve(A, b, "lapacklu")])
+    assert expanded(solve) is solve

@@ -58,9 +58,8 @@ def expanded(fn):
     machine's cost per node dominates an evaluation; expanded, one costs 0.03-0.75x as
     much (the residual, the sensitivities' residual and d(force)/dp of the Fig. 4.7 bar
     and of 2 x 2 to 7 x 7 grids), for at most ~20 ms of expansion
-    (``python studies/callback_floor.py --expand``, docs/performance.md).  The
-    compiled maps of larger systems cannot be expanded (CasADi raises; the MX
-    function is kept)."""
+    (``python studies/callback_floor.py --expand``, docs/performance.md).  A graph
+    CasADi cannot expand (a linear solver's node, say) raises, and is kept."""
     try:
         return fn.expand()
     except RuntimeError:
