@@ -48,11 +48,13 @@ RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is sl
                             # (rate 0.09): a fresh matrix converges in one iteration where
                             # a kept one at rate 0.2 needs three (iterations per step:
                             # ``sensitivity_iterations`` in studies/sensitivity_cost.py)
-STAGGERED_FROM = 2500       # unknowns: below, the default is the augmented DAE, cheaper
-                            # there (studies/sensitivity_cost.py --methods: on grids of
-                            # 5 x 5 to 12 x 12 cells and the 300-cell monolayer, 2176
-                            # unknowns, at p <= 2; the 20 x 20 grid, 2886, is cheaper
-                            # staggered at every p)
+STAGGERED_FROM = 2500       # unknowns: below, the default is the augmented DAE, as cheap
+                            # or cheaper there (CPU over the plain run, p = 1/2/6,
+                            # staggered against augmented: 5 x 5 grid 1.63/1.94/2.11
+                            # against 1.28/1.34/1.16, 300-cell monolayer, 2176 unknowns,
+                            # 1.42/1.84/3.03 against 1.29/1.70/3.03; the 20 x 20 grid,
+                            # 2886, 1.07/1.87/2.60 against 1.39/1.80/3.44;
+                            # studies/sensitivity_cost.py --methods, docs/sensitivities.md)
 ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
 
 
