@@ -7,8 +7,9 @@ the 1% oscillation at 0.75 Hz) and the 300-cell monolayer
 each: the plain run with the linear solver "auto" picks (what a user gets) and with
 the condensed GMRES path (the linear algebra the tissues' sensitivities use), then the
 run with p = 1, 2 and 6 sensitivities (law.k, law.gamma0, then c1, c2_plus, c2_minus,
-c3) out of IDA's error test (the default; the method simulate takes -- "augmented" on
-the bar, "staggered" on the tissues -- is in the ``method`` column), and p = 2 in the
+c3) out of IDA's error test (the default; the method simulate takes -- staggered from
+2500 unknowns on, the augmented DAE below -- is in the ``method`` column, and on the
+tissues the other method at p = 1 and 2 beside it), and p = 2 in the
 error test (IDAS's errconS), with the sensitivities' difference from a reference (p = 2
 in the error test at rtol / 100).  Wall times are medians of ``--repeats`` runs after
 a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the plain
@@ -36,6 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
 from daetissue.apps import bench  # noqa: E402
+from daetissue.dae.system import System  # noqa: E402
+from daetissue.solvers.staggered import staggered_applies  # noqa: E402
 
 NAMES = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
 FIELDS = ["scene", "unknowns", "run", "p", "error_test", "method", "status", "wall_s",
@@ -69,9 +72,12 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
     # the default: out of the error test (IDAS's errconS off); in it measured with p = 2
     runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
     if scene.geometry.n_bars > 1:
-        # on tissues the default is staggered: the augmented DAE beside it
-        runs += [(f"p = {p}, augmented", dict(sensitivities=NAMES[:p],
-                                            sensitivity_method="augmented"), p, False)
+        # on tissues the other method beside the default (staggered from
+        # STAGGERED_FROM unknowns on, the augmented DAE below)
+        other = ("augmented" if staggered_applies(System(scene), NAMES[:1])
+                 else "staggered")
+        runs += [(f"p = {p}, {other}", dict(sensitivities=NAMES[:p],
+                                          sensitivity_method=other), p, False)
                  for p in (1, 2)]
     ref = None
     if reference:
