@@ -7,8 +7,9 @@ the 1% oscillation at 0.75 Hz) and the 300-cell monolayer
 each: the plain run with the linear solver "auto" picks (what a user gets) and with
 the condensed GMRES path (the linear algebra the tissues' sensitivities use), then the
 run with p = 1, 2 and 6 sensitivities (law.k, law.gamma0, then c1, c2_plus, c2_minus,
-c3) out of IDA's error test (the default; the method simulate takes -- "augmented" on
-the bar, "staggered" on the tissues -- is in the ``method`` column), and p = 2 in the
+c3) out of IDA's error test (the default; the method simulate takes -- staggered from
+2500 unknowns on, the augmented DAE below -- is in the ``method`` column, and on the
+tissues the other method at p = 1 and 2 beside it), and p = 2 in the
 error test (IDAS's errconS), with the sensitivities' difference from a reference (p = 2
 in the error test at rtol / 100).  Wall times are medians of ``--repeats`` runs after
 a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the plain
@@ -16,6 +17,12 @@ a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the p
 
     python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid|monolayer]
                                        [--no-reference] [--sizes 1,2,6] [--out DIR]
+
+``--methods`` measures instead where the staggered method starts to pay
+(solvers/staggered.py, STAGGERED_FROM): porous grids of 5 x 5 to 20 x 20 cells and the
+monolayer, p = 1, 2 and 6 by each method, the CPU time over the plain "auto" run's
+(medians of ``--repeats``, the runs of a repeat alternated) ->
+``sensitivity_methods.csv``.
 """
 
 import argparse
@@ -30,6 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
 from daetissue.apps import bench  # noqa: E402
+from daetissue.dae.system import System  # noqa: E402
+from daetissue.solvers.staggered import staggered_applies  # noqa: E402
 
 NAMES = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
 FIELDS = ["scene", "unknowns", "run", "p", "error_test", "method", "status", "wall_s",
@@ -63,9 +72,12 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
     # the default: out of the error test (IDAS's errconS off); in it measured with p = 2
     runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
     if scene.geometry.n_bars > 1:
-        # on tissues the default is staggered: the augmented DAE beside it
-        runs += [(f"p = {p}, augmented", dict(sensitivities=NAMES[:p],
-                                            sensitivity_method="augmented"), p, False)
+        # on tissues the other method beside the default (staggered from
+        # STAGGERED_FROM unknowns on, the augmented DAE below)
+        other = ("augmented" if staggered_applies(System(scene), NAMES[:1])
+                 else "staggered")
+        runs += [(f"p = {p}, {other}", dict(sensitivities=NAMES[:p],
+                                          sensitivity_method=other), p, False)
                  for p in (1, 2)]
     ref = None
     if reference:
@@ -99,6 +111,38 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
     return rows
 
 
+def methods_rows(quick, repeats):
+    """CPU ratios to the plain run of p sensitivities by each method, by size."""
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    end = 8.0 if quick else 24.0
+    cases = [(f"{n}x{n} grid", grid.updated(
+        {"geometry.nx": n, "geometry.ny": n, "protocol.end": end,
+         "protocol.oscillation.end": end, "protocol.oscillation.amplitude": 0.01,
+         "output.every": 0.25})) for n in ((3, 5, 8) if quick else (5, 8, 12, 20))]
+    if not quick:
+        cases.append(("300-cell monolayer", scenes(False)["300-cell monolayer"]))
+    runs = [("plain", 0, None)] + [(f"p = {p}, {m}", p, m) for p in (1, 2, 6)
+                                   for m in ("staggered", "augmented")]
+    rows = []
+    for name, scene in cases:
+        cpu = {label: [] for label, _, _ in runs}
+        for _ in range(repeats):
+            for label, p, method in runs:
+                options = (dict(sensitivities=NAMES[:p], sensitivity_method=method)
+                           if p else {})
+                start = time.process_time()
+                r = daetissue.simulate(scene, **options)
+                cpu[label].append(time.process_time() - start)
+        base = float(np.median(cpu["plain"]))
+        for label, p, method in runs:
+            rows.append({"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
+                         "method": method or "", "cpu_s": float(np.median(cpu[label])),
+                         "ratio": float(np.median(cpu[label])) / base})
+            print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                            for k, v in rows[-1].items()), flush=True)
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="shorter runs, an 8x8 grid")
@@ -108,9 +152,20 @@ def main(argv=None):
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the error-test run and the reference (the errors)")
     parser.add_argument("--sizes", default="1,2,6", help="numbers of sensitivities")
+    parser.add_argument("--methods", action="store_true",
+                        help="staggered against augmented by size instead")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
+    if args.methods:
+        rows = methods_rows(args.quick, 1 if args.quick else args.repeats)
+        path = figures / f"sensitivity_methods{'_quick' if args.quick else ''}.csv"
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        print(f"-> {path}")
+        return
     rows = []
     for name, scene in scenes(args.quick).items():
         if args.only and args.only not in name:
