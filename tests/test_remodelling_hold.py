@@ -99,10 +99,9 @@ def test_a_held_filter_decision_is_kept_within_the_margin():
 
 
 @pytest.fixture(scope="module")
-def sheared(tmp_path_factory):
+def shear_scene(tmp_path_factory):
     """60 cells, 100% simple shear in 10 s, Maxwell bars relaxing in 1 s (the study's
-    shear, smaller): before the holds 22 of its 46 stops were unsettled (measured on
-    the parent commit)."""
+    shear, smaller)."""
     tmp = tmp_path_factory.mktemp("held")
     P = make_tissue(60, "rect", "random", seed=5, jitter=0.1)
     data = points_data(tmp, P, law={"type": "maxwell", "k": 1.0, "eta": 1.0},
@@ -110,7 +109,14 @@ def sheared(tmp_path_factory):
                        protocol={"strain": [[0.0, 0.0], [10.0, 1.0]], "end": 10.0},
                        output={"every": 1.0})
     data["protocol"]["strain"][1][1] = shear_strain(data, 1.0)
-    return daetissue.simulate(remodelling_scene(data), "ida")
+    return remodelling_scene(data)
+
+
+@pytest.fixture(scope="module")
+def sheared(shear_scene):
+    """The shear by IDA: before the holds 22 of its 46 stops were unsettled (measured
+    on the parent commit)."""
+    return daetissue.simulate(shear_scene, "ida")
 
 
 def test_a_cycling_shear_settles_on_the_stated_rule(sheared):
@@ -131,3 +137,16 @@ def test_a_cycling_shear_settles_on_the_stated_rule(sheared):
     # the decision is what makes the difference: some output has a held near-tie
     assert held_somewhere
     assert HYSTERESIS < HOLD_MARGIN
+
+
+def test_the_staggered_theta_scheme_settles_on_the_stated_rule_too(shear_scene):
+    """The theta-scheme's staggered update (re-triangulate after each step) makes the
+    same decisions: no unsettled step, held changes, the stated rule at every output."""
+    result = daetissue.simulate(shear_scene, "theta", dt=0.05)
+    assert result.success, result.message
+    assert result.stats["topology_unsettled"] == 0
+    assert result.stats["topology_holding"] >= 1
+    assert result.stats["topology_changes"] >= 10
+    for k in range(len(result.fields_t)):
+        alive = {tuple(b) for b in result.bars[result.alive[k]].tolist()}
+        assert alive == rule_bars_within(result.x[k], FILTER, alive)[0], k
