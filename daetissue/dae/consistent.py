@@ -4,16 +4,66 @@ At t = 0 and at every restart (a phase boundary, a topology change) the integrat
 need (y, ydot) with F(t, y, ydot) = 0: the positions in equilibrium at the given
 states (the algebraic rows (4.12) solved by Newton), and the rates from the rate laws
 and from the time derivative of equilibrium.
+
+Both solve with the positions' tangent stiffness K = dF_x/dx at fixed states.  From
+LARGE_POSITIONS positions on (docs/performance.md, "Scale"), K is factorised with
+minimum degree on K^T + K (SuperLU's symmetric mode, as the preconditioner's first
+factorisation), the factor is kept across Newton iterations while the residual
+contracts (modified Newton), and the rates solve with the equilibrium's last factor,
+refined to the accuracy of a fresh solve.  Below, every solve factorises K afresh by
+SciPy's default COLAMD, as before: small systems are bit-identical.
 """
 
 import numpy as np
 import scipy.sparse.linalg as spla
 
 from ..errors import SolverError
+from .condensation import Condensation, Singular
 
 EQUILIBRIUM_TOL = 1e-12      # Newton on the algebraic rows, relative to the largest parameter
 EQUILIBRIUM_MAXITER = 30
 RATE_TOL = 1e-14             # rate-law residuals after the rate solve
+# from this many positions on: the symmetric ordering (at 100 x 100, 19,600 positions,
+# 0.58x the fill and 0.53-0.58x the factorisation time of COLAMD), the kept factor
+# and the refined rate solve; below, the old path (tests assert small systems' steps)
+LARGE_POSITIONS = 4000
+CONTRACTION = 0.1            # a kept factor is refactorised when Newton's residual
+                             # falls by less than this factor in one iteration
+REFINE_TOL = 1e-15           # a solve with a kept factor is refined until max|b - K x|
+                             # is below this times max(|K| |x|), the backward error of
+REFINE_MAXITER = 4           # a fresh LU solve; failing that within these corrections,
+                             # K is factorised afresh
+
+
+class _Kept:
+    """The factor of one positions' stiffness K_f, solving with another K close to it
+    by iterative refinement x += K_f^-1 (b - K x) to REFINE_TOL (a fresh
+    factorisation if that fails)."""
+
+    def __init__(self, K):
+        self.lu = _factorise(K)
+
+    def solve(self, K, b):
+        x = self.lu.solve(b)
+        absK = abs(K)
+        for _ in range(REFINE_MAXITER):
+            residual = b - K @ x
+            if np.abs(residual).max() <= REFINE_TOL * (absK @ np.abs(x)).max():
+                return x
+            x = x + self.lu.solve(residual)
+        self.lu = _factorise(K)
+        return self.lu.solve(b)
+
+
+def _factorise(K):
+    """SuperLU of K: minimum degree on K^T + K from LARGE_POSITIONS on, COLAMD below;
+    RuntimeError (SciPy's) if K is singular."""
+    if K.shape[0] < LARGE_POSITIONS:
+        return spla.splu(K)
+    try:
+        return Condensation.factorise(K)
+    except Singular:
+        raise RuntimeError("singular") from None
 
 
 def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
@@ -34,21 +84,35 @@ def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
     (n,) array
         A new y.  Raises SolverError naming the time if Newton fails.
     """
+    return _equilibrium(system, y, drive, t, tol, maxiter)[0]
+
+
+def _equilibrium(system, y, drive, t, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
+    """:func:`equilibrate`, and the last factor of large systems (a :class:`_Kept`, or
+    None) for the rate solve."""
     y = y.copy()
     nx = system.n_x
     if nx == 0:
-        return y
+        return y, None
     yd = np.zeros(system.n)
     scale = max(1.0, np.abs(system.params).max())
-    history = []
+    keep = nx >= LARGE_POSITIONS
+    kept, history = None, []
     for _ in range(maxiter):
         r = system.residual(y, yd, drive)[:nx]
         history.append(float(np.abs(r).max()))
         if history[-1] <= tol * scale:
-            return y
-        K = system.jacobian(y, yd, drive, 0.0)[:nx, :nx].tocsc()
+            return y, kept
         try:
-            dx = spla.splu(K).solve(-r)
+            if kept is not None and history[-1] <= CONTRACTION * history[-2]:
+                dx = kept.lu.solve(-r)              # modified Newton: the kept factor
+            else:
+                K = system.jacobian(y, yd, drive, 0.0)[:nx, :nx].tocsc()
+                if keep:
+                    kept = _Kept(K)
+                    dx = kept.lu.solve(-r)
+                else:
+                    dx = spla.splu(K).solve(-r)
         except RuntimeError:
             raise SolverError(f"equilibrium at t = {t:g}: the tangent stiffness is "
                               f"singular (the DAE is not index 1 here)", t) from None
@@ -59,7 +123,7 @@ def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
                       f"{', '.join(f'{h:.2e}' for h in history[-5:])}", t)
 
 
-def rates(system, y, drive, drive_rate):
+def rates(system, y, drive, drive_rate, kept=None):
     """ydot consistent with y.
 
     The states' rates come from r(l, z, zdot) = 0, the positions' rates from the time
@@ -72,6 +136,9 @@ def rates(system, y, drive, drive_rate):
         A state in equilibrium.
     drive, drive_rate : (3,) arrays
         The drive vector and its time derivative.
+    kept : _Kept, optional
+        The factor of a positions' stiffness close to K (the equilibrium's last), to
+        solve with by refinement.
     """
     nx, n = system.n_x, system.n
     yd = np.zeros(n)
@@ -87,7 +154,9 @@ def rates(system, y, drive, drive_rate):
             J0 = system.jacobian(y, yd, drive, 0.0).tocsc()
             rhs = (J0[:nx, nx:] @ yd[nx:]
                    + system.drive_jacobian(y, yd, drive)[:nx] @ drive_rate)
-            yd[:nx] = spla.splu(J0[:nx, :nx].tocsc()).solve(-rhs)
+            K = J0[:nx, :nx].tocsc()
+            yd[:nx] = (kept.solve(K, -rhs) if kept is not None
+                       else _factorise(K).solve(-rhs))
     except RuntimeError:
         raise SolverError("the rates are not determined by the state: a rate law "
                           "has no dependence on its state's derivative, or the "
@@ -102,5 +171,5 @@ def at_segment_start(system, y, drive, t):
     """(y, ydot) consistent at time t of a segment with drive ``drive``
     (a :class:`~daetissue.dae.drive.SegmentDrive`): equilibrium, then rates."""
     vector = drive.at(t)
-    y = equilibrate(system, y, vector, t=t)
-    return y, rates(system, y, vector, drive.rate(t))
+    y, kept = _equilibrium(system, y, vector, t)
+    return y, rates(system, y, vector, drive.rate(t), kept)

@@ -1,0 +1,84 @@
+"""The consistent start's large-system path (dae/consistent.py, LARGE_POSITIONS): the
+symmetric ordering, the factor kept across Newton iterations and refined in the rate
+solve give the consistent state of the small systems' path (a fresh COLAMD LU per
+solve) to rounding, on a small grid with the threshold lowered."""
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from daetissue.dae import consistent as C
+from daetissue.dae.system import System
+from daetissue.scene import scene_from_dict
+
+from conftest import POROUS_TISSUE, grid_scene
+
+STRETCH = {"strain": [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]], "end": 8.0}
+FORCE = {"force": [[0.0, 0.0], [1.0, 0.3]], "end": 2.0}
+
+
+def _start(system, t):
+    """The first segment's drive and a state near rest with the states moved."""
+    drive = system.drive_of(system.scene.protocol.segments()[0])
+    rng = np.random.default_rng(7)
+    y = system.layout.initial_y()
+    y[system.n_x:] += 1e-3 * rng.standard_normal(system.n - system.n_x)
+    return drive, y
+
+
+def _consistent_both_ways(protocol, t, monkeypatch):
+    system = System(scene_from_dict(grid_scene(POROUS_TISSUE, protocol, 7, 6)))
+    drive, y0 = _start(system, t)
+    vector, rate = drive.at(t), drive.rate(t)
+    nx = system.n_x
+    monkeypatch.setattr(C, "LARGE_POSITIONS", 10 ** 9)         # the small systems' path
+    y_old, kept_old = C._equilibrium(system, y0, vector, t)
+    yd_old = C.rates(system, y_old, vector, rate)
+    monkeypatch.setattr(C, "LARGE_POSITIONS", 1)                # the large systems' path
+    y_new, kept = C._equilibrium(system, y0, vector, t)
+    assert kept_old is None and kept is not None
+    # both in equilibrium to EQUILIBRIUM_TOL, at the same positions to Newton's accuracy
+    scale = np.abs(system.params).max()
+    for y in (y_old, y_new):
+        assert np.abs(system.residual(y, np.zeros(system.n), vector)[:nx]).max() <= \
+            C.EQUILIBRIUM_TOL * scale
+    assert np.abs(y_new - y_old).max() < 1e-10
+    # the rates at the same state, with the kept factor (of an earlier Newton iterate)
+    # refined: the small path's to rounding, and they satisfy the time derivative of
+    # equilibrium K xdot = -(dF/dz zdot + dF/du udot) to rounding
+    yd_new = C.rates(system, y_old, vector, rate, kept)
+    assert np.abs(yd_new - yd_old).max() < 1e-13 * np.abs(yd_old).max()
+    J0 = system.jacobian(y_old, yd_new, vector, 0.0).tocsc()
+    rhs = J0[:nx, nx:] @ yd_new[nx:] + system.drive_jacobian(y_old, yd_new, vector)[:nx] @ rate
+    K = J0[:nx, :nx]
+    assert np.abs(K @ yd_new[:nx] + rhs).max() < 1e-14 * (abs(K) @ np.abs(yd_new[:nx])).max()
+
+
+def test_large_path_gives_the_same_consistent_state_under_displacement(monkeypatch):
+    _consistent_both_ways(STRETCH, 1.0, monkeypatch)
+
+
+def test_large_path_gives_the_same_consistent_state_under_force(monkeypatch):
+    _consistent_both_ways(FORCE, 0.5, monkeypatch)
+
+
+def test_kept_factor_refines_to_a_fresh_solve_and_refactorises_when_far(monkeypatch):
+    monkeypatch.setattr(C, "LARGE_POSITIONS", 1)
+    rng = np.random.default_rng(3)
+    n = 60
+    A = sp.random(n, n, density=0.1, random_state=4) + 10 * sp.eye(n)
+    A = (A + A.T).tocsc()
+    b = rng.standard_normal(n)
+    exact = spla.splu(A).solve(b)
+    near = (A + 1e-4 * sp.eye(n)).tocsc()           # the factor of a close matrix
+    kept = C._Kept(near)
+    factor = kept.lu
+    x = kept.solve(A, b)
+    assert kept.lu is factor                         # refined, not refactorised
+    assert np.abs(x - exact).max() < 1e-13 * np.abs(exact).max()
+    far = (A + 50 * sp.eye(n)).tocsc()             # refinement cannot contract
+    kept = C._Kept(far)
+    factor = kept.lu
+    x = kept.solve(A, b)
+    assert kept.lu is not factor                     # factorised afresh
+    assert np.abs(x - exact).max() < 1e-13 * np.abs(exact).max()
