@@ -39,16 +39,23 @@ def mapped(fn, n, broadcast, compiled=True):
     chunk = compiled_chunk(fn, broadcast)
     if chunk is None:
         return fn.map(f"{fn.name()}_map", "serial", n, list(broadcast), [])
-    m = -(-n // CHUNK)
-    outer = chunk.map(f"{fn.name()}_chunks", "serial", m, list(broadcast), [])
-    pad = m * CHUNK - n
+    full, rest = divmod(n, CHUNK)
+    whole = chunk.map(f"{fn.name()}_chunks", "serial", full, list(broadcast), [])
+    cut = full * CHUNK
 
     def call(*args):
-        padded = [a if (k in broadcast or pad == 0 or a.shape[1] != n) else
-                  ca.horzcat(a, ca.repmat(a[:, 0], 1, pad)) for k, a in enumerate(args)]
-        out = outer(*padded)
-        out = out if isinstance(out, (list, tuple)) else [out]
-        out = [o[:, :n] for o in out]
+        # the whole chunks on the bars as they are, the last partial chunk padded
+        # (with copies of bar 0) on its own: padding every argument to whole chunks
+        # and cutting the outputs back cost 0.3-0.7 ms of a 2.5 ms residual at 29,403
+        # bars (arguments not per bar, the shared ones and cj, pass as they are)
+        per_bar = [k not in broadcast and a.shape[1] == n for k, a in enumerate(args)]
+        out = whole(*[a[:, :cut] if p and rest else a for a, p in zip(args, per_bar)])
+        out = list(out) if isinstance(out, (list, tuple)) else [out]
+        if rest:
+            last = chunk(*[ca.horzcat(a[:, cut:], ca.repmat(a[:, 0], 1, CHUNK - rest))
+                           if p else a for a, p in zip(args, per_bar)])
+            last = last if isinstance(last, (list, tuple)) else [last]
+            out = [ca.horzcat(o, t[:, :rest]) for o, t in zip(out, last)]
         return out if len(out) > 1 else out[0]
     return call
 
