@@ -38,6 +38,12 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   each run in its own process: the 10,000-cell target (``--repeats``) and the Fig. 4.7
   protocol with ``probe = "linear"`` at ``--probe-n`` (``--repeats-probe``), CPU and
   wall time, counts, force and moduli against the old tree's;
+- ``levers`` (by name): each lever of 23 Dec that a constant turns off (LEVERS:
+  the consistent start's large-system path, PARDISO for IDA's preconditioner where
+  MKL loads) off and on, alternately,
+  each run in its own process: the 10,000-cell target, CPU and wall, counts, force;
+- ``maps`` (by name): the compiled per-bar maps of ``--old`` against this tree's, in
+  one process: residual and condensed kernel per call, and whether they agree;
 - ``solve`` (by name): the condensed solve's per-bar products, the code before against
   today's (the triangular solve left out), CPU per call;
 - ``huge`` (by name): the 100,000-cell run once per ``--huge-factorisations``
@@ -56,6 +62,7 @@ Ratios within one part are what to read.
     python studies/scale.py --parts pivot
     python studies/scale.py --parts versus [--old /work/main] [--repeats 3] [--repeats-probe 1]
     python studies/scale.py --parts solve,jv
+    python studies/scale.py --parts levers,maps [--levers consistent,pardiso] [--old TREE]
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts target --cholmod --repeats 3
 
@@ -92,6 +99,10 @@ if len(sys.argv) > 7:
     ida.JV_PRODUCT = sys.argv[7]
 condensation.FACTORISATION = factorisation
 condensation.REFACTOR_TOL = refactor_tol
+import importlib, os
+for name, value in json.loads(os.environ.get("SCALE_PATCHES", "{{}}")).items():
+    module, attribute = name.rsplit(".", 1)        # a lever turned off (part "levers")
+    setattr(importlib.import_module(module), attribute, value)
 grid = daetissue.load_scene({root!r} + "/models/fluidisation_grid.toml")
 scene = grid.updated({{"protocol.oscillation": None, "protocol.end": 154.0,
                       "output.every": 7.7, "geometry.nx": n, "geometry.ny": n}})
@@ -236,18 +247,25 @@ def part_factor(args, figures):
             factors[name](K.data.copy())                      # the ordering, once
         if C.cholespy is not None:
             factors["cholmod"] = C.PositionsFactor(K.indices, K.indptr, "cholmod")
+        if C.mkl() is not None:
+            factors["pardiso"] = C.PositionsFactor(K.indices, K.indptr, "pardiso")
+            factors["pardiso"](K.data.copy())                 # the analysis, once
         names = list(factors) + (["amg_cg"] if amg_available() else [])
         times = {name: ([], []) for name in names}
+        cpu = {name: ([], []) for name in names}
         residuals = {}
         for k in range(args.repeats):
             for name in (names if k % 2 == 0 else names[::-1]):
                 tf, ts = times[name]
-                start = time.perf_counter()
+                cf, cs = cpu[name]
+                start, c0 = time.perf_counter(), time.process_time()
                 solve = amg(K) if name == "amg_cg" else factors[name](K.data.copy()).solve
                 tf.append(time.perf_counter() - start)
-                start = time.perf_counter()
+                cf.append(time.process_time() - c0)
+                start, c0 = time.perf_counter(), time.process_time()
                 x = solve(b)
                 ts.append(time.perf_counter() - start)
+                cs.append(time.process_time() - c0)
                 residuals[name] = np.linalg.norm(K @ x - b) / np.linalg.norm(b)
         base = statistics.median(times["superlu"][0]), statistics.median(times["superlu"][1])
         for name, (tf, ts) in times.items():
@@ -255,7 +273,9 @@ def part_factor(args, figures):
             mf, ms = statistics.median(tf), statistics.median(ts)
             rows.append(dict(n=n, unknowns=K.shape[0], nnz=K.nnz, method=name, factor_s=mf,
                              solve_s=ms, factor_vs_superlu=mf / base[0],
-                             solve_vs_superlu=ms / base[1], residual=residual, load=load0))
+                             solve_vs_superlu=ms / base[1], residual=residual, load=load0,
+                             factor_cpu_s=statistics.median(cpu[name][0]),
+                             solve_cpu_s=statistics.median(cpu[name][1])))
             print(f"factor n {n:3d} {name:17s} factor {mf * 1e3:8.1f} ms ({mf / base[0]:.2f}x) "
                   f"solve {ms * 1e3:7.2f} ms ({ms / base[1]:.2f}x) residual {residual:.1e}",
                   flush=True)
@@ -288,11 +308,12 @@ def amg(K):
     return solve
 
 
-def run(n, solver, factorisation, out, *more, root=ROOT):
+def run(n, solver, factorisation, out, *more, root=ROOT, patches=None):
     code = WORKER.format(root=str(root))
+    env = dict(os.environ, SCALE_PATCHES=json.dumps(patches or {}))
     done = subprocess.run([sys.executable, "-c", code, str(n), solver, factorisation, out,
                            *map(str, more)],
-                          capture_output=True, text=True, timeout=7200, cwd=ROOT)
+                          capture_output=True, text=True, timeout=7200, cwd=ROOT, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"{n} {solver} {factorisation}: {done.stderr[-800:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -477,7 +498,8 @@ def part_probe(args, figures, tmp):
 def part_target(args, figures, tmp):
     """The 10,000-cell target, each factorisation alternately in its own process."""
     n = args.target_n
-    names = ["superlu", "reuse"] + (["cholmod"] if args.cholmod else [])
+    names = (["superlu", "reuse"] + (["cholmod"] if args.cholmod else [])
+             + (["pardiso"] if args.pardiso else []))
     rows, forces, load0 = [], {}, load()
     for k in range(args.repeats):
         for name in (names if k % 2 == 0 else names[::-1]):
@@ -585,6 +607,98 @@ def part_versus(args, figures, tmp):
                   f"{'force' if what == 'target' else 'moduli'} differ by {diff:.1e}",
                   flush=True)
     write(rows, figures / f"scale_versus{'_quick' if args.quick else ''}.csv")
+
+
+# the levers of 23 Dec that a module constant turns off: name -> the constants of the
+# code before (part "levers")
+LEVERS = {
+    "consistent": {"daetissue.dae.consistent.LARGE_POSITIONS": 10 ** 9},
+    "pardiso": {"daetissue.dae.condensation.PARDISO_FROM": 10 ** 9},      # CHOLMOD
+}
+
+
+def part_levers(args, figures, tmp):
+    """Each lever of ``--levers`` (LEVERS) off (the code before) and on, alternately,
+    each run in its own process, ``--repeats`` each: the 10,000-cell target on the
+    condensed path, CPU and wall time, counts, and the force against the lever off."""
+    n, rows = args.target_n, []
+    for lever in args.levers.split(","):
+        forces = {}
+        for k in range(args.repeats):
+            for side in (("off", "on") if k % 2 == 0 else ("on", "off")):
+                load0 = load()
+                out = str(Path(tmp) / f"force_lever_{lever}_{side}_{k}.npy")
+                row = run(n, "condensed", "auto", out,
+                          patches=LEVERS[lever] if side == "off" else None)
+                forces.setdefault(side, np.load(out))
+                row.update(lever=lever, side=side, repeat=k, load=load0)
+                rows.append(row)
+                print(f"lever {lever} {side:3s} cpu {row['cpu_s']:6.2f} s wall "
+                      f"{row['wall_s']:6.2f} s steps {row['steps']} factorisations "
+                      f"{row['factorisations']} solves {row['preconditioner_solves']} "
+                      f"load {load0:.1f}", flush=True)
+        diff = relative(forces["on"], forces["off"])
+        for r in rows:
+            if r["lever"] == lever:
+                r["diff_vs_off"] = diff
+        change = median_change(rows, lambda r: r["side"] if r["lever"] == lever else None,
+                               "off", "on")
+        print(f"lever {lever}: {change}; force differs by {diff:.1e}", flush=True)
+    write(rows, figures / f"scale_levers{'_quick' if args.quick else ''}.csv")
+
+
+def part_maps(args, figures):
+    """The compiled per-bar maps (model/codegen.py ``mapped``) of ``--old``'s tree
+    against this tree's, in one process at n x n = ``--target-n``: the residual and
+    the condensed kernel of each tree's graph, CPU medians of 15 x 100 calls,
+    alternately, and whether they give the same numbers."""
+    import importlib.util
+    import daetissue
+    from daetissue.dae import condensation, system
+    from daetissue.model import codegen
+    spec = importlib.util.spec_from_file_location(
+        "old_codegen", args.old / "daetissue" / "model" / "codegen.py")
+    old = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(old)
+    n = args.target_n
+    grid = daetissue.load_scene(str(ROOT / "models" / "fluidisation_grid.toml"))
+    scene = grid.updated({"protocol.oscillation": None, "geometry.nx": n, "geometry.ny": n})
+    made = {}
+    for name, mapped in (("old", old.mapped), ("new", codegen.mapped)):
+        system.mapped = condensation.mapped = mapped        # the graph's maps only
+        s = system.System(scene)
+        made[name] = (s, condensation.CondensedSolver(s))
+    system.mapped = condensation.mapped = codegen.mapped
+    rng = np.random.default_rng(1)
+    s0 = made["old"][0]
+    y = s0.layout.initial_y() + 1e-3 * rng.standard_normal(s0.n)
+    yd = 1e-3 * rng.standard_normal(s0.n)
+    drive = np.array([0.05, 0.0, 0.0])
+    values = {name: (s.residual(y, yd, drive), solver.condensed(y, yd, drive, 30.0)[0].copy())
+              for name, (s, solver) in made.items()}
+    same = all(np.array_equal(a, b) for a, b in zip(values["old"], values["new"]))
+    calls = {}
+    for name, (s, solver) in made.items():
+        s.residual_eval.set(y=y, yd=yd, drive=drive)
+        solver.bound.set(y=y, yd=yd, drive=drive, mode=s.modes, cj=30.0)
+        calls[name, "residual"] = s.residual_eval.trigger
+        calls[name, "condensed kernel"] = solver.bound.trigger
+    times = {key: [] for key in calls}
+    for k in range(15):
+        for name in (("old", "new") if k % 2 == 0 else ("new", "old")):
+            for what in ("residual", "condensed kernel"):
+                start = time.process_time()
+                for _ in range(100):
+                    calls[name, what]()
+                times[name, what].append((time.process_time() - start) / 100)
+    rows = [dict(n=n, bars=s0.nb, code=name, call=what,
+                 cpu_ms=statistics.median(times[name, what]) * 1e3, identical=same,
+                 load=load()) for name, what in times]
+    for what in ("residual", "condensed kernel"):
+        a, b = (statistics.median(times[name, what]) * 1e3 for name in ("old", "new"))
+        print(f"maps n {n} {what}: {a:.3f} -> {b:.3f} ms CPU per call ({b / a:.2f}); "
+              f"the same numbers: {same}", flush=True)
+    write(rows, figures / f"scale_maps{'_quick' if args.quick else ''}.csv")
 
 
 def part_solve(args, figures):
@@ -695,6 +809,9 @@ def main(argv=None):
     parser.add_argument("--hooked", action="store_true",
                         help="also this tree with the start-up hooks applied (a copy)")
     parser.add_argument("--cholmod", action="store_true", help="also a cholmod target run")
+    parser.add_argument("--pardiso", action="store_true", help="also a pardiso target run")
+    parser.add_argument("--factor-sizes", default=None,
+                        help="grid sizes n of the part 'factor' (default 100,316)")
     parser.add_argument("--reuse-sizes", default=None,
                         help="grid sizes n of the part 'reuse' (default 100; 316 too: slow)")
     parser.add_argument("--repeats-probe", type=int, default=1)
@@ -702,11 +819,14 @@ def main(argv=None):
     parser.add_argument("--jv-n", type=int, default=None, help="grid size of 'jv' (30)")
     parser.add_argument("--huge-factorisations", default="auto,cholmod",
                         help="'huge': the factorisations of the 316 x 316 runs")
+    parser.add_argument("--levers", default=",".join(LEVERS),
+                        help="'levers': which (off against on)")
     parser.add_argument("--probe-modes", default="colamd,reuse",
                         help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
-    args.factor_sizes = [10, 20] if args.quick else [100, 316]
+    args.factor_sizes = ([int(v) for v in args.factor_sizes.split(",")] if args.factor_sizes
+                         else [10, 20] if args.quick else [100, 316])
     args.target_n = 12 if args.quick else 100
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
     args.pivot_n = 12 if args.quick else 50
@@ -736,6 +856,10 @@ def main(argv=None):
             part_versus(args, figures, tmp)
         if "solve" in parts:
             part_solve(args, figures)
+        if "levers" in parts:
+            part_levers(args, figures, tmp)
+        if "maps" in parts:
+            part_maps(args, figures)
         if "jv" in parts:
             part_jv(args, figures, tmp)
         if "huge" in parts:

@@ -57,6 +57,7 @@ from conftest import POROUS_TISSUE, grid_scene                          # noqa: 
 STRETCH = {"strain": [[0.0, 0.0], [2.0, 0.1], [4.0, 0.0]], "end": 8.0}
 FORCE = {"force": [[0.0, 0.0], [1.0, 0.3]], "end": 2.0}
 needs_cholespy = pytest.mark.skipif(C.cholespy is None, reason="cholespy not installed")
+needs_mkl = pytest.mark.skipif(C.mkl() is None, reason="no mkl wheel (PARDISO) installed")
 
 
 def _solver(protocol, method):
@@ -81,35 +82,41 @@ def _exact_twice(system, solver, drive):
         assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
 
 
+def _counts(**nonzero):
+    return dict(dict(superlu=0, reuse=0, cholmod=0, pardiso=0, fallback=0), **nonzero)
+
+
 @pytest.mark.parametrize("method", ["reuse", "superlu",
-                                    pytest.param("cholmod", marks=needs_cholespy)])
+                                    pytest.param("cholmod", marks=needs_cholespy),
+                                    pytest.param("pardiso", marks=needs_mkl)])
 def test_every_factorisation_is_exact_under_displacement_control(method):
     system, solver = _solver(STRETCH, method)
     _exact_twice(system, solver, np.array([0.2, 0.0, 0.0]))
-    expected = {"reuse": dict(superlu=1, reuse=1, cholmod=0, fallback=0),
-                "superlu": dict(superlu=2, reuse=0, cholmod=0, fallback=0),
-                "cholmod": dict(superlu=0, reuse=0, cholmod=2, fallback=0)}[method]
+    expected = {"reuse": _counts(superlu=1, reuse=1), "superlu": _counts(superlu=2),
+                "cholmod": _counts(cholmod=2), "pardiso": _counts(pardiso=2)}[method]
     assert solver.factor.counts == expected
 
 
-@needs_cholespy
-def test_cholmod_only_where_the_force_control_matrix_is_symmetric():
+@pytest.mark.parametrize("method", [pytest.param("cholmod", marks=needs_cholespy),
+                                    pytest.param("pardiso", marks=needs_mkl)])
+def test_cholesky_only_where_the_force_control_matrix_is_symmetric(method):
     # the driven row is the stiffness's own row under full force control (weight 1),
     # a blend of it and the displacement constraint at weight 1/2: not symmetric
-    system, solver = _solver(FORCE, "cholmod")
+    system, solver = _solver(FORCE, method)
     assert system.force_control
     _exact_twice(system, solver, np.array([0.0, 0.1, 1.0]))
-    assert solver.factor.counts == dict(superlu=0, reuse=0, cholmod=2, fallback=0)
-    system, solver = _solver(FORCE, "cholmod")
+    assert solver.factor.counts == _counts(**{method: 2})
+    system, solver = _solver(FORCE, method)
     _exact_twice(system, solver, np.array([0.1, 0.1, 0.5]))
-    assert solver.factor.counts == dict(superlu=1, reuse=1, cholmod=0, fallback=0)
+    assert solver.factor.counts == _counts(superlu=1, reuse=1)
 
 
-@needs_cholespy
-def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
+@pytest.mark.parametrize("method", [pytest.param("cholmod", marks=needs_cholespy),
+                                    pytest.param("pardiso", marks=needs_mkl)])
+def test_cholesky_falls_back_to_superlu_on_indefinite_stiffness(capfd, method):
     # the top of the 7 x 6 grid pushed down by 0.3 (6% compression): the compressed
     # bars' negative geometric stiffness makes the condensed matrix indefinite
-    system, solver = _solver(STRETCH, "cholmod")
+    system, solver = _solver(STRETCH, method)
     y, yd, drive = np.zeros(system.n), np.zeros(system.n), np.array([-0.3, 0.0, 0.0])
     data = solver.condensed(y, yd, drive, 5.0)[0]
     K = solver.condensation.matrix(data.copy()).toarray()
@@ -119,14 +126,14 @@ def test_cholmod_falls_back_to_superlu_on_indefinite_stiffness(capfd):
     d = solver.solve(r)
     J = system.jacobian(y, yd, drive, 5.0)
     assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
-    assert solver.factor.counts == dict(superlu=1, reuse=0, cholmod=0, fallback=1)
-    # the fallback sticks: the next setup goes to SuperLU without a CHOLMOD attempt
+    assert solver.factor.counts == _counts(superlu=1, fallback=1)
+    # the fallback sticks: the next setup goes to SuperLU without a Cholesky attempt
     solver.factored = None
     solver.setup(y, yd, drive, 6.0)
     d = solver.solve(r)
     J = system.jacobian(y, yd, drive, 6.0)
     assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
-    assert solver.factor.counts == dict(superlu=1, reuse=1, cholmod=0, fallback=1)
+    assert solver.factor.counts == _counts(superlu=1, reuse=1, fallback=1)
     capfd.readouterr()                                       # CHOLMOD's own warning
 
 
@@ -163,7 +170,15 @@ def test_auto_factorisation_by_size(monkeypatch):
     pattern = (np.arange(4), np.arange(5))                  # a 4 x 4 diagonal
     monkeypatch.setattr(C, "CHOLMOD_LIMIT", 4)
     expected = "cholmod" if C.cholespy is not None else "reuse"
+    monkeypatch.setattr(C, "PARDISO_FROM", 5)               # below: CHOLMOD, MKL or not
     assert C.PositionsFactor(*pattern, "auto").method == expected
+    monkeypatch.setattr(C, "PARDISO_FROM", 4)
+    if C.mkl() is not None:                                 # from there PARDISO, if it loads
+        assert C.PositionsFactor(*pattern, "auto").method == "pardiso"
+    monkeypatch.setattr(C, "_MKL", [None])                  # no mkl wheel: CHOLMOD
+    expected = "cholmod" if C.cholespy is not None else "reuse"
+    assert C.PositionsFactor(*pattern, "auto").method == expected
+    assert C.PositionsFactor(*pattern, "pardiso").method == expected
     monkeypatch.setattr(C, "CHOLMOD_LIMIT", 3)
     assert C.PositionsFactor(*pattern, "auto").method == "reuse"
     monkeypatch.setattr(C, "cholespy", None)                # not installed: SuperLU
@@ -172,7 +187,7 @@ def test_auto_factorisation_by_size(monkeypatch):
 
 def test_unknown_factorisation_is_refused():
     with pytest.raises(ValueError, match="factorisation 'lu': one of auto, reuse, superlu, "
-                                         "cholmod"):
+                                         "cholmod, pardiso"):
         C.PositionsFactor(np.array([0]), np.array([0, 1]), "lu")
 
 

@@ -33,6 +33,11 @@ bar): the per-bar products are then sums of contiguous rows (3x faster than eins
 over (bar, row, column) blocks).
 """
 
+import ctypes
+import glob
+import site
+import sys
+
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
@@ -50,7 +55,7 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # (the code before issue 18), "cholmod" is cholespy's Cholesky where the matrix is
 # symmetric positive definite, SuperLU where it is not; "auto" takes "cholmod" up to
 # CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
-FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod")
+FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod", "pardiso")
 FACTORISATION = "auto"
 # since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15-17
 # factorisations for about 925 solves at 10,000 cells), the solves dominate: a
@@ -78,6 +83,20 @@ try:                        # optional: CHOLMOD from cholespy's wheels
     import cholespy
 except ImportError:         # pragma: no cover - depends on the environment
     cholespy = None
+# MKL's PARDISO (optional: the mkl wheel's libmkl_rt, loaded by ctypes when first
+# asked for -- pypardiso's own search for the library costs 1.6-2.2 s per process):
+# its analysis (METIS) is done once per pattern and every later factorisation is
+# numeric only, 0.22-0.29x CHOLMOD's time (cholespy analyses at every factorisation)
+# from 2,500 to 19,600 positions, its solve 0.76x CHOLMOD's at 19,600 but slower below
+# (1.3-1.6x at 900-2,500; studies/scale.py, part "factor"): "auto" takes it, where it
+# loads, from PARDISO_FROM to CHOLMOD_LIMIT positions (where measured), so that small
+# systems are the same with or without MKL
+PARDISO_FROM = 4000
+MKL_RT = "libmkl_rt.so*"
+PARDISO_SPD = 2             # PARDISO's matrix type: real symmetric positive definite
+PARDISO_NOT_SPD = -4        # its error for a zero or negative pivot
+PARDISO_THREADS = 1         # the machine's cores are shared: one thread, as BLAS
+_MKL = []                   # [the library or None], once loaded
 
 
 class Singular(SolverError):
@@ -154,6 +173,94 @@ class _Cholesky:
         return x
 
 
+def mkl():
+    """MKL's runtime library (ctypes) with PARDISO on PARDISO_THREADS threads, or None
+    where no mkl wheel is installed (under sys.prefix or the user base)."""
+    if not _MKL:
+        found = [p for base in (sys.prefix, site.getuserbase())
+                 for p in sorted(glob.glob(f"{base}/lib/{MKL_RT}"))]
+        library = None
+        for path in found:
+            try:
+                library = ctypes.CDLL(path)
+                break
+            except OSError:                     # pragma: no cover - a broken install
+                continue
+        if library is not None:
+            library.MKL_Domain_Set_Num_Threads(PARDISO_THREADS, 4)   # 4: PARDISO
+            int_p = ctypes.POINTER(ctypes.c_int32)
+            library.pardiso.argtypes = [ctypes.c_void_p, int_p, int_p, int_p, int_p, int_p,
+                                        ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                        ctypes.c_void_p, int_p, ctypes.c_void_p, int_p,
+                                        ctypes.c_void_p, ctypes.c_void_p, int_p]
+            library.pardiso.restype = None
+        _MKL.append(library)
+    return _MKL[0]
+
+
+class _Pardiso:
+    """PARDISO's Cholesky factor of a symmetric positive definite matrix on one CSC
+    pattern (its lower triangle, which is the upper triangle in CSR that PARDISO
+    reads): the analysis at the first factorisation, every later one numeric only, in
+    the same handle (one factor at a time: the last one).  ``factorise`` raises
+    ValueError where PARDISO refuses the matrix (not positive definite, or any other
+    error: the caller falls back to SuperLU)."""
+
+    def __init__(self, indices, indptr):
+        self.analysed = False
+        self._work = np.zeros(1)        # b and x of the phases without a right-hand side
+        n = len(indptr) - 1
+        cols = np.repeat(np.arange(n), np.diff(indptr))
+        lower = indices >= cols
+        self.take = np.flatnonzero(lower)
+        self.ia = np.zeros(n + 1, np.int32)
+        self.ia[1:] = np.cumsum(np.bincount(cols[lower], minlength=n))
+        self.ja = np.ascontiguousarray(indices[lower], np.int32)
+        self.n, self.a = n, np.zeros(self.ja.size)
+        self.handle = np.zeros(64, np.int64)        # PARDISO's internal pointers
+        self.iparm = np.zeros(64, np.int32)
+        # our settings, METIS ordering, no iterative refinement, zero-based indices
+        self.iparm[[0, 1, 7, 34]] = (1, 2, 0, 1)
+        self.perm = np.zeros(n, np.int32)
+        self.library = mkl()
+
+    def _call(self, phase, b, x):
+        error = ctypes.c_int32(0)
+        one = ctypes.c_int32(1)
+        self.library.pardiso(self.handle.ctypes.data, ctypes.byref(one), ctypes.byref(one),
+                             ctypes.byref(ctypes.c_int32(PARDISO_SPD)),
+                             ctypes.byref(ctypes.c_int32(phase)),
+                             ctypes.byref(ctypes.c_int32(self.n)), self.a.ctypes.data,
+                             self.ia.ctypes.data, self.ja.ctypes.data, self.perm.ctypes.data,
+                             ctypes.byref(one), self.iparm.ctypes.data,
+                             ctypes.byref(ctypes.c_int32(0)), b.ctypes.data, x.ctypes.data,
+                             ctypes.byref(error))
+        return error.value
+
+    def factorise(self, data):
+        self.a[:] = data[self.take]
+        error = self._call(22 if self.analysed else 12, self._work, self._work)
+        if error:
+            raise ValueError(f"PARDISO error {error}" + (" (not positive definite)"
+                                                         if error == PARDISO_NOT_SPD else ""))
+        self.analysed = True
+        return self
+
+    def solve(self, b):
+        b = np.ascontiguousarray(b, dtype=float)
+        x = np.empty_like(b)
+        if b.ndim == 2:                 # PARDISO's columns: one solve each
+            for k in range(b.shape[1]):
+                x[:, k] = self.solve(b[:, k])
+            return x
+        self._call(33, b, x)
+        return x
+
+    def __del__(self):
+        if self.analysed:               # release PARDISO's memory (phase -1)
+            self._call(-1, self._work, self._work)
+
+
 class _Permuted:
     """A factor of P^T K P (SuperLU, natural order) that solves K x = b."""
 
@@ -200,11 +307,16 @@ class PositionsFactor:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
         self.n = len(indptr) - 1
         if method == "auto":
-            method = "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse"
+            method = ("reuse" if self.n > CHOLMOD_LIMIT else
+                      "pardiso" if self.n >= PARDISO_FROM and mkl() is not None
+                      else "cholmod")
+        if method == "pardiso" and mkl() is None:
+            method = "cholmod"
         self.method = method if method != "cholmod" or cholespy is not None else "reuse"
+        self._pardiso = _Pardiso(indices, indptr) if self.method == "pardiso" else None
         self.indices, self.indptr = indices, indptr
         self.q = None                   # the ordering, from the first factorisation
-        self.counts = dict(superlu=0, reuse=0, cholmod=0, fallback=0)
+        self.counts = dict(superlu=0, reuse=0, cholmod=0, pardiso=0, fallback=0)
         nnz = len(indices)
         index = sp.csc_matrix((np.arange(1, nnz + 1, dtype=float), indices, indptr),
                               shape=(self.n, self.n))
@@ -225,10 +337,11 @@ class PositionsFactor:
     def __call__(self, data):
         """A factor of K (CSC data on the pattern) with ``solve(b)``; Singular if K is
         singular."""
-        if self.method == "cholmod" and self.symmetric(data):
+        if self.method in ("cholmod", "pardiso") and self.symmetric(data):
             try:
-                factor = _Cholesky(self.matrix(data))
-                self.counts["cholmod"] += 1
+                factor = (self._pardiso.factorise(data) if self.method == "pardiso"
+                          else _Cholesky(self.matrix(data)))
+                self.counts[self.method] += 1
                 return factor
             except ValueError:          # not positive definite: SuperLU pivots
                 self.counts["fallback"] += 1
