@@ -342,6 +342,18 @@ def median_change(rows, side, before, after):
                      for word, key in (("median cpu", "cpu_s"), ("wall", "wall_s")))
 
 
+def compared(rows, selected, side, sides, values, key):
+    """Of the rows ``selected(r)``, whose ``r[side]`` is one of ``sides`` (before, after):
+    the relative difference of ``values[after]`` from ``values[before]`` (also stored
+    under ``key`` in each), and their median_change."""
+    before, after = sides
+    diff = relative(values[after], values[before])
+    for r in rows:
+        if selected(r):
+            r[key] = diff
+    return diff, median_change(rows, lambda r: r[side] if selected(r) else None, before, after)
+
+
 def part_reuse(args, figures, tmp):
     """Refactorising at every preconditioner setup (REFACTOR_TOL = 0, the code before)
     against keeping the factor while Kc stays within REFACTOR_TOL, alternately, each run
@@ -597,12 +609,8 @@ def part_versus(args, figures, tmp):
                   f"load {load0:.1f}", flush=True)
     for what, values in (("target", forces), ("probe", moduli)):
         if len(values) == 2:
-            diff = relative(values["new"], values["old"])
-            for r in rows:
-                if r["run"] == what:
-                    r["diff_vs_old"] = diff
-            change = median_change(rows, lambda r: r["tree"] if r["run"] == what else None,
-                                   "old", "new")
+            diff, change = compared(rows, lambda r: r["run"] == what, "tree", ("old", "new"),
+                                    values, "diff_vs_old")
             print(f"versus {what}: {change}; "
                   f"{'force' if what == 'target' else 'moduli'} differ by {diff:.1e}",
                   flush=True)
@@ -637,12 +645,8 @@ def part_levers(args, figures, tmp):
                       f"{row['wall_s']:6.2f} s steps {row['steps']} factorisations "
                       f"{row['factorisations']} solves {row['preconditioner_solves']} "
                       f"load {load0:.1f}", flush=True)
-        diff = relative(forces["on"], forces["off"])
-        for r in rows:
-            if r["lever"] == lever:
-                r["diff_vs_off"] = diff
-        change = median_change(rows, lambda r: r["side"] if r["lever"] == lever else None,
-                               "off", "on")
+        diff, change = compared(rows, lambda r: r["lever"] == lever, "side", ("off", "on"),
+                                forces, "diff_vs_off")
         print(f"lever {lever}: {change}; force differs by {diff:.1e}", flush=True)
     write(rows, figures / f"scale_levers{'_quick' if args.quick else ''}.csv")
 

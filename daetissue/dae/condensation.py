@@ -86,11 +86,12 @@ except ImportError:         # pragma: no cover - depends on the environment
 # MKL's PARDISO (optional: the mkl wheel's libmkl_rt, loaded by ctypes when first
 # asked for -- pypardiso's own search for the library costs 1.6-2.2 s per process):
 # its analysis (METIS) is done once per pattern and every later factorisation is
-# numeric only, 0.22-0.29x CHOLMOD's time (cholespy analyses at every factorisation)
-# from 2,500 to 19,600 positions, its solve 0.76x CHOLMOD's at 19,600 but slower below
-# (1.3-1.6x at 900-2,500; studies/scale.py, part "factor"): "auto" takes it, where it
-# loads, from PARDISO_FROM to CHOLMOD_LIMIT positions (where measured), so that small
-# systems are the same with or without MKL
+# numeric only: 0.23x / 0.29x / 0.39x CHOLMOD's CPU time (cholespy analyses at every
+# factorisation) at 19,600 / 4,800 / 1,680 positions, its solve 0.91x / 1.17x / 1.5x
+# CHOLMOD's (studies/scale.py, part "factor"; ~17 factorisations for ~950 solves per
+# run, so CHOLMOD wins below about 4,000): "auto" takes it, where it loads, from
+# PARDISO_FROM to CHOLMOD_LIMIT positions (the sizes measured), so that small systems
+# are the same with or without MKL
 PARDISO_FROM = 4000
 MKL_RT = "libmkl_rt.so*"
 PARDISO_SPD = 2             # PARDISO's matrix type: real symmetric positive definite
