@@ -206,6 +206,22 @@ def test_scale_study_quick(tmp_path):
         assert int(r["setups"]) > 10 and float(r["peak_mb"]) > 0
 
 
+def test_scale_study_levers_and_maps_quick(tmp_path):
+    # at 12 x 12 (264 positions, below LARGE_POSITIONS and PARDISO_FROM) a lever off and
+    # on run the same code: the same force to the bit; the maps of a tree against
+    # themselves give the same numbers
+    sys.path.insert(0, str(ROOT / "studies"))
+    import scale
+    scale.main(["--quick", "--out", str(tmp_path), "--parts", "levers,maps", "--old",
+                str(ROOT)])
+    levers = list(csv.DictReader(open(tmp_path / "scale_levers_quick.csv")))
+    assert {r["lever"] for r in levers} == set(scale.LEVERS)
+    for r in levers:
+        assert r["status"] == "ok" and float(r["diff_vs_off"]) == 0.0
+    maps = list(csv.DictReader(open(tmp_path / "scale_maps_quick.csv")))
+    assert len(maps) == 4 and all(r["identical"] == "True" for r in maps)
+
+
 # -- fewer factorisations: the factor kept while Kc stays within REFACTOR_TOL ---------------
 
 def _at_rest(system):
