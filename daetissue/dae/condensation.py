@@ -53,8 +53,9 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # the factorisation of IDA's preconditioner (PositionsFactor), measured side by side in
 # studies/scale.py: "reuse" orders once per pattern, "superlu" orders at every setup
 # (the code before issue 18), "cholmod" is cholespy's Cholesky where the matrix is
-# symmetric positive definite, SuperLU where it is not; "auto" takes "cholmod" up to
-# CHOLMOD_LIMIT positions when cholespy is installed, "reuse" otherwise
+# symmetric positive definite, SuperLU where it is not, "pardiso" MKL's PARDISO the
+# same way; "auto" takes "pardiso" from PARDISO_FROM positions on where MKL loads,
+# else "cholmod" up to CHOLMOD_LIMIT positions when cholespy is installed, else "reuse"
 FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod", "pardiso")
 FACTORISATION = "auto"
 # since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15-17
@@ -62,7 +63,7 @@ FACTORISATION = "auto"
 # 10,000-cell run (19,600 positions) takes 0.885x the CPU with CHOLMOD; at 198,448
 # positions its factorisation is 1.7-1.9x slower and its solve 0.45-0.84x SuperLU's,
 # undecided without a 100,000-cell run (docs/performance.md, "Scale", 21 Dec evening):
-# "auto" takes CHOLMOD, when cholespy is installed, up to this many positions
+# "auto" takes CHOLMOD (without MKL), when cholespy is installed, up to this many
 CHOLMOD_LIMIT = 50000
 # SuperLU's diagonal pivot threshold for IDA's preconditioner (SciPy's default 1.0 swaps
 # rows whenever an off-diagonal entry is larger than the diagonal one): where softened
@@ -89,9 +90,10 @@ except ImportError:         # pragma: no cover - depends on the environment
 # numeric only: 0.23x / 0.29x / 0.39x CHOLMOD's CPU time (cholespy analyses at every
 # factorisation) at 19,600 / 4,800 / 1,680 positions, its solve 0.91x / 1.17x / 1.5x
 # CHOLMOD's (studies/scale.py, part "factor"; ~17 factorisations for ~950 solves per
-# run, so CHOLMOD wins below about 4,000): "auto" takes it, where it loads, from
-# PARDISO_FROM to CHOLMOD_LIMIT positions (the sizes measured), so that small systems
-# are the same with or without MKL
+# run, so CHOLMOD wins below about 4,000); at 198,448 positions 0.27x / 0.59x
+# SuperLU's ("reuse"), and the 100,000-cell run took 0.67x its CPU time: "auto" takes
+# it, where it loads, from PARDISO_FROM positions on (small systems are the same with
+# or without MKL)
 PARDISO_FROM = 4000
 MKL_RT = "libmkl_rt.so*"
 PARDISO_SPD = 2             # PARDISO's matrix type: real symmetric positive definite
@@ -308,9 +310,8 @@ class PositionsFactor:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
         self.n = len(indptr) - 1
         if method == "auto":
-            method = ("reuse" if self.n > CHOLMOD_LIMIT else
-                      "pardiso" if self.n >= PARDISO_FROM and mkl() is not None
-                      else "cholmod")
+            method = ("pardiso" if self.n >= PARDISO_FROM and mkl() is not None else
+                      "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse")
         if method == "pardiso" and mkl() is None:
             method = "cholmod"
         self.method = method if method != "cholmod" or cholespy is not None else "reuse"
