@@ -99,6 +99,9 @@ MKL_RT = "libmkl_rt.so*"
 PARDISO_SPD = 2             # PARDISO's matrix type: real symmetric positive definite
 PARDISO_NOT_SPD = -4        # its error for a zero or negative pivot
 PARDISO_THREADS = 1         # the machine's cores are shared: one thread, as BLAS
+MKL_DOMAIN_PARDISO = 4      # MKL's threading domain of PARDISO
+# PARDISO's phases: analysis and numeric factorisation, numeric only, solve, release
+ANALYSE_FACTORISE, FACTORISE, SOLVE, RELEASE = 12, 22, 33, -1
 _MKL = []                   # [the library or None], once loaded
 
 
@@ -190,7 +193,7 @@ def mkl():
             except OSError:                     # pragma: no cover - a broken install
                 continue
         if library is not None:
-            library.MKL_Domain_Set_Num_Threads(PARDISO_THREADS, 4)   # 4: PARDISO
+            library.MKL_Domain_Set_Num_Threads(PARDISO_THREADS, MKL_DOMAIN_PARDISO)
             int_p = ctypes.POINTER(ctypes.c_int32)
             library.pardiso.argtypes = [ctypes.c_void_p, int_p, int_p, int_p, int_p, int_p,
                                         ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
@@ -242,7 +245,8 @@ class _Pardiso:
 
     def factorise(self, data):
         self.a[:] = data[self.take]
-        error = self._call(22 if self.analysed else 12, self._work, self._work)
+        error = self._call(FACTORISE if self.analysed else ANALYSE_FACTORISE, self._work,
+                           self._work)
         if error:
             raise ValueError(f"PARDISO error {error}" + (" (not positive definite)"
                                                          if error == PARDISO_NOT_SPD else ""))
@@ -256,12 +260,13 @@ class _Pardiso:
             for k in range(b.shape[1]):
                 x[:, k] = self.solve(b[:, k])
             return x
-        self._call(33, b, x)
+        if self._call(SOLVE, b, x):
+            raise Singular("PARDISO's solve with the condensed tangent stiffness failed")
         return x
 
     def __del__(self):
-        if self.analysed:               # release PARDISO's memory (phase -1)
-            self._call(-1, self._work, self._work)
+        if self.analysed:               # release PARDISO's memory
+            self._call(RELEASE, self._work, self._work)
 
 
 class _Permuted:
@@ -288,15 +293,16 @@ class PositionsFactor:
 
     With ``method = "cholmod"`` and cholespy installed, a symmetric matrix is
     factorised by CHOLMOD's supernodal Cholesky (cholespy cannot reuse its analysis:
-    its constructor orders and factorises); a matrix that is not symmetric (force
-    control's row) or not positive definite (compressed or softened bars, whose
-    geometric or tangent stiffness is negative) falls back to SuperLU.
+    its constructor orders and factorises); with ``method = "pardiso"`` and MKL
+    installed, by PARDISO's (analysed once per pattern); a matrix that is not
+    symmetric (force control's row) or not positive definite (compressed or softened
+    bars, whose geometric or tangent stiffness is negative) falls back to SuperLU.
 
     Parameters
     ----------
     indices, indptr : arrays
         The CSC pattern (n x n).
-    method : {"auto", "reuse", "superlu", "cholmod"}, optional
+    method : {"auto", "reuse", "superlu", "cholmod", "pardiso"}, optional
         Default FACTORISATION.
     pivot : float, optional
         SuperLU's diagonal pivot threshold, default PIVOT_THRESHOLD (a preconditioner's
