@@ -394,7 +394,8 @@ class Model:
         if sensitive and tolerances:
             from ..solvers.sensitivity import small_augmented
             # the sensitivities in IDA's error test where the augmented system is small
-            # (a bar: its dense LU makes that cheaper than leaving them out, and 10x more
+            # (a bar: with its dense LU that costs about as much as leaving them out --
+            # six on the Fig. 4.7 bar 1.68 against 1.57 plain runs -- and is 10x more
             # accurate, docs/sensitivities.md); elsewhere out of it (simulate's default)
             tolerances["sensitivity_error_test"] = (
                 self.unknowns is not None and small_augmented(self.unknowns, len(self.keys)))
