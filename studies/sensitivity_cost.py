@@ -22,7 +22,8 @@ a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the p
 (solvers/staggered.py, STAGGERED_FROM): porous grids of 5 x 5 to 20 x 20 cells and the
 monolayer, p = 1, 2 and 6 by each method, the CPU time over the plain "auto" run's
 (medians of ``--repeats``, the runs of a repeat alternated) ->
-``sensitivity_methods.csv``.
+``sensitivity_methods.csv``; with ``--large`` the 10,000-cell grid (the stretch and 150 s
+of recovery, p = 1 and 2) -> ``sensitivity_methods_large.csv``.
 """
 
 import argparse
@@ -111,8 +112,10 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
     return rows
 
 
-def methods_rows(quick, repeats):
-    """CPU ratios to the plain run of p sensitivities by each method, by size."""
+def methods_rows(quick, repeats, large=False):
+    """CPU ratios to the plain run of p sensitivities by each method, by size (with
+    ``large``: the 10,000-cell grid instead, the stretch and 150 s of recovery of
+    studies/scale.py's target, p = 1 and 2)."""
     grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
     end = 8.0 if quick else 24.0
     cases = [(f"{n}x{n} grid", grid.updated(
@@ -121,7 +124,13 @@ def methods_rows(quick, repeats):
          "output.every": 0.25})) for n in ((3, 5, 8) if quick else (5, 8, 12, 20))]
     if not quick:
         cases.append(("300-cell monolayer", scenes(False)["300-cell monolayer"]))
-    runs = [("plain", 0, None)] + [(f"p = {p}, {m}", p, m) for p in (1, 2, 6)
+    sizes = (1, 2, 6)
+    if large:
+        cases = [("100x100 grid, stretch + 150 s", grid.updated(
+            {"protocol.oscillation": None, "protocol.end": 154.0, "output.every": 7.7,
+             "geometry.nx": 100, "geometry.ny": 100}))]
+        sizes = (1, 2)
+    runs = [("plain", 0, None)] + [(f"p = {p}, {m}", p, m) for p in sizes
                                    for m in ("staggered", "augmented")]
     rows = []
     for name, scene in cases:
@@ -154,12 +163,15 @@ def main(argv=None):
     parser.add_argument("--sizes", default="1,2,6", help="numbers of sensitivities")
     parser.add_argument("--methods", action="store_true",
                         help="staggered against augmented by size instead")
+    parser.add_argument("--large", action="store_true",
+                        help="with --methods: the 10,000-cell grid (stretch + recovery)")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     if args.methods:
-        rows = methods_rows(args.quick, 1 if args.quick else args.repeats)
-        path = figures / f"sensitivity_methods{'_quick' if args.quick else ''}.csv"
+        rows = methods_rows(args.quick, 1 if args.quick else args.repeats, args.large)
+        tag = "_quick" if args.quick else "_large" if args.large else ""
+        path = figures / f"sensitivity_methods{tag}.csv"
         with open(path, "w", newline="") as f:
             writer = csv.DictWriter(f, list(rows[0]))
             writer.writeheader()
