@@ -55,9 +55,9 @@ def expanded(fn):
     """``fn`` as a scalar (SX) graph, or ``fn`` itself where CasADi cannot expand it.
 
     Below CHUNK bars (where the per-bar maps are not compiled C) the MX virtual
-    machine's cost per node dominates an evaluation; expanded, one costs 0.03-0.75x as
+    machine's cost per node dominates an evaluation; expanded, one costs 0.04-0.87x as
     much (the residual, the sensitivities' residual and d(force)/dp of the Fig. 4.7 bar
-    and of 2 x 2 to 7 x 7 grids), for at most ~20 ms of expansion
+    and of 2 x 2 to 7 x 7 grids), for at most ~8 ms of expansion
     (``python studies/callback_floor.py --expand``, docs/performance.md).  A graph
     CasADi cannot expand (a linear solver's node, say) raises, and is kept."""
     try:
