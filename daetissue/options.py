@@ -24,6 +24,12 @@ WEIGHTINGS = ("none", "scale")                          # fit: named residual we
 SIGMAS = ("rescaled", "absolute")                       # fit: covariance from relative
                                                         # weights or known errors
 
+# the units of a scene's [units] table (daetissue.scene.units): name -> SI factor
+LENGTH = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "nm": 1e-9}
+TIME = {"s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0}
+STRESS = {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6}
+FORCE = {"N": 1.0, "mN": 1e-3, "uN": 1e-6, "nN": 1e-9, "pN": 1e-12, "fN": 1e-15}
+
 # which [solver] options belong to which integrator (the others are refused)
 IDA_OPTIONS = ("rtol", "atol", "max_steps", "switching", "linear_solver")
 THETA_OPTIONS = ("dt", "theta", "newton_tol", "newton_maxiter")

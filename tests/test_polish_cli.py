@@ -239,3 +239,17 @@ def test_scipy_rows_of_bench_count_their_steps(write_scene):
                     for rtol in (1e-4, 1e-8))
     assert loose.status == tight.status == "ok"
     assert 0 < loose.steps < tight.steps
+
+
+def test_help_builds_every_parser_without_the_numerical_stack():
+    """``daetissue --help`` (and each command's) imports no numpy, scipy or casadi: the
+    commands' parsers are built in apps/cli.py and their modules imported when a
+    command runs (issue 18: --help under 0.3 s)."""
+    code = ("import sys; from daetissue.apps.cli import build_parser; "
+            "p = build_parser(); "
+            "heavy = sorted(m for m in ('numpy', 'scipy', 'casadi', 'matplotlib') "
+            "if m in sys.modules); print(','.join(heavy))")
+    root = Path(daetissue.__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(root)}, check=True)
+    assert out.stdout.strip() == ""

@@ -2,12 +2,12 @@
 refuses it with one line naming the value (argparse prints it after the option).
 
 Imported by :mod:`daetissue.apps.cli` and by every module that registers a command, so
-that a command's module does not import the CLI that imports it.
+that a command's module does not import the CLI that imports it.  No numpy: ``daetissue
+--help`` builds every command's parser and imports nothing heavy (issue 18).
 """
 
 import argparse
-
-import numpy as np
+import math
 
 
 def _number(text, test, rule):
@@ -22,12 +22,12 @@ def _number(text, test, rule):
 
 def positive(text):
     """A finite number > 0."""
-    return _number(text, lambda v: v > 0 and np.isfinite(v), "> 0")
+    return _number(text, lambda v: v > 0 and math.isfinite(v), "> 0")
 
 
 def nonnegative(text):
     """A finite number >= 0."""
-    return _number(text, lambda v: 0 <= v < np.inf, ">= 0")
+    return _number(text, lambda v: 0 <= v < math.inf, ">= 0")
 
 
 def unit(text):
@@ -58,7 +58,7 @@ def name_value(text, bounds=False):
             lo, colon, hi = value.partition(":")
             if not colon:
                 raise ValueError
-            return name, (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
+            return name, (float(lo) if lo else -math.inf, float(hi) if hi else math.inf)
         return name, float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected {form} with numbers "

@@ -41,10 +41,8 @@ import signal
 import sys
 import textwrap
 
-import numpy as np
-
 from ..errors import DaetissueError
-from ..options import (CELLS, FIT_JACOBIANS, JACOBIANS, LINEAR_SOLVERS, METHODS,
+from ..options import (CELLS, FIT_JACOBIANS, JACOBIANS, LENGTH, LINEAR_SOLVERS, METHODS,
                        PACKINGS, SHAPES, SIGMAS, SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
                        SWITCHING)
 from . import arguments
@@ -268,6 +266,8 @@ def _sweep_frequency(args):
         raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
                              f"protocol [0, {scene.protocol.end:g}]")
     out = _out(args, scene, "-sweep")
+    import numpy as np
+
     freqs = np.geomspace(args.fmin, args.fmax, args.points)
     G1, G2, delta = frequency_sweep(scene, freqs, t=args.time)
     write_sweep(out, freqs, G1, G2, delta, f"{scene.name}, t = {args.time:g} s")
@@ -351,7 +351,7 @@ def _make_tissue(args):
     # the centres must make a valid points geometry before anything is written
     g = points_geometry(P, DEFAULT_FILTER, source=args.out, key="make-tissue")
     write_points(out, P)
-    size = " x ".join(f"{v:.3g}" for v in np.ptp(P, axis=0))
+    size = " x ".join(f"{v:.3g}" for v in P.max(axis=0) - P.min(axis=0))
     print(f"{args.out}: {len(P)} cell centres ({args.packing} packing, {args.shape} "
           f"{size}, seed {args.seed}); {g.n_bars} bars after the boundary filter "
           f"r/R < {DEFAULT_FILTER:g}")
@@ -514,8 +514,20 @@ def add_fit(sub):
                    help="most residual evaluations (default: least_squares', 100 per "
                         "parameter)")
     _out_option(p, "directory", "runs/<scene name>-fit")
-    from .parallel_fit import add_fit_options
-    add_fit_options(p)
+    p.add_argument("--separately", action="store_true",
+                   help="with several DATA files: one fit each (default: one joint fit "
+                        "of all of them)")
+    p.add_argument("--starts", type=_count, default=1, metavar="N",
+                   help="fits from N start vectors (the given one, then drawn); the best "
+                        "is kept (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the drawn starts (default 0)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=_count, metavar="N",
+                       help="worker processes for the Jacobian's runs and the fits "
+                            "(default: serial)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="a running Dask scheduler, tcp://HOST:PORT (default: none, "
+                            "the local processes)")
     p.set_defaults(handler=_fit)
 
 
@@ -555,13 +567,56 @@ def _fit(args):
 
 
 def add_segment_to_scene(sub):
-    from .segment import add_segment         # the lab's command registers itself
-    add_segment(sub)
+    p = sub.add_parser("segment-to-scene",
+                       help="a label image -> a cell-centre CSV and a scene to edit")
+    p.add_argument("image", help="integer label image (.tif, .tiff or .npy; 0 = background)")
+    p.add_argument("--pixel-size", type=_positive, required=True,
+                   help="length units per pixel (e.g. 0.65 um)")
+    p.add_argument("--out", required=True, help="scene file to write (SCENE.toml); the "
+                                                "centres go to SCENE_cells.csv beside it")
+    p.add_argument("--min-area", type=_nonnegative, default=0.0,
+                   help="drop labels of fewer pixels (default 0: keep all)")
+    p.add_argument("--filter", type=float, default=None,
+                   help="r/R tolerance of the boundary filter (default 0.2)")
+    p.add_argument("--length-unit", choices=tuple(LENGTH), default="um",
+                   help="unit of --pixel-size (default um)")
+    p.add_argument("--band", type=float, default=0.1,
+                   help="depth of the fixed and driven bands, fraction of the extent "
+                        "(default 0.1)")
+    p.set_defaults(handler=_segment_to_scene)
+
+
+def _segment_to_scene(args):
+    from .segment import handle
+    return handle(args)
 
 
 def add_sweep(sub):
-    from .sweep import add_sweep as register
-    register(sub)
+    p = sub.add_parser("sweep", help="one run per combination of scene values (sweeps, "
+                                     "ensembles), in parallel")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("--vary", action="append", metavar="KEY=V1,V2,...|KEY=START:STOP:N",
+                   help="a dotted scene key and its values (repeatable; required)")
+    p.add_argument("--zip", action="store_true",
+                   help="take the values of the keys together, not every combination "
+                        "(default: every combination)")
+    p.add_argument("--seeds", type=_count, metavar="N",
+                   help="repeat each combination on N synthetic tissues (seeds 0..N-1; "
+                        "default: the scene's tissue only)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=_count, metavar="N",
+                       help="local worker processes (default: the cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="a running Dask scheduler, tcp://HOST:PORT (default: none, "
+                            "the local processes)")
+    p.add_argument("--out", help="sweep directory (default: runs/<scene name>-batch)")
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
+    p.set_defaults(handler=_sweep)
+
+
+def _sweep(args):
+    from .sweep import cli
+    return cli(args)
 
 
 COMMANDS = [add_run, add_compare, add_sweep_frequency, add_bench, add_make_tissue,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .fitting import FitError, _parameters, as_data, fit
-from .sweep import _connect, default_jobs, local_pool
+from .sweep import _connect, local_pool
 
 
 def start_points(scene, parameters, bounds=None, x0=None, starts=1, seed=0):
@@ -156,27 +156,6 @@ def fit_parallel(scene, data, parameters, *, separately=False, starts=1, seed=0,
                 for p, r in zip(points, mine)]
         best.append(chosen)
     return best
-
-
-def add_fit_options(parser):
-    """``--separately``, ``--starts``, ``--seed``, ``--jobs`` | ``--scheduler`` on the
-    ``fit`` command's parser."""
-    from .arguments import count as _count
-
-    parser.add_argument("--separately", action="store_true",
-                        help="with several DATA files: one fit each (default: one joint "
-                             "fit of all of them)")
-    parser.add_argument("--starts", type=_count, default=1, metavar="N",
-                        help="fits from N start vectors (the given one, then drawn); the "
-                             "best is kept (default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn starts (default 0)")
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=_count, metavar="N",
-                       help="worker processes for the Jacobian's runs and the fits "
-                            "(default: serial)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running Dask scheduler, tcp://HOST:PORT (default: "
-                            "none, the local processes)")
 
 
 def cli_fits(scene, args):

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DaetissueError, SceneError
-from ..scene.units import LENGTH
 
 LAW = """[law]                       # placeholder: the thesis's tissue fit values (4.5.3)
 type = "porous"
@@ -132,30 +131,9 @@ def segment_to_scene(image_path: str | Path, pixel_size: float, out: str | Path,
     return out, cells, scene
 
 
-def add_segment(subparsers) -> None:
-    """Register ``segment-to-scene`` on the command line's sub-parsers."""
-    from .arguments import nonnegative as _nonnegative, positive as _positive
-
-    p = subparsers.add_parser("segment-to-scene",
-                              help="a label image -> a cell-centre CSV and a scene to edit")
-    p.add_argument("image", help="integer label image (.tif, .tiff or .npy; 0 = background)")
-    p.add_argument("--pixel-size", type=_positive, required=True,
-                   help="length units per pixel (e.g. 0.65 um)")
-    p.add_argument("--out", required=True, help="scene file to write (SCENE.toml); the "
-                                                "centres go to SCENE_cells.csv beside it")
-    p.add_argument("--min-area", type=_nonnegative, default=0.0,
-                   help="drop labels of fewer pixels (default 0: keep all)")
-    p.add_argument("--filter", type=float, default=None,
-                   help="r/R tolerance of the boundary filter (default 0.2)")
-    p.add_argument("--length-unit", choices=tuple(LENGTH), default="um",
-                   help="unit of --pixel-size (default um)")
-    p.add_argument("--band", type=float, default=0.1,
-                   help="depth of the fixed and driven bands, fraction of the extent "
-                        "(default 0.1)")
-    p.set_defaults(handler=_handle)
-
-
-def _handle(args):
+def handle(args):
+    """``daetissue segment-to-scene`` (its parser: :func:`daetissue.apps.cli.
+    add_segment_to_scene`, which imports this module only when the command runs)."""
     if args.filter is not None and not 0 <= args.filter <= 1:
         raise DaetissueError(f"segment-to-scene: --filter {args.filter:g}: must lie in "
                              f"[0, 1]")

@@ -733,7 +733,9 @@ def _execute(scene, runs, zip, jobs, client, executor, pool, out, progress):
 
 # -- the command line ------------------------------------------------------------------
 
-def _cli(args):
+def cli(args):
+    """``daetissue sweep`` (its parser: :func:`daetissue.apps.cli.add_sweep`, which
+    imports this module only when the command runs)."""
     from ..scene import load_scene
 
     scene = load_scene(args.scene)
@@ -751,30 +753,3 @@ def _cli(args):
           f"({table.attrs['ran']} run now, {table.attrs['resumed']} already done) "
           f"-> {out / 'index.csv'}, {out / 'index.nc'}")
     return 0 if ok == len(table) else 1
-
-
-def add_sweep(subparsers):
-    """Register ``daetissue sweep`` on the command line's subparsers."""
-    from .arguments import count as _count
-
-    p = subparsers.add_parser("sweep", help="one run per combination of scene values "
-                                            "(sweeps, ensembles), in parallel")
-    p.add_argument("scene", help="scene file (TOML)")
-    p.add_argument("--vary", action="append", metavar="KEY=V1,V2,...|KEY=START:STOP:N",
-                   help="a dotted scene key and its values (repeatable; required)")
-    p.add_argument("--zip", action="store_true",
-                   help="take the values of the keys together, not every combination (default: "
-                             "every combination)")
-    p.add_argument("--seeds", type=_count, metavar="N",
-                   help="repeat each combination on N synthetic tissues (seeds 0..N-1; default: "
-                             "the scene's tissue only)")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=_count, metavar="N",
-                       help="local worker processes (default: the cores)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running Dask scheduler, tcp://HOST:PORT (default: none, "
-                             "the local processes)")
-    p.add_argument("--out", help="sweep directory (default: runs/<scene name>-batch)")
-    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
-    p.set_defaults(handler=_cli)
-    return p

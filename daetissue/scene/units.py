@@ -16,11 +16,7 @@ boundary's length is the extent of the driven nodes across the stretch direction
 import numpy as np
 
 from ..errors import SceneError
-
-LENGTH = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "nm": 1e-9}
-TIME = {"s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0}
-STRESS = {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6}
-FORCE = {"N": 1.0, "mN": 1e-3, "uN": 1e-6, "nN": 1e-9, "pN": 1e-12, "fN": 1e-15}
+from ..options import FORCE, LENGTH, STRESS, TIME
 KEYS = {"length": LENGTH, "time": TIME, "stress": STRESS}
 
 
