@@ -25,8 +25,11 @@ EQUILIBRIUM_MAXITER = 30
 RATE_TOL = 1e-14             # rate-law residuals after the rate solve
 # from this many positions on: the symmetric ordering (at 100 x 100, 19,600 positions,
 # 0.58x the fill and 0.53-0.58x the factorisation time of COLAMD), the kept factor
-# and the refined rate solve; below, the old path (tests assert small systems' steps)
-LARGE_POSITIONS = 4000
+# and the refined rate solve; below, the old path (tests assert small systems' steps).
+# An equilibrium of a 5%-stretched monolayer costs 0.41x / 0.36x as much this way at
+# 1910 / 3896 positions (1000 / 2000 cells; studies/consistent_cost.py), the
+# re-equilibration after each topology change of a remodelling run among them
+LARGE_POSITIONS = 1000
 CONTRACTION = 0.1            # a kept factor is refactorised when Newton's residual
                              # falls by less than this factor in one iteration
 REFINE_TOL = 1e-15           # a solve with a kept factor is refined until max|b - K x|
