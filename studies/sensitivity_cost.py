@@ -47,6 +47,20 @@ FIELDS = ["scene", "unknowns", "run", "p", "error_test", "method", "status", "wa
           "sensitivity_error"]
 
 
+def show(row):
+    """One row on a line, as it is measured."""
+    print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                    for k, v in row.items()), flush=True)
+
+
+def write(path, rows, fields):
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"-> {path}")
+
+
 def scenes(quick):
     bar = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml")
     grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
@@ -107,8 +121,7 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
                "sensitivity_iterations": r.stats.get("sensitivity_iterations", ""),
                "sensitivity_error": error}
         rows.append(row)
-        print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in row.items()), flush=True)
+        show(row)
     return rows
 
 
@@ -147,8 +160,7 @@ def methods_rows(quick, repeats, large=False):
             rows.append({"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
                          "method": method or "", "cpu_s": float(np.median(cpu[label])),
                          "ratio": float(np.median(cpu[label])) / base})
-            print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                            for k, v in rows[-1].items()), flush=True)
+            show(rows[-1])
     return rows
 
 
@@ -171,12 +183,7 @@ def main(argv=None):
     if args.methods:
         rows = methods_rows(args.quick, 1 if args.quick else args.repeats, args.large)
         tag = "_quick" if args.quick else "_large" if args.large else ""
-        path = figures / f"sensitivity_methods{tag}.csv"
-        with open(path, "w", newline="") as f:
-            writer = csv.DictWriter(f, list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        print(f"-> {path}")
+        write(figures / f"sensitivity_methods{tag}.csv", rows, list(rows[0]))
         return
     rows = []
     for name, scene in scenes(args.quick).items():
@@ -185,12 +192,7 @@ def main(argv=None):
         rows += measure(name, scene, 1 if args.quick else args.repeats,
                         not args.no_reference, [int(v) for v in args.sizes.split(",")])
     tag = ("_quick" if args.quick else "") + (f"_{args.only}" if args.only else "")
-    path = figures / f"sensitivity_cost{tag}.csv"
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    print(f"-> {path}")
+    write(figures / f"sensitivity_cost{tag}.csv", rows, FIELDS)
 
 
 if __name__ == "__main__":

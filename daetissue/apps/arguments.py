@@ -1,9 +1,9 @@
 """Argument types of the command line: each turns a string into a checked value or
 refuses it with one line naming the value (argparse prints it after the option).
 
-Imported by :mod:`daetissue.apps.cli` and by every module that registers a command, so
-that a command's module does not import the CLI that imports it.  No numpy: ``daetissue
---help`` builds every command's parser and imports nothing heavy (issue 18).
+Imported by :mod:`daetissue.apps.cli`, which builds every command's parser and
+imports a command's module only when that command runs.  No numpy: ``daetissue --help``
+imports nothing heavy (issue 18).
 """
 
 import argparse

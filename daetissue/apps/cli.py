@@ -266,7 +266,7 @@ def _sweep_frequency(args):
         raise DaetissueError(f"sweep-frequency: --time {args.time:g} lies outside the "
                              f"protocol [0, {scene.protocol.end:g}]")
     out = _out(args, scene, "-sweep")
-    import numpy as np
+    import numpy as np                    # not at the top: --help needs no numpy
 
     freqs = np.geomspace(args.fmin, args.fmax, args.points)
     G1, G2, delta = frequency_sweep(scene, freqs, t=args.time)
@@ -521,14 +521,18 @@ def add_fit(sub):
                    help="fits from N start vectors (the given one, then drawn); the best "
                         "is kept (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the drawn starts (default 0)")
+    _workers_option(p, "worker processes for the Jacobian's runs and the fits "
+                       "(default: serial)")
+    p.set_defaults(handler=_fit)
+
+
+def _workers_option(p, jobs_help):
+    """``--jobs N`` | ``--scheduler ADDRESS``: local processes or a Dask cluster."""
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=_count, metavar="N",
-                       help="worker processes for the Jacobian's runs and the fits "
-                            "(default: serial)")
+    where.add_argument("--jobs", type=_count, metavar="N", help=jobs_help)
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="a running Dask scheduler, tcp://HOST:PORT (default: none, "
                             "the local processes)")
-    p.set_defaults(handler=_fit)
 
 
 def _columns(text):
@@ -603,12 +607,7 @@ def add_sweep(sub):
     p.add_argument("--seeds", type=_count, metavar="N",
                    help="repeat each combination on N synthetic tissues (seeds 0..N-1; "
                         "default: the scene's tissue only)")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=_count, metavar="N",
-                       help="local worker processes (default: the cores)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running Dask scheduler, tcp://HOST:PORT (default: none, "
-                            "the local processes)")
+    _workers_option(p, "local worker processes (default: the cores)")
     p.add_argument("--out", help="sweep directory (default: runs/<scene name>-batch)")
     p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
     p.set_defaults(handler=_sweep)

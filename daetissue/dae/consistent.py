@@ -111,11 +111,8 @@ def _equilibrium(system, y, drive, t, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_M
                 dx = kept.lu.solve(-r)              # modified Newton: the kept factor
             else:
                 K = system.jacobian(y, yd, drive, 0.0)[:nx, :nx].tocsc()
-                if keep:
-                    kept = _Kept(K)
-                    dx = kept.lu.solve(-r)
-                else:
-                    dx = spla.splu(K).solve(-r)
+                kept = _Kept(K) if keep else None
+                dx = (kept.lu if keep else _factorise(K)).solve(-r)
         except RuntimeError:
             raise SolverError(f"equilibrium at t = {t:g}: the tangent stiffness is "
                               f"singular (the DAE is not index 1 here)", t) from None

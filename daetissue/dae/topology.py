@@ -507,10 +507,9 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
     edges = (previous.mesh if previous is not None else None)
     keys = None
     if edges is not None:
-        keys = np.unique(_edges(edges, n)[3])
+        keys = edge_set(edges, n)
     elif prefer is not None:
-        p = np.sort(np.asarray(prefer, np.int64).reshape(-1, 2), axis=1)
-        keys = np.unique(p[:, 0] * n + p[:, 1])
+        keys = np.unique(edge_keys(prefer, n))
     held = np.zeros(0, np.int64) if previous is None else previous.held
     if hold is not None:
         held = np.union1d(held, edge_keys(hold, n))

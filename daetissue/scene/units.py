@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import SceneError
 from ..options import FORCE, LENGTH, STRESS, TIME
+
 KEYS = {"length": LENGTH, "time": TIME, "stress": STRESS}
 
 
