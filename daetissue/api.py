@@ -15,12 +15,13 @@ import numpy as np
 from .analysis.linear_probe import ProbeTap, moduli_table
 from .dae.system import System
 from .errors import DaetissueError, SolverError
-from .options import IDA_OPTIONS, LINEAR_SOLVERS, METHODS, SWITCHING, THETA_OPTIONS
+from .options import ENGINES, IDA_OPTIONS, LINEAR_SOLVERS, METHODS, SWITCHING, THETA_OPTIONS
 from .results.recorder import Recorder
 from .results.rundir import read_checkpoint, read_summary
 from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
+from .solvers.casadi_ida import CompiledIDA, choose_engine
 from .solvers.ida import IDA
 from .solvers.sensitivity import SegmentSensitivities
 from .solvers.staggered import sensitivity_integrator
@@ -29,7 +30,8 @@ from .solvers.theta import Theta
 
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
-             max_steps=None, switching=None, linear_solver=None, out=None, progress=False,
+             max_steps=None, switching=None, linear_solver=None, engine=None, out=None,
+             progress=False,
              profile=False, keep_state=False, resume=False, keep_fields=True,
              sensitivities=None, sensitivity_error_test=None, sensitivity_method=None):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
@@ -52,6 +54,11 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     linear_solver : {"auto", "dense", "sparse", "condensed"}, optional
         IDA's linear algebra: dense LU, SuperLU_MT on the whole iteration matrix, GMRES
         preconditioned by the exact solve through the positions only, or by size.
+    engine : {"auto", "scikit-sundae", "casadi"}, optional
+        Who calls IDA's residual: scikit-sundae, through Python callbacks, or CasADi's
+        IDAS plugin, from C (daetissue.solvers.casadi_ida); "auto" takes CasADi's
+        where the run needs no root function, sensitivity or callback timing and the
+        system is small (docs/integrators.md).
     out : path, optional
         Directory to stream series.csv, summary.json and fields.npz into.
     progress : bool
@@ -92,7 +99,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     """
     opts = solver_options(scene, method=method, rtol=rtol, atol=atol, dt=dt, theta=theta,
                           max_steps=max_steps, switching=switching,
-                          linear_solver=linear_solver)
+                          linear_solver=linear_solver, engine=engine)
     if sensitivities is not None:
         _refuse_sensitivities(opts["method"], resume, sensitivity_error_test,
                               sensitivity_method)
@@ -167,7 +174,8 @@ def solver_options(scene, **given):
             raise DaetissueError(f"{key} = {opts[key]}: must be > 0")
     if not 0 <= float(opts["theta"]) <= 1:
         raise DaetissueError(f"theta = {opts['theta']}: must lie in [0, 1]")
-    for key, allowed in (("linear_solver", LINEAR_SOLVERS), ("switching", SWITCHING)):
+    for key, allowed in (("linear_solver", LINEAR_SOLVERS), ("switching", SWITCHING),
+                         ("engine", ENGINES)):
         if opts[key] not in allowed:
             raise DaetissueError(f"{key} {opts[key]!r}: must be one of "
                                  f"{', '.join(map(repr, allowed))}")
@@ -225,6 +233,8 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
                 sensitivity_method=None):
     """The integrator of ``opts["method"]`` with its options."""
     if sensitivities is not None:
+        if opts["method"] == "ida":
+            choose_engine(system, opts, profile, sensitivities)    # "casadi": refused
         if system.n == 0:
             raise DaetissueError("sensitivities: the scene has no unknowns to "
                                  "differentiate")
@@ -238,9 +248,10 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
                                       max_steps=opts["max_steps"],
                                       switching=opts["switching"], profile=profile)
     if opts["method"] == "ida":
-        return IDA(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
-                   max_steps=opts["max_steps"], switching=opts["switching"],
-                   profile=profile, linear_solver=opts["linear_solver"])
+        engine = CompiledIDA if choose_engine(system, opts, profile) == "casadi" else IDA
+        return engine(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
+                      max_steps=opts["max_steps"], switching=opts["switching"],
+                      profile=profile, linear_solver=opts["linear_solver"])
     return Theta(system, recorder, dt=opts["dt"], theta=opts["theta"],
                  tol=opts["newton_tol"], maxiter=opts["newton_maxiter"])
 

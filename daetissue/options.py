@@ -12,6 +12,7 @@ from .errors import SceneError
 METHODS = ("ida", "theta")                              # integrators
 SWITCHING = ("continuous", "recorded", "exact")         # porosity-switch treatments
 LINEAR_SOLVERS = ("auto", "dense", "sparse", "condensed")   # IDA's linear algebra
+ENGINES = ("auto", "scikit-sundae", "casadi")           # who calls IDA's residual
 PROBES = ("signal", "linear")                           # where the moduli come from
 SHAPES = ("rect", "disc")                               # synthetic tissues
 PACKINGS = ("hex", "random")
@@ -31,12 +32,13 @@ STRESS = {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6}
 FORCE = {"N": 1.0, "mN": 1e-3, "uN": 1e-6, "nN": 1e-9, "pN": 1e-12, "fN": 1e-15}
 
 # which [solver] options belong to which integrator (the others are refused)
-IDA_OPTIONS = ("rtol", "atol", "max_steps", "switching", "linear_solver")
+IDA_OPTIONS = ("rtol", "atol", "max_steps", "switching", "linear_solver", "engine")
 THETA_OPTIONS = ("dt", "theta", "newton_tol", "newton_maxiter")
 
 SOLVER_DEFAULTS = {"method": "ida", "rtol": 1e-6, "atol": 1e-9, "dt": 0.01, "theta": 0.5,
                    "max_steps": 100000, "newton_tol": 1e-10, "newton_maxiter": 25,
-                   "switching": "continuous", "linear_solver": "auto"}
+                   "switching": "continuous", "linear_solver": "auto",
+                   "engine": "auto"}
 
 RULES = ("finite", "positive", "nonnegative", "unit")
 

@@ -51,8 +51,11 @@ def scenes(quick):
 
 
 def run(scene, **options):
+    # the treatments on one engine: "recorded" and "exact" need scikit-sundae's root
+    # functions, so "continuous" is measured there too (CasADi's IDAS, the default for
+    # the bar since 24 Dec, steps otherwise: docs/integrators.md)
     start = time.perf_counter()
-    result = daetissue.simulate(scene, **options)
+    result = daetissue.simulate(scene, engine="scikit-sundae", **options)
     return result, time.perf_counter() - start
 
 

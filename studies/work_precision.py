@@ -89,6 +89,12 @@ def points(name, scene, ref, quick, methods=("ida", "theta", "scipy")):
     for rtol in rtols:
         out.append(bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,
                                          atol=rtol * 1e-3))
+    if name in ("bar", "branches"):      # the other engine beside the default, CasADi's
+        for rtol in rtols[2:]:
+            p = bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,
+                                      atol=rtol * 1e-3, engine="scikit-sundae")
+            p.method = "ida, scikit-sundae"
+            out.append(p)
     if scene.law.n_switch and rtols:     # the same with every switch located
         for rtol in rtols[2::2]:
             p = bench.daetissue_point(scene, ref, "ida", repeats, rtol=rtol,

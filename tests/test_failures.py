@@ -63,7 +63,8 @@ def test_non_finite_residual_names_the_bar_and_time(monkeypatch):
         bound.trigger = trigger
 
     monkeypatch.setattr(System, "__init__", poisoned)
-    result = daetissue.simulate(scene)
+    # the check is scikit-sundae's residual callback's (CasADi's IDAS does not call it)
+    result = daetissue.simulate(scene, engine="scikit-sundae")
     assert not result.success
     assert result.message.startswith("non-finite residual at t = 1")
     assert "in bar 0 (nodes 0-1), state P" in result.message
@@ -92,7 +93,8 @@ def test_chunked_outputs_agree_with_one_step_per_output(monkeypatch):
     runs = {}
     for chunk in (1, 7):                   # 1: every output by step()
         monkeypatch.setattr(ida, "SOLVE_CHUNK", chunk)
-        runs[chunk] = daetissue.simulate(scene, rtol=1e-9, atol=1e-12)
+        runs[chunk] = daetissue.simulate(scene, rtol=1e-9, atol=1e-12,
+                                         engine="scikit-sundae")
     one, seven = runs[1], runs[7]
     assert not one.success and not seven.success
     assert seven.t_failed == pytest.approx(one.t_failed, rel=1e-8)

@@ -92,7 +92,9 @@ def test_step_counts_agree_with_and_without_root_functions():
     for data in (bar_scene(POROUS_BAR, protocol, {"every": 0.1}),
                  grid_scene(POROUS_TISSUE, protocol, 4, 4, {"every": 0.5})):
         scene = daetissue.scene_from_dict(data)
-        plain = daetissue.simulate(scene, rtol=1e-7, switching="continuous")
+        # both through scikit-sundae's IDA (the one with root functions)
+        plain = daetissue.simulate(scene, rtol=1e-7, switching="continuous",
+                                   engine="scikit-sundae")
         rooted = daetissue.simulate(scene, rtol=1e-7, switching="recorded")
         assert rooted.stats["switches"] > 10
         assert plain.residual_evals == rooted.residual_evals      # the same steps taken

@@ -42,9 +42,9 @@ import sys
 import textwrap
 
 from ..errors import DaetissueError
-from ..options import (CELLS, FIT_JACOBIANS, JACOBIANS, LENGTH, LINEAR_SOLVERS, METHODS,
-                       PACKINGS, SHAPES, SIGMAS, SOLVER_DEFAULTS, VTK_FORMATS, WEIGHTINGS,
-                       SWITCHING)
+from ..options import (CELLS, ENGINES, FIT_JACOBIANS, JACOBIANS, LENGTH, LINEAR_SOLVERS,
+                       METHODS, PACKINGS, SHAPES, SIGMAS, SOLVER_DEFAULTS, VTK_FORMATS,
+                       WEIGHTINGS, SWITCHING)
 from . import arguments
 
 
@@ -84,6 +84,10 @@ _SOLVER = {
     "linear_solver": ({"choices": LINEAR_SOLVERS}, "IDA's linear algebra (default: the "
                       "scene's [solver] linear_solver, else "
                       f"{SOLVER_DEFAULTS['linear_solver']}: chosen by size)"),
+    "engine": ({"choices": ENGINES}, "who calls IDA's residual: scikit-sundae's Python "
+               "callbacks or CasADi's IDAS plugin, from C (default: the scene's [solver] "
+               f"engine, else {SOLVER_DEFAULTS['engine']}: CasADi's where the run allows "
+               "it and the system is small)"),
     "every": ({"type": _positive}, "output interval, s (default: the scene's [output] "
               "every or times)"),
 }
@@ -177,7 +181,8 @@ def _run(args):
 
     scene = _scene(args)
     options = {key: getattr(args, key) for key in
-               ("method", "rtol", "atol", "dt", "theta", "switching", "linear_solver")}
+               ("method", "rtol", "atol", "dt", "theta", "switching", "linear_solver",
+                "engine")}
     solver_options(scene, **options)     # an option of the other integrator: refused
     out = _out(args, scene)              # before anything is written
     result = simulate(scene, **options, out=out, progress=not args.quiet,

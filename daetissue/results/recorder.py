@@ -29,7 +29,8 @@ BATCH_UNKNOWNS = 4096  # above this, one by one: a padded batch costs more than 
 FLUSH_EVERY = 1.0      # s of wall time between flushes of the pending states
 FIELDS_EVERY = 10.0    # s of wall time at least between rewrites of fields.npz
 # the integrators' counts that summary.json reports besides steps and evaluations
-STATS = ("restarts", "switches", "max_newton_evals", "linear_solver",
+STATS = ("engine", "engine_fallbacks", "restarts", "switches", "max_newton_evals",
+         "linear_solver",
          "preconditioner_setups", "preconditioner_solves",
          "preconditioner_factorisations", "sensitivities", "sensitivity_error_test",
          "sensitivity_phase_ends", "sensitivity_method", "sensitivity_iterations",

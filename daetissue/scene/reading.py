@@ -16,8 +16,8 @@ import numpy as np
 from . import geometry as geo
 from . import regions, traces
 from ..errors import SceneError
-from ..options import (LINEAR_SOLVERS, METHODS, PROBES, SOLVER_DEFAULTS, SWITCHING,
-                       choice, number)
+from ..options import (ENGINES, LINEAR_SOLVERS, METHODS, PROBES, SOLVER_DEFAULTS,
+                       SWITCHING, choice, number)
 from ..model.laws import law_from_table
 from . import protocol
 from .protocol import Protocol
@@ -37,7 +37,7 @@ SECTIONS = {
     "output": {"every", "times", "moduli_cycles", "fields_every", "checkpoint_every"},
     "units": None,                     # checked by units.read_units
     "solver": {"method", "rtol", "atol", "dt", "theta", "max_steps", "newton_tol",
-               "newton_maxiter", "switching", "linear_solver"},
+               "newton_maxiter", "switching", "linear_solver", "engine"},
     "initial": None,                   # a run's fields.npz to start from (prestress)
     "remodelling": {"boundary", "transfer"},   # connectivity that follows the tissue
 }
@@ -759,9 +759,9 @@ def _output_times(table, end, src):
 def _solver(table, src):
     out = dict(SOLVER_DEFAULTS)
     for key, value in table.items():
-        if key in ("method", "linear_solver", "switching"):
+        if key in ("method", "linear_solver", "switching", "engine"):
             allowed = {"method": METHODS, "linear_solver": LINEAR_SOLVERS,
-                       "switching": SWITCHING}[key]
+                       "switching": SWITCHING, "engine": ENGINES}[key]
             out[key] = choice(value, allowed, src, f"solver.{key}")
         elif key == "theta":
             out[key] = _number(table, key, src, "solver", "unit")

@@ -117,7 +117,7 @@ class IDA(Integrator):
         self.linear_solver = choose_linear_solver(s, linear_solver, self.switching,
                                                   self.remodelling)
         self.max_steps = max_steps
-        self.stats.update(restarts=0, switches=0)
+        self.stats.update(restarts=0, switches=0, engine="scikit-sundae")
         self.timing = {"residual": 0.0, "jacobian": 0.0, "events": 0.0,
                        "solve": 0.0} if profile else None
         self.counter = _Counter()
@@ -341,9 +341,8 @@ class IDA(Integrator):
             self._output = _sundials.captured_output()
             self.sundials = self._output.__enter__()
         try:
-            if (not self.watching and not self.one_step and len(targets) >= 2
-                    and self.system.n <= CHUNK_UNKNOWNS):
-                return self.chunked(t, y, yd, targets, recorded)
+            if not self.watching and not self.one_step:
+                return self.whole_segment(t, y, yd, targets, recorded)
             return self.step_loop(t, y, yd, targets, recorded)
         finally:
             self.recorder.steps = self.counter.steps
@@ -357,6 +356,14 @@ class IDA(Integrator):
         self.side[:] = np.where(switch > 0, 1.0, -1.0)
         if self.switching == "exact":
             s.set_modes(self.side)
+
+    def whole_segment(self, t, y, yd, targets, recorded):
+        """A segment without root functions: chunked ``solve()`` for small systems
+        with several outputs, one ``step()`` per output otherwise (a subclass may
+        integrate it otherwise: daetissue.solvers.casadi_ida)."""
+        if len(targets) >= 2 and self.system.n <= CHUNK_UNKNOWNS:
+            return self.chunked(t, y, yd, targets, recorded)
+        return self.step_loop(t, y, yd, targets, recorded)
 
     def record(self, t, y, yd):
         self.recorder.record(t, y, yd, self.drive.at(t), self.drive.strain(t, y))

@@ -1,0 +1,243 @@
+"""SUNDIALS IDAS through CasADi's integrator plugin: the residual called from C.
+
+scikit-sundae calls our residual from C through Python at every Newton iteration; on a
+small system that call, not the arithmetic, is the cost: 7.3 us of scikit-sundae's own
+per callback, against about 0.25 us for the Fig. 4.7 bar's residual
+(``python studies/callback_floor.py``, docs/performance.md).  CasADi ships SUNDIALS'
+IDAS as an integrator plugin that evaluates CasADi functions -- our residual, and the
+Jacobian CasADi derives from it -- without leaving C.  This module runs a segment
+through it where the scene needs nothing that only our Python callbacks give:
+
+* the same DAE, written for IDAS in semi-explicit form: the bars' states are the
+  differential unknowns, with rates solved from the law's rate residual (linear in the
+  rates, with one coefficient per state: every law of model.md 8 is); the free
+  positions are the algebraic unknowns, with the force balance as their equations;
+  the drive is the segment's own formula of t (value0 + rate (t - t0) + amplitude
+  sin(omega (t - phase_t0)), daetissue.dae.drive);
+* one IDAS call per segment over all its output times (IDAS stops at the segment's
+  end, as ours does: the next segment may start with a kink);
+* no root functions: the engine is taken only for segments whose end is a time, with
+  continuous porosity switching and without remodelling or sensitivities; the domain
+  is checked at the outputs afterwards, as scikit-sundae's chunked path does
+  (daetissue.solvers.ida), and where it fails -- or IDAS fails -- the segment is
+  integrated again by scikit-sundae's IDA from its start, which locates the exit or
+  the failure and says when and why, exactly as without this engine.
+
+:class:`CompiledIDA` is the IDA integrator with that segment path; everything else
+(the contract of daetissue.solvers.base, the fallback, the messages) is IDA's.
+:func:`compiled_refusal` says why a run cannot take it, or None.
+"""
+
+import casadi as ca
+import numpy as np
+
+from ..dae.drive import U_APPLIED
+from ..dae.system import expanded
+from ..errors import DaetissueError
+from ..model.codegen import CHUNK
+from .base import Advance
+from .ida import IDA
+
+AUTO_LIMIT = 200            # "auto" takes this engine up to this many unknowns
+                            # (measured: docs/performance.md, studies/callback_floor.py)
+SEGMENT_SLOTS = 6           # value0, rate, t0, amplitude, omega, phase_t0 (scaled)
+
+
+def compiled_refusal(system, opts, profile=False, sensitivities=None):
+    """Why the run cannot take CasADi's IDAS, in a phrase, or None if it can.
+
+    Parameters
+    ----------
+    system : daetissue.dae.system.System
+    opts : dict
+        The resolved [solver] options (daetissue.api.solver_options).
+    profile : bool
+        Whether the run times our callbacks.
+    sensitivities : sequence of str or None
+    """
+    s = system
+    if not ca.has_integrator("idas"):
+        return "this CasADi has no IDAS plugin"
+    if sensitivities is not None:
+        return "sensitivities are integrated by scikit-sundae's IDA"
+    if profile:
+        return "profile times the Python callbacks, which this engine does not call"
+    if getattr(s.scene, "remodelling", None) is not None:
+        return "remodelling stops at root functions, which need scikit-sundae's IDA"
+    if s.scene.protocol.has_conditions:
+        return "phases ending on conditions need root functions (scikit-sundae's IDA)"
+    if s.nsw and opts["switching"] != "continuous":
+        return (f"switching {opts['switching']!r} needs root functions "
+                "(scikit-sundae's IDA)")
+    if s.force_control:
+        return "force control is integrated by scikit-sundae's IDA"
+    if opts["linear_solver"] != "auto":
+        return (f"linear_solver {opts['linear_solver']!r} is scikit-sundae's; this "
+                "engine factorises with CasADi's own")
+    if s.nb >= CHUNK:
+        return (f"{s.nb} bars: from {CHUNK} bars on the residual is compiled C without "
+                "derivatives for IDAS")
+    if semi_explicit(s) is None:
+        return "the law's rate residual is not linear in the rates, one per state"
+    return None
+
+
+def semi_explicit(system):
+    """The system's DAE for IDAS, or None where it is not of the form this engine takes.
+
+    Returns a dict of SX symbols and expressions: ``x`` the bars' states (IDAS's
+    differential unknowns), ``z`` the free positions (its algebraic unknowns), ``t``,
+    ``p`` = [the segment's six drive constants, the law's parameters], ``ode`` the
+    states' rates, ``alg`` the force balance (model.md 3), and ``order`` -- the
+    unknowns of the system's layout as (positions, states).  Kept on the system.
+    """
+    cached = system.__dict__.get("_semi_explicit", False)
+    if cached is not False:
+        return cached
+    system._semi_explicit = out = _semi_explicit(system)
+    return out
+
+
+def _semi_explicit(system):
+    F = expanded(system.f_residual)
+    if not F.is_a("SXFunction"):
+        return None
+    n, n_x = system.n, system.n_x
+    y, yd = ca.SX.sym("y", n), ca.SX.sym("yd", n)
+    t, segment = ca.SX.sym("t"), ca.SX.sym("segment", SEGMENT_SLOTS)
+    params = ca.SX.sym("p", system.params.size)
+    v0, rate, t0, amplitude, omega, phase_t0 = ca.vertsplit(segment)
+    drive = ca.SX.zeros(3)
+    drive[U_APPLIED] = v0 + rate * (t - t0) + amplitude * ca.sin(omega * (t - phase_t0))
+    res = F(y, yd, drive, ca.DM(system.modes), params)
+    balance, rates = res[:n_x], res[n_x:]
+    positions, states = y[:n_x], y[n_x:]
+    coefficient = ca.jacobian(rates, yd[n_x:])
+    # the form taken: no rate in the force balance, no position rate in the rate
+    # residual, each state's rate with a coefficient of its own (a diagonal pattern)
+    # that does not depend on the rates
+    if (ca.jacobian(balance, yd).nnz() or ca.jacobian(rates, yd[:n_x]).nnz()
+            or ca.depends_on(coefficient, yd)
+            or not coefficient.sparsity().is_subset(ca.Sparsity.diag(n - n_x))
+            or coefficient.nnz() != n - n_x):
+        return None
+    at_rest = ca.substitute(rates, yd, ca.SX.zeros(n))
+    ode = -at_rest / ca.diag(coefficient)
+    alg = ca.substitute(balance, yd, ca.SX.zeros(n))
+    return {"x": states, "z": positions, "t": t, "p": ca.vertcat(segment, params),
+            "ode": ode, "alg": alg, "n_x": n_x}
+
+
+class CompiledIDA(IDA):
+    """IDA whose smooth segments run through CasADi's IDAS (the module docstring);
+    the parameters are IDA's."""
+
+    def __init__(self, system, recorder, **options):
+        super().__init__(system, recorder, **options)
+        self.dae = semi_explicit(system)
+        self._rates = None
+        self.stats.update(engine="casadi", engine_fallbacks=0)
+
+    def whole_segment(self, t, y, yd, targets, recorded):
+        """A segment without root functions: one IDAS call over all its outputs;
+        scikit-sundae's IDA from the segment start where IDAS fails or the domain is
+        left at an output."""
+        found = self._integrate(t, y, targets)
+        if found is None:
+            return self.fall_back(t, y, yd, targets, recorded)
+        ts, Y, YD = found
+        s = self.system
+        drives = self.drive.many(ts)
+        if s.evaluate_many(s.f_events, Y, YD, drives)[:, 0].min() < 0:
+            return self.fall_back(t, y, yd, targets, recorded)
+        keep = np.array([tk in recorded for tk in targets])
+        if keep.any():
+            self.record_many(ts[keep], Y[keep], YD[keep], drives[keep])
+        return Advance(float(ts[-1]), Y[-1].copy(), YD[-1].copy())
+
+    def fall_back(self, t, y, yd, targets, recorded):
+        """The segment again from its start by scikit-sundae's IDA, one ``step`` per
+        output: it records every output before a failure and locates it."""
+        self.stats["engine_fallbacks"] += 1
+        return self.step_loop(t, y, yd, targets, recorded)
+
+    def finish(self):
+        super().finish()
+        if not self.stats["engine_fallbacks"]:
+            self.stats["linear_solver"] = "qr"       # CasADi's sparse QR, IDAS's default
+
+    def _integrate(self, t, y, targets):
+        """(times, Y, YD) at ``targets`` (rows in the system's layout) from (t, y), or
+        None where IDAS fails."""
+        dae, n_x = self.dae, self.system.n_x
+        rtol, atol = self.tolerances
+        options = {"reltol": rtol, "abstol": atol, "max_num_steps": int(self.max_steps),
+                   "disable_internal_warnings": True}
+        p = np.concatenate([self._segment_constants(), self.system.params])
+        try:
+            integrate = ca.integrator("segment", "idas",
+                                      {k: dae[k] for k in ("x", "z", "t", "p", "ode",
+                                                           "alg")},
+                                      t, list(targets), options)
+            out = integrate(x0=y[n_x:], z0=y[:n_x], p=p)
+        except RuntimeError:
+            return None
+        counts = integrate.stats()
+        self.counter.steps += int(counts["nsteps"])
+        self.stats["residual_evals"] += int(counts["nfevals"])
+        self.stats["jacobian_evals"] += int(counts["nlinsetups"])
+        self.stats["steps"] = self.recorder.steps = self.counter.steps
+        X = np.asarray(out["xf"]).reshape(-1, len(targets))
+        Z = np.asarray(out["zf"]).reshape(n_x, len(targets))
+        ts = np.asarray(targets, float)
+        Y = np.vstack([Z, X]).T
+        if not np.isfinite(Y).all():
+            return None
+        return ts, Y, self._rates_at(ts, Z, X, p)
+
+    def _segment_constants(self):
+        """The running segment's drive constants, scaled (SegmentDrive.constants)."""
+        return np.asarray(self.drive.constants[:SEGMENT_SLOTS], float)
+
+    def _rates_at(self, ts, Z, X, p):
+        """d/dt of the unknowns at the outputs (rows), in the layout's order: the
+        states' rates from the ODE; the positions' from the time derivative of the
+        force balance, G_x xdot = -(G_z zdot + G_t) (one mapped CasADi call)."""
+        if self._rates is None:
+            self._rates = self._rates_function()
+        return np.asarray(self._rates.map(ts.size)(ts[None, :], Z, X, p)).T
+
+    def _rates_function(self):
+        dae = self.dae
+        x, z, t, p, ode, alg = (dae[k] for k in ("x", "z", "t", "p", "ode", "alg"))
+        if dae["n_x"] == 0:
+            return ca.Function("rates", [t, z, x, p], [ode])
+        parts = ca.Function("balance_rates", [t, z, x, p],
+                            [ca.jacobian(alg, z),
+                             ca.mtimes(ca.jacobian(alg, x), ode) + ca.jacobian(alg, t),
+                             ode])
+        ts, zs, xs, ps = (ca.MX.sym(k, v.shape[0]) for k, v in
+                          (("t", t), ("z", z), ("x", x), ("p", p)))
+        G_z, rhs, xdot = parts(ts, zs, xs, ps)
+        zdot = -ca.solve(G_z, rhs, "csparse")
+        return ca.Function("rates", [ts, zs, xs, ps], [ca.vertcat(zdot, xdot)])
+
+
+def choose_engine(system, opts, profile=False, sensitivities=None):
+    """"casadi" or "scikit-sundae" for a run with the resolved [solver] ``opts``.
+
+    "auto" takes CasADi's IDAS for systems of at most AUTO_LIMIT unknowns that it can
+    integrate (:func:`compiled_refusal`); "casadi" asked for where it cannot is
+    refused in one line saying why (DaetissueError)."""
+    choice = opts.get("engine", "auto")
+    if choice == "scikit-sundae":
+        return choice
+    if choice == "auto" and (system.n > AUTO_LIMIT or sensitivities is not None):
+        return "scikit-sundae"
+    reason = compiled_refusal(system, opts, profile, sensitivities)
+    if reason is None:
+        return "casadi"
+    if choice == "casadi":
+        raise DaetissueError(f"engine 'casadi': {reason}; use engine 'auto' or "
+                             "'scikit-sundae'")
+    return "scikit-sundae"
