@@ -11,7 +11,8 @@ oscillator whose residual is three scalar assignments shows scikit-sundae's floo
 callback on a problem with nothing to compute.
 
     python studies/callback_floor.py [--quick] [--repeats N]
-        -> docs/figures/callback_floor.csv
+        -> docs/figures/callback_floor.csv (with the same bar through CasADi's IDAS,
+           daetissue.solvers.casadi_ida, where no callback of ours is called)
     python studies/callback_floor.py --expand
         -> docs/figures/callback_expand.csv: the cost of one evaluation of the
            residual, the sensitivity residual and d(force)/dp, as CasADi's MX graph
@@ -87,14 +88,16 @@ def bar_rows(quick, repeats):
     scene = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml")
     end = 104.0 if quick else 1004.0
     scene = scene.updated({"protocol.end": end, "protocol.oscillation.end": end})
-    reference = daetissue.simulate(scene, rtol=1e-11, atol=1e-14)
+    reference = daetissue.simulate(scene, rtol=1e-11, atol=1e-14,
+                                   engine="scikit-sundae")
     rows = []
     for rtol in (1e-6, 1e-7):
         best = None
         for _ in range(repeats):
             with CallbackTimer() as timer:
                 start = time.perf_counter()
-                r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3)
+                r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3,
+                                       engine="scikit-sundae")
                 wall = time.perf_counter() - start
             if best is None or wall < best[0]:
                 best = (wall, timer.inside, timer.calls, r)
@@ -104,6 +107,14 @@ def bar_rows(quick, repeats):
                      "inside_callbacks_s": inside, "outside_s": wall - inside,
                      "calls": calls, "outside_per_call_us": (wall - inside) / calls * 1e6,
                      "steps": r.steps, "force_error": error})
+    for rtol in (1e-6, 1e-7):     # the residual called from C: nothing of ours inside
+        p = bench.daetissue_point(scene, reference, "ida", repeats, rtol=rtol,
+                                  atol=rtol * 1e-3, engine="casadi")
+        rows.append({"run": "Fig. 4.7 bar, IDA through CasADi's IDAS", "rtol": rtol,
+                     "wall_s": p.wall_s, "inside_callbacks_s": 0.0,
+                     "outside_s": p.wall_s, "calls": p.residual_evals,
+                     "outside_per_call_us": p.wall_s / p.residual_evals * 1e6,
+                     "steps": p.steps, "force_error": p.error})
     for rtol in (1e-6,):
         p = bench.scipy_point(scene, reference, "LSODA", rtol, repeats)
         rows.append({"run": "Fig. 4.7 bar, SciPy LSODA", "rtol": rtol, "wall_s": p.wall_s,
@@ -209,9 +220,10 @@ def main(argv=None):
         return
     rows = bar_rows(args.quick, args.repeats) + [oscillator_row(args.quick, args.repeats)]
     write_rows(out / "callback_floor.csv", rows)
-    ida, lsoda = rows[0], rows[2]
+    ida, casadi, lsoda = rows[0], rows[2], rows[4]
     print(f"at rtol 1e-6: IDA outside our callbacks {ida['outside_s']:.3f} s; LSODA / 3 = "
-          f"{lsoda['wall_s'] / 3:.3f} s")
+          f"{lsoda['wall_s'] / 3:.3f} s; through CasADi's IDAS {casadi['wall_s']:.3f} s "
+          f"({lsoda['wall_s'] / casadi['wall_s']:.2f}x faster than LSODA)")
 
 
 if __name__ == "__main__":

@@ -32,7 +32,9 @@ from .drive import SIZE, SegmentDrive
 from .layout import DRIVEN, FIXED, Layout
 
 INPUTS = ("y", "yd", "drive", "mode", "p")
-BATCH = 64                  # states per call of evaluate_many
+BATCH = 64                  # states per call of evaluate_many, at least ...
+BATCH_VALUES = 8192         # ... and up to this many unknowns' worth of states per call
+MAX_BATCH = 1024            # (a one-bar run's 10,041 outputs: 10 calls instead of 157)
 
 
 def cached_bar_functions(law, dim):
@@ -387,10 +389,19 @@ class System:
         Rz = col(v[:, d * d + 2 * d * nz:], nz, nz)
         return K, Gz, Rx, Rz
 
-    def evaluate_many(self, fn, Y, YD, drives, batch=BATCH):
+    @property
+    def batch(self):
+        """States per mapped call of :meth:`evaluate_many`: BATCH, more for small
+        systems (BATCH_VALUES unknowns' worth, at most MAX_BATCH)."""
+        return int(min(MAX_BATCH, max(BATCH, BATCH_VALUES // max(self.n, 1))))
+
+    def evaluate_many(self, fn, Y, YD, drives, batch=None):
         """Rows fn(y_k, yd_k, drive_k) of a whole-system function (f_observe,
         f_events, ...) for many states (rows of Y, YD, drives), by one CasADi map over
-        ``batch`` states per call (the last call padded with the last state)."""
+        ``batch`` states per call (default :attr:`batch`; the last call padded with the
+        last state)."""
+        if batch is None:       # a power of two from BATCH: a few states are not padded
+            batch = min(self.batch, max(BATCH, 1 << (len(Y) - 1).bit_length()))  # to 1024
         if isinstance(fn, Evaluator):          # an assembled System's: state by state
             out = np.empty((len(Y), fn.outputs[0].size))
             for k in range(len(Y)):
@@ -398,8 +409,9 @@ class System:
             return out
         bound = self._many.get((fn.name(), batch))
         if bound is None:
-            bound = BufferedFunction(fn.map(f"{fn.name()}_many", "serial", batch,
-                                            [3, 4], []))
+            one = expanded(fn) if self.nb < CHUNK else fn    # as evaluator() does
+            bound = BufferedFunction(one.map(f"{fn.name()}_many", "serial", batch,
+                                             [3, 4], []))
             bound.set(p=self.params)
             self._many[fn.name(), batch] = bound
         bound.input("mode")[:] = self.modes

@@ -191,7 +191,7 @@ class Recorder:
     # -- collecting ------------------------------------------------------------------
     def record(self, t, y, yd, drive, strain):
         """Take the state at an output time.  Observables are computed in batches of
-        BATCH states by one mapped CasADi call (an output then costs about a
+        ``system.batch`` states by one mapped CasADi call (an output then costs about a
         microsecond instead of ten), at least every second of wall time."""
         if self.keep_state:
             self.last_state = (y.copy(), yd.copy(), np.array(drive, float))
@@ -226,7 +226,8 @@ class Recorder:
                 and now - self._last_checkpoint >= self.checkpoint_every):
             self._checkpoint(self._pending[-1])
             self._last_checkpoint = self._last_flush = time.perf_counter()
-        elif len(self._pending) >= BATCH or now - self._last_flush > FLUSH_EVERY:
+        elif (len(self._pending) >= self.system.batch
+              or now - self._last_flush > FLUSH_EVERY):
             self._flush()
             self._last_flush = now
             if self.writer is not None:
@@ -247,11 +248,12 @@ class Recorder:
     def _flush(self):
         """Observables of the pending states, appended to the series (and CSV)."""
         pending, self._pending = self._pending, []
-        for i in range(0, len(pending), BATCH):
-            self._flush_batch(pending[i:i + BATCH])
+        batch = self.system.batch
+        for i in range(0, len(pending), batch):
+            self._flush_batch(pending[i:i + batch])
 
     def _flush_batch(self, pending):
-        """_flush for at most BATCH states."""
+        """_flush for at most ``system.batch`` states."""
         s, L = self.system, self.system.layout
         k = len(pending)
         # a few states, or large ones: one by one, not a padded batch of 64 (at 78k
@@ -264,7 +266,7 @@ class Recorder:
         else:
             YD = np.array([p[2] for p in pending]).reshape(k, s.n)
             drives = np.array([np.asarray(p[3], float) for p in pending])
-            out = s.evaluate_many(s.f_observe, Y, YD, drives, BATCH)
+            out = s.evaluate_many(s.f_observe, Y, YD, drives)
         nn, dim, nb, nz = L.n_nodes, L.dim, L.nb, L.nz
         Z = L.z_rest_active[None] + Y[:, L.n_x:].reshape(k, nb, nz)
         X = out[:, 2:2 + nn * dim].reshape(k, nn, dim)
