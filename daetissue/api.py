@@ -109,6 +109,10 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
     if opts["method"] == "ida":
         _sundials.refuse_leaking_restarts(opts["linear_solver"], opts["switching"],
                                           system.nsw)
+        # "casadi" where it cannot run is refused here, before anything is written
+        run_opts = dict(opts, engine=choose_engine(system, opts, profile, sensitivities))
+    else:
+        run_opts = opts
     shown = {k: opts[k] for k in (IDA_OPTIONS if opts["method"] == "ida" else
                                   THETA_OPTIONS)}
     checkpoint = _checkpoint_to_resume(scene, out, opts["method"]) if resume else None
@@ -134,7 +138,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         if system.n == 0:
             stats = without_unknowns(system, recorder)
         else:
-            integrator = _integrator(system, recorder, opts, profile, sensitivities,
+            integrator = _integrator(system, recorder, run_opts, profile, sensitivities,
                                      sensitivity_error_test, sensitivity_method)
             stats = run_protocol(system, recorder, integrator, resume=from_checkpoint)
     except SolverError as exc:
@@ -231,10 +235,9 @@ def _with_sensitivities(result, integrator, recorder):
 
 def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=None,
                 sensitivity_method=None):
-    """The integrator of ``opts["method"]`` with its options."""
+    """The integrator of ``opts["method"]`` with its options (``opts["engine"]``
+    resolved: "casadi" or "scikit-sundae")."""
     if sensitivities is not None:
-        if opts["method"] == "ida":
-            choose_engine(system, opts, profile, sensitivities)    # "casadi": refused
         if system.n == 0:
             raise DaetissueError("sensitivities: the scene has no unknowns to "
                                  "differentiate")
@@ -248,7 +251,7 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
                                       max_steps=opts["max_steps"],
                                       switching=opts["switching"], profile=profile)
     if opts["method"] == "ida":
-        engine = CompiledIDA if choose_engine(system, opts, profile) == "casadi" else IDA
+        engine = CompiledIDA if opts["engine"] == "casadi" else IDA
         return engine(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                       max_steps=opts["max_steps"], switching=opts["switching"],
                       profile=profile, linear_solver=opts["linear_solver"])

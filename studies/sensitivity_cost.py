@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 import daetissue  # noqa: E402
 from daetissue.apps import bench  # noqa: E402
 from daetissue.dae.system import System  # noqa: E402
+from daetissue.solvers.casadi_ida import AUTO_LIMIT  # noqa: E402
 from daetissue.solvers.staggered import staggered_applies  # noqa: E402
 
 NAMES = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
@@ -84,6 +85,9 @@ def measure(name, scene, repeats, reference=True, sizes=(1, 2, 6)):
                            "protocol.oscillation": None})
     runs = [("plain auto", dict(), 0, False), ("plain condensed",
                                                dict(linear_solver="condensed"), 0, False)]
+    if System(scene).n <= AUTO_LIMIT:      # "auto" is CasADi's IDAS there: the plain
+        # run through scikit-sundae, the engine the sensitivities go through, beside it
+        runs.insert(1, ("plain scikit-sundae", dict(engine="scikit-sundae"), 0, False))
     # the default: out of the error test (IDAS's errconS off); in it measured with p = 2
     runs += [(f"p = {p}", dict(sensitivities=NAMES[:p]), p, False) for p in sizes]
     if scene.geometry.n_bars > 1:

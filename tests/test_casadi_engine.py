@@ -122,3 +122,26 @@ def test_a_scene_names_a_wrong_engine(write_scene):
     with pytest.raises(daetissue.errors.SceneError) as caught:
         daetissue.load_scene(path)
     assert "solver.engine" in str(caught.value) and "'fast'" in str(caught.value)
+
+
+def test_the_command_line_takes_the_engine_and_refuses_it_in_one_line(write_scene,
+                                                                      tmp_path, capsys):
+    from daetissue.apps.cli import main
+    import json
+
+    scene = write_scene(bar_scene(POROUS_BAR, FIG_4_7))
+    out = tmp_path / "run"
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--engine",
+                 "scikit-sundae"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["engine"], summary["options"]["engine"]) == ("scikit-sundae",
+                                                                 "scikit-sundae")
+    capsys.readouterr()
+    never = tmp_path / "never"
+    assert main(["run", str(scene), "--out", str(never), "--engine", "casadi",
+                 "--switching", "exact"]) == 2
+    err = capsys.readouterr().err
+    assert err == ("daetissue: error: engine 'casadi': switching 'exact' needs root "
+                   "functions (scikit-sundae's IDA); use engine 'auto' or "
+                   "'scikit-sundae'\n")
+    assert not never.exists()
