@@ -13,6 +13,12 @@ callback on a problem with nothing to compute.
     python studies/callback_floor.py [--quick] [--repeats N]
         -> docs/figures/callback_floor.csv (with the same bar through CasADi's IDAS,
            daetissue.solvers.casadi_ida, where no callback of ours is called)
+    python studies/callback_floor.py --engines [--repeats N]
+        -> docs/figures/callback_engines.csv: porous grids of 3 x 3 to 7 x 7 (120
+           bars) through the Fig. 4.7 protocol shortened to 100 s at rtol 1e-6, through
+           scikit-sundae's IDA and through CasADi's IDAS, CPU medians of N alternated
+           pairs: where "auto" should stop taking CasADi's (solvers/casadi_ida.py
+           AUTO_LIMIT)
     python studies/callback_floor.py --expand
         -> docs/figures/callback_expand.csv: the cost of one evaluation of the
            residual, the sensitivity residual and d(force)/dp, as CasADi's MX graph
@@ -195,6 +201,35 @@ def expand_rows():
     return rows
 
 
+def engine_rows(repeats, sizes=(3, 4, 5, 6, 7)):
+    """Both engines on porous grids by size: CPU medians of ``repeats`` alternated
+    pairs, after one warm-up run of each; the force difference between them."""
+    base = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml").updated(
+        {"protocol.end": 100.0, "protocol.oscillation.end": 100.0, "output.every": 0.125})
+    rows = []
+    for n in sizes:
+        scene = base.updated({"geometry.nx": n, "geometry.ny": n})
+        runs = {"scikit-sundae": [], "casadi": []}
+        last = {}
+        for k in range(repeats + 1):
+            for engine in runs:
+                start = time.process_time()
+                r = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, engine=engine)
+                if k:                               # the first pair warms up
+                    runs[engine].append(time.process_time() - start)
+                last[engine] = r
+        a, b = last["scikit-sundae"], last["casadi"]
+        cpu = {e: float(np.median(v)) for e, v in runs.items()}
+        rows.append({"grid": f"{n}x{n}", "bars": scene.geometry.n_bars,
+                     "unknowns": a.n_unknowns, "scikit_sundae_cpu_s": cpu["scikit-sundae"],
+                     "casadi_cpu_s": cpu["casadi"],
+                     "ratio": cpu["casadi"] / cpu["scikit-sundae"],
+                     "scikit_sundae_steps": a.steps, "casadi_steps": b.steps,
+                     "force_difference": float(np.abs(a.force - b.force).max()
+                                               / np.abs(a.force).max())})
+    return rows
+
+
 def write_rows(path, rows):
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]))
@@ -211,12 +246,17 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=5, help="best of N (default 5)")
     parser.add_argument("--expand", action="store_true",
                         help="MX against expanded evaluations instead")
+    parser.add_argument("--engines", action="store_true",
+                        help="both engines on small grids by size instead")
     parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.expand:
         write_rows(out / "callback_expand.csv", expand_rows())
+        return
+    if args.engines:
+        write_rows(out / "callback_engines.csv", engine_rows(args.repeats))
         return
     rows = bar_rows(args.quick, args.repeats) + [oscillator_row(args.quick, args.repeats)]
     write_rows(out / "callback_floor.csv", rows)

@@ -38,8 +38,10 @@ from ..model.codegen import CHUNK
 from .base import Advance
 from .ida import IDA
 
-AUTO_LIMIT = 200            # "auto" takes this engine up to this many unknowns
-                            # (measured: docs/performance.md, studies/callback_floor.py)
+AUTO_LIMIT = 300            # "auto" takes this engine up to this many unknowns: it ran
+                            # the porous grids of 3 x 3 to 7 x 7 (30-286 unknowns) in
+                            # 0.33-0.82x scikit-sundae's CPU time (python
+                            # studies/callback_floor.py --engines, docs/performance.md)
 SEGMENT_SLOTS = 6           # value0, rate, t0, amplitude, omega, phase_t0 (scaled)
 
 
@@ -88,8 +90,8 @@ def semi_explicit(system):
     Returns a dict of SX symbols and expressions: ``x`` the bars' states (IDAS's
     differential unknowns), ``z`` the free positions (its algebraic unknowns), ``t``,
     ``p`` = [the segment's six drive constants, the law's parameters], ``ode`` the
-    states' rates, ``alg`` the force balance (model.md 3), and ``order`` -- the
-    unknowns of the system's layout as (positions, states).  Kept on the system.
+    states' rates, ``alg`` the force balance (model.md 3), and ``n_x`` (the layout's
+    unknowns are the positions, then the states).  Kept on the system.
     """
     cached = system.__dict__.get("_semi_explicit", False)
     if cached is not False:
