@@ -13,7 +13,8 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   of studies/scaling.py at n x n nodes, its top stretched by 10%, states at rest,
   cj = 50 /s), factorised and solved by every candidate, alternately, medians of
   ``--repeats`` (5): SuperLU ordering at every setup (the old path), SuperLU with the
-  ordering reused (pivot threshold 1 and 0.01), cholespy's CHOLMOD, and pyamg's smoothed
+  ordering reused (pivot threshold 1 and 0.01), cholespy's CHOLMOD, MKL's PARDISO
+  (where the mkl wheel is installed) in double and single precision, and pyamg's smoothed
   aggregation (setup; CG to a relative residual of 1e-8 per solve);
 - ``target``: the 100 x 100 grid (10,000 cells, 29,601 bars), the transient stretch
   and 150 s of recovery at rtol 1e-6 (atol 1e-9), each factorisation in its own process
@@ -38,10 +39,11 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   each run in its own process: the 10,000-cell target (``--repeats``) and the Fig. 4.7
   protocol with ``probe = "linear"`` at ``--probe-n`` (``--repeats-probe``), CPU and
   wall time, counts, force and moduli against the old tree's;
-- ``levers`` (by name): each lever of 23 Dec that a constant turns off (LEVERS:
+- ``levers`` (by name): each lever of 23 and 24 Dec that a constant turns off (LEVERS:
   the consistent start's large-system path, PARDISO for IDA's preconditioner where
-  MKL loads) off and on, alternately,
-  each run in its own process: the 10,000-cell target, CPU and wall, counts, force;
+  MKL loads, its factor in single precision) off and on, alternately,
+  each run in its own process: the 10,000-cell target (or ``--levers-n``), CPU and
+  wall, counts, force;
 - ``maps`` (by name): the compiled per-bar maps of ``--old`` against this tree's, in
   one process: residual and condensed kernel per call, and whether they agree;
 - ``solve`` (by name): the condensed solve's per-bar products, the code before against
@@ -62,7 +64,8 @@ Ratios within one part are what to read.
     python studies/scale.py --parts pivot
     python studies/scale.py --parts versus [--old /work/main] [--repeats 3] [--repeats-probe 1]
     python studies/scale.py --parts solve,jv
-    python studies/scale.py --parts levers,maps [--levers consistent,pardiso] [--old TREE]
+    python studies/scale.py --parts levers,maps [--levers consistent,pardiso,single] [--old TREE]
+    python studies/scale.py --parts levers --levers single --levers-n 50 --repeats 3
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts target --cholmod --repeats 3
 
@@ -248,8 +251,9 @@ def part_factor(args, figures):
         if C.cholespy is not None:
             factors["cholmod"] = C.PositionsFactor(K.indices, K.indptr, "cholmod")
         if C.mkl() is not None:
-            factors["pardiso"] = C.PositionsFactor(K.indices, K.indptr, "pardiso")
-            factors["pardiso"](K.data.copy())                 # the analysis, once
+            for name in C.PARDISO_METHODS:      # double, and single precision (24 Dec)
+                factors[name] = C.PositionsFactor(K.indices, K.indptr, name)
+                factors[name](K.data.copy())                  # the analysis, once
         names = list(factors) + (["amg_cg"] if amg_available() else [])
         times = {name: ([], []) for name in names}
         cpu = {name: ([], []) for name in names}
@@ -622,6 +626,8 @@ def part_versus(args, figures, tmp):
 LEVERS = {
     "consistent": {"daetissue.dae.consistent.LARGE_POSITIONS": 10 ** 9},
     "pardiso": {"daetissue.dae.condensation.PARDISO_FROM": 10 ** 9},      # CHOLMOD
+    # 24 Dec: PARDISO's factor in single precision; off: in double ("pardiso")
+    "single": {"daetissue.dae.condensation.FACTORISATION": "pardiso"},
 }
 
 
@@ -629,7 +635,7 @@ def part_levers(args, figures, tmp):
     """Each lever of ``--levers`` (LEVERS) off (the code before) and on, alternately,
     each run in its own process, ``--repeats`` each: the 10,000-cell target on the
     condensed path, CPU and wall time, counts, and the force against the lever off."""
-    n, rows = args.target_n, []
+    n, rows = args.levers_n or args.target_n, []
     for lever in args.levers.split(","):
         forces = {}
         for k in range(args.repeats):
@@ -641,13 +647,13 @@ def part_levers(args, figures, tmp):
                 forces.setdefault(side, np.load(out))
                 row.update(lever=lever, side=side, repeat=k, load=load0)
                 rows.append(row)
-                print(f"lever {lever} {side:3s} cpu {row['cpu_s']:6.2f} s wall "
+                print(f"lever {lever} n {n} {side:3s} cpu {row['cpu_s']:6.2f} s wall "
                       f"{row['wall_s']:6.2f} s steps {row['steps']} factorisations "
                       f"{row['factorisations']} solves {row['preconditioner_solves']} "
                       f"load {load0:.1f}", flush=True)
         diff, change = compared(rows, lambda r: r["lever"] == lever, "side", ("off", "on"),
                                 forces, "diff_vs_off")
-        print(f"lever {lever}: {change}; force differs by {diff:.1e}", flush=True)
+        print(f"lever {lever} n {n}: {change}; force differs by {diff:.1e}", flush=True)
     write(rows, figures / f"scale_levers{'_quick' if args.quick else ''}.csv")
 
 
@@ -825,6 +831,8 @@ def main(argv=None):
                         help="'huge': the factorisations of the 316 x 316 runs")
     parser.add_argument("--levers", default=",".join(LEVERS),
                         help="'levers': which (off against on)")
+    parser.add_argument("--levers-n", type=int, default=None,
+                        help="'levers': the grid size n (default the target's, 100)")
     parser.add_argument("--probe-modes", default="colamd,reuse",
                         help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)

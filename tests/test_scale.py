@@ -112,7 +112,8 @@ def test_cholesky_only_where_the_force_control_matrix_is_symmetric(method):
 
 
 @pytest.mark.parametrize("method", [pytest.param("cholmod", marks=needs_cholespy),
-                                    pytest.param("pardiso", marks=needs_mkl)])
+                                    pytest.param("pardiso", marks=needs_mkl),
+                                    pytest.param("pardiso_single", marks=needs_mkl)])
 def test_cholesky_falls_back_to_superlu_on_indefinite_stiffness(capfd, method):
     # the top of the 7 x 6 grid pushed down by 0.3 (6% compression): the compressed
     # bars' negative geometric stiffness makes the condensed matrix indefinite
@@ -135,6 +136,33 @@ def test_cholesky_falls_back_to_superlu_on_indefinite_stiffness(capfd, method):
     assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
     assert solver.factor.counts == _counts(superlu=1, reuse=1, fallback=1)
     capfd.readouterr()                                       # CHOLMOD's own warning
+
+
+@needs_mkl
+def test_single_precision_pardiso_is_backward_stable_in_single_precision():
+    # the preconditioner's factor in single precision: each solve of the positions-only
+    # system has a normwise backward error of a single-precision Cholesky (at most a
+    # small multiple of n eps_single, Higham's bound), at two setups of one pattern,
+    # and the whole condensed solve then satisfies J d = r to the same order
+    system, solver = _solver(STRETCH, "pardiso_single")
+    drive = np.array([0.2, 0.0, 0.0])
+    rng = np.random.default_rng(4)
+    n = system.n_x
+    eps = np.finfo(np.float32).eps
+    for cj in (5.0, 40.0):
+        y = 0.01 * rng.standard_normal(system.n)
+        yd = 0.01 * rng.standard_normal(system.n)
+        solver.setup(y, yd, drive, cj)
+        assert solver.lu.a.dtype == np.float32
+        K = solver.condensation.matrix(solver.factored)
+        b = rng.standard_normal(n)
+        x = solver.lu.solve(b)
+        assert x.dtype == np.float64
+        eta = np.abs(K @ x - b).max() / (abs(K).sum(axis=1).max() * np.abs(x).max()
+                                        + np.abs(b).max())
+        assert eta < 10 * n * eps
+        assert eta > 1e3 * np.finfo(float).eps         # not a double-precision factor
+    assert solver.factor.counts == _counts(pardiso=2)
 
 
 def test_reused_ordering_has_the_fill_of_a_fresh_one():
@@ -173,12 +201,13 @@ def test_auto_factorisation_by_size(monkeypatch):
     monkeypatch.setattr(C, "PARDISO_FROM", 5)               # below: CHOLMOD, MKL or not
     assert C.PositionsFactor(*pattern, "auto").method == expected
     monkeypatch.setattr(C, "PARDISO_FROM", 4)
-    if C.mkl() is not None:                                 # from there PARDISO, if it loads
-        assert C.PositionsFactor(*pattern, "auto").method == "pardiso"
+    if C.mkl() is not None:            # from there PARDISO (single precision), if it loads
+        assert C.PositionsFactor(*pattern, "auto").method == "pardiso_single"
     monkeypatch.setattr(C, "_MKL", [None])                  # no mkl wheel: CHOLMOD
     expected = "cholmod" if C.cholespy is not None else "reuse"
     assert C.PositionsFactor(*pattern, "auto").method == expected
     assert C.PositionsFactor(*pattern, "pardiso").method == expected
+    assert C.PositionsFactor(*pattern, "pardiso_single").method == expected
     monkeypatch.setattr(C, "CHOLMOD_LIMIT", 3)
     assert C.PositionsFactor(*pattern, "auto").method == "reuse"
     monkeypatch.setattr(C, "cholespy", None)                # not installed: SuperLU
@@ -187,7 +216,7 @@ def test_auto_factorisation_by_size(monkeypatch):
 
 def test_unknown_factorisation_is_refused():
     with pytest.raises(ValueError, match="factorisation 'lu': one of auto, reuse, superlu, "
-                                         "cholmod, pardiso"):
+                                         "cholmod, pardiso, pardiso_single"):
         C.PositionsFactor(np.array([0]), np.array([0, 1]), "lu")
 
 

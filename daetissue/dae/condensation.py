@@ -54,9 +54,10 @@ SYMMETRIC_ORDERING = dict(permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode
 # studies/scale.py: "reuse" orders once per pattern, "superlu" orders at every setup
 # (the code before issue 18), "cholmod" is cholespy's Cholesky where the matrix is
 # symmetric positive definite, SuperLU where it is not, "pardiso" MKL's PARDISO the
-# same way; "auto" takes "pardiso" from PARDISO_FROM positions on where MKL loads,
-# else "cholmod" up to CHOLMOD_LIMIT positions when cholespy is installed, else "reuse"
-FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod", "pardiso")
+# same way ("pardiso_single": its factor in single precision, below); "auto" takes
+# "pardiso_single" from PARDISO_FROM positions on where MKL loads, else "cholmod" up to
+# CHOLMOD_LIMIT positions when cholespy is installed, else "reuse"
+FACTORISATIONS = ("auto", "reuse", "superlu", "cholmod", "pardiso", "pardiso_single")
 FACTORISATION = "auto"
 # since IDA's preconditioner refactorises only when Kc moved (REFACTOR_TOL: 15-17
 # factorisations for about 925 solves at 10,000 cells), the solves dominate: a
@@ -95,10 +96,22 @@ except ImportError:         # pragma: no cover - depends on the environment
 # it, where it loads, from PARDISO_FROM positions on (small systems are the same with
 # or without MKL)
 PARDISO_FROM = 4000
+PARDISO_METHODS = ("pardiso", "pardiso_single")
 MKL_RT = "libmkl_rt.so*"
 PARDISO_SPD = 2             # PARDISO's matrix type: real symmetric positive definite
 PARDISO_NOT_SPD = -4        # its error for a zero or negative pivot
-PARDISO_THREADS = 1         # the machine's cores are shared: one thread, as BLAS
+# one thread, as BLAS: on 2 cores PARDISO's second thread made the 10,000-cell run
+# slower (CPU and wall) and its results not reproducible from run to run (24 Dec,
+# docs/performance.md)
+PARDISO_THREADS = 1
+# PARDISO's factor of IDA's preconditioner in single precision (iparm[27] = 1): a
+# preconditioner's factor need not be exact (GMRES corrects it; REFACTOR_TOL already
+# keeps factors 1% off), and half the bytes make its triangular solves, which read the
+# whole factor from memory at every call, 0.63x and its factorisations 0.72x as costly
+# at 19,600 positions (relative residual 1e-5 against 4e-14), the 10,000-cell run
+# 0.87x the CPU, its force 8.1e-7 from double precision's (studies/scale.py, parts
+# "factor" and "levers"); "pardiso" (double precision) stays for exact solves
+PARDISO_SINGLE_PARM = 27
 MKL_DOMAIN_PARDISO = 4      # MKL's threading domain of PARDISO
 # PARDISO's phases: analysis and numeric factorisation, numeric only, solve, release
 ANALYSE_FACTORISE, FACTORISE, SOLVE, RELEASE = 12, 22, 33, -1
@@ -212,9 +225,11 @@ class _Pardiso:
     ValueError where PARDISO refuses the matrix (not positive definite, or any other
     error: the caller falls back to SuperLU)."""
 
-    def __init__(self, indices, indptr):
+    def __init__(self, indices, indptr, single=False):
         self.analysed = False
-        self._work = np.zeros(1)        # b and x of the phases without a right-hand side
+        #: the precision of the matrix, the factor and the right-hand sides
+        self.dtype = np.float32 if single else np.float64
+        self._work = np.zeros(1, self.dtype)    # b and x of the phases without one
         n = len(indptr) - 1
         cols = np.repeat(np.arange(n), np.diff(indptr))
         lower = indices >= cols
@@ -222,11 +237,12 @@ class _Pardiso:
         self.ia = np.zeros(n + 1, np.int32)
         self.ia[1:] = np.cumsum(np.bincount(cols[lower], minlength=n))
         self.ja = np.ascontiguousarray(indices[lower], np.int32)
-        self.n, self.a = n, np.zeros(self.ja.size)
+        self.n, self.a = n, np.zeros(self.ja.size, self.dtype)
         self.handle = np.zeros(64, np.int64)        # PARDISO's internal pointers
         self.iparm = np.zeros(64, np.int32)
         # our settings, METIS ordering, no iterative refinement, zero-based indices
         self.iparm[[0, 1, 7, 34]] = (1, 2, 0, 1)
+        self.iparm[PARDISO_SINGLE_PARM] = int(single)
         self.perm = np.zeros(n, np.int32)
         self.library = mkl()
 
@@ -254,15 +270,15 @@ class _Pardiso:
         return self
 
     def solve(self, b):
-        b = np.ascontiguousarray(b, dtype=float)
+        b = np.ascontiguousarray(b, dtype=self.dtype)
         x = np.empty_like(b)
         if b.ndim == 2:                 # PARDISO's columns: one solve each
             for k in range(b.shape[1]):
                 x[:, k] = self.solve(b[:, k])
-            return x
+            return x.astype(float, copy=False)
         if self._call(SOLVE, b, x):
             raise Singular("PARDISO's solve with the condensed tangent stiffness failed")
-        return x
+        return x.astype(float, copy=False)
 
     def __del__(self):
         if self.analysed:               # release PARDISO's memory
@@ -294,7 +310,8 @@ class PositionsFactor:
     With ``method = "cholmod"`` and cholespy installed, a symmetric matrix is
     factorised by CHOLMOD's supernodal Cholesky (cholespy cannot reuse its analysis:
     its constructor orders and factorises); with ``method = "pardiso"`` and MKL
-    installed, by PARDISO's (analysed once per pattern); a matrix that is not
+    installed, by PARDISO's (analysed once per pattern; ``"pardiso_single"``: its
+    factor in single precision, for a preconditioner); a matrix that is not
     symmetric (force control's row) or not positive definite (compressed or softened
     bars, whose geometric or tangent stiffness is negative) falls back to SuperLU.
 
@@ -302,7 +319,7 @@ class PositionsFactor:
     ----------
     indices, indptr : arrays
         The CSC pattern (n x n).
-    method : {"auto", "reuse", "superlu", "cholmod", "pardiso"}, optional
+    method : {"auto", "reuse", "superlu", "cholmod", "pardiso", "pardiso_single"}, optional
         Default FACTORISATION.
     pivot : float, optional
         SuperLU's diagonal pivot threshold, default PIVOT_THRESHOLD (a preconditioner's
@@ -316,12 +333,13 @@ class PositionsFactor:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
         self.n = len(indptr) - 1
         if method == "auto":
-            method = ("pardiso" if self.n >= PARDISO_FROM and mkl() is not None else
-                      "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse")
-        if method == "pardiso" and mkl() is None:
+            method = ("pardiso_single" if self.n >= PARDISO_FROM and mkl() is not None
+                      else "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse")
+        if method in PARDISO_METHODS and mkl() is None:
             method = "cholmod"
         self.method = method if method != "cholmod" or cholespy is not None else "reuse"
-        self._pardiso = _Pardiso(indices, indptr) if self.method == "pardiso" else None
+        self._pardiso = (_Pardiso(indices, indptr, single=self.method == "pardiso_single")
+                         if self.method in PARDISO_METHODS else None)
         self.indices, self.indptr = indices, indptr
         self.q = None                   # the ordering, from the first factorisation
         self.counts = dict(superlu=0, reuse=0, cholmod=0, pardiso=0, fallback=0)
@@ -345,11 +363,11 @@ class PositionsFactor:
     def __call__(self, data):
         """A factor of K (CSC data on the pattern) with ``solve(b)``; Singular if K is
         singular."""
-        if self.method in ("cholmod", "pardiso") and self.symmetric(data):
+        if self.method in ("cholmod",) + PARDISO_METHODS and self.symmetric(data):
             try:
-                factor = (self._pardiso.factorise(data) if self.method == "pardiso"
+                factor = (self._pardiso.factorise(data) if self._pardiso is not None
                           else _Cholesky(self.matrix(data)))
-                self.counts[self.method] += 1
+                self.counts["cholmod" if self._pardiso is None else "pardiso"] += 1
                 return factor
             except ValueError:          # not positive definite: SuperLU pivots
                 self.counts["fallback"] += 1
