@@ -628,6 +628,8 @@ LEVERS = {
     "pardiso": {"daetissue.dae.condensation.PARDISO_FROM": 10 ** 9},      # CHOLMOD
     # 24 Dec: PARDISO's factor in single precision; off: in double ("pardiso")
     "single": {"daetissue.dae.condensation.FACTORISATION": "pardiso"},
+    # 24 Dec: the assembled System from ASSEMBLED_FROM bars on; off: the graph's
+    "assembled": {"daetissue.dae.system.ASSEMBLED_FROM": 10 ** 9},
 }
 
 

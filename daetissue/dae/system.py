@@ -33,6 +33,12 @@ from .layout import DRIVEN, FIXED, Layout
 
 INPUTS = ("y", "yd", "drive", "mode", "p")
 BATCH = 64                  # states per call of evaluate_many
+# from this many bars on a System is assembled (daetissue.dae.assembled) by default:
+# the same compiled kernels and the same residual to the bit, without the CasADi graph
+# over all bars, whose construction (the gathers' and scatters' constant matrices, six
+# maps, their buffers) was 0.91 s of CPU against 0.14 s at 29,403 bars (24 Dec,
+# docs/performance.md; python studies/scale.py --parts levers --levers assembled)
+ASSEMBLED_FROM = 10000
 
 
 def cached_bar_functions(law, dim):
@@ -82,7 +88,8 @@ class System:
         Evaluate without a graph over the bars (daetissue.dae.assembled: numpy gathers
         and scipy scatters around per-bar kernels kept per law and capacity, so that a
         rebuild for another list of bars builds index arrays only); default: when the
-        scene remodels.  The graph (``sym``, ``bar_args``, ``function`` ...) is then
+        scene remodels, or from ASSEMBLED_FROM bars on where all bars share the law's
+        parameters.  The graph (``sym``, ``bar_args``, ``function`` ...) is then
         built on first use, for the users that build their own functions on it (the
         theta-scheme, the linear probe).
     """
@@ -103,7 +110,8 @@ class System:
         self._evaluators = []
         self._many = {}
         if assembled is None:
-            assembled = getattr(scene, "remodelling", None) is not None
+            assembled = (getattr(scene, "remodelling", None) is not None
+                         or (L.nb >= ASSEMBLED_FROM and self.bar_params is None))
         if assembled and self.bar_params is not None:
             raise ValueError("an assembled System needs the law's parameters shared by "
                              "all bars")
