@@ -627,7 +627,7 @@ LEVERS = {
     "consistent": {"daetissue.dae.consistent.LARGE_POSITIONS": 10 ** 9},
     "pardiso": {"daetissue.dae.condensation.PARDISO_FROM": 10 ** 9},      # CHOLMOD
     # 24 Dec: PARDISO's factor in single precision; off: in double ("pardiso")
-    "single": {"daetissue.dae.condensation.FACTORISATION": "pardiso"},
+    "single": {"daetissue.dae.condensation.PARDISO_SINGLE": False},
     # 24 Dec: the assembled System from ASSEMBLED_FROM bars on; off: the graph's
     "assembled": {"daetissue.dae.system.ASSEMBLED_FROM": 10 ** 9},
 }

@@ -226,8 +226,11 @@ def test_scale_study_quick(tmp_path):
     scale.main(["--quick", "--out", str(tmp_path), "--parts", "factor,target"])
     factor = list(csv.DictReader(open(tmp_path / "scale_factor.csv")))
     assert {r["method"] for r in factor} >= {"superlu", "reuse_pivot_1", "reuse_pivot_0.01"}
-    for r in factor:                      # each candidate solves K x = b (CG: to 1e-8)
-        assert float(r["residual"]) < (1e-8 if r["method"] == "amg_cg" else 1e-12)
+    # each candidate solves K x = b (CG: to 1e-8; PARDISO's single-precision factor to
+    # its precision, eps_single = 1.2e-7, times the small grids' conditioning, < 1e3)
+    bound = {"amg_cg": 1e-8, "pardiso_single": 1e3 * np.finfo(np.float32).eps}
+    for r in factor:
+        assert float(r["residual"]) < bound.get(r["method"], 1e-12)
     target = list(csv.DictReader(open(tmp_path / "scale_target_quick.csv")))
     assert {r["factorisation"] for r in target} == {"superlu", "reuse"}
     for r in target:                      # the new path: the old path's force to 1e-6

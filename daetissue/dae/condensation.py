@@ -110,8 +110,9 @@ PARDISO_THREADS = 1
 # whole factor from memory at every call, 0.63x and its factorisations 0.72x as costly
 # at 19,600 positions (relative residual 1e-5 against 4e-14), the 10,000-cell run
 # 0.87x the CPU, its force 8.1e-7 from double precision's (studies/scale.py, parts
-# "factor" and "levers"); "pardiso" (double precision) stays for exact solves
-PARDISO_SINGLE_PARM = 27
+# "factor" and "levers"); "pardiso" (double precision) stays for exact solves.
+# PARDISO_SINGLE: whether "auto" takes the single-precision factor
+PARDISO_SINGLE, PARDISO_SINGLE_PARM = True, 27
 MKL_DOMAIN_PARDISO = 4      # MKL's threading domain of PARDISO
 # PARDISO's phases: analysis and numeric factorisation, numeric only, solve, release
 ANALYSE_FACTORISE, FACTORISE, SOLVE, RELEASE = 12, 22, 33, -1
@@ -333,8 +334,9 @@ class PositionsFactor:
             raise ValueError(f"factorisation {method!r}: one of {', '.join(FACTORISATIONS)}")
         self.n = len(indptr) - 1
         if method == "auto":
-            method = ("pardiso_single" if self.n >= PARDISO_FROM and mkl() is not None
-                      else "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse")
+            pardiso = "pardiso_single" if PARDISO_SINGLE else "pardiso"
+            method = (pardiso if self.n >= PARDISO_FROM and mkl() is not None else
+                      "cholmod" if self.n <= CHOLMOD_LIMIT else "reuse")
         if method in PARDISO_METHODS and mkl() is None:
             method = "cholmod"
         self.method = method if method != "cholmod" or cholespy is not None else "reuse"
