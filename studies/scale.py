@@ -42,7 +42,7 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
 - ``levers`` (by name): each lever of 23 and 24 Dec that a constant turns off (LEVERS:
   the consistent start's large-system path, PARDISO for IDA's preconditioner where
   MKL loads, its factor in single precision) off and on, alternately,
-  each run in its own process: the 10,000-cell target (or ``--levers-n``), CPU and
+  each run in its own process: the 10,000-cell target (or ``--target-n``), CPU and
   wall, counts, force;
 - ``maps`` (by name): the compiled per-bar maps of ``--old`` against this tree's, in
   one process: residual and condensed kernel per call, and whether they agree;
@@ -65,7 +65,7 @@ Ratios within one part are what to read.
     python studies/scale.py --parts versus [--old /work/main] [--repeats 3] [--repeats-probe 1]
     python studies/scale.py --parts solve,jv
     python studies/scale.py --parts levers,maps [--levers consistent,pardiso,single] [--old TREE]
-    python studies/scale.py --parts levers --levers single --levers-n 50 --repeats 3
+    python studies/scale.py --parts levers --levers single --target-n 50 --repeats 3
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts target --cholmod --repeats 3
 
@@ -637,7 +637,7 @@ def part_levers(args, figures, tmp):
     """Each lever of ``--levers`` (LEVERS) off (the code before) and on, alternately,
     each run in its own process, ``--repeats`` each: the 10,000-cell target on the
     condensed path, CPU and wall time, counts, and the force against the lever off."""
-    n, rows = args.levers_n or args.target_n, []
+    n, rows = args.target_n, []
     for lever in args.levers.split(","):
         forces = {}
         for k in range(args.repeats):
@@ -833,15 +833,15 @@ def main(argv=None):
                         help="'huge': the factorisations of the 316 x 316 runs")
     parser.add_argument("--levers", default=",".join(LEVERS),
                         help="'levers': which (off against on)")
-    parser.add_argument("--levers-n", type=int, default=None,
-                        help="'levers': the grid size n (default the target's, 100)")
+    parser.add_argument("--target-n", type=int, default=None,
+                        help="the target's grid size n (default 100; 12 with --quick)")
     parser.add_argument("--probe-modes", default="colamd,reuse",
                         help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
     args.factor_sizes = ([int(v) for v in args.factor_sizes.split(",")] if args.factor_sizes
                          else [10, 20] if args.quick else [100, 316])
-    args.target_n = 12 if args.quick else 100
+    args.target_n = args.target_n or (12 if args.quick else 100)
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
     args.pivot_n = 12 if args.quick else 50
     args.jv_n = args.jv_n or (8 if args.quick else 30)
