@@ -48,6 +48,8 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   one process: residual and condensed kernel per call, and whether they agree;
 - ``solve`` (by name): the condensed solve's per-bar products, the code before against
   today's (the triangular solve left out), CPU per call;
+- ``threads`` (by name): both cores -- CasADi's "thread" map of a compiled kernel
+  against its serial map, and PARDISO on 1 and on 2 threads (the target, alternately);
 - ``huge`` (by name): the 100,000-cell run once per ``--huge-factorisations``
   ("auto,cholmod"), CPU, wall, counts, peak memory;
 - ``jv`` (by name): IDA's Jacobian-vector product on the condensed path, the residual's
@@ -67,6 +69,7 @@ Ratios within one part are what to read.
     python studies/scale.py --parts levers,maps [--levers consistent,pardiso,single] [--old TREE]
     python studies/scale.py --parts levers --levers single --target-n 50 --repeats 3
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
+    python studies/scale.py --parts threads [--repeats 2]
     python studies/scale.py --parts target --cholmod --repeats 3
 
 Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).
@@ -788,6 +791,72 @@ def part_jv(args, figures, tmp):
     write(rows, figures / f"scale_jv{'_quick' if args.quick else ''}.csv")
 
 
+def part_threads(args, figures, tmp):
+    """Both cores (24 Dec): CasADi's "thread" map of the compiled residual chunk
+    against its serial map, in one process (CPU and wall per call, medians of 7 x 50,
+    alternately, the same numbers?); then the target with PARDISO on 1 and on 2
+    threads (PARDISO_THREADS), alternately, each run in its own process, ``--repeats``
+    each: CPU and wall, counts, the force against one thread's and between the
+    2-thread runs (whether they reproduce)."""
+    import daetissue
+    from daetissue.dae import system
+    from daetissue.model import codegen
+    n, rows = args.target_n, []
+    grid = daetissue.load_scene(str(ROOT / "models" / "fluidisation_grid.toml"))
+    s = system.System(grid.updated({"protocol.oscillation": None, "geometry.nx": n,
+                                    "geometry.ny": n}))
+    chunk = codegen.compiled_chunk(s.bar.residual, s.broadcast)
+    full = s.nb // codegen.CHUNK
+    if chunk is not None and full >= 2:
+        made = {}
+        for name, fn in (("serial", chunk.map(full)), ("thread", chunk.map(full, "thread", 2))):
+            bound = made[name] = codegen.BufferedFunction(fn)
+            rng = np.random.default_rng(0)              # the same inputs for both
+            for key in bound.names:
+                bound.inputs[key][:] = rng.random(bound.inputs[key].size) + 1.0
+        times = {name: ([], []) for name in made}
+        for k in range(7):
+            for name in (list(made) if k % 2 == 0 else list(made)[::-1]):
+                start, c0 = time.perf_counter(), time.process_time()
+                for _ in range(50):
+                    made[name].trigger()
+                times[name][0].append((time.perf_counter() - start) / 50)
+                times[name][1].append((time.process_time() - c0) / 50)
+        same = all(np.array_equal(a, b) for a, b in zip(made["serial"].outputs,
+                                                         made["thread"].outputs))
+        for name, (wall, cpu) in times.items():
+            rows.append(dict(what="casadi_map", n=n, bars=full * codegen.CHUNK, side=name,
+                             wall_ms=statistics.median(wall) * 1e3,
+                             cpu_ms=statistics.median(cpu) * 1e3, identical=same, load=load()))
+            print(f"threads map {name:6s} {full} chunks: wall {rows[-1]['wall_ms']:.3f} ms "
+                  f"cpu {rows[-1]['cpu_ms']:.3f} ms per call; the same numbers: {same}",
+                  flush=True)
+    forces = {}
+    for k in range(args.repeats):
+        for threads in ((1, 2) if k % 2 == 0 else (2, 1)):
+            load0 = load()
+            out = str(Path(tmp) / f"force_threads_{threads}_{k}.npy")
+            row = run(n, "condensed", "auto", out,
+                      patches={"daetissue.dae.condensation.PARDISO_THREADS": threads})
+            forces.setdefault(threads, []).append(np.load(out))
+            row.update(what="pardiso_threads", side=threads, repeat=k, load=load0,
+                       force_vs_1=relative(forces[threads][-1], forces.get(1, [None])[0])
+                       if 1 in forces else float("nan"))
+            rows.append(row)
+            print(f"threads pardiso {threads} cpu {row['cpu_s']:6.2f} s wall "
+                  f"{row['wall_s']:6.2f} s steps {row['steps']} factorisations "
+                  f"{row['factorisations']} solves {row['preconditioner_solves']} "
+                  f"load {load0:.1f}", flush=True)
+    if 2 in forces and 1 in forces:
+        runs = [r for r in rows if r["what"] == "pardiso_threads"]
+        print(f"threads pardiso 1 -> 2: {median_change(runs, lambda r: r['side'], 1, 2)}; "
+              f"force vs 1 thread {relative(forces[2][0], forces[1][0]):.1e}, between the "
+              f"2-thread runs {max(relative(F, forces[2][0]) for F in forces[2]):.1e}, "
+              f"between the 1-thread runs "
+              f"{max(relative(F, forces[1][0]) for F in forces[1]):.1e}", flush=True)
+    write(rows, figures / f"scale_threads{'_quick' if args.quick else ''}.csv")
+
+
 def part_huge(args, figures, tmp):
     """The 100,000-cell run (316 x 316, stretch + 150 s of recovery, rtol 1e-6, the
     default path) once per factorisation in ``--huge-factorisations`` (default
@@ -876,6 +945,8 @@ def main(argv=None):
             part_maps(args, figures)
         if "jv" in parts:
             part_jv(args, figures, tmp)
+        if "threads" in parts:
+            part_threads(args, figures, tmp)
         if "huge" in parts:
             part_huge(args, figures, tmp)
     print(f"load at end {load():.1f}", flush=True)

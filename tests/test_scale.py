@@ -362,3 +362,25 @@ def test_pivot_threshold_keeps_the_ordering_on_softened_bars():
     assert kept_fill < 1.1 * symbolic and fill(K, 1.0)[1] > 1.5 * symbolic
     b = np.ones(K.shape[0])
     assert np.abs(K @ kept.solve(b) - b).max() < 1e-10
+
+
+# -- the assembled System by default from ASSEMBLED_FROM bars --------------------------------
+
+def test_assembled_system_by_size_gives_the_graphs_residual(monkeypatch):
+    from daetissue.dae import system as S
+    scene = scene_from_dict(grid_scene(POROUS_TISSUE, STRETCH, 7, 6))
+    graph = S.System(scene, assembled=False)
+    monkeypatch.setattr(S, "ASSEMBLED_FROM", graph.nb + 1)
+    assert not S.System(scene).assembled                    # below: the graph
+    monkeypatch.setattr(S, "ASSEMBLED_FROM", graph.nb)
+    assembled = S.System(scene)
+    assert assembled.assembled
+    rng = np.random.default_rng(2)
+    y = 0.01 * rng.standard_normal(graph.n)
+    yd = 0.01 * rng.standard_normal(graph.n)
+    drive = np.array([0.2, 0.0, 0.0])
+    # the same kernels (below CHUNK bars the graph's are expanded): equal to rounding
+    r_a, r_g = assembled.residual(y, yd, drive), graph.residual(y, yd, drive)
+    assert np.abs(r_a - r_g).max() <= 1e-14 * np.abs(r_g).max()
+    J_a, J_g = assembled.jacobian(y, yd, drive, 7.0), graph.jacobian(y, yd, drive, 7.0)
+    assert abs(J_a - J_g).max() <= 1e-14 * abs(J_g).max()
