@@ -48,6 +48,8 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   one process: residual and condensed kernel per call, and whether they agree;
 - ``solve`` (by name): the condensed solve's per-bar products, the code before against
   today's (the triangular solve left out), CPU per call;
+- ``candidates`` (by name): today's code against each alternative of CANDIDATES not
+  taken (IDA's largest order 4 and 3), alternately, at ``--target-n``;
 - ``threads`` (by name): both cores -- CasADi's "thread" map of a compiled kernel
   against its serial map, and PARDISO on 1 and on 2 threads (the target, alternately);
 - ``huge`` (by name): the 100,000-cell run once per ``--huge-factorisations``
@@ -70,6 +72,7 @@ Ratios within one part are what to read.
     python studies/scale.py --parts levers --levers single --target-n 50 --repeats 3
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts threads [--repeats 2]
+    python studies/scale.py --parts candidates [--target-n 50] [--candidates order4,order3]
     python studies/scale.py --parts target --cholmod --repeats 3
 
 Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).
@@ -636,6 +639,39 @@ LEVERS = {
 }
 
 
+# alternatives measured against today's code and not taken (part "candidates"):
+# name -> the constants that make them
+CANDIDATES = {
+    "order4": {"daetissue.solvers._sundials.MAX_ORDER": 4},
+    "order3": {"daetissue.solvers._sundials.MAX_ORDER": 3},
+}
+
+
+def part_candidates(args, figures, tmp):
+    """Today's code against each of ``--candidates`` (CANDIDATES), alternately, each
+    run in its own process, ``--repeats`` each: the target at ``--target-n``, CPU and
+    wall, counts, and the force against today's."""
+    n, rows, forces = args.target_n, [], {}
+    names = ["today"] + args.candidates.split(",")
+    for k in range(args.repeats):
+        for name in (names if k % 2 == 0 else names[::-1]):
+            load0 = load()
+            out = str(Path(tmp) / f"force_candidate_{name}_{k}.npy")
+            row = run(n, "condensed", "auto", out, patches=CANDIDATES.get(name))
+            forces.setdefault(name, np.load(out))
+            row.update(candidate=name, repeat=k, load=load0)
+            rows.append(row)
+            print(f"candidate {name:8s} n {n} cpu {row['cpu_s']:6.2f} s wall "
+                  f"{row['wall_s']:6.2f} s steps {row['steps']} Newton iterations "
+                  f"{row['residual_evals']} factorisations {row['factorisations']} solves "
+                  f"{row['preconditioner_solves']} load {load0:.1f}", flush=True)
+    for name in names[1:]:
+        diff, change = compared(rows, lambda r: r["candidate"] in ("today", name),
+                                "candidate", ("today", name), forces, f"diff_{name}")
+        print(f"candidate {name} n {n}: {change}; force differs by {diff:.1e}", flush=True)
+    write(rows, figures / f"scale_candidates{'_quick' if args.quick else ''}.csv")
+
+
 def part_levers(args, figures, tmp):
     """Each lever of ``--levers`` (LEVERS) off (the code before) and on, alternately,
     each run in its own process, ``--repeats`` each: the 10,000-cell target on the
@@ -902,6 +938,8 @@ def main(argv=None):
                         help="'huge': the factorisations of the 316 x 316 runs")
     parser.add_argument("--levers", default=",".join(LEVERS),
                         help="'levers': which (off against on)")
+    parser.add_argument("--candidates", default=",".join(CANDIDATES),
+                        help="'candidates': which (against today's code)")
     parser.add_argument("--target-n", type=int, default=None,
                         help="the target's grid size n (default 100; 12 with --quick)")
     parser.add_argument("--probe-modes", default="colamd,reuse",
@@ -945,6 +983,8 @@ def main(argv=None):
             part_maps(args, figures)
         if "jv" in parts:
             part_jv(args, figures, tmp)
+        if "candidates" in parts:
+            part_candidates(args, figures, tmp)
         if "threads" in parts:
             part_threads(args, figures, tmp)
         if "huge" in parts:

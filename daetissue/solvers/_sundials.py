@@ -48,6 +48,10 @@ FAILURE_HINTS = {
                           "the model's domain",
 }
 OTHER_FAILURE = "see the SUNDIALS message"
+# IDA's largest BDF order (SUNDIALS' default, 5): orders 4 and 3 cost more steps and
+# residuals on the porous grids (50 x 50: 322 -> 372 -> 528 steps; studies/scale.py,
+# part "candidates", 24 Dec, docs/performance.md)
+MAX_ORDER = 5
 WRAPPER_ERRORS = (KeyError, IndexError, ValueError, RuntimeError)
 
 
@@ -58,7 +62,9 @@ def wrapper_failure(exc, t):
 
 
 def make_ida(resfn, **options):
-    """``sksundae.ida.IDA(resfn, **options)`` without the unused-FD warning."""
+    """``sksundae.ida.IDA(resfn, **options)`` without the unused-FD warning (and with
+    MAX_ORDER unless the options give one)."""
+    options.setdefault("max_order", MAX_ORDER)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         return sun.ida.IDA(resfn, **options)
