@@ -254,6 +254,27 @@ def test_scale_study_levers_and_maps_quick(tmp_path):
     assert len(maps) == 4 and all(r["identical"] == "True" for r in maps)
 
 
+def test_scale_study_threads_and_candidates_quick(tmp_path):
+    # at 12 x 12 PARDISO is not used (below PARDISO_FROM): its thread count changes
+    # nothing; the thread map of the compiled chunk gives the serial map's numbers; the
+    # candidates run, and IDA's order 5 passed explicitly is SUNDIALS' default
+    sys.path.insert(0, str(ROOT / "studies"))
+    import scale
+    scale.main(["--quick", "--out", str(tmp_path), "--parts", "threads,candidates"])
+    threads = list(csv.DictReader(open(tmp_path / "scale_threads_quick.csv")))
+    maps = [r for r in threads if r["what"] == "casadi_map"]
+    assert {r["side"] for r in maps} == {"serial", "thread"}
+    assert all(r["identical"] == "True" for r in maps)
+    runs = [r for r in threads if r["what"] == "pardiso_threads"]
+    assert {r["side"] for r in runs} == {"1", "2"}
+    assert all(r["status"] == "ok" and float(r["force_vs_1"]) == 0.0 for r in runs)
+    rows = list(csv.DictReader(open(tmp_path / "scale_candidates_quick.csv")))
+    assert {r["candidate"] for r in rows} == {"today"} | set(scale.CANDIDATES)
+    assert all(r["status"] == "ok" for r in rows)
+    assert {int(r["steps"]) for r in rows if r["candidate"] == "order3"} != \
+        {int(r["steps"]) for r in rows if r["candidate"] == "today"}
+
+
 # -- fewer factorisations: the factor kept while Kc stays within REFACTOR_TOL ---------------
 
 def _at_rest(system):

@@ -283,7 +283,10 @@ class _Pardiso:
 
     def __del__(self):
         if self.analysed:               # release PARDISO's memory
-            self._call(RELEASE, self._work, self._work)
+            try:
+                self._call(RELEASE, self._work, self._work)
+            except ImportError:         # at interpreter exit ctypes can no longer call
+                pass
 
 
 class _Permuted:
