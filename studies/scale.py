@@ -13,7 +13,8 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   of studies/scaling.py at n x n nodes, its top stretched by 10%, states at rest,
   cj = 50 /s), factorised and solved by every candidate, alternately, medians of
   ``--repeats`` (5): SuperLU ordering at every setup (the old path), SuperLU with the
-  ordering reused (pivot threshold 1 and 0.01), cholespy's CHOLMOD, and pyamg's smoothed
+  ordering reused (pivot threshold 1 and 0.01), cholespy's CHOLMOD, MKL's PARDISO
+  (where the mkl wheel is installed) in double and single precision, and pyamg's smoothed
   aggregation (setup; CG to a relative residual of 1e-8 per solve);
 - ``target``: the 100 x 100 grid (10,000 cells, 29,601 bars), the transient stretch
   and 150 s of recovery at rtol 1e-6 (atol 1e-9), each factorisation in its own process
@@ -38,14 +39,19 @@ Four parts, each written to its own table under docs/figures (``scale_*.csv``):
   each run in its own process: the 10,000-cell target (``--repeats``) and the Fig. 4.7
   protocol with ``probe = "linear"`` at ``--probe-n`` (``--repeats-probe``), CPU and
   wall time, counts, force and moduli against the old tree's;
-- ``levers`` (by name): each lever of 23 Dec that a constant turns off (LEVERS:
+- ``levers`` (by name): each lever of 23 and 24 Dec that a constant turns off (LEVERS:
   the consistent start's large-system path, PARDISO for IDA's preconditioner where
-  MKL loads) off and on, alternately,
-  each run in its own process: the 10,000-cell target, CPU and wall, counts, force;
+  MKL loads, its factor in single precision) off and on, alternately,
+  each run in its own process: the 10,000-cell target (or ``--target-n``), CPU and
+  wall, counts, force;
 - ``maps`` (by name): the compiled per-bar maps of ``--old`` against this tree's, in
   one process: residual and condensed kernel per call, and whether they agree;
 - ``solve`` (by name): the condensed solve's per-bar products, the code before against
   today's (the triangular solve left out), CPU per call;
+- ``candidates`` (by name): today's code against each alternative of CANDIDATES not
+  taken (IDA's largest order 4 and 3), alternately, at ``--target-n``;
+- ``threads`` (by name): both cores -- CasADi's "thread" map of a compiled kernel
+  against its serial map, and PARDISO on 1 and on 2 threads (the target, alternately);
 - ``huge`` (by name): the 100,000-cell run once per ``--huge-factorisations``
   ("auto,cholmod"), CPU, wall, counts, peak memory;
 - ``jv`` (by name): IDA's Jacobian-vector product on the condensed path, the residual's
@@ -62,8 +68,11 @@ Ratios within one part are what to read.
     python studies/scale.py --parts pivot
     python studies/scale.py --parts versus [--old /work/main] [--repeats 3] [--repeats-probe 1]
     python studies/scale.py --parts solve,jv
-    python studies/scale.py --parts levers,maps [--levers consistent,pardiso] [--old TREE]
+    python studies/scale.py --parts levers,maps [--levers consistent,pardiso,single] [--old TREE]
+    python studies/scale.py --parts levers --levers single --target-n 50 --repeats 3
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
+    python studies/scale.py --parts threads [--repeats 2]
+    python studies/scale.py --parts candidates [--target-n 50] [--candidates order4,order3]
     python studies/scale.py --parts target --cholmod --repeats 3
 
 Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).
@@ -248,8 +257,9 @@ def part_factor(args, figures):
         if C.cholespy is not None:
             factors["cholmod"] = C.PositionsFactor(K.indices, K.indptr, "cholmod")
         if C.mkl() is not None:
-            factors["pardiso"] = C.PositionsFactor(K.indices, K.indptr, "pardiso")
-            factors["pardiso"](K.data.copy())                 # the analysis, once
+            for name in C.PARDISO_METHODS:      # double, and single precision (24 Dec)
+                factors[name] = C.PositionsFactor(K.indices, K.indptr, name)
+                factors[name](K.data.copy())                  # the analysis, once
         names = list(factors) + (["amg_cg"] if amg_available() else [])
         times = {name: ([], []) for name in names}
         cpu = {name: ([], []) for name in names}
@@ -622,7 +632,44 @@ def part_versus(args, figures, tmp):
 LEVERS = {
     "consistent": {"daetissue.dae.consistent.LARGE_POSITIONS": 10 ** 9},
     "pardiso": {"daetissue.dae.condensation.PARDISO_FROM": 10 ** 9},      # CHOLMOD
+    # 24 Dec: PARDISO's factor in single precision; off: in double ("pardiso")
+    "single": {"daetissue.dae.condensation.PARDISO_SINGLE": False},
+    # 24 Dec: the assembled System from ASSEMBLED_FROM bars on; off: the graph's
+    "assembled": {"daetissue.dae.system.ASSEMBLED_FROM": 10 ** 9},
 }
+
+
+# alternatives measured against today's code and not taken (part "candidates"):
+# name -> the constants that make them
+CANDIDATES = {
+    "order4": {"daetissue.solvers._sundials.MAX_ORDER": 4},
+    "order3": {"daetissue.solvers._sundials.MAX_ORDER": 3},
+}
+
+
+def part_candidates(args, figures, tmp):
+    """Today's code against each of ``--candidates`` (CANDIDATES), alternately, each
+    run in its own process, ``--repeats`` each: the target at ``--target-n``, CPU and
+    wall, counts, and the force against today's."""
+    n, rows, forces = args.target_n, [], {}
+    names = ["today"] + args.candidates.split(",")
+    for k in range(args.repeats):
+        for name in (names if k % 2 == 0 else names[::-1]):
+            load0 = load()
+            out = str(Path(tmp) / f"force_candidate_{name}_{k}.npy")
+            row = run(n, "condensed", "auto", out, patches=CANDIDATES.get(name))
+            forces.setdefault(name, np.load(out))
+            row.update(candidate=name, repeat=k, load=load0)
+            rows.append(row)
+            print(f"candidate {name:8s} n {n} cpu {row['cpu_s']:6.2f} s wall "
+                  f"{row['wall_s']:6.2f} s steps {row['steps']} Newton iterations "
+                  f"{row['residual_evals']} factorisations {row['factorisations']} solves "
+                  f"{row['preconditioner_solves']} load {load0:.1f}", flush=True)
+    for name in names[1:]:
+        diff, change = compared(rows, lambda r: r["candidate"] in ("today", name),
+                                "candidate", ("today", name), forces, f"diff_{name}")
+        print(f"candidate {name} n {n}: {change}; force differs by {diff:.1e}", flush=True)
+    write(rows, figures / f"scale_candidates{'_quick' if args.quick else ''}.csv")
 
 
 def part_levers(args, figures, tmp):
@@ -641,13 +688,13 @@ def part_levers(args, figures, tmp):
                 forces.setdefault(side, np.load(out))
                 row.update(lever=lever, side=side, repeat=k, load=load0)
                 rows.append(row)
-                print(f"lever {lever} {side:3s} cpu {row['cpu_s']:6.2f} s wall "
+                print(f"lever {lever} n {n} {side:3s} cpu {row['cpu_s']:6.2f} s wall "
                       f"{row['wall_s']:6.2f} s steps {row['steps']} factorisations "
                       f"{row['factorisations']} solves {row['preconditioner_solves']} "
                       f"load {load0:.1f}", flush=True)
         diff, change = compared(rows, lambda r: r["lever"] == lever, "side", ("off", "on"),
                                 forces, "diff_vs_off")
-        print(f"lever {lever}: {change}; force differs by {diff:.1e}", flush=True)
+        print(f"lever {lever} n {n}: {change}; force differs by {diff:.1e}", flush=True)
     write(rows, figures / f"scale_levers{'_quick' if args.quick else ''}.csv")
 
 
@@ -780,6 +827,72 @@ def part_jv(args, figures, tmp):
     write(rows, figures / f"scale_jv{'_quick' if args.quick else ''}.csv")
 
 
+def part_threads(args, figures, tmp):
+    """Both cores (24 Dec): CasADi's "thread" map of the compiled residual chunk
+    against its serial map, in one process (CPU and wall per call, medians of 7 x 50,
+    alternately, the same numbers?); then the target with PARDISO on 1 and on 2
+    threads (PARDISO_THREADS), alternately, each run in its own process, ``--repeats``
+    each: CPU and wall, counts, the force against one thread's and between the
+    2-thread runs (whether they reproduce)."""
+    import daetissue
+    from daetissue.dae import system
+    from daetissue.model import codegen
+    n, rows = args.target_n, []
+    grid = daetissue.load_scene(str(ROOT / "models" / "fluidisation_grid.toml"))
+    s = system.System(grid.updated({"protocol.oscillation": None, "geometry.nx": n,
+                                    "geometry.ny": n}))
+    chunk = codegen.compiled_chunk(s.bar.residual, s.broadcast)
+    full = s.nb // codegen.CHUNK
+    if chunk is not None and full >= 2:
+        made = {}
+        for name, fn in (("serial", chunk.map(full)), ("thread", chunk.map(full, "thread", 2))):
+            bound = made[name] = codegen.BufferedFunction(fn)
+            rng = np.random.default_rng(0)              # the same inputs for both
+            for key in bound.names:
+                bound.inputs[key][:] = rng.random(bound.inputs[key].size) + 1.0
+        times = {name: ([], []) for name in made}
+        for k in range(7):
+            for name in (list(made) if k % 2 == 0 else list(made)[::-1]):
+                start, c0 = time.perf_counter(), time.process_time()
+                for _ in range(50):
+                    made[name].trigger()
+                times[name][0].append((time.perf_counter() - start) / 50)
+                times[name][1].append((time.process_time() - c0) / 50)
+        same = all(np.array_equal(a, b) for a, b in zip(made["serial"].outputs,
+                                                         made["thread"].outputs))
+        for name, (wall, cpu) in times.items():
+            rows.append(dict(what="casadi_map", n=n, bars=full * codegen.CHUNK, side=name,
+                             wall_ms=statistics.median(wall) * 1e3,
+                             cpu_ms=statistics.median(cpu) * 1e3, identical=same, load=load()))
+            print(f"threads map {name:6s} {full} chunks: wall {rows[-1]['wall_ms']:.3f} ms "
+                  f"cpu {rows[-1]['cpu_ms']:.3f} ms per call; the same numbers: {same}",
+                  flush=True)
+    forces = {}
+    for k in range(args.repeats):
+        for threads in ((1, 2) if k % 2 == 0 else (2, 1)):
+            load0 = load()
+            out = str(Path(tmp) / f"force_threads_{threads}_{k}.npy")
+            row = run(n, "condensed", "auto", out,
+                      patches={"daetissue.dae.condensation.PARDISO_THREADS": threads})
+            forces.setdefault(threads, []).append(np.load(out))
+            row.update(what="pardiso_threads", side=threads, repeat=k, load=load0,
+                       force_vs_1=relative(forces[threads][-1], forces.get(1, [None])[0])
+                       if 1 in forces else float("nan"))
+            rows.append(row)
+            print(f"threads pardiso {threads} cpu {row['cpu_s']:6.2f} s wall "
+                  f"{row['wall_s']:6.2f} s steps {row['steps']} factorisations "
+                  f"{row['factorisations']} solves {row['preconditioner_solves']} "
+                  f"load {load0:.1f}", flush=True)
+    if 2 in forces and 1 in forces:
+        runs = [r for r in rows if r["what"] == "pardiso_threads"]
+        print(f"threads pardiso 1 -> 2: {median_change(runs, lambda r: r['side'], 1, 2)}; "
+              f"force vs 1 thread {relative(forces[2][0], forces[1][0]):.1e}, between the "
+              f"2-thread runs {max(relative(F, forces[2][0]) for F in forces[2]):.1e}, "
+              f"between the 1-thread runs "
+              f"{max(relative(F, forces[1][0]) for F in forces[1]):.1e}", flush=True)
+    write(rows, figures / f"scale_threads{'_quick' if args.quick else ''}.csv")
+
+
 def part_huge(args, figures, tmp):
     """The 100,000-cell run (316 x 316, stretch + 150 s of recovery, rtol 1e-6, the
     default path) once per factorisation in ``--huge-factorisations`` (default
@@ -825,13 +938,17 @@ def main(argv=None):
                         help="'huge': the factorisations of the 316 x 316 runs")
     parser.add_argument("--levers", default=",".join(LEVERS),
                         help="'levers': which (off against on)")
+    parser.add_argument("--candidates", default=",".join(CANDIDATES),
+                        help="'candidates': which (against today's code)")
+    parser.add_argument("--target-n", type=int, default=None,
+                        help="the target's grid size n (default 100; 12 with --quick)")
     parser.add_argument("--probe-modes", default="colamd,reuse",
                         help="'probe': colamd (the code before) and/or reuse")
     args = parser.parse_args(argv)
     args.repeats = args.repeats or (1 if args.quick else 3)
     args.factor_sizes = ([int(v) for v in args.factor_sizes.split(",")] if args.factor_sizes
                          else [10, 20] if args.quick else [100, 316])
-    args.target_n = 12 if args.quick else 100
+    args.target_n = args.target_n or (12 if args.quick else 100)
     args.exponent_sizes = [8, 12] if args.quick else [10, 32, 100, 316]
     args.pivot_n = 12 if args.quick else 50
     args.jv_n = args.jv_n or (8 if args.quick else 30)
@@ -866,6 +983,10 @@ def main(argv=None):
             part_maps(args, figures)
         if "jv" in parts:
             part_jv(args, figures, tmp)
+        if "candidates" in parts:
+            part_candidates(args, figures, tmp)
+        if "threads" in parts:
+            part_threads(args, figures, tmp)
         if "huge" in parts:
             part_huge(args, figures, tmp)
     print(f"load at end {load():.1f}", flush=True)

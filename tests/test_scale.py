@@ -112,7 +112,8 @@ def test_cholesky_only_where_the_force_control_matrix_is_symmetric(method):
 
 
 @pytest.mark.parametrize("method", [pytest.param("cholmod", marks=needs_cholespy),
-                                    pytest.param("pardiso", marks=needs_mkl)])
+                                    pytest.param("pardiso", marks=needs_mkl),
+                                    pytest.param("pardiso_single", marks=needs_mkl)])
 def test_cholesky_falls_back_to_superlu_on_indefinite_stiffness(capfd, method):
     # the top of the 7 x 6 grid pushed down by 0.3 (6% compression): the compressed
     # bars' negative geometric stiffness makes the condensed matrix indefinite
@@ -135,6 +136,33 @@ def test_cholesky_falls_back_to_superlu_on_indefinite_stiffness(capfd, method):
     assert np.abs(J @ d - r).max() < 1e-12 * np.abs(r).max()
     assert solver.factor.counts == _counts(superlu=1, reuse=1, fallback=1)
     capfd.readouterr()                                       # CHOLMOD's own warning
+
+
+@needs_mkl
+def test_single_precision_pardiso_is_backward_stable_in_single_precision():
+    # the preconditioner's factor in single precision: each solve of the positions-only
+    # system has a normwise backward error of a single-precision Cholesky (at most a
+    # small multiple of n eps_single, Higham's bound), at two setups of one pattern,
+    # and the whole condensed solve then satisfies J d = r to the same order
+    system, solver = _solver(STRETCH, "pardiso_single")
+    drive = np.array([0.2, 0.0, 0.0])
+    rng = np.random.default_rng(4)
+    n = system.n_x
+    eps = np.finfo(np.float32).eps
+    for cj in (5.0, 40.0):
+        y = 0.01 * rng.standard_normal(system.n)
+        yd = 0.01 * rng.standard_normal(system.n)
+        solver.setup(y, yd, drive, cj)
+        assert solver.lu.a.dtype == np.float32
+        K = solver.condensation.matrix(solver.factored)
+        b = rng.standard_normal(n)
+        x = solver.lu.solve(b)
+        assert x.dtype == np.float64
+        eta = np.abs(K @ x - b).max() / (abs(K).sum(axis=1).max() * np.abs(x).max()
+                                        + np.abs(b).max())
+        assert eta < 10 * n * eps
+        assert eta > 1e3 * np.finfo(float).eps         # not a double-precision factor
+    assert solver.factor.counts == _counts(pardiso=2)
 
 
 def test_reused_ordering_has_the_fill_of_a_fresh_one():
@@ -173,12 +201,13 @@ def test_auto_factorisation_by_size(monkeypatch):
     monkeypatch.setattr(C, "PARDISO_FROM", 5)               # below: CHOLMOD, MKL or not
     assert C.PositionsFactor(*pattern, "auto").method == expected
     monkeypatch.setattr(C, "PARDISO_FROM", 4)
-    if C.mkl() is not None:                                 # from there PARDISO, if it loads
-        assert C.PositionsFactor(*pattern, "auto").method == "pardiso"
+    if C.mkl() is not None:            # from there PARDISO (single precision), if it loads
+        assert C.PositionsFactor(*pattern, "auto").method == "pardiso_single"
     monkeypatch.setattr(C, "_MKL", [None])                  # no mkl wheel: CHOLMOD
     expected = "cholmod" if C.cholespy is not None else "reuse"
     assert C.PositionsFactor(*pattern, "auto").method == expected
     assert C.PositionsFactor(*pattern, "pardiso").method == expected
+    assert C.PositionsFactor(*pattern, "pardiso_single").method == expected
     monkeypatch.setattr(C, "CHOLMOD_LIMIT", 3)
     assert C.PositionsFactor(*pattern, "auto").method == "reuse"
     monkeypatch.setattr(C, "cholespy", None)                # not installed: SuperLU
@@ -187,7 +216,7 @@ def test_auto_factorisation_by_size(monkeypatch):
 
 def test_unknown_factorisation_is_refused():
     with pytest.raises(ValueError, match="factorisation 'lu': one of auto, reuse, superlu, "
-                                         "cholmod, pardiso"):
+                                         "cholmod, pardiso, pardiso_single"):
         C.PositionsFactor(np.array([0]), np.array([0, 1]), "lu")
 
 
@@ -197,8 +226,11 @@ def test_scale_study_quick(tmp_path):
     scale.main(["--quick", "--out", str(tmp_path), "--parts", "factor,target"])
     factor = list(csv.DictReader(open(tmp_path / "scale_factor.csv")))
     assert {r["method"] for r in factor} >= {"superlu", "reuse_pivot_1", "reuse_pivot_0.01"}
-    for r in factor:                      # each candidate solves K x = b (CG: to 1e-8)
-        assert float(r["residual"]) < (1e-8 if r["method"] == "amg_cg" else 1e-12)
+    # each candidate solves K x = b (CG: to 1e-8; PARDISO's single-precision factor to
+    # its precision, eps_single = 1.2e-7, times the small grids' conditioning, < 1e3)
+    bound = {"amg_cg": 1e-8, "pardiso_single": 1e3 * np.finfo(np.float32).eps}
+    for r in factor:
+        assert float(r["residual"]) < bound.get(r["method"], 1e-12)
     target = list(csv.DictReader(open(tmp_path / "scale_target_quick.csv")))
     assert {r["factorisation"] for r in target} == {"superlu", "reuse"}
     for r in target:                      # the new path: the old path's force to 1e-6
@@ -220,6 +252,27 @@ def test_scale_study_levers_and_maps_quick(tmp_path):
         assert r["status"] == "ok" and float(r["diff_vs_off"]) == 0.0
     maps = list(csv.DictReader(open(tmp_path / "scale_maps_quick.csv")))
     assert len(maps) == 4 and all(r["identical"] == "True" for r in maps)
+
+
+def test_scale_study_threads_and_candidates_quick(tmp_path):
+    # at 12 x 12 PARDISO is not used (below PARDISO_FROM): its thread count changes
+    # nothing; the thread map of the compiled chunk gives the serial map's numbers; the
+    # candidates run, and IDA's order 5 passed explicitly is SUNDIALS' default
+    sys.path.insert(0, str(ROOT / "studies"))
+    import scale
+    scale.main(["--quick", "--out", str(tmp_path), "--parts", "threads,candidates"])
+    threads = list(csv.DictReader(open(tmp_path / "scale_threads_quick.csv")))
+    maps = [r for r in threads if r["what"] == "casadi_map"]
+    assert {r["side"] for r in maps} == {"serial", "thread"}
+    assert all(r["identical"] == "True" for r in maps)
+    runs = [r for r in threads if r["what"] == "pardiso_threads"]
+    assert {r["side"] for r in runs} == {"1", "2"}
+    assert all(r["status"] == "ok" and float(r["force_vs_1"]) == 0.0 for r in runs)
+    rows = list(csv.DictReader(open(tmp_path / "scale_candidates_quick.csv")))
+    assert {r["candidate"] for r in rows} == {"today"} | set(scale.CANDIDATES)
+    assert all(r["status"] == "ok" for r in rows)
+    assert {int(r["steps"]) for r in rows if r["candidate"] == "order3"} != \
+        {int(r["steps"]) for r in rows if r["candidate"] == "today"}
 
 
 # -- fewer factorisations: the factor kept while Kc stays within REFACTOR_TOL ---------------
@@ -330,3 +383,25 @@ def test_pivot_threshold_keeps_the_ordering_on_softened_bars():
     assert kept_fill < 1.1 * symbolic and fill(K, 1.0)[1] > 1.5 * symbolic
     b = np.ones(K.shape[0])
     assert np.abs(K @ kept.solve(b) - b).max() < 1e-10
+
+
+# -- the assembled System by default from ASSEMBLED_FROM bars --------------------------------
+
+def test_assembled_system_by_size_gives_the_graphs_residual(monkeypatch):
+    from daetissue.dae import system as S
+    scene = scene_from_dict(grid_scene(POROUS_TISSUE, STRETCH, 7, 6))
+    graph = S.System(scene, assembled=False)
+    monkeypatch.setattr(S, "ASSEMBLED_FROM", graph.nb + 1)
+    assert not S.System(scene).assembled                    # below: the graph
+    monkeypatch.setattr(S, "ASSEMBLED_FROM", graph.nb)
+    assembled = S.System(scene)
+    assert assembled.assembled
+    rng = np.random.default_rng(2)
+    y = 0.01 * rng.standard_normal(graph.n)
+    yd = 0.01 * rng.standard_normal(graph.n)
+    drive = np.array([0.2, 0.0, 0.0])
+    # the same kernels (below CHUNK bars the graph's are expanded): equal to rounding
+    r_a, r_g = assembled.residual(y, yd, drive), graph.residual(y, yd, drive)
+    assert np.abs(r_a - r_g).max() <= 1e-14 * np.abs(r_g).max()
+    J_a, J_g = assembled.jacobian(y, yd, drive, 7.0), graph.jacobian(y, yd, drive, 7.0)
+    assert abs(J_a - J_g).max() <= 1e-14 * abs(J_g).max()
