@@ -113,6 +113,9 @@ def test_auto_takes_the_engine_for_small_runs_only():
     assert choose_engine(System(bar), auto, profile=True) == "scikit-sundae"
     assert choose_engine(System(bar), dict(auto, switching="exact")) == "scikit-sundae"
     assert choose_engine(System(grid), auto) == "scikit-sundae"       # 646 unknowns
+    elastic = daetissue.scene_from_dict(grid_scene({"type": "elastic", "k": 1.0},
+                                                   FIG_4_7, nx=3, ny=3))
+    assert choose_engine(System(elastic), auto) == "scikit-sundae"    # no states
     with pytest.raises(DaetissueError, match="243 bars: from 128 bars on"):
         choose_engine(System(grid), dict(auto, engine="casadi"))
 

@@ -76,6 +76,9 @@ def compiled_refusal(system, opts, profile=False, sensitivities=None):
     if opts["linear_solver"] != "auto":
         return (f"linear_solver {opts['linear_solver']!r} is scikit-sundae's; this "
                 "engine factorises with CasADi's own")
+    if s.n_x == s.n:
+        return ("the bars have no states: the force balance alone is solved by "
+                "scikit-sundae's IDA")
     if s.nb >= CHUNK:
         return (f"{s.nb} bars: from {CHUNK} bars on the residual is compiled C without "
                 "derivatives for IDAS")
