@@ -31,9 +31,9 @@ from .solvers.theta import Theta
 
 def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
              max_steps=None, switching=None, linear_solver=None, engine=None, out=None,
-             progress=False,
-             profile=False, keep_state=False, resume=False, keep_fields=True,
-             sensitivities=None, sensitivity_error_test=None, sensitivity_method=None):
+             progress=False, profile=False, keep_state=False, resume=False,
+             keep_fields=True, sensitivities=None, sensitivity_error_test=None,
+             sensitivity_method=None):
     """Integrate ``scene`` and return a Result (``success`` False if the run failed).
 
     Parameters
