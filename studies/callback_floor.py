@@ -203,12 +203,15 @@ def expand_rows():
 
 def engine_rows(repeats, sizes=(3, 4, 5, 6, 7)):
     """Both engines on porous grids by size: CPU medians of ``repeats`` alternated
-    pairs, after one warm-up run of each; the force difference between them."""
+    pairs, after one warm-up run of each; each one's force error against a reference
+    (scikit-sundae's IDA at rtol 1e-10)."""
     base = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml").updated(
         {"protocol.end": 100.0, "protocol.oscillation.end": 100.0, "output.every": 0.125})
     rows = []
     for n in sizes:
         scene = base.updated({"geometry.nx": n, "geometry.ny": n})
+        reference = daetissue.simulate(scene, rtol=1e-10, atol=1e-13,
+                                       engine="scikit-sundae")
         runs = {"scikit-sundae": [], "casadi": []}
         last = {}
         for k in range(repeats + 1):
@@ -225,8 +228,8 @@ def engine_rows(repeats, sizes=(3, 4, 5, 6, 7)):
                      "casadi_cpu_s": cpu["casadi"],
                      "ratio": cpu["casadi"] / cpu["scikit-sundae"],
                      "scikit_sundae_steps": a.steps, "casadi_steps": b.steps,
-                     "force_difference": float(np.abs(a.force - b.force).max()
-                                               / np.abs(a.force).max())})
+                     "scikit_sundae_force_error": bench.force_error(a.force, reference),
+                     "casadi_force_error": bench.force_error(b.force, reference)})
     return rows
 
 

@@ -70,6 +70,44 @@ def test_the_engines_agree_on_a_porous_tissue_with_free_positions():
     assert np.abs(yda - ydb).max() / np.abs(ydb).max() < 1e-6
 
 
+def test_creep_under_force_control_matches_3_32_through_idas():
+    # the driven end an algebraic unknown with the force-control row (model.md 3)
+    k, gamma, sigma0 = 1.0, 0.5, 0.2
+    scene = daetissue.scene_from_dict(bar_scene({"type": "active", "k": k, "gamma": gamma},
+                                                {"force": [[0.0, sigma0]], "end": 3.0},
+                                                {"every": 0.1}))
+    result = daetissue.simulate(scene, rtol=1e-10, atol=1e-13, engine="casadi")
+    assert result.success, result.message
+    assert result.stats["engine_fallbacks"] == 0
+    strain = (sigma0 / k + 1) * np.exp(sigma0 * gamma * result.t / k) - 1
+    assert np.abs(result.strain - strain).max() < 1e-9
+    assert np.abs(result.force - sigma0).max() < 1e-10
+
+
+def test_a_force_ramp_from_rest_on_a_tissue_runs_through_idas():
+    scene = daetissue.scene_from_dict(grid_scene(POROUS_BAR, {
+        "force": [[0.0, 0.0], [1.0, 0.4], [6.0, 0.4]], "end": 6.0}, 4, 4, {"every": 0.2}))
+    a = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, engine="casadi")
+    b = daetissue.simulate(scene, rtol=1e-9, atol=1e-12, engine="scikit-sundae")
+    assert a.stats["engine_fallbacks"] == 0
+    expected = np.interp(a.t, [0.0, 1.0, 6.0], [0.0, 0.4, 0.4])
+    assert np.abs(a.force - expected).max() < 1e-9
+    assert np.abs(a.strain - b.strain).max() < 1e-8 * np.abs(b.strain).max()
+
+
+def test_a_failure_of_idas_is_said_by_the_fallback_alone(capfd):
+    scene = daetissue.scene_from_dict(bar_scene(POROUS_BAR, {
+        "strain": [[0.0, 0.0], [2.0, 0.1]], "end": 4.0}, {"every": 1.0}))
+    a = daetissue.simulate(scene, max_steps=3, engine="casadi")
+    b = daetissue.simulate(scene, max_steps=3, engine="scikit-sundae")
+    assert not a.success and a.stats["engine_fallbacks"] == 1
+    assert a.message == b.message and a.t_failed == b.t_failed
+    assert "more than max_steps = 3 steps between two output times" in a.message
+    # what SUNDIALS' C code printed where IDAS failed is not left on either stream
+    said = capfd.readouterr()
+    assert "mxstep" not in said.out + said.err
+
+
 def test_leaving_the_domain_is_located_and_said_as_without_the_engine():
     law = dict(POROUS_BAR, c2_plus=0.5)
     scene = daetissue.scene_from_dict(bar_scene(law, {"strain": [[0.0, 0.0], [1.0, 0.5]],
@@ -82,6 +120,7 @@ def test_leaving_the_domain_is_located_and_said_as_without_the_engine():
     # locates the exit: the same time, the same rows kept
     assert a.t_failed == pytest.approx(b.t_failed, rel=1e-6)
     assert np.array_equal(a.t, b.t)
+    assert a.stats["engine_fallbacks"] == 1
 
 
 @pytest.mark.parametrize("options, reason", [

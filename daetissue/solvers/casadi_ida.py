@@ -10,10 +10,12 @@ through it where the scene needs nothing that only our Python callbacks give:
 
 * the same DAE, written for IDAS in semi-explicit form: the bars' states are the
   differential unknowns, with rates solved from the law's rate residual (linear in the
-  rates, with one coefficient per state: every law of model.md 8 is); the free
-  positions are the algebraic unknowns, with the force balance as their equations;
-  the drive is the segment's own formula of t (value0 + rate (t - t0) + amplitude
-  sin(omega (t - phase_t0)), daetissue.dae.drive);
+  rates, with one coefficient per state: every law of daetissue.model.laws is, and
+  :func:`semi_explicit` checks it); the free positions (and the driven boundary under
+  force control) are the algebraic unknowns, with the force balance (and the
+  force-control row) as their equations, out of IDAS's error test; the drive is the
+  segment's own formula of t (value0 + rate (t - t0) + amplitude
+  sin(omega (t - phase_t0)) in its slot, daetissue.dae.drive);
 * one IDAS call per segment over all its output times (IDAS stops at the segment's
   end, as ours does: the next segment may start with a kink);
 * no root functions: the engine is taken only for segments whose end is a time, with
@@ -28,10 +30,13 @@ through it where the scene needs nothing that only our Python callbacks give:
 :func:`compiled_refusal` says why a run cannot take it, or None.
 """
 
+import contextlib
+import io
+
 import casadi as ca
 import numpy as np
 
-from ..dae.drive import U_APPLIED
+from ..dae.drive import C_FORCE, F_TARGET, U_APPLIED
 from ..dae.system import expanded
 from ..errors import DaetissueError
 from ..model.codegen import CHUNK
@@ -42,7 +47,19 @@ AUTO_LIMIT = 300            # "auto" takes this engine up to this many unknowns:
                             # the porous grids of 3 x 3 to 7 x 7 (30-286 unknowns) in
                             # 0.33-0.82x scikit-sundae's CPU time (python
                             # studies/callback_floor.py --engines, docs/performance.md)
-SEGMENT_SLOTS = 6           # value0, rate, t0, amplitude, omega, phase_t0 (scaled)
+SEGMENT_SLOTS = 9           # value0, rate, t0, amplitude, omega, phase_t0 (scaled),
+                            # and the drive's slots: [u_applied, F_target, c_force] =
+                            # [w_u v(t), w_F v(t), c] with (w_u, w_F, c) (daetissue.dae.drive)
+
+
+def output_captured():
+    """A block whose prints to Python's streams are collected and dropped: CasADi passes
+    SUNDIALS' words there where IDAS fails, and the fallback says what happened."""
+    words = io.StringIO()
+    both = contextlib.ExitStack()
+    both.enter_context(contextlib.redirect_stdout(words))
+    both.enter_context(contextlib.redirect_stderr(words))
+    return both
 
 
 def compiled_refusal(system, opts, profile=False, sensitivities=None):
@@ -71,8 +88,6 @@ def compiled_refusal(system, opts, profile=False, sensitivities=None):
     if s.nsw and opts["switching"] != "continuous":
         return (f"switching {opts['switching']!r} needs root functions "
                 "(scikit-sundae's IDA)")
-    if s.force_control:
-        return "force control is integrated by scikit-sundae's IDA"
     if opts["linear_solver"] != "auto":
         return (f"linear_solver {opts['linear_solver']!r} is scikit-sundae's; this "
                 "engine factorises with CasADi's own")
@@ -111,9 +126,10 @@ def _semi_explicit(system):
     y, yd = ca.SX.sym("y", n), ca.SX.sym("yd", n)
     t, segment = ca.SX.sym("t"), ca.SX.sym("segment", SEGMENT_SLOTS)
     params = ca.SX.sym("p", system.params.size)
-    v0, rate, t0, amplitude, omega, phase_t0 = ca.vertsplit(segment)
+    v0, rate, t0, amplitude, omega, phase_t0, w_u, w_F, c = ca.vertsplit(segment)
+    value = v0 + rate * (t - t0) + amplitude * ca.sin(omega * (t - phase_t0))
     drive = ca.SX.zeros(3)
-    drive[U_APPLIED] = v0 + rate * (t - t0) + amplitude * ca.sin(omega * (t - phase_t0))
+    drive[U_APPLIED], drive[F_TARGET], drive[C_FORCE] = w_u * value, w_F * value, c
     res = F(y, yd, drive, ca.DM(system.modes), params)
     balance, rates = res[:n_x], res[n_x:]
     positions, states = y[:n_x], y[n_x:]
@@ -177,14 +193,20 @@ class CompiledIDA(IDA):
         dae, n_x = self.dae, self.system.n_x
         rtol, atol = self.tolerances
         options = {"reltol": rtol, "abstol": atol, "max_num_steps": int(self.max_steps),
-                   "disable_internal_warnings": True}
+                   "disable_internal_warnings": True,
+                   # the positions are algebraic (index 1: their error follows the
+                   # states'), out of the error test as IDASetSuppressAlg; in it, IDAS
+                   # failed at the start of a force ramp from rest, where its algebraic
+                   # rates start at zero (CasADi gives IDAS no initial ones)
+                   "suppress_algebraic": True}
         p = np.concatenate([self._segment_constants(), self.system.params])
         try:
             integrate = ca.integrator("segment", "idas",
                                       {k: dae[k] for k in ("x", "z", "t", "p", "ode",
                                                            "alg")},
                                       t, list(targets), options)
-            out = integrate(x0=y[n_x:], z0=y[:n_x], p=p)
+            with output_captured():        # SUNDIALS' words where it fails: the
+                out = integrate(x0=y[n_x:], z0=y[:n_x], p=p)   # fallback says its own
         except RuntimeError:
             return None
         counts = integrate.stats()
@@ -201,8 +223,13 @@ class CompiledIDA(IDA):
         return ts, Y, self._rates_at(ts, Z, X, p)
 
     def _segment_constants(self):
-        """The running segment's drive constants, scaled (SegmentDrive.constants)."""
-        return np.asarray(self.drive.constants[:SEGMENT_SLOTS], float)
+        """The running segment's drive constants, scaled (SegmentDrive.constants), and
+        which slot of the drive they fill: the applied displacement, or the target
+        force with the force-control row on."""
+        drive = self.drive
+        slot = drive.constants[6]
+        return np.array([*drive.constants[:6], slot == U_APPLIED, slot == F_TARGET,
+                         float(drive.force)])
 
     def _rates_at(self, ts, Z, X, p):
         """d/dt of the unknowns at the outputs (rows), in the layout's order: the
