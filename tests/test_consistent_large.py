@@ -82,3 +82,24 @@ def test_kept_factor_refines_to_a_fresh_solve_and_refactorises_when_far(monkeypa
     x = kept.solve(A, b)
     assert kept.lu is not factor                     # factorised afresh
     assert np.abs(x - exact).max() < 1e-13 * np.abs(exact).max()
+
+
+def test_segment_start_in_equilibrium_solves_the_rates_with_the_given_factor(monkeypatch):
+    # a remodelling change re-equilibrates, then asks for the consistent state at the
+    # same y: no Newton iteration there, so the rates use the equilibrium's factor
+    # (refined) instead of factorising K again -- and equal the fresh solve's
+    system = System(scene_from_dict(grid_scene(POROUS_TISSUE, STRETCH, 7, 6)))
+    drive, y0 = _start(system, 1.0)
+    vector = drive.at(1.0)
+    monkeypatch.setattr(C, "LARGE_POSITIONS", 1)
+    y_eq, kept = C.equilibrium(system, y0, vector, 1.0)
+    fresh = C.rates(system, y_eq, vector, drive.rate(1.0))
+    factorisations = []
+    factorise = C._factorise
+    monkeypatch.setattr(C, "_factorise", lambda K: factorisations.append(1) or factorise(K))
+    y, yd = C.at_segment_start(system, y_eq, drive, 1.0, kept)
+    assert factorisations == []
+    assert np.array_equal(y, y_eq)
+    assert np.abs(yd - fresh).max() < 1e-13 * np.abs(fresh).max()
+    y, yd = C.at_segment_start(system, y_eq, drive, 1.0)         # without: factorised
+    assert factorisations == [1]

@@ -34,8 +34,12 @@ CONTRACTION = 0.1            # a kept factor is refactorised when Newton's resid
                              # falls by less than this factor in one iteration
 REFINE_TOL = 1e-15           # a solve with a kept factor is refined until max|b - K x|
                              # is below this times max(|K| |x|), the backward error of
-REFINE_MAXITER = 4           # a fresh LU solve; failing that within these corrections,
-                             # K is factorised afresh
+REFINE_MAXITER = 8           # a fresh LU solve; failing that within these corrections,
+                             # or when one falls by less than CONTRACTION, K is
+                             # factorised afresh.  The rates after a remodelling change
+                             # (the factor of Newton's first iterate) contract by
+                             # 0.003-0.01 a correction from 1e-5-1e-3: 5-7 corrections,
+                             # ~5 ms against a 13 ms factorisation at 2000 cells
 
 
 class _Kept:
@@ -49,10 +53,15 @@ class _Kept:
     def solve(self, K, b):
         x = self.lu.solve(b)
         absK = abs(K)
+        last = np.inf
         for _ in range(REFINE_MAXITER):
             residual = b - K @ x
-            if np.abs(residual).max() <= REFINE_TOL * (absK @ np.abs(x)).max():
+            size = np.abs(residual).max()
+            if size <= REFINE_TOL * (absK @ np.abs(x)).max():
                 return x
+            if size > CONTRACTION * last:           # too slow to be worth it
+                break
+            last = size
             x = x + self.lu.solve(residual)
         self.lu = _factorise(K)
         return self.lu.solve(b)
@@ -88,6 +97,13 @@ def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
         A new y.  Raises SolverError naming the time if Newton fails.
     """
     return _equilibrium(system, y, drive, t, tol, maxiter)[0]
+
+
+def equilibrium(system, y, drive, t=0.0):
+    """:func:`equilibrate`, and the last factor of the positions' stiffness (a
+    :class:`_Kept` from LARGE_POSITIONS positions on, else None) to pass to
+    :func:`at_segment_start` for the rates at the same state."""
+    return _equilibrium(system, y, drive, t)
 
 
 def _equilibrium(system, y, drive, t, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
@@ -167,9 +183,13 @@ def rates(system, y, drive, drive_rate, kept=None):
     return yd
 
 
-def at_segment_start(system, y, drive, t):
+def at_segment_start(system, y, drive, t, kept=None):
     """(y, ydot) consistent at time t of a segment with drive ``drive``
-    (a :class:`~daetissue.dae.drive.SegmentDrive`): equilibrium, then rates."""
+    (a :class:`~daetissue.dae.drive.SegmentDrive`): equilibrium, then rates.
+
+    ``kept``: the factor of this system's positions' stiffness near y (the
+    :func:`equilibrium` that brought y there), for the rates when y is already in
+    equilibrium (no Newton iteration here, hence no factor of its own)."""
     vector = drive.at(t)
-    y, kept = _equilibrium(system, y, vector, t)
-    return y, rates(system, y, vector, drive.rate(t), kept)
+    y, own = _equilibrium(system, y, vector, t)
+    return y, rates(system, y, vector, drive.rate(t), own if own is not None else kept)

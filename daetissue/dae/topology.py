@@ -125,6 +125,7 @@ class Topology:
     held_removed: np.ndarray = field(repr=False,
                                      default_factory=lambda: np.zeros(0, np.int64))
     _plans: tuple | None = field(repr=False, default=None, compare=False)
+    _mesh_edges: np.ndarray | None = field(repr=False, default=None, compare=False)
 
     @property
     def n_roots(self) -> int:
@@ -159,6 +160,13 @@ class Topology:
                      self.tol - removed),
             orientation(x, self.peelable, peelable) - HYSTERESIS,
             orientation(x, self.corners, corners) + HYSTERESIS])
+
+    def mesh_edges(self, n: int) -> np.ndarray:
+        """:func:`edge_set` of ``mesh`` (n nodes), computed once: a stop asks for it
+        at every rebuild of its cascade (:func:`undone`, :func:`triangulate`)."""
+        if self._mesh_edges is None:
+            self._mesh_edges = edge_set(self.mesh, n)
+        return self._mesh_edges
 
     def holds(self, triangles: np.ndarray, n: int) -> np.ndarray:
         """Whether the filter decision of each of ``triangles`` (of ``mesh``) is held."""
@@ -504,10 +512,9 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
     n = len(x)
     if x.ndim != 2 or x.shape[1] != 2:
         raise ValueError(f"positions must be (nodes, 2), got {x.shape}")
-    edges = (previous.mesh if previous is not None else None)
     keys = None
-    if edges is not None:
-        keys = edge_set(edges, n)
+    if previous is not None and previous.mesh is not None:
+        keys = previous.mesh_edges(n)
     elif prefer is not None:
         keys = np.unique(edge_keys(prefer, n))
     held = np.zeros(0, np.int64) if previous is None else previous.held
@@ -542,6 +549,31 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
                     np.intersect1d(held_removed, triangle_keys(mesh[~keep & band], n)))
 
 
+def stands(topology: Topology, x: np.ndarray) -> bool:
+    """Whether ``triangulate(x, topology.tol, topology.boundary, previous=topology)``
+    would return ``topology`` itself, decided without triangulating: every root
+    function > 0 at x (no flip, no peel, no filter decision changes, no held value
+    left its band), the mesh still a triangulation of x that the rule starts from
+    (every triangle and hull corner counterclockwise by more than HYSTERESIS, as
+    :func:`_reusable` asks), and every held filter decision within its band (kept
+    triangles inside the kept set are not watched by the roots).  Costs one roots
+    evaluation (0.5 ms at 2000 cells, against 20 ms for the rule)."""
+    x = np.asarray(x, float)
+    n = len(x)
+    if topology.n_roots and topology.roots(x).min() <= 0:
+        return False
+    corners = topology.corners
+    if orientation(x, topology.mesh).min(initial=np.inf) <= HYSTERESIS or (
+            len(corners) and orientation(x, corners).min() <= HYSTERESIS):
+        return False
+    held = np.union1d(topology.held_kept, topology.held_removed)
+    if len(held):
+        triangles = topology.mesh[np.isin(triangle_keys(topology.mesh, n), held)]
+        if (np.abs(ratio(x, triangles) - topology.tol) > RATIO_MARGIN).any():
+            return False
+    return True
+
+
 def still_held(x: np.ndarray, quads: np.ndarray, held: np.ndarray, n: int) -> np.ndarray:
     """The keys of ``held`` that are interior edges a-b of ``quads`` with in-circle
     values within the band |value| <= HOLD_MARGIN at x (a hold ends when its edge is
@@ -559,11 +591,12 @@ def undone(start: Topology, now: Topology, rule: Topology, n: int):
     (k, 2) pairs, and the triangles of ``now``'s whose filter decision (kept or
     removed) the stop changed and ``rule`` changes back, (h, 3): what the driver holds
     (daetissue.solvers.driver, ``Remodeller.at_stop``)."""
-    made = np.setdiff1d(edge_set(now.mesh, n), edge_set(start.mesh, n))
-    edges = np.setdiff1d(made, edge_set(rule.mesh, n))
+    # edge and triangle keys are unique within one triangulation
+    made = np.setdiff1d(now.mesh_edges(n), start.mesh_edges(n), assume_unique=True)
+    edges = np.setdiff1d(made, rule.mesh_edges(n), assume_unique=True)
     key = triangle_keys(now.mesh, n)
-    kept = lambda t: np.isin(key, triangle_keys(t.triangles, n))
-    within = lambda t: np.isin(key, triangle_keys(t.mesh, n))
+    kept = lambda t: np.isin(key, triangle_keys(t.triangles, n), assume_unique=True)
+    within = lambda t: np.isin(key, triangle_keys(t.mesh, n), assume_unique=True)
     changed = within(start) & (kept(start) != kept(now))
     back = changed & within(rule) & (kept(rule) != kept(now))
     return np.column_stack([edges // n, edges % n]), now.mesh[back]

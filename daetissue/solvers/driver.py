@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from ..dae.consistent import at_segment_start, equilibrate
+from ..dae.consistent import at_segment_start, equilibrate, equilibrium
 from ..dae.diagnosis import domain_exit
 from ..dae.layout import DETACHED, FREE
 from ..errors import SolverError
@@ -88,6 +88,7 @@ class Remodeller:
         self.cost = dict.fromkeys(COST_PARTS, 0.0)
         self.cost_cpu = dict.fromkeys(COST_PARTS, 0.0)
         self._clock = {}
+        self.factor = None      # the factor of the last rebuilt system's stiffness
 
     @staticmethod
     def positions(system, y, drive_vector):
@@ -112,10 +113,25 @@ class Remodeller:
         self._stop("triangulate")
         return top
 
+    def _stands(self, x):
+        """Whether the topology in force is the rule's answer at x, from its roots
+        (daetissue.dae.topology.stands; timed as triangulation)."""
+        from ..dae.topology import stands
+
+        self._start("triangulate")
+        answer = stands(self.topology, x)
+        self._stop("triangulate")
+        return answer
+
     def changed(self, system, t, y, drive):
         """Whether the rule's bars at (t, y) differ from the system's (the staggered
         check of the theta-scheme, after each step)."""
-        top = self._triangulate(self.positions(system, y, drive.at(t)))
+        x = self.positions(system, y, drive.at(t))
+        # the topology in force is the rule's answer at x, untriangulated (its bars
+        # are the system's except after an unsettled stop)
+        if same_bars(self.topology.bars, system.layout.bars_all) and self._stands(x):
+            return False
+        top = self._triangulate(x)
         return not same_bars(top.bars, system.layout.bars_all)
 
     def just_after(self, system, t, y, yd, drive):
@@ -155,10 +171,15 @@ class Remodeller:
         start, first, told, holding = self.topology, None, [], False
         stopped = (system, y, x)
         for _ in range(CASCADE_LIMIT):
-            top = self._triangulate(x)
+            if first is not None and self._stands(x):
+                # after a rebuild, the rebuilt topology is still the rule's answer at
+                # the re-equilibrated positions (its roots say so): settled
+                top = self.topology
+            else:
+                top = self._triangulate(x)
             if first is None:
                 first = top
-            else:
+            elif top is not self.topology:
                 # after a rebuild: a flip moves the equilibrium, and the rule may flip
                 # it back (or the filter's r/R its decision); what this stop changed is
                 # held instead, while within the margins
@@ -205,7 +226,11 @@ class Remodeller:
             if self.integrator.retopologised():
                 return system, y, yd
         self._start("equilibrate")
-        y, yd = at_segment_start(system, y, drive, t)
+        # the rates solve with the last rebuild's factor of K (refined to a fresh
+        # solve's accuracy, dae/consistent.py) rather than factorising K once more
+        y, yd = at_segment_start(system, y, drive, t, self.factor if (
+            removed_all or added_all) else None)
+        self.factor = None
         self._stop("equilibrate")
         if removed_all or added_all:
             self.stats["topology_changes"] += 1
@@ -295,7 +320,8 @@ class Remodeller:
         system = System(system.scene, layout=layout)
         self._stop("rebuild_system")
         self._start("equilibrate")
-        y_new = equilibrate(system, y_new, vector, t=t)
+        # the last factor of the new stiffness, kept for the rates (at_stop)
+        y_new, self.factor = equilibrium(system, y_new, vector, t=t)
         self._stop("equilibrate")
         self.topology = top
         return system, y_new, removed, added, (t, system, removed, added, lost, back)
