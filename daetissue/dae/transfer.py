@@ -39,8 +39,10 @@ def _directions(x, bars):
     return n, np.column_stack([n[:, 0] ** 2, 2 * n[:, 0] * n[:, 1], n[:, 1] ** 2])
 
 
-def nodal_tensors(x: np.ndarray, bars: np.ndarray, values: np.ndarray):
-    """Every node's least-squares tensors of the per-bar ``values`` (nb, k).
+def nodal_tensors(x: np.ndarray, bars: np.ndarray, values: np.ndarray, nodes=None):
+    """Every node's least-squares tensors of the per-bar ``values`` (nb, k), or those
+    of ``nodes`` only (their rows in that order: the same numbers, each node's bars
+    summed in the same order).
 
     Returns
     -------
@@ -53,11 +55,17 @@ def nodal_tensors(x: np.ndarray, bars: np.ndarray, values: np.ndarray):
     """
     x = np.asarray(x, float)
     bars = np.asarray(bars, np.int64).reshape(-1, 2)
-    V = np.asarray(values, float).reshape(len(bars), -1)
+    V = np.asarray(values, float)
+    V = V.reshape(len(bars), V.shape[1] if V.ndim == 2 else 1)      # also for no bar
     nn, k = len(x), V.shape[1]
     _, rows = _directions(x, bars)
     ends = bars.T.ravel()                                      # each bar at both ends
     R, W = np.concatenate([rows, rows]), np.concatenate([V, V])
+    if nodes is not None:
+        slot = np.full(nn, -1)
+        slot[nodes] = np.arange(len(nodes))
+        mine = slot[ends] >= 0
+        ends, R, W, nn = slot[ends][mine], R[mine], W[mine], len(nodes)
     A = np.zeros((nn, 3, 3))
     b = np.zeros((nn, 3, k))
     np.add.at(A, ends, R[:, :, None] * R[:, None, :])
@@ -115,9 +123,14 @@ def transfer(x: np.ndarray, bars_old: np.ndarray, values_old: np.ndarray,
     out[kept] = V[order[pos[kept]]]
     born = np.flatnonzero(~kept)
     if born.size:
-        tensors, mean, fitted = nodal_tensors(x, old, V)
+        # the tensors of the new bars' end nodes only, from the old bars at them
+        nodes, ends = np.unique(new[born], return_inverse=True)
+        ends = ends.reshape(-1, 2)
+        at = np.zeros(nn, bool)
+        at[nodes] = True
+        near = at[old[:, 0]] | at[old[:, 1]]
+        tensors, mean, fitted = nodal_tensors(x, old[near], V[near], nodes)
         _, rows = _directions(x, new[born])
-        ends = new[born]
         if rule == "mean":
             fitted = np.zeros_like(fitted)
         elif rule != "tensor":
@@ -127,7 +140,7 @@ def transfer(x: np.ndarray, bars_old: np.ndarray, values_old: np.ndarray,
                           mean[e]) for e in ends.T]
         alone = ~np.isfinite(guess[0]) & ~np.isfinite(guess[1])
         if alone.any():
-            i, j = ends[np.flatnonzero(alone.any(axis=1))[0]]
+            i, j = new[born][np.flatnonzero(alone.any(axis=1))[0]]
             raise ValueError(f"new bar {i}-{j}: neither node had a bar before, nothing "
                              f"to transfer from")
         with np.errstate(invalid="ignore"):

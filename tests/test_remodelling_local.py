@@ -1,14 +1,20 @@
-"""The rule's answer decided from the root functions (daetissue.dae.topology.stands):
-where every root of a topology is > 0 (and its mesh is still a triangulation of the
-positions), the rule there returns that very topology -- the driver then skips the
-triangulation after a rebuild (solvers/driver.py, Remodeller.at_stop) and after a
-theta step (Remodeller.changed)."""
+"""Work at a topology change kept to what the change touches, with the same answers.
+
+* The rule's answer decided from the root functions (daetissue.dae.topology.stands):
+  where every root of a topology is > 0 (and its mesh is still a triangulation of the
+  positions), the rule there returns that very topology -- the driver then skips the
+  triangulation after a rebuild (solvers/driver.py, Remodeller.at_stop) and after a
+  theta step (Remodeller.changed).
+* The transfer fits the nodal tensors of the new bars' end nodes only
+  (daetissue.dae.transfer): bit for bit the values of every node's fit.
+"""
 
 import numpy as np
 import pytest
 
 from daetissue.dae.topology import (HYSTERESIS, initial_topology, orientation, stands,
                                     triangulate)
+from daetissue.dae.transfer import nodal_tensors, transfer
 from daetissue.scene.points import points_geometry
 from daetissue.scene.synthetic import make_tissue
 
@@ -72,3 +78,28 @@ def test_a_mesh_triangle_turned_inside_out_does_not_stand():
     x[t[0]] = b + c - a
     assert orientation(x, topo.mesh).min() <= HYSTERESIS
     assert not stands(topo, x)
+
+
+def test_the_transfer_fits_only_the_new_bars_nodes_with_the_same_numbers():
+    P = make_tissue(150, seed=1)
+    old = triangulate(P, 0.2).bars
+    x = P + 0.3 * np.column_stack([P[:, 1], np.zeros(len(P))])       # a shear
+    new = triangulate(x, 0.2).bars
+    rng = np.random.default_rng(2)
+    values = rng.uniform(0.5, 1.5, (len(old), 2))
+    tensors, mean, fitted = nodal_tensors(x, old, values)              # every node
+    nodes = np.array([7, 3, 40, 41, 149])
+    local = nodal_tensors(x, old, values, nodes)
+    for whole, part in zip((tensors, mean, fitted), local):
+        np.testing.assert_array_equal(part, whole[nodes])
+    # a new bar: the mean of its two ends' values along it, from every node's fit
+    out = transfer(x, old, values, new)
+    born = ~np.isin(new[:, 0] * 150 + new[:, 1], old[:, 0] * 150 + old[:, 1])
+    assert born.sum() > 10
+    d = x[new[born, 1]] - x[new[born, 0]]
+    n = d / np.linalg.norm(d, axis=1)[:, None]
+    rows = np.column_stack([n[:, 0] ** 2, 2 * n[:, 0] * n[:, 1], n[:, 1] ** 2])
+    ends = [np.where(fitted[e][:, None], np.einsum("bm,bmk->bk", rows,
+                                                  np.nan_to_num(tensors[e])), mean[e])
+            for e in new[born].T]
+    np.testing.assert_array_equal(out[born], 0.5 * (ends[0] + ends[1]))
