@@ -345,18 +345,29 @@ def context_of(k, run):
             "condition": None if run.condition is None else asdict(run.condition)}
 
 
+def _canonical(bars):
+    """Bars as rows i < j sorted lexicographically (the rule's own order, returned as
+    it is: a check instead of two sorts per call)."""
+    a = np.asarray(bars, np.int64).reshape(-1, 2)
+    if len(a) and (a[:, 0] < a[:, 1]).all():
+        key = a[:, 0] * (a[:, 1].max() + 1) + a[:, 1]
+        if (key[1:] > key[:-1]).all():
+            return a
+    a = np.sort(a, axis=1)
+    return a[np.lexsort(a.T[::-1])]
+
+
 def _key(bars):
     """A hashable key of a list of bars (in any order)."""
-    a = np.sort(np.asarray(bars, np.int64), axis=1)
-    return a[np.lexsort(a.T[::-1])].tobytes()
+    return _canonical(bars).tobytes()
 
 
 def same_bars(a, b):
     """Whether two (bars, 2) lists of node pairs hold the same bars (in any order)."""
-    a, b = np.sort(np.asarray(a), axis=1), np.sort(np.asarray(b), axis=1)
+    a, b = np.asarray(a), np.asarray(b)
     if a.shape != b.shape:
         return False
-    return np.array_equal(a[np.lexsort(a.T[::-1])], b[np.lexsort(b.T[::-1])])
+    return np.array_equal(a, b) or np.array_equal(_canonical(a), _canonical(b))
 
 
 def _restored(context):
