@@ -24,7 +24,12 @@ Cases, each in its own process (peak memory is the process's):
         [--cases hold shear release]
 
 writes docs/figures/remodelling.json (the rows of the cases not run are kept from its
-last version), remodelling_release.png and remodelling_tissue.png.  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+last version), remodelling_release.png and remodelling_tissue.png.
+
+    python studies/remodelling.py --old OTHER_CHECKOUT [--cells 2000] [--repeats 2]
+
+runs only the hold with remodelling, by the other checkout's code and by this tree's,
+alternately (docs/figures/remodelling_old.json).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
 """
 
 import argparse
@@ -166,14 +171,15 @@ def rule_check(result):
             "largest_held_incircle_value": round(float(worst), 4)}
 
 
-def run_case(case, cells, remodel, out):
-    """``one`` in a fresh process (its own peak memory)."""
-    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+def run_case(case, cells, remodel, out, root=ROOT):
+    """``one`` in a fresh process (its own peak memory), with the package and this
+    study of the tree ``root`` (another checkout: its code, side by side)."""
+    code = (f"import sys, json; sys.path.insert(0, {str(Path(root) / 'studies')!r}); "
             f"import remodelling as r; "
             f"print(json.dumps(r.one({case!r}, {cells}, {remodel}, {str(out)!r})))")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(root)}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=env, cwd=ROOT)
+                          env=env, cwd=root)
     if done.returncode:
         raise RuntimeError(done.stderr[-2000:])
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -222,6 +228,34 @@ def pictures(release_dirs, path_curve, path_tissue):
     fig.savefig(path_tissue, dpi=120)
 
 
+def old_against_new(old, cells, repeats):
+    """The hold with remodelling by the code of checkout ``old`` and of this tree,
+    alternately (old first, then new first), each run in its own process; writes
+    docs/figures/remodelling_old.json with the medians of the CPU times, and the end
+    force differences of each pair."""
+    work = Path(tempfile.mkdtemp(prefix="remodelling-old-"))
+    rows = []
+    for k in range(repeats):
+        for tree in ((old, ROOT) if k % 2 == 0 else (ROOT, old)):
+            row = run_case("hold", cells, True, work / f"{k}-{Path(tree).name}", tree)
+            row["tree"] = "new" if tree == ROOT else "old"
+            row["load"] = os.getloadavg()[0]
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    cpu = {t: float(np.median([r["cpu_s"] for r in rows if r["tree"] == t]))
+           for t in ("old", "new")}
+    force = {t: [r["force_end"] for r in rows if r["tree"] == t] for t in ("old", "new")}
+    summary = {"command": f"python studies/remodelling.py --old {old} --cells {cells} "
+                          f"--repeats {repeats}",
+               "rows": rows, "cpu_s_median": cpu,
+               "cpu_ratio_new_over_old": round(cpu["new"] / cpu["old"], 3),
+               "force_end_difference": [abs(a - b) for a, b in zip(force["old"],
+                                                                   force["new"])]}
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    (FIGURES / "remodelling_old.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if k != "rows"}))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=2000)
@@ -229,7 +263,13 @@ def main(argv=None):
     parser.add_argument("--cases", nargs="+", default=["hold", "shear", "release"])
     parser.add_argument("--repeats", type=int, default=3,
                         help="runs of the hold case with and without, alternately")
+    parser.add_argument("--old", type=Path, default=None,
+                        help="another checkout: the hold with remodelling by its code "
+                             "and by this tree's, alternately, REPEATS pairs "
+                             "(remodelling_old.json); nothing else is run")
     args = parser.parse_args(argv)
+    if args.old is not None:
+        return old_against_new(args.old, args.cells, args.repeats)
     sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
         {"hold": args.cells, "shear": 500, "release": 300}
     work = Path(tempfile.mkdtemp(prefix="remodelling-study-"))
