@@ -351,10 +351,11 @@ def _lawson(x, tri, prefer=None, held=()):
     raise RuntimeError(f"the Lawson flips did not settle in {MAX_ROUNDS} rounds")
 
 
-def _hull(tri, n):
+def _hull(tri, n, interior=None):
     """Peelable hull triangles (one hull edge, third node inside) and the hull corners
-    (a, b, c): b between its hull neighbours, counterclockwise."""
-    _, _, lone_uv, lone = _interior(tri, n)
+    (a, b, c): b between its hull neighbours, counterclockwise (``interior``: the
+    triangulation's :func:`_interior`, if already known)."""
+    _, _, lone_uv, lone = _interior(tri, n) if interior is None else interior
     on_hull = np.zeros(n, bool)
     on_hull[lone_uv.ravel()] = True
     t_of = lone // 3
@@ -456,11 +457,14 @@ def _reusable(x, previous):
 def _settle(x, tri, prefer, hull, held=()):
     """Peel (if ``hull``) and flip (``held`` edges only below -HOLD_MARGIN) until neither
     changes anything."""
+    flipped = None              # what the flips last returned: its last round flipped none
     for _ in range(MAX_ROUNDS):
         before = tri
         if hull:
             tri = _peel(x, tri)
-        tri = _lawson(x, tri, prefer, held)
+        if tri is flipped:      # nothing peeled since: the flips would find none again
+            return canonical(tri)
+        tri = flipped = _lawson(x, tri, prefer, held)
         if len(tri) == len(before) and np.array_equal(tri, before):
             return canonical(tri)
     raise RuntimeError(f"peeling and flipping did not settle in {MAX_ROUNDS} rounds")
@@ -538,8 +542,9 @@ def triangulate(x: np.ndarray, tol: float, boundary: bool = True,
     mesh = _settle(x, _reusable(x, previous), keys, hull=True, held=held)
     keep, exposed = _filter(x, mesh, filter_limits(mesh, tol, held_kept, held_removed, n))
     kept = mesh[keep]
-    quads, _, _, _ = _interior(mesh, n)
-    peelable, corners = _hull(mesh, n)
+    interior = _interior(mesh, n)
+    quads = interior[0]
+    peelable, corners = _hull(mesh, n, interior)
     # a filter decision stays held while it stands and r/R is within its band
     band = np.abs(ratio(x, mesh) - tol) <= RATIO_MARGIN
     return Topology(kept, bars_of(kept, n), True, float(tol), mesh, quads,
