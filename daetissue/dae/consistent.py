@@ -34,18 +34,22 @@ CONTRACTION = 0.1            # a kept factor is refactorised when Newton's resid
                              # falls by less than this factor in one iteration
 REFINE_TOL = 1e-15           # a solve with a kept factor is refined until max|b - K x|
                              # is below this times max(|K| |x|), the backward error of
-REFINE_MAXITER = 8           # a fresh LU solve; failing that within these corrections,
-                             # or when one falls by less than CONTRACTION, K is
-                             # factorised afresh.  The rates after a remodelling change
-                             # (the factor of Newton's first iterate) contract by
-                             # 0.003-0.01 a correction from 1e-5-1e-3: 5-7 corrections,
-                             # ~5 ms against a 13 ms factorisation at 2000 cells
+REFINE_MAXITER = 4           # a fresh LU solve; failing that within these corrections
+                             # (after GMRES, below), K is factorised afresh
+REFINE_KRYLOV = 12           # GMRES iterations preconditioned by the kept factor before
+                             # those corrections.  The rates after a remodelling change
+                             # (the factor of Newton's first iterate) contract by only
+                             # 0.003-0.05 a plain correction: 4 of them refactorised 147
+                             # of 170 rate solves of a 1000-cell stretch; GMRES reaches
+                             # the accuracy in 3-8 iterations (every one of 101 solves,
+                             # a 1000-cell stretch to t = 3 s)
 
 
 class _Kept:
-    """The factor of one positions' stiffness K_f, solving with another K close to it
-    by iterative refinement x += K_f^-1 (b - K x) to REFINE_TOL (a fresh
-    factorisation if that fails)."""
+    """The factor of one positions' stiffness K_f, solving with another K close to it:
+    GMRES preconditioned by K_f (REFINE_KRYLOV iterations at most), then iterative
+    refinement x += K_f^-1 (b - K x) to REFINE_TOL (a fresh factorisation if that
+    fails)."""
 
     def __init__(self, K):
         self.lu = _factorise(K)
@@ -53,15 +57,18 @@ class _Kept:
     def solve(self, K, b):
         x = self.lu.solve(b)
         absK = abs(K)
-        last = np.inf
+        accurate = lambda x, r: np.abs(r).max() <= REFINE_TOL * (absK @ np.abs(x)).max()
+        if not accurate(x, b - K @ x):
+            # K - K_f is mostly the few bars' worth of change: a Krylov space of the
+            # preconditioned K captures it in a few iterations, where the plain
+            # corrections below contract slowly
+            M = spla.LinearOperator(K.shape, self.lu.solve)
+            x, _ = spla.gmres(K, b, x0=x, M=M, rtol=REFINE_TOL, atol=0.0,
+                              restart=REFINE_KRYLOV, maxiter=1)
         for _ in range(REFINE_MAXITER):
             residual = b - K @ x
-            size = np.abs(residual).max()
-            if size <= REFINE_TOL * (absK @ np.abs(x)).max():
+            if accurate(x, residual):
                 return x
-            if size > CONTRACTION * last:           # too slow to be worth it
-                break
-            last = size
             x = x + self.lu.solve(residual)
         self.lu = _factorise(K)
         return self.lu.solve(b)
