@@ -29,7 +29,13 @@ last version), remodelling_release.png and remodelling_tissue.png.
     python studies/remodelling.py --old OTHER_CHECKOUT [--cells 2000] [--repeats 2]
 
 runs only the hold with remodelling, by the other checkout's code and by this tree's,
-alternately (docs/figures/remodelling_old.json).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+alternately (docs/figures/remodelling_old.json).
+
+    python studies/remodelling.py --counts END [--cells 2000] [--old OTHER_CHECKOUT]
+        [--restart-step X]
+
+runs only the stretch to END s (<= 5) and counts factorisations, triangulations and
+how often a rebuilt topology stood, by this tree (and the other one's code).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
 """
 
 import argparse
@@ -228,6 +234,48 @@ def pictures(release_dirs, path_curve, path_tissue):
     fig.savefig(path_tissue, dpi=120)
 
 
+def counts(cells, end, restart_step=None):
+    """The stretch of the hold up to ``end`` (<= 5 s: the strain ramp to 0.1 end) with
+    remodelling, in this process, counting what a change costs in calls: sparse
+    factorisations in dae/consistent.py, rule triangulations, and where the tree has
+    it, how often the rebuilt topology stood (topology.stands); ``restart_step``
+    overrides solvers/ida.py RESTART_STEP."""
+    import daetissue
+    from daetissue.dae import consistent, topology
+    from daetissue.solvers import ida
+
+    if restart_step is not None:
+        ida.RESTART_STEP = restart_step
+    calls = {"factorisations": 0, "triangulations": 0, "stands": 0, "stood": 0}
+
+    def counted(module, name, key, true_key=None):
+        fn = getattr(module, name, None)
+        if fn is None:
+            return
+
+        def wrapper(*args, **kwargs):
+            out = fn(*args, **kwargs)
+            calls[key] += 1
+            if true_key is not None:
+                calls[true_key] += bool(out)
+            return out
+        setattr(module, name, wrapper)
+
+    counted(consistent, "_factorise", "factorisations")
+    counted(topology, "triangulate", "triangulations")
+    counted(topology, "stands", "stands", "stood")
+    ramp = min(end, 5.0)
+    scene = scene_of(cells, {"strain": [[0.0, 0.0], [ramp, 0.1 * ramp]], "end": end})
+    cpu = time.process_time()
+    result = daetissue.simulate(scene, "ida")
+    return {"cells": cells, "end": end, "restart_step": ida.RESTART_STEP,
+            "cpu_s": round(time.process_time() - cpu, 2), "steps": result.steps,
+            "changes": result.stats.get("topology_changes"),
+            "stops": result.stats.get("topology_stops"),
+            "force_end": float(result.force[-1]), **calls,
+            "load": os.getloadavg()[0]}
+
+
 def old_against_new(old, cells, repeats):
     """The hold with remodelling by the code of checkout ``old`` and of this tree,
     alternately (old first, then new first), each run in its own process; writes
@@ -267,7 +315,25 @@ def main(argv=None):
                         help="another checkout: the hold with remodelling by its code "
                              "and by this tree's, alternately, REPEATS pairs "
                              "(remodelling_old.json); nothing else is run")
+    parser.add_argument("--counts", type=float, default=None, metavar="END",
+                        help="only the stretch to END s with call counts (counts()), "
+                             "by this tree and, with --old, the other one")
+    parser.add_argument("--restart-step", type=float, default=None,
+                        help="with --counts: solvers/ida.py RESTART_STEP")
     args = parser.parse_args(argv)
+    if args.counts is not None:
+        trees = [ROOT] + ([args.old] if args.old is not None else [])
+        for tree in trees:
+            code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+                    f"import remodelling as r; print(json.dumps(r.counts({args.cells}, "
+                    f"{args.counts}, {args.restart_step})))")
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                  text=True, env={**os.environ, "PYTHONPATH": str(tree)},
+                                  cwd=tree)
+            if done.returncode:
+                raise RuntimeError(done.stderr[-2000:])
+            print(str(tree), done.stdout.strip().splitlines()[-1], flush=True)
+        return
     if args.old is not None:
         return old_against_new(args.old, args.cells, args.repeats)
     sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
