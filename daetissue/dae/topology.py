@@ -559,8 +559,9 @@ def stands(topology: Topology, x: np.ndarray) -> bool:
     would return ``topology`` itself, decided without triangulating: every root
     function > 0 at x (no flip, no peel, no filter decision changes, no held value
     left its band), the mesh still a triangulation of x that the rule starts from
-    (every triangle and hull corner counterclockwise by more than HYSTERESIS, as
-    :func:`_reusable` asks), and every held filter decision within its band (kept
+    (every triangle and hull corner counterclockwise by more than HYSTERESIS, every
+    node a vertex, as :func:`_reusable` asks), and every held filter decision within
+    its band (kept
     triangles inside the kept set are not watched by the roots).  Costs one roots
     evaluation (0.5 ms at 2000 cells, against 20 ms for the rule)."""
     x = np.asarray(x, float)
@@ -571,6 +572,8 @@ def stands(topology: Topology, x: np.ndarray) -> bool:
     if orientation(x, topology.mesh).min(initial=np.inf) <= HYSTERESIS or (
             len(corners) and orientation(x, corners).min() <= HYSTERESIS):
         return False
+    if topology.boundary and np.bincount(topology.mesh.ravel(), minlength=n).min() == 0:
+        return False                    # a node off the mesh: the rule starts from qhull
     held = np.union1d(topology.held_kept, topology.held_removed)
     if len(held):
         triangles = topology.mesh[np.isin(triangle_keys(topology.mesh, n), held)]
