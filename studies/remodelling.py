@@ -24,7 +24,18 @@ Cases, each in its own process (peak memory is the process's):
         [--cases hold shear release]
 
 writes docs/figures/remodelling.json (the rows of the cases not run are kept from its
-last version), remodelling_release.png and remodelling_tissue.png.  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+last version), remodelling_release.png and remodelling_tissue.png.
+
+    python studies/remodelling.py --old OTHER_CHECKOUT [--cells 2000] [--repeats 2]
+
+runs only the hold with remodelling, by the other checkout's code and by this tree's,
+alternately (docs/figures/remodelling_old.json).
+
+    python studies/remodelling.py --counts END [--cells 2000] [--old OTHER_CHECKOUT]
+        [--restart-step X]
+
+runs only the stretch to END s (<= 5) and counts factorisations, triangulations and
+how often a rebuilt topology stood, by this tree (and the other one's code).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
 """
 
 import argparse
@@ -166,14 +177,15 @@ def rule_check(result):
             "largest_held_incircle_value": round(float(worst), 4)}
 
 
-def run_case(case, cells, remodel, out):
-    """``one`` in a fresh process (its own peak memory)."""
-    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+def run_case(case, cells, remodel, out, root=ROOT):
+    """``one`` in a fresh process (its own peak memory), with the package and this
+    study of the tree ``root`` (another checkout: its code, side by side)."""
+    code = (f"import sys, json; sys.path.insert(0, {str(Path(root) / 'studies')!r}); "
             f"import remodelling as r; "
             f"print(json.dumps(r.one({case!r}, {cells}, {remodel}, {str(out)!r})))")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(root)}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=env, cwd=ROOT)
+                          env=env, cwd=root)
     if done.returncode:
         raise RuntimeError(done.stderr[-2000:])
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -222,6 +234,76 @@ def pictures(release_dirs, path_curve, path_tissue):
     fig.savefig(path_tissue, dpi=120)
 
 
+def counts(cells, end, restart_step=None):
+    """The stretch of the hold up to ``end`` (<= 5 s: the strain ramp to 0.1 end) with
+    remodelling, in this process, counting what a change costs in calls: sparse
+    factorisations in dae/consistent.py, rule triangulations, and where the tree has
+    it, how often the rebuilt topology stood (topology.stands); ``restart_step``
+    overrides solvers/ida.py RESTART_STEP."""
+    import daetissue
+    from daetissue.dae import consistent, topology
+    from daetissue.solvers import ida
+
+    if restart_step is not None:
+        ida.RESTART_STEP = restart_step
+    calls = {"factorisations": 0, "triangulations": 0, "stands": 0, "stood": 0}
+
+    def counted(module, name, key, true_key=None):
+        fn = getattr(module, name, None)
+        if fn is None:
+            return
+
+        def wrapper(*args, **kwargs):
+            out = fn(*args, **kwargs)
+            calls[key] += 1
+            if true_key is not None:
+                calls[true_key] += bool(out)
+            return out
+        setattr(module, name, wrapper)
+
+    counted(consistent, "_factorise", "factorisations")
+    counted(topology, "triangulate", "triangulations")
+    counted(topology, "stands", "stands", "stood")
+    ramp = min(end, 5.0)
+    scene = scene_of(cells, {"strain": [[0.0, 0.0], [ramp, 0.1 * ramp]], "end": end})
+    cpu = time.process_time()
+    result = daetissue.simulate(scene, "ida")
+    return {"cells": cells, "end": end, "restart_step": ida.RESTART_STEP,
+            "cpu_s": round(time.process_time() - cpu, 2), "steps": result.steps,
+            "changes": result.stats.get("topology_changes"),
+            "stops": result.stats.get("topology_stops"),
+            "force_end": float(result.force[-1]), **calls,
+            "load": os.getloadavg()[0]}
+
+
+def old_against_new(old, cells, repeats):
+    """The hold with remodelling by the code of checkout ``old`` and of this tree,
+    alternately (old first, then new first), each run in its own process; writes
+    docs/figures/remodelling_old.json with the medians of the CPU times, and the end
+    force differences of each pair."""
+    work = Path(tempfile.mkdtemp(prefix="remodelling-old-"))
+    rows = []
+    for k in range(repeats):
+        for tree in ((old, ROOT) if k % 2 == 0 else (ROOT, old)):
+            row = run_case("hold", cells, True, work / f"{k}-{Path(tree).name}", tree)
+            row["tree"] = "new" if tree == ROOT else "old"
+            row["load"] = os.getloadavg()[0]
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    cpu = {t: float(np.median([r["cpu_s"] for r in rows if r["tree"] == t]))
+           for t in ("old", "new")}
+    force = {t: [r["force_end"] for r in rows if r["tree"] == t] for t in ("old", "new")}
+    summary = {"command": f"python studies/remodelling.py --old {old} --cells {cells} "
+                          f"--repeats {repeats}",
+               "rows": rows, "cpu_s_median": cpu,
+               "cpu_ratio_new_over_old": round(cpu["new"] / cpu["old"], 3),
+               "force_end_difference": [abs(a - b) for a, b in zip(force["old"],
+                                                                   force["new"])]}
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    (FIGURES / "remodelling_old.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if k != "rows"}))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=2000)
@@ -229,7 +311,31 @@ def main(argv=None):
     parser.add_argument("--cases", nargs="+", default=["hold", "shear", "release"])
     parser.add_argument("--repeats", type=int, default=3,
                         help="runs of the hold case with and without, alternately")
+    parser.add_argument("--old", type=Path, default=None,
+                        help="another checkout: the hold with remodelling by its code "
+                             "and by this tree's, alternately, REPEATS pairs "
+                             "(remodelling_old.json); nothing else is run")
+    parser.add_argument("--counts", type=float, default=None, metavar="END",
+                        help="only the stretch to END s with call counts (counts()), "
+                             "by this tree and, with --old, the other one")
+    parser.add_argument("--restart-step", type=float, default=None,
+                        help="with --counts: solvers/ida.py RESTART_STEP")
     args = parser.parse_args(argv)
+    if args.counts is not None:
+        trees = [ROOT] + ([args.old] if args.old is not None else [])
+        for tree in trees:
+            code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+                    f"import remodelling as r; print(json.dumps(r.counts({args.cells}, "
+                    f"{args.counts}, {args.restart_step})))")
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                  text=True, env={**os.environ, "PYTHONPATH": str(tree)},
+                                  cwd=tree)
+            if done.returncode:
+                raise RuntimeError(done.stderr[-2000:])
+            print(str(tree), done.stdout.strip().splitlines()[-1], flush=True)
+        return
+    if args.old is not None:
+        return old_against_new(args.old, args.cells, args.repeats)
     sizes = {"hold": 300, "shear": 150, "release": 120} if args.quick else \
         {"hold": args.cells, "shear": 500, "release": 300}
     work = Path(tempfile.mkdtemp(prefix="remodelling-study-"))

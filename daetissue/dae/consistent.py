@@ -9,8 +9,10 @@ Both solve with the positions' tangent stiffness K = dF_x/dx at fixed states.  F
 LARGE_POSITIONS positions on (docs/performance.md, "Scale"), K is factorised with
 minimum degree on K^T + K (SuperLU's symmetric mode, as the preconditioner's first
 factorisation), the factor is kept across Newton iterations while the residual
-contracts (modified Newton), and the rates solve with the equilibrium's last factor,
-refined to the accuracy of a fresh solve.  Below, every solve factorises K afresh by
+contracts (modified Newton), and the rates solve with the equilibrium's last factor
+(GMRES preconditioned by it, then refined) to the accuracy of a fresh solve; after a
+remodelling change the driver passes the factor of the rebuild's equilibrium on to the
+rates (:func:`at_segment_start` ``kept``).  Below, every solve factorises K afresh by
 SciPy's default COLAMD, as before: small systems are bit-identical.
 """
 
@@ -34,14 +36,22 @@ CONTRACTION = 0.1            # a kept factor is refactorised when Newton's resid
                              # falls by less than this factor in one iteration
 REFINE_TOL = 1e-15           # a solve with a kept factor is refined until max|b - K x|
                              # is below this times max(|K| |x|), the backward error of
-REFINE_MAXITER = 4           # a fresh LU solve; failing that within these corrections,
-                             # K is factorised afresh
+REFINE_MAXITER = 4           # a fresh LU solve; failing that within these corrections
+                             # (after GMRES, below), K is factorised afresh
+REFINE_KRYLOV = 12           # GMRES iterations preconditioned by the kept factor before
+                             # those corrections.  The rates after a remodelling change
+                             # (the factor of Newton's first iterate) contract by only
+                             # 0.003-0.05 a plain correction: 4 of them refactorised 147
+                             # of 170 rate solves of a 1000-cell stretch; GMRES reaches
+                             # the accuracy in 3-8 iterations (every one of 101 solves,
+                             # a 1000-cell stretch to t = 3 s)
 
 
 class _Kept:
-    """The factor of one positions' stiffness K_f, solving with another K close to it
-    by iterative refinement x += K_f^-1 (b - K x) to REFINE_TOL (a fresh
-    factorisation if that fails)."""
+    """The factor of one positions' stiffness K_f, solving with another K close to it:
+    GMRES preconditioned by K_f (REFINE_KRYLOV iterations at most), then iterative
+    refinement x += K_f^-1 (b - K x) to REFINE_TOL (a fresh factorisation if that
+    fails)."""
 
     def __init__(self, K):
         self.lu = _factorise(K)
@@ -49,9 +59,17 @@ class _Kept:
     def solve(self, K, b):
         x = self.lu.solve(b)
         absK = abs(K)
+        accurate = lambda x, r: np.abs(r).max() <= REFINE_TOL * (absK @ np.abs(x)).max()
+        if not accurate(x, b - K @ x):
+            # K - K_f is mostly the few bars' worth of change: a Krylov space of the
+            # preconditioned K captures it in a few iterations, where the plain
+            # corrections below contract slowly
+            M = spla.LinearOperator(K.shape, self.lu.solve)
+            x, _ = spla.gmres(K, b, x0=x, M=M, rtol=REFINE_TOL, atol=0.0,
+                              restart=REFINE_KRYLOV, maxiter=1)
         for _ in range(REFINE_MAXITER):
             residual = b - K @ x
-            if np.abs(residual).max() <= REFINE_TOL * (absK @ np.abs(x)).max():
+            if accurate(x, residual):
                 return x
             x = x + self.lu.solve(residual)
         self.lu = _factorise(K)
@@ -88,6 +106,13 @@ def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
         A new y.  Raises SolverError naming the time if Newton fails.
     """
     return _equilibrium(system, y, drive, t, tol, maxiter)[0]
+
+
+def equilibrium(system, y, drive, t=0.0):
+    """:func:`equilibrate`, and the last factor of the positions' stiffness (a
+    :class:`_Kept` from LARGE_POSITIONS positions on, else None) to pass to
+    :func:`at_segment_start` for the rates at the same state."""
+    return _equilibrium(system, y, drive, t)
 
 
 def _equilibrium(system, y, drive, t, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
@@ -167,9 +192,13 @@ def rates(system, y, drive, drive_rate, kept=None):
     return yd
 
 
-def at_segment_start(system, y, drive, t):
+def at_segment_start(system, y, drive, t, kept=None):
     """(y, ydot) consistent at time t of a segment with drive ``drive``
-    (a :class:`~daetissue.dae.drive.SegmentDrive`): equilibrium, then rates."""
+    (a :class:`~daetissue.dae.drive.SegmentDrive`): equilibrium, then rates.
+
+    ``kept``: the factor of this system's positions' stiffness near y (the
+    :func:`equilibrium` that brought y there), for the rates when y is already in
+    equilibrium (no Newton iteration here, hence no factor of its own)."""
     vector = drive.at(t)
-    y, kept = _equilibrium(system, y, vector, t)
-    return y, rates(system, y, vector, drive.rate(t), kept)
+    y, own = _equilibrium(system, y, vector, t)
+    return y, rates(system, y, vector, drive.rate(t), own if own is not None else kept)
