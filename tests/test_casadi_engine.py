@@ -152,6 +152,8 @@ def test_auto_takes_the_engine_for_small_runs_only():
     assert choose_engine(System(bar), auto, profile=True) == "scikit-sundae"
     assert choose_engine(System(bar), dict(auto, switching="exact")) == "scikit-sundae"
     assert choose_engine(System(grid), auto) == "scikit-sundae"       # 646 unknowns
+    small = daetissue.scene_from_dict(grid_scene(POROUS_BAR, FIG_4_7, nx=3, ny=3))
+    assert choose_engine(System(small), auto) == "scikit-sundae"      # 30 unknowns
     elastic = daetissue.scene_from_dict(grid_scene({"type": "elastic", "k": 1.0},
                                                    FIG_4_7, nx=3, ny=3))
     assert choose_engine(System(elastic), auto) == "scikit-sundae"    # no states

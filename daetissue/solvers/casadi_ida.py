@@ -43,10 +43,12 @@ from ..model.codegen import CHUNK
 from .base import Advance
 from .ida import IDA
 
-AUTO_LIMIT = 300            # "auto" takes this engine up to this many unknowns: it ran
-                            # the porous grids of 3 x 3 to 7 x 7 (30-286 unknowns) in
-                            # 0.33-0.82x scikit-sundae's CPU time (python
-                            # studies/callback_floor.py --engines, docs/performance.md)
+AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns (a bar,
+                            # with its branches): the Fig. 4.7 bar (2) in 0.36x
+                            # scikit-sundae's time at the same error; a 3 x 3 grid (30)
+                            # even in CPU at twice the error, from 5 x 5 (126) slower
+                            # (quiet machine; python studies/callback_floor.py --engines,
+                            # docs/performance.md)
 SEGMENT_SLOTS = 9           # value0, rate, t0, amplitude, omega, phase_t0 (scaled),
                             # and the drive's slots: [u_applied, F_target, c_force] =
                             # [w_u v(t), w_F v(t), c] with (w_u, w_F, c) (daetissue.dae.drive)
