@@ -44,7 +44,7 @@ from .base import Advance
 from .ida import IDA
 
 AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns (a bar,
-                            # with its branches): the Fig. 4.7 bar (2) in 0.36x
+                            # with its branches): the Fig. 4.7 bar (2) in 0.36-0.44x
                             # scikit-sundae's time at the same error; a 3 x 3 grid (30)
                             # even in CPU at twice the error, from 5 x 5 (126) slower
                             # (quiet machine; python studies/callback_floor.py --engines,
@@ -236,7 +236,8 @@ class CompiledIDA(IDA):
     def _rates_at(self, ts, Z, X, p):
         """d/dt of the unknowns at the outputs (rows), in the layout's order: the
         states' rates from the ODE; the positions' from the time derivative of the
-        force balance, G_x xdot = -(G_z zdot + G_t) (one mapped CasADi call)."""
+        force balance g = 0 (in IDAS's names, positions z and states x):
+        dg/dz zdot = -(dg/dx xdot + dg/dt), by one mapped CasADi call."""
         if self._rates is None:
             self._rates = self._rates_function()
         return np.asarray(self._rates.map(ts.size)(ts[None, :], Z, X, p)).T
