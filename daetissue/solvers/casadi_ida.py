@@ -44,7 +44,7 @@ from .base import Advance
 from .ida import IDA
 
 AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns (a bar,
-                            # with its branches): the Fig. 4.7 bar (2) in 0.36-0.44x
+                            # with its branches): the Fig. 4.7 bar (2) in 0.36-0.48x
                             # scikit-sundae's time at the same error; a 3 x 3 grid (30)
                             # even in CPU at twice the error, from 5 x 5 (126) slower
                             # (quiet machine; python studies/callback_floor.py --engines,
