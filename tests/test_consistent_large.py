@@ -32,10 +32,10 @@ def _consistent_both_ways(protocol, t, monkeypatch):
     vector, rate = drive.at(t), drive.rate(t)
     nx = system.n_x
     monkeypatch.setattr(C, "LARGE_POSITIONS", 10 ** 9)         # the small systems' path
-    y_old, kept_old = C._equilibrium(system, y0, vector, t)
+    y_old, kept_old = C.equilibrium(system, y0, vector, t)
     yd_old = C.rates(system, y_old, vector, rate)
     monkeypatch.setattr(C, "LARGE_POSITIONS", 1)                # the large systems' path
-    y_new, kept = C._equilibrium(system, y0, vector, t)
+    y_new, kept = C.equilibrium(system, y0, vector, t)
     assert kept_old is None and kept is not None
     # both in equilibrium to EQUILIBRIUM_TOL, at the same positions to Newton's accuracy
     scale = np.abs(system.params).max()

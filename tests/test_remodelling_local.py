@@ -18,7 +18,7 @@ from daetissue.dae.transfer import nodal_tensors, transfer
 from daetissue.scene.points import points_geometry
 from daetissue.scene.synthetic import make_tissue
 
-from test_topology import first_change
+from test_topology import first_change, shear_and_bulge
 
 FIELDS = ("triangles", "bars", "mesh", "quads", "kept_edge", "removed", "peelable",
           "corners", "held", "held_kept", "held_removed")
@@ -32,10 +32,7 @@ def assert_same_topology(a, b):
 @pytest.mark.parametrize("boundary", [True, False])
 def test_where_the_roots_are_positive_the_rule_returns_the_topology(boundary):
     P = make_tissue(80, seed=4)
-    centre = P.mean(0)
-    # the shear-and-bulge path of tests/test_topology.py: flips, filter and hull changes
-    path = lambda s: P + s * np.column_stack([P[:, 1] - centre[1],
-                                              0.3 * np.sin(P[:, 0])])
+    path = shear_and_bulge(P)           # flips, filter and hull changes
     topo = initial_topology(points_geometry(P), 0.2, boundary)
     s, checked, held = 0.0, 0, 0
     for _ in range(12):

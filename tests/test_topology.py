@@ -95,13 +95,17 @@ def first_change(topo, path, s0, step=0.01, s_max=2.0):
     return lo, hi
 
 
+def shear_and_bulge(P):
+    """Positions along simple shear plus a bulge of the centres P, a function of the
+    amount s: flips, filter changes and hull changes."""
+    centre = P.mean(0)
+    return lambda s: P + s * np.column_stack([P[:, 1] - centre[1], 0.3 * np.sin(P[:, 0])])
+
+
 @pytest.mark.parametrize("boundary", [True, False])
 def test_just_past_each_change_the_rule_changes_and_roots_are_positive(boundary):
     P = make_tissue(80, seed=4)
-    centre = P.mean(0)
-    # simple shear plus a bulge: flips, filter changes and hull changes
-    path = lambda s: P + s * np.column_stack([P[:, 1] - centre[1],
-                                              0.3 * np.sin(P[:, 0])])
+    path = shear_and_bulge(P)
     g = points_geometry(P)
     topo = initial_topology(g, 0.2, boundary)
     s, kinds, changed = 0.0, set(), 0

@@ -105,19 +105,13 @@ def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
     (n,) array
         A new y.  Raises SolverError naming the time if Newton fails.
     """
-    return _equilibrium(system, y, drive, t, tol, maxiter)[0]
+    return equilibrium(system, y, drive, t, tol, maxiter)[0]
 
 
-def equilibrium(system, y, drive, t=0.0):
+def equilibrium(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
     """:func:`equilibrate`, and the last factor of the positions' stiffness (a
     :class:`_Kept` from LARGE_POSITIONS positions on, else None) to pass to
     :func:`at_segment_start` for the rates at the same state."""
-    return _equilibrium(system, y, drive, t)
-
-
-def _equilibrium(system, y, drive, t, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
-    """:func:`equilibrate`, and the last factor of large systems (a :class:`_Kept`, or
-    None) for the rate solve."""
     y = y.copy()
     nx = system.n_x
     if nx == 0:
@@ -200,5 +194,5 @@ def at_segment_start(system, y, drive, t, kept=None):
     :func:`equilibrium` that brought y there), for the rates when y is already in
     equilibrium (no Newton iteration here, hence no factor of its own)."""
     vector = drive.at(t)
-    y, own = _equilibrium(system, y, vector, t)
+    y, own = equilibrium(system, y, vector, t)
     return y, rates(system, y, vector, drive.rate(t), own if own is not None else kept)

@@ -408,13 +408,13 @@ class System:
         f_events, ...) for many states (rows of Y, YD, drives), by one CasADi map over
         ``batch`` states per call (default :attr:`batch`; the last call padded with the
         last state)."""
-        if batch is None:       # a power of two from BATCH: a few states are not padded
-            batch = min(self.batch, max(BATCH, 1 << (len(Y) - 1).bit_length()))  # to 1024
         if isinstance(fn, Evaluator):          # an assembled System's: state by state
             out = np.empty((len(Y), fn.outputs[0].size))
             for k in range(len(Y)):
                 out[k] = fn(y=Y[k], yd=YD[k], drive=drives[k])[0]
             return out
+        if batch is None:       # a power of two from BATCH: a few states are not padded
+            batch = min(self.batch, max(BATCH, 1 << (len(Y) - 1).bit_length()))  # to 1024
         bound = self._many.get((fn.name(), batch))
         if bound is None:
             one = expanded(fn) if self.nb < CHUNK else fn    # as evaluator() does

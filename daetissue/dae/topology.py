@@ -561,9 +561,8 @@ def stands(topology: Topology, x: np.ndarray) -> bool:
     left its band), the mesh still a triangulation of x that the rule starts from
     (every triangle and hull corner counterclockwise by more than HYSTERESIS, every
     node a vertex, as :func:`_reusable` asks), and every held filter decision within
-    its band (kept
-    triangles inside the kept set are not watched by the roots).  Costs one roots
-    evaluation (0.5 ms at 2000 cells, against 20 ms for the rule)."""
+    its band (kept triangles inside the kept set are not watched by the roots).  Costs
+    one roots evaluation (0.5 ms at 2000 cells, against 20 ms for the rule)."""
     x = np.asarray(x, float)
     n = len(x)
     if topology.n_roots and topology.roots(x).min() <= 0:

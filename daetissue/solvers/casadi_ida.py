@@ -169,13 +169,8 @@ class CompiledIDA(IDA):
         if found is None:
             return self.fall_back(t, y, yd, targets, recorded)
         ts, Y, YD = found
-        s = self.system
-        drives = self.drive.many(ts)
-        if s.evaluate_many(s.f_events, Y, YD, drives)[:, 0].min() < 0:
+        if not self.record_admissible(ts, Y, YD, targets, recorded):
             return self.fall_back(t, y, yd, targets, recorded)
-        keep = np.array([tk in recorded for tk in targets])
-        if keep.any():
-            self.record_many(ts[keep], Y[keep], YD[keep], drives[keep])
         return Advance(float(ts[-1]), Y[-1].copy(), YD[-1].copy())
 
     def fall_back(self, t, y, yd, targets, recorded):

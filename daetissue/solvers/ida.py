@@ -469,7 +469,6 @@ class IDA(Integrator):
         is checked at the chunk's outputs; if it fails there, or IDA fails, the chunk
         is replayed output by output (``step_loop``), which records every output
         before the failure and locates it."""
-        s, drive = self.system, self.drive
         i = 0
         while len(targets) - i >= 2:
             chunk = targets[i:i + SOLVE_CHUNK]
@@ -487,18 +486,27 @@ class IDA(Integrator):
             ts, Y, YD = sol.t[1:], sol.y[1:], sol.yp[1:]
             if sol.status < 0 or len(ts) != len(chunk):
                 return self.step_loop(t, y, yd, targets[i:], recorded)
-            drives = drive.many(ts)
-            if s.evaluate_many(s.f_events, self.system_part(Y), self.system_part(YD),
-                               drives)[:, 0].min() < 0:
+            if not self.record_admissible(ts, Y, YD, chunk, recorded):
                 return self.step_loop(t, y, yd, targets[i:], recorded)
-            keep = np.array([tk in recorded for tk in chunk])
-            if keep.any():
-                self.record_many(ts[keep], Y[keep], YD[keep], drives[keep])
             t, y, yd = float(ts[-1]), Y[-1].copy(), YD[-1].copy()
             i += len(chunk)
         if i < len(targets):
             return self.step_loop(t, y, yd, targets[i:], recorded)
         return Advance(t, y, yd)
+
+    def record_admissible(self, ts, Y, YD, targets, recorded):
+        """Record the states (rows of Y, YD) reached at the times ``ts`` of the output
+        times ``targets`` that are in ``recorded``, if every one of them is in the
+        model's domain; False (nothing recorded) if a bar left it at one of them."""
+        s = self.system
+        drives = self.drive.many(ts)
+        if s.evaluate_many(s.f_events, self.system_part(Y), self.system_part(YD),
+                           drives)[:, 0].min() < 0:
+            return False
+        keep = np.array([tk in recorded for tk in targets])
+        if keep.any():
+            self.record_many(ts[keep], Y[keep], YD[keep], drives[keep])
+        return True
 
     def smallest_margin(self, t, y, yd):
         E = self.system.events_eval
