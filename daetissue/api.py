@@ -110,7 +110,8 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         _sundials.refuse_leaking_restarts(opts["linear_solver"], opts["switching"],
                                           system.nsw)
         # "casadi" where it cannot run is refused here, before anything is written
-        run_opts = dict(opts, engine=choose_engine(system, opts, profile, sensitivities))
+        run_opts = dict(opts, engine=choose_engine(system, opts, profile, sensitivities,
+                                                   sensitivity_method))
     else:
         run_opts = opts
     shown = {k: opts[k] for k in (IDA_OPTIONS if opts["method"] == "ida" else
@@ -249,7 +250,8 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
                                       sensitivity_method, rtol=opts["rtol"],
                                       atol=opts["atol"],
                                       max_steps=opts["max_steps"],
-                                      switching=opts["switching"], profile=profile)
+                                      switching=opts["switching"], profile=profile,
+                                      engine=opts.get("engine", "scikit-sundae"))
     if opts["method"] == "ida":
         engine = CompiledIDA if opts["engine"] == "casadi" else IDA
         return engine(system, recorder, rtol=opts["rtol"], atol=opts["atol"],

@@ -130,9 +130,9 @@ def test_leaving_the_domain_is_located_and_said_as_without_the_engine():
     ({"profile": True},
      "engine 'casadi': profile times the Python callbacks, which this engine does not "
      "call; use engine 'auto' or 'scikit-sundae'"),
-    ({"sensitivities": ["law.k"]},
-     "engine 'casadi': sensitivities are integrated by scikit-sundae's IDA; use engine "
-     "'auto' or 'scikit-sundae'"),
+    ({"sensitivities": ["law.k"], "sensitivity_method": "staggered"},
+     "engine 'casadi': staggered sensitivities follow scikit-sundae's IDA step by step; "
+     "use engine 'auto' or 'scikit-sundae'"),
     ({"linear_solver": "dense"},
      "engine 'casadi': linear_solver 'dense' is scikit-sundae's; this engine factorises "
      "with CasADi's own; use engine 'auto' or 'scikit-sundae'"),

@@ -49,6 +49,8 @@ AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns 
                             # even in CPU at twice the error, from 5 x 5 (126) slower
                             # (quiet machine; python studies/callback_floor.py --engines,
                             # docs/performance.md)
+AUTO_SENSITIVITY_LIMIT = 16  # ... and its sensitivities up to this many augmented
+                             # unknowns n (P + 1) (to be measured)
 SEGMENT_SLOTS = 9           # value0, rate, t0, amplitude, omega, phase_t0 (scaled),
                             # and the drive's slots: [u_applied, F_target, c_force] =
                             # [w_u v(t), w_F v(t), c] with (w_u, w_F, c) (daetissue.dae.drive)
@@ -64,7 +66,8 @@ def output_captured():
     return both
 
 
-def compiled_refusal(system, opts, profile=False, sensitivities=None):
+def compiled_refusal(system, opts, profile=False, sensitivities=None,
+                     sensitivity_method=None):
     """Why the run cannot take CasADi's IDAS, in a phrase, or None if it can.
 
     Parameters
@@ -75,12 +78,14 @@ def compiled_refusal(system, opts, profile=False, sensitivities=None):
     profile : bool
         Whether the run times our callbacks.
     sensitivities : sequence of str or None
+    sensitivity_method : str or None
+        The sensitivities' method asked for ("staggered" is scikit-sundae's).
     """
     s = system
     if not ca.has_integrator("idas"):
         return "this CasADi has no IDAS plugin"
-    if sensitivities is not None:
-        return "sensitivities are integrated by scikit-sundae's IDA"
+    if sensitivities is not None and sensitivity_method == "staggered":
+        return "staggered sensitivities follow scikit-sundae's IDA step by step"
     if profile:
         return "profile times the Python callbacks, which this engine does not call"
     if getattr(s.scene, "remodelling", None) is not None:
@@ -121,17 +126,41 @@ def semi_explicit(system):
 
 
 def _semi_explicit(system):
+    parts = drive_free_form(system)
+    if parts is None:
+        return None
+    t, segment = ca.SX.sym("t"), ca.SX.sym("segment", SEGMENT_SLOTS)
+    drive = parts["drive"]
+    at = segment_drive(t, segment)
+    return {"x": parts["x"], "z": parts["z"], "t": t,
+            "p": ca.vertcat(segment, parts["params"]),
+            "ode": ca.substitute(parts["ode"], drive, at),
+            "alg": ca.substitute(parts["alg"], drive, at), "n_x": system.n_x}
+
+
+def segment_drive(t, segment):
+    """The drive vector [u_applied, F_target, c_force] at t of a segment given by its
+    SEGMENT_SLOTS constants (value0 + rate (t - t0) + amplitude sin(omega (t -
+    phase_t0)), scaled, in the slot its weights w_u, w_F choose; daetissue.dae.drive)."""
+    v0, rate, t0, amplitude, omega, phase_t0, w_u, w_F, c = ca.vertsplit(segment)
+    value = v0 + rate * (t - t0) + amplitude * ca.sin(omega * (t - phase_t0))
+    drive = ca.SX.zeros(3)
+    drive[U_APPLIED], drive[F_TARGET], drive[C_FORCE] = w_u * value, w_F * value, c
+    return drive
+
+
+def drive_free_form(system):
+    """The semi-explicit form with the drive a symbol of its own: a dict of SX
+    ``x`` (states), ``z`` (free positions), ``drive`` (3), ``params`` (the law's),
+    ``ode`` (the states' rates) and ``alg`` (the force balance), or None where the
+    law's rate residual is not linear in the rates with one coefficient per state."""
     F = expanded(system.f_residual)
     if not F.is_a("SXFunction"):
         return None
     n, n_x = system.n, system.n_x
     y, yd = ca.SX.sym("y", n), ca.SX.sym("yd", n)
-    t, segment = ca.SX.sym("t"), ca.SX.sym("segment", SEGMENT_SLOTS)
+    drive = ca.SX.sym("drive", 3)
     params = ca.SX.sym("p", system.params.size)
-    v0, rate, t0, amplitude, omega, phase_t0, w_u, w_F, c = ca.vertsplit(segment)
-    value = v0 + rate * (t - t0) + amplitude * ca.sin(omega * (t - phase_t0))
-    drive = ca.SX.zeros(3)
-    drive[U_APPLIED], drive[F_TARGET], drive[C_FORCE] = w_u * value, w_F * value, c
     res = F(y, yd, drive, ca.DM(system.modes), params)
     balance, rates = res[:n_x], res[n_x:]
     positions, states = y[:n_x], y[n_x:]
@@ -145,10 +174,9 @@ def _semi_explicit(system):
             or coefficient.nnz() != n - n_x):
         return None
     at_rest = ca.substitute(rates, yd, ca.SX.zeros(n))
-    ode = -at_rest / ca.diag(coefficient)
-    alg = ca.substitute(balance, yd, ca.SX.zeros(n))
-    return {"x": states, "z": positions, "t": t, "p": ca.vertcat(segment, params),
-            "ode": ode, "alg": alg, "n_x": n_x}
+    return {"x": states, "z": positions, "drive": drive, "params": params,
+            "ode": -at_rest / ca.diag(coefficient),
+            "alg": ca.substitute(balance, yd, ca.SX.zeros(n))}
 
 
 class CompiledIDA(IDA):
@@ -187,23 +215,38 @@ class CompiledIDA(IDA):
     def _integrate(self, t, y, targets):
         """(times, Y, YD) at ``targets`` (rows in the system's layout) from (t, y), or
         None where IDAS fails."""
-        dae, n_x = self.dae, self.system.n_x
-        rtol, atol = self.tolerances
-        options = {"reltol": rtol, "abstol": atol, "max_num_steps": int(self.max_steps),
+        n_x = self.system.n_x
+        p = np.concatenate([self._segment_constants(), self.system.params])
+        found = self.idas(self.dae, t, targets, y[n_x:], y[:n_x], p, self.tolerances[1])
+        if found is None:
+            return None
+        X, Z = found
+        ts = np.asarray(targets, float)
+        return ts, np.vstack([Z, X]).T, self._rates_at(ts, Z, X, p)
+
+    def idas(self, dae, t, targets, x0, z0, p, abstol):
+        """(X, Z), the differential and the algebraic unknowns of ``dae`` (columns: the
+        ``targets``) from (x0, z0) at t by one IDAS call, or None where IDAS fails or
+        gives a non-finite value; ``abstol`` a number or one per unknown (x, then z)."""
+        rtol = self.tolerances[0]
+        options = {"reltol": rtol, "max_num_steps": int(self.max_steps),
                    "disable_internal_warnings": True,
                    # the positions are algebraic (index 1: their error follows the
                    # states'), out of the error test as IDASetSuppressAlg; in it, IDAS
                    # failed at the start of a force ramp from rest, where its algebraic
                    # rates start at zero (CasADi gives IDAS no initial ones)
                    "suppress_algebraic": True}
-        p = np.concatenate([self._segment_constants(), self.system.params])
+        if np.ndim(abstol):
+            options["abstolv"] = list(map(float, abstol))
+        else:
+            options["abstol"] = float(abstol)
         try:
             integrate = ca.integrator("segment", "idas",
                                       {k: dae[k] for k in ("x", "z", "t", "p", "ode",
                                                            "alg")},
                                       t, list(targets), options)
             with output_captured():        # SUNDIALS' words where it fails: the
-                out = integrate(x0=y[n_x:], z0=y[:n_x], p=p)   # fallback says its own
+                out = integrate(x0=x0, z0=z0, p=p)   # fallback says its own
         except RuntimeError:
             return None
         counts = integrate.stats()
@@ -212,12 +255,10 @@ class CompiledIDA(IDA):
         self.stats["jacobian_evals"] += int(counts["nlinsetups"])
         self.stats["steps"] = self.recorder.steps = self.counter.steps
         X = np.asarray(out["xf"]).reshape(-1, len(targets))
-        Z = np.asarray(out["zf"]).reshape(n_x, len(targets))
-        ts = np.asarray(targets, float)
-        Y = np.vstack([Z, X]).T
-        if not np.isfinite(Y).all():
+        Z = np.asarray(out["zf"]).reshape(-1, len(targets))
+        if not (np.isfinite(X).all() and np.isfinite(Z).all()):
             return None
-        return ts, Y, self._rates_at(ts, Z, X, p)
+        return X, Z
 
     def _segment_constants(self):
         """The running segment's drive constants, scaled (SegmentDrive.constants), and
@@ -253,18 +294,22 @@ class CompiledIDA(IDA):
         return ca.Function("rates", [ts, zs, xs, ps], [ca.vertcat(zdot, xdot)])
 
 
-def choose_engine(system, opts, profile=False, sensitivities=None):
+def choose_engine(system, opts, profile=False, sensitivities=None,
+                  sensitivity_method=None):
     """"casadi" or "scikit-sundae" for a run with the resolved [solver] ``opts``.
 
     "auto" takes CasADi's IDAS for systems of at most AUTO_LIMIT unknowns that it can
-    integrate (:func:`compiled_refusal`); "casadi" asked for where it cannot is
-    refused in one line saying why (DaetissueError)."""
+    integrate (:func:`compiled_refusal`), with their sensitivities where the augmented
+    system has at most AUTO_SENSITIVITY_LIMIT unknowns; "casadi" asked for where it
+    cannot is refused in one line saying why (DaetissueError)."""
     choice = opts.get("engine", "auto")
     if choice == "scikit-sundae":
         return choice
-    if choice == "auto" and (system.n > AUTO_LIMIT or sensitivities is not None):
+    if choice == "auto" and (system.n > AUTO_LIMIT or (
+            sensitivities is not None
+            and system.n * (len(sensitivities) + 1) > AUTO_SENSITIVITY_LIMIT)):
         return "scikit-sundae"
-    reason = compiled_refusal(system, opts, profile, sensitivities)
+    reason = compiled_refusal(system, opts, profile, sensitivities, sensitivity_method)
     if reason is None:
         return "casadi"
     if choice == "casadi":

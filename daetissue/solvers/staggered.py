@@ -34,6 +34,7 @@ from ..errors import DaetissueError, SolverError
 from .base import Advance
 from .ida import IDA
 from .sensitivity import SegmentSensitivities, SensitivityIDA, solve_columns
+from .casadi_sensitivity import CompiledSensitivityIDA
 
 MAX_ORDER = 5               # IDA's own maximum BDF order
 NEWTON_ITERATIONS = 4       # Newton iterations per step before a new setup
@@ -295,7 +296,7 @@ SENSITIVITY_METHODS = ("staggered", "augmented")
 
 
 def sensitivity_integrator(system, recorder, names, error_test=None, method=None,
-                           **options):
+                           engine="scikit-sundae", **options):
     """The IDA integrator of the sensitivities of ``names``: staggered on IDA's steps
     (:class:`StaggeredSensitivityIDA`) or the augmented DAE
     (:class:`~daetissue.solvers.sensitivity.SensitivityIDA`).
@@ -312,6 +313,10 @@ def sensitivity_integrator(system, recorder, names, error_test=None, method=None
         Default: staggered where :func:`staggered_applies`, else augmented.
         "staggered" where it does not apply (the error test, root functions) is
         refused in one line.
+    engine : {"scikit-sundae", "casadi"}, optional
+        "casadi": the augmented DAE through CasADi's IDAS
+        (:class:`~daetissue.solvers.casadi_sensitivity.CompiledSensitivityIDA`; the
+        engine is chosen by daetissue.solvers.casadi_ida.choose_engine).
     **options
         IDA's options (rtol, atol, max_steps, switching, profile).
     """
@@ -327,4 +332,6 @@ def sensitivity_integrator(system, recorder, names, error_test=None, method=None
     if method == "staggered" or (method is None and staggered_applies(
             system, names, error_test, options.get("switching"))):
         return StaggeredSensitivityIDA(system, recorder, names, **options)
+    if engine == "casadi":
+        return CompiledSensitivityIDA(system, recorder, names, error_test, **options)
     return SensitivityIDA(system, recorder, names, error_test, **options)
