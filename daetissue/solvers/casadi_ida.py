@@ -49,8 +49,11 @@ AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns 
                             # even in CPU at twice the error, from 5 x 5 (126) slower
                             # (quiet machine; python studies/callback_floor.py --engines,
                             # docs/performance.md)
-AUTO_SENSITIVITY_LIMIT = 16  # ... and its sensitivities up to this many augmented
-                             # unknowns n (P + 1) (to be measured)
+AUTO_SENSITIVITY_LIMIT = 1000  # ... and a run's sensitivities wherever the engine runs
+                            # the system (fewer than CHUNK bars) up to this many augmented
+                            # unknowns n (P + 1): measured to 882 (a 5 x 5 grid, p = 6: even
+                            # in CPU; p = 1-2 and the bar 1.1-4x cheaper than through
+                            # scikit-sundae; python studies/sensitivity_cost.py --engines)
 SEGMENT_SLOTS = 9           # value0, rate, t0, amplitude, omega, phase_t0 (scaled),
                             # and the drive's slots: [u_applied, F_target, c_force] =
                             # [w_u v(t), w_F v(t), c] with (w_u, w_F, c) (daetissue.dae.drive)
@@ -299,15 +302,15 @@ def choose_engine(system, opts, profile=False, sensitivities=None,
     """"casadi" or "scikit-sundae" for a run with the resolved [solver] ``opts``.
 
     "auto" takes CasADi's IDAS for systems of at most AUTO_LIMIT unknowns that it can
-    integrate (:func:`compiled_refusal`), with their sensitivities where the augmented
-    system has at most AUTO_SENSITIVITY_LIMIT unknowns; "casadi" asked for where it
-    cannot is refused in one line saying why (DaetissueError)."""
+    integrate (:func:`compiled_refusal`), and for sensitivity runs where the augmented
+    system has at most AUTO_SENSITIVITY_LIMIT unknowns (and fewer than CHUNK bars);
+    "casadi" asked for where it cannot is refused in one line saying why
+    (DaetissueError)."""
     choice = opts.get("engine", "auto")
     if choice == "scikit-sundae":
         return choice
-    if choice == "auto" and (system.n > AUTO_LIMIT or (
-            sensitivities is not None
-            and system.n * (len(sensitivities) + 1) > AUTO_SENSITIVITY_LIMIT)):
+    if choice == "auto" and (system.n * (len(sensitivities) + 1) > AUTO_SENSITIVITY_LIMIT
+                             if sensitivities is not None else system.n > AUTO_LIMIT):
         return "scikit-sundae"
     reason = compiled_refusal(system, opts, profile, sensitivities, sensitivity_method)
     if reason is None:
