@@ -5,7 +5,9 @@ differences, a tissue fit, and the sensitivities' error test.
    shortened to 204 s, G' and delta of the 5% and the 10% stretch fitted together, all
    six parameters of 4.5.2, start x1.2, 0.8, 1.25, 0.8, 0.9, 1.1), noise 0 and 1%,
    with jacobian="sensitivity" and "finite-difference" (forward): wall time, runs,
-   runs-equivalent, the optimum of each                   -> fit_sensitivity_porous.csv
+   runs-equivalent, the optimum of each, and the time each fit took to first reach
+   the larger of the two final misfits (the history of every point evaluated:
+   fit_sensitivity_porous_history.csv)                  -> fit_sensitivity_porous.csv
 2. monolayer: k and gamma0 of the 300-cell monolayer (models/fluidisation_monolayer.toml)
    on a shortened protocol (the 10% stretch 0 -> 2 -> 4 s, then the 0.1% oscillation to
    ``--end`` s, default 24), fitted to its force curve (every 0.25 s) with 1% noise
@@ -80,18 +82,33 @@ def porous_study(out, quick, levels=(0.0, 0.01)):
               for a in (0.05, 0.1)]
     truth = {n: base.law.params[n] for n in names}
     x0 = {n: truth[n] * f for n, f in zip(names, FACTORS)}
-    rows = []
+    rows, history = [], []
     for level in (0.0,) if quick else levels:
         rng = np.random.default_rng(31)            # the noise of studies/fitting.py
         data = [porous_data(s, end, level, rng) for s in scenes]
+        fits = {}
         for method in METHODS:
             started, cpu = time.perf_counter(), time.process_time()
-            res = fit(scenes, data, names, x0=x0, jacobian=method)
+            res = fits[method] = fit(scenes, data, names, x0=x0, jacobian=method)
             rows.append(fit_row("porous bar, 5% and 10%", level, method, res, truth,
                                 time.perf_counter() - started,
                                 time.process_time() - cpu))
+            history += [{"noise": level, "jacobian": method, "point": i, "wall_s": w,
+                         "cpu_s": c, "residual_rms": e}
+                        for i, (w, c, e) in enumerate(res.history)]
+        # where the fits end apart (a valley: not identifiable), the time each took to
+        # first reach the larger of the two final misfits, along its own path
+        worst = max(f.residual_rms for f in fits.values())
+        for row, f in zip(rows[-len(METHODS):], fits.values()):
+            first = int(np.argmax(f.history[:, 2] <= worst * (1 + 1e-12)))
+            row["wall_s_to_common_rms"], row["cpu_s_to_common_rms"] = f.history[first, :2]
+            row["common_rms"] = worst
+            print(f"{row['jacobian']}: RMS {worst:.3g} first reached after "
+                  f"{f.history[first, 0]:.1f} s wall, {f.history[first, 1]:.1f} s CPU "
+                  f"(point {first} of {len(f.history)})", flush=True)
     tag = ("_quick" if quick else "") + ("" if len(levels) > 1 else f"_{levels[0]:g}")
     write_csv(out, f"fit_sensitivity_porous{tag}.csv", rows)
+    write_csv(out, f"fit_sensitivity_porous_history{tag}.csv", history)
 
 
 def monolayer_scene(end):

@@ -55,6 +55,13 @@ def test_the_sensitivity_jacobian_reaches_the_finite_difference_optimum_and_coun
         assert r.cost["runs_equivalent"] == pytest.approx(
             r.cost["model_wall_s"] / r.cost["run_wall_s"], rel=1e-12)
         assert 0 < r.cost["run_wall_s"] < r.cost["model_wall_s"] < r.wall_time_s
+        # the history: one row per point evaluated, in order (least_squares' points;
+        # with finite differences each run's), the optimum's RMS the best of them
+        h = r.history
+        assert h.shape == ((sens.nfev if r is sens else fd.n_runs), 3)
+        assert np.all(np.diff(h[:, 0]) >= 0)
+        assert h[:, 2].min() == pytest.approx(r.residual_rms, rel=1e-12)
+        assert h[-1, 0] <= r.wall_time_s
 
 
 def test_a_point_is_evaluated_by_a_sensitivity_run_when_that_is_cheaper_on_average():

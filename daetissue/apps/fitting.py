@@ -466,7 +466,9 @@ class FitResult:
     (the first, at x0) and ``runs_equivalent`` (model_wall_s / run_wall_s);
     ``identifiability``: :func:`identifiability.identifiability` at the optimum;
     ``profile``: the profile-likelihood intervals when asked for
-    (:func:`identifiability.profile`, with their ``cost``).
+    (:func:`identifiability.profile`, with their ``cost``); ``history``: one row per
+    point the fit evaluated (x0, trial points, finite differences' points), in order:
+    wall and CPU seconds since the fit began and the weighted residual RMS there.
     """
 
     names: tuple
@@ -499,6 +501,7 @@ class FitResult:
     profile: dict | None = field(default=None, repr=False)
     options: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    history: np.ndarray = field(default=None, repr=False)
 
     @property
     def curve(self):
@@ -639,6 +642,8 @@ class StackedResidual:
         self.sensitive = False
         self.evaluated = self.accepted = 0     # points after x0; those then accepted
         self.asked = set()                     # the points whose Jacobian was asked for
+        # every new point's (wall s, CPU s since the fit began, weighted residual RMS)
+        self.history, self.clock = [], (time.perf_counter(), time.process_time())
 
     def raw(self, x, done=None):
         """The residual at x, or None if a model run failed; ``done``: the models'
@@ -669,6 +674,11 @@ class StackedResidual:
                 parts += [values[k] for k in d.series]
             self.cache[key] = (None if parts is None else
                                np.concatenate(parts) * self.w - self.y)
+            if parts is not None:
+                r = self.cache[key]
+                self.history.append((time.perf_counter() - self.clock[0],
+                                     time.process_time() - self.clock[1],
+                                     math.sqrt(float(r @ r) / self.m)))
             if parts is not None and eager:
                 self._keep_jacobian(key, np.vstack(jparts) * self.w[:, None])
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
@@ -1084,7 +1094,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
                  "sigma": sigma,
                  "moduli": [getattr(mo, "moduli", None) for mo in models],
                  "scenes": [s.source for s in scenes], "data": [d.source for d in datas]},
-        notes=notes)
+        notes=notes, history=np.array(residual.history).reshape(-1, 3))
 
 
 def jacobian_method(scenes, datas, names, jacobian=None):

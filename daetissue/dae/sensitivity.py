@@ -17,6 +17,8 @@ factor on the applied strain or force table (its derivative enters through the d
 d(drive)/d(amplitude) is the applied value itself).
 """
 
+import copy
+
 import casadi as ca
 import numpy as np
 import scipy.sparse.linalg as spla
@@ -25,6 +27,7 @@ from ..errors import DaetissueError
 from ..model.codegen import mapped
 from .assembly import dm
 from .drive import C_FORCE, SIZE
+from .system import expanded
 from .layout import DRIVEN
 
 AMPLITUDE = "protocol.amplitude"
@@ -129,12 +132,21 @@ def rest_state_depends_on(scene, name, rel=1e-3):
     key): the porous law's P starts at P0.  The unknowns are offsets from the rest
     state, a constant of the residual graph, so its dependence is not in F_p."""
     L0 = np.ones(1)
-    value = scene.law.param_values[[scene_key(n) for n in scene.law.param_names].index(name)]
-    try:
-        other = scene.updated({name: value * (1 + rel) if value else rel}).law
-    except DaetissueError:
-        return False
-    return not np.array_equal(scene.law.initial_state(L0), other.initial_state(L0))
+    law = scene.law
+    own = law.param_names[[scene_key(n) for n in law.param_names].index(name)]
+    value = law.params[own]
+    moved = value * (1 + rel) if value else rel
+    if not hasattr(law, "branches"):
+        # the same law with the one parameter moved (a scene re-read per name cost the
+        # Fig. 4.7 bar's sensitivity run ~10 ms for six names)
+        other = copy.copy(law)
+        other.params = {**law.params, own: moved}
+    else:
+        try:
+            other = scene.updated({name: moved}).law
+        except DaetissueError:
+            return False
+    return not np.array_equal(law.initial_state(L0), other.initial_state(L0))
 
 
 class SensitivityGraph:
@@ -179,6 +191,7 @@ class SensitivityGraph:
         self._jtimes_eval = None
         self._augmented_jacobian_eval = None
         self._force_many = None
+        self._force_sx = None
         # the force's sensitivity, and its time derivative along (ydot, drive rate)
         fp = self.force_columns(Gp)
         fp = ca.horzcat(*[fp[:, k] if k >= 0 else ca.MX(1, 1) for k in self.index]) \
@@ -192,12 +205,21 @@ class SensitivityGraph:
                                   extra=extra)
         self.residual_eval = s.evaluator(self.f_residual)
         self.force_eval = s.evaluator(self.f_force)
-        # F_y and F_ydot (CSC data on the system's pattern) in one call: the block
-        # Newton matrix's products at every preconditioner setup
-        args = [sym[k] for k in ("y", "yd", "drive", "mode", "p")]
-        J0 = s.f_jacobian(*args, 0.0)
-        self.f_jacobian_parts = s.function("jacobian_parts", [J0, s.f_jacobian(*args, 1.0) - J0])
-        self.jacobian_parts_eval = s.evaluator(self.f_jacobian_parts)
+        self._jacobian_parts_eval = None
+
+    @property
+    def jacobian_parts_eval(self):
+        """F_y and F_ydot (CSC data on the system's pattern) in one call: the block
+        Newton matrix's products at every preconditioner setup (built on first use:
+        CasADi's IDAS, daetissue.solvers.casadi_sensitivity, needs none)."""
+        if self._jacobian_parts_eval is None:
+            s = self.system
+            args = [s.sym[k] for k in ("y", "yd", "drive", "mode", "p")]
+            J0 = s.f_jacobian(*args, 0.0)
+            self.f_jacobian_parts = s.function("jacobian_parts",
+                                               [J0, s.f_jacobian(*args, 1.0) - J0])
+            self._jacobian_parts_eval = s.evaluator(self.f_jacobian_parts)
+        return self._jacobian_parts_eval
 
     @property
     def f_force_graph(self):
@@ -313,13 +335,23 @@ class SensitivityGraph:
     def force_many(self, Y, YD, drives, S, dd, batch=64):
         """d(force)/dp at many states: rows of Y, YD, drives (k, 3), S (k, n P) as
         integrated (column k of S_t is S[t, k n:(k + 1) n]), dd (k, 3 P) likewise;
-        returns (k, P).  One CasADi map over ``batch`` states per call."""
+        returns (k, P).  A small system's (its function expanded to SX) by one map
+        over all k states; otherwise one CasADi map over ``batch`` states per call."""
+        s, n, P, k = self.system, self.system.n, self.P, len(Y)
+        if self._force_sx is None:
+            self._force_sx = expanded(self.f_force)
+        if self._force_sx.is_a("SXFunction"):
+            # (building an SX map costs ~2 ms at 2000 states; the batched evaluator's,
+            # expanded, ~20 ms a run of the Fig. 4.7 bar)
+            F = self._force_sx.map("sensitivity_force_all", "serial", k, [3, 4], [])
+            out = F(Y.T, YD.T, drives.T, s.modes, s.params, S.reshape(k * P, n).T,
+                    np.zeros((n, k * P)), dd.reshape(k * P, SIZE).T)
+            return np.asarray(out).reshape(k, P)
         if self._force_many is None:
             fn = self.f_force
             self._force_many = self.system.evaluator(
                 fn.map(f"{fn.name()}_many", "serial", batch, [3, 4], []))
-        bound, n, P = self._force_many, self.system.n, self.P
-        k = len(Y)
+        bound = self._force_many
         out = np.empty((k, P))
         zero = np.zeros(n * P * batch)
         for i in range(0, k, batch):

@@ -187,7 +187,9 @@ class CompiledIDA(IDA):
     the parameters are IDA's."""
 
     def __init__(self, system, recorder, **options):
+        self.deferred = True        # scikit-sundae's IDA is made where a segment falls back
         super().__init__(system, recorder, **options)
+        self.deferred = False
         self.dae = semi_explicit(system)
         self._rates = None
         self.stats.update(engine="casadi", engine_fallbacks=0)
@@ -204,6 +206,13 @@ class CompiledIDA(IDA):
             return self.fall_back(t, y, yd, targets, recorded)
         return Advance(float(ts[-1]), Y[-1].copy(), YD[-1].copy())
 
+    def _make_solver(self, rtol, atol, roots, first_step=0.0):
+        """scikit-sundae's IDA (IDA's), not at the start: only a segment that falls
+        back needs it (its callbacks and Jacobian functions cost a bar's run ~10%)."""
+        if self.deferred:
+            return None
+        return super()._make_solver(rtol, atol, roots, first_step)
+
     def fall_back(self, t, y, yd, targets, recorded):
         """The segment again from its start by scikit-sundae's IDA, one ``step`` per
         output: it records every output before a failure and locates it."""
@@ -211,9 +220,10 @@ class CompiledIDA(IDA):
         return self.step_loop(t, y, yd, targets, recorded)
 
     def finish(self):
-        super().finish()
         if not self.stats["engine_fallbacks"]:
-            self.stats["linear_solver"] = "qr"       # CasADi's sparse QR, IDAS's default
+            # CasADi's sparse QR, IDAS's default; scikit-sundae's solver was never made
+            self.linear_solver = "qr"
+        super().finish()
 
     def _integrate(self, t, y, targets):
         """(times, Y, YD) at ``targets`` (rows in the system's layout) from (t, y), or

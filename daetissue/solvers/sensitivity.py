@@ -214,8 +214,10 @@ class SegmentSensitivities:
         """{name: {"force": array, "mean_<state>": array}} over ``times`` (NaN where
         no sensitivity was kept)."""
         P, states = self.P, self.system.law.states
-        rows = np.array([self.outputs.get(float(t), np.full(P * (1 + len(states)), np.nan))
-                         for t in times]).reshape(len(times), 1 + len(states), P)
+        missing = np.full(P * (1 + len(states)), np.nan)
+        get = self.outputs.get
+        rows = np.array([get(float(t), missing) for t in times]).reshape(
+            len(times), 1 + len(states), P)
         return {name: {"force": rows[:, 0, k].copy(),
                        **{f"mean_{st}": rows[:, 1 + j, k].copy()
                           for j, st in enumerate(states)}}
