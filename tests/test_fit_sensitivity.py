@@ -242,3 +242,18 @@ def test_the_moduli_derivatives_are_central_differences_of_the_moduli():
         scale = np.abs(fd[k]).max()
         assert scale > 1e-2
         np.testing.assert_allclose(got[k], fd[k], atol=2e-6 * scale)
+
+
+def test_a_fit_shows_its_progress_on_stderr(capsys, monkeypatch):
+    from daetissue.apps.fitting import FitProgress
+    monkeypatch.setattr(FitProgress, "FIRST", 0.0)          # every point, at once
+    monkeypatch.setattr(FitProgress, "EVERY_LOG", 0.0)
+    scene, data = active_data()
+    res = fit(scene, data, ["k", "gamma"], x0={"k": 1.6, "gamma": 0.25}, progress=True)
+    lines = [ln for ln in capsys.readouterr().err.splitlines()
+             if ln.startswith("daetissue fit: ")]
+    assert len(lines) == len(res.history)                   # one per point (not a tty)
+    assert lines[0].startswith("daetissue fit: 1 points, 1 runs, best weighted RMS ")
+    assert f"best weighted RMS {res.residual_rms:.4g}," in lines[-1]
+    quiet = fit(scene, data, ["k", "gamma"], x0={"k": 1.6, "gamma": 0.25})
+    assert "daetissue fit:" not in capsys.readouterr().err and quiet.success

@@ -528,6 +528,7 @@ def add_fit(sub):
     p.add_argument("--seed", type=int, default=0, help="seed of the drawn starts (default 0)")
     _workers_option(p, "worker processes for the Jacobian's runs and the fits "
                        "(default: serial)")
+    p.add_argument("--quiet", action="store_true", help="no progress line (default: off)")
     p.set_defaults(handler=_fit)
 
 

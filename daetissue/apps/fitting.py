@@ -37,6 +37,7 @@ import numpy as np
 
 from ..errors import DaetissueError, SceneError
 from ..options import FIT_JACOBIANS, JACOBIANS, SIGMAS, is_number
+from ..results.recorder import ProgressLine
 from .identifiability import identifiability, profile as profile_likelihood
 
 FORCE, MODULI = ("t", "force"), ("t", "G_storage", "delta")
@@ -618,6 +619,27 @@ def _check_arguments(scene, data, jac, on_failure, diff_step):
     return scenes, [as_data(d) for d in datas], several
 
 
+class FitProgress(ProgressLine):
+    """A fit's progress line on stderr, for fits longer than FIRST seconds: the points
+    evaluated, the runs, the best weighted residual RMS so far, the time elapsed
+    (rewritten in place every EVERY_TTY s on a terminal, a line every EVERY_LOG s in a
+    log)."""
+
+    FIRST, EVERY_TTY, EVERY_LOG = 2.0, 0.5, 10.0
+
+    def update(self, points, runs, best):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < self.FIRST or now - self.last < (self.EVERY_TTY if self.tty
+                                                      else self.EVERY_LOG):
+            return
+        self.last = now
+        self.show(f"daetissue fit: {points} points, {runs} runs, best weighted RMS "
+                  f"{best:.4g}, {elapsed:.1f} s elapsed")
+
+
 class StackedResidual:
     """r(x) = w (model(x) - data), series after series, data set after data set.
 
@@ -626,8 +648,9 @@ class StackedResidual:
     everywhere (10 times the largest |r(x0)| + |w data|) or raises (``on_failure``).
     """
 
-    def __init__(self, models, datas, ws, names, on_failure="penalty"):
+    def __init__(self, models, datas, ws, names, on_failure="penalty", progress=False):
         self.models, self.datas, self.names = models, datas, names
+        self.progress = FitProgress(progress)
         self.on_failure = on_failure
         self.w = np.concatenate([w[k] * np.ones(d.t.size) for d, w in zip(datas, ws)
                                  for k in d.series])
@@ -679,6 +702,10 @@ class StackedResidual:
                 self.history.append((time.perf_counter() - self.clock[0],
                                      time.process_time() - self.clock[1],
                                      math.sqrt(float(r @ r) / self.m)))
+                self.progress.update(len(self.history),
+                                     sum(mo.runs + mo.sensitivity_runs
+                                         for mo in self.models),
+                                     min(h[2] for h in self.history))
             if parts is not None and eager:
                 self._keep_jacobian(key, np.vstack(jparts) * self.w[:, None])
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian
@@ -893,7 +920,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
         xtol: float = 1e-10, gtol: float = 1e-10, max_nfev: int | None = None,
         on_failure: str = "penalty", verbose: int = 0,
         executor=None, jacobian: str | None = None,
-        profile: bool = False) -> "FitResult":
+        profile: bool = False, progress: bool = False) -> "FitResult":
     """Fit law ``parameters`` of ``scene`` to ``data`` by least squares (5.1).
 
     Parameters
@@ -943,6 +970,9 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     profile : bool
         Also compute profile-likelihood intervals (:func:`identifiability.profile`):
         each parameter fixed on a grid around its estimate, the others re-optimised.
+    progress : bool
+        Show a progress line on stderr (:class:`FitProgress`) for fits longer than a
+        couple of seconds (``daetissue fit`` does, unless ``--quiet``).
     on_failure : {"penalty", "raise"}
         "penalty": a trial point whose run fails (or whose parameters the law refuses)
         gets a residual far above any real one, so the trust region rejects the step
@@ -977,7 +1007,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
     else:
         method, reason = jacobian_method(scenes, datas, names, jacobian)
     models = [Model(s, d, names, rtol, atol, moduli) for s, d in zip(scenes, datas)]
-    residual = StackedResidual(models, datas, ws, names, on_failure)
+    residual = StackedResidual(models, datas, ws, names, on_failure, progress)
     residual.start(start)       # a plain run: the unit of the fit's cost
     residual.sensitive = method == "sensitivity"
     typical = np.where(start != 0, np.abs(start), 1.0)
@@ -1073,6 +1103,7 @@ def fit(scene, data, parameters, bounds: dict | None = None, x0: dict | None = N
             if not (math.isfinite(lo_p) and math.isfinite(hi_p)):
                 notes.append(f"the profile of {n} stays below the 95% threshold up to "
                              f"the end of its grid or a bound: its interval is open")
+    residual.progress.close()
     return FitResult(
         names=names, parameters=dict(zip(names, map(float, x))),
         stderr=dict(zip(names, map(float, stderr))),

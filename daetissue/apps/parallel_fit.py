@@ -136,8 +136,9 @@ def fit_parallel(scene, data, parameters, *, separately=False, starts=1, seed=0,
         elif ex is None:
             results = [_one_fit(scene, g, parameters, p, options) for g, p in tasks]
         else:
-            futures = [ex.submit(_one_fit, scene, g, parameters, p, options)
-                       for g, p in tasks]
+            # (a progress line is this process's: not the workers')
+            futures = [ex.submit(_one_fit, scene, g, parameters, p,
+                                 {**options, "progress": False}) for g, p in tasks]
             results = [f.result() for f in futures]
     best = []
     for j, group in enumerate(groups):
@@ -172,7 +173,8 @@ def cli_fits(scene, args):
         bounds=dict(args.bounds or ()), x0=dict(args.x0 or ()), weights=args.weights,
         sigma=getattr(args, "sigma", "rescaled"), jac=args.jac, diff_step=args.diff_step,
         rtol=args.rtol, atol=args.atol, max_nfev=args.max_nfev,
-        jacobian=getattr(args, "jacobian", None), profile=getattr(args, "profile", False))
+        jacobian=getattr(args, "jacobian", None), profile=getattr(args, "profile", False),
+        progress=not getattr(args, "quiet", True))
     if args.separately and len(args.data) > 1:
         return [(d, r, out / Path(d).stem) for d, r in zip(args.data, results)]
     return [(", ".join(args.data), results[0], out)]
