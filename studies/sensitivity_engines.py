@@ -1,7 +1,7 @@
 """Sensitivity runs through both engines (issue 14): scikit-sundae's IDA on our augmented
 DAE against CasADi's IDAS on the same DAE in semi-explicit form
-(daetissue/solvers/casadi_sensitivity.py), by size -- the evidence for
-``AUTO_SENSITIVITY_LIMIT`` (daetissue/solvers/casadi_ida.py).
+(daetissue/solvers/casadi_sensitivity.py), by size -- the evidence for what "auto"
+takes (``choose_engine``, daetissue/solvers/casadi_ida.py).
 
 Scenes: the Fig. 4.7 porous bar shortened to 104 s; the three-branch Maxwell relaxation
 (models/relaxation_three_branch_maxwell.toml); porous grids of 2 x 2 to 7 x 7 cells

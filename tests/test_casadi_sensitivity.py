@@ -8,7 +8,7 @@ import pytest
 import daetissue
 from daetissue.dae.system import System
 from daetissue.errors import DaetissueError
-from daetissue.solvers.casadi_ida import AUTO_SENSITIVITY_LIMIT, choose_engine
+from daetissue.solvers.casadi_ida import AUTO_LIMIT, choose_engine
 
 from conftest import FIG_4_7, POROUS_BAR, POROUS_TISSUE, bar_scene, grid_scene
 
@@ -115,19 +115,20 @@ def test_leaving_the_domain_falls_back_and_is_said_as_without_the_engine():
                     b.sensitivities["law.k"]["force"][kept]) < 1e-6
 
 
-def test_auto_takes_the_engine_for_sensitivities_up_to_its_limit():
+def test_auto_takes_the_engine_for_sensitivities_where_it_takes_it_for_plain_runs():
     auto = {"engine": "auto", "switching": "continuous", "linear_solver": "auto"}
     bar = System(daetissue.scene_from_dict(bar_scene(POROUS_BAR, FIG_4_7)))
-    grid = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, FIG_4_7, nx=5, ny=5)))
+    small = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, FIG_4_7, nx=2, ny=2)))
+    grid = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, FIG_4_7, nx=3, ny=3)))
+    assert small.n <= AUTO_LIMIT < grid.n
     assert choose_engine(bar, auto, sensitivities=SIX) == "casadi"
-    assert choose_engine(grid, auto) == "scikit-sundae"               # plain: 126 unknowns
-    assert grid.n * 3 <= AUTO_SENSITIVITY_LIMIT < grid.n * 8
-    assert choose_engine(grid, auto, sensitivities=SIX[:2]) == "casadi"
-    assert choose_engine(grid, auto, sensitivities=SIX + ["law.P0"]) == "scikit-sundae"
+    assert choose_engine(small, auto, sensitivities=SIX[:2]) == "casadi"
+    assert choose_engine(grid, auto, sensitivities=SIX[:1]) == "scikit-sundae"
     assert choose_engine(bar, auto, sensitivities=SIX,
                          sensitivity_method="staggered") == "scikit-sundae"
-    big = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, FIG_4_7, nx=8, ny=8)))
-    assert choose_engine(big, auto, sensitivities=SIX[:1]) == "scikit-sundae"   # bars
+    # asked for, it runs a grid's sensitivities (fewer than 128 bars) ...
+    assert choose_engine(grid, dict(auto, engine="casadi"), sensitivities=SIX) == "casadi"
+    # ... but not staggered ones
     with pytest.raises(DaetissueError, match="staggered sensitivities follow"):
         choose_engine(bar, dict(auto, engine="casadi"), sensitivities=SIX,
                       sensitivity_method="staggered")

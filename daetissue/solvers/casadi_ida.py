@@ -49,11 +49,6 @@ AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns 
                             # even in CPU at twice the error, from 5 x 5 (126) slower
                             # (quiet machine; python studies/callback_floor.py --engines,
                             # docs/performance.md)
-AUTO_SENSITIVITY_LIMIT = 1000  # ... and a run's sensitivities wherever the engine runs
-                            # the system (fewer than CHUNK bars) up to this many augmented
-                            # unknowns n (P + 1): measured to 882 (a 5 x 5 grid, p = 6: even
-                            # in CPU; p = 1-2 and the bar 1.1-4x cheaper than through
-                            # scikit-sundae; python studies/sensitivity_cost.py --engines)
 SEGMENT_SLOTS = 9           # value0, rate, t0, amplitude, omega, phase_t0 (scaled),
                             # and the drive's slots: [u_applied, F_target, c_force] =
                             # [w_u v(t), w_F v(t), c] with (w_u, w_F, c) (daetissue.dae.drive)
@@ -312,15 +307,17 @@ def choose_engine(system, opts, profile=False, sensitivities=None,
     """"casadi" or "scikit-sundae" for a run with the resolved [solver] ``opts``.
 
     "auto" takes CasADi's IDAS for systems of at most AUTO_LIMIT unknowns that it can
-    integrate (:func:`compiled_refusal`), and for sensitivity runs where the augmented
-    system has at most AUTO_SENSITIVITY_LIMIT unknowns (and fewer than CHUNK bars);
-    "casadi" asked for where it cannot is refused in one line saying why
-    (DaetissueError)."""
+    integrate (:func:`compiled_refusal`), with or without sensitivities; "casadi"
+    asked for where it cannot is refused in one line saying why (DaetissueError)."""
     choice = opts.get("engine", "auto")
     if choice == "scikit-sundae":
         return choice
-    if choice == "auto" and (system.n * (len(sensitivities) + 1) > AUTO_SENSITIVITY_LIMIT
-                             if sensitivities is not None else system.n > AUTO_LIMIT):
+    if choice == "auto" and system.n > AUTO_LIMIT:
+        # with sensitivities too: from a 3 x 3 grid (30 unknowns) on, the positions'
+        # sensitivities, algebraic and out of IDAS's error test, are interpolated to the
+        # outputs less accurately than scikit-sundae's path gives them (d(force)/dc2_minus
+        # 3e-4 against 8e-6 at the scene's tolerances, though IDAS is 1.1-3x cheaper
+        # there; python studies/sensitivity_engines.py, docs/sensitivities.md)
         return "scikit-sundae"
     reason = compiled_refusal(system, opts, profile, sensitivities, sensitivity_method)
     if reason is None:
