@@ -8,7 +8,8 @@ Scenes: the Fig. 4.7 porous bar shortened to 104 s; the three-branch Maxwell rel
 (models/fluidisation_grid.toml, 104 s: the stretch, then the 0.1% oscillation).  For
 each, p = 1, 2 and 6 sensitivities (the law's first p parameters that sensitivities
 accept), in and out of the error test, by each engine: the CPU time (median of
-``--repeats``, the runs of a repeat alternated) over the plain run's ("auto": CasADi's
+``--repeats`` after an untimed pass, the runs of a repeat alternated) over the plain
+run's ("auto": CasADi's
 IDAS up to 16 unknowns, scikit-sundae's IDA above), and the largest relative error of
 the force's sensitivities against a reference (CasADi's engine in the error test at
 rtol / 1000).
@@ -71,14 +72,15 @@ def measure(name, scene, repeats, sizes=(1, 2, 6)):
                                        for e in ENGINES]
     times = {c: [] for c in cases}
     results = {}
-    for _ in range(repeats):
+    for warm in [True] + [False] * repeats:     # a first pass untimed: the warm-up
         for case in cases:
             p, error_test, engine = case
             extra = ({} if p is None else dict(sensitivities=names_of(scene, p),
                                               sensitivity_error_test=error_test))
             t, r = cpu_of(lambda: daetissue.simulate(scene, engine=engine,
                                                      keep_fields=False, **extra))
-            times[case].append(t)
+            if not warm:
+                times[case].append(t)
             results[case] = r
     base = float(np.median(times[cases[0]]))
     rows = []

@@ -120,18 +120,18 @@ class CompiledSensitivityIDA(SensitivityIDA, CompiledIDA):
         if found is None:
             return None
         X, Z = found
-        nz = n - n_x
+        n_states = n - n_x
         ts, k = np.asarray(targets, float), len(targets)
-        Sx = X[nz:].reshape(P, nz, k)
+        Sx = X[n_states:].reshape(P, n_states, k)
         Sz = Z[n_x:].reshape(P, n_x, k)
         Y = np.empty((k, n * (P + 1)))
-        Y[:, :n_x], Y[:, n_x:n] = Z[:n_x].T, X[:nz].T
+        Y[:, :n_x], Y[:, n_x:n] = Z[:n_x].T, X[:n_states].T
         blocks = Y[:, n:].reshape(k, P, n)
         blocks[:, :, :n_x] = Sz.transpose(2, 0, 1)
         blocks[:, :, n_x:] = Sx.transpose(2, 0, 1)
         YD = np.zeros_like(Y)
-        YD[:, :n] = self._rates_at(ts, Z[:n_x], X[:nz], np.concatenate([segment,
-                                                                          s.params]))
+        YD[:, :n] = self._rates_at(ts, Z[:n_x], X[:n_states],
+                                   np.concatenate([segment, s.params]))
         # the last output's sensitivity rates, consistent: the next segment's start and
         # final_sensitivities read them
         S_end = blocks[-1].T
@@ -145,11 +145,13 @@ class CompiledSensitivityIDA(SensitivityIDA, CompiledIDA):
         out of it (their weights vanish)."""
         s, P = self.system, self.P
         atol = self.tolerances[1]
-        nz = s.n - s.n_x
+        n_states = s.n - s.n_x
         if self.error_test:
             scale = np.array([1.0 if k < 0 else abs(s.params[k]) or 1.0
                               for k in self.graph.index])
-            sens_x, sens_z = np.repeat(atol / scale, nz), np.repeat(atol / scale, s.n_x)
+            sens_x = np.repeat(atol / scale, n_states)
+            sens_z = np.repeat(atol / scale, s.n_x)
         else:
-            sens_x, sens_z = np.full(nz * P, HUGE), np.full(s.n_x * P, HUGE)
-        return np.concatenate([np.full(nz, atol), sens_x, np.full(s.n_x, atol), sens_z])
+            sens_x, sens_z = np.full(n_states * P, HUGE), np.full(s.n_x * P, HUGE)
+        return np.concatenate([np.full(n_states, atol), sens_x, np.full(s.n_x, atol),
+                               sens_z])
