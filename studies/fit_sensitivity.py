@@ -8,6 +8,9 @@ differences, a tissue fit, and the sensitivities' error test.
    runs-equivalent, the optimum of each, and the time each fit took to first reach
    the larger of the two final misfits (the history of every point evaluated:
    fit_sensitivity_porous_history.csv)                  -> fit_sensitivity_porous.csv
+1b. porous-force: the same six parameters, the same starts, fitted to the force curves
+   of the two stretches (every 0.25 s to 104 s, from runs at rtol 1e-11), noise 0 and
+   1% of max |force|                          -> fit_sensitivity_porous_force.csv
 2. monolayer: k and gamma0 of the 300-cell monolayer (models/fluidisation_monolayer.toml)
    on a shortened protocol (the 10% stretch 0 -> 2 -> 4 s, then the 0.1% oscillation to
    ``--end`` s, default 24), fitted to its force curve (every 0.25 s) with 1% noise
@@ -22,7 +25,7 @@ differences, a tissue fit, and the sensitivities' error test.
    and their error against a reference (in the error test at rtol 1e-9)
                                                          -> fit_sensitivity_errortest.csv
 
-    python studies/fit_sensitivity.py [--only porous,monolayer,profile,errortest]
+    python studies/fit_sensitivity.py [--only porous,porous-force,monolayer,profile,errortest]
                                       [--quick] [--end 24] [--noise 0,0.01] [--out DIR]
 """
 
@@ -73,42 +76,85 @@ def fit_row(case, level, method, res, truth, wall, cpu=float("nan")):
     return row
 
 
+def porous_scenes(end, every=None):
+    """The Fig. 4.7 bar to ``end``, stretched 5% and 10% (the thesis's pair, 4.5.2)."""
+    base = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml").updated(
+        {"protocol.end": end, "protocol.oscillation.end": end,
+         **({"output.every": every} if every else {})})
+    return base, [base.updated({"protocol.strain": [[0.0, 0.0], [2.0, a], [4.0, 0.0]]})
+                  for a in (0.05, 0.1)]
+
+
+def force_data(s, level, rng):
+    """The force curve of a run at rtol 1e-11, with noise ``level`` x max |force|."""
+    r = daetissue.simulate(s, rtol=1e-11, atol=1e-14, keep_fields=False)
+    assert r.success, r.message
+    return {"t": r.t, "force": r.force + level * np.abs(r.force).max()
+            * rng.standard_normal(r.t.size)}
+
+
+def compare_fits(case, scenes, datas, names, truth, x0, level):
+    """Both Jacobians on one fit, one after the other: a row each, with the time each
+    took to first reach the larger of the two final misfits along its own path (where
+    the fits end apart, as in a valley that is not identifiable), and the history."""
+    rows, history, fits = [], [], {}
+    for method in METHODS:
+        started, cpu = time.perf_counter(), time.process_time()
+        res = fits[method] = fit(scenes, datas, names, x0=x0, jacobian=method)
+        rows.append(fit_row(case, level, method, res, truth, time.perf_counter() - started,
+                            time.process_time() - cpu))
+        history += [{"case": case, "noise": level, "jacobian": method, "point": i,
+                     "wall_s": w, "cpu_s": c, "residual_rms": e}
+                    for i, (w, c, e) in enumerate(res.history)]
+    worst = max(f.residual_rms for f in fits.values())
+    for row, f in zip(rows, fits.values()):
+        first = int(np.argmax(f.history[:, 2] <= worst * (1 + 1e-12)))
+        row["wall_s_to_common_rms"], row["cpu_s_to_common_rms"] = f.history[first, :2]
+        row["common_rms"] = worst
+        print(f"{row['jacobian']}: RMS {worst:.3g} first reached after "
+              f"{f.history[first, 0]:.1f} s wall, {f.history[first, 1]:.1f} s CPU "
+              f"(point {first} of {len(f.history)})", flush=True)
+    return rows, history
+
+
 def porous_study(out, quick, levels=(0.0, 0.01)):
     end = 104.0 if quick else 204.0
     names = SIX[:3] if quick else SIX
-    base = daetissue.load_scene(ROOT / "models" / "fluidisation_single_bar.toml").updated(
-        {"protocol.end": end, "protocol.oscillation.end": end})
-    scenes = [base.updated({"protocol.strain": [[0.0, 0.0], [2.0, a], [4.0, 0.0]]})
-              for a in (0.05, 0.1)]
+    base, scenes = porous_scenes(end)
     truth = {n: base.law.params[n] for n in names}
     x0 = {n: truth[n] * f for n, f in zip(names, FACTORS)}
     rows, history = [], []
     for level in (0.0,) if quick else levels:
         rng = np.random.default_rng(31)            # the noise of studies/fitting.py
         data = [porous_data(s, end, level, rng) for s in scenes]
-        fits = {}
-        for method in METHODS:
-            started, cpu = time.perf_counter(), time.process_time()
-            res = fits[method] = fit(scenes, data, names, x0=x0, jacobian=method)
-            rows.append(fit_row("porous bar, 5% and 10%", level, method, res, truth,
-                                time.perf_counter() - started,
-                                time.process_time() - cpu))
-            history += [{"noise": level, "jacobian": method, "point": i, "wall_s": w,
-                         "cpu_s": c, "residual_rms": e}
-                        for i, (w, c, e) in enumerate(res.history)]
-        # where the fits end apart (a valley: not identifiable), the time each took to
-        # first reach the larger of the two final misfits, along its own path
-        worst = max(f.residual_rms for f in fits.values())
-        for row, f in zip(rows[-len(METHODS):], fits.values()):
-            first = int(np.argmax(f.history[:, 2] <= worst * (1 + 1e-12)))
-            row["wall_s_to_common_rms"], row["cpu_s_to_common_rms"] = f.history[first, :2]
-            row["common_rms"] = worst
-            print(f"{row['jacobian']}: RMS {worst:.3g} first reached after "
-                  f"{f.history[first, 0]:.1f} s wall, {f.history[first, 1]:.1f} s CPU "
-                  f"(point {first} of {len(f.history)})", flush=True)
+        got = compare_fits("porous bar, 5% and 10%", scenes, data, names, truth, x0, level)
+        rows += got[0]
+        history += got[1]
     tag = ("_quick" if quick else "") + ("" if len(levels) > 1 else f"_{levels[0]:g}")
     write_csv(out, f"fit_sensitivity_porous{tag}.csv", rows)
     write_csv(out, f"fit_sensitivity_porous_history{tag}.csv", history)
+
+
+def porous_force_study(out, quick, levels=(0.0, 0.01)):
+    """The same six parameters fitted to the force curves of the two stretches (every
+    0.25 s to 104 s) instead of their moduli: the transient determines what the
+    moduli after it leave in a valley."""
+    end = 24.0 if quick else 104.0
+    names = SIX[:3] if quick else SIX
+    base, scenes = porous_scenes(end, every=0.25)
+    truth = {n: base.law.params[n] for n in names}
+    x0 = {n: truth[n] * f for n, f in zip(names, FACTORS)}
+    rows, history = [], []
+    for level in (0.0,) if quick else levels:
+        rng = np.random.default_rng(31)
+        data = [force_data(s, level, rng) for s in scenes]
+        got = compare_fits("porous bar force, 5% and 10%", scenes, data, names, truth,
+                           x0, level)
+        rows += got[0]
+        history += got[1]
+    tag = ("_quick" if quick else "") + ("" if len(levels) > 1 else f"_{levels[0]:g}")
+    write_csv(out, f"fit_sensitivity_porous_force{tag}.csv", rows)
+    write_csv(out, f"fit_sensitivity_porous_force_history{tag}.csv", history)
 
 
 def monolayer_scene(end):
@@ -207,7 +253,8 @@ def errortest_study(out, quick):
     write_csv(out, "fit_sensitivity_errortest" + ("_quick" if quick else "") + ".csv", rows)
 
 
-STUDIES = {"porous": porous_study, "monolayer": monolayer_study,
+STUDIES = {"porous": porous_study, "porous-force": porous_force_study,
+           "monolayer": monolayer_study,
            "profile": profile_study, "errortest": errortest_study}
 
 
@@ -226,8 +273,8 @@ def main(argv=None):
     for name in args.only.split(","):
         if name in ("monolayer", "profile"):
             STUDIES[name](out, args.quick, args.end)
-        elif name == "porous":
-            porous_study(out, args.quick, [float(v) for v in args.noise.split(",")])
+        elif name in ("porous", "porous-force"):
+            STUDIES[name](out, args.quick, [float(v) for v in args.noise.split(",")])
         else:
             STUDIES[name](out, args.quick)
 
