@@ -32,7 +32,7 @@ from sksundae.ida import IDAJacTimes
 from ..dae.condensation import CondensedSolver, Singular
 from ..dae.drive import F_TARGET, SIZE, U_APPLIED
 from ..dae.sensitivity import AMPLITUDE, SensitivityGraph, consistent_sensitivities
-from ..errors import DaetissueError
+from ..errors import DaetissueError, SolverError
 from . import _sundials
 from .base import Advance
 from .ida import IDA
@@ -54,8 +54,99 @@ def small_augmented(n: int, P: int) -> bool:
 
 
 SMALL_SYSTEM = 40           # up to this many unknowns, the block matrix is dense
-NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_jtimes)
-KRYLOV_DIM = 10             # GMRES: the block-diagonal preconditioner leaves the coupling terms
+NEWTON = ("block", "exact")  # Newton's matrix for the augmented DAE (see block_psolve)
+KRYLOV_DIM = 10             # GMRES with the exact matrix: the block preconditioner leaves
+                            # the coupling terms
+PASS_THROUGH_DIM = 1        # GMRES with the block matrix: psolve's direct solve passed
+                            # through in one iteration (block_psolve)
+# the sensitivities' corrector (the augmented DAE's block Newton and the staggered
+# method): Newton's iterations on a system linear in the sensitivities, IDA's own test
+NEWTON_ITERATIONS = 4       # iterations with one matrix before one of the step's own
+NEWTON_TOL = 0.33           # converged: estimated error of at most this in IDAS's weighted
+                            # norm (IDA's own epcon)
+RATE_MAX = 0.9              # a slower contraction is a divergence (IDA's own)
+RATE_MIN = 0.01             # the smallest rate kept from one solve to the next
+ROUNDING = 1e-4             # a correction this far below NEWTON_TOL is converged (IDA's own)
+IDA_START_SS = 20.0         # rate / (1 - rate) assumed after a setup (IDA's own start)
+FRESH_SS = 0.05             # ... after a setup at the solve's own state and cj: exact but
+                            # for the factor kept within REFACTOR_TOL = 1e-2 of Kc
+
+
+SENTINEL_ATOL = 1.0         # the sentinel's absolute tolerance: its weight 1 / (rtol |w| + 1)
+SENTINEL_STEP = 2.0         # its correction, in GMRES's tolerances delta, where the
+                            # sensitivities' correction must not be discarded
+SENTINEL_MARGIN = 4.0       # ... where y's part of the correction is below this times
+                            # delta in IDA's weights as estimated at the iterate (IDA's
+                            # own are those of the last step's end)
+
+
+class SentinelIDA:
+    """scikit-sundae's IDA with one unknown more than the augmented DAE's, the block
+    corrector's sentinel w (:meth:`SensitivityIDA.block_psolve`), which its callers
+    never see: appended (w = 0) to the states IDA starts from, removed from the states
+    it returns."""
+
+    def __init__(self, ida):
+        self.ida = ida
+
+    def init_step(self, t, y, yp):
+        return _Stripped(self.ida.init_step(t, np.append(y, 0.0), np.append(yp, 0.0)))
+
+    def step(self, *args, **kwargs):
+        return _Stripped(self.ida.step(*args, **kwargs))
+
+    def solve(self, tspan, y, yp):
+        return _Stripped(self.ida.solve(tspan, np.append(y, 0.0), np.append(yp, 0.0)))
+
+
+class _Stripped:
+    """IDA's result without the sentinel's column."""
+
+    def __init__(self, sol):
+        self._sol = sol
+        self.y, self.yp = np.asarray(sol.y)[..., :-1], np.asarray(sol.yp)[..., :-1]
+
+    def __getattr__(self, name):
+        return getattr(self._sol, name)
+
+
+def newton_columns(residual, solve, norm, X, ss):
+    """Newton's iterations X <- X - solve(residual(X)) on a residual linear in the
+    columns X, with IDA's convergence test ss ||delta|| <= NEWTON_TOL (ss = rate /
+    (1 - rate), measured from the second iteration on, no lower than from RATE_MIN).
+
+    Returns (X, ss, iterations, converged); not converged after NEWTON_ITERATIONS or
+    at a rate above RATE_MAX (the caller sets up a matrix of its own and retries)."""
+    first = None
+    for m in range(NEWTON_ITERATIONS):
+        delta = solve(residual(X))
+        X = X - delta
+        size = norm(delta, X)
+        if m == 0:
+            first = size
+            if size <= ROUNDING * NEWTON_TOL:       # at rounding: converged
+                return X, ss, 1, True
+        else:
+            rate = (size / first) ** (1.0 / m)
+            if rate > RATE_MAX:
+                return X, ss, m + 1, False
+            # a rate measured down to rounding means nothing: kept no lower than
+            # RATE_MIN (there is no error test to catch a correction accepted on a
+            # rate too small)
+            rate = max(rate, RATE_MIN)
+            ss = rate / (1.0 - rate)
+        if ss * size <= NEWTON_TOL:
+            return X, ss, m + 1, True
+    return X, ss, NEWTON_ITERATIONS, False
+
+
+def stale_ss(cj, cj_setup):
+    """rate / (1 - rate) of a correction by a matrix set up at cj_setup, scaled by
+    2 / (1 + cj / cj_setup) as IDA scales its own, on the stiff (F_ydot) part:
+    rate |1 - r| / (1 + r), r = cj / cj_setup (0 at the setup's cj)."""
+    r = cj / cj_setup
+    rate = abs(1.0 - r) / (1.0 + r)
+    return rate / (1.0 - rate)
 
 
 class SegmentSensitivities:
@@ -69,6 +160,9 @@ class SegmentSensitivities:
     def setup_sensitivities(self, system, names):
         self.graph = SensitivityGraph(system, names)
         self.names, self.P = tuple(names), self.graph.P
+        # IDAS's scaling: s_k p_k is of the size of y (1 for protocol.amplitude)
+        self.param_scale = np.array([1.0 if k < 0 else abs(system.params[k]) or 1.0
+                                     for k in self.graph.index])
         self.amplitude = np.array([n == AMPLITUDE for n in self.names])
         self.outputs = {}            # t -> [d force/dp (P), d mean states/dp (nz x P)]
         self.phase_ends = []         # {"phase", "t", "d(t)/d(name)"...} at every condition
@@ -87,6 +181,13 @@ class SegmentSensitivities:
                          np.zeros(self.P))
         S, _ = self.consistent(t, y, yd, np.zeros((self.system.n - self.system.n_x, self.P)))
         self.keep(t, y, yd, S)
+
+    def sensitivity_norm(self, delta, S):
+        """IDAS's weighted RMS norm of a correction (n x P): weights 1 / (rtol |S| +
+        atol / |p_k|)."""
+        rtol, atol = self.tolerances
+        weights = rtol * np.abs(S) + atol / self.param_scale[None, :]
+        return float(np.sqrt(np.mean((delta / weights) ** 2)))
 
     def drive_sensitivity(self, t):
         """d(drive)/dp at t in the running segment, (3, P)."""
@@ -271,19 +372,40 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         # the block Newton matrix of a small system as dense arrays (GMRES's J v and
         # psolve: one small product each, instead of sparse and condensed solves)
         self.small = system.n <= SMALL_SYSTEM and self.newton == "block"
+        # the block corrector's sentinel unknown after the augmented ones (block_psolve)
+        self.sentinel = self.newton == "block" and not self.dense_augmented
         super().__init__(system, recorder, linear_solver="dense" if self.dense_augmented
                          else "condensed", **options)
+        self.ss = IDA_START_SS      # the block corrector's rate / (1 - rate) (block_psolve)
+        self._krylov = False        # a product of _pass_through is GMRES's next solve
+        self._pending = None        # (size, t) of block_psolve's correction until applied
         self.stats.update(sensitivities=self.P, sensitivity_error_test=self.error_test,
                           sensitivity_phase_ends=self.phase_ends,   # grows as it runs
-                          sensitivity_method="augmented")
+                          sensitivity_method="augmented", sensitivity_iterations=0,
+                          sensitivity_setups=0, sensitivity_sentinel=0)
 
     # -- the augmented callbacks --------------------------------------------------------
+    def _make_solver(self, rtol, atol, roots, first_step=0.0):
+        solver = super()._make_solver(rtol, atol, roots, first_step)
+        return SentinelIDA(solver) if self.sentinel else solver
+
     def wrap_callbacks(self, resfn, eventsfn):
         n, graph, this = self.system.n, self.graph, self
         R = graph.residual_eval
         r_y, r_yd, r_drive = R.input("y"), R.input("yd"), R.input("drive")
         r_S, r_Sd, r_dd = R.input("S"), R.input("Sd"), R.input("dd")
         r_out, r_trigger = R.outputs[0], R.trigger
+
+        if self.newton == "block" and not self.dense_augmented:
+            # the block corrector makes the sensitivities' corrections itself, from
+            # their residual at the corrected y (block_psolve): IDA reads their rows
+            # of its residual nowhere else, so they are not evaluated
+
+            def block(t, y, yp, res):
+                resfn(t, y[:n], yp[:n], res[:n])
+                res[n:] = 0.0
+
+            return block, self._events(eventsfn)
 
         def augmented(t, y, yp, res):
             resfn(t, y[:n], yp[:n], res[:n])
@@ -296,28 +418,35 @@ class SensitivityIDA(SegmentSensitivities, IDA):
             r_trigger()
             res[n:] = r_out
 
+        return augmented, self._events(eventsfn)
+
+    def _events(self, eventsfn):
+        """The system's root functions on the augmented unknowns."""
+        n = self.system.n
+
         def events(t, y, yp, ev):
             eventsfn(t, y[:n], yp[:n], ev)
 
         events.terminal, events.direction = eventsfn.terminal, eventsfn.direction
-        return augmented, events
+        return events
 
     def solver_options(self, options):
-        s, n = self.system, self.system.n
+        n = self.system.n
         rtol, atol = self.tolerances
         if self.error_test:    # IDAS's default scaling: s_k p_k is of the size of y
-            scale = np.array([1.0 if k < 0 else abs(s.params[k]) or 1.0
-                              for k in self.graph.index])
-            atol_s = np.repeat(atol / scale, n)
+            atol_s = np.repeat(atol / self.param_scale, n)
         else:
             atol_s = np.full(n * self.P, HUGE)
-        options = {**options, "atol": np.concatenate([np.full(n, atol), atol_s]),
+        sentinel = [SENTINEL_ATOL] if self.sentinel else []
+        options = {**options, "atol": np.concatenate([np.full(n, atol), atol_s, sentinel]),
                    "algebraic_idx": None}
         if self.dense_augmented:
             return {**options, "jacfn": self.dense_jacobian()}
-        return {**options, "krylov_dim": KRYLOV_DIM,
-                "jactimes": IDAJacTimes(None, self.exact_jtimes() if self.newton == "exact"
-                                        else self.block_jtimes(self._setup))}
+        if self.newton == "exact":
+            return {**options, "krylov_dim": KRYLOV_DIM,
+                    "jactimes": IDAJacTimes(None, self.exact_jtimes())}
+        return {**options, "krylov_dim": PASS_THROUGH_DIM,
+                "jactimes": IDAJacTimes(None, self._pass_through)}
 
     def dense_jacobian(self):
         """IDA's dense Jacobian callback for the augmented system: the exact matrix
@@ -377,65 +506,156 @@ class SensitivityIDA(SegmentSensitivities, IDA):
 
         return jtimes
 
-    def block_jtimes(self, setup):
-        """J_aug v with J_aug approximated by blockdiag(F_y + cj F_ydot) at the last
-        preconditioner setup (IDAS's simultaneous corrector drops the same coupling
-        terms): Newton's matrix is approximate, its residual exact, so the converged
-        solution is the same; GMRES then converges in one or two iterations."""
-        n, blocks = self.system.n, self.P + 1
-        if self.small:          # dense transposes: the columns as rows, no copies
-
-            def jtimes(t, y, yp, res, v, Jv, cj):
-                V = v.reshape(blocks, n)
-                Jv[:] = (V @ setup["J0"] + cj * (V @ setup["Jd"])).ravel()
-
-            return jtimes
-
-        def jtimes(t, y, yp, res, v, Jv, cj):
-            V = v.reshape(blocks, n).T
-            Jv[:] = (setup["J0"] @ V + cj * (setup["Jd"] @ V)).T.ravel()
-
-        return jtimes
-
     def _condensed_preconditioner(self, setups):
-        """Block diagonal: the system's condensed solve for y and for every s_k."""
+        """Block diagonal: the system's own solve (condensed, or the dense inverse of a
+        small system) for y and for every s_k; with the block matrix, the corrector of
+        :meth:`block_psolve` behind it."""
         solver = self.condensed = CondensedSolver(self.system)
         drive, n, blocks = np.zeros(SIZE), self.system.n, self.P + 1
-        setup = self._setup = {}            # this solver's matrices, for block_jtimes
-        s, block = self.system, self.newton == "block"
-        parts = self.graph.jacobian_parts_eval
+        s, parts, dense = self.system, self.graph.jacobian_parts_eval, {}
 
-        if self.small:          # dense n x n: the inverse's product, transposed
+        def setup_at(t, y, yp, cj):
+            """The system's matrix F_y + cj F_ydot at (t, y, yp), ready to solve."""
+            self.drive.fill(drive, t)
+            if not self.small:
+                solver.setup(y, yp, drive, cj)
+                return
+            J0, Jd = parts(y=y, yd=yp, drive=drive)
+            M = s.matrix(J0.copy()).toarray() + cj * s.matrix(Jd.copy()).toarray()
+            try:                    # dense n x n: the inverse's product, transposed
+                dense["inverse"] = np.linalg.inv(M).T.copy()
+            except np.linalg.LinAlgError:
+                raise Singular("the iteration matrix is singular (the DAE is "
+                               "leaving index 1)") from None
+            dense["cj"] = cj
 
-            def psetup(t, y, yp, res, cj):
-                self.drive.fill(drive, t)
-                J0, Jd = parts(y=y[:n], yd=yp[:n], drive=drive)
-                J0, Jd = s.matrix(J0.copy()).toarray(), s.matrix(Jd.copy()).toarray()
-                setup["J0"], setup["Jd"] = J0.T.copy(), Jd.T.copy()
-                try:
-                    setup["inverse"] = np.linalg.inv(J0 + cj * Jd).T.copy()
-                except np.linalg.LinAlgError:
-                    raise Singular("the iteration matrix is singular (the DAE is "
-                                   "leaving index 1)") from None
-                setups[0] += 1
-
-            def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-                zvec[:] = (rvec.reshape(blocks, n) @ setup["inverse"]).ravel()
-
-            return _sundials.preconditioner(psetup, psolve)
+        def solve(R):
+            """The columns R (n, m) solved with the matrix of the last setup."""
+            if self.small:
+                return (R.T @ dense["inverse"]).T
+            return solve_columns(solver, R)
 
         def psetup(t, y, yp, res, cj):
-            self.drive.fill(drive, t)
-            solver.setup(y[:n], yp[:n], drive, cj)
-            if block:
-                J0, Jd = parts(y=y[:n], yd=yp[:n], drive=drive)
-                setup["J0"], setup["Jd"] = s.matrix(J0.copy()), s.matrix(Jd.copy())
+            setup_at(t, y[:n], yp[:n], cj)
+            self.ss = IDA_START_SS              # a new matrix: its rate unknown
             setups[0] += 1
 
+        if self.newton == "block":
+            cj_of = (lambda: dense["cj"]) if self.small else (lambda: solver.cj)
+            return _sundials.preconditioner(psetup, self.block_psolve(setup_at, solve,
+                                                                      cj_of))
+
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):
-            zvec[:] = solve_columns(solver, rvec.reshape(blocks, n).T).T.ravel()
+            zvec[:] = solve(rvec.reshape(blocks, n).T).T.ravel()
 
         return _sundials.preconditioner(psetup, psolve)
+
+    def _pass_through(self, t, y, yp, res, v, Jv, cj):
+        """GMRES's product with the block corrector: the identity, as block_psolve's
+        on what it returns (GMRES's one Krylov vector then is its solve's own)."""
+        Jv[:] = v
+        self._krylov = True
+
+    def block_psolve(self, setup_at, solve, cj_of):
+        """IDA's psolve for the block Newton matrix: the whole Newton correction, made
+        here, which GMRES passes through in one iteration.
+
+        The sensitivities are out of IDA's norms (their weights vanish, HUGE), so
+        GMRES stops when y's part is solved and Newton when y's corrections are small:
+        before 24 Dec their corrections were whatever GMRES's Krylov combination
+        fitted to y's left, one per step (IDA's Newton converges y in one iteration),
+        and on a 5 x 5 porous grid with six parameters they grew to 1e7 times their
+        size (docs/sensitivities.md, "24 Dec").  Now, on the right-hand side (IDA's
+        residual): y's correction is the system's solve, scaled by 2 / (1 + cj /
+        cj_setup) as IDA scales its direct solves (modified Newton, as the plain
+        condensed run with the preconditioner's product); the sensitivities'
+        correction is their own corrector at the corrected y, converged in IDAS's
+        weighted norm by :func:`newton_columns` with the same solve (a setup of its
+        own at this state and cj where that is slow), or refused.  The product is the
+        identity and so is this solve on the vector it returns, so GMRES's one Krylov
+        vector is this correction, returned unchanged (P^-1 P = I)."""
+        n, P, graph, this = self.system.n, self.P, self.graph, self
+        stats, m = self.stats, self.system.n * (self.P + 1)     # m: the sentinel's index
+        rtol, atol = self.tolerances
+        last_t = [None]
+
+        def psolve(t, y, yp, res, rvec, zvec, cj, delta):
+            if not this._krylov:
+                this.check_discarded(t)
+            if np.array_equal(rvec[:n], -res[:n]):
+                sign = 1.0                      # J x = -F: y <- y + x
+            elif np.array_equal(rvec[:n], res[:n]):
+                sign = -1.0                     # J x = F: y <- y - x
+            elif this._krylov:                  # GMRES's Krylov vector: P^-1 P v = v
+                this._krylov, this._pending = False, None   # the correction applied
+                zvec[:] = rvec
+                return
+            else:                               # not a vector this corrector knows
+                raise SolverError("the sensitivities' block corrector was asked to solve "
+                                  "neither IDA's residual nor GMRES's product", t)
+            scale = 2.0 / (1.0 + cj / cj_of())
+            zvec[:n] = scale * solve(rvec[:n, None])[:, 0]
+            dy = sign * zvec[:n]
+            y1, yp1 = y[:n] + dy, yp[:n] + cj * dy
+            S0, Sd0 = y[n:m].reshape(P, n).T, yp[n:m].reshape(P, n).T
+            vector, dd = this.drive.at(t), this.drive_sensitivity(t)
+
+            def residual(X):
+                return graph.residual(y1, yp1, vector, X, Sd0 + cj * (X - S0), dd)
+
+            ss = max(this.ss, stale_ss(cj, cj_of()))
+            X, ss, its, converged = newton_columns(
+                residual, lambda R: scale * solve(R), this.sensitivity_norm, S0, ss)
+            stats["sensitivity_iterations"] += its
+            if not converged:                   # a matrix of this state and cj
+                setup_at(t, y1, yp1, cj)
+                stats["sensitivity_setups"] += 1
+                X, ss, its, converged = newton_columns(residual, solve,
+                                                       this.sensitivity_norm, X, FRESH_SS)
+                stats["sensitivity_iterations"] += its
+                if not converged:
+                    raise SolverError(f"the sensitivities' corrector did not converge "
+                                      f"at t = {t:.10g}", t)
+            this.ss = ss
+            zvec[n:m] = (sign * (X - S0)).T.ravel()
+            size = this.sensitivity_norm(X - S0, X)
+            # the sentinel w (residual 0): back to 0 at a step's first iteration, and
+            # where the sensitivities' correction matters (above NEWTON_TOL, where
+            # IDAS's own test would iterate on), a correction of SENTINEL_STEP delta in
+            # its weight, so that GMRES, whose norm sees y and w only, cannot return
+            # zero (it does where y's part is below delta: y converged at the iterate)
+            w, first = y[m], t != last_t[0]
+            last_t[0] = t
+            dw = -w if first else 0.0
+            if size > NEWTON_TOL and np.linalg.norm(zvec[:n] / (
+                    rtol * np.abs(y1) + atol)) + abs(dw) / (rtol * abs(w) + SENTINEL_ATOL) \
+                    <= SENTINEL_MARGIN * delta:
+                # w to -sign(w) step (a step's first iteration) or by it towards and
+                # past 0: bounded, a correction of at least the step
+                step = SENTINEL_STEP * delta * (rtol * abs(w) + SENTINEL_ATOL)
+                dw = (dw if first else 0.0) - (step if w > 0 else -step)
+                stats["sensitivity_sentinel"] += 1
+            zvec[m] = sign * dw
+            this._pending = (size, t)
+
+        return psolve
+
+    def check_discarded(self, t):
+        """Refuse where GMRES discarded a sensitivities' correction that mattered.
+
+        GMRES returns zero, without a Krylov vector, where y's part of psolve's
+        correction is below its tolerance (y converged at the iterate): the
+        sensitivities keep the iterate's values.  Measured on the 5 x 5 grid with six
+        parameters: 1.6% of the corrections, all below NEWTON_TOL in IDAS's norm (at
+        most 0.27), which IDAS's own test would accept as converged; a larger one is a
+        failure, not a quiet error."""
+        pending = self._pending
+        self._pending = None
+        if pending is not None and pending[0] > NEWTON_TOL:
+            raise SolverError(f"the sensitivities' correction at t = {pending[1]:.10g} "
+                              f"(IDAS's weighted norm {pending[0]:.3g}) was discarded by "
+                              f"GMRES, y being converged: use sensitivity_method "
+                              f"'staggered' or the error test", pending[1])
 
     def begin(self, t, y, yd, drive):
         super().begin(t, y, yd, drive)
@@ -447,6 +667,7 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         S, Sd = self.start(run, t, y, yd)
         stop = super().advance(run, t, np.concatenate([y, S.T.ravel()]),
                                np.concatenate([yd, Sd.T.ravel()]), targets)
+        self.check_discarded(stop.t)            # the segment's last step's
         y1, yd1 = stop.y[:n].copy(), stop.yd[:n].copy()
         S1 = stop.y[n:].reshape(P, n).T.copy()
         self.final = (S1, stop.yd[n:].reshape(P, n).T.copy(),

@@ -33,18 +33,13 @@ import numpy as np
 from ..errors import DaetissueError, SolverError
 from .base import Advance
 from .ida import IDA
-from .sensitivity import SegmentSensitivities, SensitivityIDA, solve_columns
+from .sensitivity import (FRESH_SS, IDA_START_SS, SegmentSensitivities, SensitivityIDA,
+                          newton_columns, solve_columns)
 from .casadi_sensitivity import CompiledSensitivityIDA
 
 MAX_ORDER = 5               # IDA's own maximum BDF order
-NEWTON_ITERATIONS = 4       # Newton iterations per step before a new setup
-NEWTON_TOL = 0.33           # the sensitivities' corrector converged: estimated error of
-                            # at most this in IDAS's weighted norm (IDA's own epcon)
-RATE_MAX = 0.9              # a slower contraction is a divergence (IDA's own)
-RATE_MIN = 0.01             # the smallest rate kept from one step to the next
-IDA_START_SS = 20.0         # rate / (1 - rate) assumed after a setup (IDA's own start)
-FRESH_SS = 0.05             # ... after a setup at the step's own state and cj: exact but
-                            # for the factor kept within REFACTOR_TOL = 1e-2 of Kc
+# the corrector's constants (NEWTON_TOL, RATE_MIN, IDA_START_SS, FRESH_SS, ...) are the
+# augmented DAE's block corrector's too: daetissue.solvers.sensitivity
 RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is slower
                             # (rate 0.09): a fresh matrix converges in one iteration where
                             # a kept one at rate 0.2 needs three (iterations per step:
@@ -56,7 +51,6 @@ STAGGERED_FROM = 2500       # unknowns: below, the default is the augmented DAE,
                             # 1.42/1.84/3.03 against 1.29/1.70/3.03; the 20 x 20 grid,
                             # 2886, 1.07/1.87/2.60 against 1.39/1.80/3.44;
                             # studies/sensitivity_cost.py --methods, docs/sensitivities.md)
-ROUNDING = 1e-4            # a correction this far below NEWTON_TOL is converged (IDA's own)
 
 
 def _products(nodes, t):
@@ -123,10 +117,6 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         # rate / (1 - rate) of the condensed solve's matrix, and the solver's setup
         # count it belongs to (a setup of IDA's since: a new matrix, its rate unknown)
         self.ss, self.ss_setup = IDA_START_SS, self.condensed.setups
-        rtol, atol = self.tolerances
-        scale = np.array([1.0 if k < 0 else abs(system.params[k]) or 1.0
-                          for k in self.graph.index])
-        self.sens_atol = atol / scale                 # IDAS's scaling: s_k p_k ~ y
         self.nodes, self.values = [], []              # newest first
         self.stats.update(sensitivities=self.P, sensitivity_error_test=False,
                           sensitivity_phase_ends=self.phase_ends,
@@ -215,32 +205,16 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         if self.ss > RESETUP_SS:
             self.own_setup(y, yd, vector, a0)
         for _ in range(2):
-            X, first = S.copy(), None
             # IDA's scaling of a correction by a matrix set up at another cj (its
             # stiff part is off by cj / a0): 2 / (1 + a0 / cj)
             scale = 2.0 / (1.0 + a0 / solver.cj)
-            for m in range(NEWTON_ITERATIONS):
-                self.stats["sensitivity_iterations"] += 1
-                R = g.residual(y, yd, vector, X, a0 * X + base, dd)
-                delta = solve_columns(solver, R)
-                if scale != 1.0:
-                    delta *= scale
-                X -= delta
-                norm = self.norm(delta, X)
-                if m == 0:
-                    first = norm
-                    if norm <= ROUNDING * NEWTON_TOL:   # at rounding: converged
-                        return X
-                else:
-                    rate = (norm / first) ** (1.0 / m)
-                    if rate > RATE_MAX:
-                        break
-                    # a rate measured down to rounding means nothing: kept no lower
-                    # than RATE_MIN (the sensitivities have no error test to catch
-                    # a correction accepted on a rate too small)
-                    self.ss = max(rate, RATE_MIN) / (1.0 - max(rate, RATE_MIN))
-                if self.ss * norm <= NEWTON_TOL:
-                    return X
+            X, self.ss, its, converged = newton_columns(
+                lambda X: g.residual(y, yd, vector, X, a0 * X + base, dd),
+                lambda R: scale * solve_columns(solver, R), self.sensitivity_norm,
+                S, self.ss)
+            self.stats["sensitivity_iterations"] += its
+            if converged:
+                return X
             # not converging with this matrix: one of this step's own
             self.own_setup(y, yd, vector, a0)
         raise SolverError(f"the sensitivities' corrector did not converge at t = "
@@ -252,12 +226,6 @@ class StaggeredSensitivityIDA(SegmentSensitivities, IDA):
         self.condensed.setup(y, yd, vector, a0)
         self.ss, self.ss_setup = FRESH_SS, self.condensed.setups
         self.stats["sensitivity_setups"] += 1
-
-    def norm(self, delta, S):
-        """IDAS's weighted RMS norm of a correction (n x P): rtol |S| + atol / |p_k|."""
-        rtol = self.tolerances[0]
-        weights = rtol * np.abs(S) + self.sens_atol[None, :]
-        return float(np.sqrt(np.mean((delta / weights) ** 2)))
 
     def at(self, t):
         """S at t within the nodes' span: the polynomial through the last MAX_ORDER + 1
