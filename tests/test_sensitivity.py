@@ -441,3 +441,48 @@ def test_cli_run_writes_sensitivities_csv(tmp_path, write_scene):
     assert np.allclose(table[:, 1], 0.3 * decay * (1 - 1.3 * t / 2.1), rtol=1e-7, atol=0)
     assert main(["run", str(path), "--out", str(out), "--quiet",
                  "--sensitivity", "law.c1"]) == 2
+
+
+def test_tissue_sensitivities_out_of_the_error_test_are_idas_in_it():
+    """The augmented DAE's block Newton corrector out of the error test (24 Dec,
+    docs/sensitivities.md): a 4 x 4 porous grid, Fig. 4.7's stretch and 20 s of its
+    oscillation, six parameters, through scikit-sundae's IDA.  Before the fix their
+    corrections were whatever GMRES, whose norm sees y only, left: d(force)/d(c2_minus)
+    2.7 and d(force)/dk 0.27 relative off, the run reporting success.  Reference:
+    CasADi's IDAS with the sensitivities in its error test (exact Newton matrix, direct
+    solve) at rtol 1e-9; the bound, 100 rtol, is the accuracy out of the error test
+    (where their own error is not controlled), ten times what they reach here."""
+    from conftest import FIG_4_7
+    protocol = dict(FIG_4_7, end=24.0, oscillation=dict(FIG_4_7["oscillation"], end=24.0))
+    scene = daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, protocol,
+                                                 output={"every": 0.125}))
+    names = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
+    rtol = 1e-6
+    ref = daetissue.simulate(scene, sensitivities=names, engine="casadi",
+                             sensitivity_error_test=True, rtol=1e-9, atol=1e-12,
+                             keep_fields=False)
+    r = daetissue.simulate(scene, sensitivities=names, engine="scikit-sundae",
+                           rtol=rtol, atol=1e-9, keep_fields=False)
+    assert r.success, r.message
+    assert r.stats["sensitivity_method"] == "augmented"
+    for name in names:
+        got, want = r.sensitivities[name]["force"], ref.sensitivities[name]["force"]
+        assert np.abs(got - want).max() < 100 * rtol * np.abs(want).max(), name
+
+
+def test_a_discarded_sensitivity_correction_that_matters_is_refused():
+    """GMRES returns zero where y's part of the correction is below its tolerance; the
+    sentinel keeps it from doing so where the sensitivities' correction is above
+    NEWTON_TOL, and should it happen all the same the run fails in one line."""
+    from types import SimpleNamespace
+    from daetissue.errors import SolverError
+    from daetissue.solvers.sensitivity import NEWTON_TOL, SensitivityIDA
+    fine = SimpleNamespace(_pending=(0.9 * NEWTON_TOL, 2.5))
+    SensitivityIDA.check_discarded(fine, 3.0)
+    assert fine._pending is None
+    with pytest.raises(SolverError) as caught:
+        SensitivityIDA.check_discarded(SimpleNamespace(_pending=(95.7, 3.905540003)), 4.0)
+    assert str(caught.value).startswith(
+        "the sensitivities' correction at t = 3.905540003 (IDAS's weighted norm 95.7) was "
+        "discarded by GMRES, y being converged: use sensitivity_method 'staggered' or the "
+        "error test")
