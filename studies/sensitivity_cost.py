@@ -18,6 +18,18 @@ a warm-up (``cpu_s``: the mean process time of the repeats); ratios are to the p
     python studies/sensitivity_cost.py [--quick] [--repeats 3] [--only bar|grid|monolayer]
                                        [--no-reference] [--sizes 1,2,6] [--out DIR]
 
+``--corrector`` measures the augmented DAE's block corrector out of the error test
+against the one before 24 Dec (``--before``, a git revision: its
+daetissue/solvers/sensitivity.py loaded beside the current one), the staggered method
+beside them: the 5 x 5 porous grid (models/fluidisation_grid.toml, nx = ny = 5, its
+stretch and 100 s of its 0.1% oscillation) and the 8 x 8 one (20 s of it), p = 1, 2 and
+6, and the 300-cell monolayer shortened as studies/fit_sensitivity.py does (24 s), p =
+2; CPU medians of ``--repeats`` (a repeat's runs alternated), over the plain run's
+("auto"), steps, and the error of d(force)/dp (max over the parameters of max |error| /
+max |reference|) against a run with the sensitivities in the error test at rtol 1e-9
+(CasADi's IDAS on the 5 x 5 grid, scikit-sundae's IDA with the exact Newton matrix on
+the larger ones) -> ``sensitivity_corrector.csv``.
+
 ``--methods`` measures instead where the staggered method starts to pay
 (solvers/staggered.py, STAGGERED_FROM): porous grids of 5 x 5 to 20 x 20 cells and the
 monolayer, p = 1, 2 and 6 by each method, the CPU time over the plain "auto" run's
@@ -29,8 +41,10 @@ of recovery, p = 1 and 2) -> ``sensitivity_methods_large.csv``.
 import argparse
 import csv
 from pathlib import Path
+import subprocess
 import sys
 import time
+import types
 
 import numpy as np
 
@@ -40,6 +54,8 @@ import daetissue  # noqa: E402
 from daetissue.apps import bench  # noqa: E402
 from daetissue.dae.system import System  # noqa: E402
 from daetissue.solvers.casadi_ida import AUTO_LIMIT  # noqa: E402
+from daetissue.solvers import staggered  # noqa: E402
+from daetissue.solvers.sensitivity import SegmentSensitivities  # noqa: E402
 from daetissue.solvers.staggered import staggered_applies  # noqa: E402
 
 NAMES = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
@@ -168,6 +184,73 @@ def methods_rows(quick, repeats, large=False):
     return rows
 
 
+def before_integrator(rev):
+    """SensitivityIDA as daetissue/solvers/sensitivity.py had it at git revision
+    ``rev``, loaded as a module of its own beside the current one."""
+    source = subprocess.run(["git", "show", f"{rev}:daetissue/solvers/sensitivity.py"],
+                            cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    module = types.ModuleType("daetissue.solvers._sensitivity_before")
+    module.__package__ = "daetissue.solvers"
+    exec(compile(source, f"{rev}:daetissue/solvers/sensitivity.py", "exec"),
+         module.__dict__)
+    # the current SegmentSensitivities last in its bases (shadowed by its own): what
+    # simulate recognises as a sensitivity integrator
+    return type("SensitivityIDABefore", (module.SensitivityIDA, SegmentSensitivities), {})
+
+
+def corrector_rows(repeats, before):
+    """The block corrector out of the error test, before and now (module docstring)."""
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    monolayer = daetissue.load_scene(ROOT / "models" / "fluidisation_monolayer.toml")
+    cases = [(f"{n}x{n} grid, {end:g} s", grid.updated(
+        {"geometry.nx": n, "geometry.ny": n, "protocol.end": end,
+         "protocol.oscillation.end": end}), sizes) for n, end, sizes in
+        ((5, 104.0, (1, 2, 6)), (8, 24.0, (1, 2, 6)))]
+    cases.append(("300-cell monolayer, 24 s", monolayer.updated(
+        {"protocol.end": 24.0, "protocol.oscillation.end": 24.0, "output.every": 0.25,
+         "output.fields_every": None}), (2,)))
+    now, old = staggered.SensitivityIDA, before_integrator(before)
+    rows = []
+    for name, scene, sizes in cases:
+        runs = [("plain", 0, None, None)] + [
+            (f"p = {p}, {label}", p, method, cls) for p in sizes
+            for label, method, cls in (("before", "augmented", old),
+                                       ("now", "augmented", now),
+                                       ("staggered", "staggered", None))]
+        # the engine "auto" picks: CasADi's IDAS below 128 bars, else scikit-sundae's
+        # augmented DAE with the exact Newton matrix (the default in the error test)
+        refs = {p: daetissue.simulate(scene, sensitivities=NAMES[:p],
+                                      sensitivity_error_test=True, rtol=1e-9,
+                                      atol=1e-12, keep_fields=False) for p in sizes}
+        cpu = {label: [] for label, *_ in runs}
+        found = {}
+        for _ in range(repeats):
+            for label, p, method, cls in runs:
+                options = (dict(sensitivities=NAMES[:p], sensitivity_method=method,
+                                engine="scikit-sundae") if p else {})
+                staggered.SensitivityIDA = cls or now
+                try:
+                    start = time.process_time()
+                    found[label] = daetissue.simulate(scene, keep_fields=False, **options)
+                    cpu[label].append(time.process_time() - start)
+                finally:
+                    staggered.SensitivityIDA = now
+        base = float(np.median(cpu["plain"]))
+        for label, p, method, cls in runs:
+            r, error = found[label], np.nan
+            if p and r.success:
+                ref = refs[p].sensitivities
+                error = max(float(np.abs(r.sensitivities[k]["force"] - ref[k]["force"]).max()
+                                  / np.abs(ref[k]["force"]).max()) for k in NAMES[:p])
+            rows.append({"scene": name, "unknowns": r.n_unknowns, "run": label, "p": p,
+                         "method": r.stats.get("sensitivity_method", ""),
+                         "status": r.status, "cpu_s": float(np.median(cpu[label])),
+                         "ratio": float(np.median(cpu[label])) / base, "steps": r.steps,
+                         "sensitivity_error": error})
+            show(rows[-1])
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="shorter runs, an 8x8 grid")
@@ -181,9 +264,17 @@ def main(argv=None):
                         help="staggered against augmented by size instead")
     parser.add_argument("--large", action="store_true",
                         help="with --methods: the 10,000-cell grid (stretch + recovery)")
+    parser.add_argument("--corrector", action="store_true",
+                        help="the block corrector out of the error test, before and now")
+    parser.add_argument("--before", default="eec6b8d",
+                        help="with --corrector: the git revision of the corrector before")
     args = parser.parse_args(argv)
     figures = Path(args.out) if args.out else ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
+    if args.corrector:
+        rows = corrector_rows(args.repeats, args.before)
+        write(figures / "sensitivity_corrector.csv", rows, list(rows[0]))
+        return
     if args.methods:
         rows = methods_rows(args.quick, 1 if args.quick else args.repeats, args.large)
         tag = "_quick" if args.quick else "_large" if args.large else ""

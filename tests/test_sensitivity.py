@@ -486,3 +486,14 @@ def test_a_discarded_sensitivity_correction_that_matters_is_refused():
         "the sensitivities' correction at t = 3.905540003 (IDAS's weighted norm 95.7) was "
         "discarded by GMRES, y being converged: use sensitivity_method 'staggered' or the "
         "error test")
+
+
+def test_the_exact_newton_matrix_through_gmres_out_of_the_error_test_is_refused():
+    from daetissue.solvers.sensitivity import SensitivityIDA
+    protocol = {"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 1.0}
+    system = System(daetissue.scene_from_dict(grid_scene(POROUS_TISSUE, protocol, 3, 3)))
+    with pytest.raises(DaetissueError) as caught:
+        SensitivityIDA(system, None, ["law.k"], newton="exact")   # refused before IDA
+    assert str(caught.value) == (
+        "newton 'exact' out of the error test needs IDA's dense LU (n (P + 1) <= 16): "
+        "GMRES's norm does not see the sensitivities; use newton 'block' or the error test")

@@ -5,14 +5,18 @@ larger DAE, y_aug = [y, s_1, ..., s_P], with residual rows
 
     F(t, y, ydot)  and  F_y s_k + F_ydot s_k' + F_p_k + F_drive d(drive)/dp_k
 
-(daetissue.dae.sensitivity).  The linear algebra is IDA's GMRES with the exact
-J_aug v (CasADi's forward derivatives of the augmented residual) and a block-diagonal
-preconditioner whose every block is the system's own condensed solve
-(daetissue.dae.condensation.CondensedSolver): a parameter costs solves with the
-factorisation already set up, never a factorisation of its own.  The sensitivities are
-left out of IDA's error test (absolute tolerance HUGE: their weights vanish), as IDAS
-does with errconS = False; ``error_test=True`` includes them with IDAS's scaling,
-atol / |p_k|.
+(daetissue.dae.sensitivity).  Every block of the linear algebra is the system's own
+condensed solve (daetissue.dae.condensation.CondensedSolver): a parameter costs solves
+with the factorisation already set up, never a factorisation of its own.  The
+sensitivities are left out of IDA's error test (absolute tolerance HUGE), as IDAS does
+with errconS = False; ``error_test=True`` includes them with IDAS's scaling,
+atol / |p_k|.  scikit-sundae has one weight vector for the error test and for Newton's
+and GMRES's norms, so out of the error test IDA's Newton iteration does not see the
+sensitivities: on tissues (the block Newton matrix) their corrections are made by
+:meth:`SensitivityIDA.block_psolve` -- converged, in IDAS's weighted norm, at the
+corrected y -- and GMRES passes them through (before 24 Dec they were GMRES's leftovers,
+and grew without bound: docs/sensitivities.md).  With the exact Newton matrix (in the
+error test, and a bar's dense LU) GMRES or the LU solves the augmented system.
 
 At every segment start (t = 0, a phase boundary) the sensitivities are made consistent:
 the states' sensitivities carry over, with the event-time term (zdot- - zdot+) dt0/dp
@@ -337,14 +341,15 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         False (IDAS's default too): IDA's steps are those of the run without them.
     newton : {"block", "exact"}, optional
         Newton's matrix: block diagonal with the system's own iteration matrix in every
-        block (IDAS's simultaneous corrector; the default out of the error test on
+        block (IDAS's simultaneous corrector, its sensitivities converged at every
+        Newton iteration by :meth:`block_psolve`; the default out of the error test on
         tissues), or the exact augmented Jacobian (its products by CasADi's second
         derivatives; the default in the error test and on small systems,
         n (P + 1) <= DENSE_AUGMENTED, where IDA's dense LU factorises it).
     **options
         IDA's options (rtol, atol, max_steps, switching, profile); the linear solver is
-        the dense LU of the augmented matrix for small systems in the error test, GMRES
-        with a block preconditioner otherwise.
+        the dense LU of the augmented matrix for small systems, GMRES (with the block
+        preconditioner, or passing block_psolve's correction through) otherwise.
     """
 
     def __init__(self, system, recorder, names, error_test=None, newton=None,
@@ -357,9 +362,11 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         small = small_augmented(system.n, self.P)
         self.error_test = bool(error_test)
         # in the error test the sensitivities are in Newton's convergence test too, which
-        # the block matrix (its coupling dropped) then fails (measured: convergence
-        # failures at every step on an 8 x 8 grid): the exact matrix by default there,
-        # and on small systems, whose dense LU of it costs less than GMRES's Python
+        # the block matrix with GMRES's corrections failed at every step on an 8 x 8
+        # grid; block_psolve's converge there (24 Dec, 4 x 4 grid, p = 2: 1394 steps,
+        # 1.04 s, against the exact matrix's 1166 steps, 1.05 s): the exact matrix stays
+        # the default there, and on small systems, whose dense LU of it costs less
+        # than GMRES's Python
         newton = newton or ("exact" if self.error_test or small else "block")
         if newton not in NEWTON:
             raise DaetissueError(f"newton {newton!r}: one of {', '.join(NEWTON)}")
@@ -369,6 +376,12 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         # unconverged out of the error test (measured: 2e-5 relative on the porous bar
         # at rtol 1e-9, against 5e-7 with GMRES, whose J v has the current cj)
         self.dense_augmented = small and self.newton == "exact"
+        if self.newton == "exact" and not self.error_test and not self.dense_augmented:
+            # GMRES's norm sees y only out of the error test: the sensitivities' part
+            # of its solution would be unchecked (the 24 Dec bug, docs/sensitivities.md)
+            raise DaetissueError("newton 'exact' out of the error test needs IDA's dense "
+                                 "LU (n (P + 1) <= 16): GMRES's norm does not see the "
+                                 "sensitivities; use newton 'block' or the error test")
         # the block Newton matrix of a small system as dense arrays (GMRES's J v and
         # psolve: one small product each, instead of sparse and condensed solves)
         self.small = system.n <= SMALL_SYSTEM and self.newton == "block"
@@ -577,7 +590,6 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         n, P, graph, this = self.system.n, self.P, self.graph, self
         stats, m = self.stats, self.system.n * (self.P + 1)     # m: the sentinel's index
         rtol, atol = self.tolerances
-        last_t = [None]
 
         def psolve(t, y, yp, res, rvec, zvec, cj, delta):
             if not this._krylov:
@@ -619,21 +631,16 @@ class SensitivityIDA(SegmentSensitivities, IDA):
             this.ss = ss
             zvec[n:m] = (sign * (X - S0)).T.ravel()
             size = this.sensitivity_norm(X - S0, X)
-            # the sentinel w (residual 0): back to 0 at a step's first iteration, and
-            # where the sensitivities' correction matters (above NEWTON_TOL, where
-            # IDAS's own test would iterate on), a correction of SENTINEL_STEP delta in
-            # its weight, so that GMRES, whose norm sees y and w only, cannot return
-            # zero (it does where y's part is below delta: y converged at the iterate)
-            w, first = y[m], t != last_t[0]
-            last_t[0] = t
-            dw = -w if first else 0.0
-            if size > NEWTON_TOL and np.linalg.norm(zvec[:n] / (
-                    rtol * np.abs(y1) + atol)) + abs(dw) / (rtol * abs(w) + SENTINEL_ATOL) \
+            # the sentinel w (residual 0) is left as IDA predicts it (its history a
+            # polynomial, nothing in IDA's error test or Newton's norm), but where the
+            # sensitivities' correction matters (above NEWTON_TOL, where IDAS's own
+            # test would iterate on) and y's part may be below GMRES's tolerance: then
+            # a correction of SENTINEL_STEP delta in its weight, so that GMRES, whose
+            # norm sees y and w only, cannot return zero
+            w, dw = y[m], 0.0
+            if size > NEWTON_TOL and np.linalg.norm(zvec[:n] / (rtol * np.abs(y1) + atol)) \
                     <= SENTINEL_MARGIN * delta:
-                # w to -sign(w) step (a step's first iteration) or by it towards and
-                # past 0: bounded, a correction of at least the step
-                step = SENTINEL_STEP * delta * (rtol * abs(w) + SENTINEL_ATOL)
-                dw = (dw if first else 0.0) - (step if w > 0 else -step)
+                dw = SENTINEL_STEP * delta * (rtol * abs(w) + SENTINEL_ATOL)
                 stats["sensitivity_sentinel"] += 1
             zvec[m] = sign * dw
             this._pending = (size, t)
