@@ -586,7 +586,14 @@ class SensitivityIDA(SegmentSensitivities, IDA):
         weighted norm by :func:`newton_columns` with the same solve (a setup of its
         own at this state and cj where that is slow), or refused.  The product is the
         identity and so is this solve on the vector it returns, so GMRES's one Krylov
-        vector is this correction, returned unchanged (P^-1 P = I)."""
+        vector is this correction, returned unchanged (P^-1 P = I).
+
+        GMRES still returns zero where y's part is below its tolerance delta (its norm
+        sees y and the sentinel w only): where the sensitivities' correction matters
+        there, w takes a correction of SENTINEL_STEP delta in its weight.  w's residual
+        is 0 and it is otherwise never corrected, so it follows IDA's predictor (its
+        history a polynomial: nothing in the error test or Newton's norm); it restarts
+        from 0 at every initialisation."""
         n, P, graph, this = self.system.n, self.P, self.graph, self
         stats, m = self.stats, self.system.n * (self.P + 1)     # m: the sentinel's index
         rtol, atol = self.tolerances
@@ -652,10 +659,11 @@ class SensitivityIDA(SegmentSensitivities, IDA):
 
         GMRES returns zero, without a Krylov vector, where y's part of psolve's
         correction is below its tolerance (y converged at the iterate): the
-        sensitivities keep the iterate's values.  Measured on the 5 x 5 grid with six
-        parameters: 1.6% of the corrections, all below NEWTON_TOL in IDAS's norm (at
-        most 0.27), which IDAS's own test would accept as converged; a larger one is a
-        failure, not a quiet error."""
+        sensitivities keep the iterate's values.  Without the sentinel, on the 5 x 5
+        grid with six parameters: 1.6% of the corrections, at most 0.27 in IDAS's
+        norm (below NEWTON_TOL: IDAS's own test would accept them), but 95.7 once on
+        the tests' 12-cell tissue at rtol 1e-9.  The sentinel prevents those above
+        NEWTON_TOL; should one be discarded all the same, the run fails in one line."""
         pending = self._pending
         self._pending = None
         if pending is not None and pending[0] > NEWTON_TOL:
