@@ -1,12 +1,15 @@
 """The consistent start's large-system path (dae/consistent.py, LARGE_POSITIONS): the
 symmetric ordering, the factor kept across Newton iterations and refined in the rate
 solve give the consistent state of the small systems' path (a fresh COLAMD LU per
-solve) to rounding, on a small grid with the threshold lowered."""
+solve) to rounding, on a small grid with the threshold lowered -- with SuperLU's
+factors and, where MKL loads, PARDISO's (condensation.PARDISO_FROM lowered)."""
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from daetissue.dae import condensation
 from daetissue.dae import consistent as C
 from daetissue.dae.system import System
 from daetissue.scene import scene_from_dict
@@ -26,7 +29,13 @@ def _start(system, t):
     return drive, y
 
 
-def _consistent_both_ways(protocol, t, monkeypatch):
+needs_mkl = pytest.mark.skipif(condensation.mkl() is None,
+                               reason="no mkl wheel (PARDISO) installed")
+FACTORS = [False, pytest.param(True, marks=needs_mkl)]      # PARDISO's on the large path
+
+
+def _consistent_both_ways(protocol, t, monkeypatch, pardiso):
+    monkeypatch.setattr(condensation, "PARDISO_FROM", 1 if pardiso else 10 ** 9)
     system = System(scene_from_dict(grid_scene(POROUS_TISSUE, protocol, 7, 6)))
     drive, y0 = _start(system, t)
     vector, rate = drive.at(t), drive.rate(t)
@@ -37,6 +46,9 @@ def _consistent_both_ways(protocol, t, monkeypatch):
     monkeypatch.setattr(C, "LARGE_POSITIONS", 1)                # the large systems' path
     y_new, kept = C.equilibrium(system, y0, vector, t)
     assert kept_old is None and kept is not None
+    # PARDISO's factor under displacement control (K symmetric positive definite)
+    if not system.force_control:
+        assert isinstance(kept.lu, condensation._Pardiso) == pardiso
     # both in equilibrium to EQUILIBRIUM_TOL, at the same positions to Newton's accuracy
     scale = np.abs(system.params).max()
     for y in (y_old, y_new):
@@ -54,12 +66,62 @@ def _consistent_both_ways(protocol, t, monkeypatch):
     assert np.abs(K @ yd_new[:nx] + rhs).max() < 1e-14 * (abs(K) @ np.abs(yd_new[:nx])).max()
 
 
-def test_large_path_gives_the_same_consistent_state_under_displacement(monkeypatch):
-    _consistent_both_ways(STRETCH, 1.0, monkeypatch)
+@pytest.mark.parametrize("pardiso", FACTORS)
+def test_large_path_gives_the_same_consistent_state_under_displacement(monkeypatch, pardiso):
+    _consistent_both_ways(STRETCH, 1.0, monkeypatch, pardiso)
 
 
-def test_large_path_gives_the_same_consistent_state_under_force(monkeypatch):
-    _consistent_both_ways(FORCE, 0.5, monkeypatch)
+@pytest.mark.parametrize("pardiso", FACTORS)
+def test_large_path_gives_the_same_consistent_state_under_force(monkeypatch, pardiso):
+    _consistent_both_ways(FORCE, 0.5, monkeypatch, pardiso)
+
+
+def _stiffness(drive_u):
+    """The positions' stiffness of the 7 x 6 grid at rest with the top moved by
+    ``drive_u`` (CSC)."""
+    system = System(scene_from_dict(grid_scene(POROUS_TISSUE, STRETCH, 7, 6)))
+    nx = system.n_x
+    J = system.jacobian(np.zeros(system.n), np.zeros(system.n),
+                        np.array([drive_u, 0.0, 0.0]), 0.0)
+    return J[:nx, :nx].tocsc()
+
+
+@needs_mkl
+def test_pardiso_factor_keeps_its_order_and_solves_as_superlu(monkeypatch):
+    monkeypatch.setattr(C, "LARGE_POSITIONS", 1)
+    monkeypatch.setattr(condensation, "PARDISO_FROM", 1)
+    monkeypatch.setattr(C, "_ORDERS", {})
+    K = _stiffness(0.2)                                  # stretched: positive definite
+    b = np.random.default_rng(5).standard_normal(K.shape[0])
+    exact = spla.splu(K).solve(b)
+    first = C._factorise(K)
+    assert isinstance(first, condensation._Pardiso) and first.dtype == np.float64
+    assert first.iparm[condensation.PARDISO_ORDER_PARM] == condensation.PARDISO_ORDER_OUT
+    order = first.perm.copy()
+    assert np.array_equal(np.sort(order), np.arange(K.shape[0]))   # METIS's permutation
+    second = C._factorise(K * 1.5)                       # the same pattern: the kept order
+    assert second.iparm[condensation.PARDISO_ORDER_PARM] == condensation.PARDISO_ORDER_IN
+    assert np.array_equal(second.perm, order)
+    for factor, scale in ((first, 1.0), (second, 1.5)):
+        x = factor.solve(b)
+        assert np.abs(scale * x - exact).max() < 1e-13 * np.abs(exact).max()
+    # both factors alive at once: each its own handle
+    assert np.abs(first.solve(b) - exact).max() < 1e-13 * np.abs(exact).max()
+
+
+@needs_mkl
+def test_pardiso_refusal_falls_back_to_superlu(monkeypatch):
+    # the top pushed down by 0.3 (6% compression): the compressed bars' negative
+    # geometric stiffness makes K symmetric but indefinite, which PARDISO's Cholesky
+    # refuses; SuperLU pivots
+    monkeypatch.setattr(C, "LARGE_POSITIONS", 1)
+    monkeypatch.setattr(condensation, "PARDISO_FROM", 1)
+    K = _stiffness(-0.3)
+    assert np.linalg.eigvalsh(K.toarray())[0] < -0.05 and C._symmetric(K)
+    factor = C._factorise(K)
+    assert not isinstance(factor, condensation._Pardiso)
+    b = np.ones(K.shape[0])
+    assert np.abs(K @ factor.solve(b) - b).max() < 1e-12
 
 
 def test_kept_factor_refines_to_a_fresh_solve_and_refactorises_when_far(monkeypatch):

@@ -171,6 +171,16 @@ class Assembly:
                                                                               FIXED)}
         self.z_rest = L.z_rest_active.ravel()
         self.D_ends = (L.D_flat[L.i_coord], L.D_flat[L.j_coord])
+        # the ends' coordinates gathered straight into the kernels' slots: the unknown
+        # of each end coordinate (index -1, the last of ``_moved``: a prescribed one,
+        # which does not move) plus its start position, and the drive's motion added
+        # on the few driven coordinates only -- instead of every node's position and
+        # two index gathers from it (0.39 of a 2.7 ms residual at 29,403 bars, the
+        # temporaries included; the same sums, so the same bits)
+        self._moved = np.zeros(L.n_x + 1)
+        self._ends = [(g.ravel(), L.X_flat[c], np.flatnonzero(D), D[D != 0])
+                      for g, c, D in ((L.gi, L.i_coord, self.D_ends[0]),
+                                      (L.gj, L.j_coord, self.D_ends[1]))]
 
     # -- the three parts ---------------------------------------------------------------
     def positions(self, y, drive):
@@ -179,20 +189,28 @@ class Assembly:
         x[self.coords] += y[self.dofs]
         return x
 
-    def load(self, kind, inputs, x=None):
+    def ends_into(self, xi, xj, y, drive):
+        """The coordinates of every bar's ends, bar-major, written into ``xi``, ``xj``
+        (the values of :meth:`positions` at the ends, to the bit)."""
+        moved = self._moved
+        moved[:-1] = y[:moved.size - 1]
+        for out, (unknown, start, driven, D) in zip((xi, xj), self._ends):
+            np.take(moved, unknown, out=out)
+            out += start
+            if driven.size:
+                out[driven] += D * drive[0]
+
+    def load(self, kind, inputs):
         """Fill the slots of kernel ``kind`` from (y, yd, drive, mode, p[, cj]) and
-        evaluate; returns its outputs (flat, slot-major) and the positions."""
+        evaluate; returns its outputs (flat, slot-major)."""
         L, nb, dim, nz = self.system.layout, self.nb, self.dim, self.nz
         k = self.kernels.get(kind)
         y = inputs["y"]
-        if x is None:
-            x = self.positions(y, inputs["drive"])
         kin = k.inputs
-        kin["xi"][:nb * dim] = x[L.i_coord]
-        kin["xj"][:nb * dim] = x[L.j_coord]
+        self.ends_into(kin["xi"][:nb * dim], kin["xj"][:nb * dim], y, inputs["drive"])
         kin["L0"][:nb] = L.L0
         if nz:
-            kin["z"][:nb * nz] = self.z_rest + y[L.n_x:]
+            np.add(self.z_rest, y[L.n_x:], out=kin["z"][:nb * nz])
             kin["zd"][:nb * nz] = inputs["yd"][L.n_x:]
         if self.nsw:
             kin["mode"][:nb * self.nsw] = inputs["mode"]
@@ -202,7 +220,7 @@ class Assembly:
         if kind == "drive":
             kin["di"][:nb * dim], kin["dj"][:nb * dim] = self.D_ends
         k.trigger()
-        return k.outputs, x
+        return k.outputs
 
     def equilibrium(self, G, y, drive):
         """The equilibrium rows from the bars' end forces G (flat, bar-major), with the
@@ -245,23 +263,23 @@ class Assembly:
         names = ["y", "yd", "drive", "mode", "p"]
 
         def residual(i, o):
-            (G, R), _ = self.load("residual", i)
+            (G, R) = self.load("residual", i)
             o[0][:L.n_x] = self.equilibrium(G[:nb * dim], i["y"], i["drive"])
             o[0][L.n_x:] = R[:nb * nz]
 
         assemble = s._assemble.tocsr()
 
         def jacobian(i, o):
-            (B,), _ = self.load("blocks", i)
+            (B,) = self.load("blocks", i)
             data = assemble @ B[:nb * m]
             o[0][:] = self.matrix_rows(data, i["drive"], s.pattern_rows, s.pattern_cols)
 
         def drive(i, o):
-            (dG, dR), _ = self.load("drive", i)
+            (dG, dR) = self.load("drive", i)
             du = np.concatenate([self.A_force @ dG[:nb * dim], dR[:nb * nz]])
             dF, dc = np.zeros(n), np.zeros(n)
             if s.force_control:
-                (G, _), _ = self.load("residual", i)
+                (G, _) = self.load("residual", i)
                 y, d, u = i["y"], i["drive"], L.u_index
                 c = d[2]
                 res_u = (self.A_force @ G[:nb * dim])[u]
@@ -271,8 +289,9 @@ class Assembly:
             o[0][:] = np.concatenate([du, dF, dc])
 
         def observe(i, o):
-            (G, _), x = self.load("residual", i)
-            (obs,), _ = self.load("observe", i, x)
+            (G, _) = self.load("residual", i)
+            (obs,) = self.load("observe", i)
+            x = self.positions(i["y"], i["drive"])
             out = o[0]
             out[0] = self.reaction(G[:nb * dim], DRIVEN)
             out[1] = self.reaction(G[:nb * dim], FIXED)
@@ -280,12 +299,12 @@ class Assembly:
             out[2 + nn * dim:] = obs[:nb * n_obs]
 
         def monitor(i, o):
-            (mon,), _ = self.load("monitor", i)
+            (mon,) = self.load("monitor", i)
             o[0][:] = mon[:nb * n_mon]
 
         def events(i, o):
-            (G, _), x = self.load("residual", i)
-            (mon,), _ = self.load("monitor", i, x)
+            (G, _) = self.load("residual", i)
+            (mon,) = self.load("monitor", i)
             per = mon[:nb * n_mon].reshape(nb, n_mon)
             out = o[0]
             out[0] = per[:, :n_margins].min() if nb and n_margins else 1.0
@@ -293,7 +312,7 @@ class Assembly:
             out[2:] = per[:, n_margins:].ravel()
 
         def blocks(i, o):
-            (B,), _ = self.load("blocks", i)
+            (B,) = self.load("blocks", i)
             o[0][:] = B[:nb * m]
 
         made = {"residual": Evaluator(names, sizes, [n], residual),
@@ -321,7 +340,7 @@ class AssembledCondensedSolver(CondensedSolver):
         nb = s.nb
 
         def condensed(i, o):
-            (out,), _ = assembly.load("condensed", i)
+            (out,) = assembly.load("condensed", i)
             per = out[:nb * stride]
             o[0][:] = assembly.matrix_rows(assembler @ per, i["drive"], con.rows,
                                            con.cols)

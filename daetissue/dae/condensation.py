@@ -113,6 +113,10 @@ PARDISO_THREADS = 1
 # "factor" and "levers"); "pardiso" (double precision) stays for exact solves.
 # PARDISO_SINGLE: whether "auto" takes the single-precision factor
 PARDISO_SINGLE, PARDISO_SINGLE_PARM = True, 27
+# PARDISO's permutation (iparm[4]): 2 returns the analysis's (METIS) in perm, 1 takes
+# the one given there (the consistent start's factors of one pattern: 38-52 ms
+# against 56-69 ms analysing afresh at 19,600 positions, the same factor)
+PARDISO_ORDER_PARM, PARDISO_ORDER_IN, PARDISO_ORDER_OUT = 4, 1, 2
 MKL_DOMAIN_PARDISO = 4      # MKL's threading domain of PARDISO
 # PARDISO's phases: analysis and numeric factorisation, numeric only, solve, release
 ANALYSE_FACTORISE, FACTORISE, SOLVE, RELEASE = 12, 22, 33, -1
@@ -224,9 +228,13 @@ class _Pardiso:
     reads): the analysis at the first factorisation, every later one numeric only, in
     the same handle (one factor at a time: the last one).  ``factorise`` raises
     ValueError where PARDISO refuses the matrix (not positive definite, or any other
-    error: the caller falls back to SuperLU)."""
+    error: the caller falls back to SuperLU).
 
-    def __init__(self, indices, indptr, single=False):
+    ``order``: a fill-reducing permutation of this pattern to use (PARDISO's iparm[4]
+    = 1: the analysis skips METIS); without one, METIS's is computed and kept in
+    ``perm`` (iparm[4] = 2) for later factors of the same pattern."""
+
+    def __init__(self, indices, indptr, single=False, order=None):
         self.analysed = False
         #: the precision of the matrix, the factor and the right-hand sides
         self.dtype = np.float32 if single else np.float64
@@ -245,6 +253,11 @@ class _Pardiso:
         self.iparm[[0, 1, 7, 34]] = (1, 2, 0, 1)
         self.iparm[PARDISO_SINGLE_PARM] = int(single)
         self.perm = np.zeros(n, np.int32)
+        if order is None:
+            self.iparm[PARDISO_ORDER_PARM] = PARDISO_ORDER_OUT
+        else:
+            self.iparm[PARDISO_ORDER_PARM] = PARDISO_ORDER_IN
+            self.perm[:] = order
         self.library = mkl()
 
     def _call(self, phase, b, x):

@@ -8,19 +8,23 @@ and from the time derivative of equilibrium.
 Both solve with the positions' tangent stiffness K = dF_x/dx at fixed states.  From
 LARGE_POSITIONS positions on (docs/performance.md, "Scale"), K is factorised with
 minimum degree on K^T + K (SuperLU's symmetric mode, as the preconditioner's first
-factorisation), the factor is kept across Newton iterations while the residual
-contracts (modified Newton), and the rates solve with the equilibrium's last factor
+factorisation; from PARDISO_FROM positions on, where MKL loads, PARDISO's Cholesky in
+double precision, the preconditioner's rule), the factor is kept across Newton
+iterations while the residual contracts (modified Newton), and the rates solve with the equilibrium's last factor
 (GMRES preconditioned by it, then refined) to the accuracy of a fresh solve; after a
 remodelling change the driver passes the factor of the rebuild's equilibrium on to the
 rates (:func:`at_segment_start` ``kept``).  Below, every solve factorises K afresh by
 SciPy's default COLAMD, as before: small systems are bit-identical.
 """
 
+import hashlib
+
 import numpy as np
 import scipy.sparse.linalg as spla
 
 from ..errors import SolverError
-from .condensation import Condensation, Singular
+from . import condensation
+from .condensation import SYMMETRY_TOL, Condensation, Singular, _Pardiso, mkl
 
 EQUILIBRIUM_TOL = 1e-12      # Newton on the algebraic rows, relative to the largest parameter
 EQUILIBRIUM_MAXITER = 30
@@ -45,6 +49,11 @@ REFINE_KRYLOV = 12           # GMRES iterations preconditioned by the kept facto
                              # of 170 rate solves of a 1000-cell stretch; GMRES reaches
                              # the accuracy in 3-8 iterations (every one of 101 solves,
                              # a 1000-cell stretch to t = 3 s)
+# the large path's factors by PARDISO in double precision where MKL loads (from the
+# preconditioner's PARDISO_FROM positions on): at the 10,000-cell run's 19,600
+# positions 38-52 ms a factor with the kept order against SuperLU's 96-105 ms, the
+# solves 2.0 against 3.9 ms (studies/scale.py, part "levers", lever "exact")
+EXACT_PARDISO = True
 
 
 class _Kept:
@@ -77,14 +86,50 @@ class _Kept:
 
 
 def _factorise(K):
-    """SuperLU of K: minimum degree on K^T + K from LARGE_POSITIONS on, COLAMD below;
+    """A factor of K with ``solve(b)``: SuperLU with minimum degree on K^T + K from
+    LARGE_POSITIONS on, COLAMD below; from condensation.PARDISO_FROM positions on,
+    where MKL loads and K is symmetric, PARDISO's Cholesky in double precision
+    (EXACT_PARDISO; SuperLU where PARDISO refuses K: not positive definite);
     RuntimeError (SciPy's) if K is singular."""
-    if K.shape[0] < LARGE_POSITIONS:
+    n = K.shape[0]
+    if n < LARGE_POSITIONS:
         return spla.splu(K)
+    if EXACT_PARDISO and n >= condensation.PARDISO_FROM and mkl() is not None \
+            and _symmetric(K):
+        try:
+            return _pardiso(K)
+        except ValueError:
+            pass
     try:
         return Condensation.factorise(K)
     except Singular:
         raise RuntimeError("singular") from None
+
+
+def _symmetric(K):
+    """Whether K = K^T to SYMMETRY_TOL of its largest entry (K in CSC)."""
+    scale = abs(K).max() if K.nnz else 0.0
+    return abs(K - K.T).max() <= SYMMETRY_TOL * scale
+
+
+def _pardiso(K):
+    """PARDISO's double-precision factor of the symmetric K (CSC, sorted in place),
+    with the fill-reducing order of the first factor of the same pattern (kept in
+    _ORDERS: every equilibrium of a run factorises the one pattern of its System's
+    positions; 0.4-0.6x SuperLU's time at 19,600 positions); ValueError if PARDISO
+    refuses K."""
+    K.sort_indices()
+    key = hashlib.sha1(K.indptr.tobytes() + K.indices.tobytes()).hexdigest()
+    factor = _Pardiso(K.indices, K.indptr, order=_ORDERS.get(key)).factorise(K.data)
+    if key not in _ORDERS:
+        if len(_ORDERS) >= MAX_ORDERS:
+            _ORDERS.pop(next(iter(_ORDERS)))
+        _ORDERS[key] = factor.perm.copy()
+    return factor
+
+
+_ORDERS = {}                # pattern -> PARDISO's fill-reducing order
+MAX_ORDERS = 4              # patterns kept (a remodelling run moves to new ones)
 
 
 def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
