@@ -636,6 +636,10 @@ LEVERS = {
     "single": {"daetissue.dae.condensation.PARDISO_SINGLE": False},
     # 24 Dec: the assembled System from ASSEMBLED_FROM bars on; off: the graph's
     "assembled": {"daetissue.dae.system.ASSEMBLED_FROM": 10 ** 9},
+    # 24 Dec, later: the consistent start's factors by PARDISO (double); off: SuperLU
+    "exact": {"daetissue.dae.consistent.EXACT_PARDISO": False},
+    # the compiled kernels over all slots in one C call; off: CasADi's map of the chunk
+    "loop": {"daetissue.model.codegen.SLOT_LOOP": False},
 }
 
 
@@ -644,6 +648,8 @@ LEVERS = {
 CANDIDATES = {
     "order4": {"daetissue.solvers._sundials.MAX_ORDER": 4},
     "order3": {"daetissue.solvers._sundials.MAX_ORDER": 3},
+    # 24 Dec, later: the compiled kernels' C loop on two threads (one is kept)
+    "threads2": {"daetissue.model.codegen.THREADS": 2},
 }
 
 

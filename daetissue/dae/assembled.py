@@ -25,7 +25,7 @@ are the same for both kinds of System.
 import casadi as ca
 import numpy as np
 
-from ..model.codegen import CHUNK, BufferedFunction, mapped
+from ..model.codegen import CHUNK, BufferedFunction, mapped, slot_loop
 from .condensation import Condensation, CondensedSolver
 from .layout import DRIVEN, FIXED
 
@@ -99,12 +99,16 @@ class Kernels:
             args += [ca.MX.sym("di", bar.dim, cap), ca.MX.sym("dj", bar.dim, cap)]
             names += ["di", "dj"]
         # p shared by all slots, cj passed at its own size (the map repeats it): the
-        # broadcast of the System's graph, so that the compiled kernels are the same
-        out = mapped(fn, cap, [6], compiled)(*args)
-        out = out if isinstance(out, (list, tuple)) else [out]
-        f = ca.Function(f"{kind}_slots", args, [ca.vec(o) for o in out], names,
-                        [f"o{k}" for k in range(len(out))])
-        bound = BufferedFunction(f)
+        # broadcast of the System's graph, so that the compiled kernels are the same;
+        # run over the slots by the C loop where it builds (one call, no CasADi map
+        # around the chunks, the chunks split between threads), else by CasADi
+        bound = slot_loop(fn, names, cap, [6], [6, 7]) if compiled else None
+        if bound is None:
+            out = mapped(fn, cap, [6], compiled)(*args)
+            out = out if isinstance(out, (list, tuple)) else [out]
+            f = ca.Function(f"{kind}_slots", args, [ca.vec(o) for o in out], names,
+                            [f"o{k}" for k in range(len(out))])
+            bound = BufferedFunction(f)
         # the slots beyond the bars: a unit bar along x at its rest state
         bound.input("xj")[0::bar.dim] = 1.0
         bound.input("L0")[:] = 1.0
@@ -172,13 +176,16 @@ class Assembly:
         self.z_rest = L.z_rest_active.ravel()
         self.D_ends = (L.D_flat[L.i_coord], L.D_flat[L.j_coord])
         # the ends' coordinates gathered straight into the kernels' slots: the unknown
-        # of each end coordinate (index -1, the last of ``_moved``: a prescribed one,
+        # of each end coordinate (index n_x, the last of ``_moved``: a prescribed one,
         # which does not move) plus its start position, and the drive's motion added
         # on the few driven coordinates only -- instead of every node's position and
         # two index gathers from it (0.39 of a 2.7 ms residual at 29,403 bars, the
-        # temporaries included; the same sums, so the same bits)
+        # temporaries included; the same sums, so the same bits).  The indices are
+        # in range, so the gather need not check them ("clip": 51 against 88 us into
+        # a given array at 29,403 bars)
         self._moved = np.zeros(L.n_x + 1)
-        self._ends = [(g.ravel(), L.X_flat[c], np.flatnonzero(D), D[D != 0])
+        self._ends = [(np.where(g < 0, L.n_x, g).ravel(), L.X_flat[c], np.flatnonzero(D),
+                       D[D != 0])
                       for g, c, D in ((L.gi, L.i_coord, self.D_ends[0]),
                                       (L.gj, L.j_coord, self.D_ends[1]))]
 
@@ -195,7 +202,7 @@ class Assembly:
         moved = self._moved
         moved[:-1] = y[:moved.size - 1]
         for out, (unknown, start, driven, D) in zip((xi, xj), self._ends):
-            np.take(moved, unknown, out=out)
+            np.take(moved, unknown, out=out, mode="clip")
             out += start
             if driven.size:
                 out[driven] += D * drive[0]

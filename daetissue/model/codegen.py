@@ -7,6 +7,7 @@ the rest.  :class:`BufferedFunction` evaluates a whole-system function into
 preallocated arrays, its inputs by name.
 """
 
+import ctypes
 import hashlib
 import os
 from pathlib import Path
@@ -20,6 +21,68 @@ import numpy as np
 CHUNK = 128             # bars per call of a compiled kernel
 COMPILE_FLAGS = ["-O3", "-fPIC", "-shared", "-fno-math-errno"]
 _COMPILED = {}          # source hash -> external Function (per process)
+_LIBRARIES = {}         # source hash -> (its shared library, the chunk's symbol)
+# the compiled chunk run over all slots in one C call (ChunkLoop, where SLOT_LOOP): no
+# CasADi map and MX virtual machine around it (the 10,000-cell run 0.87x the CPU;
+# studies/scale.py, part "levers", lever "loop"); ctypes releases the GIL, so the
+# chunks can be split between threads -- up to THREADS (fewer where the
+# OMP_NUM_THREADS of the sweeps' workers, or the machine, says so) from THREADS_FROM
+# slots on.  One thread: on this shared 2-core machine two made that run 1.17x the
+# CPU and 1.74x the wall time (lever "threads2", 24 Dec, docs/performance.md)
+SLOT_LOOP = True
+THREADS = 1
+THREADS_FROM = 8192
+MAX_THREADS = 8         # the C loop's own limit
+LOOP_SOURCE = r"""
+#include <pthread.h>
+typedef int (*kernel_t)(const double**, double**, long long*, double*, int);
+#define MAX_ARGS 64
+#define MAX_THREADS %(threads)d
+typedef struct {
+  kernel_t f; const double** arg; double** res; long long* iw; double* w;
+  const long long* in_step; const long long* out_step;
+  int n_in, n_out, sz_arg, sz_res; long long first, count; int status;
+} job_t;
+
+static void* run(void* p) {
+  job_t* j = (job_t*) p;
+  const double* a[MAX_ARGS]; double* r[MAX_ARGS];
+  for (long long k = j->first; k < j->first + j->count; ++k) {
+    for (int i = 0; i < j->sz_arg; ++i) a[i] = i < j->n_in ? j->arg[i] + k * j->in_step[i] : 0;
+    for (int i = 0; i < j->sz_res; ++i) r[i] = i < j->n_out ? j->res[i] + k * j->out_step[i] : 0;
+    if (j->f(a, r, j->iw, j->w, 0)) { j->status = 1; return 0; }
+  }
+  return 0;
+}
+
+/* f over chunks 0..n_chunks-1, argument i advanced by in_step[i] values a chunk (0:
+   shared), on n_threads threads with work arrays iw, w of sz_iw, sz_w values each */
+int run_chunks(kernel_t f, const double** arg, double** res, long long* iw, double* w,
+               long long sz_iw, long long sz_w, const long long* in_step,
+               const long long* out_step, int n_in, int n_out, int sz_arg, int sz_res,
+               long long n_chunks, int n_threads) {
+  job_t jobs[MAX_THREADS]; pthread_t threads[MAX_THREADS]; int started[MAX_THREADS];
+  int status = 0;
+  if (sz_arg > MAX_ARGS || sz_res > MAX_ARGS) return -1;
+  if (n_threads < 1) n_threads = 1;
+  if (n_threads > MAX_THREADS) n_threads = MAX_THREADS;
+  for (int t = 0; t < n_threads; ++t) {
+    long long first = n_chunks * t / n_threads, last = n_chunks * (t + 1) / n_threads;
+    job_t j = {f, arg, res, iw + t * sz_iw, w + t * sz_w, in_step, out_step,
+               n_in, n_out, sz_arg, sz_res, first, last - first, 0};
+    jobs[t] = j;
+  }
+  for (int t = 1; t < n_threads; ++t)
+    started[t] = pthread_create(&threads[t], 0, run, &jobs[t]) == 0;
+  run(&jobs[0]);
+  for (int t = 1; t < n_threads; ++t) {
+    if (started[t]) pthread_join(threads[t], 0); else run(&jobs[t]);
+    status |= jobs[t].status;
+  }
+  return status | jobs[0].status;
+}
+"""
+_LOOP = []              # [the loop's ctypes function or None], once built
 
 
 def mapped(fn, n, broadcast, compiled=True):
@@ -65,11 +128,15 @@ def cache_dir():
                                Path.home() / ".cache" / "daetissue"))
 
 
-def compiled_chunk(fn, broadcast):
-    """The map of ``fn`` over CHUNK bars as compiled C, or None if it cannot be built."""
+def _identity(fn, broadcast):
     # the per-bar function's serialisation identifies it; generating the C source to
     # hash it would cost ~0.2 s per kernel for every new system
-    identity = hashlib.sha256(fn.serialize().encode()).hexdigest() + str(broadcast)
+    return hashlib.sha256(fn.serialize().encode()).hexdigest() + str(broadcast)
+
+
+def compiled_chunk(fn, broadcast):
+    """The map of ``fn`` over CHUNK bars as compiled C, or None if it cannot be built."""
+    identity = _identity(fn, broadcast)
     if identity in _COMPILED:
         return _COMPILED[identity]
     chunk = fn.map(f"{fn.name()}_c{CHUNK}", "serial", CHUNK, list(broadcast), [])
@@ -78,32 +145,147 @@ def compiled_chunk(fn, broadcast):
         cg.add(chunk)
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{chunk.name()}.c").read_text()
-    key = hashlib.sha256((source + " ".join(COMPILE_FLAGS) + ca.__version__)
-                         .encode()).hexdigest()[:20]
+    key = _key(source, (), ca.__version__)
     if key in _COMPILED:
         return _COMPILED[key]
-    library = cache_dir() / f"{chunk.name()}_{key}.so"
-    if not library.exists():
-        compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-        if compiler is None:
-            return None
-        try:
-            library.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
-                src = Path(tmp, "kernel.c")
-                src.write_text(source)
-                out = Path(tmp, "kernel.so")
-                subprocess.run([compiler, *COMPILE_FLAGS, str(src), "-o", str(out), "-lm"],
-                               check=True, capture_output=True, timeout=300)
-                os.replace(out, library)           # atomic: concurrent runs may race
-        except (OSError, subprocess.SubprocessError):
-            return None
+    library = compile_library(source, chunk.name(), salt=ca.__version__)
+    if library is None:
+        return None
     try:
         external = ca.external(chunk.name(), str(library))
     except RuntimeError:
         return None
     _COMPILED[key] = _COMPILED[identity] = external
+    _LIBRARIES[key] = _LIBRARIES[identity] = (library, chunk.name())
     return external
+
+
+def _key(source, extra, salt):
+    return hashlib.sha256((source + " ".join(COMPILE_FLAGS + list(extra)) + salt)
+                          .encode()).hexdigest()[:20]
+
+
+def compile_library(source, name, extra=(), salt=""):
+    """``source`` compiled into cache_dir()/name_<hash>.so (once per source, flags and
+    ``salt``; atomic against concurrent runs); None without a C compiler or if the
+    compilation fails."""
+    library = cache_dir() / f"{name}_{_key(source, extra, salt)}.so"
+    if library.exists():
+        return library
+    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if compiler is None:
+        return None
+    try:
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
+            src = Path(tmp, "kernel.c")
+            src.write_text(source)
+            out = Path(tmp, "kernel.so")
+            subprocess.run([compiler, *COMPILE_FLAGS, str(src), "-o", str(out), "-lm",
+                            *extra], check=True, capture_output=True, timeout=300)
+            os.replace(out, library)           # atomic: concurrent runs may race
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return library
+
+
+def chunk_loop():
+    """The C loop over chunks (LOOP_SOURCE, ctypes), or None where it cannot be built."""
+    if not _LOOP:
+        library = compile_library(LOOP_SOURCE % {"threads": MAX_THREADS}, "chunk_loop",
+                                  ["-pthread"])
+        loop = None
+        if library is not None:
+            try:
+                loop = ctypes.CDLL(str(library)).run_chunks
+                loop.restype = ctypes.c_int
+            except OSError:                     # pragma: no cover - a broken cache
+                loop = None
+        _LOOP.append(loop)
+    return _LOOP[0]
+
+
+def threads_for(slots):
+    """Threads of a ChunkLoop over ``slots`` bar slots: THREADS from THREADS_FROM on, at
+    most the CPUs and the OMP_NUM_THREADS the sweeps' workers set (one each)."""
+    if slots < THREADS_FROM:
+        return 1
+    limit = os.environ.get("OMP_NUM_THREADS", "")
+    cap = int(limit) if limit.isdigit() and int(limit) > 0 else os.cpu_count() or 1
+    return max(1, min(THREADS, cap, os.cpu_count() or 1, MAX_THREADS))
+
+
+class ChunkLoop:
+    """The compiled chunk of a per-bar function run over ``n`` slots (a multiple of
+    CHUNK) in one C call on numpy buffers, with BufferedFunction's interface
+    (``inputs`` by name, ``outputs``, ``trigger()``, ``set``, call).
+
+    Input k of the chunk is (rows_k x CHUNK) per chunk, slot-major, except those in
+    ``shared`` (the parameters, cj: one chunk's worth, the same for every chunk);
+    every output likewise: the layout of CasADi's map of the chunk, so the values are
+    those of :func:`mapped`'s map to the bit (the same compiled function on the same
+    chunks, in any thread)."""
+
+    def __init__(self, chunk, library, symbol, names, n, shared, threads=None):
+        self.names = tuple(names)
+        self.n_chunks = n // CHUNK
+        self.threads = threads_for(n) if threads is None else threads
+        n_in, n_out = chunk.n_in(), chunk.n_out()
+        self.inputs, in_step = {}, []
+        for k, name in enumerate(self.names):
+            once = k in shared
+            self.inputs[name] = np.zeros(chunk.nnz_in(k) * (1 if once else self.n_chunks))
+            in_step.append(0 if once else chunk.nnz_in(k))
+        self.outputs = [np.zeros(chunk.nnz_out(k) * self.n_chunks) for k in range(n_out)]
+        # the work arrays, one set per thread
+        sz_iw, sz_w = max(1, chunk.sz_iw()), max(1, chunk.sz_w())
+        self._iw = np.zeros(sz_iw * self.threads, np.int64)
+        self._w = np.zeros(sz_w * self.threads)
+        arrays = [self.inputs[name] for name in self.names]
+        self._arg = (ctypes.c_void_p * n_in)(*[a.ctypes.data for a in arrays])
+        self._res = (ctypes.c_void_p * n_out)(*[a.ctypes.data for a in self.outputs])
+        self._steps = (np.array(in_step, np.int64),
+                       np.array([chunk.nnz_out(k) for k in range(n_out)], np.int64))
+        f = ctypes.cast(getattr(ctypes.CDLL(str(library)), symbol), ctypes.c_void_p)
+        L, I = ctypes.c_longlong, ctypes.c_int
+        self._call = (chunk_loop(), (
+            f, self._arg, self._res, self._iw.ctypes.data_as(ctypes.c_void_p),
+            self._w.ctypes.data_as(ctypes.c_void_p), L(sz_iw), L(sz_w),
+            self._steps[0].ctypes.data_as(ctypes.c_void_p),
+            self._steps[1].ctypes.data_as(ctypes.c_void_p), I(n_in), I(n_out),
+            I(chunk.sz_arg()), I(chunk.sz_res()), L(self.n_chunks), I(self.threads)))
+
+    def input(self, name):
+        return self.inputs[name]
+
+    def set(self, **values):
+        for name, value in values.items():
+            self.inputs[name][:] = value
+
+    def trigger(self):
+        loop, args = self._call
+        if loop(*args):
+            raise RuntimeError("a compiled kernel failed")
+
+    def __call__(self, **values):
+        if values:
+            self.set(**values)
+        self.trigger()
+        return self.outputs
+
+
+def slot_loop(fn, names, n, broadcast, shared):
+    """A :class:`ChunkLoop` of ``fn`` over ``n`` slots (the inputs in ``broadcast``
+    shared by the chunk's bars, those in ``shared`` by all chunks), or None where the
+    compiled chunk or the C loop cannot be built (DAETISSUE_COMPILE=0, no compiler, n
+    not a multiple of CHUNK)."""
+    if not SLOT_LOOP or n < CHUNK or n % CHUNK or \
+            os.environ.get("DAETISSUE_COMPILE", "1") == "0":
+        return None
+    chunk = compiled_chunk(fn, broadcast)
+    if chunk is None or chunk_loop() is None:
+        return None
+    return ChunkLoop(chunk, *_LIBRARIES[_identity(fn, broadcast)], names, n, shared)
 
 
 class BufferedFunction:
