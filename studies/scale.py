@@ -650,6 +650,9 @@ CANDIDATES = {
     "order3": {"daetissue.solvers._sundials.MAX_ORDER": 3},
     # 24 Dec, later: the compiled kernels' C loop on two threads (one is kept)
     "threads2": {"daetissue.model.codegen.THREADS": 2},
+    # the assembled System (and so the C loop) from 5,000 bars: the 50 x 50 grid's 7,301
+    "assembled5k": {"daetissue.dae.system.ASSEMBLED_FROM": 5000},
+    "assembled1k": {"daetissue.dae.system.ASSEMBLED_FROM": 1000},
 }
 
 

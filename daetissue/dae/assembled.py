@@ -25,7 +25,7 @@ are the same for both kinds of System.
 import casadi as ca
 import numpy as np
 
-from ..model.codegen import CHUNK, BufferedFunction, mapped, slot_loop
+from ..model.codegen import CHUNK, Buffered, BufferedFunction, mapped, slot_loop
 from .condensation import Condensation, CondensedSolver
 from .layout import DRIVEN, FIXED
 
@@ -131,7 +131,7 @@ def kernels_for(law, bar, nb):
     return hit
 
 
-class Evaluator:
+class Evaluator(Buffered):
     """A BufferedFunction look-alike: named input arrays filled in place, output arrays
     overwritten in place by ``trigger()`` (callbacks keep references to both)."""
 
@@ -141,21 +141,8 @@ class Evaluator:
         self.outputs = [np.zeros(n) for n in out_sizes]
         self._compute = compute
 
-    def input(self, name):
-        return self.inputs[name]
-
-    def set(self, **values):
-        for name, value in values.items():
-            self.inputs[name][:] = value
-
     def trigger(self):
         self._compute(self.inputs, self.outputs)
-
-    def __call__(self, **values):
-        if values:
-            self.set(**values)
-        self.trigger()
-        return self.outputs
 
 
 class Assembly:
@@ -351,7 +338,7 @@ class AssembledCondensedSolver(CondensedSolver):
             per = out[:nb * stride]
             o[0][:] = assembly.matrix_rows(assembler @ per, i["drive"], con.rows,
                                            con.cols)
-            o[1][:] = per.reshape(nb, stride)[:, dim * dim:].ravel()
+            o[1].reshape(nb, stride - dim * dim)[:] = per.reshape(nb, stride)[:, dim * dim:]
 
         self.bound = Evaluator(["y", "yd", "drive", "mode", "p", "cj"],
                                [s.n, s.n, 3, nb * s.nsw, s.bar.n_params, 1],

@@ -545,9 +545,14 @@ class CondensedSolver:
         # through (rows, columns, bars) temporaries and strided copies cost a third of
         # the triangular solves (studies/scale.py, part "solve")
         L = s.layout
-        self._ends = (np.ascontiguousarray(L.gj.T), np.ascontiguousarray(L.gi.T))
-        self._ext = np.zeros(s.n_x + 1)             # index -1: a prescribed coordinate
+        # the ends' unknowns, a prescribed coordinate at index n_x (the last of _ext,
+        # zero): in range, so gathered without bounds checks into _gathered (51
+        # against 88 us a gather into a given array at 29,403 bars)
+        self._ends = tuple(np.ascontiguousarray(np.where(g < 0, s.n_x, g).T)
+                           for g in (L.gj, L.gi))
+        self._ext = np.zeros(s.n_x + 1)
         self._work = np.empty((2, nb))             # a product, a sum
+        self._gathered = np.empty((2, nb))         # the ends' motions
         self._coupled = np.empty((nb, dim))
         self._A_force = s.A_force.tocsr()           # row-wise: a gather, not a scatter
 
@@ -610,7 +615,7 @@ class CondensedSolver:
             ext[:nx] = d[:nx]
             gj, gi = self._ends
             for a in range(dim):                # w = vz + Wx (dx_j - dx_i)
-                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                moved = np.subtract(*self._motions(ext, gj[a], gi[a]), out=acc)
                 for i in range(nz):
                     w[i] += np.multiply(self.Wx[i, a], moved, out=prod)
             coupled = self._coupled
@@ -631,6 +636,13 @@ class CondensedSolver:
             d_z[:, i] = acc
         self._memo = (out.copy(), d.copy())
         return out
+
+    def _motions(self, ext, j, i):
+        """ext at the unknowns j and i of every bar's ends (views of _gathered)."""
+        at_j, at_i = self._gathered
+        np.take(ext, j, out=at_j, mode="clip")
+        np.take(ext, i, out=at_i, mode="clip")
+        return at_j, at_i
 
     def _close(self, data):
         """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
@@ -682,7 +694,7 @@ class CondensedSolver:
             ext[:nx] = dx
             gj, gi = self._ends
             for a in range(dim):                # dz = v - W (dx_j - dx_i)
-                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                moved = np.subtract(*self._motions(ext, gj[a], gi[a]), out=acc)
                 for i in range(nz):
                     v[i] -= np.multiply(Wx[i, a], moved, out=prod)
         d_z = out[nx:].reshape(nb, nz)

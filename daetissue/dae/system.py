@@ -39,8 +39,11 @@ MAX_BATCH = 1024            # (a one-bar run's 10,041 outputs: 10 calls instead 
 # the same compiled kernels and the same residual to the bit, without the CasADi graph
 # over all bars, whose construction (the gathers' and scatters' constant matrices, six
 # maps, their buffers) was 0.91 s of CPU against 0.14 s at 29,403 bars (24 Dec,
-# docs/performance.md; python studies/scale.py --parts levers --levers assembled)
-ASSEMBLED_FROM = 10000
+# docs/performance.md; python studies/scale.py --parts levers --levers assembled);
+# since its kernels run in one C loop (codegen.ChunkLoop) the whole run takes 0.85x /
+# 0.93x / 0.81x the graph's CPU at 1,121 / 2,611 / 7,301 bars (20 x 20, 30 x 30,
+# 50 x 50; the same force to the bit; --parts candidates --candidates assembled1k)
+ASSEMBLED_FROM = 1000
 
 
 def cached_bar_functions(law, dim):

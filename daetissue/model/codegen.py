@@ -215,7 +215,29 @@ def threads_for(slots):
     return max(1, min(THREADS, cap, os.cpu_count() or 1, MAX_THREADS))
 
 
-class ChunkLoop:
+class Buffered:
+    """Named input arrays filled in place (``input(name)``, ``set``) and output arrays
+    overwritten in place by ``trigger()``; a call fills, triggers and returns the
+    outputs (the callbacks keep references to both)."""
+
+    def input(self, name):
+        """The array behind input ``name`` (fill it in place)."""
+        return self.inputs[name]
+
+    def set(self, **values):
+        """Fill inputs by name."""
+        for name, value in values.items():
+            self.inputs[name][:] = value
+
+    def __call__(self, **values):
+        """Evaluate (after filling ``values``); returns the list of output arrays."""
+        if values:
+            self.set(**values)
+        self.trigger()
+        return self.outputs
+
+
+class ChunkLoop(Buffered):
     """The compiled chunk of a per-bar function run over ``n`` slots (a multiple of
     CHUNK) in one C call on numpy buffers, with BufferedFunction's interface
     (``inputs`` by name, ``outputs``, ``trigger()``, ``set``, call).
@@ -255,23 +277,10 @@ class ChunkLoop:
             self._steps[1].ctypes.data_as(ctypes.c_void_p), I(n_in), I(n_out),
             I(chunk.sz_arg()), I(chunk.sz_res()), L(self.n_chunks), I(self.threads)))
 
-    def input(self, name):
-        return self.inputs[name]
-
-    def set(self, **values):
-        for name, value in values.items():
-            self.inputs[name][:] = value
-
     def trigger(self):
         loop, args = self._call
         if loop(*args):
             raise RuntimeError("a compiled kernel failed")
-
-    def __call__(self, **values):
-        if values:
-            self.set(**values)
-        self.trigger()
-        return self.outputs
 
 
 def slot_loop(fn, names, n, broadcast, shared):
@@ -288,7 +297,7 @@ def slot_loop(fn, names, n, broadcast, shared):
     return ChunkLoop(chunk, *_LIBRARIES[_identity(fn, broadcast)], names, n, shared)
 
 
-class BufferedFunction:
+class BufferedFunction(Buffered):
     """A CasADi function bound to preallocated numpy arrays, its inputs by name.
 
     Evaluation through a FunctionBuffer costs about a quarter of a microsecond, against
@@ -308,19 +317,3 @@ class BufferedFunction:
             self.buffer.set_arg(i, memoryview(self.inputs[name]))
         for i, a in enumerate(self.outputs):
             self.buffer.set_res(i, memoryview(a))
-
-    def input(self, name):
-        """The array behind input ``name`` (fill it in place)."""
-        return self.inputs[name]
-
-    def set(self, **values):
-        """Fill inputs by name."""
-        for name, value in values.items():
-            self.inputs[name][:] = value
-
-    def __call__(self, **values):
-        """Evaluate (after filling ``values``); returns the list of output arrays."""
-        if values:
-            self.set(**values)
-        self.trigger()
-        return self.outputs
