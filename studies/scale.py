@@ -73,6 +73,9 @@ Ratios within one part are what to read.
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts threads [--repeats 2]
     python studies/scale.py --parts candidates [--target-n 50] [--candidates order4,order3]
+    python studies/scale.py --parts levers --levers loop,exact --repeats 2
+    python studies/scale.py --parts candidates --candidates threads2 --repeats 2
+    python studies/scale.py --parts candidates --candidates assembled1k --target-n 20 --repeats 3
     python studies/scale.py --parts target --cholmod --repeats 3
 
 Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).

@@ -52,7 +52,9 @@ REFINE_KRYLOV = 12           # GMRES iterations preconditioned by the kept facto
 # the large path's factors by PARDISO in double precision where MKL loads (from the
 # preconditioner's PARDISO_FROM positions on): at the 10,000-cell run's 19,600
 # positions 38-52 ms a factor with the kept order against SuperLU's 96-105 ms, the
-# solves 2.0 against 3.9 ms (studies/scale.py, part "levers", lever "exact")
+# solves 2.0 against 3.9 ms; in the whole run the rates' rounding-level change moves
+# the step sequence, which costs about what this saves (studies/scale.py, part
+# "levers", lever "exact"; docs/performance.md, "Scale", 24 Dec, later)
 EXACT_PARDISO = True
 
 

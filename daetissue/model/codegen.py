@@ -27,8 +27,9 @@ _LIBRARIES = {}         # source hash -> (its shared library, the chunk's symbol
 # studies/scale.py, part "levers", lever "loop"); ctypes releases the GIL, so the
 # chunks can be split between threads -- up to THREADS (fewer where the
 # OMP_NUM_THREADS of the sweeps' workers, or the machine, says so) from THREADS_FROM
-# slots on.  One thread: on this shared 2-core machine two made that run 1.17x the
-# CPU and 1.74x the wall time (lever "threads2", 24 Dec, docs/performance.md)
+# slots on.  One thread: on this shared 2-core machine two made that run 1.03x the
+# CPU and 1.22x the wall time, a thread waiting for a core holding up every call
+# (candidate "threads2", 24 Dec, docs/performance.md)
 SLOT_LOOP = True
 THREADS = 1
 THREADS_FROM = 8192
