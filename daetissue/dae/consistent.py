@@ -10,10 +10,10 @@ LARGE_POSITIONS positions on (docs/performance.md, "Scale"), K is factorised wit
 minimum degree on K^T + K (SuperLU's symmetric mode, as the preconditioner's first
 factorisation; from PARDISO_FROM positions on, where MKL loads, PARDISO's Cholesky in
 double precision, the preconditioner's rule), the factor is kept across Newton
-iterations while the residual contracts (modified Newton), and the rates solve with the equilibrium's last factor
-(GMRES preconditioned by it, then refined) to the accuracy of a fresh solve; after a
-remodelling change the driver passes the factor of the rebuild's equilibrium on to the
-rates (:func:`at_segment_start` ``kept``).  Below, every solve factorises K afresh by
+iterations while the residual contracts (modified Newton), and the rates solve with
+the equilibrium's last factor (GMRES preconditioned by it, then refined) to the
+accuracy of a fresh solve; after a remodelling change the driver passes the factor of
+the rebuild's equilibrium on to the rates (:func:`at_segment_start` ``kept``).  Below, every solve factorises K afresh by
 SciPy's default COLAMD, as before: small systems are bit-identical.
 """
 

@@ -20,8 +20,7 @@ import numpy as np
 
 CHUNK = 128             # bars per call of a compiled kernel
 COMPILE_FLAGS = ["-O3", "-fPIC", "-shared", "-fno-math-errno"]
-_COMPILED = {}          # source hash -> external Function (per process)
-_LIBRARIES = {}         # source hash -> (its shared library, the chunk's symbol)
+_COMPILED = {}          # source hash -> (external Function, library, symbol), per process
 # the compiled chunk run over all slots in one C call (ChunkLoop, where SLOT_LOOP): no
 # CasADi map and MX virtual machine around it (the 10,000-cell run 0.87x the CPU;
 # studies/scale.py, part "levers", lever "loop"); ctypes releases the GIL, so the
@@ -137,6 +136,13 @@ def _identity(fn, broadcast):
 
 def compiled_chunk(fn, broadcast):
     """The map of ``fn`` over CHUNK bars as compiled C, or None if it cannot be built."""
+    built = _compiled(fn, broadcast)
+    return None if built is None else built[0]
+
+
+def _compiled(fn, broadcast):
+    """(the compiled chunk of ``fn`` as an external Function, its shared library, its
+    symbol), or None if it cannot be built; kept per process."""
     identity = _identity(fn, broadcast)
     if identity in _COMPILED:
         return _COMPILED[identity]
@@ -147,18 +153,17 @@ def compiled_chunk(fn, broadcast):
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{chunk.name()}.c").read_text()
     key = _key(source, (), ca.__version__)
-    if key in _COMPILED:
-        return _COMPILED[key]
-    library = compile_library(source, chunk.name(), salt=ca.__version__)
-    if library is None:
-        return None
-    try:
-        external = ca.external(chunk.name(), str(library))
-    except RuntimeError:
-        return None
-    _COMPILED[key] = _COMPILED[identity] = external
-    _LIBRARIES[key] = _LIBRARIES[identity] = (library, chunk.name())
-    return external
+    if key not in _COMPILED:
+        library = compile_library(source, chunk.name(), salt=ca.__version__)
+        if library is None:
+            return None
+        try:
+            external = ca.external(chunk.name(), str(library))
+        except RuntimeError:
+            return None
+        _COMPILED[key] = (external, library, chunk.name())
+    _COMPILED[identity] = _COMPILED[key]
+    return _COMPILED[key]
 
 
 def _key(source, extra, salt):
@@ -292,10 +297,10 @@ def slot_loop(fn, names, n, broadcast, shared):
     if not SLOT_LOOP or n < CHUNK or n % CHUNK or \
             os.environ.get("DAETISSUE_COMPILE", "1") == "0":
         return None
-    chunk = compiled_chunk(fn, broadcast)
-    if chunk is None or chunk_loop() is None:
+    built = _compiled(fn, broadcast)
+    if built is None or chunk_loop() is None:
         return None
-    return ChunkLoop(chunk, *_LIBRARIES[_identity(fn, broadcast)], names, n, shared)
+    return ChunkLoop(*built, names, n, shared)
 
 
 class BufferedFunction(Buffered):
