@@ -101,7 +101,7 @@ class Kernels:
         # p shared by all slots, cj passed at its own size (the map repeats it): the
         # broadcast of the System's graph, so that the compiled kernels are the same;
         # run over the slots by the C loop where it builds (one call, no CasADi map
-        # around the chunks, the chunks split between threads), else by CasADi
+        # around the chunks; codegen.THREADS may split them), else by CasADi's map
         bound = slot_loop(fn, names, cap, [6], [6, 7]) if compiled else None
         if bound is None:
             out = mapped(fn, cap, [6], compiled)(*args)
@@ -166,8 +166,8 @@ class Assembly:
         # of each end coordinate (index n_x, the last of ``_moved``: a prescribed one,
         # which does not move) plus its start position, and the drive's motion added
         # on the few driven coordinates only -- instead of every node's position and
-        # two index gathers from it (0.39 of a 2.7 ms residual at 29,403 bars, the
-        # temporaries included; the same sums, so the same bits).  The indices are
+        # two index gathers from it (0.4 ms of a 2.8 ms residual in the 10,000-cell
+        # run, the temporaries included; the same sums, so the same bits).  The indices are
         # in range, so the gather need not check them ("clip": 51 against 88 us into
         # a given array at 29,403 bars)
         self._moved = np.zeros(L.n_x + 1)
