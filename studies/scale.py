@@ -73,6 +73,9 @@ Ratios within one part are what to read.
     python studies/scale.py --parts huge [--huge-factorisations auto,cholmod]
     python studies/scale.py --parts threads [--repeats 2]
     python studies/scale.py --parts candidates [--target-n 50] [--candidates order4,order3]
+    python studies/scale.py --parts levers --levers loop,exact --repeats 2
+    python studies/scale.py --parts candidates --candidates threads2 --repeats 2
+    python studies/scale.py --parts candidates --candidates assembled1k --target-n 20 --repeats 3
     python studies/scale.py --parts target --cholmod --repeats 3
 
 Run it with PYTHONPATH set to this tree (the in-process parts import ``daetissue``).
@@ -636,6 +639,10 @@ LEVERS = {
     "single": {"daetissue.dae.condensation.PARDISO_SINGLE": False},
     # 24 Dec: the assembled System from ASSEMBLED_FROM bars on; off: the graph's
     "assembled": {"daetissue.dae.system.ASSEMBLED_FROM": 10 ** 9},
+    # 24 Dec, later: the consistent start's factors by PARDISO (double); off: SuperLU
+    "exact": {"daetissue.dae.consistent.EXACT_PARDISO": False},
+    # the compiled kernels over all slots in one C call; off: CasADi's map of the chunk
+    "loop": {"daetissue.model.codegen.SLOT_LOOP": False},
 }
 
 
@@ -644,6 +651,11 @@ LEVERS = {
 CANDIDATES = {
     "order4": {"daetissue.solvers._sundials.MAX_ORDER": 4},
     "order3": {"daetissue.solvers._sundials.MAX_ORDER": 3},
+    # 24 Dec, later: the compiled kernels' C loop on two threads (one is kept)
+    "threads2": {"daetissue.model.codegen.THREADS": 2},
+    # the assembled System (and so the C loop) from 5,000 bars: the 50 x 50 grid's 7,301
+    "assembled5k": {"daetissue.dae.system.ASSEMBLED_FROM": 5000},
+    "assembled1k": {"daetissue.dae.system.ASSEMBLED_FROM": 1000},
 }
 
 

@@ -113,6 +113,10 @@ PARDISO_THREADS = 1
 # "factor" and "levers"); "pardiso" (double precision) stays for exact solves.
 # PARDISO_SINGLE: whether "auto" takes the single-precision factor
 PARDISO_SINGLE, PARDISO_SINGLE_PARM = True, 27
+# PARDISO's permutation (iparm[4]): 2 returns the analysis's (METIS) in perm, 1 takes
+# the one given there (the consistent start's factors of one pattern: 38-52 ms
+# against 56-69 ms analysing afresh at 19,600 positions, the same factor)
+PARDISO_ORDER_PARM, PARDISO_ORDER_IN, PARDISO_ORDER_OUT = 4, 1, 2
 MKL_DOMAIN_PARDISO = 4      # MKL's threading domain of PARDISO
 # PARDISO's phases: analysis and numeric factorisation, numeric only, solve, release
 ANALYSE_FACTORISE, FACTORISE, SOLVE, RELEASE = 12, 22, 33, -1
@@ -224,9 +228,13 @@ class _Pardiso:
     reads): the analysis at the first factorisation, every later one numeric only, in
     the same handle (one factor at a time: the last one).  ``factorise`` raises
     ValueError where PARDISO refuses the matrix (not positive definite, or any other
-    error: the caller falls back to SuperLU)."""
+    error: the caller falls back to SuperLU).
 
-    def __init__(self, indices, indptr, single=False):
+    ``order``: a fill-reducing permutation of this pattern to use (PARDISO's iparm[4]
+    = 1: the analysis skips METIS); without one, METIS's is computed and kept in
+    ``perm`` (iparm[4] = 2) for later factors of the same pattern."""
+
+    def __init__(self, indices, indptr, single=False, order=None):
         self.analysed = False
         #: the precision of the matrix, the factor and the right-hand sides
         self.dtype = np.float32 if single else np.float64
@@ -245,6 +253,11 @@ class _Pardiso:
         self.iparm[[0, 1, 7, 34]] = (1, 2, 0, 1)
         self.iparm[PARDISO_SINGLE_PARM] = int(single)
         self.perm = np.zeros(n, np.int32)
+        if order is None:
+            self.iparm[PARDISO_ORDER_PARM] = PARDISO_ORDER_OUT
+        else:
+            self.iparm[PARDISO_ORDER_PARM] = PARDISO_ORDER_IN
+            self.perm[:] = order
         self.library = mkl()
 
     def _call(self, phase, b, x):
@@ -532,9 +545,14 @@ class CondensedSolver:
         # through (rows, columns, bars) temporaries and strided copies cost a third of
         # the triangular solves (studies/scale.py, part "solve")
         L = s.layout
-        self._ends = (np.ascontiguousarray(L.gj.T), np.ascontiguousarray(L.gi.T))
-        self._ext = np.zeros(s.n_x + 1)             # index -1: a prescribed coordinate
+        # the ends' unknowns, a prescribed coordinate at index n_x (the last of _ext,
+        # zero): in range, so gathered without bounds checks into _gathered (51
+        # against 88 us a gather into a given array at 29,403 bars)
+        self._ends = tuple(np.ascontiguousarray(np.where(g < 0, s.n_x, g).T)
+                           for g in (L.gj, L.gi))
+        self._ext = np.zeros(s.n_x + 1)
         self._work = np.empty((2, nb))             # a product, a sum
+        self._gathered = np.empty((2, nb))         # the ends' motions
         self._coupled = np.empty((nb, dim))
         self._A_force = s.A_force.tocsr()           # row-wise: a gather, not a scatter
 
@@ -597,7 +615,7 @@ class CondensedSolver:
             ext[:nx] = d[:nx]
             gj, gi = self._ends
             for a in range(dim):                # w = vz + Wx (dx_j - dx_i)
-                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                moved = np.subtract(*self._motions(ext, gj[a], gi[a]), out=acc)
                 for i in range(nz):
                     w[i] += np.multiply(self.Wx[i, a], moved, out=prod)
             coupled = self._coupled
@@ -618,6 +636,13 @@ class CondensedSolver:
             d_z[:, i] = acc
         self._memo = (out.copy(), d.copy())
         return out
+
+    def _motions(self, ext, j, i):
+        """ext at the unknowns j and i of every bar's ends (views of _gathered)."""
+        at_j, at_i = self._gathered
+        np.take(ext, j, out=at_j, mode="clip")
+        np.take(ext, i, out=at_i, mode="clip")
+        return at_j, at_i
 
     def _close(self, data):
         """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
@@ -669,7 +694,7 @@ class CondensedSolver:
             ext[:nx] = dx
             gj, gi = self._ends
             for a in range(dim):                # dz = v - W (dx_j - dx_i)
-                moved = np.subtract(np.take(ext, gj[a]), np.take(ext, gi[a]), out=acc)
+                moved = np.subtract(*self._motions(ext, gj[a], gi[a]), out=acc)
                 for i in range(nz):
                     v[i] -= np.multiply(Wx[i, a], moved, out=prod)
         d_z = out[nx:].reshape(nb, nz)
