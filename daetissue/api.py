@@ -86,7 +86,7 @@ def simulate(scene, method=None, *, rtol=None, atol=None, dt=None, theta=None,
         False, as IDAS's: the steps are those of the run without sensitivities;
         docs/sensitivities.md measures the difference).
     sensitivity_method : {"staggered", "augmented"}, optional
-        How IDA integrates them: staggered on its own steps (the default from 2500
+        How IDA integrates them: staggered on its own steps (the default from 390
         unknowns on, out of the error test without root functions) or as one
         augmented DAE (the default otherwise); docs/sensitivities.md.
 

@@ -328,7 +328,7 @@ def test_the_default_method_is_staggered_from_its_size_on():
     names = ["law.k"]
     protocol = {"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 1.0}
     below, above = (System(daetissue.scene_from_dict(
-        grid_scene(POROUS_TISSUE, protocol, nx=n, ny=n), "grid.toml")) for n in (18, 20))
+        grid_scene(POROUS_TISSUE, protocol, nx=n, ny=n), "grid.toml")) for n in (7, 8))
     assert below.n < STAGGERED_FROM <= above.n
     assert not staggered_applies(below, names)
     assert staggered_applies(above, names)

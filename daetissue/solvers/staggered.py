@@ -44,13 +44,14 @@ RESETUP_SS = 0.1            # a setup of the step's own when the kept rate is sl
                             # (rate 0.09): a fresh matrix converges in one iteration where
                             # a kept one at rate 0.2 needs three (iterations per step:
                             # ``sensitivity_iterations`` in studies/sensitivity_cost.py)
-STAGGERED_FROM = 2500       # unknowns: below, the default is the augmented DAE, as cheap
-                            # or cheaper there (CPU over the plain run, p = 1/2/6,
-                            # staggered against augmented: 5 x 5 grid 1.63/1.94/2.11
-                            # against 1.28/1.34/1.16, 300-cell monolayer, 2176 unknowns,
-                            # 1.42/1.84/3.03 against 1.29/1.70/3.03; the 20 x 20 grid,
-                            # 2886, 1.07/1.87/2.60 against 1.39/1.80/3.44;
-                            # studies/sensitivity_cost.py --methods, docs/sensitivities.md)
+STAGGERED_FROM = 390        # unknowns (an 8 x 8 grid): below, the default is the augmented
+                            # DAE, cheaper there since its corrector converges the
+                            # sensitivities (CPU over the plain run, p = 1/2/6, augmented
+                            # against staggered: 5 x 5 grid, 126 unknowns, 3.03/3.71/4.44
+                            # against 4.31/5.23/5.01; 8 x 8, 390, 1.38/1.89/2.78 against
+                            # 1.25/1.50/2.41; the 300-cell monolayer, 2176, p = 2 2.62
+                            # against 2.27; studies/sensitivity_cost.py --corrector,
+                            # docs/sensitivities.md)
 
 
 def _products(nodes, t):
