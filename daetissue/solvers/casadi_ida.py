@@ -203,7 +203,8 @@ class CompiledIDA(IDA):
 
     def _make_solver(self, rtol, atol, roots, first_step=0.0):
         """scikit-sundae's IDA (IDA's), not at the start: only a segment that falls
-        back needs it (its callbacks and Jacobian functions cost a bar's run ~10%)."""
+        back needs it (its set-up, the augmented DAE's dense Jacobian function among
+        it, took ~8 ms of a 176 ms sensitivity run of the bar: a profile of 24 Dec)."""
         if self.deferred:
             return None
         return super()._make_solver(rtol, atol, roots, first_step)
