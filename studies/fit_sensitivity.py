@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT / "studies"))
 import daetissue  # noqa: E402
 from daetissue.apps.fitting import fit  # noqa: E402
 from daetissue.apps.identifiability import profile_figure  # noqa: E402
-from fitting import porous_data  # noqa: E402  (studies/fitting.py)
+from fitting import noisy_force, porous_data, truth_run  # noqa: E402  (studies/fitting.py)
 
 FIG = ROOT / "docs" / "figures"
 SIX = ("k", "gamma0", "c1", "c2_plus", "c2_minus", "c3")
@@ -83,14 +83,6 @@ def porous_scenes(end, every=None):
          **({"output.every": every} if every else {})})
     return base, [base.updated({"protocol.strain": [[0.0, 0.0], [2.0, a], [4.0, 0.0]]})
                   for a in (0.05, 0.1)]
-
-
-def force_data(s, level, rng):
-    """The force curve of a run at rtol 1e-11, with noise ``level`` x max |force|."""
-    r = daetissue.simulate(s, rtol=1e-11, atol=1e-14, keep_fields=False)
-    assert r.success, r.message
-    return {"t": r.t, "force": r.force + level * np.abs(r.force).max()
-            * rng.standard_normal(r.t.size)}
 
 
 def compare_fits(case, scenes, datas, names, truth, x0, level):
@@ -147,7 +139,7 @@ def porous_force_study(out, quick, levels=(0.0, 0.01)):
     rows, history = [], []
     for level in (0.0,) if quick else levels:
         rng = np.random.default_rng(31)
-        data = [force_data(s, level, rng) for s in scenes]
+        data = [noisy_force(truth_run(s), level, rng) for s in scenes]
         got = compare_fits("porous bar force, 5% and 10%", scenes, data, names, truth,
                            x0, level)
         rows += got[0]

@@ -19,7 +19,6 @@ rtol / 1000).
 """
 
 import argparse
-import csv
 from pathlib import Path
 import sys
 import time
@@ -28,9 +27,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
 import daetissue  # noqa: E402
 from daetissue.dae.sensitivity import allowed_names, rest_state_depends_on  # noqa: E402
 from daetissue.dae.system import System  # noqa: E402
+from sensitivity_cost import show, write  # noqa: E402  (studies/sensitivity_cost.py)
 
 ENGINES = ("scikit-sundae", "casadi")
 FIELDS = ["scene", "unknowns", "p", "augmented", "error_test", "engine", "status",
@@ -102,8 +103,7 @@ def measure(name, scene, repeats, sizes=(1, 2, 6)):
                          "augmented": n * (len(names) + 1), "error_test": case[1],
                          "engine": case[2], "status": r.status, "cpu_s": cpu,
                          "ratio": cpu / base, "steps": r.steps, "error": error})
-            print(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                            for k, v in rows[-1].items()), flush=True)
+            show(rows[-1])
     return rows
 
 
@@ -118,12 +118,7 @@ def main(argv=None):
     rows = []
     for name, scene in scenes(args.quick).items():
         rows += measure(name, scene, 1 if args.quick else args.repeats)
-    path = out / "sensitivity_engines.csv"
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    print(f"-> {path}")
+    write(out / "sensitivity_engines.csv", rows, FIELDS)
 
 
 if __name__ == "__main__":

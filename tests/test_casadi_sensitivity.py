@@ -11,17 +11,13 @@ from daetissue.errors import DaetissueError
 from daetissue.solvers.casadi_ida import AUTO_LIMIT, choose_engine
 
 from conftest import FIG_4_7, POROUS_BAR, POROUS_TISSUE, bar_scene, grid_scene
+from test_sensitivity import check_against_differences, relative_error
 
 ENGINES = ("casadi", "scikit-sundae")
 SIX = ["law.k", "law.gamma0", "law.c1", "law.c2_plus", "law.c2_minus", "law.c3"]
 SHORT = dict(FIG_4_7, end=8.0, oscillation=dict(FIG_4_7["oscillation"], end=8.0,
                                                 amplitude=0.01))
 TIGHT = {"rtol": 1e-10, "atol": 1e-13}
-
-
-def relative(a, b):
-    """max |a - b| over max |b|."""
-    return np.abs(a - b).max() / np.abs(b).max()
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -51,7 +47,7 @@ def test_the_amplitude_of_a_linear_law_has_the_force_as_its_sensitivity(engine):
     r = daetissue.simulate(scene, sensitivities=["protocol.amplitude", "law.k"],
                            engine=engine, **TIGHT)
     assert r.success, r.message
-    assert relative(r.sensitivities["protocol.amplitude"]["force"], r.force) < 1e-8
+    assert relative_error(r.sensitivities["protocol.amplitude"]["force"], r.force) < 1e-8
 
 
 def test_both_engines_give_the_porous_bars_six_sensitivities():
@@ -71,34 +67,26 @@ def test_both_engines_give_the_porous_bars_six_sensitivities():
         out.append([r.sensitivities for r in runs])
     for got in out[0]:
         for name in SIX:
-            assert relative(got[name]["force"], ref[name]["force"]) < 1e-7, name
+            assert relative_error(got[name]["force"], ref[name]["force"]) < 1e-7, name
         for state in ("mean_L", "mean_P"):      # (the porosity's sensitivity to k is 0)
             scale = max(np.abs(ref[name][state]).max() for name in SIX)
             for name in SIX:
                 assert np.abs(got[name][state] - ref[name][state]).max() < 1e-7 * scale
     a, b = out[1]
     for name in SIX:
-        assert relative(a[name]["force"], b[name]["force"]) < 1e-6, name
+        assert relative_error(a[name]["force"], b[name]["force"]) < 1e-6, name
 
 
 def test_a_small_porous_tissue_against_finite_differences():
-    # a 2 x 2 grid (6 unknowns), two sensitivities out of the error test (the default)
+    # a 2 x 2 grid (6 unknowns), two sensitivities out of the error test (the default);
+    # the differences' runs by scikit-sundae's dense path
     scene_of = lambda law: daetissue.scene_from_dict(grid_scene(law, SHORT, nx=2, ny=2,
                                                                 output={"every": 0.1}))
-    r = daetissue.simulate(scene_of(POROUS_TISSUE), sensitivities=["law.k", "law.c1"],
-                           rtol=1e-9, atol=1e-12)
+    names = ["law.k", "law.c1"]
+    r = daetissue.simulate(scene_of(POROUS_TISSUE), sensitivities=names, rtol=1e-9,
+                           atol=1e-12)
     assert r.success and r.stats["engine"] == "casadi"
-    for name in ("law.k", "law.c1"):
-        key = name.split(".")[1]
-        fd = []
-        for h in (1e-3, 2e-3):
-            value = POROUS_TISSUE[key]
-            runs = [daetissue.simulate(scene_of({**POROUS_TISSUE, key: value * (1 + e * h)}),
-                                       rtol=1e-11, atol=1e-14).force for e in (1, -1)]
-            fd.append((runs[0] - runs[1]) / (2 * h * value))
-        own = np.abs(fd[0] - fd[1]).max()
-        err = np.abs(r.sensitivities[name]["force"] - fd[0]).max()
-        assert err < max(2 * own, 1e-6 * np.abs(fd[0]).max()), (name, err, own)
+    check_against_differences(scene_of, POROUS_TISSUE, names, r)
 
 
 def test_leaving_the_domain_falls_back_and_is_said_as_without_the_engine():
@@ -111,7 +99,7 @@ def test_leaving_the_domain_falls_back_and_is_said_as_without_the_engine():
     assert a.message == b.message and a.t_failed == pytest.approx(b.t_failed, rel=1e-6)
     assert np.array_equal(a.t, b.t)
     kept = np.isfinite(b.sensitivities["law.k"]["force"])
-    assert relative(a.sensitivities["law.k"]["force"][kept],
+    assert relative_error(a.sensitivities["law.k"]["force"][kept],
                     b.sensitivities["law.k"]["force"][kept]) < 1e-6
 
 

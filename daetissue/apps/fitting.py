@@ -627,7 +627,9 @@ class FitProgress(ProgressLine):
 
     FIRST, EVERY_TTY, EVERY_LOG = 2.0, 0.5, 10.0
 
-    def update(self, points, runs, best):
+    def update(self, history, models):
+        """After a new point: ``history`` the fit's rows (wall, CPU, RMS), ``models``
+        its Models (their run counts); the line is made only when it is shown."""
         if not self.enabled:
             return
         now = time.perf_counter()
@@ -636,7 +638,9 @@ class FitProgress(ProgressLine):
                                                       else self.EVERY_LOG):
             return
         self.last = now
-        self.show(f"daetissue fit: {points} points, {runs} runs, best weighted RMS "
+        runs = sum(mo.runs + mo.sensitivity_runs for mo in models)
+        best = min(h[2] for h in history)
+        self.show(f"daetissue fit: {len(history)} points, {runs} runs, best weighted RMS "
                   f"{best:.4g}, {elapsed:.1f} s elapsed")
 
 
@@ -702,10 +706,7 @@ class StackedResidual:
                 self.history.append((time.perf_counter() - self.clock[0],
                                      time.process_time() - self.clock[1],
                                      math.sqrt(float(r @ r) / self.m)))
-                self.progress.update(len(self.history),
-                                     sum(mo.runs + mo.sensitivity_runs
-                                         for mo in self.models),
-                                     min(h[2] for h in self.history))
+                self.progress.update(self.history, self.models)
             if parts is not None and eager:
                 self._keep_jacobian(key, np.vstack(jparts) * self.w[:, None])
             if len(self.cache) > self._keep:       # keep the points of the last Jacobian

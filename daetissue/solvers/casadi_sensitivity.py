@@ -102,7 +102,6 @@ class CompiledSensitivityIDA(SensitivityIDA, CompiledIDA):
     def __init__(self, system, recorder, names, error_test=None, newton=None, **options):
         super().__init__(system, recorder, names, error_test, newton, **options)
         self.augmented = augmented_semi_explicit(system, self.graph.index)
-        self.stats.update(sensitivity_method="augmented")
 
     def _integrate(self, t, y, targets):
         """(times, Y, YD) of the augmented unknowns at ``targets`` from (t, y), or
@@ -132,8 +131,8 @@ class CompiledSensitivityIDA(SensitivityIDA, CompiledIDA):
         YD = np.zeros_like(Y)
         YD[:, :n] = self._rates_at(ts, Z[:n_x], X[:n_states],
                                    np.concatenate([segment, s.params]))
-        # the last output's sensitivity rates, consistent: the next segment's start and
-        # final_sensitivities read them
+        # the last output's sensitivity rates, consistent: final_sensitivities reads
+        # them (the next segment's start makes its own)
         S_end = blocks[-1].T
         _, Sd = self.consistent(ts[-1], Y[-1, :n], YD[-1, :n], S_end[n_x:])
         YD[-1, n:] = Sd.T.ravel()
@@ -147,10 +146,8 @@ class CompiledSensitivityIDA(SensitivityIDA, CompiledIDA):
         atol = self.tolerances[1]
         n_states = s.n - s.n_x
         if self.error_test:
-            scale = np.array([1.0 if k < 0 else abs(s.params[k]) or 1.0
-                              for k in self.graph.index])
-            sens_x = np.repeat(atol / scale, n_states)
-            sens_z = np.repeat(atol / scale, s.n_x)
+            sens_x = np.repeat(atol / self.param_scale, n_states)
+            sens_z = np.repeat(atol / self.param_scale, s.n_x)
         else:
             sens_x, sens_z = np.full(n_states * P, HUGE), np.full(s.n_x * P, HUGE)
         return np.concatenate([np.full(n_states, atol), sens_x, np.full(s.n_x, atol),
