@@ -45,6 +45,7 @@ import scipy.sparse.linalg as spla
 
 from ..errors import SolverError
 from ..model.codegen import BufferedFunction, mapped
+from . import condensation_loops
 from .assembly import csc_assembler, dm
 
 # minimum degree on A^T + A: the matrix is (nearly) symmetric; half the fill and time
@@ -80,6 +81,9 @@ SYMMETRY_TOL = 1e-12        # max |K - K^T| / max |K| below which K is symmetric
 # keeps that factor with the per-bar blocks at the new state and cj (measured in
 # studies/scale.py, part "reuse"; 0 refactorises at every setup, the code before)
 REFACTOR_TOL = 1e-2
+# the solve's and product's per-bar loops compiled (condensation_loops) where a C
+# compiler is available; False: numpy's whole-array operations
+COMPILED_LOOPS = True
 
 try:                        # optional: CHOLMOD from cholespy's wheels
     import cholespy
@@ -555,6 +559,13 @@ class CondensedSolver:
         self._gathered = np.empty((2, nb))         # the ends' motions
         self._coupled = np.empty((nb, dim))
         self._A_force = s.A_force.tocsr()           # row-wise: a gather, not a scatter
+        # the per-bar loops compiled (condensation_loops), or None: the numpy path
+        self._loops = condensation_loops.loops() if COMPILED_LOOPS else None
+        if self._loops is not None:
+            self._A_csr = condensation_loops.csr(self._A_force)
+            self._v = np.empty((s.nz, nb))
+            self._rhs = np.empty(s.n_x)
+            self._w = np.empty((s.nz, nb))
 
     def setup(self, y, yd, drive, cj):
         """Condense at (y, ydot, drive, cj); factorise unless the condensed stiffness is
@@ -573,14 +584,18 @@ class CondensedSolver:
         self.Wx = np.ascontiguousarray(W[:, :dim, :])
         self.Wz = np.ascontiguousarray(W[:, dim:, :])
         self.u_scale = (drive[2] * s.sign) if s.force_control else 1.0
+        self._Rz = None                     # Rz = Wz^-1, when a product asks for it
+        self._memo = None
+        if self._loops is not None:         # before the factor: its failure leaves
+            self._bind_loops()              # no addresses of freed blocks bound
         if nx and not self._close(Kc_data):
             self.factored = None            # until the factorisation succeeds
             self.lu = self.factor(Kc_data.copy())
             self.factored = Kc_data.copy()
             self._Kf = self.condensation.matrix(self.factored).tocsr()
+            if self._loops is not None:
+                self._Kf_csr = condensation_loops.csr(self._Kf)
             self.factorisations += 1
-        self._Rz = None                     # Rz = Wz^-1, when a product asks for it
-        self._memo = None
         self.cj = cj                        # the setup's, read by its users
         self.setups += 1
 
@@ -594,20 +609,33 @@ class CondensedSolver:
         data = con.with_force_row(con.assembler @ out, drive[2])
         return data, out.reshape(s.nb, self.stride)[:, s.dim * s.dim:]
 
-    def product(self, d, out):
-        """P d for the preconditioner P whose inverse :meth:`solve` applies (into
-        ``out``): the block matrix [[Kf + Kxz Wx, Kxz], [Rz Wx, Rz]] of this setup's
-        per-bar blocks and the factorised Kf, with force control's row weight.
+    def product(self, d, out, scale=1.0):
+        """``scale`` P d for the preconditioner P whose inverse :meth:`solve` applies
+        (into ``out``): the block matrix [[Kf + Kxz Wx, Kxz], [Rz Wx, Rz]] of this
+        setup's per-bar blocks and the factorised Kf, with force control's row weight.
 
         With this product as IDA's Jacobian-vector product, GMRES's Krylov vector is
         P^-1 P v1 = v1: :meth:`solve` recognises the product it made and returns its
         argument without a triangular solve, and each Newton iteration costs one
-        solve, no difference-quotient residual (studies/scale.py, part "jv")."""
-        s = self.system
-        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
+        solve, no difference-quotient residual (studies/scale.py, part "jv").  IDA's
+        "scaled" product (ida.JV_PRODUCT) passes ``scale`` = (1 + cj / cj_setup) / 2."""
+        nz = self.system.nz
         if self._Rz is None:
             self._Rz = (np.ascontiguousarray(np.linalg.inv(self.Wz.transpose(2, 0, 1))
                                              .transpose(1, 2, 0)) if nz else self.Wz)
+        if self._loops is not None:
+            if "product" not in self._loop_args:
+                self._bind_loops()
+            self._product_compiled(d, out, scale)
+        else:
+            self._product_numpy(d, out, scale)
+        # P^-1 (scale P d) = d / scale: what solve returns for this vector
+        self._memo = (out.copy(), d / scale if scale != 1.0 else d.copy())
+        return out
+
+    def _product_numpy(self, d, out, scale):
+        s = self.system
+        nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
         prod, acc = self._work
         w = np.ascontiguousarray(d[nx:].reshape(nb, nz).T)     # vz, (nz, nb)
         if nx:
@@ -634,8 +662,13 @@ class CondensedSolver:
             for j in range(nz):
                 acc += np.multiply(self._Rz[i, j], w[j], out=prod)
             d_z[:, i] = acc
-        self._memo = (out.copy(), d.copy())
-        return out
+        if scale != 1.0:
+            out *= scale
+
+    def _product_compiled(self, d, out, scale):
+        at = condensation_loops.address
+        head, tail = self._loop_args["product"]
+        self._loops.condensed_product(*head, at(d), scale, *tail, at(out))
 
     def _motions(self, ext, j, i):
         """ext at the unknowns j and i of every bar's ends (views of _gathered)."""
@@ -668,6 +701,8 @@ class CondensedSolver:
             self.recognised += 1
             return out
         self.solves += 1
+        if self._loops is not None:
+            return self._solve_compiled(r, out)
         Wz, Gz, Wx = self.Wz, self.Gz, self.Wx
         prod, acc = self._work
         rz = np.ascontiguousarray(r[nx:].reshape(nb, nz).T)    # (nz, nb)
@@ -701,3 +736,39 @@ class CondensedSolver:
         for i in range(nz):             # state by state: 10x faster than d_z[:] = v.T
             d_z[:, i] = v[i]
         return out
+
+    def _solve_compiled(self, r, out):
+        """:meth:`solve` by the compiled loops (the same operations, the same bits)."""
+        at = condensation_loops.address
+        (reduce_head, reduce_tail), back_head = self._loop_args["solve"]
+        if r.dtype != float or not r.flags.c_contiguous:
+            r = np.ascontiguousarray(r, dtype=float)
+        self._loops.condensed_reduce(*reduce_head, at(r), *reduce_tail)
+        if self.system.n_x:
+            dx = self.lu.solve(self._rhs)
+            if dx.dtype != float or not dx.flags.c_contiguous:
+                dx = np.ascontiguousarray(dx, dtype=float)
+        else:
+            dx = self._rhs
+        self._loops.condensed_back(*back_head, at(dx), at(self._v), at(out))
+        return out
+
+    def _bind_loops(self):
+        """The compiled loops' fixed arguments at this setup (sizes and the addresses of
+        its blocks and buffers): the calls then convert only their vectors."""
+        s, at = self.system, condensation_loops.address
+        sizes = (s.nb, s.nz, s.dim, s.n_x)
+        gj, gi = (at(g) for g in self._ends)
+        ap, ac, av = (at(a) for a in self._A_csr)
+        u = s.layout.u_index if s.force_control else -1
+        u_scale = float(self.u_scale)
+        reduce_ = ((*sizes, at(self.Wz), at(self.Gz)),
+                   (at(self._v), at(self._coupled), ap, ac, av, u, u_scale, at(self._rhs)))
+        back = (*sizes, at(self.Wx), gj, gi)
+        args = {"solve": (reduce_, back)}
+        if self._Rz is not None:
+            kp, kc, kv = (at(a) for a in self._Kf_csr) if s.n_x else (0, 0, 0)
+            args["product"] = ((*sizes, at(self._Rz), at(self.Gz), at(self.Wx), gj, gi,
+                                kp, kc, kv, ap, ac, av, u, u_scale),
+                               (at(self._w), at(self._coupled)))
+        self._loop_args = args

@@ -64,7 +64,12 @@ RESTART_STEP = 1.0          # after a change of the bars IDA restarts (order 1) 
                             # from over ~20 steps (studies/remodelling.py)
 # the condensed path's Jacobian-vector product: "difference" is IDA's difference
 # quotient of the residual (a residual per GMRES iteration, the Jacobian always
-# current); "preconditioner" the product with the preconditioner's matrix
+# current); "preconditioner" the product with the preconditioner's matrix;
+# "scaled" that product times (1 + cj / cj_setup) / 2, so that GMRES returns the
+# preconditioner's solve times 2 / (1 + cj / cj_setup): IDA's modified Newton with the
+# matrix of the last setup and the correction for a changed cj that IDA applies to
+# its direct solvers' solutions (IDASetLinearSolutionScaling), one condensed solve
+# and no residual per Newton iteration
 JV_PRODUCT = "difference"
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
@@ -259,9 +264,10 @@ class IDA(Integrator):
             options.update(linsolver="gmres", krylov_dim=5,
                            precond=self._condensed_preconditioner(jac_calls))
             # a subclass with hooked solver options (the sensitivities) brings its own
-            if JV_PRODUCT == "preconditioner" and type(self).solver_options is \
+            if JV_PRODUCT != "difference" and type(self).solver_options is \
                     IDA.solver_options:
-                options.update(jactimes=self._preconditioner_product())
+                options.update(jactimes=self._preconditioner_product(
+                    JV_PRODUCT == "scaled"))
         elif dense:
             options.update(linsolver="dense", jacfn=jacfn)
         else:
@@ -302,15 +308,16 @@ class IDA(Integrator):
 
         return _sundials.preconditioner(psetup, psolve)
 
-    def _preconditioner_product(self):
+    def _preconditioner_product(self, scaled=False):
         """IDA's Jacobian-vector product as the preconditioner's own matrix (J of the
         last setup, with the factorised Kc): GMRES then converges in one iteration
         and each Newton iteration is a solve with that matrix, as with a direct
-        linear solver (see CondensedSolver.product)."""
+        linear solver (see CondensedSolver.product); ``scaled``: times
+        (1 + cj / cj_setup) / 2 (JV_PRODUCT "scaled")."""
         solver = self.condensed
 
         def jvsolve(t, y, yp, res, v, Jv, cj):
-            solver.product(v, Jv)
+            solver.product(v, Jv, 0.5 * (1.0 + cj / solver.cj) if scaled else 1.0)
 
         return _sundials.jacobian_product(None, jvsolve)
 
