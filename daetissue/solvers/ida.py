@@ -71,6 +71,11 @@ RESTART_STEP = 1.0          # after a change of the bars IDA restarts (order 1) 
 # its direct solvers' solutions (IDASetLinearSolutionScaling), one condensed solve
 # and no residual per Newton iteration
 JV_PRODUCT = "difference"
+# the positions' absolute tolerance as a multiple of atol (a measured lever, not taken:
+# on the 20 x 20 oscillating grid x100 took 3285 instead of 4573 steps at rtol 1e-6 for
+# the same force error, but the gain scattered from 7% to 40% between tolerances, and the
+# weight also loosens Newton's test on the positions; studies/grid_levers.py)
+POSITIONS_ATOL = 1.0
 TOPOLOGY_SLOTS = 5          # topology roots per node: a planar Delaunay triangulation of
                             # n points has at most 3n - 6 edges and 2n - 5 triangles
 
@@ -254,6 +259,9 @@ class IDA(Integrator):
             resfn = _timed(resfn, self.timing, "residual")
             jacfn = _timed(jacfn, self.timing, "jacobian")
             eventsfn = _timed(eventsfn, self.timing, "events", copy_from=eventsfn)
+        if POSITIONS_ATOL != 1.0 and s.n_x:
+            atol = np.full(s.n, float(atol))
+            atol[:s.n_x] *= POSITIONS_ATOL
         options = dict(rtol=rtol, atol=atol, max_num_steps=int(self.max_steps),
                        algebraic_idx=list(range(s.n_x)) or None,
                        first_step=float(first_step))

@@ -1,0 +1,127 @@
+"""The 20 x 20 grid of the work-precision study: the linear-solver and tolerance levers
+of issue 18's last target (IDA >= 20x SciPy's LSODA at force error 1e-6), side by side.
+
+The grid of ``studies/work_precision.py`` (1121 bars, 2886 unknowns; the 10% transient
+stretch, then 72 cycles of the 0.1% oscillation, 100 s, 201 outputs), each
+configuration in turn in one process, ``--repeats`` (3) rounds alternated, CPU time
+(``time.process_time``) and wall, the IDA counts and the force error against a run at
+rtol 1e-11:
+
+- ``sparse``: today's "auto" at this size (SuperLU_MT on the whole iteration matrix);
+- ``condensed``: GMRES preconditioned by the condensed solve, the Jacobian-vector
+  product by difference quotients (the path "auto" takes from SPARSE_LIMIT unknowns),
+  with the per-bar loops in numpy (``numpy loops``) or compiled (dae/condensation_loops);
+- ``condensed, scaled``: the product as the preconditioner's own matrix scaled by
+  (1 + cj / cj_setup) / 2 (ida.JV_PRODUCT "scaled": one condensed solve and no
+  residual per Newton iteration);
+- ``... positions atol xK``: the positions' absolute tolerance K times atol
+  (ida.POSITIONS_ATOL).
+
+With ``--lsoda`` SciPy's LSODA on the reduced ODE runs once at each rtol in the same
+process, for the ratio.  Writes docs/figures/grid_levers.csv (or --out).
+
+    python studies/grid_levers.py [--repeats 3] [--rtols 1e-6,3e-7] [--lsoda] [--quick]
+"""
+
+import argparse
+import csv
+from pathlib import Path
+import statistics
+import sys
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+import daetissue  # noqa: E402
+from daetissue.apps import bench  # noqa: E402
+from daetissue.dae import condensation  # noqa: E402
+from daetissue.solvers import ida  # noqa: E402
+from work_precision import scene_grid  # noqa: E402
+
+# (name, linear solver, JV_PRODUCT, compiled loops, positions' atol factor)
+CONFIGURATIONS = [
+    ("sparse", "sparse", "difference", True, 1.0),
+    ("condensed, numpy loops", "condensed", "difference", False, 1.0),
+    ("condensed", "condensed", "difference", True, 1.0),
+    ("condensed, scaled", "condensed", "scaled", True, 1.0),
+    ("sparse, positions atol x100", "sparse", "difference", True, 100.0),
+    ("condensed, scaled, positions atol x100", "condensed", "scaled", True, 100.0),
+]
+
+
+def run(scene, reference, configuration, rtol):
+    """One run: (CPU s, wall s, steps, residuals, preconditioner solves, force error)."""
+    _, solver, jv, compiled, positions_atol = configuration
+    ida.JV_PRODUCT, condensation.COMPILED_LOOPS = jv, compiled
+    ida.POSITIONS_ATOL = positions_atol
+    try:
+        start, cpu = time.perf_counter(), time.process_time()
+        r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver)
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - start
+    finally:
+        ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL = \
+            "difference", True, 1.0
+    error = bench.force_error(r.force, reference) if r.success else float("nan")
+    return cpu, wall, r.steps, r.residual_evals, \
+        r.stats.get("preconditioner_solves", 0), error
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rtols", default="1e-6,3e-7")
+    parser.add_argument("--lsoda", action="store_true")
+    parser.add_argument("--quick", action="store_true",
+                        help="the protocol to 24 s, one round (a smoke test)")
+    parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
+    parser.add_argument("--only", default="",
+                        help="comma-separated configuration names (default: all)")
+    args = parser.parse_args(argv)
+    scene = scene_grid(args.quick)
+    chosen = [c for c in CONFIGURATIONS
+              if not args.only or c[0] in args.only.split(",")]
+    repeats = 1 if args.quick else args.repeats
+    reference = daetissue.simulate(scene, rtol=1e-11, atol=1e-14)   # compiles, too
+    rtols = [float(v) for v in args.rtols.split(",")]
+    rows = []
+    for rtol in rtols:
+        runs = {c[0]: [] for c in chosen}
+        for _ in range(repeats):
+            for c in chosen:
+                runs[c[0]].append(run(scene, reference, c, rtol))
+                print(f"rtol {rtol:g} {c[0]}: CPU {runs[c[0]][-1][0]:.2f} s, "
+                      f"{runs[c[0]][-1][2]} steps, error {runs[c[0]][-1][5]:.2e}",
+                      flush=True)
+        for c in chosen:
+            got = runs[c[0]]
+            rows.append(dict(configuration=c[0], rtol=rtol,
+                             cpu_s=statistics.median(g[0] for g in got),
+                             wall_s=statistics.median(g[1] for g in got),
+                             steps=got[-1][2], residual_evals=got[-1][3],
+                             preconditioner_solves=got[-1][4], error=got[-1][5],
+                             cpus=" ".join(f"{g[0]:.3f}" for g in got)))
+        if args.lsoda:
+            p = bench.scipy_point(scene, reference, "LSODA", rtol, 1, budget=300.0)
+            cpu = float("nan")              # scipy_point times wall only
+            rows.append(dict(configuration="scipy LSODA", rtol=rtol, cpu_s=cpu,
+                             wall_s=p.wall_s, steps=p.steps,
+                             residual_evals=p.residual_evals, preconditioner_solves=0,
+                             error=p.error, cpus=""))
+            print(f"rtol {rtol:g} LSODA: wall {p.wall_s:.2f} s, error {p.error:.2e}",
+                  flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = "grid_levers_quick.csv" if args.quick else "grid_levers.csv"
+    with open(out / name, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    for row in rows:
+        print(f"{row['configuration']:42s} rtol {row['rtol']:g}: CPU {row['cpu_s']:.2f} s,"
+              f" wall {row['wall_s']:.2f} s, {row['steps']} steps, "
+              f"{row['residual_evals']} residuals, error {row['error']:.2e}")
+
+
+if __name__ == "__main__":
+    main()
