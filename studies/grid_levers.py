@@ -20,7 +20,14 @@ rtol 1e-11:
 With ``--lsoda`` SciPy's LSODA on the reduced ODE runs once at each rtol in the same
 process, for the ratio.  Writes docs/figures/grid_levers.csv (or --out).
 
+``--floor``: IDA's own cost per step, without our model -- the linear DAE
+y' = -lambda y + sin 5t of n unknowns (lambda from 0.1 to 1) through scikit-sundae's IDA
+with the sparse solver on its diagonal matrix, rtol 1e-6, atol 1e-9, 100 s, 201
+outputs: microseconds per residual evaluation in all and inside the residual's Python
+body, at n = 10, 2886 (the grid's unknowns) and 10,000 (grid_levers_floor.csv).
+
     python studies/grid_levers.py [--repeats 3] [--rtols 1e-6,3e-7] [--lsoda] [--quick]
+    python studies/grid_levers.py --floor
 """
 
 import argparse
@@ -29,6 +36,8 @@ from pathlib import Path
 import statistics
 import sys
 import time
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -67,23 +76,70 @@ def run(scene, reference, configuration, rtol):
         r.stats.get("preconditioner_solves", 0), error
 
 
+def floor(out, sizes=(10, 2886, 10000)):
+    """IDA's cost per residual evaluation on a trivial DAE of each size (--floor)."""
+    import scipy.sparse as sp
+    import sksundae
+
+    rows = []
+    for n in sizes:
+        rate = np.linspace(0.1, 1.0, n)
+        inside = [0.0]
+
+        def resfn(t, y, yp, res):
+            start = time.perf_counter()
+            res[:] = yp + rate * y - np.sin(5.0 * t)
+            inside[0] += time.perf_counter() - start
+
+        def jacfn(t, y, yp, res, cj, JJ):
+            JJ[:] = cj + rate
+
+        solver = sksundae.ida.IDA(resfn, rtol=1e-6, atol=1e-9, linsolver="sparse",
+                                  sparsity=sp.identity(n, format="csc"), jacfn=jacfn,
+                                  max_num_steps=100000)
+        start, cpu = time.perf_counter(), time.process_time()
+        solution = solver.solve(np.linspace(0.0, 100.0, 201), np.zeros(n), np.zeros(n))
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - start
+        rows.append(dict(unknowns=n, residual_evals=solution.nfev,
+                         us_per_residual=1e6 * cpu / solution.nfev,
+                         us_inside_residual=1e6 * inside[0] / solution.nfev,
+                         wall_s=wall, cpu_s=cpu))
+        print(f"{n} unknowns: {rows[-1]['us_per_residual']:.1f} us of CPU per residual "
+              f"evaluation, {rows[-1]['us_inside_residual']:.1f} inside its body",
+              flush=True)
+    with open(out / "grid_levers_floor.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--rtols", default="1e-6,3e-7")
     parser.add_argument("--lsoda", action="store_true")
     parser.add_argument("--quick", action="store_true",
-                        help="the protocol to 24 s, one round (a smoke test)")
+                        help="the protocol to 24 s, one round, the first rtol, a "
+                             "reference at rtol 1e-9 (a smoke test)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
+    parser.add_argument("--floor", action="store_true",
+                        help="IDA's own cost per step on a trivial DAE, by size")
     parser.add_argument("--only", default="",
-                        help="comma-separated configuration names (default: all)")
+                        help="configuration names separated by ';' (default: all)")
     args = parser.parse_args(argv)
+    if args.floor:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        return floor(Path(args.out))
     scene = scene_grid(args.quick)
     chosen = [c for c in CONFIGURATIONS
-              if not args.only or c[0] in args.only.split(",")]
+              if not args.only or c[0] in args.only.split(";")]
     repeats = 1 if args.quick else args.repeats
-    reference = daetissue.simulate(scene, rtol=1e-11, atol=1e-14)   # compiles, too
+    # the reference (and the kernels' compilation); quick: a cheaper one, for the test
+    tight = 1e-9 if args.quick else 1e-11
+    reference = daetissue.simulate(scene, rtol=tight, atol=tight * 1e-3)
     rtols = [float(v) for v in args.rtols.split(",")]
+    if args.quick:
+        rtols = rtols[:1]
     rows = []
     for rtol in rtols:
         runs = {c[0]: [] for c in chosen}

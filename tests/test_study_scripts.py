@@ -196,3 +196,18 @@ def test_condensed_stiffness_is_the_schur_complement():
     X = system.layout.X_flat.reshape(-1, 2)
     free = system.layout.dof[:, 1] >= 0
     assert np.allclose(y[system.layout.dof[free, 1]], 0.05 * (X[free, 1] - X[:, 1].min()))
+
+
+def test_grid_levers(tmp_path):
+    # the quick grid: the condensed path's compiled loops change no bit of the run
+    # (the same steps and force error as numpy's); the scaled product makes one
+    # preconditioner solve per Newton iteration
+    run("grid_levers", tmp_path, "--quick", "--only",
+        "condensed, numpy loops;condensed;condensed, scaled")
+    table = {r["configuration"]: r for r in rows(tmp_path / "grid_levers_quick.csv")}
+    numpy_loops, compiled = table["condensed, numpy loops"], table["condensed"]
+    for key in ("steps", "residual_evals", "preconditioner_solves", "error"):
+        assert numpy_loops[key] == compiled[key]
+    scaled = table["condensed, scaled"]
+    assert 0 < int(scaled["preconditioner_solves"]) <= int(scaled["residual_evals"])
+    assert all(float(r["error"]) < 1e-5 for r in table.values())
