@@ -96,3 +96,15 @@ def test_without_compilation_the_numpy_path(monkeypatch):
     assert condensation_loops.loops() is None
     system = System(scene_from_dict(grid_scene(POROUS_TISSUE, STRETCH, 4, 4)))
     assert C.CondensedSolver(system)._loops is None
+
+
+@needs_compiler
+def test_compiled_loops_write_strided_outputs_through_a_copy(monkeypatch):
+    system, (numpy_path, compiled) = _solvers(STRETCH, [0.2, 0.0, 0.0], monkeypatch)
+    r = np.random.default_rng(9).standard_normal(system.n)
+    wide = np.zeros((system.n, 2))
+    compiled.solve(r, wide[:, 1])                 # a strided view: written through
+    assert np.array_equal(wide[:, 1], numpy_path.solve(r)) and not wide[:, 0].any()
+    compiled.product(r[::-1], wide[:, 0], 1.3)    # a strided argument and output
+    assert np.array_equal(wide[:, 0], numpy_path.product(r[::-1].copy(),
+                                                         np.empty(system.n), 1.3))

@@ -429,6 +429,16 @@ class PositionsFactor:
         self._index = None
 
 
+def _contiguous(a):
+    """``a`` as a C-contiguous float64 array (itself when it is one)."""
+    return a if a.dtype == np.float64 and a.flags.c_contiguous else \
+        np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _writable_contiguous(a):
+    return a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+
+
 def _same_pattern(A, B):
     return (A.nnz == B.nnz and np.array_equal(A.indptr, B.indptr)
             and np.array_equal(A.indices, B.indices))
@@ -668,7 +678,11 @@ class CondensedSolver:
     def _product_compiled(self, d, out, scale):
         at = condensation_loops.address
         head, tail = self._loop_args["product"]
-        self._loops.condensed_product(*head, at(d), scale, *tail, at(out))
+        d = _contiguous(d)
+        target = out if _writable_contiguous(out) else np.empty(out.shape)
+        self._loops.condensed_product(*head, at(d), scale, *tail, at(target))
+        if target is not out:
+            out[:] = target
 
     def _motions(self, ext, j, i):
         """ext at the unknowns j and i of every bar's ends (views of _gathered)."""
@@ -741,16 +755,14 @@ class CondensedSolver:
         """:meth:`solve` by the compiled loops (the same operations, the same bits)."""
         at = condensation_loops.address
         (reduce_head, reduce_tail), back_head = self._loop_args["solve"]
-        if r.dtype != float or not r.flags.c_contiguous:
-            r = np.ascontiguousarray(r, dtype=float)
-        self._loops.condensed_reduce(*reduce_head, at(r), *reduce_tail)
-        if self.system.n_x:
-            dx = self.lu.solve(self._rhs)
-            if dx.dtype != float or not dx.flags.c_contiguous:
-                dx = np.ascontiguousarray(dx, dtype=float)
-        else:
-            dx = self._rhs
-        self._loops.condensed_back(*back_head, at(dx), at(self._v), at(out))
+        self._loops.condensed_reduce(*reduce_head, at(_contiguous(r)), *reduce_tail)
+        dx = _contiguous(self.lu.solve(self._rhs)) if self.system.n_x else self._rhs
+        # the C loop writes n values from out's address: a strided or foreign view
+        # (not IDA's own vector) takes a copy
+        target = out if _writable_contiguous(out) else np.empty(out.shape)
+        self._loops.condensed_back(*back_head, at(dx), at(self._v), at(target))
+        if target is not out:
+            out[:] = target
         return out
 
     def _bind_loops(self):
