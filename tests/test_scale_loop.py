@@ -55,6 +55,7 @@ def test_two_threads_give_the_bits_of_one(monkeypatch):
     one, kernel = _outputs(STRETCH, monkeypatch)
     assert kernel.threads == 1                       # THREADS, and below THREADS_FROM
     monkeypatch.setattr(codegen.os, "cpu_count", lambda: 2)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)     # a worker's cap: not here
     two, kernel = _outputs(STRETCH, monkeypatch, THREADS=2, THREADS_FROM=1)
     assert kernel.threads == 2                       # 3 chunks: 1 and 2 per thread
     for name, value in one.items():
