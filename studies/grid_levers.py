@@ -26,7 +26,7 @@ with the sparse solver on its diagonal matrix, rtol 1e-6, atol 1e-9, 100 s, 201
 outputs: microseconds per residual evaluation in all and inside the residual's Python
 body, at n = 10, 2886 (the grid's unknowns) and 10,000 (grid_levers_floor.csv).
 
-    python studies/grid_levers.py [--repeats 3] [--rtols 1e-6,3e-7] [--lsoda] [--quick]
+    python studies/grid_levers.py [--repeats 3] [--rtols 3e-6,1e-6,3e-7] [--lsoda] [--quick]
     python studies/grid_levers.py --floor
 """
 
@@ -116,7 +116,7 @@ def floor(out, sizes=(10, 2886, 10000)):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--rtols", default="1e-6,3e-7")
+    parser.add_argument("--rtols", default="3e-6,1e-6,3e-7")
     parser.add_argument("--lsoda", action="store_true")
     parser.add_argument("--quick", action="store_true",
                         help="the protocol to 24 s, one round, the first rtol, a "
@@ -177,6 +177,30 @@ def main(argv=None):
         print(f"{row['configuration']:42s} rtol {row['rtol']:g}: CPU {row['cpu_s']:.2f} s,"
               f" wall {row['wall_s']:.2f} s, {row['steps']} steps, "
               f"{row['residual_evals']} residuals, error {row['error']:.2e}")
+    for line in ratios(rows):
+        print(line)
+
+
+def ratios(rows, target=1e-6):
+    """Each configuration's wall time at force error ``target`` (log-log along its rtols,
+    bench.time_at_error) and LSODA's over it, as lines of text."""
+    curves = {}
+    for row in rows:
+        curves.setdefault(row["configuration"], []).append(
+            bench.Point(row["configuration"], f"rtol {row['rtol']:g}", row["rtol"], "ok",
+                        row["error"], wall_s=row["wall_s"]))
+    lsoda = bench.time_at_error(curves.pop("scipy LSODA", []), target)[0]
+    lines = []
+    for name, points in curves.items():
+        wall, extrapolated = bench.time_at_error(points, target)
+        if wall is None:
+            continue
+        ratio = f", LSODA / this {lsoda / wall:.1f}" if lsoda else ""
+        lines.append(f"at error {target:g}: {name} {wall:.2f} s"
+                     f"{' (extrapolated)' if extrapolated else ''}{ratio}")
+    if lsoda:
+        lines.append(f"at error {target:g}: scipy LSODA {lsoda:.1f} s")
+    return lines
 
 
 if __name__ == "__main__":
