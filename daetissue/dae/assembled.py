@@ -16,6 +16,10 @@ the first and last depend on the bars, and neither is CasADi:
    of the iteration matrix and the reactions (the same constant maps as the graph's,
    daetissue.dae.assembly), with the force-control row (model.md 3) applied in numpy.
 
+The residual runs the three parts in one C call where the kernels run in the C loop
+(daetissue.dae.compiled_residual: the same float operations, the same bits); the numpy
+path below stays its reference and its fallback.
+
 Slots beyond the bars hold a unit bar at rest and are never read.  Each evaluator has
 the interface of :class:`~daetissue.model.codegen.BufferedFunction` (``input(name)``,
 ``inputs``, ``outputs``, ``trigger()``, ``set``, call), so that the integrators' callbacks
@@ -26,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.codegen import CHUNK, Buffered, BufferedFunction, mapped, slot_loop
+from .compiled_residual import compiled_residual
 from .condensation import Condensation, CondensedSolver
 from .layout import DRIVEN, FIXED
 
@@ -316,6 +321,9 @@ class Assembly:
                 "monitor": Evaluator(names, sizes, [nb * n_mon], monitor),
                 "events": Evaluator(names, sizes, [2 + nb * self.nsw], events),
                 "blocks": Evaluator(names + ["cj"], sizes + [1], [nb * m], blocks)}
+        # the residual, IDA's most frequent call, in one C call where it builds (the
+        # same bits; ``checked()`` for the callback: daetissue.dae.compiled_residual)
+        compiled_residual(self, made["residual"])
         return made
 
 

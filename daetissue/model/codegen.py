@@ -83,6 +83,7 @@ int run_chunks(kernel_t f, const double** arg, double** res, long long* iw, doub
 }
 """
 _LOOP = []              # [the loop's ctypes function or None], once built
+KERNEL_FAILED = "a compiled kernel failed"
 
 
 def mapped(fn, n, broadcast, compiled=True):
@@ -286,7 +287,13 @@ class ChunkLoop(Buffered):
     def trigger(self):
         loop, args = self._call
         if loop(*args):
-            raise RuntimeError("a compiled kernel failed")
+            raise RuntimeError(KERNEL_FAILED)
+
+    @property
+    def c_call(self):
+        """(the C loop's ctypes function, its arguments): the call ``trigger`` makes,
+        for C that runs the loop itself (daetissue.dae.compiled_residual)."""
+        return self._call
 
 
 def slot_loop(fn, names, n, broadcast, shared):

@@ -157,6 +157,9 @@ class IDA(Integrator):
         counter = self.counter
         small = s.n <= LIST_SUM_LIMIT
         describe_row = s.layout.describe_row
+        # an assembled System's residual in one C call, its first non-finite row or -1
+        # (daetissue.dae.compiled_residual); None: trigger, then check here
+        r_checked = getattr(R, "checked", None)
 
         def resfn(t, y, yp, res):
             # without root functions, steps are counted here: the Newton iterations of
@@ -170,11 +173,16 @@ class IDA(Integrator):
             r_y[:] = y
             r_yd[:] = yp
             this.fill(r_drive, t)
-            r_trigger()
-            # a sum, not a dot: BLAS's threaded dot costs 100x more on large vectors;
-            # for a few unknowns Python's sum of a list is 4x cheaper than numpy's
-            if not math.isfinite(sum(r_out.tolist()) if small else r_out.sum()):
-                bad = int(np.flatnonzero(~np.isfinite(r_out))[0])
+            if r_checked is not None:
+                bad = r_checked()
+            else:
+                r_trigger()
+                # a sum, not a dot: BLAS's threaded dot costs 100x more on large
+                # vectors; for a few unknowns Python's sum of a list is 4x cheaper
+                bad = -1 if math.isfinite(sum(r_out.tolist()) if small else
+                                          r_out.sum()) else \
+                    int(np.flatnonzero(~np.isfinite(r_out))[0])
+            if bad >= 0:
                 raise SolverError(f"non-finite residual at t = {t:.10g} in "
                                   f"{describe_row(bad)}: the state left the model's "
                                   f"domain", t)
