@@ -53,7 +53,7 @@ typedef struct {
   /* the ends (Assembly._ends): unknown, start per end coordinate; driven, D */
   const long long *unknown[2]; const double *start[2];
   long long n_driven[2]; const long long *driven[2]; const double *D[2];
-  const double *L0, *z_rest;
+  const double *L0, *z_rest; double* moved;
   /* the kernel's slots and outputs */
   double *x_slot[2], *L0_slot, *z_slot, *zd_slot, *mode_slot, *p_slot;
   const double *G, *R;
@@ -63,47 +63,60 @@ typedef struct {
 } residual_t;
 
 long long assembled_residual(const residual_t* s) {
-  const double* y = s->y;
-  long long n_ends = s->nb * s->dim, n_z = s->nb * s->nz, n = s->n_x + n_z;
+  /* the struct's fields in locals: the stores below could alias them otherwise */
+  const double* restrict y = s->y;
+  const double* restrict drive = s->drive;
+  const long long nb = s->nb, n_x = s->n_x, n_ends = nb * s->dim, n_z = nb * s->nz;
+  const long long n = n_x + n_z;
+  /* the unknowns and, at index n_x, the 0.0 of a prescribed coordinate
+     (Assembly._moved): a gather without a branch per coordinate */
+  double* restrict moved = s->moved;
+  memcpy(moved, y, n_x * sizeof(double));
+  moved[n_x] = 0.0;
   for (int e = 0; e < 2; ++e) {
-    double* x = s->x_slot[e];
-    const long long* unknown = s->unknown[e];
-    const double* start = s->start[e];
-    for (long long k = 0; k < n_ends; ++k) {
-      /* index n_x: a prescribed coordinate, whose unknown is 0.0 (Assembly._moved) */
-      double moved = unknown[k] < s->n_x ? y[unknown[k]] : 0.0;
-      x[k] = moved + start[k];
-    }
+    double* restrict x = s->x_slot[e];
+    const long long* restrict unknown = s->unknown[e];
+    const double* restrict start = s->start[e];
+    const long long* restrict driven = s->driven[e];
+    const double* restrict D = s->D[e];
+    for (long long k = 0; k < n_ends; ++k) x[k] = moved[unknown[k]] + start[k];
     for (long long k = 0; k < s->n_driven[e]; ++k)
-      x[s->driven[e][k]] += s->D[e][k] * s->drive[0];
+      x[driven[k]] += D[k] * drive[0];
   }
-  memcpy(s->L0_slot, s->L0, s->nb * sizeof(double));
-  for (long long k = 0; k < n_z; ++k) s->z_slot[k] = s->z_rest[k] + y[s->n_x + k];
-  memcpy(s->zd_slot, s->yd + s->n_x, n_z * sizeof(double));
-  memcpy(s->mode_slot, s->mode, s->nb * s->nsw * sizeof(double));
+  memcpy(s->L0_slot, s->L0, nb * sizeof(double));
+  {
+    double* restrict z = s->z_slot;
+    const double* restrict z_rest = s->z_rest;
+    for (long long k = 0; k < n_z; ++k) z[k] = z_rest[k] + y[n_x + k];
+  }
+  memcpy(s->zd_slot, s->yd + n_x, n_z * sizeof(double));
+  memcpy(s->mode_slot, s->mode, nb * s->nsw * sizeof(double));
   memcpy(s->p_slot, s->p, s->n_params * sizeof(double));
   if (s->loop(s->f, s->arg, s->res, s->iw, s->w, s->sz_iw, s->sz_w, s->in_step,
               s->out_step, (int) s->n_in, (int) s->n_out, (int) s->sz_arg,
               (int) s->sz_res, s->n_chunks, (int) s->threads))
     return -2;
-  double* out = s->out;
-  for (long long i = 0; i < s->n_x; ++i) {
+  double* restrict out = s->out;
+  const long long* restrict indptr = s->indptr;
+  const long long* restrict indices = s->indices;
+  const double* restrict data = s->data;
+  const double* restrict G = s->G;
+  for (long long i = 0; i < n_x; ++i) {
     double sum = 0.0;
-    for (long long jj = s->indptr[i]; jj < s->indptr[i + 1]; ++jj)
-      sum += s->data[jj] * s->G[s->indices[jj]];
+    for (long long jj = indptr[i]; jj < indptr[i + 1]; ++jj)
+      sum += data[jj] * G[indices[jj]];
     out[i] = sum;
   }
   if (s->force_control) {
     long long u = s->u;
-    double c = s->drive[2];
-    out[u] = c * (s->sign * out[u] - s->drive[1]) + (1 - c) * (y[u] - s->drive[0]);
+    double c = drive[2];
+    out[u] = c * (s->sign * out[u] - drive[1]) + (1 - c) * (y[u] - drive[0]);
   }
-  memcpy(out + s->n_x, s->R, n_z * sizeof(double));
+  memcpy(out + n_x, s->R, n_z * sizeof(double));
   for (long long i = 0; i < n; ++i)
     if (!isfinite(out[i])) return i;
   return -1;
-}
-"""
+}"""
 
 _P = ctypes.c_void_p
 _L = ctypes.c_longlong
@@ -120,7 +133,7 @@ class _Residual(ctypes.Structure):
                 + [(k, _P) for k in ("y", "yd", "drive", "mode", "p", "out")]
                 + [("unknown", _P * 2), ("start", _P * 2), ("n_driven", _L * 2),
                    ("driven", _P * 2), ("D", _P * 2)]
-                + [(k, _P) for k in ("L0", "z_rest")]
+                + [(k, _P) for k in ("L0", "z_rest", "moved")]
                 + [("x_slot", _P * 2)]
                 + [(k, _P) for k in ("L0_slot", "z_slot", "zd_slot", "mode_slot",
                                      "p_slot", "G", "R", "indptr", "indices", "data")]
@@ -167,7 +180,7 @@ class CompiledResidual:
             "L0": np.ascontiguousarray(L.L0, float),
             "z_rest": np.ascontiguousarray(assembly.z_rest, float),
             "indptr": A.indptr.astype(np.int64), "indices": A.indices.astype(np.int64),
-            "data": np.ascontiguousarray(A.data, float)}
+            "data": np.ascontiguousarray(A.data, float), "moved": np.zeros(L.n_x + 1)}
         ends = [(np.ascontiguousarray(unknown, np.int64), np.ascontiguousarray(start),
                  np.ascontiguousarray(driven, np.int64), np.ascontiguousarray(D, float))
                 for unknown, start, driven, D in assembly._ends]

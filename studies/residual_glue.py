@@ -1,0 +1,208 @@
+"""The assembled System's residual in one C call against the numpy path (issue 18).
+
+``daetissue.dae.compiled_residual.COMPILED_RESIDUAL`` off is the code before (the
+numpy gathers and scipy's product around the kernels' C loop, the finite sum in the
+callback); on, the one C call.  Three parts, each old against new, alternately:
+
+- ``call``: IDA's residual callback itself (``resfn`` of solvers/ida.py, caught as
+  scikit-sundae gets it) on the 20 x 20 porous grid of studies/work_precision.py
+  (``scene_grid(False)``), read-only y, yp as scikit-sundae passes them: CPU per call,
+  medians of ``--repeats-call`` (15) x 400 calls, and whether both give the same bits;
+- ``grid``: ``simulate`` of that grid through 100 s of the Fig. 4.7 protocol at rtol
+  1e-6, in one process, ``--repeats`` (3) pairs after a warm-up of each: CPU and wall
+  time, steps, residual calls, the residual callback's own time (``profile``), and
+  whether the force is the same to the bit;
+- ``scale``: the 10,000-cell target of studies/scale.py (``run``: each run in its own
+  process), ``--repeats-scale`` (1) pairs: CPU, wall, counts, the residual's time per
+  call, the force difference.
+
+Writes docs/figures/residual_glue_<part>[_<tag>].csv.  Pin it to one CPU and one thread
+(the numbers of docs/performance.md):
+
+    OMP_NUM_THREADS=1 taskset -c 1 python studies/residual_glue.py [--parts call,grid,scale]
+        [--repeats 3] [--repeats-scale 1] [--tag 24dec]
+"""
+
+import argparse
+import os
+from pathlib import Path
+import statistics
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+import daetissue  # noqa: E402
+from daetissue.dae import compiled_residual  # noqa: E402
+from daetissue.dae.system import System  # noqa: E402
+from daetissue.solvers import _sundials  # noqa: E402
+import scale  # noqa: E402
+from work_precision import scene_grid  # noqa: E402
+
+SIDES = ("old", "new")
+OFF = {"daetissue.dae.compiled_residual.COMPILED_RESIDUAL": False}
+
+
+def load():
+    return os.getloadavg()[0]
+
+
+def use(side):
+    """The residual of the Systems built from now on: the numpy path ("old") or C."""
+    compiled_residual.COMPILED_RESIDUAL = side == "new"
+
+
+def caught_callback(scene, side):
+    """IDA's residual callback of a run of ``scene`` on ``side``
+    (``_sundials.make_ida`` wrapped to keep the callback it is given)."""
+    use(side)
+    caught, real = [], _sundials.make_ida
+
+    def make_ida(resfn, **options):
+        caught.append(resfn)
+        return real(resfn, **options)
+
+    _sundials.make_ida = make_ida
+    try:
+        daetissue.simulate(scene, rtol=1e-6)
+    finally:
+        _sundials.make_ida = real
+    return caught[-1]
+
+
+def part_call(args, figures):
+    scene = scene_grid(False)
+    callbacks = {side: caught_callback(scene_grid(True), side) for side in SIDES}
+    n = System(scene).n
+    rng = np.random.default_rng(1)
+    y = 1e-3 * rng.standard_normal(n)
+    yp = 1e-3 * rng.standard_normal(n)
+    y.flags.writeable = yp.flags.writeable = False      # as scikit-sundae passes them
+    res = {side: np.zeros(n) for side in SIDES}
+    t = 0.25
+    for side in SIDES:
+        callbacks[side](t, y, yp, res[side])
+    same = bool(np.array_equal(res["old"], res["new"]))
+    times = {side: [] for side in SIDES}
+    calls, load0 = 400, load()
+    for k in range(args.repeats_call):
+        for side in (SIDES if k % 2 == 0 else SIDES[::-1]):
+            fn, out = callbacks[side], res[side]
+            start = time.process_time()
+            for _ in range(calls):
+                fn(t, y, yp, out)
+            times[side].append((time.process_time() - start) / calls * 1e6)
+    rows = [dict(part="call", side=side, unknowns=n, cpu_us=statistics.median(times[side]),
+                 cpu_us_min=min(times[side]), cpu_us_max=max(times[side]),
+                 identical=same, load_start=load0, load_end=load()) for side in SIDES]
+    for r in rows:
+        print(f"call {r['side']}: {r['cpu_us']:.1f} us CPU a residual callback "
+              f"({r['cpu_us_min']:.1f}-{r['cpu_us_max']:.1f}), {n} unknowns, "
+              f"identical {same}, load {r['load_start']:.2f}-{r['load_end']:.2f}",
+              flush=True)
+    print(f"call: new/old {rows[1]['cpu_us'] / rows[0]['cpu_us']:.2f}", flush=True)
+    return rows
+
+
+def grid_run(scene):
+    start, cpu = time.perf_counter(), time.process_time()
+    r = daetissue.simulate(scene, rtol=1e-6, profile=True)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return r, wall, cpu
+
+
+def part_grid(args, figures):
+    scene = scene_grid(False)
+    for side in SIDES:                  # warm-up: the kernels compiled and cached
+        use(side)
+        grid_run(scene_grid(True))
+    rows, forces = [], {}
+    for k in range(args.repeats):
+        for side in (SIDES if k % 2 == 0 else SIDES[::-1]):
+            use(side)
+            load0 = load()
+            r, wall, cpu = grid_run(scene)
+            forces.setdefault(side, r.force.copy())
+            row = dict(part="grid", side=side, repeat=k, status=r.status, cpu_s=cpu,
+                       wall_s=wall, steps=r.steps, residual_evals=r.residual_evals,
+                       jacobian_evals=r.jacobian_evals,
+                       residual_s=r.timing["residual"],
+                       residual_us=r.timing["residual"] / r.residual_evals * 1e6,
+                       load=load0)
+            rows.append(row)
+            print(f"grid {side} cpu {cpu:5.2f} s wall {wall:5.2f} s steps {r.steps} "
+                  f"residuals {r.residual_evals} ({row['residual_us']:.1f} us each, "
+                  f"callback wall) load {load0:.2f}", flush=True)
+    same = bool(np.array_equal(forces["old"], forces["new"]))
+    for r in rows:
+        r["force_identical"] = same
+    summary(rows, "grid", f"force identical {same}")
+    return rows
+
+
+def part_scale(args, figures, tmp):
+    rows, forces = [], {}
+    for k in range(args.repeats_scale):
+        for side in (SIDES if k % 2 == 0 else SIDES[::-1]):
+            load0 = load()
+            out = str(Path(tmp) / f"force_{side}_{k}.npy")
+            row = scale.run(args.scale_n, "condensed", "auto", out,
+                            patches=OFF if side == "old" else None)
+            forces.setdefault(side, np.load(out))
+            row.update(part="scale", side=side, repeat=k, load=load0,
+                       residual_us=row["residual_s"] / row["residual_evals"] * 1e6)
+            rows.append(row)
+            print(f"scale {side} n {args.scale_n} cpu {row['cpu_s']:6.2f} s wall "
+                  f"{row['wall_s']:6.2f} s steps {row['steps']} residuals "
+                  f"{row['residual_evals']} ({row['residual_us']:.0f} us each) "
+                  f"solves {row['preconditioner_solves']} load {load0:.2f}", flush=True)
+    diff = scale.relative(forces["new"], forces["old"])
+    for r in rows:
+        r["force_diff"] = diff
+    summary(rows, "scale", f"force differs by {diff:.1e}")
+    return rows
+
+
+def summary(rows, part, tail):
+    med = {(key, side): statistics.median(r[key] for r in rows if r["side"] == side)
+           for key in ("cpu_s", "wall_s", "residual_us") for side in SIDES}
+    print(f"{part}: median cpu {med['cpu_s', 'old']:.2f} -> {med['cpu_s', 'new']:.2f} s "
+          f"({med['cpu_s', 'new'] / med['cpu_s', 'old']:.3f}), wall "
+          f"{med['wall_s', 'old']:.2f} -> {med['wall_s', 'new']:.2f} s, residual "
+          f"{med['residual_us', 'old']:.0f} -> {med['residual_us', 'new']:.0f} us; {tail}",
+          flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--parts", default="call,grid,scale")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats-call", type=int, default=15)
+    ap.add_argument("--repeats-scale", type=int, default=1)
+    ap.add_argument("--scale-n", type=int, default=100)
+    ap.add_argument("--tag", default="")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    args = ap.parse_args()
+    print(f"load {os.getloadavg()}, affinity {sorted(os.sched_getaffinity(0))}, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}", flush=True)
+    tag = f"_{args.tag}" if args.tag else ""
+    with tempfile.TemporaryDirectory() as tmp:
+        for part in args.parts.split(","):
+            if part == "call":
+                rows = part_call(args, args.out)
+            elif part == "grid":
+                rows = part_grid(args, args.out)
+            elif part == "scale":
+                rows = part_scale(args, args.out, tmp)
+            else:
+                raise SystemExit(f"residual_glue.py: --parts: unknown part {part!r}")
+            scale.write(rows, args.out / f"residual_glue_{part}{tag}.csv")
+    use("new")
+
+
+if __name__ == "__main__":
+    main()
