@@ -12,14 +12,18 @@ callback); on, the one C call.  Three parts, each old against new, alternately:
   1e-6, in one process, ``--repeats`` (3) pairs after a warm-up of each: CPU and wall
   time, steps, residual calls, the residual callback's own time (``profile``), and
   whether the force is the same to the bit;
+- ``evaluator`` (by name): the residual evaluator alone, old against new and the
+  kernels' C loop alone, at ``--evaluator-n`` (20,100), warm and cache-swept;
+- ``lsoda`` (by name): SciPy's LSODA on the reduced ODE of that grid at rtol 1e-6,
+  old and new once each;
 - ``scale``: the 10,000-cell target of studies/scale.py (``run``: each run in its own
-  process), ``--repeats-scale`` (1) pairs: CPU, wall, counts, the residual's time per
-  call, the force difference.
+  process), ``--repeats-scale`` (1) pairs: CPU, wall, counts, the residual callback's
+  whole time, the force difference.
 
 Writes docs/figures/residual_glue_<part>[_<tag>].csv.  Pin it to one CPU and one thread
 (the numbers of docs/performance.md):
 
-    OMP_NUM_THREADS=1 taskset -c 1 python studies/residual_glue.py [--parts call,grid,scale]
+    OMP_NUM_THREADS=1 taskset -c 1 python studies/residual_glue.py [--parts call,grid,scale,evaluator,lsoda]
         [--repeats 3] [--repeats-scale 1] [--tag 24dec]
 """
 
@@ -153,28 +157,106 @@ def part_scale(args, figures, tmp):
             row = scale.run(args.scale_n, "condensed", "auto", out,
                             patches=OFF if side == "old" else None)
             forces.setdefault(side, np.load(out))
-            row.update(part="scale", side=side, repeat=k, load=load0,
-                       residual_us=row["residual_s"] / row["residual_evals"] * 1e6)
+            row.update(part="scale", side=side, repeat=k, load=load0)
             rows.append(row)
+            # residual_evals are IDA's own (not GMRES's difference quotients): the
+            # callback's whole time is the figure, not a time per call
             print(f"scale {side} n {args.scale_n} cpu {row['cpu_s']:6.2f} s wall "
-                  f"{row['wall_s']:6.2f} s steps {row['steps']} residuals "
-                  f"{row['residual_evals']} ({row['residual_us']:.0f} us each) "
-                  f"solves {row['preconditioner_solves']} load {load0:.2f}", flush=True)
+                  f"{row['wall_s']:6.2f} s steps {row['steps']} residual callback "
+                  f"{row['residual_s']:.2f} s solves {row['preconditioner_solves']} "
+                  f"load {load0:.2f}", flush=True)
     diff = scale.relative(forces["new"], forces["old"])
     for r in rows:
         r["force_diff"] = diff
-    summary(rows, "scale", f"force differs by {diff:.1e}")
+    summary(rows, "scale", f"force differs by {diff:.1e}", "residual_s")
     return rows
 
 
-def summary(rows, part, tail):
+def part_lsoda(args, figures):
+    """SciPy's LSODA on the reduced ODE of the same grid at rtol 1e-6 (atol 1e-9, as
+    studies/work_precision.py), old and new once each (its right-hand side calls the
+    System's residual too): the same hour's denominator of issue 18's ratio (not at
+    matched error: work_precision.py's ratios are)."""
+    from daetissue.solvers.reduced_ode import ReducedODE
+    scene, rows = scene_grid(False), []
+    for side in SIDES:
+        use(side)
+        load0 = load()
+        start, cpu = time.perf_counter(), time.process_time()
+        ode = ReducedODE(scene)
+        solution, message, steps = ode.solve(scene.output_times, "LSODA", 1e-6, 1e-9)
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        print(f"lsoda {side} cpu {cpu:.2f} s wall {wall:.2f} s steps {steps} "
+              f"right-hand sides {ode.calls} ({message}) load {load0:.2f}", flush=True)
+        rows.append(dict(part="lsoda", side=side, cpu_s=cpu, wall_s=wall, steps=steps,
+                         calls=ode.calls, message=message, load=load0))
+    return rows
+
+
+def summary(rows, part, tail, residual="residual_us"):
     med = {(key, side): statistics.median(r[key] for r in rows if r["side"] == side)
-           for key in ("cpu_s", "wall_s", "residual_us") for side in SIDES}
+           for key in ("cpu_s", "wall_s", residual) for side in SIDES}
     print(f"{part}: median cpu {med['cpu_s', 'old']:.2f} -> {med['cpu_s', 'new']:.2f} s "
           f"({med['cpu_s', 'new'] / med['cpu_s', 'old']:.3f}), wall "
-          f"{med['wall_s', 'old']:.2f} -> {med['wall_s', 'new']:.2f} s, residual "
-          f"{med['residual_us', 'old']:.0f} -> {med['residual_us', 'new']:.0f} us; {tail}",
-          flush=True)
+          f"{med['wall_s', 'old']:.2f} -> {med['wall_s', 'new']:.2f} s, {residual} "
+          f"{med[residual, 'old']:.4g} -> {med[residual, 'new']:.4g}; {tail}", flush=True)
+
+
+def part_evaluator(args, figures):
+    """The residual evaluator alone on the porous grid at each of ``--evaluator-n``
+    (no protocol: the stretch's state y ~ 1e-3): the numpy path's trigger and the
+    callback's finite sum (the code before) against ``checked()``, and the kernels' C
+    loop alone, CPU medians of 15 x m calls, alternately; each call warm and after a
+    48 MB sweep (the run's solves evict the kernel's data)."""
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    rows = []
+    sweep = np.zeros(6_000_000)
+    for n in map(int, args.evaluator_n.split(",")):
+        scene = grid.updated({"protocol.oscillation": None, "geometry.nx": n,
+                              "geometry.ny": n})
+        made = {}
+        for side in SIDES:
+            use(side)
+            made[side] = System(scene)
+        use("new")
+        rng = np.random.default_rng(1)
+        y, drive = 1e-3 * rng.standard_normal(made["new"].n), np.array([0.03, 0.0, 0.0])
+        for s in made.values():
+            s.residual_eval.set(y=y, drive=drive)
+        old, new = made["old"].residual_eval, made["new"].residual_eval
+        same = bool(np.array_equal(old()[0], new()[0]))
+
+        def before():
+            old.trigger()
+            return np.isfinite(old.outputs[0].sum())
+
+        calls = {"old": before, "new": new.checked,
+                 "kernel": made["new"].assembly.kernels.get("residual").trigger}
+        m = max(5, 20000 // n ** 2)
+        for swept in (False, True):
+            times, load0 = {k: [] for k in calls}, load()
+            for k in range(15):
+                for name in (list(calls) if k % 2 == 0 else list(calls)[::-1]):
+                    total = 0.0
+                    for _ in range(m):
+                        if swept:
+                            sweep += 1.0
+                        start = time.process_time()
+                        calls[name]()
+                        total += time.process_time() - start
+                    times[name].append(total / m * 1e6)
+            for name, t in times.items():
+                rows.append(dict(part="evaluator", n=n, bars=made["new"].nb,
+                                 call=name, swept=swept, cpu_us=statistics.median(t),
+                                 identical=same, load_start=load0, load_end=load()))
+            med = {name: statistics.median(t) for name, t in times.items()}
+            print(f"evaluator n {n} ({made['new'].nb} bars){' swept' if swept else ''}: "
+                  f"old {med['old']:.1f} us, new {med['new']:.1f} us "
+                  f"({med['new'] / med['old']:.2f}), kernel alone {med['kernel']:.1f} us: "
+                  f"glue {med['old'] - med['kernel']:.1f} -> "
+                  f"{med['new'] - med['kernel']:.1f} us; identical {same}; load "
+                  f"{load0:.2f}", flush=True)
+    return rows
 
 
 def main():
@@ -184,6 +266,7 @@ def main():
     ap.add_argument("--repeats-call", type=int, default=15)
     ap.add_argument("--repeats-scale", type=int, default=1)
     ap.add_argument("--scale-n", type=int, default=100)
+    ap.add_argument("--evaluator-n", default="20,100")
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
     args = ap.parse_args()
@@ -196,6 +279,10 @@ def main():
                 rows = part_call(args, args.out)
             elif part == "grid":
                 rows = part_grid(args, args.out)
+            elif part == "lsoda":
+                rows = part_lsoda(args, args.out)
+            elif part == "evaluator":
+                rows = part_evaluator(args, args.out)
             elif part == "scale":
                 rows = part_scale(args, args.out, tmp)
             else:
