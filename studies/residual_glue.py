@@ -16,9 +16,9 @@ callback); on, the one C call.  Three parts, each old against new, alternately:
   kernels' C loop alone, at ``--evaluator-n`` (20,100), warm and cache-swept;
 - ``lsoda`` (by name): SciPy's LSODA on the reduced ODE of that grid at rtol 1e-6,
   old and new once each;
-- ``scale``: the 10,000-cell target of studies/scale.py (``run``: each run in its own
-  process), ``--repeats-scale`` (1) pairs: CPU, wall, counts, the residual callback's
-  whole time, the force difference.
+- ``scale``: the 10,000-cell target of studies/scale.py (its part "levers", each run in
+  its own process), ``--repeats-scale`` (1) pairs: CPU, wall, counts, the residual
+  callback's whole time, the force difference.
 
 Writes docs/figures/residual_glue_<part>[_<tag>].csv.  Pin it to one CPU and one thread
 (the numbers of docs/performance.md):
@@ -28,6 +28,7 @@ Writes docs/figures/residual_glue_<part>[_<tag>].csv.  Pin it to one CPU and one
 """
 
 import argparse
+import csv
 import os
 from pathlib import Path
 import statistics
@@ -149,26 +150,21 @@ def part_grid(args, figures):
 
 
 def part_scale(args, figures, tmp):
-    rows, forces = [], {}
-    for k in range(args.repeats_scale):
-        for side in (SIDES if k % 2 == 0 else SIDES[::-1]):
-            load0 = load()
-            out = str(Path(tmp) / f"force_{side}_{k}.npy")
-            row = scale.run(args.scale_n, "condensed", "auto", out,
-                            patches=OFF if side == "old" else None)
-            forces.setdefault(side, np.load(out))
-            row.update(part="scale", side=side, repeat=k, load=load0)
-            rows.append(row)
-            # residual_evals are IDA's own (not GMRES's difference quotients): the
-            # callback's whole time is the figure, not a time per call
-            print(f"scale {side} n {args.scale_n} cpu {row['cpu_s']:6.2f} s wall "
-                  f"{row['wall_s']:6.2f} s steps {row['steps']} residual callback "
-                  f"{row['residual_s']:.2f} s solves {row['preconditioner_solves']} "
-                  f"load {load0:.2f}", flush=True)
-    diff = scale.relative(forces["new"], forces["old"])
+    """The 10,000-cell target through studies/scale.py's part "levers", the lever
+    COMPILED_RESIDUAL (off: the code before); its rows, with the residual callback's
+    whole time beside (residual_evals are IDA's own, not GMRES's difference quotients:
+    no time per call)."""
+    scale.LEVERS["compiled_residual"] = OFF
+    scale.part_levers(argparse.Namespace(target_n=args.scale_n, levers="compiled_residual",
+                                         repeats=args.repeats_scale, quick=False),
+                      Path(tmp), tmp)
+    with open(Path(tmp) / "scale_levers.csv") as fh:
+        rows = [dict(r, part="scale", side={"off": "old", "on": "new"}[r["side"]])
+                for r in csv.DictReader(fh)]
     for r in rows:
-        r["force_diff"] = diff
-    summary(rows, "scale", f"force differs by {diff:.1e}", "residual_s")
+        r.update({k: float(r[k]) for k in ("cpu_s", "wall_s", "residual_s")})
+    summary(rows, "scale", f"force differs by {float(rows[0]['diff_vs_off']):.1e}",
+            "residual_s")
     return rows
 
 

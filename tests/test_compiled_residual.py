@@ -87,20 +87,15 @@ def test_compiled_residual_is_the_numpy_path_to_the_bit(name, force_control, mon
         assert np.array_equal(compiled.residual_eval(y=y, yd=yd, drive=drive)[0], b)
 
 
-def callback(system):
+def callback(system, monkeypatch):
     """IDA's residual callback (solvers/ida.py ``resfn``) for ``system``, as
     scikit-sundae gets it, reading the drive of the first protocol segment."""
     caught, real = [], _sundials.make_ida
-
-    def make_ida(resfn, **options):
-        caught.append(resfn)
-        return real(resfn, **options)
-
-    _sundials.make_ida = make_ida
-    try:
-        integrator = IDA(system, recorder=None)
-    finally:
-        _sundials.make_ida = real
+    monkeypatch.setattr(_sundials, "make_ida",
+                        lambda resfn, **options: caught.append(resfn) or real(resfn,
+                                                                              **options))
+    integrator = IDA(system, recorder=None)
+    monkeypatch.setattr(_sundials, "make_ida", real)
     integrator.fill = system.drive_of(system.scene.protocol.segments()[0]).fill
     return caught[-1]
 
@@ -120,7 +115,7 @@ def test_a_non_finite_residual_gives_the_same_message(monkeypatch):
                 "the state left the model's domain")
     for system in (compiled, numpy_path):
         with pytest.raises(SolverError) as caught:
-            callback(system)(1.5, y, yp, np.zeros(system.n))
+            callback(system, monkeypatch)(1.5, y, yp, np.zeros(system.n))
         assert str(caught.value) == expected
     assert compiled.residual_eval.checked() == bad
 
@@ -134,7 +129,7 @@ def test_the_callback_writes_the_compiled_residual(monkeypatch):
     res = {}
     for name, system in (("compiled", compiled), ("numpy", numpy_path)):
         res[name] = np.full(system.n, np.nan)
-        callback(system)(2.5, y, yp, res[name])
+        callback(system, monkeypatch)(2.5, y, yp, res[name])
     assert np.isfinite(res["numpy"]).all()
     assert np.array_equal(res["compiled"], res["numpy"])
 
@@ -150,5 +145,5 @@ def test_without_compiled_kernels_the_numpy_path_stays(monkeypatch):
     rng = np.random.default_rng(5)
     y, yp, _ = random_state(system, rng, False)
     res = np.full(system.n, np.nan)
-    callback(system)(2.5, y, yp, res)
+    callback(system, monkeypatch)(2.5, y, yp, res)
     assert np.isfinite(res).all()
