@@ -2,7 +2,7 @@
 
 ``daetissue.dae.compiled_residual.COMPILED_RESIDUAL`` off is the code before (the
 numpy gathers and scipy's product around the kernels' C loop, the finite sum in the
-callback); on, the one C call.  Three parts, each old against new, alternately:
+callback); on, the one C call.  The parts, each old against new, alternately:
 
 - ``call``: IDA's residual callback itself (``resfn`` of solvers/ida.py, caught as
   scikit-sundae gets it) on the 20 x 20 porous grid of studies/work_precision.py
@@ -14,6 +14,10 @@ callback); on, the one C call.  Three parts, each old against new, alternately:
   whether the force is the same to the bit;
 - ``evaluator`` (by name): the residual evaluator alone, old against new and the
   kernels' C loop alone, at ``--evaluator-n`` (20,100), warm and cache-swept;
+- ``profile`` (by name): cProfile of that grid's run on each side, the top functions by
+  their own time;
+- ``copies`` (by name): a numpy array's address against a copy of its 2,886 values
+  (writing straight into IDA's arrays against copying);
 - ``lsoda`` (by name): SciPy's LSODA on the reduced ODE of that grid at rtol 1e-6,
   old and new once each;
 - ``scale``: the 10,000-cell target of studies/scale.py (its part "levers", each run in
@@ -23,7 +27,8 @@ callback); on, the one C call.  Three parts, each old against new, alternately:
 Writes docs/figures/residual_glue_<part>[_<tag>].csv.  Pin it to one CPU and one thread
 (the numbers of docs/performance.md):
 
-    OMP_NUM_THREADS=1 taskset -c 1 python studies/residual_glue.py [--parts call,grid,scale,evaluator,lsoda]
+    OMP_NUM_THREADS=1 taskset -c 1 python studies/residual_glue.py [--parts call,grid,scale]
+        [--parts evaluator,profile,copies,lsoda]
         [--repeats 3] [--repeats-scale 1] [--tag 24dec]
 """
 
@@ -168,6 +173,55 @@ def part_scale(args, figures, tmp):
     return rows
 
 
+def part_profile(args, figures):
+    """cProfile of ``simulate`` of the grid at rtol 1e-6 on each side (after a warm-up):
+    the run's CPU and the ``--profile-top`` functions by their own time (tottime)."""
+    import cProfile
+    import pstats
+    rows = []
+    for side in SIDES:
+        use(side)
+        grid_run(scene_grid(True))
+        profile, load0 = cProfile.Profile(), load()
+        cpu = time.process_time()
+        profile.enable()
+        daetissue.simulate(scene_grid(False), rtol=1e-6)
+        profile.disable()
+        cpu = time.process_time() - cpu
+        print(f"profile {side}: cpu {cpu:.2f} s (under cProfile) load {load0:.2f}",
+              flush=True)
+        stats = pstats.Stats(profile).stats
+        top = sorted(stats.items(), key=lambda kv: -kv[1][2])[:args.profile_top]
+        for (file, line, name), (_, calls, tottime, cumtime, _) in top:
+            where = f"{Path(file).name}:{line}({name})"
+            print(f"  {calls:7d} calls tottime {tottime:6.3f} s cumtime {cumtime:6.3f} s "
+                  f"{where}", flush=True)
+            rows.append(dict(part="profile", side=side, function=where, calls=calls,
+                             tottime_s=tottime, cumtime_s=cumtime, run_cpu_s=cpu,
+                             load=load0))
+    return rows
+
+
+def part_copies(args, figures):
+    """What writing straight into IDA's arrays would cost instead of copying: a
+    numpy array's address (``__array_interface__``, ``.ctypes.data``) against a copy of
+    the grid's 2,886 values into a kept array, CPU medians of 15 x 20,000."""
+    import timeit
+    n = System(scene_grid(True)).n
+    kept, given = np.zeros(n), np.asarray(memoryview(np.ones(n)))
+    given.flags.writeable = False                       # as scikit-sundae passes it
+    ways = {"copy": lambda: kept.__setitem__(slice(None), given),
+            "__array_interface__": lambda: given.__array_interface__["data"][0],
+            "ctypes.data": lambda: given.ctypes.data}
+    rows, load0 = [], load()
+    for name, way in ways.items():
+        t = statistics.median(timeit.repeat(way, number=20000, repeat=15,
+                                            timer=time.process_time)) / 20000 * 1e6
+        rows.append(dict(part="copies", way=name, unknowns=n, cpu_us=t, load=load0))
+        print(f"copies {name}: {t:.2f} us ({n} values) load {load0:.2f}", flush=True)
+    return rows
+
+
 def part_lsoda(args, figures):
     """SciPy's LSODA on the reduced ODE of the same grid at rtol 1e-6 (atol 1e-9, as
     studies/work_precision.py), old and new once each (its right-hand side calls the
@@ -263,6 +317,7 @@ def main():
     ap.add_argument("--repeats-scale", type=int, default=1)
     ap.add_argument("--scale-n", type=int, default=100)
     ap.add_argument("--evaluator-n", default="20,100")
+    ap.add_argument("--profile-top", type=int, default=14)
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
     args = ap.parse_args()
@@ -275,6 +330,10 @@ def main():
                 rows = part_call(args, args.out)
             elif part == "grid":
                 rows = part_grid(args, args.out)
+            elif part == "profile":
+                rows = part_profile(args, args.out)
+            elif part == "copies":
+                rows = part_copies(args, args.out)
             elif part == "lsoda":
                 rows = part_lsoda(args, args.out)
             elif part == "evaluator":
