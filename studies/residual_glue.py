@@ -267,7 +267,7 @@ def part_evaluator(args, figures):
         made = {}
         for side in SIDES:
             use(side)
-            made[side] = System(scene)
+            made[side] = System(scene, assembled=True)
         use("new")
         rng = np.random.default_rng(1)
         y, drive = 1e-3 * rng.standard_normal(made["new"].n), np.array([0.03, 0.0, 0.0])
@@ -309,7 +309,7 @@ def part_evaluator(args, figures):
     return rows
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", default="call,grid,scale")
     ap.add_argument("--repeats", type=int, default=3)
@@ -320,7 +320,7 @@ def main():
     ap.add_argument("--profile-top", type=int, default=14)
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     print(f"load {os.getloadavg()}, affinity {sorted(os.sched_getaffinity(0))}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}", flush=True)
     tag = f"_{args.tag}" if args.tag else ""
