@@ -84,7 +84,7 @@ def caught_callback(scene, side):
     return caught[-1]
 
 
-def part_call(args, figures):
+def part_call(args, tmp):
     scene = scene_grid(False)
     callbacks = {side: caught_callback(scene_grid(True), side) for side in SIDES}
     n = System(scene).n
@@ -125,7 +125,7 @@ def grid_run(scene):
     return r, wall, cpu
 
 
-def part_grid(args, figures):
+def part_grid(args, tmp):
     scene = scene_grid(False)
     for side in SIDES:                  # warm-up: the kernels compiled and cached
         use(side)
@@ -154,7 +154,7 @@ def part_grid(args, figures):
     return rows
 
 
-def part_scale(args, figures, tmp):
+def part_scale(args, tmp):
     """The 10,000-cell target through studies/scale.py's part "levers", the lever
     COMPILED_RESIDUAL (off: the code before); its rows, with the residual callback's
     whole time beside (residual_evals are IDA's own, not GMRES's difference quotients:
@@ -173,7 +173,7 @@ def part_scale(args, figures, tmp):
     return rows
 
 
-def part_profile(args, figures):
+def part_profile(args, tmp):
     """cProfile of ``simulate`` of the grid at rtol 1e-6 on each side (after a warm-up):
     the run's CPU and the ``--profile-top`` functions by their own time (tottime)."""
     import cProfile
@@ -202,7 +202,7 @@ def part_profile(args, figures):
     return rows
 
 
-def part_copies(args, figures):
+def part_copies(args, tmp):
     """What writing straight into IDA's arrays would cost instead of copying: a
     numpy array's address (``__array_interface__``, ``.ctypes.data``) against a copy of
     the grid's 2,886 values into a kept array, CPU medians of 15 x 20,000."""
@@ -222,7 +222,7 @@ def part_copies(args, figures):
     return rows
 
 
-def part_lsoda(args, figures):
+def part_lsoda(args, tmp):
     """SciPy's LSODA on the reduced ODE of the same grid at rtol 1e-6 (atol 1e-9, as
     studies/work_precision.py), old and new once each (its right-hand side calls the
     System's residual too): the same hour's denominator of issue 18's ratio (not at
@@ -252,7 +252,7 @@ def summary(rows, part, tail, residual="residual_us"):
           f"{med[residual, 'old']:.4g} -> {med[residual, 'new']:.4g}; {tail}", flush=True)
 
 
-def part_evaluator(args, figures):
+def part_evaluator(args, tmp):
     """The residual evaluator alone on the porous grid at each of ``--evaluator-n``
     (no protocol: the stretch's state y ~ 1e-3): the numpy path's trigger and the
     callback's finite sum (the code before) against ``checked()``, and the kernels' C
@@ -309,6 +309,11 @@ def part_evaluator(args, figures):
     return rows
 
 
+PARTS = {"call": part_call, "grid": part_grid, "evaluator": part_evaluator,
+         "profile": part_profile, "copies": part_copies, "lsoda": part_lsoda,
+         "scale": part_scale}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", default="call,grid,scale")
@@ -324,24 +329,13 @@ def main(argv=None):
     print(f"load {os.getloadavg()}, affinity {sorted(os.sched_getaffinity(0))}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}", flush=True)
     tag = f"_{args.tag}" if args.tag else ""
+    parts = args.parts.split(",")
+    unknown = [part for part in parts if part not in PARTS]
+    if unknown:
+        ap.error(f"--parts: unknown part {unknown[0]!r} (one of {', '.join(PARTS)})")
     with tempfile.TemporaryDirectory() as tmp:
-        for part in args.parts.split(","):
-            if part == "call":
-                rows = part_call(args, args.out)
-            elif part == "grid":
-                rows = part_grid(args, args.out)
-            elif part == "profile":
-                rows = part_profile(args, args.out)
-            elif part == "copies":
-                rows = part_copies(args, args.out)
-            elif part == "lsoda":
-                rows = part_lsoda(args, args.out)
-            elif part == "evaluator":
-                rows = part_evaluator(args, args.out)
-            elif part == "scale":
-                rows = part_scale(args, args.out, tmp)
-            else:
-                raise SystemExit(f"residual_glue.py: --parts: unknown part {part!r}")
+        for part in parts:
+            rows = PARTS[part](args, tmp)
             scale.write(rows, args.out / f"residual_glue_{part}{tag}.csv")
     use("new")
 

@@ -3,9 +3,11 @@
 The numpy path of :class:`~daetissue.dae.assembled.Assembly` evaluates the residual in
 three parts around the compiled per-bar kernels (``Assembly.ends_into`` and the slots'
 fills, the kernels' chunk loop, ``Assembly.equilibrium``'s CSR product); on the 20 x 20
-porous grid the glue around the kernels cost ~100 us of a ~160 us call (numpy's and
-scipy's dispatch on ~2,900 values).  Here the same float operations, in the same order,
-run in C, ctypes' one call:
+porous grid the glue around the kernel cost 48 us of a 98 us evaluation (numpy's and
+scipy's dispatch on ~2,900 values; 142 of 209 us with the caches swept).  Here the same
+float operations, in the same order, run in C, ctypes' one call (the glue 11 us, 24 us
+swept; IDA's callback 107 -> 67 us; ``python studies/residual_glue.py``,
+docs/performance.md):
 
 1. the ends' coordinates into the kernel's slots, ``x = moved[unknown] + start`` then
    ``x[driven] += D drive[0]`` (``ends_into``), the bars' rest lengths, states
@@ -14,7 +16,11 @@ run in C, ctypes' one call:
 3. the equilibrium rows ``A_force G`` (scipy's ``csr_matvec``: a sum from 0 over each
    row's entries in their stored order), the force-control row
    ``c (sign r_u - F) + (1 - c)(u - u_applied)`` (model.md 3), the states' rates;
-4. the finite check of the whole residual, returning its first non-finite row.
+4. the finite check of the whole residual, returning its first non-finite row (FINITE:
+   none; FAILED: a kernel failed).
+
+At 29,403 bars the glue is memory-bound either way (616 -> 460 us warm, 498 -> 462 us
+swept, beside a 1.3-1.5 ms kernel).
 
 Compiled with ``-ffp-contract=off`` so that no product and sum fuse (numpy and scipy do
 not): the residual equals the numpy path's to the bit (tests/test_compiled_residual.py).
