@@ -20,6 +20,13 @@ rtol 1e-11:
 With ``--lsoda`` SciPy's LSODA on the reduced ODE runs once at each rtol in the same
 process, for the ratio.  Writes docs/figures/grid_levers.csv (or --out).
 
+``--recovery N``: the same configurations on the 10,000-cell target's protocol (the
+transient stretch and 150 s of recovery, studies/scale.py) at N x N cells instead
+(grid_levers_recovery_N.csv).  ``--split``: each configuration's callbacks timed inside
+one run (residual, preconditioner setup and solve, Jacobian-vector product, Jacobian;
+the rest is IDA's own work and scikit-sundae's wrapping), after a warm-up run
+(grid_levers_split.csv).
+
 ``--floor``: IDA's own cost per step, without our model -- the linear DAE
 y' = -lambda y + sin 5t of n unknowns (lambda from 0.1 to 1) through scikit-sundae's IDA
 with the sparse solver on its diagonal matrix, rtol 1e-6, atol 1e-9, 100 s, 201
@@ -28,6 +35,8 @@ body, at n = 10, 2886 (the grid's unknowns) and 10,000 (grid_levers_floor.csv).
 
     python studies/grid_levers.py [--repeats 3] [--rtols 3e-6,1e-6,3e-7] [--lsoda] [--quick]
     python studies/grid_levers.py --floor
+    python studies/grid_levers.py --recovery 30 --rtols 1e-6 --only "condensed;condensed, scaled"
+    python studies/grid_levers.py --split --rtols 1e-6
 """
 
 import argparse
@@ -71,9 +80,56 @@ def run(scene, reference, configuration, rtol):
     finally:
         ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL = \
             "difference", True, 1.0
-    error = bench.force_error(r.force, reference) if r.success else float("nan")
+    error = (bench.force_error(r.force, reference) if r.success and reference is not None
+             else float("nan"))
     return cpu, wall, r.steps, r.residual_evals, \
         r.stats.get("preconditioner_solves", 0), error
+
+
+def recovery_scene(n):
+    """The 10,000-cell target's protocol at n x n cells (studies/scale.py's WORKER)."""
+    grid = daetissue.load_scene(ROOT / "models" / "fluidisation_grid.toml")
+    return grid.updated({"protocol.oscillation": None, "protocol.end": 154.0,
+                         "output.every": 7.7, "geometry.nx": n, "geometry.ny": n})
+
+
+def split(scene, configuration, rtol):
+    """({callback: CPU s}, the run's CPU s, its steps) for one run of ``configuration``
+    with its callbacks timed: the rest is IDA's own work, scikit-sundae's wrapping, the
+    build, the consistent start and the outputs."""
+    import inspect
+    from daetissue.solvers import _sundials
+
+    spent = {}
+
+    def timed(fn, key):
+        def wrapped(*args):
+            start = time.process_time()
+            fn(*args)
+            spent[key] = spent.get(key, 0.0) + time.process_time() - start
+        wrapped.__signature__ = inspect.signature(fn)
+        for attribute in ("terminal", "direction"):
+            if hasattr(fn, attribute):
+                setattr(wrapped, attribute, getattr(fn, attribute))
+        return wrapped
+
+    saved = _sundials.preconditioner, _sundials.jacobian_product, _sundials.make_ida
+    precondition, product, make = saved
+
+    def make_timed(resfn, **options):
+        if options.get("jacfn") is not None:
+            options["jacfn"] = timed(options["jacfn"], "jacobian")
+        return make(timed(resfn, "residual"), **options)
+
+    _sundials.preconditioner = lambda setup, solve: precondition(
+        timed(setup, "preconditioner setup"), timed(solve, "preconditioner solve"))
+    _sundials.jacobian_product = lambda setup, solve: product(setup, timed(solve, "product"))
+    _sundials.make_ida = make_timed
+    try:
+        cpu, _, steps = run(scene, None, configuration, rtol)[:3]
+    finally:
+        _sundials.preconditioner, _sundials.jacobian_product, _sundials.make_ida = saved
+    return spent, cpu, steps
 
 
 def floor(out, sizes=(10, 2886, 10000)):
@@ -122,6 +178,10 @@ def main(argv=None):
                         help="the protocol to 24 s, one round, the first rtol, a "
                              "reference at rtol 1e-9 (a smoke test)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
+    parser.add_argument("--recovery", type=int, default=0,
+                        help="the stretch-and-recovery protocol at N x N cells instead")
+    parser.add_argument("--split", action="store_true",
+                        help="each configuration's callbacks timed inside one run")
     parser.add_argument("--floor", action="store_true",
                         help="IDA's own cost per step on a trivial DAE, by size")
     parser.add_argument("--only", default="",
@@ -130,16 +190,23 @@ def main(argv=None):
     if args.floor:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         return floor(Path(args.out))
-    scene = scene_grid(args.quick)
+    scene = recovery_scene(args.recovery) if args.recovery else scene_grid(args.quick)
     chosen = [c for c in CONFIGURATIONS
               if not args.only or c[0] in args.only.split(";")]
     repeats = 1 if args.quick else args.repeats
-    # the reference (and the kernels' compilation); quick: a cheaper one, for the test
-    tight = 1e-9 if args.quick else 1e-11
+    # the reference (and the kernels' compilation); quick: a cheaper one, for the test;
+    # the recovery protocol's at rtol 1e-9, as studies/scale.py's (at 1e-11 IDA's GMRES
+    # stalls in the stretch's first femtoseconds on the 50 x 50 grid)
+    tight = 1e-9 if args.quick or args.recovery else 1e-11
     reference = daetissue.simulate(scene, rtol=tight, atol=tight * 1e-3)
+    if not reference.success:
+        raise SystemExit(f"grid_levers: the reference at rtol {tight:g} failed: "
+                         f"{reference.message}")
     rtols = [float(v) for v in args.rtols.split(",")]
     if args.quick:
         rtols = rtols[:1]
+    if args.split:
+        return write_split(Path(args.out), scene, chosen, rtols[0])
     rows = []
     for rtol in rtols:
         runs = {c[0]: [] for c in chosen}
@@ -168,7 +235,9 @@ def main(argv=None):
                   flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = "grid_levers_quick.csv" if args.quick else "grid_levers.csv"
+    name = ("grid_levers_quick.csv" if args.quick else
+            f"grid_levers_recovery_{args.recovery}.csv" if args.recovery else
+            "grid_levers.csv")
     with open(out / name, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -179,6 +248,28 @@ def main(argv=None):
               f"{row['residual_evals']} residuals, error {row['error']:.2e}")
     for line in ratios(rows):
         print(line)
+
+
+def write_split(out, scene, chosen, rtol):
+    """--split: a warm-up run, then one timed run per configuration."""
+    run(scene, None, chosen[0], rtol)
+    rows = []
+    for c in chosen:
+        spent, cpu, steps = split(scene, c, rtol)
+        row = dict(configuration=c[0], rtol=rtol, cpu_s=cpu, steps=steps, **{
+            f"{key}_s": spent.get(key, 0.0) for key in (
+                "residual", "jacobian", "preconditioner setup", "preconditioner solve",
+                "product")})
+        row["rest_s"] = cpu - sum(spent.values())
+        row["rest_us_per_step"] = 1e6 * row["rest_s"] / steps
+        rows.append(row)
+        print(", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                        for k, v in row.items()), flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "grid_levers_split.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def ratios(rows, target=1e-6):
