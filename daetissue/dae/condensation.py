@@ -644,6 +644,7 @@ class CondensedSolver:
         return out
 
     def _product_numpy(self, d, out, scale):
+        """:meth:`product` by numpy's whole-array operations (the reference)."""
         s = self.system
         nx, nb, nz, dim = s.n_x, s.nb, s.nz, s.dim
         prod, acc = self._work
@@ -676,6 +677,7 @@ class CondensedSolver:
             out *= scale
 
     def _product_compiled(self, d, out, scale):
+        """:meth:`product` by the compiled loop (the same operations, the same bits)."""
         at = condensation_loops.address
         head, tail = self._loop_args["product"]
         d = _contiguous(d)
