@@ -43,10 +43,29 @@ def csc_assembler(rows, cols, src, sign, n, n_src):
     """
     diag = np.arange(n)
     keys = np.concatenate([cols * n + rows, diag * n + diag])
-    unique, inverse = np.unique(keys, return_inverse=True)
+    # a stable sort: the keys come bar by bar in runs (block_triplets), which a merge
+    # sort takes as they are -- 0.35x np.unique's quicksort at 2000 cells (143,302
+    # entries), the same pattern and the same map bit for bit (studies/rebuild_timing.py)
+    order = np.argsort(keys, kind="stable")
+    ordered = keys[order]
+    first = np.empty(ordered.size, bool)
+    first[:1] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+    unique = ordered[first]
+    inverse = np.empty(keys.size, np.int64)
+    inverse[order] = np.cumsum(first) - 1
     inverse = inverse[:rows.size]
     pattern_rows = (unique % n).astype(np.int32)
     pattern_cols = (unique // n).astype(np.int32)
     indptr = np.searchsorted(pattern_cols, np.arange(n + 1)).astype(np.int32)
-    A = sp.csc_matrix((sign.astype(float), (inverse, src)), shape=(unique.size, n_src))
-    return pattern_rows, pattern_cols, indptr, A
+    # A's rows are the pattern's entries: built row-wise from the order above (the
+    # stable sort keeps each row's sources ascending, as they come), then transposed
+    # to CSC by counting -- the matrix scipy's COO conversion gives, without its sort
+    at = order[order < rows.size]
+    counts = np.bincount(inverse, minlength=unique.size)
+    A = sp.csr_matrix((sign[at].astype(float), src[at],
+                       np.concatenate([[0], np.cumsum(counts)])),
+                      shape=(unique.size, n_src))
+    if not A.has_sorted_indices:
+        A.sort_indices()
+    return pattern_rows, pattern_cols, indptr, A.tocsc()

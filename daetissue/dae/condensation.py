@@ -552,6 +552,8 @@ class CondensedSolver:
         self.setups = 0
         self.cj = np.inf                    # no setup yet
         self.factorisations = 0
+        self.offered = None             # a factor offered for the first setup (setup)
+        self.adopted = 0                # setups that took the offered factor
         self.solves = 0
         self.recognised = 0             # solves of a product of :meth:`product`
         self._memo = None
@@ -583,7 +585,14 @@ class CondensedSolver:
 
         The per-bar blocks (the elimination and back-substitution) are always those of
         this setup; a kept factor makes the preconditioner inexact in Kc only, by less
-        than REFACTOR_TOL, which GMRES absorbs (its products are always current)."""
+        than REFACTOR_TOL, which GMRES absorbs (its products are always current).
+
+        ``offered`` (set before the first setup, then consumed): a factor of another
+        matrix on Kc's pattern with its CSC data (``lu``, ``indptr``, ``indices``,
+        ``data``: daetissue.dae.consistent's kept factor of the positions' stiffness
+        of a remodelling change's equilibrium, Kc's limit as cj grows), taken as the
+        first factor where that matrix is within REFACTOR_TOL of Kc -- the same test
+        as for a factor of Kc's own."""
         s = self.system
         Kc_data, per = self.condensed(y, yd, drive, cj)
         nb, nz, dim, nx = s.nb, s.nz, s.dim, s.n_x
@@ -598,14 +607,28 @@ class CondensedSolver:
         self._memo = None
         if self._loops is not None:         # before the factor: its failure leaves
             self._bind_loops()              # no addresses of freed blocks bound
+        offered, self.offered = self.offered, None
+        con = self.condensation
+        new = False
+        if nx and self.factored is None and offered is not None \
+                and np.array_equal(offered.indptr, con.indptr) \
+                and np.array_equal(offered.indices, con.rows):
+            self.factored = offered.data
+            if self._close(Kc_data):
+                self.lu, new = offered.lu, True
+                self.adopted += 1
+            else:
+                self.factored = None
         if nx and not self._close(Kc_data):
             self.factored = None            # until the factorisation succeeds
             self.lu = self.factor(Kc_data.copy())
             self.factored = Kc_data.copy()
-            self._Kf = self.condensation.matrix(self.factored).tocsr()
+            new = True
+            self.factorisations += 1
+        if new:
+            self._Kf = con.matrix(self.factored).tocsr()
             if self._loops is not None:
                 self._Kf_csr = condensation_loops.csr(self._Kf)
-            self.factorisations += 1
         self.cj = cj                        # the setup's, read by its users
         self.setups += 1
 

@@ -24,7 +24,7 @@ import scipy.sparse.linalg as spla
 
 from ..errors import SolverError
 from . import condensation
-from .condensation import SYMMETRY_TOL, Condensation, Singular, _Pardiso, mkl
+from .condensation import SYMMETRY_TOL, Condensation, Singular, _Cholesky, _Pardiso, mkl
 
 EQUILIBRIUM_TOL = 1e-12      # Newton on the algebraic rows, relative to the largest parameter
 EQUILIBRIUM_MAXITER = 30
@@ -56,6 +56,12 @@ REFINE_KRYLOV = 12           # GMRES iterations preconditioned by the kept facto
 # the step sequence, which costs about what this saves (studies/scale.py, part
 # "levers", lever "exact"; docs/performance.md, "Scale", 24 Dec, later)
 EXACT_PARDISO = True
+# below PARDISO's range, a symmetric K by CHOLMOD (cholespy, where installed; SuperLU
+# where K is not positive definite), the preconditioner's own rule there: at 3896
+# positions (2000 cells) its factor costs what SuperLU's does (12.5 against 12.9 ms of
+# CPU) and its solves 0.33x (0.18 against 0.55 ms), and after a remodelling change its
+# factor can serve IDA's first preconditioner setup (CondensedSolver.setup, ``offered``)
+CHOLMOD_POSITIONS = True
 
 
 class _Kept:
@@ -65,7 +71,13 @@ class _Kept:
     fails)."""
 
     def __init__(self, K):
+        self._factor(K)
+
+    def _factor(self, K):
         self.lu = _factorise(K)
+        # the matrix factorised, for another user of the factor to compare its own
+        # matrix with (IDA's first preconditioner setup after a remodelling change)
+        self.indptr, self.indices, self.data = K.indptr, K.indices, K.data.copy()
 
     def solve(self, K, b):
         x = self.lu.solve(b)
@@ -83,7 +95,7 @@ class _Kept:
             if accurate(x, residual):
                 return x
             x = x + self.lu.solve(residual)
-        self.lu = _factorise(K)
+        self._factor(K)
         return self.lu.solve(b)
 
 
@@ -91,15 +103,20 @@ def _factorise(K):
     """A factor of K with ``solve(b)``: SuperLU with minimum degree on K^T + K from
     LARGE_POSITIONS on, COLAMD below; from condensation.PARDISO_FROM positions on,
     where MKL loads and K is symmetric, PARDISO's Cholesky in double precision
-    (EXACT_PARDISO; SuperLU where PARDISO refuses K: not positive definite);
-    RuntimeError (SciPy's) if K is singular."""
+    (EXACT_PARDISO; SuperLU where PARDISO refuses K: not positive definite), below
+    that CHOLMOD's where cholespy is installed (CHOLMOD_POSITIONS; SuperLU where it
+    refuses K); RuntimeError (SciPy's) if K is singular.  K's indices are sorted in
+    place."""
     n = K.shape[0]
     if n < LARGE_POSITIONS:
         return spla.splu(K)
-    if EXACT_PARDISO and n >= condensation.PARDISO_FROM and mkl() is not None \
-            and _symmetric(K):
+    pardiso = EXACT_PARDISO and n >= condensation.PARDISO_FROM and mkl() is not None
+    cholmod = (not pardiso and CHOLMOD_POSITIONS and condensation.cholespy is not None
+               and n <= condensation.CHOLMOD_LIMIT)
+    if (pardiso or cholmod) and _symmetric(K):
+        K.sort_indices()
         try:
-            return _pardiso(K)
+            return _pardiso(K) if pardiso else _Cholesky(K)
         except ValueError:
             pass
     try:

@@ -266,10 +266,12 @@ class Remodeller:
         X[lost] = x[lost]
         return kind, X, lost, back
 
-    def tell(self, t, system, removed, added, lost, back):
+    def tell(self, t, system, removed, added, lost, back, factor):
         """Tell the recorder and the integrator of a rebuild at t (deferred until the
         stop's bars are decided: a stop whose changes are all withdrawn tells
-        nobody): the detached and attached nodes, the bars, the new system."""
+        nobody): the detached and attached nodes, the bars, the new system, and to an
+        integrator that takes it (IDA's ``offer_factor``), the rebuild's equilibrium
+        factor of the positions' stiffness."""
         for node in np.flatnonzero(lost):
             self.recorder.event(t, "node_detached", -1, f"node {node}")
         for node in np.flatnonzero(back):
@@ -278,6 +280,9 @@ class Remodeller:
         self.recorder.rebuilt(system, removed, added, t)
         self._start("new_solver")
         self.integrator.rebuilt(system)
+        offer = getattr(self.integrator, "offer_factor", None)
+        if offer is not None and factor is not None:
+            offer(factor)
         self._stop("new_solver")
 
     def rebuild(self, system, t, y, vector, top):
@@ -324,7 +329,8 @@ class Remodeller:
         y_new, self.factor = equilibrium(system, y_new, vector, t=t)
         self._stop("equilibrate")
         self.topology = top
-        return system, y_new, removed, added, (t, system, removed, added, lost, back)
+        return system, y_new, removed, added, (t, system, removed, added, lost, back,
+                                               self.factor)
 
 
 def matching_bars(bars_old, bars_new, n_nodes):

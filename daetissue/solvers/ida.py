@@ -62,6 +62,10 @@ RESTART_STEP = 1.0          # after a change of the bars IDA restarts (order 1) 
                             # times the last step before the stop as its first step,
                             # not from its own estimate (~1e-6 s), which it creeps up
                             # from over ~20 steps (studies/remodelling.py)
+RESTART_FACTOR = True       # the new IDA object's condensed preconditioner takes the
+                            # change's equilibrium factor of the positions' stiffness
+                            # as its first, where that is within REFACTOR_TOL of Kc
+                            # (offer_factor; CondensedSolver.setup, ``offered``)
 # the condensed path's Jacobian-vector product: "difference" is IDA's difference
 # quotient of the residual (a residual per GMRES iteration, the Jacobian always
 # current); "preconditioner" the product with the preconditioner's matrix;
@@ -156,6 +160,7 @@ class IDA(Integrator):
         self.watch = None
         self.one_step = False                 # follow every internal step (step_loop)
         self.carry_on = False                 # the next advance continues IDA's own state
+        self.offered = None                   # a factor for the next preconditioner (offer_factor)
 
     # -- callbacks ----------------------------------------------------------------------
     def _make_solver(self, rtol, atol, roots, first_step=0.0):
@@ -401,6 +406,9 @@ class IDA(Integrator):
         if self.ida is None:            # the system was rebuilt: its solver, made now
             self.ida = self._make_solver(*self.tolerances, roots=self.watching,
                                          first_step=RESTART_STEP * self.counter.h)
+            if self.offered is not None and self.linear_solver == "condensed":
+                self.condensed.offered = self.offered
+            self.offered = None
         if self.carry_on:
             # a topology stop that changed no bar: the DAE is the same, IDA goes on from
             # its own state and history (its root functions are re-evaluated at the
@@ -592,6 +600,14 @@ class IDA(Integrator):
                                                   self.switching, self.remodelling)
         self.watch = None
         self.carry_on = False
+        self.offered = None
+
+    def offer_factor(self, factor):
+        """The rebuilt system's equilibrium factor of the positions' stiffness
+        (daetissue.dae.consistent's kept factor, read when the new IDA object is made,
+        after the rates have used it), for the new preconditioner's first setup
+        (RESTART_FACTOR)."""
+        self.offered = factor if RESTART_FACTOR else None
 
     def retopologised(self):
         """The bars did not change at the stop: the next advance continues IDA from
