@@ -117,3 +117,32 @@ def test_an_offered_factor_off_the_pattern_or_after_the_first_setup_is_not_taken
     solver.offered = _offered(solver, Kc_data, 1.0)
     solver.setup(y, yd, drive, 20.0)
     assert (solver.adopted, solver.factorisations, solver.offered) == (0, 1, None)
+
+
+def test_the_recorder_ids_after_each_rebuild_are_the_dict_lookups(tmp_path, monkeypatch):
+    """Recorder.rebuilt matches the new layout's bars against the old one's: at every
+    rebuild of an 80-cell stretch its ids are those of a look-up of every bar in the
+    map of bars to ids, and the bars outside the system those of a set difference."""
+    import daetissue
+    from daetissue.results.recorder import Recorder
+    from daetissue.scene.synthetic import make_tissue
+    from test_remodelling import points_data, remodelling_scene
+
+    original, checked = Recorder.rebuilt, []
+
+    def rebuilt(self, system, removed, added, t):
+        original(self, system, removed, added, t)
+        L = system.layout
+        want = [self._id_of[b] for b in map(tuple, L.bars_all.tolist())]
+        np.testing.assert_array_equal(self.ids, want)
+        np.testing.assert_array_equal(
+            self._rigid, np.setdiff1d(np.arange(L.n_bars_total), L.bar_ids))
+        checked.append(len(added))
+
+    monkeypatch.setattr(Recorder, "rebuilt", rebuilt)
+    P = make_tissue(80, packing="random", seed=3, jitter=0.1)
+    scene = remodelling_scene(points_data(
+        tmp_path, P, protocol={"strain": [[0.0, 0.0], [2.0, 0.4]], "end": 2.0},
+        output={"every": 0.5}))
+    result = daetissue.simulate(scene, "ida")
+    assert len(checked) >= 3 and sum(checked) == result.stats["bars_added"]

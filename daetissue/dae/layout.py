@@ -144,6 +144,24 @@ class Layout:
         return type(self)(X, bars, self.node_kind if node_kind is None else node_kind,
                           self.law, L0, z_rest, self.force_control, self.axis)
 
+    def rows_of(self, bars):
+        """For each bar (i, j) of ``bars``, its row in ``bars_all`` with the same node
+        order, or -1: vectorised through the keys i n + j."""
+        bars = np.asarray(bars, np.int64).reshape(-1, 2)
+        key = self.bars_all[:, 0] * self.n_nodes + self.bars_all[:, 1]
+        wanted = bars[:, 0] * self.n_nodes + bars[:, 1]
+        if not len(key):
+            return np.full(len(wanted), -1, np.int64)
+        order = np.argsort(key, kind="stable")
+        at = np.minimum(np.searchsorted(key[order], wanted), len(key) - 1)
+        return np.where(key[order][at] == wanted, order[at], -1).astype(np.int64)
+
+    def passive_bars(self):
+        """The bars outside the system (ends prescribed and moving together), sorted."""
+        passive = np.ones(self.n_bars_total, bool)
+        passive[self.bar_ids] = False
+        return np.flatnonzero(passive)
+
     # -- maps ----------------------------------------------------------------------
     def force_scatter(self, target_rows, n_rows):
         """Sparse matrix summing each bar's end force g (+ at j, - at i) into rows;

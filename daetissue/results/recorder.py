@@ -177,7 +177,7 @@ class Recorder:
     def _rest_observables(self):
         """Observables of the bars outside the system (moving rigidly, at rest)."""
         s, L = self.system, self.system.layout
-        rigid = np.setdiff1d(np.arange(L.n_bars_total), L.bar_ids)
+        rigid = L.passive_bars()
         if rigid.size == 0:
             return np.zeros((0, len(self.field_names)))
         X = L.X_flat.reshape(L.n_nodes, L.dim)
@@ -356,12 +356,21 @@ class Recorder:
             self._id_of[b] = len(self.bars_ever)
             self.bars_ever.append(b)
             self.event(t, "bar_added", self._id_of[b], f"{b[0]}-{b[1]}")
+        before, ids_before = self.system.layout, self.ids
         self.system = system
         L = system.layout
-        self.ids = np.array([self._id_of[b] for b in map(tuple, L.bars_all.tolist())],
-                            np.int64)
+        # a bar of the old layout keeps its id; the others (the added ones) are looked
+        # up: a vectorised match instead of a dict look-up per bar (at 2000 cells the
+        # look-ups took 2.4 ms and the lists 3.4 ms of the 11 ms of CPU of this call)
+        at = before.rows_of(L.bars_all)
+        if added:
+            at[np.isin(L.bars_all[:, 0] * L.n_nodes + L.bars_all[:, 1],
+                       [i * L.n_nodes + j for i, j in added])] = -1
+        self.ids = np.where(at >= 0, ids_before[np.maximum(at, 0)], -1)
+        for k in np.flatnonzero(at < 0):
+            self.ids[k] = self._id_of[tuple(L.bars_all[k].tolist())]
+        self._rigid = L.passive_bars()
         self._rest_bar_values = self._rest_observables()
-        self._rigid = np.setdiff1d(np.arange(L.n_bars_total), L.bar_ids)
         for tap in self.taps:
             if not hasattr(tap, "rebuilt"):
                 raise SolverError(f"remodelling at t = {t:g}: {type(tap).__name__} "
