@@ -43,10 +43,13 @@ def csc_assembler(rows, cols, src, sign, n, n_src):
     """
     diag = np.arange(n)
     keys = np.concatenate([cols * n + rows, diag * n + diag])
-    # a stable sort: the keys come bar by bar in runs (block_triplets), which a merge
-    # sort takes as they are -- 0.35x np.unique's quicksort at 2000 cells (143,302
-    # entries), the same pattern and the same map bit for bit (studies/rebuild_timing.py)
-    order = np.argsort(keys, kind="stable")
+    # a stable sort by (key, source): the triplets come in runs of ascending keys
+    # (Layout.block_triplets), which a merge sort takes as they are (at 2000 cells,
+    # 143,302 entries in 23 runs, 0.4x np.unique's quicksort), and the sources of one
+    # pattern entry ascending make A's rows sorted as they are built
+    wide = n * n * max(n_src, 1) < 2 ** 62
+    order = np.argsort(keys * n_src + np.concatenate([src, np.zeros(n, src.dtype)])
+                       if wide else keys, kind="stable")
     ordered = keys[order]
     first = np.empty(ordered.size, bool)
     first[:1] = True
@@ -58,9 +61,8 @@ def csc_assembler(rows, cols, src, sign, n, n_src):
     pattern_rows = (unique % n).astype(np.int32)
     pattern_cols = (unique // n).astype(np.int32)
     indptr = np.searchsorted(pattern_cols, np.arange(n + 1)).astype(np.int32)
-    # A's rows are the pattern's entries: built row-wise from the order above (the
-    # stable sort keeps each row's sources ascending, as they come), then transposed
-    # to CSC by counting -- the matrix scipy's COO conversion gives, without its sort
+    # A's rows are the pattern's entries, built row-wise from the order above and
+    # transposed to CSC by counting: the matrix of SciPy's COO conversion, unsorted
     at = order[order < rows.size]
     counts = np.bincount(inverse, minlength=unique.size)
     A = sp.csr_matrix((sign[at].astype(float), src[at],

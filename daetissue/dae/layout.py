@@ -196,42 +196,50 @@ class Layout:
         are structurally zero.
         """
         nb, dim, nz = self.nb, self.dim, self.nz
-        base = np.arange(nb)[:, None, None] * stride
-        zid = self.n_x + np.arange(nb)[:, None] * nz + np.arange(nz)[None, :]   # (nb, nz)
-        gi, gj = self.gi, self.gj
+        zid = self.n_x + np.arange(nb)[None, :] * nz + np.arange(nz)[:, None]   # (nz, nb)
+        # every bar's unknowns by slot: its j end's coordinates, its i end's, its
+        # states; the blocks' entries are a template of (row slot, column slot, local
+        # index, sign), masked once, gathered over the bars entry by entry -- a few
+        # whole-array operations instead of some for each block.  The bars are sorted
+        # by (i, j): an entry whose column is an i coordinate or a state, gathered in
+        # that order, has its keys (column n + row) in ascending order, and one whose
+        # column is a j coordinate has them so with the bars stably sorted by j, so
+        # that csc_assembler's stable sort merges a few runs (at 2000 cells 0.5x the
+        # time of the triplets and of that sort; the order of the triplets is not
+        # csc_assembler's business: its pattern and map are the same, bit for bit)
+        by_j = np.argsort(self.ends[:, 1], kind="stable")
+        unknowns = np.concatenate([self.gj.T, self.gi.T, zid])        # (2 dim + nz, nb)
+        J, I, Z = np.arange(dim), dim + np.arange(dim), 2 * dim + np.arange(nz)
         a, c = np.arange(dim), np.arange(nz)
-        out = []
-
-        def add(rows, cols, local, sign):
-            src = base + local
-            rows, cols, src = np.broadcast_arrays(rows, cols, src)
-            out.append((rows.ravel(), cols.ravel(), src.ravel(), np.full(src.size, sign),
-                        np.broadcast_to(local, src.shape).ravel()))
-
-        ends = ((gj, 1), (gi, -1))        # dg_i/d. = -dg_j/d. ;  d./dx_i = -d./dx_j
+        ends = ((J, 1), (I, -1))          # dg_i/d. = -dg_j/d. ;  d./dx_i = -d./dx_j
+        blocks = []                       # (row slots, column slots, local, sign)
         if "K" in offsets:
             local = offsets["K"] + a[:, None] + dim * a[None, :]
-            for R, sr in ends:
-                for C, sc in ends:
-                    add(R[:, :, None], C[:, None, :], local[None], sr * sc)
+            blocks += [(R, C, local, sr * sc) for R, sr in ends for C, sc in ends]
         if "Gz" in offsets:
             local = offsets["Gz"] + a[:, None] + dim * c[None, :]
-            for R, sr in ends:
-                add(R[:, :, None], zid[:, None, :], local[None], sr)
+            blocks += [(R, Z, local, sr) for R, sr in ends]
         if "Rx" in offsets:
             local = offsets["Rx"] + c[:, None] + nz * a[None, :]
-            for C, sc in ends:
-                add(zid[:, :, None], C[:, None, :], local[None], sc)
+            blocks += [(Z, C, local, sc) for C, sc in ends]
         if "Rz" in offsets:
-            local = offsets["Rz"] + c[:, None] + nz * c[None, :]
-            add(zid[:, :, None], zid[:, None, :], local[None], 1)
-        if not out:
-            return (np.zeros(0, np.int64),) * 4
-        rows, cols, src, sign, local = (np.concatenate(v) for v in zip(*out))
-        keep = (rows >= 0) & (cols >= 0)
+            blocks.append((Z, Z, offsets["Rz"] + c[:, None] + nz * c[None, :], 1))
+        template = [np.concatenate(v) for v in zip(*(
+            (*(np.broadcast_to(x, local.shape).ravel() for x in (R[:, None], C[None, :],
+                                                                 local, sign)),)
+            for R, C, local, sign in blocks))] if blocks else [np.zeros(0, np.int64)] * 4
         if mask is not None:
-            keep &= mask[local]
-        return rows[keep], cols[keep], src[keep], sign[keep]
+            kept = mask[template[2]]
+            template = [v[kept] for v in template]
+        out = []
+        for order, of_j in ((np.arange(nb), False), (by_j, True)):
+            slot_r, slot_c, local, sign = (v[(template[1] < dim) == of_j] for v in template)
+            rows, cols = unknowns[slot_r][:, order], unknowns[slot_c][:, order]
+            keep = (rows >= 0) & (cols >= 0)                           # (entries, nb)
+            src = local[:, None] + order[None, :] * stride
+            out.append((rows[keep], cols[keep], src[keep],
+                        np.broadcast_to(sign[:, None], keep.shape)[keep].astype(np.int64)))
+        return tuple(np.concatenate(v) for v in zip(*out))
 
     def relative_motion(self, dx):
         """dx_j - dx_i of every bar's ends, (dim, nb), for position increments dx
