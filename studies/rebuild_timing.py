@@ -13,7 +13,12 @@ remodelling run uses (``System(..., assembled=True)`` and its condensed precondi
 daetissue.dae.assembled: no graph over the bars).
 
     python studies/rebuild_timing.py [--old /work/main] [--new .] [--cells 2000 10000]
-        [--repeats 3] [--rebuilds 5]  -> docs/figures/rebuild_timing.csv
+        [--repeats 3] [--rebuilds 5] [--out FOLDER]  -> FOLDER/rebuild_timing.csv
+        (default docs/figures)
+
+``assembled_cpu_old_s`` / ``assembled_cpu_new_s``: the assembled System and its
+preconditioner by either tree (the pattern's sort, block_triplets and csc_assembler,
+24 Dec: ``--old <main checkout> --cells 2000 --out docs/figures/rebuild_timing_1224``).
 """
 
 import argparse
@@ -109,6 +114,8 @@ def main(argv=None):
                "rebuild_ratio_old_over_new": round(med["old"]["rebuild"]
                                                    / med["new"]["rebuild"], 2),
                "rebuild_cpu_new_s": round(med["new"]["rebuild_cpu"], 4),
+               "assembled_cpu_old_s": med["old"]["assembled_cpu"] and round(
+                   med["old"]["assembled_cpu"], 4),
                "assembled_new_s": med["new"]["assembled"] and round(
                    med["new"]["assembled"], 4),
                "assembled_cpu_new_s": med["new"]["assembled_cpu"] and round(

@@ -35,7 +35,12 @@ alternately (docs/figures/remodelling_old.json).
         [--restart-step X]
 
 runs only the stretch to END s (<= 5) and counts factorisations, triangulations and
-how often a rebuilt topology stood, by this tree (and the other one's code).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+how often a rebuilt topology stood, by this tree (and the other one's code).
+
+    python studies/remodelling.py --levers --counts END [--cells 2000] [--repeats 2]
+
+runs that stretch with the LEVERS flags all off, one at a time on and all on, each
+in its own process, rotated per round (docs/figures/remodelling_levers.json).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
 """
 
 import argparse
@@ -59,6 +64,10 @@ LAW = {"type": "maxwell", "k": 1.0, "eta": 10.0}
 # buckle the network (at eta = 10 it buckles near t = 3.2 s without remodelling)
 SHEAR_LAW = {"type": "maxwell", "k": 1.0, "eta": 1.0}
 FILTER = 0.2
+# the flags of the levers of 24 Dec that change numbers (--levers): the equilibrium's
+# factor by CHOLMOD, and that factor offered to IDA's first preconditioner setup
+LEVERS = {"cholmod": ("consistent", "CHOLMOD_POSITIONS"),
+          "offer": ("ida", "RESTART_FACTOR")}
 
 
 def scene_of(cells, protocol, direction="y", remodel=True, seed=7, every=1.0, law=None):
@@ -234,18 +243,25 @@ def pictures(release_dirs, path_curve, path_tissue):
     fig.savefig(path_tissue, dpi=120)
 
 
-def counts(cells, end, restart_step=None):
+def counts(cells, end, restart_step=None, levers=None):
     """The stretch of the hold up to ``end`` (<= 5 s: the strain ramp to 0.1 end) with
     remodelling, in this process, counting what a change costs in calls: sparse
     factorisations in dae/consistent.py, rule triangulations, and where the tree has
-    it, how often the rebuilt topology stood (topology.stands); ``restart_step``
-    overrides solvers/ida.py RESTART_STEP."""
+    it, how often the rebuilt topology stood (topology.stands), the preconditioners'
+    factorisations and the first setups that took the change's equilibrium factor
+    (CondensedSolver.adopted); ``restart_step`` overrides solvers/ida.py
+    RESTART_STEP; ``levers`` (a dict of LEVERS' names to booleans) sets those flags,
+    and the CPU time of each part of the changes (Remodeller.cost_cpu) is reported."""
     import daetissue
-    from daetissue.dae import consistent, topology
-    from daetissue.solvers import ida
+    from daetissue.dae import condensation, consistent, topology
+    from daetissue.solvers import driver, ida
 
     if restart_step is not None:
         ida.RESTART_STEP = restart_step
+    modules = {"consistent": consistent, "ida": ida}
+    for name, on in (levers or {}).items():
+        module, flag = LEVERS[name]
+        setattr(modules[module], flag, bool(on))
     calls = {"factorisations": 0, "triangulations": 0, "stands": 0, "stood": 0}
 
     def counted(module, name, key, true_key=None):
@@ -264,16 +280,89 @@ def counts(cells, end, restart_step=None):
     counted(consistent, "_factorise", "factorisations")
     counted(topology, "triangulate", "triangulations")
     counted(topology, "stands", "stands", "stood")
+    made, remodellers = [], []
+    original_prepare = condensation.CondensedSolver._prepare
+    original_init = driver.Remodeller.__init__
+
+    def prepare(self):
+        original_prepare(self)
+        made.append(self)
+
+    # the CPU time of IDA's preconditioner setups and solves (the factor offered to
+    # the first setup trades a factorisation for solves with a factor 1% off)
+    spent = {"setup": 0.0, "solve": 0.0}
+
+    def timed(name):
+        fn = getattr(condensation.CondensedSolver, name)
+
+        def wrapper(*args, **kwargs):
+            start = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += time.process_time() - start
+        setattr(condensation.CondensedSolver, name, wrapper)
+
+    timed("setup")
+    timed("solve")
+
+    def init(self, *args):
+        original_init(self, *args)
+        remodellers.append(self)
+
+    condensation.CondensedSolver._prepare = prepare
+    driver.Remodeller.__init__ = init
     ramp = min(end, 5.0)
     scene = scene_of(cells, {"strain": [[0.0, 0.0], [ramp, 0.1 * ramp]], "end": end})
     cpu = time.process_time()
     result = daetissue.simulate(scene, "ida")
-    return {"cells": cells, "end": end, "restart_step": ida.RESTART_STEP,
-            "cpu_s": round(time.process_time() - cpu, 2), "steps": result.steps,
-            "changes": result.stats.get("topology_changes"),
-            "stops": result.stats.get("topology_stops"),
-            "force_end": float(result.force[-1]), **calls,
-            "load": os.getloadavg()[0]}
+    row = {"cells": cells, "end": end, "restart_step": ida.RESTART_STEP,
+           "levers": levers, "cpu_s": round(time.process_time() - cpu, 2),
+           "steps": result.steps, "changes": result.stats.get("topology_changes"),
+           "stops": result.stats.get("topology_stops"),
+           "force_end": float(result.force[-1]), **calls,
+           "preconditioners": len(made),
+           "preconditioner_factorisations": sum(m.factorisations for m in made),
+           "adopted": sum(getattr(m, "adopted", 0) for m in made),
+           "preconditioner_solves": sum(m.solves for m in made),
+           "preconditioner_cpu_s": {k: round(v, 3) for k, v in spent.items()},
+           "load": os.getloadavg()[0]}
+    if remodellers:
+        row["cost_cpu_s"] = {k: round(v, 3) for k, v in remodellers[0].cost_cpu.items()}
+    return row
+
+
+def compare_levers(cells, end, repeats):
+    """The stretch of :func:`counts` with each setting of LEVERS' flags (all off, one
+    at a time on, all on), each run in its own process, the settings in a rotated
+    order per round; writes docs/figures/remodelling_levers.json with the CPU medians
+    and every run's counts and end force."""
+    names = list(LEVERS)
+    settings = ([dict.fromkeys(names, False)]
+                + [{n: n == m for n in names} for m in names[:-1]]
+                + [dict.fromkeys(names, True)])
+    rows = []
+    for k in range(repeats):
+        for levers in settings[k % len(settings):] + settings[:k % len(settings)]:
+            code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+                    f"import remodelling as r; print(json.dumps(r.counts({cells}, "
+                    f"{end}, None, {levers!r})))")
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                                  text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                                  cwd=ROOT)
+            if done.returncode:
+                raise RuntimeError(done.stderr[-2000:])
+            rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+            print(json.dumps(rows[-1]), flush=True)
+    label = lambda levers: "+".join(n for n, on in levers.items() if on) or "none"
+    medians = {label(s): float(np.median([r["cpu_s"] for r in rows
+                                          if r["levers"] == s])) for s in settings}
+    summary = {"command": f"python studies/remodelling.py --levers --counts {end} "
+                          f"--cells {cells} --repeats {repeats}",
+               "cpu_s_median": medians, "rows": rows}
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    (FIGURES / "remodelling_levers.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if k != "rows"}))
 
 
 def old_against_new(old, cells, repeats):
@@ -320,7 +409,13 @@ def main(argv=None):
                              "by this tree and, with --old, the other one")
     parser.add_argument("--restart-step", type=float, default=None,
                         help="with --counts: solvers/ida.py RESTART_STEP")
+    parser.add_argument("--levers", action="store_true",
+                        help="with --counts: the stretch with the LEVERS flags off, "
+                             "one at a time and all on, REPEATS rounds "
+                             "(remodelling_levers.json)")
     args = parser.parse_args(argv)
+    if args.levers:
+        return compare_levers(args.cells, args.counts or 1.5, args.repeats)
     if args.counts is not None:
         trees = [ROOT] + ([args.old] if args.old is not None else [])
         for tree in trees:

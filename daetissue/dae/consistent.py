@@ -6,15 +6,17 @@ states (the algebraic rows (4.12) solved by Newton), and the rates from the rate
 and from the time derivative of equilibrium.
 
 Both solve with the positions' tangent stiffness K = dF_x/dx at fixed states.  From
-LARGE_POSITIONS positions on (docs/performance.md, "Scale"), K is factorised with
-minimum degree on K^T + K (SuperLU's symmetric mode, as the preconditioner's first
-factorisation; from PARDISO_FROM positions on, where MKL loads, PARDISO's Cholesky in
-double precision, the preconditioner's rule), the factor is kept across Newton
-iterations while the residual contracts (modified Newton), and the rates solve with
-the equilibrium's last factor (GMRES preconditioned by it, then refined) to the
-accuracy of a fresh solve; after a remodelling change the driver passes the factor of
-the rebuild's equilibrium on to the rates (:func:`at_segment_start` ``kept``).  Below, every solve factorises K afresh by
-SciPy's default COLAMD, as before: small systems are bit-identical.
+LARGE_POSITIONS positions on (docs/performance.md, "Scale"), a symmetric K is
+factorised by the preconditioner's rule -- CHOLMOD where cholespy is installed
+(CHOLMOD_POSITIONS), from PARDISO_FROM positions on, where MKL loads, PARDISO's
+Cholesky in double precision -- and otherwise with minimum degree on K^T + K
+(SuperLU's symmetric mode); the factor is kept across Newton iterations while the
+residual contracts (modified Newton), and the rates solve with the equilibrium's last
+factor (GMRES preconditioned by it, then refined) to the accuracy of a fresh solve.
+After a remodelling change the driver passes the factor of the rebuild's equilibrium
+on to the rates (:func:`at_segment_start` ``kept``) and to IDA's first preconditioner
+setup (``_Kept`` keeps the matrix it factorised).  Below, every solve factorises K
+afresh by SciPy's default COLAMD, as before: small systems are bit-identical.
 """
 
 import hashlib
