@@ -332,6 +332,19 @@ def counts(cells, end, restart_step=None, levers=None):
     return row
 
 
+def counts_in(tree, cells, end, restart_step=None, levers=None):
+    """:func:`counts` by the package of ``tree`` (this study's code), in its own
+    process."""
+    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
+            f"import remodelling as r; print(json.dumps(r.counts({cells}, {end}, "
+            f"{restart_step}, {levers!r})))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(tree)}, cwd=tree)
+    if done.returncode:
+        raise RuntimeError(done.stderr[-2000:])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def compare_levers(cells, end, repeats):
     """The stretch of :func:`counts` with each setting of LEVERS' flags (all off, one
     at a time on, all on), each run in its own process, the settings in a rotated
@@ -344,15 +357,7 @@ def compare_levers(cells, end, repeats):
     rows = []
     for k in range(repeats):
         for levers in settings[k % len(settings):] + settings[:k % len(settings)]:
-            code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
-                    f"import remodelling as r; print(json.dumps(r.counts({cells}, "
-                    f"{end}, None, {levers!r})))")
-            done = subprocess.run([sys.executable, "-c", code], capture_output=True,
-                                  text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                                  cwd=ROOT)
-            if done.returncode:
-                raise RuntimeError(done.stderr[-2000:])
-            rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+            rows.append(counts_in(ROOT, cells, end, None, levers))
             print(json.dumps(rows[-1]), flush=True)
     label = lambda levers: "+".join(n for n, on in levers.items() if on) or "none"
     medians = {label(s): float(np.median([r["cpu_s"] for r in rows
@@ -419,15 +424,8 @@ def main(argv=None):
     if args.counts is not None:
         trees = [ROOT] + ([args.old] if args.old is not None else [])
         for tree in trees:
-            code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'studies')!r}); "
-                    f"import remodelling as r; print(json.dumps(r.counts({args.cells}, "
-                    f"{args.counts}, {args.restart_step})))")
-            done = subprocess.run([sys.executable, "-c", code], capture_output=True,
-                                  text=True, env={**os.environ, "PYTHONPATH": str(tree)},
-                                  cwd=tree)
-            if done.returncode:
-                raise RuntimeError(done.stderr[-2000:])
-            print(str(tree), done.stdout.strip().splitlines()[-1], flush=True)
+            row = counts_in(tree, args.cells, args.counts, args.restart_step)
+            print(str(tree), json.dumps(row), flush=True)
         return
     if args.old is not None:
         return old_against_new(args.old, args.cells, args.repeats)

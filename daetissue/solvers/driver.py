@@ -15,6 +15,7 @@ continues the same segment with its remaining outputs and its resolved condition
 """
 
 from dataclasses import asdict
+import gc
 import time
 
 import numpy as np
@@ -68,6 +69,16 @@ class Remodeller:
     (3.26)-(3.28) (daetissue.dae.transfer); kept bars keep their L0 and states exactly.
     """
 
+    # a full collection of Python's cyclic garbage after this many rebuilds: a
+    # retired System is in reference cycles (its evaluators hold it) and only the
+    # cyclic collector frees it, with its native memory, when the allocations of the
+    # run happen to trigger a full collection -- at 2000 cells to t = 1 s, 30 Systems
+    # were alive at once (RSS 94 -> 443 MB; 20 and 329 MB with the recorder's lists
+    # of tuples of before, whose allocations triggered more collections).  Every 16
+    # rebuilds: at most 13 alive, RSS 94 -> 275 MB, 36 ms a collection (2.3 ms a
+    # rebuild); every rebuild: 5 alive, 201 MB, 31 ms each
+    COLLECT_EVERY = 16
+
     def __init__(self, system, recorder, integrator):
         from ..dae.topology import initial_topology
 
@@ -89,6 +100,7 @@ class Remodeller:
         self.cost_cpu = dict.fromkeys(COST_PARTS, 0.0)
         self._clock = {}
         self.factor = None      # the factor of the last rebuilt system's stiffness
+        self.rebuilds = 0       # rebuilds told (COLLECT_EVERY)
 
     @staticmethod
     def positions(system, y, drive_vector):
@@ -283,6 +295,9 @@ class Remodeller:
         offer = getattr(self.integrator, "offer_factor", None)
         if offer is not None and factor is not None:
             offer(factor)
+        self.rebuilds += 1
+        if self.rebuilds % self.COLLECT_EVERY == 0:
+            gc.collect()                # the retired Systems (COLLECT_EVERY)
         self._stop("new_solver")
 
     def rebuild(self, system, t, y, vector, top):
