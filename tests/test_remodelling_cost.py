@@ -146,3 +146,44 @@ def test_the_recorder_ids_after_each_rebuild_are_the_dict_lookups(tmp_path, monk
         output={"every": 0.5}))
     result = daetissue.simulate(scene, "ida")
     assert len(checked) >= 3 and sum(checked) == result.stats["bars_added"]
+
+
+def test_retired_systems_are_collected_every_collect_every_rebuilds(tmp_path, monkeypatch):
+    """Remodeller.tell runs the cyclic collector every COLLECT_EVERY rebuilds: just
+    after it, at most the systems of the stop (before, during a cascade, after) are
+    alive; without it they pile up until Python's own thresholds collect them."""
+    import gc
+    import weakref
+
+    import daetissue
+    from daetissue.dae.system import System
+    from daetissue.scene.synthetic import make_tissue
+    from daetissue.solvers.driver import Remodeller
+    from test_remodelling import points_data, remodelling_scene
+
+    live, after_collection = weakref.WeakSet(), []
+    original_init, original_tell = System.__init__, Remodeller.tell
+
+    def init(self, *args, **kwargs):
+        original_init(self, *args, **kwargs)
+        live.add(self)
+
+    def tell(self, *args):
+        original_tell(self, *args)
+        if self.rebuilds % self.COLLECT_EVERY == 0:
+            after_collection.append(len(live))
+
+    monkeypatch.setattr(System, "__init__", init)
+    monkeypatch.setattr(Remodeller, "tell", tell)
+    monkeypatch.setattr(Remodeller, "COLLECT_EVERY", 2)
+    gc.disable()                # only the Remodeller's collections free the Systems
+    try:
+        P = make_tissue(80, packing="random", seed=3, jitter=0.1)
+        scene = remodelling_scene(points_data(
+            tmp_path, P, protocol={"strain": [[0.0, 0.0], [2.0, 0.4]], "end": 2.0},
+            output={"every": 0.5}))
+        daetissue.simulate(scene, "ida")
+    finally:
+        gc.enable()
+    assert len(after_collection) >= 2
+    assert max(after_collection) <= 3

@@ -6,13 +6,14 @@ states (the algebraic rows (4.12) solved by Newton), and the rates from the rate
 and from the time derivative of equilibrium.
 
 Both solve with the positions' tangent stiffness K = dF_x/dx at fixed states.  From
-LARGE_POSITIONS positions on (docs/performance.md, "Scale"), a symmetric K is
-factorised by the preconditioner's rule -- CHOLMOD where cholespy is installed
-(CHOLMOD_POSITIONS), from PARDISO_FROM positions on, where MKL loads, PARDISO's
-Cholesky in double precision -- and otherwise with minimum degree on K^T + K
-(SuperLU's symmetric mode); the factor is kept across Newton iterations while the
-residual contracts (modified Newton), and the rates solve with the equilibrium's last
-factor (GMRES preconditioned by it, then refined) to the accuracy of a fresh solve.
+LARGE_POSITIONS positions on (docs/performance.md, "Scale"), K is factorised with
+minimum degree on K^T + K (SuperLU's symmetric mode; from PARDISO_FROM positions on,
+where MKL loads, PARDISO's Cholesky in double precision, the preconditioner's rule;
+the re-equilibration after a remodelling change by CHOLMOD below that,
+CHOLMOD_POSITIONS, the preconditioner's rule there); the factor is kept across Newton
+iterations while the residual contracts (modified Newton), and the rates solve with
+the equilibrium's last factor (GMRES preconditioned by it, then refined) to the
+accuracy of a fresh solve.
 After a remodelling change the driver passes the factor of the rebuild's equilibrium
 on to the rates (:func:`at_segment_start` ``kept``) and to IDA's first preconditioner
 setup (``_Kept`` keeps the matrix it factorised).  Below, every solve factorises K
@@ -58,11 +59,14 @@ REFINE_KRYLOV = 12           # GMRES iterations preconditioned by the kept facto
 # the step sequence, which costs about what this saves (studies/scale.py, part
 # "levers", lever "exact"; docs/performance.md, "Scale", 24 Dec, later)
 EXACT_PARDISO = True
+# the re-equilibration after a remodelling change (``equilibrium(cholesky=True)``):
 # below PARDISO's range, a symmetric K by CHOLMOD (cholespy, where installed; SuperLU
 # where K is not positive definite), the preconditioner's own rule there: at 3896
 # positions (2000 cells) its factor costs what SuperLU's does (12.5 against 12.9 ms of
-# CPU) and its solves 0.33x (0.18 against 0.55 ms), and after a remodelling change its
-# factor can serve IDA's first preconditioner setup (CondensedSolver.setup, ``offered``)
+# CPU) and its solves 0.33x (0.18 against 0.55 ms), and its factor can serve IDA's
+# first preconditioner setup (CondensedSolver.setup, ``offered``).  Not elsewhere: the
+# 2000-cell hold without remodelling took 211 IDA steps instead of 193 with it at t = 0
+# (the equilibrium's rounding; 1.67 against 1.60 s of CPU)
 CHOLMOD_POSITIONS = True
 
 
@@ -72,11 +76,12 @@ class _Kept:
     refinement x += K_f^-1 (b - K x) to REFINE_TOL (a fresh factorisation if that
     fails)."""
 
-    def __init__(self, K):
+    def __init__(self, K, cholesky=False):
+        self.cholesky = cholesky
         self._factor(K)
 
     def _factor(self, K):
-        self.lu = _factorise(K)
+        self.lu = _factorise(K, self.cholesky)
         # the matrix factorised, for another user of the factor to compare its own
         # matrix with (IDA's first preconditioner setup after a remodelling change)
         self.indptr, self.indices, self.data = K.indptr, K.indices, K.data.copy()
@@ -101,20 +106,20 @@ class _Kept:
         return self.lu.solve(b)
 
 
-def _factorise(K):
+def _factorise(K, cholesky=False):
     """A factor of K with ``solve(b)``: SuperLU with minimum degree on K^T + K from
     LARGE_POSITIONS on, COLAMD below; from condensation.PARDISO_FROM positions on,
     where MKL loads and K is symmetric, PARDISO's Cholesky in double precision
     (EXACT_PARDISO; SuperLU where PARDISO refuses K: not positive definite), below
-    that CHOLMOD's where cholespy is installed (CHOLMOD_POSITIONS; SuperLU where it
-    refuses K); RuntimeError (SciPy's) if K is singular.  K's indices are sorted in
-    place."""
+    that with ``cholesky`` CHOLMOD's where cholespy is installed (CHOLMOD_POSITIONS;
+    SuperLU where it refuses K); RuntimeError (SciPy's) if K is singular.  K's
+    indices are sorted in place."""
     n = K.shape[0]
     if n < LARGE_POSITIONS:
         return spla.splu(K)
     pardiso = EXACT_PARDISO and n >= condensation.PARDISO_FROM and mkl() is not None
-    cholmod = (not pardiso and CHOLMOD_POSITIONS and condensation.cholespy is not None
-               and n <= condensation.CHOLMOD_LIMIT)
+    cholmod = (cholesky and not pardiso and CHOLMOD_POSITIONS
+               and condensation.cholespy is not None and n <= condensation.CHOLMOD_LIMIT)
     if (pardiso or cholmod) and _symmetric(K):
         K.sort_indices()
         try:
@@ -174,10 +179,12 @@ def equilibrate(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
     return equilibrium(system, y, drive, t, tol, maxiter)[0]
 
 
-def equilibrium(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER):
+def equilibrium(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIUM_MAXITER,
+                cholesky=False):
     """:func:`equilibrate`, and the last factor of the positions' stiffness (a
     :class:`_Kept` from LARGE_POSITIONS positions on, else None) to pass to
-    :func:`at_segment_start` for the rates at the same state."""
+    :func:`at_segment_start` for the rates at the same state; ``cholesky``: a
+    symmetric K by CHOLMOD below PARDISO's range (CHOLMOD_POSITIONS)."""
     y = y.copy()
     nx = system.n_x
     if nx == 0:
@@ -196,7 +203,7 @@ def equilibrium(system, y, drive, t=0.0, tol=EQUILIBRIUM_TOL, maxiter=EQUILIBRIU
                 dx = kept.lu.solve(-r)              # modified Newton: the kept factor
             else:
                 K = system.jacobian(y, yd, drive, 0.0)[:nx, :nx].tocsc()
-                kept = _Kept(K) if keep else None
+                kept = _Kept(K, cholesky) if keep else None
                 dx = (kept.lu if keep else _factorise(K)).solve(-r)
         except RuntimeError:
             raise SolverError(f"equilibrium at t = {t:g}: the tangent stiffness is "

@@ -341,7 +341,9 @@ class Remodeller:
         self._stop("rebuild_system")
         self._start("equilibrate")
         # the last factor of the new stiffness, kept for the rates (at_stop)
-        y_new, self.factor = equilibrium(system, y_new, vector, t=t)
+        # (by the preconditioner's factorisation: its factor may serve IDA's first
+        # setup, consistent.CHOLMOD_POSITIONS)
+        y_new, self.factor = equilibrium(system, y_new, vector, t=t, cholesky=True)
         self._stop("equilibrate")
         self.topology = top
         return system, y_new, removed, added, (t, system, removed, added, lost, back,
