@@ -18,7 +18,8 @@ daetissue.dae.assembled: no graph over the bars).
 
 ``assembled_cpu_old_s`` / ``assembled_cpu_new_s``: the assembled System and its
 preconditioner by either tree (the pattern's sort, block_triplets and csc_assembler,
-24 Dec: ``--old <main checkout> --cells 2000 --out docs/figures/rebuild_timing_1224``).
+24 Dec: ``--old <this branch's parent checkout> --cells 2000 --repeats 4 --rebuilds 7
+--out docs/figures/rebuild_timing_1224``).
 """
 
 import argparse

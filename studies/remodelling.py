@@ -40,7 +40,11 @@ how often a rebuilt topology stood, by this tree (and the other one's code).
     python studies/remodelling.py --levers --counts END [--cells 2000] [--repeats 2]
 
 runs that stretch with the LEVERS flags all off, one at a time on and all on, each
-in its own process, rotated per round (docs/figures/remodelling_levers.json).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
+in its own process, rotated per round (docs/figures/remodelling_levers.json).
+
+    python studies/remodelling.py --counts END --cells 2000 --profile FILE
+
+runs that stretch by this tree in this process under cProfile (stats in FILE).  ``--quick`` runs 300 / 150 / 120 cells (a smoke test).
 """
 
 import argparse
@@ -414,6 +418,9 @@ def main(argv=None):
                              "by this tree and, with --old, the other one")
     parser.add_argument("--restart-step", type=float, default=None,
                         help="with --counts: solvers/ida.py RESTART_STEP")
+    parser.add_argument("--profile", type=Path, default=None, metavar="FILE",
+                        help="with --counts: that stretch by this tree in this "
+                             "process under cProfile, its stats written to FILE")
     parser.add_argument("--levers", action="store_true",
                         help="with --counts: the stretch with the LEVERS flags off, "
                              "one at a time and all on, REPEATS rounds "
@@ -421,6 +428,14 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.levers:
         return compare_levers(args.cells, args.counts or 1.5, args.repeats)
+    if args.profile is not None:
+        import cProfile
+
+        profile = cProfile.Profile()
+        row = profile.runcall(counts, args.cells, args.counts or 1.5, args.restart_step)
+        profile.dump_stats(str(args.profile))
+        print(json.dumps(row))
+        return
     if args.counts is not None:
         trees = [ROOT] + ([args.old] if args.old is not None else [])
         for tree in trees:
