@@ -43,10 +43,31 @@ def csc_assembler(rows, cols, src, sign, n, n_src):
     """
     diag = np.arange(n)
     keys = np.concatenate([cols * n + rows, diag * n + diag])
-    unique, inverse = np.unique(keys, return_inverse=True)
+    # a stable sort by (key, source): the triplets come in runs of ascending keys
+    # (Layout.block_triplets), which a merge sort takes as they are (at 2000 cells,
+    # 143,302 entries in 23 runs, 0.4x np.unique's quicksort), and the sources of one
+    # pattern entry ascending make A's rows sorted as they are built
+    wide = n * n * max(n_src, 1) < 2 ** 62
+    order = np.argsort(keys * n_src + np.concatenate([src, np.zeros(n, src.dtype)])
+                       if wide else keys, kind="stable")
+    ordered = keys[order]
+    first = np.empty(ordered.size, bool)
+    first[:1] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+    unique = ordered[first]
+    inverse = np.empty(keys.size, np.int64)
+    inverse[order] = np.cumsum(first) - 1
     inverse = inverse[:rows.size]
     pattern_rows = (unique % n).astype(np.int32)
     pattern_cols = (unique // n).astype(np.int32)
     indptr = np.searchsorted(pattern_cols, np.arange(n + 1)).astype(np.int32)
-    A = sp.csc_matrix((sign.astype(float), (inverse, src)), shape=(unique.size, n_src))
-    return pattern_rows, pattern_cols, indptr, A
+    # A's rows are the pattern's entries, built row-wise from the order above and
+    # transposed to CSC by counting: the matrix of SciPy's COO conversion, unsorted
+    at = order[order < rows.size]
+    counts = np.bincount(inverse, minlength=unique.size)
+    A = sp.csr_matrix((sign[at].astype(float), src[at],
+                       np.concatenate([[0], np.cumsum(counts)])),
+                      shape=(unique.size, n_src))
+    if not A.has_sorted_indices:
+        A.sort_indices()
+    return pattern_rows, pattern_cols, indptr, A.tocsc()
