@@ -8,7 +8,7 @@ matrix.  In numpy each of these is some thirty whole-array operations of a few
 microseconds; on a 20 x 20 grid (1121 bars) the solve cost 220 us and the product
 150 us a call, more than SuperLU_MT's whole-matrix solve they replace.  Here each is
 one C loop over the bars, with the same floating-point operations in the same order
-as the numpy path (no fused multiply-adds at the flags used), so the same bits:
+as the numpy path (no fused multiply-adds: ``-ffp-contract=off``), so the same bits:
 ``tests/test_condensation_loops.py`` compares them.
 
 Array layouts are those of CondensedSolver: per-bar blocks "bars last" (row, column,
@@ -128,7 +128,9 @@ def loops():
     if os.environ.get("DAETISSUE_COMPILE", "1") == "0":
         return None
     if not _LOOPS:
-        path = compile_library(SOURCE, "condensation_loops")
+        # no fused multiply-adds (the default where FMA is in the base instruction
+        # set, as on aarch64): numpy does not fuse, and the bits must be its own
+        path = compile_library(SOURCE, "condensation_loops", ["-ffp-contract=off"])
         library = None
         if path is not None:
             try:
