@@ -82,7 +82,6 @@ class Kernels:
                      ca.MX.sym("p", bar.n_params)]
         self._names = ["xi", "xj", "L0", "z", "zd", "mode", "p"]
         self._built = {}
-        self.owner = None           # the System whose per-layout inputs are filled in
 
     def get(self, kind):
         """The BufferedFunction of ``kind`` (residual, blocks, condensed, observe,
