@@ -33,7 +33,7 @@ import os
 
 import numpy as np
 
-from ..model.codegen import KERNEL_FAILED, ChunkLoop, chunk_loop, compile_library
+from ..model.codegen import KERNEL_FAILED, ChunkLoop, address, c_library, chunk_loop
 
 COMPILED_RESIDUAL = True    # off: the numpy path (the switch of the old/new comparison)
 FINITE = -1                 # the C call's return when every row is finite
@@ -146,26 +146,11 @@ class _Residual(ctypes.Structure):
                 + [("force_control", _L), ("u", _L), ("sign", ctypes.c_double)])
 
 
-_FUNCTION = []              # [assembled_residual's ctypes function or None], once built
-
-
 def residual_function():
     """SOURCE's ``assembled_residual`` (ctypes), or None where it cannot be built."""
-    if not _FUNCTION:
-        library = compile_library(SOURCE, "assembled_residual", FLAGS)
-        fn = None
-        if library is not None:
-            try:
-                fn = ctypes.CDLL(str(library)).assembled_residual
-                fn.argtypes, fn.restype = [_P], _L
-            except OSError:                     # pragma: no cover - a broken cache
-                fn = None
-        _FUNCTION.append(fn)
-    return _FUNCTION[0]
-
-
-def _address(array):
-    return array.ctypes.data
+    library = c_library(SOURCE, "assembled_residual", {"assembled_residual": ([_P], _L)},
+                        FLAGS)
+    return None if library is None else library.assembled_residual
 
 
 class CompiledResidual:
@@ -201,18 +186,18 @@ class CompiledResidual:
         st.nb, st.dim, st.nz, st.nsw, st.n_x = nb, dim, nz, assembly.nsw, L.n_x
         st.n_params = inputs["p"].size
         for name in ("y", "yd", "drive", "mode", "p"):
-            setattr(st, name, _address(inputs[name]))
-        st.out = _address(out)
+            setattr(st, name, address(inputs[name]))
+        st.out = address(out)
         for e, (unknown, start, driven, D) in enumerate(ends):
-            st.unknown[e], st.start[e] = _address(unknown), _address(start)
-            st.n_driven[e], st.driven[e], st.D[e] = driven.size, _address(driven), \
-                _address(D)
+            st.unknown[e], st.start[e] = address(unknown), address(start)
+            st.n_driven[e], st.driven[e], st.D[e] = driven.size, address(driven), \
+                address(D)
         for name, array in arrays.items():
-            setattr(st, name, _address(array))
-        st.x_slot[0], st.x_slot[1] = _address(kin["xi"]), _address(kin["xj"])
+            setattr(st, name, address(array))
+        st.x_slot[0], st.x_slot[1] = address(kin["xi"]), address(kin["xj"])
         for name in ("L0", "z", "zd", "mode", "p"):
-            setattr(st, f"{name}_slot", _address(kin[name]))
-        st.G, st.R = _address(G), _address(R)
+            setattr(st, f"{name}_slot", address(kin[name]))
+        st.G, st.R = address(G), address(R)
         st.force_control = int(s.force_control)
         st.u = int(L.u_index) if s.force_control else 0
         st.sign = float(s.sign)

@@ -44,7 +44,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import SolverError
-from ..model.codegen import BufferedFunction, mapped
+from ..model.codegen import BufferedFunction, address, mapped
 from . import condensation_loops
 from .assembly import csc_assembler, dm
 
@@ -701,11 +701,10 @@ class CondensedSolver:
 
     def _product_compiled(self, d, out, scale):
         """:meth:`product` by the compiled loop (the same operations, the same bits)."""
-        at = condensation_loops.address
         head, tail = self._loop_args["product"]
         d = _contiguous(d)
         target = out if _writable_contiguous(out) else np.empty(out.shape)
-        self._loops.condensed_product(*head, at(d), scale, *tail, at(target))
+        self._loops.condensed_product(*head, address(d), scale, *tail, address(target))
         if target is not out:
             out[:] = target
 
@@ -778,14 +777,13 @@ class CondensedSolver:
 
     def _solve_compiled(self, r, out):
         """:meth:`solve` by the compiled loops (the same operations, the same bits)."""
-        at = condensation_loops.address
         (reduce_head, reduce_tail), back_head = self._loop_args["solve"]
-        self._loops.condensed_reduce(*reduce_head, at(_contiguous(r)), *reduce_tail)
+        self._loops.condensed_reduce(*reduce_head, address(_contiguous(r)), *reduce_tail)
         dx = _contiguous(self.lu.solve(self._rhs)) if self.system.n_x else self._rhs
         # the C loop writes n values from out's address: a strided or foreign view
         # (not IDA's own vector) takes a copy
         target = out if _writable_contiguous(out) else np.empty(out.shape)
-        self._loops.condensed_back(*back_head, at(dx), at(self._v), at(target))
+        self._loops.condensed_back(*back_head, address(dx), address(self._v), address(target))
         if target is not out:
             out[:] = target
         return out
@@ -793,7 +791,7 @@ class CondensedSolver:
     def _bind_loops(self):
         """The compiled loops' fixed arguments at this setup (sizes and the addresses of
         its blocks and buffers): the calls then convert only their vectors."""
-        s, at = self.system, condensation_loops.address
+        s, at = self.system, address
         sizes = (s.nb, s.nz, s.dim, s.n_x)
         gj, gi = (at(g) for g in self._ends)
         ap, ac, av = (at(a) for a in self._A_csr)

@@ -23,7 +23,7 @@ import os
 
 import numpy as np
 
-from ..model.codegen import compile_library
+from ..model.codegen import c_library
 
 SOURCE = r"""
 typedef long long ll;
@@ -41,6 +41,17 @@ static double row_dot(const ll* p, const ll* c, const double* v, const double* x
   return s;
 }
 
+/* coupled = Gz v per bar (Gz: dim x nz x nb, v: nz x nb), bar-major (nb x dim) */
+static void couple(ll nb, ll nz, ll dim, const double* Gz, const double* v,
+                   double* coupled) {
+  for (ll a = 0; a < dim; ++a)
+    for (ll b = 0; b < nb; ++b) {
+      double s = 0.0;
+      for (ll j = 0; j < nz; ++j) s += Gz[(a * nz + j) * nb + b] * v[j * nb + b];
+      coupled[b * dim + a] = s;
+    }
+}
+
 /* v = Rz^-1 r_z per bar (Wz holds Rz^-1), coupled = Gz v (bar-major), and the reduced
    right-hand side rhs = r_x - A coupled (row u weighted by u_scale, u < 0: none) */
 void condensed_reduce(ll nb, ll nz, ll dim, ll nx, const double* Wz, const double* Gz,
@@ -55,12 +66,7 @@ void condensed_reduce(ll nb, ll nz, ll dim, ll nx, const double* Wz, const doubl
       v[i * nb + b] = s;
     }
   if (!nx) return;
-  for (ll a = 0; a < dim; ++a)
-    for (ll b = 0; b < nb; ++b) {
-      double s = 0.0;
-      for (ll j = 0; j < nz; ++j) s += Gz[(a * nz + j) * nb + b] * v[j * nb + b];
-      coupled[b * dim + a] = s;
-    }
+  couple(nb, nz, dim, Gz, v, coupled);
   for (ll row = 0; row < nx; ++row) {
     double f = row_dot(ap, ac, av, coupled, row);
     rhs[row] = r[row] - (row == u ? u_scale * f : f);
@@ -97,12 +103,7 @@ void condensed_product(ll nb, ll nz, ll dim, ll nx, const double* Rz, const doub
         double m = motion(d, nx, gj + a * nb, gi + a * nb, b);
         for (ll i = 0; i < nz; ++i) w[i * nb + b] += Wx[(i * dim + a) * nb + b] * m;
       }
-    for (ll a = 0; a < dim; ++a)
-      for (ll b = 0; b < nb; ++b) {
-        double s = 0.0;
-        for (ll j = 0; j < nz; ++j) s += Gz[(a * nz + j) * nb + b] * w[j * nb + b];
-        coupled[b * dim + a] = s;
-      }
+    couple(nb, nz, dim, Gz, w, coupled);
     for (ll row = 0; row < nx; ++row) {
       double f = row_dot(ap, ac, av, coupled, row);
       if (row == u) f *= u_scale;
@@ -118,7 +119,12 @@ void condensed_product(ll nb, ll nz, ll dim, ll nx, const double* Rz, const doub
 }
 """
 
-_LOOPS = []             # [the library or None], once built
+# arguments as Python ints (sizes, addresses) and floats: ctypes converts those
+# without the per-call objects of ``ndarray.ctypes``
+_L, _V, _D = ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double
+FUNCTIONS = {"condensed_reduce": ([_L] * 4 + [_V] * 8 + [_L, _D, _V], None),
+             "condensed_back": ([_L] * 4 + [_V] * 6, None),
+             "condensed_product": ([_L] * 4 + [_V] * 11 + [_L, _D, _V, _D] + [_V] * 3, None)}
 
 
 def loops():
@@ -127,33 +133,9 @@ def loops():
     DAETISSUE_COMPILE=0)."""
     if os.environ.get("DAETISSUE_COMPILE", "1") == "0":
         return None
-    if not _LOOPS:
-        # no fused multiply-adds (the default where FMA is in the base instruction
-        # set, as on aarch64): numpy does not fuse, and the bits must be its own
-        path = compile_library(SOURCE, "condensation_loops", ["-ffp-contract=off"])
-        library = None
-        if path is not None:
-            try:
-                library = ctypes.CDLL(str(path))
-            except OSError:                     # pragma: no cover - a broken cache
-                library = None
-        if library is not None:
-            # arguments as Python ints (sizes, addresses) and floats: ctypes converts
-            # those without the per-call objects of ``ndarray.ctypes``
-            L, V, D = ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double
-            for name, types in (("condensed_reduce", [L] * 4 + [V] * 8 + [L, D, V]),
-                                ("condensed_back", [L] * 4 + [V] * 6),
-                                ("condensed_product", [L] * 4 + [V] * 11 + [L, D, V, D]
-                                 + [V] * 3)):
-                function = getattr(library, name)
-                function.restype, function.argtypes = None, types
-        _LOOPS.append(library)
-    return _LOOPS[0]
-
-
-def address(a):
-    """The address of a contiguous numpy array, for the C calls."""
-    return a.ctypes.data
+    # no fused multiply-adds (the default where FMA is in the base instruction set, as
+    # on aarch64): numpy does not fuse, and the bits must be its own
+    return c_library(SOURCE, "condensation_loops", FUNCTIONS, ["-ffp-contract=off"])
 
 
 def csr(A):

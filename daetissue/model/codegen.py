@@ -82,7 +82,7 @@ int run_chunks(kernel_t f, const double** arg, double** res, long long* iw, doub
   return status | jobs[0].status;
 }
 """
-_LOOP = []              # [the loop's ctypes function or None], once built
+_LIBRARIES = {}         # (name, source hash) -> a loaded C library or None (c_library)
 KERNEL_FAILED = "a compiled kernel failed"
 
 
@@ -196,20 +196,39 @@ def compile_library(source, name, extra=(), salt=""):
     return library
 
 
+def c_library(source, name, functions, extra=()):
+    """``source`` compiled (compile_library, with the flags ``extra``) and loaded by
+    ctypes, once per process, its functions typed: ``functions`` maps each name to
+    (argtypes or None, restype).  None where it cannot be built or loaded."""
+    key = (name, _key(source, extra, ""))
+    if key not in _LIBRARIES:
+        path = compile_library(source, name, extra)
+        library = None
+        if path is not None:
+            try:
+                library = ctypes.CDLL(str(path))
+            except OSError:                     # pragma: no cover - a broken cache
+                library = None
+        if library is not None:
+            for function_name, (argtypes, restype) in functions.items():
+                function = getattr(library, function_name)
+                function.restype = restype
+                if argtypes is not None:
+                    function.argtypes = argtypes
+        _LIBRARIES[key] = library
+    return _LIBRARIES[key]
+
+
+def address(array):
+    """The address of a contiguous numpy array, for a C call through ctypes."""
+    return array.ctypes.data
+
+
 def chunk_loop():
     """The C loop over chunks (LOOP_SOURCE, ctypes), or None where it cannot be built."""
-    if not _LOOP:
-        library = compile_library(LOOP_SOURCE % {"threads": MAX_THREADS}, "chunk_loop",
-                                  ["-pthread"])
-        loop = None
-        if library is not None:
-            try:
-                loop = ctypes.CDLL(str(library)).run_chunks
-                loop.restype = ctypes.c_int
-            except OSError:                     # pragma: no cover - a broken cache
-                loop = None
-        _LOOP.append(loop)
-    return _LOOP[0]
+    library = c_library(LOOP_SOURCE % {"threads": MAX_THREADS}, "chunk_loop",
+                        {"run_chunks": (None, ctypes.c_int)}, ["-pthread"])
+    return None if library is None else library.run_chunks
 
 
 def threads_for(slots):
