@@ -612,13 +612,10 @@ class CondensedSolver:
         new = False
         if nx and self.factored is None and offered is not None \
                 and np.array_equal(offered.indptr, con.indptr) \
-                and np.array_equal(offered.indices, con.rows):
-            self.factored = offered.data
-            if self._close(Kc_data):
-                self.lu, new = offered.lu, True
-                self.adopted += 1
-            else:
-                self.factored = None
+                and np.array_equal(offered.indices, con.rows) \
+                and self._close(Kc_data, offered.data):
+            self.lu, self.factored, new = offered.lu, offered.data, True
+            self.adopted += 1
         if nx and not self._close(Kc_data):
             self.factored = None            # until the factorisation succeeds
             self.lu = self.factor(Kc_data.copy())
@@ -715,9 +712,10 @@ class CondensedSolver:
         np.take(ext, i, out=at_i, mode="clip")
         return at_j, at_i
 
-    def _close(self, data):
-        """Whether the factor in use is that of a matrix within REFACTOR_TOL of ``data``."""
-        old = self.factored
+    def _close(self, data, old=None):
+        """Whether the factor in use (or the matrix with CSC data ``old``) is that of a
+        matrix within REFACTOR_TOL of ``data``."""
+        old = self.factored if old is None else old
         if old is None or REFACTOR_TOL <= 0:
             return False
         scale = np.abs(data).max()
