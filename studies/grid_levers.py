@@ -71,6 +71,7 @@ CONFIGURATIONS = [
 def run(scene, reference, configuration, rtol):
     """One run: (CPU s, wall s, steps, residuals, preconditioner solves, force error)."""
     _, solver, jv, compiled, positions_atol = configuration
+    saved = ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL
     ida.JV_PRODUCT, condensation.COMPILED_LOOPS = jv, compiled
     ida.POSITIONS_ATOL = positions_atol
     try:
@@ -78,8 +79,7 @@ def run(scene, reference, configuration, rtol):
         r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver)
         cpu, wall = time.process_time() - cpu, time.perf_counter() - start
     finally:
-        ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL = \
-            "difference", True, 1.0
+        ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL = saved
     error = (bench.force_error(r.force, reference) if r.success and reference is not None
              else float("nan"))
     return cpu, wall, r.steps, r.residual_evals, \
@@ -94,42 +94,35 @@ def recovery_scene(n):
 
 
 def split(scene, configuration, rtol):
-    """({callback: CPU s}, the run's CPU s, its steps) for one run of ``configuration``
-    with its callbacks timed: the rest is IDA's own work, scikit-sundae's wrapping, the
-    build, the consistent start and the outputs."""
-    import inspect
+    """({callback: wall s}, the run's wall s, its steps) for one run of
+    ``configuration`` with its callbacks timed (by the integrator's own timer,
+    daetissue.solvers.ida._timed): the rest is IDA's own work, scikit-sundae's
+    wrapping, the build, the consistent start and the outputs."""
+    from collections import defaultdict
+
     from daetissue.solvers import _sundials
+    from daetissue.solvers.ida import _timed
 
-    spent = {}
-
-    def timed(fn, key):
-        def wrapped(*args):
-            start = time.process_time()
-            fn(*args)
-            spent[key] = spent.get(key, 0.0) + time.process_time() - start
-        wrapped.__signature__ = inspect.signature(fn)
-        for attribute in ("terminal", "direction"):
-            if hasattr(fn, attribute):
-                setattr(wrapped, attribute, getattr(fn, attribute))
-        return wrapped
-
+    spent = defaultdict(float)
     saved = _sundials.preconditioner, _sundials.jacobian_product, _sundials.make_ida
     precondition, product, make = saved
 
     def make_timed(resfn, **options):
         if options.get("jacfn") is not None:
-            options["jacfn"] = timed(options["jacfn"], "jacobian")
-        return make(timed(resfn, "residual"), **options)
+            options["jacfn"] = _timed(options["jacfn"], spent, "jacobian")
+        return make(_timed(resfn, spent, "residual"), **options)
 
     _sundials.preconditioner = lambda setup, solve: precondition(
-        timed(setup, "preconditioner setup"), timed(solve, "preconditioner solve"))
-    _sundials.jacobian_product = lambda setup, solve: product(setup, timed(solve, "product"))
+        _timed(setup, spent, "preconditioner setup"),
+        _timed(solve, spent, "preconditioner solve"))
+    _sundials.jacobian_product = lambda setup, solve: product(
+        setup, _timed(solve, spent, "product"))
     _sundials.make_ida = make_timed
     try:
-        cpu, _, steps = run(scene, None, configuration, rtol)[:3]
+        _, wall, steps = run(scene, None, configuration, rtol)[:3]
     finally:
         _sundials.preconditioner, _sundials.jacobian_product, _sundials.make_ida = saved
-    return spent, cpu, steps
+    return spent, wall, steps
 
 
 def floor(out, sizes=(10, 2886, 10000)):
@@ -255,12 +248,12 @@ def write_split(out, scene, chosen, rtol):
     run(scene, None, chosen[0], rtol)
     rows = []
     for c in chosen:
-        spent, cpu, steps = split(scene, c, rtol)
-        row = dict(configuration=c[0], rtol=rtol, cpu_s=cpu, steps=steps, **{
+        spent, wall, steps = split(scene, c, rtol)
+        row = dict(configuration=c[0], rtol=rtol, wall_s=wall, steps=steps, **{
             f"{key}_s": spent.get(key, 0.0) for key in (
                 "residual", "jacobian", "preconditioner setup", "preconditioner solve",
                 "product")})
-        row["rest_s"] = cpu - sum(spent.values())
+        row["rest_s"] = wall - sum(spent.values())
         row["rest_us_per_step"] = 1e6 * row["rest_s"] / steps
         rows.append(row)
         print(", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
