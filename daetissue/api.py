@@ -22,6 +22,7 @@ from .scene.writing import resolved, toml_text
 from .solvers import _sundials
 from .solvers.driver import run_protocol, without_unknowns
 from .solvers.casadi_ida import CompiledIDA, choose_engine
+from .solvers.native import NativeIDA
 from .solvers.ida import IDA
 from .solvers.sensitivity import SegmentSensitivities
 from .solvers.staggered import sensitivity_integrator
@@ -237,7 +238,7 @@ def _with_sensitivities(result, integrator, recorder):
 def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=None,
                 sensitivity_method=None):
     """The integrator of ``opts["method"]`` with its options (``opts["engine"]``
-    resolved: "casadi" or "scikit-sundae")."""
+    resolved: "casadi", "native" or "scikit-sundae")."""
     if sensitivities is not None:
         if system.n == 0:
             raise DaetissueError("sensitivities: the scene has no unknowns to "
@@ -253,7 +254,7 @@ def _integrator(system, recorder, opts, profile, sensitivities=None, error_test=
                                       switching=opts["switching"], profile=profile,
                                       engine=opts.get("engine", "scikit-sundae"))
     if opts["method"] == "ida":
-        engine = CompiledIDA if opts["engine"] == "casadi" else IDA
+        engine = {"casadi": CompiledIDA, "native": NativeIDA}.get(opts["engine"], IDA)
         return engine(system, recorder, rtol=opts["rtol"], atol=opts["atol"],
                       max_steps=opts["max_steps"], switching=opts["switching"],
                       profile=profile, linear_solver=opts["linear_solver"])

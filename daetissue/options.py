@@ -12,7 +12,7 @@ from .errors import SceneError
 METHODS = ("ida", "theta")                              # integrators
 SWITCHING = ("continuous", "recorded", "exact")         # porosity-switch treatments
 LINEAR_SOLVERS = ("auto", "dense", "sparse", "condensed")   # IDA's linear algebra
-ENGINES = ("auto", "scikit-sundae", "casadi")           # who calls IDA's residual
+ENGINES = ("auto", "scikit-sundae", "casadi", "native")  # who calls IDA's residual
 PROBES = ("signal", "linear")                           # where the moduli come from
 SHAPES = ("rect", "disc")                               # synthetic tissues
 PACKINGS = ("hex", "random")

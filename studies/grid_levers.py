@@ -15,7 +15,16 @@ rtol 1e-11:
   (1 + cj / cj_setup) / 2 (ida.JV_PRODUCT "scaled": one condensed solve and no
   residual per Newton iteration);
 - ``... positions atol xK``: the positions' absolute tolerance K times atol
-  (ida.POSITIONS_ATOL).
+  (ida.POSITIONS_ATOL);
+- ``native, ...``: the same through IDA stepped from C (daetissue.solvers.native, the
+  engine "auto" takes for assembled systems), bit-identical to the configuration of
+  the same name through scikit-sundae, and its own levers: SuperLU_MT's minimum degree
+  ordering on A' + A (``ordering A'+A``, native.SUPERLU_ORDERING) and the positions
+  out of IDA's error test (``positions suppressed``, IDASetSuppressAlg,
+  native.SUPPRESS_ALGEBRAIC).
+
+The configurations without "native" run through scikit-sundae (engine
+"scikit-sundae").
 
 With ``--lsoda`` SciPy's LSODA on the reduced ODE runs once at each rtol in the same
 process, for the ratio.  Writes docs/figures/grid_levers.csv (or --out).
@@ -54,32 +63,50 @@ sys.path.insert(0, str(ROOT / "studies"))
 import daetissue  # noqa: E402
 from daetissue.apps import bench  # noqa: E402
 from daetissue.dae import condensation  # noqa: E402
-from daetissue.solvers import ida  # noqa: E402
+from daetissue.solvers import ida, native  # noqa: E402
 from work_precision import scene_grid  # noqa: E402
 
-# (name, linear solver, JV_PRODUCT, compiled loops, positions' atol factor)
+# (name, linear solver, JV_PRODUCT, compiled loops, positions' atol factor, engine,
+#  the native engine's module constants)
+SKSUNDAE, NATIVE = "scikit-sundae", "native"
 CONFIGURATIONS = [
-    ("sparse", "sparse", "difference", True, 1.0),
-    ("condensed, numpy loops", "condensed", "difference", False, 1.0),
-    ("condensed", "condensed", "difference", True, 1.0),
-    ("condensed, scaled", "condensed", "scaled", True, 1.0),
-    ("sparse, positions atol x100", "sparse", "difference", True, 100.0),
-    ("condensed, scaled, positions atol x100", "condensed", "scaled", True, 100.0),
+    ("sparse", "sparse", "difference", True, 1.0, SKSUNDAE, {}),
+    ("condensed, numpy loops", "condensed", "difference", False, 1.0, SKSUNDAE, {}),
+    ("condensed", "condensed", "difference", True, 1.0, SKSUNDAE, {}),
+    ("condensed, scaled", "condensed", "scaled", True, 1.0, SKSUNDAE, {}),
+    ("sparse, positions atol x100", "sparse", "difference", True, 100.0, SKSUNDAE, {}),
+    ("condensed, scaled, positions atol x100", "condensed", "scaled", True, 100.0,
+     SKSUNDAE, {}),
+    ("native, sparse", "sparse", "difference", True, 1.0, NATIVE, {}),
+    ("native, sparse, ordering A'+A", "sparse", "difference", True, 1.0, NATIVE,
+     {"SUPERLU_ORDERING": 2}),
+    ("native, condensed", "condensed", "difference", True, 1.0, NATIVE, {}),
+    ("native, condensed, scaled", "condensed", "scaled", True, 1.0, NATIVE, {}),
+    ("native, sparse, positions suppressed", "sparse", "difference", True, 1.0, NATIVE,
+     {"SUPPRESS_ALGEBRAIC": True}),
+    ("native, condensed, scaled, positions suppressed", "condensed", "scaled", True, 1.0,
+     NATIVE, {"SUPPRESS_ALGEBRAIC": True}),
 ]
 
 
 def run(scene, reference, configuration, rtol):
     """One run: (CPU s, wall s, steps, residuals, preconditioner solves, force error)."""
-    _, solver, jv, compiled, positions_atol = configuration
+    _, solver, jv, compiled, positions_atol, engine, constants = configuration
     saved = ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL
+    saved_native = {k: getattr(native, k) for k in constants}
     ida.JV_PRODUCT, condensation.COMPILED_LOOPS = jv, compiled
     ida.POSITIONS_ATOL = positions_atol
+    for k, v in constants.items():
+        setattr(native, k, v)
     try:
         start, cpu = time.perf_counter(), time.process_time()
-        r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver)
+        r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver,
+                               engine=engine)
         cpu, wall = time.process_time() - cpu, time.perf_counter() - start
     finally:
         ida.JV_PRODUCT, condensation.COMPILED_LOOPS, ida.POSITIONS_ATOL = saved
+        for k, v in saved_native.items():
+            setattr(native, k, v)
     error = (bench.force_error(r.force, reference) if r.success and reference is not None
              else float("nan"))
     return cpu, wall, r.steps, r.residual_evals, \

@@ -85,9 +85,10 @@ _SOLVER = {
                       "scene's [solver] linear_solver, else "
                       f"{SOLVER_DEFAULTS['linear_solver']}: chosen by size)"),
     "engine": ({"choices": ENGINES}, "who calls IDA's residual: scikit-sundae's Python "
-               "callbacks or CasADi's IDAS plugin, from C (default: the scene's [solver] "
-               f"engine, else {SOLVER_DEFAULTS['engine']}: CasADi's where the run allows "
-               "it and the system is small)"),
+               "callbacks, CasADi's IDAS plugin, or IDA stepped from C by daetissue "
+               "(native) (default: the scene's [solver] engine, else "
+               f"{SOLVER_DEFAULTS['engine']}: CasADi's for small systems, native for "
+               "assembled ones, where the run allows it)"),
     "every": ({"type": _positive}, "output interval, s (default: the scene's [output] "
               "every or times)"),
 }

@@ -649,19 +649,24 @@ class CondensedSolver:
         argument without a triangular solve, and each Newton iteration costs one
         solve, no difference-quotient residual (studies/scale.py, part "jv").  IDA's
         "scaled" product (ida.JV_PRODUCT) passes ``scale`` = (1 + cj / cj_setup) / 2."""
-        nz = self.system.nz
-        if self._Rz is None:
-            self._Rz = (np.ascontiguousarray(np.linalg.inv(self.Wz.transpose(2, 0, 1))
-                                             .transpose(1, 2, 0)) if nz else self.Wz)
+        self.bind_product()
         if self._loops is not None:
-            if "product" not in self._loop_args:
-                self._bind_loops()
             self._product_compiled(d, out, scale)
         else:
             self._product_numpy(d, out, scale)
         # P^-1 (scale P d) = d / scale: what solve returns for this vector
         self._memo = (out.copy(), d / scale if scale != 1.0 else d.copy())
         return out
+
+    def bind_product(self):
+        """Rz = Wz^-1 per bar for :meth:`product`, once per setup, and the compiled
+        product's arguments bound (daetissue.solvers.native calls the loop itself)."""
+        if self._Rz is None:
+            self._Rz = (np.ascontiguousarray(np.linalg.inv(self.Wz.transpose(2, 0, 1))
+                                             .transpose(1, 2, 0)) if self.system.nz
+                        else self.Wz)
+        if self._loops is not None and "product" not in self._loop_args:
+            self._bind_loops()
 
     def _product_numpy(self, d, out, scale):
         """:meth:`product` by numpy's whole-array operations (the reference)."""

@@ -305,14 +305,25 @@ class CompiledIDA(IDA):
 
 def choose_engine(system, opts, profile=False, sensitivities=None,
                   sensitivity_method=None):
-    """"casadi" or "scikit-sundae" for a run with the resolved [solver] ``opts``.
+    """"casadi", "native" or "scikit-sundae" for a run with the resolved [solver]
+    ``opts``.
 
     "auto" takes CasADi's IDAS for systems of at most AUTO_LIMIT unknowns that it can
-    integrate (:func:`compiled_refusal`), with or without sensitivities; "casadi"
-    asked for where it cannot is refused in one line saying why (DaetissueError)."""
+    integrate (:func:`compiled_refusal`), with or without sensitivities, and IDA
+    stepped from C (daetissue.solvers.native) for larger ones it can take
+    (:func:`daetissue.solvers.native.refusal`); "casadi" or "native" asked for where
+    it cannot run is refused in one line saying why (DaetissueError)."""
     choice = opts.get("engine", "auto")
     if choice == "scikit-sundae":
         return choice
+    if choice == "native" or (choice == "auto" and system.n > AUTO_LIMIT):
+        from . import native
+        reason = native.refusal(system, opts, profile, sensitivities)
+        if reason is None:
+            return "native"
+        if choice == "native":
+            raise DaetissueError(f"engine 'native': {reason}; use engine 'auto' or "
+                                 "'scikit-sundae'")
     if choice == "auto" and system.n > AUTO_LIMIT:
         # with sensitivities too: from a 3 x 3 grid (30 unknowns) on, the positions'
         # sensitivities, algebraic and out of IDAS's error test, are interpolated to the
