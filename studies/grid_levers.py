@@ -21,7 +21,10 @@ rtol 1e-11:
   the same name through scikit-sundae, and its own levers: SuperLU_MT's minimum degree
   ordering on A' + A (``ordering A'+A``, native.SUPERLU_ORDERING) and the positions
   out of IDA's error test (``positions suppressed``, IDASetSuppressAlg,
-  native.SUPPRESS_ALGEBRAIC).
+  native.SUPPRESS_ALGEBRAIC), each on every segment (native.OSCILLATION off);
+  ``native, auto``: the engine's default (linear_solver "auto": the condensed path,
+  with the scaled product and the positions out of the error test on oscillating
+  segments, native.OSCILLATION).
 
 The configurations without "native" run through scikit-sundae (engine
 "scikit-sundae").
@@ -69,6 +72,7 @@ from work_precision import scene_grid  # noqa: E402
 # (name, linear solver, JV_PRODUCT, compiled loops, positions' atol factor, engine,
 #  the native engine's module constants)
 SKSUNDAE, NATIVE = "scikit-sundae", "native"
+FIXED = {"OSCILLATION": None}       # the same options on every segment
 CONFIGURATIONS = [
     ("sparse", "sparse", "difference", True, 1.0, SKSUNDAE, {}),
     ("condensed, numpy loops", "condensed", "difference", False, 1.0, SKSUNDAE, {}),
@@ -77,15 +81,20 @@ CONFIGURATIONS = [
     ("sparse, positions atol x100", "sparse", "difference", True, 100.0, SKSUNDAE, {}),
     ("condensed, scaled, positions atol x100", "condensed", "scaled", True, 100.0,
      SKSUNDAE, {}),
-    ("native, sparse", "sparse", "difference", True, 1.0, NATIVE, {}),
+    ("native, sparse", "sparse", "difference", True, 1.0, NATIVE, FIXED),
     ("native, sparse, ordering A'+A", "sparse", "difference", True, 1.0, NATIVE,
-     {"SUPERLU_ORDERING": 2}),
-    ("native, condensed", "condensed", "difference", True, 1.0, NATIVE, {}),
-    ("native, condensed, scaled", "condensed", "scaled", True, 1.0, NATIVE, {}),
+     dict(FIXED, SUPERLU_ORDERING=2)),
+    ("native, condensed", "condensed", "difference", True, 1.0, NATIVE, FIXED),
+    ("native, condensed, scaled", "condensed", "scaled", True, 1.0, NATIVE, FIXED),
     ("native, sparse, positions suppressed", "sparse", "difference", True, 1.0, NATIVE,
-     {"SUPPRESS_ALGEBRAIC": True}),
+     dict(FIXED, SUPPRESS_ALGEBRAIC=True)),
+    ("native, condensed, positions suppressed", "condensed", "difference", True, 1.0,
+     NATIVE, dict(FIXED, SUPPRESS_ALGEBRAIC=True)),
     ("native, condensed, scaled, positions suppressed", "condensed", "scaled", True, 1.0,
-     NATIVE, {"SUPPRESS_ALGEBRAIC": True}),
+     NATIVE, dict(FIXED, SUPPRESS_ALGEBRAIC=True)),
+    # the engine's default: linear_solver "auto" -> condensed, and on oscillating
+    # segments the scaled product with the positions out of the error test
+    ("native, auto", "auto", "difference", True, 1.0, NATIVE, {}),
 ]
 
 

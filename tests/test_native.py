@@ -48,7 +48,9 @@ def test_the_struct_is_laid_out_as_ctypes_reads_it():
                                              ("condensed", "scaled")])
 def test_native_steps_are_scikit_sundaes_to_the_bit(protocol, linear, product,
                                                     monkeypatch):
+    # with scikit-sundae's options on every segment (native.OSCILLATION off)
     monkeypatch.setattr(ida, "JV_PRODUCT", product)
+    monkeypatch.setattr(native, "OSCILLATION", None)
     scene = _grid(protocol)
     ours = daetissue.simulate(scene, linear_solver=linear, keep_state=True)
     theirs = daetissue.simulate(scene, linear_solver=linear, keep_state=True,
@@ -70,28 +72,51 @@ def test_native_steps_are_scikit_sundaes_to_the_bit(protocol, linear, product,
 
 
 @needs_native
-def test_another_ordering_and_the_positions_out_of_the_error_test_stay_accurate(
-        monkeypatch):
-    # the levers change IDA's steps, not the answer: against a tight reference
+def test_the_levers_and_the_default_policy_change_the_steps_not_the_answer(monkeypatch):
+    # against a tight reference, each within ten times rtol of the force's scale, as
+    # scikit-sundae's path: SuperLU_MT's other ordering, the positions out of the
+    # error test, and the default under this engine (the condensed path, with the
+    # scaled product and the positions out of the error test while it oscillates)
     scene = _grid(STRETCH)
     reference = daetissue.simulate(scene, rtol=1e-10, atol=1e-13, engine="scikit-sundae")
-    plain = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, linear_solver="sparse")
-    error = np.abs(plain.force - reference.force).max()
+    bound = 10 * 1e-6 * np.abs(reference.force).max()
+    plain = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, engine="scikit-sundae")
+    assert np.abs(plain.force - reference.force).max() < bound
+    runs = {"default": daetissue.simulate(scene, rtol=1e-6, atol=1e-9)}
     for name, value in (("SUPERLU_ORDERING", 2), ("SUPPRESS_ALGEBRAIC", True)):
         with monkeypatch.context() as m:
             m.setattr(native, name, value)
-            lever = daetissue.simulate(scene, rtol=1e-6, atol=1e-9,
-                                       linear_solver="sparse")
-        assert lever.success and lever.stats["engine"] == "native"
-        assert not np.array_equal(lever.force, plain.force), name
-        assert np.abs(lever.force - reference.force).max() < 10 * max(error, 1e-7), name
+            runs[name] = daetissue.simulate(scene, rtol=1e-6, atol=1e-9,
+                                            linear_solver="sparse")
+    assert runs["default"].stats["linear_solver"] == "condensed"
+    for name, run in runs.items():
+        assert run.success and run.stats["engine"] == "native", name
+        assert run.steps != plain.steps or not np.array_equal(run.force, plain.force)
+        assert np.abs(run.force - reference.force).max() < bound, name
+
+
+def test_the_segments_options_follow_the_oscillation(monkeypatch):
+    from daetissue.dae.drive import SegmentDrive
+    from daetissue.scene.protocol import Segment
+
+    def drive(amplitude):
+        return SegmentDrive(Segment(t0=0.0, t1=1.0, value0=0.0, rate=0.1,
+                                    amplitude=amplitude, omega=4.7), 1.0, 1.0)
+
+    assert native.segment_options(drive(0.001), "condensed") == native.OSCILLATION
+    assert native.segment_options(drive(0.0), "condensed") == (ida.JV_PRODUCT, False)
+    assert native.segment_options(drive(0.001), "sparse") == (ida.JV_PRODUCT, False)
+    monkeypatch.setattr(native, "OSCILLATION", None)
+    monkeypatch.setattr(native, "SUPPRESS_ALGEBRAIC", True)
+    assert native.segment_options(drive(0.001), "condensed") == (ida.JV_PRODUCT, True)
 
 
 @needs_native
 def test_a_failure_is_said_by_scikit_sundaes_path_with_what_was_reached():
     scene = _grid(STRETCH, every=0.5)
-    a = daetissue.simulate(scene, max_steps=40)
-    b = daetissue.simulate(scene, max_steps=40, engine="scikit-sundae")
+    a = daetissue.simulate(scene, max_steps=40, linear_solver="sparse")
+    b = daetissue.simulate(scene, max_steps=40, linear_solver="sparse",
+                           engine="scikit-sundae")
     assert not a.success and not b.success
     assert a.stats["engine"] == "native" and a.stats["engine_fallbacks"] == 1
     assert "more than max_steps = 40 steps between two output times" in a.message
@@ -156,5 +181,5 @@ def test_auto_takes_native_for_an_assembled_grid_and_not_for_a_small_one():
     big = daetissue.simulate(_grid({"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 1.0}))
     small = daetissue.simulate(daetissue.scene_from_dict(grid_scene(
         POROUS_TISSUE, {"strain": [[0.0, 0.0], [1.0, 0.05]], "end": 1.0}, 6, 6)))
-    assert big.stats["engine"] == "native"
+    assert big.stats["engine"] == "native" and big.stats["linear_solver"] == "condensed"
     assert small.stats["engine"] == "scikit-sundae"

@@ -37,7 +37,6 @@ fails, exactly as without this engine (``summary.json``: ``engine_fallbacks``).
 
 import ctypes
 import glob
-import math
 import os
 from pathlib import Path
 import re
@@ -46,7 +45,6 @@ import numpy as np
 
 from ..dae import condensation_loops
 from ..dae.system import ASSEMBLED_FROM
-from ..errors import DaetissueError
 from ..model.codegen import address, c_library
 from . import _sundials
 from .base import Advance
@@ -58,7 +56,23 @@ from .ida import IDA
 # degree on A' + A, fills the 20 x 20 grid's factor half as much (55,338 against
 # 113,959 entries) and solves in 107 against 170 us (docs/performance.md)
 SUPERLU_ORDERING = 3
+# the positions out of IDA's error test (IDASetSuppressAlg) on the segments that do not
+# oscillate (OSCILLATION has its own): index 1, their error follows the states'; off,
+# as scikit-sundae's path, which cannot set it
 SUPPRESS_ALGEBRAIC = False
+# the condensed path's (Jacobian-vector product, positions out of the error test) on
+# segments that oscillate, or None: as on the others (ida.JV_PRODUCT,
+# SUPPRESS_ALGEBRAIC).  On the 20 x 20 grid's 0.1% oscillation the iteration matrix
+# barely changes between setups, and IDA's modified Newton with the preconditioner's
+# matrix and the positions out of the error test reach force error 1e-6 in 0.78x the
+# time of the same product with them in it, 0.46x the difference quotients'; on the
+# stretch-and-recovery runs the difference quotients win (docs/performance.md,
+# studies/grid_levers.py)
+OSCILLATION = ("scaled", True)
+# what linear_solver "auto" takes under this engine: the condensed path, faster than
+# SuperLU_MT on the whole matrix from the smallest assembled system on (the 20 x 20 grid,
+# 2,886 unknowns: 0.4x on the stretch and recovery, 0.5-0.8x on the oscillation)
+LINEAR_AUTO = "condensed"
 LINEAR = {"sparse": 1, "condensed": 2}          # SOURCE's enum
 PRODUCTS = {"difference": 0, "preconditioner": 1, "scaled": 2}
 MAX_NONLIN_ITERS, MAX_CONV_FAILS = 4, 10        # scikit-sundae's defaults
@@ -271,6 +285,16 @@ static int jtimes(R t, NV yy, NV yp, NV rr, NV vv, NV Jv, R cj, void* data, NV t
   return 0;
 }
 
+/* The options a segment may change: the condensed path's Jacobian-vector product
+   (the preconditioner's, or IDA's difference quotient) and the positions in or out of
+   the error test */
+static int segment_options(native_t* s) {
+  if (s->linear == CONDENSED &&
+      s->ida_set_jac_times(s->mem, 0, s->product ? jtimes : 0) < 0) return 14;
+  if (s->ida_set_suppress_alg(s->mem, (int) s->suppress_algebraic) < 0) return 24;
+  return 0;
+}
+
 /* IDA made (first call) or re-initialised at (t, y, yd), as scikit-sundae's init_step:
    0, or the failing SUNDIALS call's number */
 int native_init(native_t* s, R t, const R* y, const R* yd) {
@@ -278,7 +302,8 @@ int native_init(native_t* s, R t, const R* y, const R* yd) {
   if (s->mem) {
     memcpy(s->nv_data(s->yy), y, n * sizeof(R));
     memcpy(s->nv_data(s->yp), yd, n * sizeof(R));
-    return s->ida_reinit(s->mem, t, s->yy, s->yp) < 0 ? 1 : 0;
+    if (s->ida_reinit(s->mem, t, s->yy, s->yp) < 0) return 1;
+    return segment_options(s);
   }
   if (s->ctx_create(0, &s->ctx) < 0) return 2;
   s->yy = s->nv_new((I) n, s->ctx);
@@ -308,7 +333,6 @@ int native_init(native_t* s, R t, const R* y, const R* yd) {
     if (s->ida_set_jac_fn(s->mem, jacobian) < 0) return 12;
   } else {
     if (s->ida_set_preconditioner(s->mem, psetup, psolve) < 0) return 13;
-    if (s->product && s->ida_set_jac_times(s->mem, 0, jtimes) < 0) return 14;
   }
   if (s->ida_set_max_nonlin_iters(s->mem, (int) s->max_nonlin_iters) < 0) return 15;
   if (s->ida_set_max_conv_fails(s->mem, (int) s->max_conv_fails) < 0) return 16;
@@ -319,13 +343,12 @@ int native_init(native_t* s, R t, const R* y, const R* yd) {
   if (!s->idv) return 17;
   memcpy(s->nv_data(s->idv), s->id, n * sizeof(R));
   if (s->ida_set_id(s->mem, s->idv) < 0) return 18;
-  if (s->suppress_algebraic && s->ida_set_suppress_alg(s->mem, 1) < 0) return 24;
   if (s->ida_set_init_step(s->mem, s->first_step) < 0) return 19;
   if (s->ida_set_min_step(s->mem, 0.0) < 0) return 20;
   if (s->ida_set_max_step(s->mem, 0.0) < 0) return 21;
   if (s->ida_set_max_ord(s->mem, (int) s->max_order) < 0) return 22;
   if (s->ida_set_max_num_steps(s->mem, (long) s->max_steps) < 0) return 23;
-  return 0;
+  return segment_options(s);
 }
 
 /* One output: IDASolve to ``target`` (normal mode) with the stop time t1, as
@@ -448,6 +471,16 @@ PRECONDITION = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, _P, _P, ctypes.c_
 FACTOR_SOLVE = ctypes.CFUNCTYPE(ctypes.c_int)
 
 
+def segment_options(drive, linear):
+    """(the condensed path's Jacobian-vector product, whether the positions are out of
+    IDA's error test) for a segment with SegmentDrive ``drive`` and the linear solver
+    ``linear``: OSCILLATION's on the condensed path where the segment oscillates, else
+    (ida.JV_PRODUCT, SUPPRESS_ALGEBRAIC)."""
+    if OSCILLATION is not None and linear == "condensed" and drive.segment.amplitude:
+        return OSCILLATION
+    return ida.JV_PRODUCT, bool(SUPPRESS_ALGEBRAIC)
+
+
 def sundials():
     """{field: address} of SUNDIALS' entry points in scikit-sundae's libraries, or a
     phrase saying why they cannot be used (once per process)."""
@@ -522,7 +555,7 @@ def refusal(system, opts, profile=False, sensitivities=None):
         return (f"{s.nb} bar{'' if s.nb == 1 else 's'}: the residual is one C call only "
                 f"for an assembled system (from {ASSEMBLED_FROM:,} bars, with a C "
                 "compiler)")
-    linear = ida.choose_linear_solver(s, opts["linear_solver"], opts["switching"])
+    linear = LINEAR_AUTO if opts["linear_solver"] == "auto" else opts["linear_solver"]
     if linear not in LINEAR:
         return f"linear_solver {linear!r} is scikit-sundae's only"
     points = sundials()
@@ -541,6 +574,8 @@ class NativeIDA(IDA):
         self.deferred = True        # scikit-sundae's IDA is made where a segment falls back
         super().__init__(system, recorder, **options)
         self.deferred = False
+        if self.linear_choice == "auto":
+            self.linear_solver = LINEAR_AUTO
         self.native = None          # the C state, made at the first segment
         self.native_setups = [0]    # its preconditioner setups (IDA's count's term)
         self.solvers.append((None, self.native_setups))
@@ -560,7 +595,7 @@ class NativeIDA(IDA):
         if self.native is None:
             self.native = _Segment(self)
         native = self.native
-        native.set_drive(self.drive)
+        native.set_segment(self.drive)
         if native.init(t, y, yd):
             return self.fall_back(t, y, yd, targets, recorded)
         base = (self.counter.steps, self.stats["residual_evals"],
@@ -630,7 +665,6 @@ class _Segment:
         st.n, st.n_x = n, s.n_x
         st.linear = LINEAR[it.linear_solver]
         st.ordering = SUPERLU_ORDERING
-        st.suppress_algebraic = int(SUPPRESS_ALGEBRAIC)
         rtol, atol = it.tolerances
         atol = np.full(n, float(atol)) if np.ndim(atol) == 0 else \
             np.array(atol, float)
@@ -709,7 +743,6 @@ class _Segment:
         s, st, it = self.system, self.struct, self.integrator
         solver = it.condensed = self.condensed = s.condensed_solver()
         loops = condensation_loops.loops()
-        st.product = PRODUCTS.get(ida.JV_PRODUCT, PRODUCTS["preconditioner"])
         st.reduce = ctypes.cast(loops.condensed_reduce, _P).value
         st.back = ctypes.cast(loops.condensed_back, _P).value
         st.condensed_product = ctypes.cast(loops.condensed_product, _P).value
@@ -719,12 +752,11 @@ class _Segment:
         self.dx = dx = np.zeros(max(s.n_x, 1))
         st.dx = address(dx)
         drive, view = np.zeros(3), self._view
-        products = st.product != PRODUCTS["difference"]
 
         def precondition(t, y, yd, cj):
             it.fill(drive, t)
             solver.setup(view(y), view(yd), drive, cj)
-            if products:
+            if st.product != PRODUCTS["difference"]:
                 solver.bind_product()
             self._bind_blocks()
 
@@ -751,12 +783,16 @@ class _Segment:
         st.cj_setup = solver.cj
 
     # -- IDA -------------------------------------------------------------------------------
-    def set_drive(self, drive):
-        """The running segment's drive (SegmentDrive.constants) into the C state."""
+    def set_segment(self, drive):
+        """The running segment's drive (SegmentDrive.constants) and options (the
+        Jacobian-vector product, the positions in or out of the error test:
+        :func:`segment_options`) into the C state."""
         st = self.struct
         (st.v0, st.rate, st.t0, st.amplitude, st.omega, st.phase_t0,
          slot) = drive.constants
         st.slot = int(slot)
+        product, suppress = segment_options(drive, self.integrator.linear_solver)
+        st.product, st.suppress_algebraic = PRODUCTS[product], int(suppress)
 
     def init(self, t, y, yd):
         """IDA made or re-initialised at (t, y, yd): 0, or the failing call's number."""
