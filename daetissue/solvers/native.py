@@ -111,6 +111,8 @@ typedef struct {
   int (*ctx_create)(int, CTX*);
   int (*ctx_free)(CTX*);
   int (*ctx_clear_err_handlers)(CTX);
+  int (*ctx_get_logger)(CTX, void**);          /* optional: 0 where absent */
+  int (*logger_set_warning_file)(void*, void*);
   NV (*nv_new)(I, CTX);
   void (*nv_destroy)(NV);
   R* (*nv_data)(NV);
@@ -339,6 +341,12 @@ int native_init(native_t* s, R t, const R* y, const R* yd) {
   /* SUNDIALS' messages: none (a failed segment is replayed by scikit-sundae's path,
      which reports it) */
   s->ctx_clear_err_handlers(s->ctx);
+  /* nor its warnings, which SUNDIALS 7 writes to C's stdout (GMRES's "poor iterative
+     algorithm performance" at a stretch's first femtoseconds at rtol 1e-11) */
+  void* logger = 0;
+  if (s->ctx_get_logger && s->logger_set_warning_file &&
+      s->ctx_get_logger(s->ctx, &logger) >= 0 && logger)
+    s->logger_set_warning_file(logger, 0);
   s->idv = s->nv_new((I) n, s->ctx);
   if (!s->idv) return 17;
   memcpy(s->nv_data(s->idv), s->id, n * sizeof(R));
@@ -422,10 +430,12 @@ class _Native(ctypes.Structure):
     _fields_ = _struct_fields(SOURCE)
 
 
-# the SUNDIALS entry points: (struct field, C name, library)
+# the SUNDIALS entry points: (struct field, C name, library; "?": optional)
 ENTRY_POINTS = [
     ("ctx_create", "SUNContext_Create", "core"), ("ctx_free", "SUNContext_Free", "core"),
     ("ctx_clear_err_handlers", "SUNContext_ClearErrHandlers", "core"),
+    ("ctx_get_logger", "SUNContext_GetLogger", "core?"),
+    ("logger_set_warning_file", "SUNLogger_SetWarningFile", "core?"),
     ("nv_new", "N_VNew_Serial", "nvecserial"), ("nv_destroy", "N_VDestroy", "core"),
     ("nv_data", "N_VGetArrayPointer", "core"),
     ("ida_create", "IDACreate", "ida"), ("ida_free", "IDAFree", "ida"),
@@ -499,6 +509,7 @@ def _resolve():
     where = Path(sksundae.__file__).resolve().parent.parent / "scikit_sundae.libs"
     libraries = {}
     for _, _, name in ENTRY_POINTS:
+        name = name.rstrip("?")
         if name not in libraries:
             found = sorted(glob.glob(str(where / LIBRARIES.format(name))))
             if not found:
@@ -510,9 +521,12 @@ def _resolve():
     points = {}
     for field, symbol, name in ENTRY_POINTS:
         try:
-            points[field] = ctypes.cast(getattr(libraries[name], symbol), _P).value
+            points[field] = ctypes.cast(getattr(libraries[name.rstrip("?")], symbol),
+                                        _P).value
         except AttributeError:
-            return f"SUNDIALS has no {symbol}"
+            if not name.endswith("?"):
+                return f"SUNDIALS has no {symbol}"
+            points[field] = 0           # optional ("?"): the C checks for it
     return points
 
 
