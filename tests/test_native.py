@@ -154,6 +154,36 @@ def test_a_callback_that_raises_makes_the_segment_fall_back(monkeypatch):
     assert np.abs(got.force - expected.force).max() < 1e-5 * np.abs(expected.force).max()
 
 
+@needs_native
+def test_an_interrupt_inside_a_callback_interrupts_the_run(tmp_path, monkeypatch):
+    # Ctrl-C while IDA is in C reaches Python in a callback (the positions factor's
+    # solve): the run stops there as interrupted, with what it recorded, and no fallback
+    scene = _grid(STRETCH)
+    real = native._Segment._bind_condensed
+    calls = [0]
+
+    def interrupted(self):
+        real(self)
+        inner = self.factor_solve
+
+        def factor_solve():
+            calls[0] += 1
+            if calls[0] == 200:
+                self.callback_error = KeyboardInterrupt()
+                return 1
+            return inner()
+
+        self.factor_solve = native.FACTOR_SOLVE(factor_solve)
+        self.struct.factor_solve = ctypes.cast(self.factor_solve, ctypes.c_void_p).value
+
+    monkeypatch.setattr(native._Segment, "_bind_condensed", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        daetissue.simulate(scene, out=tmp_path / "run")
+    summary = (tmp_path / "run" / "summary.json").read_text()
+    assert '"status": "interrupted"' in summary
+    assert '"engine_fallbacks": 0' in summary
+
+
 @pytest.mark.parametrize("scene, options, reason", [
     ("bar", {}, "engine 'native': 1 bar: the residual is one C call only for an "
                 "assembled system (from 1,000 bars, with a C compiler); use engine "

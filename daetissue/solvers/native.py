@@ -53,8 +53,9 @@ from .ida import IDA
 
 # SuperLU_MT's column ordering (SUNLinSol_SuperLUMTSetOrdering): 3, COLAMD, is
 # SUNDIALS' default and scikit-sundae's (the same factors, the same bits); 2, minimum
-# degree on A' + A, fills the 20 x 20 grid's factor half as much (55,338 against
-# 113,959 entries) and solves in 107 against 170 us (docs/performance.md)
+# degree on A' + A, takes 0.78x the CPU on the 20 x 20 grid's sparse path, but the
+# condensed path is faster still, and SuperLU_MT then prints a line at every first
+# factorisation (measured, not taken: docs/performance.md, studies/grid_levers.py)
 SUPERLU_ORDERING = 3
 # the positions out of IDA's error test (IDASetSuppressAlg) on the segments that do not
 # oscillate (OSCILLATION has its own): index 1, their error follows the states'; off,
@@ -64,14 +65,14 @@ SUPPRESS_ALGEBRAIC = False
 # segments that oscillate, or None: as on the others (ida.JV_PRODUCT,
 # SUPPRESS_ALGEBRAIC).  On the 20 x 20 grid's 0.1% oscillation the iteration matrix
 # barely changes between setups, and IDA's modified Newton with the preconditioner's
-# matrix and the positions out of the error test reach force error 1e-6 in 0.78x the
-# time of the same product with them in it, 0.46x the difference quotients'; on the
+# matrix and the positions out of the error test reach force error 1e-6 in 0.80x the
+# time of the same product with them in it, 0.45x the difference quotients'; on the
 # stretch-and-recovery runs the difference quotients win (docs/performance.md,
 # studies/grid_levers.py)
 OSCILLATION = ("scaled", True)
 # what linear_solver "auto" takes under this engine: the condensed path, faster than
 # SuperLU_MT on the whole matrix from the smallest assembled system on (the 20 x 20 grid,
-# 2,886 unknowns: 0.4x on the stretch and recovery, 0.5-0.8x on the oscillation)
+# 2,886 unknowns: 0.41x its CPU on the stretch and recovery, 0.48x on the oscillation)
 LINEAR_AUTO = "condensed"
 LINEAR = {"sparse": 1, "condensed": 2}          # SOURCE's enum
 PRODUCTS = {"difference": 0, "preconditioner": 1, "scaled": 2}
@@ -618,7 +619,10 @@ class NativeIDA(IDA):
         for k, target in enumerate(targets):
             flag, t_now, y_now, yd_now = native.step(target, self.run.t1)
             self._count(native, base)
-            if flag not in IDA_NORMAL_SUCCESS or native.callback_error is not None:
+            error = native.callback_error
+            if error is not None and not isinstance(error, Exception):
+                raise error     # an interrupt inside a callback: the run's, not IDA's
+            if flag not in IDA_NORMAL_SUCCESS or error is not None:
                 return self.fall_back(*last, targets[k:], recorded)
             y, yd = y_now.copy(), yd_now.copy()
             # the domain at the outputs, as scikit-sundae's path checks it
@@ -714,7 +718,8 @@ class _Segment:
     # -- the callbacks ---------------------------------------------------------------------
     def _guarded(self, fn):
         """``fn`` returning 0, or 1 with its exception kept (ctypes would print and drop
-        it): IDA then fails, and the segment falls back."""
+        it): IDA then fails, and the segment falls back -- or, for an interrupt
+        (KeyboardInterrupt: not an Exception), the run is interrupted there."""
         def call(*args):
             try:
                 fn(*args)
