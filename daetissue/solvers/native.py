@@ -22,8 +22,13 @@ callbacks in C that do the same float operations in the same order as the Python
   PARDISO's object), with CondensedSolver's memo of its own product; the Jacobian-vector
   product by IDA's difference quotients, or the preconditioner's own (ida.JV_PRODUCT).
 
-So a run through this engine reproduces scikit-sundae's path to the bit with the same
-SuperLU_MT ordering (tests/test_native.py); SUPERLU_ORDERING picks another.
+So with scikit-sundae's options a segment through this engine is scikit-sundae's to the
+bit (tests/test_native.py).  Two defaults differ, where the measurements say so
+(docs/performance.md, "24 Dec, morning"): linear_solver "auto" takes the condensed
+path (LINEAR_AUTO), and on its oscillating segments the Jacobian-vector product is the
+preconditioner's, scaled, with the positions out of IDA's error test (OSCILLATION:
+IDASetSuppressAlg, which scikit-sundae does not offer).  SUPERLU_ORDERING and
+SUPPRESS_ALGEBRAIC are measured levers, off.
 
 The engine takes only segments without root functions (phases ending at times,
 continuous switching, no remodelling, no sensitivities, no ``profile``), on systems
