@@ -95,6 +95,23 @@ def test_the_levers_and_the_default_policy_change_the_steps_not_the_answer(monke
         assert np.abs(run.force - reference.force).max() < bound, name
 
 
+@needs_native
+def test_a_force_controlled_oscillation_keeps_its_strain_within_tolerance():
+    # under force control the driven boundary's displacement is a position: out of the
+    # error test on the oscillation, its strain still within ten times rtol of its
+    # scale against a tight reference, as scikit-sundae's path (which keeps it in)
+    protocol = {"force": [[0.0, 0.0], [2.0, 0.2], [4.0, 0.2]], "end": 7.0,
+                "oscillation": {"amplitude": 0.01, "frequency": 0.75, "start": 4.0,
+                                "end": 7.0}}
+    scene = _grid(protocol, every=0.1)
+    reference = daetissue.simulate(scene, rtol=1e-10, atol=1e-13, engine="scikit-sundae")
+    bound = 10 * 1e-6 * np.abs(reference.strain).max()
+    for engine in ("native", "scikit-sundae"):
+        run = daetissue.simulate(scene, rtol=1e-6, atol=1e-9, engine=engine)
+        assert run.success and run.stats["engine"] == engine
+        assert np.abs(run.strain - reference.strain).max() < bound, engine
+
+
 def test_the_segments_options_follow_the_oscillation(monkeypatch):
     from daetissue.dae.drive import SegmentDrive
     from daetissue.scene.protocol import Segment
