@@ -24,7 +24,9 @@ rtol 1e-11:
   native.SUPPRESS_ALGEBRAIC), each on every segment (native.OSCILLATION off);
   ``native, auto``: the engine's default (linear_solver "auto": the condensed path,
   with the scaled product and the positions out of the error test on oscillating
-  segments, native.OSCILLATION).
+  segments, native.OSCILLATION); ``... divided``: the product whose memo is P^-1 of
+  it, GMRES returning the preconditioner's solve divided by the scale (IDA's own
+  correction for a changed cj; ida.JV_PRODUCTS, CondensedSolver.product).
 
 The configurations without "native" run through scikit-sundae (engine
 "scikit-sundae").
@@ -53,6 +55,7 @@ body, at n = 10, 2886 (the grid's unknowns) and 10,000 (grid_levers_floor.csv).
 
 import argparse
 import csv
+import gc
 from pathlib import Path
 import statistics
 import sys
@@ -92,9 +95,12 @@ CONFIGURATIONS = [
      NATIVE, dict(FIXED, SUPPRESS_ALGEBRAIC=True)),
     ("native, condensed, scaled, positions suppressed", "condensed", "scaled", True, 1.0,
      NATIVE, dict(FIXED, SUPPRESS_ALGEBRAIC=True)),
+    ("native, condensed, divided", "condensed", "divided", True, 1.0, NATIVE, FIXED),
     # the engine's default: linear_solver "auto" -> condensed, and on oscillating
     # segments the scaled product with the positions out of the error test
     ("native, auto", "auto", "difference", True, 1.0, NATIVE, {}),
+    ("native, auto, divided", "auto", "difference", True, 1.0, NATIVE,
+     {"OSCILLATION": ("divided", True)}),
 ]
 
 
@@ -107,6 +113,9 @@ def run(scene, reference, configuration, rtol):
     ida.POSITIONS_ATOL = positions_atol
     for k, v in constants.items():
         setattr(native, k, v)
+    # the garbage of the runs before collected outside the clock: alternated runs in
+    # one process otherwise pay for each other's (the same run scattered 1.1-1.8 s)
+    gc.collect()
     try:
         start, cpu = time.perf_counter(), time.process_time()
         r = daetissue.simulate(scene, rtol=rtol, atol=rtol * 1e-3, linear_solver=solver,
@@ -301,25 +310,42 @@ def write_split(out, scene, chosen, rtol):
         writer.writerows(rows)
 
 
+def cheapest(points, target):
+    """The least wall time of the runs whose force error is at most ``target`` (the
+    reading that needs no monotone curve), or None."""
+    walls = [p.wall_s for p in points if p.status == "ok" and p.error <= target]
+    return min(walls) if walls else None
+
+
 def ratios(rows, target=1e-6):
     """Each configuration's wall time at force error ``target`` (log-log along its rtols,
-    bench.time_at_error) and LSODA's over it, as lines of text."""
+    bench.time_at_error) and LSODA's over it, and the same for the cheapest run at most
+    that far from the reference (where the error is not monotone in rtol the two
+    readings differ), as lines of text."""
     curves = {}
     for row in rows:
         curves.setdefault(row["configuration"], []).append(
             bench.Point(row["configuration"], f"rtol {row['rtol']:g}", row["rtol"], "ok",
                         row["error"], wall_s=row["wall_s"]))
-    lsoda = bench.time_at_error(curves.pop("scipy LSODA", []), target)[0]
+    lsoda_points = curves.pop("scipy LSODA", [])
+    lsoda = bench.time_at_error(lsoda_points, target)[0]
+    lsoda_cheapest = cheapest(lsoda_points, target)
     lines = []
     for name, points in curves.items():
         wall, extrapolated = bench.time_at_error(points, target)
-        if wall is None:
-            continue
-        ratio = f", LSODA / this {lsoda / wall:.1f}" if lsoda else ""
-        lines.append(f"at error {target:g}: {name} {wall:.2f} s"
-                     f"{' (extrapolated)' if extrapolated else ''}{ratio}")
+        if wall is not None:
+            ratio = f", LSODA / this {lsoda / wall:.1f}" if lsoda else ""
+            lines.append(f"at error {target:g}: {name} {wall:.2f} s"
+                         f"{' (extrapolated)' if extrapolated else ''}{ratio}")
+        best = cheapest(points, target)
+        if best is not None:
+            ratio = (f", LSODA's cheapest / this {lsoda_cheapest / best:.1f}"
+                     if lsoda_cheapest else "")
+            lines.append(f"cheapest run at error <= {target:g}: {name} {best:.2f} s{ratio}")
     if lsoda:
         lines.append(f"at error {target:g}: scipy LSODA {lsoda:.1f} s")
+    if lsoda_cheapest:
+        lines.append(f"cheapest run at error <= {target:g}: scipy LSODA {lsoda_cheapest:.1f} s")
     return lines
 
 

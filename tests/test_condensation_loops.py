@@ -80,15 +80,34 @@ def test_scaled_newton_runs_to_the_reference(monkeypatch):
     reference = daetissue.simulate(scene, rtol=1e-10, atol=1e-13, linear_solver="sparse")
     scale = np.abs(reference.force).max()
     errors = {}
-    for name, jv in (("sparse", "difference"), ("condensed", "scaled")):
+    for name, solver, jv in (("sparse", "sparse", "difference"),
+                             ("scaled", "condensed", "scaled"),
+                             ("divided", "condensed", "divided")):
         monkeypatch.setattr(ida, "JV_PRODUCT", jv)
-        r = daetissue.simulate(scene, rtol=1e-6, linear_solver=name)
+        r = daetissue.simulate(scene, rtol=1e-6, linear_solver=solver)
         assert r.success
         errors[name] = np.abs(r.force - reference.force).max() / scale
-        if name == "condensed":
+        if solver == "condensed":
             # one preconditioner solve per Newton iteration, no difference quotients
             assert r.stats["preconditioner_solves"] <= r.residual_evals
-    assert errors["condensed"] < 1e-5 and errors["sparse"] < 1e-5
+    assert max(errors.values()) < 1e-5, errors
+
+
+def test_the_memo_of_a_scaled_product_returns_what_each_product_says(monkeypatch):
+    # "divided": P^-1 of the product, as a triangular solve gives it (so GMRES returns
+    # the preconditioner's solve divided by the scale); "scaled": the argument over the
+    # scale (GMRES returns the solve times the scale), not P^-1 of the product
+    system, (_, compiled) = _solvers(STRETCH, [0.2, 0.0, 0.0], monkeypatch)
+    d = np.random.default_rng(4).standard_normal(system.n)
+    out = np.empty(system.n)
+    compiled.product(d, out, 1.3, divided=True)
+    recognised = compiled.solve(out.copy())
+    compiled._memo = None                      # the same vector by the triangular solves
+    solved = compiled.solve(out.copy())
+    assert np.abs(recognised - solved).max() < 1e-9 * np.abs(solved).max()
+    assert np.allclose(recognised, 1.3 * d, rtol=1e-12, atol=0)
+    compiled.product(d, out, 1.3)
+    assert np.array_equal(compiled.solve(out.copy()), d / 1.3)
 
 
 def test_without_compilation_the_numpy_path(monkeypatch):

@@ -45,7 +45,8 @@ def test_the_struct_is_laid_out_as_ctypes_reads_it():
 @pytest.mark.parametrize("protocol", [STRETCH, FORCE], ids=["strain", "force"])
 @pytest.mark.parametrize("linear, product", [("sparse", "difference"),
                                              ("condensed", "difference"),
-                                             ("condensed", "scaled")])
+                                             ("condensed", "scaled"),
+                                             ("condensed", "divided")])
 def test_native_steps_are_scikit_sundaes_to_the_bit(protocol, linear, product,
                                                     monkeypatch):
     # with scikit-sundae's options on every segment (native.OSCILLATION off)

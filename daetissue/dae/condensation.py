@@ -639,23 +639,30 @@ class CondensedSolver:
         data = con.with_force_row(con.assembler @ out, drive[2])
         return data, out.reshape(s.nb, self.stride)[:, s.dim * s.dim:]
 
-    def product(self, d, out, scale=1.0):
+    def product(self, d, out, scale=1.0, divided=False):
         """``scale`` P d for the preconditioner P whose inverse :meth:`solve` applies
         (into ``out``): the block matrix [[Kf + Kxz Wx, Kxz], [Rz Wx, Rz]] of this
         setup's per-bar blocks and the factorised Kf, with force control's row weight.
 
         With this product as IDA's Jacobian-vector product, GMRES's Krylov vector is
-        P^-1 P v1 = v1: :meth:`solve` recognises the product it made and returns its
-        argument without a triangular solve, and each Newton iteration costs one
-        solve, no difference-quotient residual (studies/scale.py, part "jv").  IDA's
-        "scaled" product (ida.JV_PRODUCT) passes ``scale`` = (1 + cj / cj_setup) / 2."""
+        P^-1 of the product: :meth:`solve` recognises the product it made and returns
+        a multiple of its argument without a triangular solve, so that GMRES converges
+        in one iteration and each Newton iteration costs one solve, no
+        difference-quotient residual (studies/scale.py, part "jv").  IDA's "scaled"
+        and "divided" products (ida.JV_PRODUCT) pass ``scale`` = (1 + cj / cj_setup)/2:
+        ``divided``, solve returns P^-1 (scale P d) = scale d, and GMRES the
+        preconditioner's solve divided by ``scale`` (IDA's own correction of a direct
+        solver's solution for a changed cj); otherwise it returns d / scale, and GMRES
+        the solve times ``scale`` -- not P^-1 of the product, a Newton correction of
+        its own, the faster of the two on the oscillating grids (docs/performance.md,
+        "24 Dec, morning")."""
         self.bind_product()
         if self._loops is not None:
             self._product_compiled(d, out, scale)
         else:
             self._product_numpy(d, out, scale)
-        # P^-1 (scale P d) = d / scale: what solve returns for this vector
-        self._memo = (out.copy(), d / scale if scale != 1.0 else d.copy())
+        recognised = d.copy() if scale == 1.0 else d * scale if divided else d / scale
+        self._memo = (out.copy(), recognised)
         return out
 
     def bind_product(self):

@@ -68,12 +68,15 @@ RESTART_FACTOR = True       # the new IDA object's condensed preconditioner take
                             # (offer_factor; CondensedSolver.setup, ``offered``)
 # the condensed path's Jacobian-vector product: "difference" is IDA's difference
 # quotient of the residual (a residual per GMRES iteration, the Jacobian always
-# current); "preconditioner" the product with the preconditioner's matrix;
-# "scaled" that product times (1 + cj / cj_setup) / 2, so that GMRES returns the
-# preconditioner's solve times 2 / (1 + cj / cj_setup): IDA's modified Newton with the
-# matrix of the last setup and the correction for a changed cj that IDA applies to
-# its direct solvers' solutions (IDASetLinearSolutionScaling), one condensed solve
-# and no residual per Newton iteration
+# current); "preconditioner" the product with the preconditioner's matrix, so that
+# GMRES returns the preconditioner's solve (IDA's modified Newton with the matrix of
+# the last setup, one condensed solve and no residual per Newton iteration); "scaled"
+# and "divided" that product times s = (1 + cj / cj_setup) / 2, GMRES returning the
+# solve times s ("scaled", the preconditioner's memo of its product: a correction of
+# its own) or divided by s ("divided": the correction for a changed cj that IDA
+# applies to its direct solvers' solutions, IDASetLinearSolutionScaling); see
+# CondensedSolver.product
+JV_PRODUCTS = ("difference", "preconditioner", "scaled", "divided")
 JV_PRODUCT = "difference"
 # the positions' absolute tolerance as a multiple of atol (a measured lever, not taken:
 # on the 20 x 20 oscillating grid x100 took 3285 instead of 4573 steps at rtol 1e-6 for
@@ -287,8 +290,7 @@ class IDA(Integrator):
             # a subclass with hooked solver options (the sensitivities) brings its own
             if JV_PRODUCT != "difference" and type(self).solver_options is \
                     IDA.solver_options:
-                options.update(jactimes=self._preconditioner_product(
-                    JV_PRODUCT == "scaled"))
+                options.update(jactimes=self._preconditioner_product(JV_PRODUCT))
         elif dense:
             options.update(linsolver="dense", jacfn=jacfn)
         else:
@@ -329,16 +331,18 @@ class IDA(Integrator):
 
         return _sundials.preconditioner(psetup, psolve)
 
-    def _preconditioner_product(self, scaled=False):
+    def _preconditioner_product(self, product="preconditioner"):
         """IDA's Jacobian-vector product as the preconditioner's own matrix (J of the
         last setup, with the factorised Kc): GMRES then converges in one iteration
         and each Newton iteration is a solve with that matrix, as with a direct
-        linear solver (see CondensedSolver.product); ``scaled``: times
-        (1 + cj / cj_setup) / 2 (JV_PRODUCT "scaled")."""
+        linear solver (see CondensedSolver.product); ``product`` "scaled" or
+        "divided": times (1 + cj / cj_setup) / 2 (JV_PRODUCT)."""
         solver = self.condensed
+        scaled, divided = product in ("scaled", "divided"), product == "divided"
 
         def jvsolve(t, y, yp, res, v, Jv, cj):
-            solver.product(v, Jv, 0.5 * (1.0 + cj / solver.cj) if scaled else 1.0)
+            solver.product(v, Jv, 0.5 * (1.0 + cj / solver.cj) if scaled else 1.0,
+                           divided)
 
         return _sundials.jacobian_product(None, jvsolve)
 

@@ -80,7 +80,7 @@ OSCILLATION = ("scaled", True)
 # 2,886 unknowns: 0.41x its CPU on the stretch and recovery, 0.48x on the oscillation)
 LINEAR_AUTO = "condensed"
 LINEAR = {"sparse": 1, "condensed": 2}          # SOURCE's enum
-PRODUCTS = {"difference": 0, "preconditioner": 1, "scaled": 2}
+PRODUCTS = {"difference": 0, "preconditioner": 1, "scaled": 2, "divided": 3}
 MAX_NONLIN_ITERS, MAX_CONV_FAILS = 4, 10        # scikit-sundae's defaults
 IDA_NORMAL_SUCCESS = (0, 1)                     # IDA_SUCCESS, IDA_TSTOP_RETURN
 LIBRARIES = "libsundials_{}-*.so*"              # auditwheel's names in scikit_sundae.libs
@@ -159,7 +159,8 @@ typedef struct {
 
   /* ---- the problem ---- */
   ll n, n_x, linear, product, ordering;      /* product: 0 IDA's difference quotient,
-                                                1 the preconditioner's, 2 scaled */
+                                                1 the preconditioner's, 2 scaled,
+                                                3 divided (ida.JV_PRODUCTS) */
   ll suppress_algebraic;                      /* the positions out of the error test */
   R rtol; const R* atol; const R* id; ll max_steps, max_order, max_nonlin_iters,
       max_conv_fails;
@@ -273,19 +274,22 @@ static int psolve(R t, NV yy, NV yp, NV rr, NV rvec, NV zvec, R cj, R delta,
   return 0;
 }
 
-/* CondensedSolver.product: scale P v, and the memo P^-1 (scale P v) = v / scale */
+/* CondensedSolver.product: scale P v, and what the memo returns for it: v / scale
+   ("scaled"), P^-1 (scale P v) = v scale ("divided") */
 static int jtimes(R t, NV yy, NV yp, NV rr, NV vv, NV Jv, R cj, void* data, NV t1,
                   NV t2) {
   native_t* s = data;
   const R* d = s->nv_data(vv);
   R* out = s->nv_data(Jv);
   const ll n = s->n;
-  R scale = s->product == 2 ? 0.5 * (1.0 + cj / s->cj_setup) : 1.0;
+  R scale = s->product >= 2 ? 0.5 * (1.0 + cj / s->cj_setup) : 1.0;
   s->condensed_product(s->nb, s->nz, s->dim, s->n_x, s->Rz, s->Gz, s->Wx, s->gj, s->gi,
                        s->kp, s->kc, s->kv, s->ap, s->ac, s->av, s->u, s->u_scale, d,
                        scale, s->w, s->coupled, out);
   memcpy(s->memo_r, out, n * sizeof(R));
-  if (scale != 1.0)
+  if (scale != 1.0 && s->product == 3)
+    for (ll k = 0; k < n; ++k) s->memo_d[k] = d[k] * scale;
+  else if (scale != 1.0)
     for (ll k = 0; k < n; ++k) s->memo_d[k] = d[k] / scale;
   else
     memcpy(s->memo_d, d, n * sizeof(R));
