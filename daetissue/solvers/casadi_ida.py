@@ -41,7 +41,7 @@ from ..dae.system import expanded
 from ..errors import DaetissueError
 from ..model.codegen import CHUNK
 from .base import Advance
-from .ida import IDA
+from .ida import IDA, needs_callbacks
 
 AUTO_LIMIT = 16             # "auto" takes this engine up to this many unknowns (a bar,
                             # with its branches): the Fig. 4.7 bar (2) in 0.36-0.48x
@@ -84,15 +84,9 @@ def compiled_refusal(system, opts, profile=False, sensitivities=None,
         return "this CasADi has no IDAS plugin"
     if sensitivities is not None and sensitivity_method == "staggered":
         return "staggered sensitivities follow scikit-sundae's IDA step by step"
-    if profile:
-        return "profile times the Python callbacks, which this engine does not call"
-    if getattr(s.scene, "remodelling", None) is not None:
-        return "remodelling stops at root functions, which need scikit-sundae's IDA"
-    if s.scene.protocol.has_conditions:
-        return "phases ending on conditions need root functions (scikit-sundae's IDA)"
-    if s.nsw and opts["switching"] != "continuous":
-        return (f"switching {opts['switching']!r} needs root functions "
-                "(scikit-sundae's IDA)")
+    reason = needs_callbacks(s, opts, profile)
+    if reason is not None:
+        return reason
     if opts["linear_solver"] != "auto":
         return (f"linear_solver {opts['linear_solver']!r} is scikit-sundae's; this "
                 "engine factorises with CasADi's own")

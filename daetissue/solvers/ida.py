@@ -674,6 +674,23 @@ class IDA(Integrator):
             self.stats["timing"] = self.timing
 
 
+def needs_callbacks(system, opts, profile=False):
+    """Why a run needs scikit-sundae's step loop -- root functions, or our callbacks
+    timed -- in a phrase, or None: the engines that run a segment in C without them
+    (daetissue.solvers.casadi_ida, daetissue.solvers.native) refuse it for this."""
+    s = system
+    if profile:
+        return "profile times the Python callbacks, which this engine does not call"
+    if getattr(s.scene, "remodelling", None) is not None:
+        return "remodelling stops at root functions, which need scikit-sundae's IDA"
+    if s.scene.protocol.has_conditions:
+        return "phases ending on conditions need root functions (scikit-sundae's IDA)"
+    if s.nsw and opts["switching"] != "continuous":
+        return (f"switching {opts['switching']!r} needs root functions "
+                "(scikit-sundae's IDA)")
+    return None
+
+
 def choose_linear_solver(system, choice, switching="continuous", remodelling=False):
     """The linear solver for a system: ``choice``, or by size for "auto".
 

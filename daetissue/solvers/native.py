@@ -80,7 +80,7 @@ OSCILLATION = ("scaled", True)
 # 2,886 unknowns: 0.41x its CPU on the stretch and recovery, 0.48x on the oscillation)
 LINEAR_AUTO = "condensed"
 LINEAR = {"sparse": 1, "condensed": 2}          # SOURCE's enum
-PRODUCTS = {"difference": 0, "preconditioner": 1, "scaled": 2, "divided": 3}
+PRODUCTS = {name: k for k, name in enumerate(ida.JV_PRODUCTS)}   # SOURCE's product
 MAX_NONLIN_ITERS, MAX_CONV_FAILS = 4, 10        # scikit-sundae's defaults
 IDA_NORMAL_SUCCESS = (0, 1)                     # IDA_SUCCESS, IDA_TSTOP_RETURN
 LIBRARIES = "libsundials_{}-*.so*"              # auditwheel's names in scikit_sundae.libs
@@ -459,7 +459,8 @@ ENTRY_POINTS = [
     ("ida_set_max_nonlin_iters", "IDASetMaxNonlinIters", "ida"),
     ("ida_set_max_conv_fails", "IDASetMaxConvFails", "ida"),
     ("ida_set_id", "IDASetId", "ida"),
-    ("ida_set_suppress_alg", "IDASetSuppressAlg", "ida"), ("ida_set_init_step", "IDASetInitStep", "ida"),
+    ("ida_set_suppress_alg", "IDASetSuppressAlg", "ida"),
+    ("ida_set_init_step", "IDASetInitStep", "ida"),
     ("ida_set_min_step", "IDASetMinStep", "ida"),
     ("ida_set_max_step", "IDASetMaxStep", "ida"),
     ("ida_set_max_ord", "IDASetMaxOrd", "ida"),
@@ -565,15 +566,9 @@ def refusal(system, opts, profile=False, sensitivities=None):
     s = system
     if sensitivities is not None:
         return "sensitivities are integrated by scikit-sundae's IDA"
-    if profile:
-        return "profile times the Python callbacks, which this engine does not call"
-    if getattr(s.scene, "remodelling", None) is not None:
-        return "remodelling stops at root functions, which need scikit-sundae's IDA"
-    if s.scene.protocol.has_conditions:
-        return "phases ending on conditions need root functions (scikit-sundae's IDA)"
-    if s.nsw and opts["switching"] != "continuous":
-        return (f"switching {opts['switching']!r} needs root functions "
-                "(scikit-sundae's IDA)")
+    reason = ida.needs_callbacks(s, opts, profile)
+    if reason is not None:
+        return reason
     if getattr(s.residual_eval, "checked", None) is None or \
             not hasattr(s.residual_eval.checked, "__self__"):
         return (f"{s.nb} bar{'' if s.nb == 1 else 's'}: the residual is one C call only "
